@@ -1,0 +1,41 @@
+# Two set-up commands on a fresh machine (Python, pip and gcc only):
+#   make demo   simulate the default data set and run the full reproduction on it
+#   make test   create .venv, install, lint and run the default test suite
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+OUT     ?= runs/demo
+PROFILE ?= default
+
+.PHONY: demo test test-slow test-browser lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/brakedist reproduce --out $(OUT) --profile $(PROFILE)
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks
+
+test: $(STAMP) lint
+	MPLBACKEND=Agg $(BIN)/pytest -q
+
+# Slow end-to-end cases; CI runs them after the default suite.
+test-slow: $(STAMP)
+	MPLBACKEND=Agg $(BIN)/pytest -q -m slow
+
+# The report opened in headless Chromium (needs Debian's chromium and the browser extra).
+test-browser: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,browser]'
+	MPLBACKEND=Agg $(BIN)/pytest -q -m browser
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

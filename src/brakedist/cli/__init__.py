@@ -1,0 +1,27 @@
+"""Command-line interface: thin commands over the Python API.
+
+Each group of commands lives in its own module and registers itself on import.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from brakedist.cli.app import app
+
+# Command modules, imported for their registrations (order = order in --help).
+_MODULES = ("data_cmds", "learn_cmds", "report_cmds")
+for _name in _MODULES:
+    try:
+        importlib.import_module(f"brakedist.cli.{_name}")
+    except ModuleNotFoundError as _err:  # a group not written yet
+        if _err.name != f"brakedist.cli.{_name}":
+            raise
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+__all__ = ["app", "main"]
