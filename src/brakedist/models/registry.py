@@ -1,0 +1,212 @@
+"""Model registry: every model is built by name and shares one input/output contract.
+
+Contract: a model is an ``nn.Module`` taking ``x`` of shape ``(B, 3, L)`` float32, already
+normalised (channels ax, ay, az), and returning ``(B,)`` float32 braking distances in ft.
+2D models reshape internally (row by row), so one data pipeline, one export and one test
+serve every model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
+
+import torch
+from torch import nn
+
+from brakedist.errors import InputError
+
+#: The only length a 2D model accepts: 10,000 samples reshaped row by row to 100 x 100.
+LENGTH_2D = 10_000
+
+Factory = Callable[..., nn.Module]
+
+
+@dataclass(frozen=True)
+class _Entry:
+    name: str
+    factory: Factory
+    input_form: str
+    default_length: int
+    description: str
+    length_agnostic: bool
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What ``list_models`` reports for one registered model.
+
+    Attributes:
+        name: registry name.
+        input_form: ``"1d"`` or ``"2d"`` (2D models reshape ``(B, 3, 10000)`` internally).
+        default_length: window length (samples) the model is built for by default.
+        description: one line for ``brakedist models``.
+        n_params: trainable parameters at the default length.
+        macs: multiply-adds for one window at the default length (batch 1), counted by
+            ``torch.utils.flop_counter.FlopCounterMode`` as flops / 2 (convolutions and
+            matrix products; BN, pooling, activations and FFTs are not counted).
+        length_agnostic: whether the same weights serve any window length.
+    """
+
+    name: str
+    input_form: str
+    default_length: int
+    description: str
+    n_params: int
+    macs: int
+    length_agnostic: bool
+
+
+_REGISTRY: dict[str, _Entry] = {}
+
+
+def register(
+    name: str,
+    *,
+    input_form: str = "1d",
+    default_length: int,
+    description: str,
+    length_agnostic: bool = False,
+) -> Callable[[Factory], Factory]:
+    """Register a model factory ``fn(length: int, **kw) -> nn.Module`` under ``name``.
+
+    Args:
+        name: registry name (unique).
+        input_form: ``"1d"`` or ``"2d"``.
+        default_length: window length used when ``create_model`` gets none.
+        description: one line describing the model.
+        length_agnostic: whether the model's weights do not depend on the length.
+
+    Returns:
+        The decorator, which returns the factory unchanged.
+    """
+    if input_form not in ("1d", "2d"):
+        raise ValueError(f"input_form must be '1d' or '2d', not {input_form!r}")
+
+    def deco(fn: Factory) -> Factory:
+        if name in _REGISTRY:
+            raise ValueError(f"model {name!r} is already registered")
+        _REGISTRY[name] = _Entry(name, fn, input_form, default_length, description, length_agnostic)
+        return fn
+
+    return deco
+
+
+def _entry(name: str) -> _Entry:
+    _ensure_loaded()
+    if name not in _REGISTRY:
+        known = ", ".join(sorted(_REGISTRY))
+        raise InputError(f"unknown model {name!r}; known models: {known}")
+    return _REGISTRY[name]
+
+
+def create_model(name: str, length: int | None = None, **kw) -> nn.Module:
+    """Build a registered model.
+
+    Args:
+        name: registry name.
+        length: window length in samples; the model's default length when None.
+        **kw: passed to the factory (e.g. ``init_bias``, ``dropout``).
+
+    Returns:
+        The model (train mode, CPU, float32).
+
+    Raises:
+        InputError: unknown name, a bad length, or a 2D model at a length other than 10,000.
+    """
+    e = _entry(name)
+    length = e.default_length if length is None else int(length)
+    if length < 1:
+        raise InputError(f"model {name!r}: window length must be positive, got {length}")
+    if e.input_form == "2d" and length != LENGTH_2D:
+        raise InputError(
+            f"model {name!r} is a 2D model and takes windows of exactly {LENGTH_2D} samples "
+            f"(3 x 100 x 100), got {length}"
+        )
+    return e.factory(length, **kw)
+
+
+def model_names() -> list[str]:
+    """Names of all registered models, sorted."""
+    _ensure_loaded()
+    return sorted(_REGISTRY)
+
+
+def model_info(name: str) -> ModelInfo:
+    """The ``ModelInfo`` of one model (parameters and MACs at its default length).
+
+    Args:
+        name: registry name.
+
+    Returns:
+        Its ``ModelInfo``.
+    """
+    e = _entry(name)
+    n_params, macs = _measure(name)
+    return ModelInfo(
+        name=e.name,
+        input_form=e.input_form,
+        default_length=e.default_length,
+        description=e.description,
+        n_params=n_params,
+        macs=macs,
+        length_agnostic=e.length_agnostic,
+    )
+
+
+def list_models() -> list[ModelInfo]:
+    """``ModelInfo`` for every registered model, sorted by name."""
+    return [model_info(n) for n in model_names()]
+
+
+def count_params(model: nn.Module) -> int:
+    """Number of trainable parameters.
+
+    Args:
+        model: any module.
+
+    Returns:
+        The count.
+    """
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+def count_macs(model: nn.Module, length: int) -> int:
+    """Multiply-adds of one forward pass on a ``(1, 3, length)`` window.
+
+    Args:
+        model: a model following the registry contract.
+        length: window length in samples.
+
+    Returns:
+        FlopCounterMode's total flops / 2 (convolutions and matmuls).
+    """
+    from torch.utils.flop_counter import FlopCounterMode
+
+    was_training = model.training
+    model.eval()
+    x = torch.zeros(1, 3, length)
+    counter = FlopCounterMode(display=False)
+    with torch.no_grad(), counter:
+        model(x)
+    model.train(was_training)
+    return int(counter.get_total_flops()) // 2
+
+
+@cache
+def _measure(name: str) -> tuple[int, int]:
+    e = _REGISTRY[name]
+    torch_state = torch.random.get_rng_state()  # building must not disturb the caller's RNG
+    try:
+        model = create_model(name, e.default_length)
+    finally:
+        torch.random.set_rng_state(torch_state)
+    return count_params(model), count_macs(model, e.default_length)
+
+
+def _ensure_loaded() -> None:
+    # Importing the model modules runs their @register decorators.
+    import brakedist.models.linear  # noqa: F401
+    import brakedist.models.ours  # noqa: F401
+    import brakedist.models.resnet  # noqa: F401
