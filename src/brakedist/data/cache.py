@@ -1,0 +1,244 @@
+"""Binary cache of parsed session CSVs.
+
+A 25 kHz session of 10 s is about 17 MB of CSV text and 4.5 MB of float32; parsing the
+text is the slow part of every run, so each parsed session is stored once as a ``.npy``
+file (memory-mapped on load) plus a tiny JSON sidecar with the sample rate and shape.
+
+Keys:
+- loose files: the SHA-256 of the CSV bytes (plus the cache format version), so a
+  renamed or copied file still hits and a changed one never does. To avoid re-hashing
+  on every load, a small stat index (absolute path, size, mtime_ns -> key) is kept, like
+  git's index; an entry is trusted only when the file's mtime is at least
+  ``RACY_NS`` older than the moment it was hashed (git's "racily clean" rule: a file
+  rewritten within the same clock tick, at the same size, would otherwise look unchanged).
+- zip members: the member's name, CRC-32 and size plus the zip's own path, size and
+  mtime, which need no decompression to compute.
+
+Every file is written atomically (temporary file in the same folder, then
+``os.replace``), and the JSON sidecar is written last: an entry without its sidecar is
+incomplete and never trusted. A session that fails to parse is never written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+#: Bump when the stored layout or the parser's semantics change: old entries then miss.
+CACHE_VERSION = 1
+
+#: A stat-index entry is trusted only if the file was last modified this long before it
+#: was hashed (covers coarse mtime clocks: ext4's jiffy tick, FAT's 2 s, NFS).
+RACY_NS = 2_000_000_000
+
+
+def default_cache_dir() -> Path:
+    """The cache folder: ``$BRAKEDIST_CACHE`` if set, else ``~/.cache/brakedist``."""
+    env = os.environ.get("BRAKEDIST_CACHE")
+    if env:
+        return Path(env).expanduser()
+    return Path.home() / ".cache" / "brakedist"
+
+
+def key_for_bytes(data: bytes | memoryview) -> str:
+    """Content key of a loose CSV file.
+
+    Args:
+        data: the file's bytes.
+
+    Returns:
+        A hex digest that changes with the content or the cache format version.
+    """
+    h = hashlib.sha256(f"brakedist-cache-v{CACHE_VERSION}\n".encode())
+    h.update(data)
+    return h.hexdigest()[:40]
+
+
+def key_for_zip_member(zip_path: Path, zip_stat: os.stat_result, info: zipfile.ZipInfo) -> str:
+    """Key of a zip member from metadata only (no decompression).
+
+    Args:
+        zip_path: the zip file.
+        zip_stat: ``os.stat`` of the zip file.
+        info: the member's entry in the zip's central directory.
+
+    Returns:
+        A hex digest over the member's name, CRC-32 and size and the zip's stat.
+    """
+    ident = (
+        f"brakedist-cache-v{CACHE_VERSION}\nzip\n{Path(zip_path).resolve()}\n"
+        f"{zip_stat.st_size}\n{zip_stat.st_mtime_ns}\n{info.filename}\n{info.CRC}\n"
+        f"{info.file_size}\n"
+    )
+    return hashlib.sha256(ident.encode()).hexdigest()[:40]
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write ``path`` through ``write(fileobj)`` into a temp file, then rename into place."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+class SessionCache:
+    """Parsed sessions on disk, keyed by content.
+
+    Args:
+        cache_dir: the cache folder; None means :func:`default_cache_dir`.
+    """
+
+    def __init__(self, cache_dir: str | Path | None = None):
+        base = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+        self.root = base / f"v{CACHE_VERSION}"
+        self._index_path = self.root / "stat-index.json"
+        self._index: dict[str, list] | None = None
+        self._dirty: dict[str, list] = {}
+        self.writable = True
+
+    # ---- stat index -----------------------------------------------------------------
+
+    def _load_index(self) -> dict[str, list]:
+        if self._index is None:
+            try:
+                self._index = json.loads(self._index_path.read_text())
+                if not isinstance(self._index, dict):
+                    self._index = {}
+            except (OSError, ValueError):
+                self._index = {}
+        return self._index
+
+    def lookup_stat(self, path: Path, st: os.stat_result) -> str | None:
+        """The key recorded for ``path`` if its stat is unchanged and not racy.
+
+        Args:
+            path: an absolute file path.
+            st: its current ``os.stat``.
+
+        Returns:
+            The content key, or None when the file must be hashed.
+        """
+        entry = self._load_index().get(str(path))
+        if not entry or len(entry) != 4:
+            return None
+        size, mtime_ns, hashed_ns, key = entry
+        if size != st.st_size or mtime_ns != st.st_mtime_ns:
+            return None
+        if hashed_ns - mtime_ns < RACY_NS:
+            return None  # racily clean: could have changed within the same mtime tick
+        return key
+
+    def remember_stat(self, path: Path, st: os.stat_result, key: str) -> None:
+        """Record that ``path`` with this stat has content key ``key`` (saved by flush).
+
+        Args:
+            path: an absolute file path.
+            st: its ``os.stat`` taken before its bytes were read.
+            key: the content key of those bytes.
+        """
+        entry = [st.st_size, st.st_mtime_ns, time.time_ns(), key]
+        self._load_index()[str(path)] = entry
+        self._dirty[str(path)] = entry
+
+    def flush(self) -> None:
+        """Merge this process's new stat entries into the index file, atomically."""
+        if not self._dirty or not self.writable:
+            return
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            try:  # merge with what other processes wrote meanwhile
+                on_disk = json.loads(self._index_path.read_text())
+                if not isinstance(on_disk, dict):
+                    on_disk = {}
+            except (OSError, ValueError):
+                on_disk = {}
+            on_disk.update(self._dirty)
+            data = json.dumps(on_disk, separators=(",", ":")).encode()
+            _atomic_write(self._index_path, lambda fh: fh.write(data))
+            self._dirty.clear()
+        except OSError:
+            pass  # an unwritable index only costs a re-hash next time
+
+    # ---- entries ----------------------------------------------------------------------
+
+    def paths(self, key: str) -> tuple[Path, Path]:
+        """The ``.npy`` and ``.json`` paths of an entry.
+
+        Args:
+            key: the entry's key.
+
+        Returns:
+            (array path, sidecar path).
+        """
+        return self.root / f"{key}.npy", self.root / f"{key}.json"
+
+    def get(self, key: str) -> tuple[np.ndarray, float] | None:
+        """A cached session, memory-mapped read-only, or None on a miss or a broken entry.
+
+        Args:
+            key: the entry's key.
+
+        Returns:
+            (array (n, 3) float32, sample rate in Hz), or None.
+        """
+        npy, meta_path = self.paths(key)
+        try:
+            meta = json.loads(meta_path.read_text())
+            arr = np.load(npy, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError):
+            return None
+        if (
+            meta.get("version") != CACHE_VERSION
+            or list(arr.shape) != meta.get("shape")
+            or arr.dtype != np.float32
+            or arr.ndim != 2
+        ):
+            return None
+        return arr, float(meta["fs"])
+
+    def put(self, key: str, array: np.ndarray, fs: float) -> np.ndarray:
+        """Store a parsed session and return it memory-mapped from the cache.
+
+        Args:
+            key: the entry's key.
+            array: the session, (n, 3) float32.
+            fs: its sample rate in Hz.
+
+        Returns:
+            The stored array, memory-mapped; ``array`` itself if the cache is unwritable.
+        """
+        npy, meta_path = self.paths(key)
+        meta = {"version": CACHE_VERSION, "fs": fs, "shape": list(array.shape), "dtype": "float32"}
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            _atomic_write(npy, lambda fh: np.save(fh, array, allow_pickle=False))
+            # The sidecar goes last: its presence marks the entry complete.
+            _atomic_write(meta_path, lambda fh: fh.write(json.dumps(meta).encode()))
+        except OSError:
+            self.writable = False
+            return array
+        return np.load(npy, mmap_mode="r", allow_pickle=False)
+
+    def entries(self) -> list[str]:
+        """Keys of all complete entries (for tests and housekeeping).
+
+        Returns:
+            Sorted keys.
+        """
+        if not self.root.is_dir():
+            return []
+        return sorted(p.stem for p in self.root.glob("*.json") if p.name != "stat-index.json")

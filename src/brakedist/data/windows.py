@@ -1,0 +1,263 @@
+"""Windows over the valid spans of sessions, and the per-channel normaliser.
+
+A window is ``length`` consecutive samples of one session, all three channels; windows
+overlap by 50 % (hop = length // 2) as in the paper, and each carries its session's label.
+Windows are stored as (session, absolute start) index tables, never as copies, and cut
+out of the memory-mapped sessions only when a batch needs them (:func:`gather`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from brakedist.errors import InputError
+
+if TYPE_CHECKING:
+    from brakedist.data.layout import Dataset
+
+
+def _hop(L: int, hop: int | None) -> int:
+    h = L // 2 if hop is None else int(hop)
+    if L < 1 or h < 1:
+        raise InputError(f"window length {L} and hop {h} must both be >= 1")
+    return h
+
+
+def window_count(n: int, L: int, hop: int | None = None) -> int:
+    """Number of windows of length ``L`` in ``n`` samples: floor((n - L) / hop) + 1.
+
+    Args:
+        n: samples in the span.
+        L: window length in samples.
+        hop: step between window starts; None means ``L // 2`` (50 % overlap).
+
+    Returns:
+        The count, 0 when ``n < L``.
+    """
+    h = _hop(L, hop)
+    return 0 if n < L else (n - L) // h + 1
+
+
+def window_starts(n: int, L: int, hop: int | None = None) -> np.ndarray:
+    """Starts of the windows in a span of ``n`` samples, relative to the span's start.
+
+    Args:
+        n: samples in the span.
+        L: window length in samples.
+        hop: step between window starts; None means ``L // 2``.
+
+    Returns:
+        int64 array of length :func:`window_count` (n, L, hop).
+    """
+    h = _hop(L, hop)
+    return np.arange(window_count(n, L, h), dtype=np.int64) * h
+
+
+def sweep_lengths() -> list[int]:
+    """The paper's 21 window lengths: ``ceil(geomspace(100, 25000, 21))``; contains 6288.
+
+    Returns:
+        Increasing lengths in samples.
+    """
+    return [int(math.ceil(v)) for v in np.geomspace(100, 25000, 21)]
+
+
+@dataclass(frozen=True)
+class WindowTable:
+    """Windows as indices: row j is ``session[j]``'s samples ``[start[j], start[j] + length)``.
+
+    Attributes:
+        session: int64 session ids (indices into ``Dataset.entries``).
+        start: int64 absolute start rows into the session's CSV.
+        length: window length in samples.
+    """
+
+    session: np.ndarray
+    start: np.ndarray
+    length: int
+
+    def __len__(self) -> int:
+        return int(self.session.shape[0])
+
+    def subset(self, mask_or_idx: np.ndarray | Sequence[int]) -> WindowTable:
+        """The windows selected by a boolean mask or an index array.
+
+        Args:
+            mask_or_idx: boolean mask of len(self), or integer indices.
+
+        Returns:
+            A new table (copies of the index arrays).
+        """
+        sel = np.asarray(mask_or_idx)
+        return WindowTable(self.session[sel].copy(), self.start[sel].copy(), self.length)
+
+
+def build_windows(
+    dataset: Dataset, sessions: Sequence[int], L: int, hop: int | None = None
+) -> WindowTable:
+    """All windows of length ``L`` inside the valid spans of the given sessions.
+
+    Args:
+        dataset: the loaded data set.
+        sessions: session ids to cut.
+        L: window length in samples.
+        hop: step between starts; None means ``L // 2``.
+
+    Returns:
+        The windows, ordered by the given sessions and then by start.
+    """
+    ses, sts = [], []
+    for s in sessions:
+        e = dataset.entries[int(s)]
+        rel = window_starts(e.valid_stop - e.valid_start, L, hop)
+        ses.append(np.full(rel.shape, int(s), dtype=np.int64))
+        sts.append(rel + e.valid_start)
+    if not ses:
+        empty = np.zeros(0, dtype=np.int64)
+        return WindowTable(empty, empty.copy(), int(L))
+    return WindowTable(np.concatenate(ses), np.concatenate(sts), int(L))
+
+
+def gather(dataset: Dataset, table: WindowTable) -> np.ndarray:
+    """Cut the windows out of the sessions, channels first.
+
+    Args:
+        dataset: the loaded data set.
+        table: the windows to cut.
+
+    Returns:
+        float32 array (N, 3, L).
+    """
+    L = table.length
+    out = np.empty((len(table), 3, L), dtype=np.float32)
+    if len(table) == 0:
+        return out
+    for s in np.unique(table.session):
+        rows = np.flatnonzero(table.session == s)
+        sig = dataset.signal(int(s))  # (n, 3) memmap
+        # (n - L + 1, 3, L) strided view: one fancy-index copies all windows at once.
+        view = np.lib.stride_tricks.sliding_window_view(sig, L, axis=0)
+        out[rows] = view[table.start[rows]]
+    return out
+
+
+def labels_for(dataset: Dataset, table: WindowTable) -> np.ndarray:
+    """Each window's label (its session's braking distance in ft).
+
+    Args:
+        dataset: the loaded data set.
+        table: the windows.
+
+    Returns:
+        float32 array (N,).
+    """
+    return dataset.labels[table.session].astype(np.float32)
+
+
+def to_2d(x: np.ndarray) -> np.ndarray:
+    """Reshape 10,000-sample windows to 100 x 100 images, row by row (the paper's 2D input).
+
+    Args:
+        x: array (..., 3, 10000).
+
+    Returns:
+        A view (..., 3, 100, 100).
+    """
+    if x.shape[-1] != 10000:
+        raise InputError(f"the 2D input needs windows of 10000 samples, got {x.shape[-1]}")
+    return x.reshape(*x.shape[:-1], 100, 100)
+
+
+@dataclass(frozen=True)
+class Normalizer:
+    """Per-channel standardisation fitted on training sessions only.
+
+    Attributes:
+        mean: per-channel mean (ax, ay, az) in g.
+        std: per-channel standard deviation in g.
+    """
+
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+
+    @classmethod
+    def fit(cls, dataset: Dataset, sessions: Sequence[int]) -> Normalizer:
+        """Fit over the valid spans of ``sessions`` (float64 accumulation).
+
+        Args:
+            dataset: the loaded data set.
+            sessions: the session ids to fit on (the training sessions).
+
+        Returns:
+            The fitted normaliser.
+        """
+        # Chan et al.'s pairwise merge of (count, mean, M2) per chunk: exact in float64
+        # and never materialises more than one chunk of float64 at a time.
+        n_tot, mean_tot, m2_tot = 0, np.zeros(3), np.zeros(3)
+        chunk = 1 << 20
+        for s in sessions:
+            v = dataset.valid(int(s))
+            for a in range(0, v.shape[0], chunk):
+                x = np.asarray(v[a : a + chunk], dtype=np.float64)
+                n = x.shape[0]
+                m = x.mean(axis=0)
+                m2 = ((x - m) ** 2).sum(axis=0)
+                delta = m - mean_tot
+                tot = n_tot + n
+                mean_tot = mean_tot + delta * (n / tot)
+                m2_tot = m2_tot + m2 + delta**2 * (n_tot * n / tot)
+                n_tot = tot
+        if n_tot == 0:
+            raise InputError("cannot fit the normaliser: no samples in the given sessions")
+        std = np.sqrt(m2_tot / n_tot)
+        # A dead channel (std 0) is left unscaled rather than divided by zero.
+        std = np.where(std > 0, std, 1.0)
+        return cls(
+            tuple(float(v) for v in mean_tot),  # type: ignore[arg-type]
+            tuple(float(v) for v in std),  # type: ignore[arg-type]
+        )
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """Standardise windows.
+
+        Args:
+            x: array (..., 3, L), channels on the second-to-last axis.
+
+        Returns:
+            float32 array of the same shape.
+        """
+        mean = np.asarray(self.mean, dtype=np.float32)[:, None]
+        std = np.asarray(self.std, dtype=np.float32)[:, None]
+        return ((x - mean) / std).astype(np.float32, copy=False)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        """JSON-ready form, stored in checkpoints.
+
+        Returns:
+            ``{"mean": [...], "std": [...]}``.
+        """
+        return {"mean": list(self.mean), "std": list(self.std)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Normalizer:
+        """Inverse of :meth:`to_dict`.
+
+        Args:
+            d: a dict with three-element ``mean`` and ``std`` lists.
+
+        Returns:
+            The normaliser.
+        """
+        try:
+            mean = tuple(float(v) for v in d["mean"])
+            std = tuple(float(v) for v in d["std"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(f"bad normaliser record: {err}") from None
+        if len(mean) != 3 or len(std) != 3 or not all(s > 0 for s in std):
+            raise InputError("bad normaliser record: need 3 means and 3 positive stds")
+        return cls(mean, std)  # type: ignore[arg-type]
