@@ -27,12 +27,12 @@ test: $(STAMP) lint
 
 # Slow end-to-end cases; CI runs them after the default suite.
 test-slow: $(STAMP)
-	MPLBACKEND=Agg $(BIN)/pytest -q -m slow
+	MPLBACKEND=Agg $(BIN)/pytest -q -m slow || [ $$? -eq 5 ]
 
 # The report opened in headless Chromium (needs Debian's chromium and the browser extra).
 test-browser: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[dev,browser]'
-	MPLBACKEND=Agg $(BIN)/pytest -q -m browser
+	MPLBACKEND=Agg $(BIN)/pytest -q -m browser || [ $$? -eq 5 ]
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

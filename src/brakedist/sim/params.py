@@ -1,0 +1,301 @@
+"""Simulator parameters: frozen dataclasses in SI units, each default with its source.
+
+Sources are named in brackets; ``L`` marks a stated assumption of ours (a value the
+literature brackets but does not pin for this car). Every parameter can be overridden
+from a TOML file (``brakedist simulate --params FILE``) whose tables mirror the
+dataclasses below: ``[vehicle]``, ``[tire]``, ``[powertrain]``, ``[brakes]``,
+``[sensor]``, ``[road.asphalt]``, ``[road.concrete]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from brakedist.errors import InputError
+
+G = 9.80665  # standard gravity, m/s^2
+MPH = 0.44704  # m/s per mph
+FT = 0.3048  # m per ft
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One structural mode of the tyre-force -> windshield path.
+
+    Accelerance of a single-degree-of-freedom mode: a/F = (s^2 / m) / (s^2 + 2 z w s + w^2),
+    i.e. 1/m above resonance, Q/m at resonance.
+
+    Args:
+        freq_hz: natural frequency, Hz.
+        zeta: damping ratio, -.
+        mass_kg: modal mass seen from the tyre contact, kg.
+        axes: participation at the windshield mount along (x, y, z), -.
+    """
+
+    freq_hz: float
+    zeta: float
+    mass_kg: float
+    axes: tuple[float, float, float]
+
+
+def _default_modes() -> tuple[Mode, ...]:
+    # L: body and glazing modes of a mid-size sedan. Body bending/torsion sits at 25-40 Hz,
+    # the windshield panel's first modes at 40-120 Hz, the tyre cavity resonance near
+    # 200-230 Hz for a 17-inch tyre (a speed-independent line, a realistic confound),
+    # and a few broad panel modes above. Modal masses are chosen so that windshield
+    # vibration at 15-25 mph on smooth roads is some tens of mg rms.
+    return (
+        Mode(30.0, 0.06, 900.0, (0.3, 0.25, 1.0)),
+        Mode(62.0, 0.05, 700.0, (0.5, 0.3, 1.0)),
+        Mode(215.0, 0.04, 500.0, (0.6, 0.3, 1.0)),
+        Mode(420.0, 0.06, 450.0, (0.7, 0.5, 1.0)),
+        Mode(780.0, 0.07, 450.0, (0.6, 0.6, 1.0)),
+        Mode(1500.0, 0.08, 600.0, (0.5, 0.5, 1.0)),
+    )
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Body and suspension of a 2018 Ford Fusion class sedan."""
+
+    sprung_mass_kg: float = 365.0  # per corner [published sedan quarter-car set]
+    unsprung_mass_kg: float = 40.0  # per corner [same]
+    suspension_stiffness_n_m: float = 19_960.0  # [same]
+    suspension_damping_n_s_m: float = 1_290.0  # [same]
+    tire_stiffness_n_m: float = 175_500.0  # [same]
+    wheelbase_m: float = 2.85  # 2018 Fusion: 112.2 in [manufacturer data]
+    track_m: float = 1.58  # 62.3 in [manufacturer data]
+    windshield_from_front_axle_m: float = 0.7  # L: sensor near the base of the glass
+    windshield_height_m: float = 0.6  # L: above the roll/pitch axes
+    pitch_per_decel_rad_s2_m: float = 0.0035  # L: ~1.8 deg of dive at 0.9 g
+    pitch_freq_hz: float = 1.3  # L: body pitch mode
+    pitch_zeta: float = 0.45  # L: damped dive/rebound
+    track_coherence: float = 0.7  # L: left/right road correlation
+    longitudinal_coupling: float = 0.15  # L: fore-aft share of vertical tyre force
+    modes: tuple[Mode, ...] = field(default_factory=_default_modes)
+
+
+@dataclass(frozen=True)
+class TireParams:
+    """Tyre 235/50R17: geometry, tread pattern and non-uniformity."""
+
+    rolling_radius_m: float = 0.323  # 235/50R17 [tyre size arithmetic, ~3% deflection]
+    pitches: int = 67  # L: 60-75 typical for passenger tread
+    pitch_ratios: tuple[float, ...] = (0.8, 1.0, 1.2)  # L: three-pitch sequencing
+    pitch_force_n: float = 6.0  # L: block-impact force per corner at 10 m/s
+    pitch_force_speed_exp: float = 1.0  # L: impact force ~ impact velocity
+    pitch_pulse_m: float = 0.006  # L: width of one block-edge impact along the road
+    rfv_n: float = 40.0  # first-harmonic radial force variation [typical uniformity specs]
+    contact_length_m: float = 0.12  # L: contact patch, envelopes road profile
+    tread_block_m: float = 0.025  # L: envelopes texture (first-order spatial low-pass)
+    texture_stiffness_n_m: float = 60_000.0  # L: local tread-texture contact stiffness
+
+
+@dataclass(frozen=True)
+class SurfaceParams:
+    """One test surface: ISO 8608 profile level, joints and texture.
+
+    Args:
+        gd_n0_m3: ISO 8608 displacement PSD at n0 = 0.1 cycle/m, m^3.
+        joint_spacing_m: transverse joint spacing (0 = no joints), m.
+        joint_jitter_m: slab-to-slab spacing variation (1 sigma), m.
+        faulting_m: step height between slabs (1 sigma), m.
+        joint_width_m: saw-cut width, m.
+        joint_depth_m: how far a tyre dips into the cut, m.
+        tining_spacing_m: transverse tining centres (0 = none), m.
+        tining_jitter_m: tine-to-tine variation (1 sigma), m.
+        tining_width_m: groove width, m.
+        tining_depth_m: groove depth, m.
+        macro_rms_m: random macrotexture rms height, m.
+        macro_min_m: shortest macrotexture wavelength, m.
+        macro_max_m: longest macrotexture wavelength, m.
+        mu_mean: mean friction utilisation in an ABS stop, -.
+    """
+
+    gd_n0_m3: float
+    joint_spacing_m: float
+    joint_jitter_m: float
+    faulting_m: float
+    joint_width_m: float
+    joint_depth_m: float
+    tining_spacing_m: float
+    tining_jitter_m: float
+    tining_width_m: float
+    tining_depth_m: float
+    macro_rms_m: float
+    macro_min_m: float
+    macro_max_m: float
+    mu_mean: float
+
+
+def _asphalt() -> SurfaceParams:
+    return SurfaceParams(
+        gd_n0_m3=16e-6,  # ISO 8608 class A centre [ISO 8608]
+        joint_spacing_m=0.0,
+        joint_jitter_m=0.0,
+        faulting_m=0.0,
+        joint_width_m=0.0,
+        joint_depth_m=0.0,
+        tining_spacing_m=0.0,
+        tining_jitter_m=0.0,
+        tining_width_m=0.0,
+        tining_depth_m=0.0,
+        macro_rms_m=0.25e-3,  # L: MPD ~0.6 mm dense-graded asphalt (rms ~ MPD/2.4)
+        macro_min_m=0.5e-3,  # texture band 0.5-50 mm [PIARC macrotexture definition]
+        macro_max_m=50e-3,
+        mu_mean=0.80,  # dry asphalt ABS stop: 0.70-0.85 [DESIGN sources]
+    )
+
+
+def _concrete() -> SurfaceParams:
+    return SurfaceParams(
+        gd_n0_m3=12e-6,  # ISO 8608 class A [ISO 8608]; new PCC slightly smoother (L)
+        joint_spacing_m=4.3,  # 12-15 ft transverse joints [SUDAS, Caltrans]
+        joint_jitter_m=0.05,  # L
+        faulting_m=1.0e-3,  # L: ~1 mm average faulting on a sound pavement
+        joint_width_m=3.2e-3,  # 1/8 in saw cut [SUDAS]
+        joint_depth_m=1.5e-3,  # L: the tread bridges most of the cut
+        tining_spacing_m=12.7e-3,  # uniform tining at 1/2 in centres [WisDOT, TRB]
+        tining_jitter_m=0.5e-3,  # L
+        tining_width_m=3.2e-3,  # 1/8 in tines [WisDOT]
+        tining_depth_m=3.0e-3,  # 1/8 in depth [WisDOT]
+        macro_rms_m=0.08e-3,  # L: broom-drag microtexture between tines
+        macro_min_m=0.5e-3,
+        macro_max_m=20e-3,
+        mu_mean=0.86,  # dry concrete ABS stop: 0.80-0.90 [DESIGN sources]
+    )
+
+
+@dataclass(frozen=True)
+class PowertrainParams:
+    """2.5 L inline-4 with the 6F35 six-speed automatic."""
+
+    gear_ratios: tuple[float, ...] = (4.584, 2.964, 1.912, 1.446, 1.000, 0.746)  # 6F35
+    final_drive: float = 3.07  # L
+    upshift_mph: tuple[tuple[float, float], ...] = (
+        (6.0, 9.0),  # 1-2, L
+        (13.0, 17.0),  # 2-3, light throttle [DESIGN]
+        (18.0, 23.0),  # 3-4, light throttle [DESIGN]
+        (28.0, 33.0),  # 4-5, L
+        (38.0, 43.0),  # 5-6, L
+    )
+    converter_slip: tuple[float, float] = (0.01, 0.04)  # gears 1-3 [DESIGN: a few %]
+    idle_rpm: tuple[float, float] = (650.0, 750.0)  # L
+    order2_g: float = 0.004  # L: 2nd-order shaking at the windshield at 1500 rpm, g
+    order2_axes: tuple[float, float, float] = (0.3, 0.6, 1.0)  # L
+    order4_ratio: float = 0.3  # L: 4th order relative to 2nd
+    order1_ratio: float = 0.15  # L: residual first-order imbalance
+
+
+@dataclass(frozen=True)
+class BrakeParams:
+    """Emergency stop with ABS, from brake light on to standstill."""
+
+    lag_s: tuple[float, float] = (0.05, 0.15)  # brake light -> decel onset [DESIGN], L
+    rise_s: tuple[float, float] = (0.15, 0.35)  # linear rise to full decel, L
+    mu_sigma: float = 0.035  # L: trial-to-trial friction scatter (tyre/pad temperature)
+    abs_hz: tuple[float, float] = (2.0, 15.0)  # ABS modulation frequency [DESIGN]
+    abs_depth: tuple[float, float] = (0.05, 0.2)  # L: relative decel ripple
+    reading_sigma_ft: float = 0.35  # L: parallax and frame timing of the video reading
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """PCB 356A02 triaxial IEPE accelerometer into a 24-bit delta-sigma ADC."""
+
+    highpass_hz: float = 0.5  # IEPE AC coupling [PCB 356A02 data sheet], first order
+    noise_g: float = 0.0005  # broadband resolution ~0.5 mg rms [data sheet], L
+    full_scale_g: float = 500.0  # +-5 V at 10 mV/g [data sheet]
+    bits: int = 24  # delta-sigma ADC
+    antialias_fraction: float = 0.45  # alias-free to 0.45 fs (decimation filter)
+    antialias_order: int = 8  # L
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """All physics of one simulated vehicle on its test surfaces."""
+
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    tire: TireParams = field(default_factory=TireParams)
+    powertrain: PowertrainParams = field(default_factory=PowertrainParams)
+    brakes: BrakeParams = field(default_factory=BrakeParams)
+    sensor: SensorParams = field(default_factory=SensorParams)
+    road: dict[str, SurfaceParams] = field(
+        default_factory=lambda: {"asphalt": _asphalt(), "concrete": _concrete()}
+    )
+
+    def surface(self, name: str) -> SurfaceParams:
+        """Parameters of one surface (InputError for an unknown one)."""
+        try:
+            return self.road[name]
+        except KeyError:
+            known = ", ".join(sorted(self.road))
+            raise InputError(f"unknown surface {name!r}; known: {known}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form, for configs saved beside a data set."""
+        return dataclasses.asdict(self)
+
+
+def _override(obj: Any, table: dict[str, Any], where: str, source: str) -> Any:
+    """Replace fields of a frozen dataclass from a TOML table, checking names and types."""
+    names = {f.name: f for f in fields(obj)}
+    changes: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in names:
+            raise InputError(f"unknown parameter [{where}] {key}", file=source)
+        old = getattr(obj, key)
+        if key == "modes":
+            try:
+                value = tuple(
+                    Mode(float(m["freq_hz"]), float(m["zeta"]), float(m["mass_kg"]),
+                         tuple(float(a) for a in m["axes"]))  # type: ignore[arg-type]
+                    for m in value
+                )
+            except (KeyError, TypeError, ValueError) as err:
+                raise InputError(f"[{where}] modes: bad entry ({err})", file=source) from None
+        elif isinstance(old, tuple):
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        elif isinstance(old, bool) or not isinstance(value, type(old) | int | float):
+            raise InputError(f"[{where}] {key}: expected {type(old).__name__}", file=source)
+        elif isinstance(old, float):
+            value = float(value)
+        elif isinstance(old, int) and not isinstance(value, int):
+            raise InputError(f"[{where}] {key}: expected an integer", file=source)
+        changes[key] = value
+    return replace(obj, **changes)
+
+
+def load_params(path: str | Path | None = None) -> SimParams:
+    """Defaults, overridden by the tables of a TOML file when one is given.
+
+    Args:
+        path: TOML file; None gives the documented defaults.
+    """
+    params = SimParams()
+    if path is None:
+        return params
+    source = str(path)
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError("parameter file not found", file=source) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise InputError(f"not valid TOML ({err})", file=source) from None
+    groups = {}
+    for key, table in data.items():
+        if key == "road":
+            road = dict(params.road)
+            for surf, stable in table.items():
+                base = road.get(surf, _asphalt())
+                road[surf] = _override(base, stable, f"road.{surf}", source)
+            groups["road"] = road
+        elif key in {"vehicle", "tire", "powertrain", "brakes", "sensor"}:
+            groups[key] = _override(getattr(params, key), table, key, source)
+        else:
+            raise InputError(f"unknown parameter table [{key}]", file=source)
+    return replace(params, **groups)

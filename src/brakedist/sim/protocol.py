@@ -1,0 +1,353 @@
+"""The paper's protocol, simulated: which sessions, and one session from physics.
+
+A session is built in this order (each step a mechanism of its own module):
+
+1. the trial plan: surface, nominal speed, the exact speed (uniform within the tolerance),
+   the session length, the moment of the brake light, the valid span;
+2. the speed history: constant (with a slow driver wander) up to the brake light, then
+   the stop (:mod:`brakes`) and standstill;
+3. the road under each wheel (:mod:`road`), sampled at the wheel's position, and the
+   tyre's excitation (:mod:`tire`), a function of the wheel's rolled distance;
+4. four quarter cars, the rigid-body windshield interpolation, the structure-borne
+   modal path, body pitch under braking (:mod:`vehicle`) and the engine (:mod:`powertrain`);
+5. the sensor chain (:mod:`sensor`).
+
+Three independent random streams per session: ``conditions`` (everything the car
+and road do before the brake), ``trial`` (the stop's lag, rise, friction, ABS and the
+reading of the marker) and ``noise`` (the sensor). The brake light's time is planned
+from the conditions alone, so the trial stream cannot move or change anything before
+the brake; a test regenerates a session with another trial stream and checks that every
+sample before the brake light is bit-identical.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from brakedist.errors import InputError
+from brakedist.sim import brakes, powertrain, road, sensor, tire, vehicle
+from brakedist.sim.params import FT, G, MPH, SimParams
+
+PAPER_SPEEDS_MPH = (15.0, 20.0, 25.0)
+PAPER_PROPORTIONS = (2, 2, 1)  # 10/10/5 sessions per surface
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """What to record: how many sessions, at which speeds, on which surfaces.
+
+    Args:
+        sessions_per_surface: sessions on each surface (paper: 25).
+        surfaces: surfaces in recording order (paper: asphalt first, then concrete).
+        speeds_mph: nominal target speeds, mph (paper: 15, 20, 25).
+        speed_tolerance_mph: the exact speed is uniform within +- this, mph (paper: 2).
+        sample_rate: Hz (paper: 25 kHz).
+        duration_s: session length range, s (paper: 8-15 s).
+        valid_span_s: constant-speed span marked valid, s (paper: at least 1.5 s).
+        valid_margin_s: gap between the end of the valid span and the brake light, s (L).
+        standstill_s: planned time at rest after the stop, s (L).
+        speed_wander: relative rms of the driver's speed wander at "constant" speed (L).
+        seed: the data set's seed; same seed, same bytes.
+    """
+
+    sessions_per_surface: int = 25
+    surfaces: tuple[str, ...] = ("asphalt", "concrete")
+    speeds_mph: tuple[float, ...] = PAPER_SPEEDS_MPH
+    speed_tolerance_mph: float = 2.0
+    sample_rate: float = 25_000.0
+    duration_s: tuple[float, float] = (8.0, 15.0)
+    valid_span_s: tuple[float, float] = (1.5, 5.0)
+    valid_margin_s: tuple[float, float] = (0.2, 0.5)
+    standstill_s: tuple[float, float] = (1.0, 2.5)
+    speed_wander: float = 0.002
+    seed: int = 0
+
+    def check(self) -> None:
+        """Raise InputError for a protocol that cannot be recorded."""
+        if self.sessions_per_surface < 1:
+            raise InputError("--sessions-per-surface must be at least 1")
+        if not self.speeds_mph or min(self.speeds_mph) <= self.speed_tolerance_mph:
+            raise InputError("every speed must exceed the speed tolerance")
+        if self.speed_tolerance_mph < 0:
+            raise InputError("--speed-tolerance-mph must not be negative")
+        if self.sample_rate < 1000:
+            raise InputError("--sample-rate must be at least 1000 Hz")
+        if not self.surfaces:
+            raise InputError("--surfaces needs at least one surface")
+
+
+@dataclass(frozen=True)
+class SessionPlan:
+    """One row of the recording schedule."""
+
+    index: int  # 0-based, recording order
+    file: str
+    surface: str
+    speed_mph: float  # nominal
+
+
+@dataclass
+class SimSession:
+    """One simulated session: the recorded signal and its hidden truth."""
+
+    plan: SessionPlan
+    signal_g: np.ndarray  # (n, 3) float32, recorded ax, ay, az in g
+    valid_start: int
+    valid_stop: int
+    brake_index: int  # sample of the brake light
+    stop_index: int  # sample of standstill
+    speed_mps: float  # exact speed at the brake light
+    mu: float
+    true_distance_ft: float
+    expected_distance_ft: float
+    label_ft: float
+    extras: dict = field(default_factory=dict)
+
+
+def session_counts(n_per_surface: int, speeds_mph: tuple[float, ...]) -> list[int]:
+    """Sessions per speed on one surface: 2:2:1 for the paper's speeds, else equal.
+
+    Largest-remainder rounding, so the counts sum to ``n_per_surface``.
+
+    Args:
+        n_per_surface: sessions on the surface.
+        speeds_mph: nominal speeds.
+    """
+    if tuple(speeds_mph) == PAPER_SPEEDS_MPH:
+        weights = np.asarray(PAPER_PROPORTIONS, dtype=float)
+    else:
+        weights = np.ones(len(speeds_mph))
+    exact = n_per_surface * weights / weights.sum()
+    counts = np.floor(exact).astype(int)
+    order = np.argsort(-(exact - counts), kind="stable")
+    counts[order[: n_per_surface - counts.sum()]] += 1
+    return [int(c) for c in counts]
+
+
+def plan_sessions(cfg: ProtocolConfig) -> list[SessionPlan]:
+    """The recording schedule: surfaces in order, speeds shuffled within a surface.
+
+    Args:
+        cfg: the protocol.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
+    plans: list[SessionPlan] = []
+    width = max(3, len(str(cfg.sessions_per_surface * len(cfg.surfaces))))
+    for surface in cfg.surfaces:
+        counts = session_counts(cfg.sessions_per_surface, cfg.speeds_mph)
+        speeds = np.repeat(np.asarray(cfg.speeds_mph, dtype=float), counts)
+        rng.shuffle(speeds)
+        for s in speeds:
+            i = len(plans)
+            plans.append(SessionPlan(i, f"session_{i + 1:0{width}d}.csv", surface, float(s)))
+    return plans
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """What stays the same across sessions: the car's tyre design."""
+
+    pitch_seq: np.ndarray
+
+
+def make_vehicle(cfg: ProtocolConfig, params: SimParams) -> Vehicle:
+    """The test car, drawn once per data set from the seed.
+
+    Args:
+        cfg: the protocol (for the seed).
+        params: physics parameters.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
+    return Vehicle(tire.pitch_sequence(rng, params.tire.pitches, params.tire.pitch_ratios))
+
+
+def session_seeds(cfg: ProtocolConfig, index: int) -> tuple[np.random.SeedSequence, ...]:
+    """The (conditions, trial, noise) streams of session ``index``, independent of order.
+
+    Args:
+        cfg: the protocol (for the seed).
+        index: session index, 0-based.
+    """
+    return tuple(np.random.SeedSequence([cfg.seed, 3, index, k]) for k in range(3))
+
+
+def _ou_wander(rng: np.random.Generator, n: int, fs: float, rms: float, tau_s: float = 2.0):
+    """Slow zero-mean speed wander (Ornstein-Uhlenbeck at 100 Hz, interpolated), relative."""
+    m = max(2, int(n / fs * 100) + 2)
+    a = np.exp(-0.01 / tau_s)
+    w = np.empty(m)
+    w[0] = rms * rng.standard_normal()
+    e = rms * np.sqrt(1 - a * a) * rng.standard_normal(m)
+    for i in range(1, m):
+        w[i] = a * w[i - 1] + e[i]
+    return np.interp(np.arange(n) / fs, np.arange(m) / 100.0, w)
+
+
+def _nominal_stop_s(v0: float, mu: float, params: SimParams) -> float:
+    """Planned stop duration from the mean lag, rise and friction (no trial draws), s."""
+    b = params.brakes
+    lag, rise = np.mean(b.lag_s), np.mean(b.rise_s)
+    return float(lag + rise / 2 + v0 / (mu * G))
+
+
+def simulate_session(
+    plan: SessionPlan,
+    cfg: ProtocolConfig,
+    params: SimParams,
+    car: Vehicle,
+    seeds: tuple[np.random.SeedSequence, ...] | None = None,
+    exact_speed_mps: float | None = None,
+) -> SimSession:
+    """Simulate one session from physics.
+
+    Args:
+        plan: the schedule row.
+        cfg: the protocol.
+        params: physics parameters.
+        car: the test car.
+        seeds: (conditions, trial, noise) streams; default from the data set's seed.
+        exact_speed_mps: force the exact speed (physics tests); default drawn.
+    """
+    cond_ss, trial_ss, noise_ss = seeds or session_seeds(cfg, plan.index)
+    rc = np.random.default_rng(cond_ss)
+    fs = cfg.sample_rate
+    surf = params.surface(plan.surface)
+    veh, tp = params.vehicle, params.tire
+
+    # 1. The plan, from the conditions stream only.
+    tol = cfg.speed_tolerance_mph
+    v_set = (plan.speed_mph + rc.uniform(-tol, tol)) * MPH
+    if exact_speed_mps is not None:
+        v_set = float(exact_speed_mps)
+    duration = rc.uniform(*cfg.duration_s)
+    standstill = rc.uniform(*cfg.standstill_s)
+    t_brake = duration - standstill - _nominal_stop_s(v_set, surf.mu_mean, params)
+    margin = rc.uniform(*cfg.valid_margin_s)
+    span = rc.uniform(*cfg.valid_span_s)
+    span = min(span, t_brake - margin - 0.3)
+    if span < cfg.valid_span_s[0] - 1e-9:
+        raise InputError(
+            f"session {plan.file}: no room for a {cfg.valid_span_s[0]} s valid span "
+            f"before the brake in a {duration:.1f} s session"
+        )
+    k_brake = int(round(t_brake * fs))
+    valid_stop = k_brake - int(round(margin * fs))
+    valid_start = valid_stop - int(round(span * fs))
+
+    # 2. Speed history: wander up to the brake light, then the stop.
+    wander = _ou_wander(rc, k_brake, fs, cfg.speed_wander)
+    v_pre = v_set * (1.0 + wander)
+    v_b = float(v_pre[-1])
+    trial = brakes.draw_trial(np.random.default_rng(trial_ss), params.brakes, surf.mu_mean)
+    n_rel = int((duration - t_brake) * fs)
+    while True:  # a slippery trial may need longer than planned to stop
+        decel_rel = brakes.decel_profile(np.arange(n_rel) / fs, trial)
+        try:
+            v_rel, k_stop, dist_m = brakes.integrate_stop(v_b, decel_rel, fs)
+        except ValueError:
+            n_rel *= 2
+            continue
+        if k_stop + int(0.5 * fs) <= n_rel:
+            break
+        n_rel = k_stop + int(0.5 * fs)
+    decel_rel = np.where(np.arange(n_rel) < k_stop, decel_rel, 0.0)
+    v = np.concatenate([v_pre, v_rel])
+    decel = np.concatenate([np.zeros(k_brake), decel_rel])
+    n = v.size
+
+    # 3. Road and tyre, on a distance grid fine enough to be alias-free in time.
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fs)])
+    dx = max(1e-3, float(v.max()) / (0.8 * fs))
+    x_front0 = veh.wheelbase_m + 1.0
+    grid_n = int((x[-1] + x_front0 + 1.0) / dx) + 2
+    grid = np.arange(grid_n) * dx
+    left = road.synth_profile(rc, grid_n, dx, surf.gd_n0_m3)
+    other = road.synth_profile(rc, grid_n, dx, surf.gd_n0_m3)
+    rho = veh.track_coherence
+    right = rho * left + np.sqrt(1 - rho * rho) * other
+    joints_at = road.joint_positions(rc, grid[-1], surf.joint_spacing_m, surf.joint_jitter_m)
+    faulting = surf.faulting_m * rc.standard_normal(joints_at.size)
+    joints = road.joint_profile(grid, joints_at, faulting, surf.joint_width_m, surf.joint_depth_m)
+    texture = road.tining_profile(
+        rc, grid, surf.tining_spacing_m, surf.tining_jitter_m, surf.tining_width_m,
+        surf.tining_depth_m,
+    ) + road.macrotexture(rc, grid_n, dx, surf.macro_rms_m, surf.macro_min_m, surf.macro_max_m)
+    tracks = {
+        side: road.envelope_moving_average(prof + joints, dx, tp.contact_length_m)
+        for side, prof in (("L", left), ("R", right))
+    }
+    tex_env = road.envelope_first_order(texture, dx, tp.tread_block_m)
+    circ = tire.circumference(tp.rolling_radius_m)
+    wheel_phase = rc.uniform(0.0, circ, size=4)
+    tread_gain = tp.pitch_force_n * (v / 10.0) ** tp.pitch_force_speed_exp
+
+    corners = {}
+    for c, (name, offset) in enumerate(
+        (("FL", x_front0), ("FR", x_front0), ("RL", 1.0), ("RR", 1.0))
+    ):
+        xc = x + offset
+        zr = np.interp(xc, grid, tracks[name[1]])
+        s = xc + wheel_phase[c]
+        fw = (
+            tp.texture_stiffness_n_m * np.interp(xc, grid, tex_env)
+            + tread_gain * tire.pitch_excitation(s, car.pitch_seq, circ, tp.pitch_pulse_m)
+            + tire.radial_force_variation(s, circ, tp.rfv_n)
+        )
+        corners[name] = vehicle.quarter_car_response(zr, fw, veh, fs)
+
+    # 4. Body and structure at the windshield mount, m/s^2.
+    wf, wr = vehicle.windshield_weights(veh)
+    acc = {k: v_[0] for k, v_ in corners.items()}
+    force = {k: v_[1] for k, v_ in corners.items()}
+    a_front = 0.5 * (acc["FL"] + acc["FR"])
+    a_rear = 0.5 * (acc["RL"] + acc["RR"])
+    h = veh.windshield_height_m
+    heave = wf * a_front + wr * a_rear
+    roll = h * (wf * (acc["FL"] - acc["FR"]) + wr * (acc["RL"] - acc["RR"])) / veh.track_m
+    pitch_body = h * (a_front - a_rear) / veh.wheelbase_m
+    total_mass = 4 * (veh.sprung_mass_kg + veh.unsprung_mass_kg)
+    fore_aft = veh.longitudinal_coupling * sum(force.values()) / total_mass
+    hf = vehicle.modal_path(force["FL"] + force["FR"] + 0.5 * (force["RL"] + force["RR"]),
+                            veh.modes, fs)
+    theta = vehicle.pitch_response(decel, veh, fs)
+    theta_dd = vehicle.causal_second_derivative(theta, fs)
+    ax = -decel - G * np.sin(theta) + pitch_body + fore_aft + hf[:, 0]
+    ay = roll + hf[:, 1]
+    az = heave + hf[:, 2] - theta_dd * veh.windshield_from_front_axle_m
+
+    # Engine: this trial's shift points; coast-down downshifts 3 mph lower while braking.
+    pt = params.powertrain
+    shifts = np.array([rc.uniform(*r) for r in pt.upshift_mph])
+    gear_pre = powertrain.gear_for_speed(v_set, shifts)
+    gear = np.full(n, gear_pre)
+    gear[k_brake:] = [powertrain.gear_for_speed(s, shifts - 3.0) for s in v[k_brake::250]
+                      for _ in range(250)][: n - k_brake]
+    gear[k_brake:] = np.minimum(gear[k_brake:], gear_pre)
+    rpm = powertrain.engine_rpm(
+        v, gear, pt, tp.rolling_radius_m, rc.uniform(*pt.converter_slip), rc.uniform(*pt.idle_rpm)
+    )
+    engine = powertrain.engine_vibration(rpm, pt, fs, rc.uniform(0, 2 * np.pi, 3))
+
+    # 5. Specific force in g (gravity on z), then the sensor chain.
+    phys = np.stack([ax, ay, az], axis=1) / G + engine
+    phys[:, 2] += 1.0
+    rec = sensor.measure(phys, params.sensor, fs, np.random.default_rng(noise_ss))
+
+    expected_m = brakes.expected_distance(v_b, surf.mu_mean, params.brakes)
+    return SimSession(
+        plan=plan,
+        signal_g=rec,
+        valid_start=int(valid_start),
+        valid_stop=int(valid_stop),
+        brake_index=int(k_brake),
+        stop_index=int(k_brake + k_stop),
+        speed_mps=v_b,
+        mu=trial.mu,
+        true_distance_ft=dist_m / FT,
+        expected_distance_ft=expected_m / FT,
+        label_ft=brakes.read_marker(dist_m, trial.reading_error_ft),
+        extras={"gear": gear_pre, "joints_m": joints_at, "lag_s": trial.lag_s,
+                "rise_s": trial.rise_s},
+    )

@@ -1,0 +1,71 @@
+"""Tyre excitation as a function of the wheel's rolled distance, metres -> newtons.
+
+Rolling without slip ties the tyre's angle to the road position, so these are functions
+of position too; their temporal frequency is position frequency times speed, which is
+how the speed gets into the signal: the tread-pitch tone sits at ``v / pitch_length``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def circumference(rolling_radius_m: float) -> float:
+    """Rolled distance per revolution, m."""
+    return 2.0 * np.pi * rolling_radius_m
+
+
+def wheel_rate_hz(speed_mps: float | np.ndarray, rolling_radius_m: float) -> float | np.ndarray:
+    """Wheel rotation frequency, Hz (3.3/4.4/5.5 Hz at 15/20/25 mph for r = 0.323 m)."""
+    return np.asarray(speed_mps) / circumference(rolling_radius_m)
+
+
+def pitch_sequence(rng: np.random.Generator, pitches: int, ratios: tuple[float, ...]) -> np.ndarray:
+    """Pitch lengths around the tyre as fractions of the circumference (they sum to 1).
+
+    Manufacturers sequence two to five pitch lengths to spread the tread tone; we draw
+    the sequence once per tyre.
+
+    Args:
+        rng: random generator (the vehicle's stream: one tyre for every session).
+        pitches: number of pitches around the tyre.
+        ratios: the relative pitch lengths used.
+    """
+    seq = rng.choice(np.asarray(ratios, dtype=float), size=pitches)
+    return seq / seq.sum()
+
+
+def pitch_excitation(
+    s: np.ndarray, seq: np.ndarray, circ_m: float, pulse_m: float
+) -> np.ndarray:
+    """Unit block-edge impacts at each pitch boundary, as a function of rolled distance.
+
+    Args:
+        s: rolled distance of the wheel, m (any shape).
+        seq: pitch lengths as fractions of the circumference (sum 1).
+        circ_m: circumference, m.
+        pulse_m: width of one impact (raised cosine), m.
+
+    Returns:
+        Excitation in [0, 1], same shape as s; mean removed over a revolution.
+    """
+    edges = np.concatenate([[0.0], np.cumsum(seq)[:-1]]) * circ_m
+    phase = np.mod(s, circ_m)
+    idx = np.searchsorted(edges, phase, side="right") - 1
+    # Distance to the nearest edge (wrapping around the tyre).
+    nxt = np.where(idx + 1 < edges.size, edges[np.minimum(idx + 1, edges.size - 1)], circ_m)
+    d = np.minimum(phase - edges[idx], nxt - phase)
+    pulse = np.where(d < pulse_m / 2, 0.5 * (1 + np.cos(2 * np.pi * d / pulse_m)), 0.0)
+    mean = (pulse_m / 2) * edges.size / circ_m  # exact mean of the pulse train
+    return pulse - mean
+
+
+def radial_force_variation(s: np.ndarray, circ_m: float, rfv_n: float) -> np.ndarray:
+    """First-harmonic radial force variation (tyre non-uniformity), N.
+
+    Args:
+        s: rolled distance of the wheel (including its phase), m.
+        circ_m: circumference, m.
+        rfv_n: first-harmonic amplitude, N.
+    """
+    return rfv_n * np.cos(2 * np.pi * s / circ_m)
