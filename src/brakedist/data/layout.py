@@ -433,7 +433,7 @@ def _session_table(signal_g: np.ndarray, fs: float) -> pa.Table:
 
 
 # Unquoted header (the contract's exact text) and large batches (fewer, bigger writes).
-_WRITE_OPTIONS = pacsv.WriteOptions(quoting_style="none", batch_size=1 << 16)
+_WRITE_OPTIONS = pacsv.WriteOptions(quoting_style="none", quoting_header="none", batch_size=1 << 16)
 
 
 def session_csv_bytes(signal_g: np.ndarray, fs: float) -> bytes:
@@ -942,7 +942,10 @@ def _progress_bar(enabled: bool, total: int):
     from rich.console import Console
     from rich.progress import Progress
 
-    prog = Progress(console=Console(stderr=True), transient=True)
+    console = Console(stderr=True)
+    if not console.is_terminal:
+        return None  # a bar in a log or a pipe is noise
+    prog = Progress(console=console, transient=True)
     prog.start()
     return prog, prog.add_task("loading sessions", total=total)
 
