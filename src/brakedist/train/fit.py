@@ -1,0 +1,317 @@
+"""fit(): train one registry model on in-memory windows, deterministically and resumably."""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import math
+import os
+import tempfile
+import time
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint
+from torch.utils.data import DataLoader, Sampler, TensorDataset
+
+from brakedist.errors import InputError
+from brakedist.train.checkpoint import AtomicCheckpointIO, chmod_default, read_checkpoint
+from brakedist.train.config import TrainConfig
+from brakedist.train.module import BrakeRegressor
+
+CURVE_FIELDS = ("epoch", "train_l1", "val_l1", "lr")
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """What ``fit`` produced.
+
+    Attributes:
+        best_checkpoint: checkpoint with the lowest validation MAE (out_dir/best.ckpt).
+        last_checkpoint: checkpoint after the last epoch (out_dir/last.ckpt).
+        curves_csv: learning curves, one row per epoch (out_dir/curves.csv).
+        best_val_mae: lowest validation MAE, ft.
+        best_epoch: 0-based epoch of ``best_val_mae``.
+        epochs_run: epochs completed in total (including those before a resume).
+        seconds: wall time of this call.
+    """
+
+    best_checkpoint: Path
+    last_checkpoint: Path
+    curves_csv: Path
+    best_val_mae: float
+    best_epoch: int
+    epochs_run: int
+    seconds: float
+
+
+class EpochSeededSampler(Sampler[int]):
+    """Random permutation drawn from a generator seeded with ``seed + epoch``.
+
+    The order of epoch ``e`` depends only on ``(seed, e)``, never on the global RNG, so a
+    resumed run sees the same batches as an uninterrupted one. Lightning calls
+    ``set_epoch`` before each training epoch.
+
+    Args:
+        n: dataset size.
+        seed: base seed.
+    """
+
+    def __init__(self, n: int, seed: int):
+        self.n, self.seed, self.epoch = int(n), int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the epoch whose permutation ``__iter__`` yields.
+
+        Args:
+            epoch: 0-based epoch.
+        """
+        self.epoch = int(epoch)
+
+    def __iter__(self) -> Iterator[int]:
+        g = torch.Generator().manual_seed(self.seed + self.epoch)
+        return iter(torch.randperm(self.n, generator=g).tolist())
+
+    def __len__(self) -> int:
+        return self.n
+
+
+def write_csv_atomic(path: Path, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
+    """Write ``rows`` as CSV to a temp file beside ``path``, then ``os.replace`` it.
+
+    Args:
+        path: destination.
+        rows: dicts keyed by ``fields``.
+        fields: column order.
+    """
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(fields), lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r[k] for k in fields})
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(buf.getvalue())
+        chmod_default(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class _Curves(Callback):
+    """Appends one row per epoch to the module's history and rewrites curves.csv.
+
+    It is not a monitoring callback, so it runs before ModelCheckpoint's epoch-end save:
+    the checkpoint written for epoch ``e`` already holds row ``e``.
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._lr = float("nan")
+
+    def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: BrakeRegressor) -> None:
+        # Read here: Lightning steps epoch-interval schedulers after the last batch, before
+        # the epoch-end hooks.
+        self._lr = float(trainer.optimizers[0].param_groups[0]["lr"])
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: BrakeRegressor) -> None:
+        lr = self._lr
+        row = {
+            "epoch": int(trainer.current_epoch),
+            "train_l1": pl_module.epoch_mae("train"),
+            "val_l1": pl_module.epoch_mae("val"),
+            "lr": lr,
+        }
+        # Drop any rows from a previous, longer run of the same epochs (re-run after resume).
+        pl_module.history = [r for r in pl_module.history if r["epoch"] < row["epoch"]] + [row]
+        write_csv_atomic(self.path, pl_module.history, CURVE_FIELDS)
+
+
+def _check_arrays(name: str, xy: tuple[np.ndarray, np.ndarray], length: int) -> None:
+    x, y = xy
+    if x.ndim != 3 or x.shape[1] != 3 or x.shape[2] != length:
+        raise InputError(f"{name} windows must have shape (N, 3, {length}), got {x.shape}")
+    if y.shape != (x.shape[0],):
+        raise InputError(f"{name} labels must have shape ({x.shape[0]},), got {y.shape}")
+    if len(y) == 0:
+        raise InputError(f"{name} set is empty")
+    if not (np.isfinite(y).all() and np.isfinite(x).all()):
+        raise InputError(f"{name} set holds NaN or infinite values")
+
+
+def _tensors(xy: tuple[np.ndarray, np.ndarray]) -> TensorDataset:
+    x = torch.from_numpy(np.ascontiguousarray(xy[0], dtype=np.float32))
+    y = torch.from_numpy(np.ascontiguousarray(xy[1], dtype=np.float32))
+    return TensorDataset(x, y)
+
+
+@contextmanager
+def _quiet_lightning(quiet: bool) -> Iterator[None]:
+    """Silence Lightning's info lines ("GPU available", "max_epochs reached") when quiet."""
+    names = ("lightning.pytorch", "lightning.fabric")
+    old = [logging.getLogger(n).level for n in names]
+    if quiet:
+        for n in names:
+            logging.getLogger(n).setLevel(logging.WARNING)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", ".*does not have many workers.*")
+            warnings.filterwarnings("ignore", ".*exists and is not empty.*")
+            warnings.filterwarnings("ignore", ".*LeafSpec.*")  # torch 2.13 vs lightning 2.6
+            yield
+    finally:
+        for n, lvl in zip(names, old, strict=True):
+            logging.getLogger(n).setLevel(lvl)
+
+
+def fit(
+    model_name: str,
+    train: tuple[np.ndarray, np.ndarray],
+    val: tuple[np.ndarray, np.ndarray],
+    cfg: TrainConfig,
+    out_dir: str | os.PathLike,
+    *,
+    length: int,
+    sample_rate: float,
+    norm_mean: Sequence[float],
+    norm_std: Sequence[float],
+    model_kwargs: dict[str, Any] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    callbacks: Sequence[Callback] = (),
+) -> FitResult:
+    """Train ``model_name`` on raw windows and keep the best model on validation MAE.
+
+    Randomness is a function of ``(cfg.seed, epoch)`` only (initialisation from the seed,
+    shuffling from ``seed + epoch``, dropout reseeded at each epoch start), so the same
+    inputs give the same curves, and ``resume=True`` continues an interrupted run from
+    ``out_dir/last.ckpt`` to the same final metrics as an uninterrupted run.
+
+    Args:
+        model_name: registry name.
+        train: ``(x, y)``: ``(N, 3, L)`` float32 raw windows in g and ``(N,)`` labels in ft.
+        val: the validation set, same form (split by session for honest selection).
+        cfg: training configuration.
+        out_dir: folder for best.ckpt, last.ckpt and curves.csv (created).
+        length: window length L in samples.
+        sample_rate: samples per second of the windows.
+        norm_mean: per-channel mean of the training windows (3 values, g).
+        norm_std: per-channel standard deviation (3 values, g).
+        model_kwargs: extra model-factory arguments.
+        resume: continue from ``out_dir/last.ckpt`` (an InputError if it is missing).
+        progress: show a progress bar and Lightning's info lines.
+        callbacks: extra Lightning callbacks (tests use one to simulate an interruption).
+
+    Returns:
+        A ``FitResult``.
+
+    Raises:
+        InputError: bad arrays, unknown model, or ``resume`` without a last checkpoint.
+    """
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    _check_arrays("training", train, length)
+    _check_arrays("validation", val, length)
+    best_path, last_path, curves_path = out / "best.ckpt", out / "last.ckpt", out / "curves.csv"
+    ckpt_path = None
+    if resume:
+        if not last_path.is_file():
+            raise InputError("cannot resume: no last.ckpt in the run folder", file=out)
+        meta = read_checkpoint(last_path)["brakedist"]
+        if meta["model"] != model_name or int(meta["length"]) != int(length):
+            raise InputError(
+                f"cannot resume: last.ckpt holds {meta['model']} at length {meta['length']}, "
+                f"not {model_name} at {length}",
+                file=last_path,
+            )
+        ckpt_path = str(last_path)
+    out.mkdir(parents=True, exist_ok=True)
+
+    pl.seed_everything(cfg.seed, workers=True, verbose=False)
+    module = BrakeRegressor(
+        model_name,
+        length=length,
+        sample_rate=sample_rate,
+        norm_mean=norm_mean,
+        norm_std=norm_std,
+        train_config=cfg.to_dict(),
+        model_kwargs=model_kwargs,
+        # Start every model at the mean predictor: the output bias is the label mean.
+        init_bias=float(np.mean(train[1], dtype=np.float64)),
+    )
+
+    train_ds, val_ds = _tensors(train), _tensors(val)
+    n = len(train_ds)
+    train_dl = DataLoader(
+        train_ds,
+        batch_size=cfg.batch_size,
+        sampler=EpochSeededSampler(n, cfg.seed),
+        num_workers=cfg.num_workers,
+        # Its own generator: the iterator's worker base seed must not draw from the global
+        # RNG, which holds the dropout stream.
+        generator=torch.Generator().manual_seed(cfg.seed),
+        # BatchNorm cannot train on a batch of one: drop a last batch of size 1.
+        drop_last=(n % cfg.batch_size == 1 and n > 1),
+    )
+    val_dl = DataLoader(val_ds, batch_size=max(cfg.batch_size, 256), shuffle=False)
+
+    ckpt_cb = ModelCheckpoint(
+        dirpath=out,
+        filename="best",
+        monitor="val_l1",
+        mode="min",
+        save_last=True,
+        save_top_k=1,
+        save_on_train_epoch_end=True,
+        enable_version_counter=False,
+        auto_insert_metric_name=False,
+    )
+    cbs: list[Callback] = [_Curves(curves_path), ckpt_cb, *callbacks]
+    if cfg.patience > 0:
+        cbs.append(EarlyStopping(monitor="val_l1", mode="min", patience=cfg.patience))
+    if progress:
+        from lightning.pytorch.callbacks import TQDMProgressBar
+
+        cbs.append(TQDMProgressBar())
+
+    with _quiet_lightning(not progress):
+        trainer = pl.Trainer(
+            accelerator="auto",
+            devices=1,
+            max_epochs=cfg.epochs,
+            deterministic=True,
+            logger=False,
+            callbacks=cbs,
+            plugins=[AtomicCheckpointIO()],
+            enable_progress_bar=progress,
+            enable_model_summary=progress,
+            num_sanity_val_steps=0,
+            gradient_clip_val=cfg.grad_clip if cfg.grad_clip > 0 else None,
+            default_root_dir=out,
+        )
+        trainer.fit(module, train_dl, val_dl, ckpt_path=ckpt_path)
+
+    hist = module.history
+    if not hist:
+        raise InputError("training ran no epoch", file=out)
+    vals = [r["val_l1"] for r in hist]
+    best_epoch = int(min(range(len(vals)), key=lambda i: (math.isnan(vals[i]), vals[i])))
+    return FitResult(
+        best_checkpoint=best_path,
+        last_checkpoint=last_path,
+        curves_csv=curves_path,
+        best_val_mae=float(vals[best_epoch]),
+        best_epoch=int(hist[best_epoch]["epoch"]),
+        epochs_run=len(hist),
+        seconds=time.perf_counter() - t0,
+    )

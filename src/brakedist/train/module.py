@@ -1,0 +1,195 @@
+"""LightningModule wrapping a registry model: normalisation inside, L1 loss, exact epoch MAE."""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Sequence
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+import torch.nn.functional as F
+
+from brakedist.models.registry import _entry, create_model
+from brakedist.train.checkpoint import META_KEY
+from brakedist.train.config import TrainConfig
+
+CHANNELS = ["ax_g", "ay_g", "az_g"]
+
+
+def _mix(*ints: int) -> int:
+    """A 63-bit seed from a tuple of ints (distinct tuples give distinct seeds in practice)."""
+    h = 0x9E3779B97F4A7C15
+    for i in ints:
+        h = (h ^ (int(i) & 0xFFFFFFFFFFFFFFFF)) * 0x100000001B3 & 0xFFFFFFFFFFFFFFFF
+    return h & 0x7FFFFFFFFFFFFFFF
+
+
+class BrakeRegressor(pl.LightningModule):
+    """A registry model plus its input normalisation, trained with L1 loss.
+
+    ``forward`` takes RAW windows ``(B, 3, L)`` in g and returns ``(B,)`` ft: the
+    per-channel normalisation is held as buffers (``norm_mean``, ``norm_std``, shape
+    ``(3,)``), so a checkpoint carries everything needed to predict on raw data.
+
+    Metrics are exact per-window means over each epoch (not means of batch means):
+    ``train_l1`` (running, train mode) and ``val_l1`` (validation MAE, ft).
+
+    Args:
+        model_name: registry name.
+        length: window length in samples.
+        sample_rate: samples per second of the windows.
+        norm_mean: per-channel mean of the training windows, g (3 values).
+        norm_std: per-channel standard deviation, g (3 values).
+        train_config: ``TrainConfig.to_dict()``.
+        model_kwargs: extra arguments for the model factory.
+        init_bias: initial output bias of the model, ft (the training-label mean).
+    """
+
+    def __init__(
+        self,
+        model_name: str,
+        length: int,
+        sample_rate: float,
+        norm_mean: Sequence[float],
+        norm_std: Sequence[float],
+        train_config: dict[str, Any] | None = None,
+        model_kwargs: dict[str, Any] | None = None,
+        init_bias: float = 0.0,
+    ):
+        super().__init__()
+        norm_mean = [float(v) for v in norm_mean]
+        norm_std = [float(v) for v in norm_std]
+        if len(norm_mean) != 3 or len(norm_std) != 3 or min(norm_std) <= 0:
+            raise ValueError("norm_mean and norm_std need 3 values each, std > 0")
+        train_config = TrainConfig().to_dict() if train_config is None else dict(train_config)
+        model_kwargs = dict(model_kwargs or {})
+        self.save_hyperparameters(
+            {
+                "model_name": model_name,
+                "length": int(length),
+                "sample_rate": float(sample_rate),
+                "norm_mean": norm_mean,
+                "norm_std": norm_std,
+                "train_config": train_config,
+                "model_kwargs": model_kwargs,
+                "init_bias": float(init_bias),
+            }
+        )
+        self.cfg = TrainConfig.from_dict(train_config)
+        self.model_name, self.length, self.sample_rate = model_name, int(length), float(sample_rate)
+        self.model_kwargs = model_kwargs
+        entry = _entry(model_name)
+        self.input_form, self.length_agnostic = entry.input_form, entry.length_agnostic
+        kw = dict(model_kwargs)
+        # Spectral models need the sample rate to place their bins in Hz.
+        if "sample_rate" in inspect.signature(entry.factory).parameters:
+            kw.setdefault("sample_rate", self.sample_rate)
+        self.model = create_model(model_name, self.length, init_bias=float(init_bias), **kw)
+        self.register_buffer("norm_mean", torch.tensor(norm_mean, dtype=torch.float32))
+        self.register_buffer("norm_std", torch.tensor(norm_std, dtype=torch.float32))
+        # Learning curves (one dict per epoch), kept in the checkpoint so resume continues them.
+        self.history: list[dict[str, float]] = []
+        self._reset("train")
+        self._reset("val")
+
+    # -- forward and steps ---------------------------------------------------------------
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # x: (B, 3, L) raw g -> normalised per channel -> (B,) ft
+        x = (x - self.norm_mean[None, :, None]) / self.norm_std[None, :, None]
+        return self.model(x)
+
+    def _reset(self, stage: str) -> None:
+        setattr(self, f"_{stage}_sum", 0.0)
+        setattr(self, f"_{stage}_n", 0)
+
+    def _accumulate(self, stage: str, err: torch.Tensor) -> None:
+        setattr(self, f"_{stage}_sum", getattr(self, f"_{stage}_sum") + float(err.abs().sum()))
+        setattr(self, f"_{stage}_n", getattr(self, f"_{stage}_n") + err.numel())
+
+    def epoch_mae(self, stage: str) -> float:
+        """Mean absolute error (ft) over the windows seen so far this epoch.
+
+        Args:
+            stage: ``"train"`` or ``"val"``.
+
+        Returns:
+            The MAE, or NaN if no window was seen.
+        """
+        n = getattr(self, f"_{stage}_n")
+        return getattr(self, f"_{stage}_sum") / n if n else float("nan")
+
+    def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], batch_idx: int):
+        x, y = batch
+        pred = self(x)
+        loss = F.l1_loss(pred, y)
+        self._accumulate("train", pred.detach() - y)
+        return loss
+
+    def validation_step(self, batch: tuple[torch.Tensor, torch.Tensor], batch_idx: int):
+        x, y = batch
+        self._accumulate("val", self(x) - y)
+
+    def on_train_epoch_start(self) -> None:
+        # Dropout's randomness is a function of (seed, epoch) only, so a resumed run draws
+        # the same masks as an uninterrupted one (Lightning does not restore the global RNG).
+        torch.manual_seed(self.cfg.seed + self.current_epoch)
+        self._reset("train")
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        # Reseed per batch too: creating a DataLoader iterator draws from the global RNG,
+        # and Lightning creates it at different points in a fresh and a resumed run.
+        torch.manual_seed(_mix(self.cfg.seed, self.current_epoch, batch_idx))
+
+    def on_train_epoch_end(self) -> None:
+        self.log("train_l1", self.epoch_mae("train"))
+
+    def on_validation_epoch_start(self) -> None:
+        self._reset("val")
+
+    def on_validation_epoch_end(self) -> None:
+        self.log("val_l1", self.epoch_mae("val"))
+
+    # -- optimisation --------------------------------------------------------------------
+
+    def configure_optimizers(self):
+        cfg = self.cfg
+        if cfg.optimizer == "sgd":
+            opt = torch.optim.SGD(
+                self.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay
+            )
+        else:
+            opt = torch.optim.AdamW(self.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        if cfg.scheduler == "cosine":
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
+            return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
+        return opt
+
+    # -- checkpoint metadata -------------------------------------------------------------
+
+    def contract(self) -> dict[str, Any]:
+        """The input contract a caller must meet: rate, length, channels, normalisation."""
+        return {
+            "sample_rate": self.sample_rate,
+            "window_length": self.length,
+            "channels": list(CHANNELS),
+            "units": "g",
+            "input_form": self.input_form,
+            "length_agnostic": self.length_agnostic,
+            "norm_mean": self.norm_mean.tolist(),
+            "norm_std": self.norm_std.tolist(),
+        }
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint[META_KEY] = {
+            "model": self.model_name,
+            "model_kwargs": dict(self.model_kwargs),
+            "length": self.length,
+            "train_config": self.cfg.to_dict(),
+            "contract": self.contract(),
+            "curves": [dict(r) for r in self.history],
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        self.history = [dict(r) for r in checkpoint.get(META_KEY, {}).get("curves", [])]
