@@ -85,3 +85,70 @@ def validate(
         typer.echo(json.dumps(summary, indent=2))
     else:
         _print_summary(summary)
+
+
+# ---- simulate -----------------------------------------------------------------------
+
+
+def _float_list(text: str, what: str) -> tuple[float, ...]:
+    from brakedist.errors import InputError
+
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise InputError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise InputError(f"{what}: empty list")
+    return values
+
+
+@command("simulate")
+def simulate(
+    out: Path = typer.Argument(..., help="Data set folder to write (must be new or empty)."),
+    seed: int = typer.Option(0, help="Seed; the same seed writes the same bytes."),
+    sessions_per_surface: int = typer.Option(
+        25, help="Sessions per surface (paper: 25, split 10/10/5 over 15/20/25 mph)."
+    ),
+    speeds_mph: str = typer.Option(
+        "15,20,25",
+        help="Nominal speeds, mph. The paper's list keeps its 2:2:1 counts; "
+        "any other list gets equal counts.",
+    ),
+    speed_tolerance_mph: float = typer.Option(
+        2.0, help="Exact speed uniform within +- this of the nominal speed, mph."
+    ),
+    surfaces: str = typer.Option(
+        "asphalt,concrete", help="Surfaces in recording order (those in the parameters)."
+    ),
+    sample_rate: float = typer.Option(25_000.0, help="Sample rate, Hz."),
+    params: Path | None = typer.Option(
+        None,
+        "--params",
+        help="TOML file overriding physics parameters "
+        "([vehicle], [tire], [powertrain], [brakes], [sensor], [road.<surface>]).",
+    ),
+    zip_: bool = typer.Option(False, "--zip", help="Store sessions in brake_data_csv.zip."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing data set."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar or summary."),
+) -> None:
+    """Simulate braking sessions from physics, in the paper's file layout."""
+    from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+
+    cfg = ProtocolConfig(
+        sessions_per_surface=sessions_per_surface,
+        surfaces=tuple(s.strip() for s in surfaces.split(",") if s.strip()),
+        speeds_mph=_float_list(speeds_mph, "--speeds-mph"),
+        speed_tolerance_mph=speed_tolerance_mph,
+        sample_rate=sample_rate,
+        seed=seed,
+    )
+    path = simulate_dataset(
+        out, cfg, load_params(params), zip=zip_, force=force, progress=not quiet
+    )
+    if not quiet:
+        from brakedist.data import validate_dataset
+
+        summary, problems = validate_dataset(path)
+        if problems:  # our own writer broke the contract: an internal fault
+            raise RuntimeError("simulated data set fails validation: " + problems[0])
+        _print_summary(summary)

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brakedist.sim.params import FT, G, BrakeParams
+from brakedist.sim.params import FT, BrakeParams, G
 
 
 @dataclass(frozen=True)
@@ -114,7 +114,9 @@ def closed_form_distance(
         rise_s: rise time, s.
         decel: full deceleration, m/s^2.
     """
-    v0, lag, r, a = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (v0, lag_s, rise_s, decel)))
+    v0, lag, r, a = np.broadcast_arrays(
+        *(np.asarray(x, dtype=float) for x in (v0, lag_s, rise_s, decel))
+    )
     v_end = v0 - a * r / 2
     full = v0 * lag + v0 * r - a * r * r / 6 + np.maximum(v_end, 0) ** 2 / (2 * a)
     # Stop during the rise: v(t) = v0 - a t^2 / (2 r) -> t_s = sqrt(2 v0 r / a).

@@ -49,12 +49,12 @@ def _default_modes() -> tuple[Mode, ...]:
     # and a few broad panel modes above. Modal masses are chosen so that windshield
     # vibration at 15-25 mph on smooth roads is some tens of mg rms.
     return (
-        Mode(30.0, 0.06, 900.0, (0.3, 0.25, 1.0)),
+        Mode(30.0, 0.06, 2500.0, (0.3, 0.25, 1.0)),
         Mode(62.0, 0.05, 700.0, (0.5, 0.3, 1.0)),
-        Mode(215.0, 0.04, 500.0, (0.6, 0.3, 1.0)),
-        Mode(420.0, 0.06, 450.0, (0.7, 0.5, 1.0)),
-        Mode(780.0, 0.07, 450.0, (0.6, 0.6, 1.0)),
-        Mode(1500.0, 0.08, 600.0, (0.5, 0.5, 1.0)),
+        Mode(215.0, 0.05, 2500.0, (0.6, 0.3, 1.0)),
+        Mode(420.0, 0.15, 2500.0, (0.7, 0.5, 1.0)),
+        Mode(780.0, 0.15, 3000.0, (0.6, 0.6, 1.0)),
+        Mode(1500.0, 0.15, 4000.0, (0.5, 0.5, 1.0)),
     )
 
 
@@ -86,9 +86,9 @@ class TireParams:
     rolling_radius_m: float = 0.323  # 235/50R17 [tyre size arithmetic, ~3% deflection]
     pitches: int = 67  # L: 60-75 typical for passenger tread
     pitch_ratios: tuple[float, ...] = (0.8, 1.0, 1.2)  # L: three-pitch sequencing
-    pitch_force_n: float = 6.0  # L: block-impact force per corner at 10 m/s
-    pitch_force_speed_exp: float = 1.0  # L: impact force ~ impact velocity
-    pitch_pulse_m: float = 0.006  # L: width of one block-edge impact along the road
+    pitch_force_n: float = 30.0  # L: block-impact force per corner at 10 m/s
+    pitch_force_speed_exp: float = 0.5  # L: impact force grows with speed, sub-linearly
+    pitch_pulse_m: float = 0.02  # L: width of one block-edge impact along the road
     rfv_n: float = 40.0  # first-harmonic radial force variation [typical uniformity specs]
     contact_length_m: float = 0.12  # L: contact patch, envelopes road profile
     tread_block_m: float = 0.025  # L: envelopes texture (first-order spatial low-pass)
@@ -252,8 +252,12 @@ def _override(obj: Any, table: dict[str, Any], where: str, source: str) -> Any:
         if key == "modes":
             try:
                 value = tuple(
-                    Mode(float(m["freq_hz"]), float(m["zeta"]), float(m["mass_kg"]),
-                         tuple(float(a) for a in m["axes"]))  # type: ignore[arg-type]
+                    Mode(
+                        float(m["freq_hz"]),
+                        float(m["zeta"]),
+                        float(m["mass_kg"]),
+                        tuple(float(a) for a in m["axes"]),
+                    )  # type: ignore[arg-type]
                     for m in value
                 )
             except (KeyError, TypeError, ValueError) as err:

@@ -28,7 +28,7 @@ import numpy as np
 
 from brakedist.errors import InputError
 from brakedist.sim import brakes, powertrain, road, sensor, tire, vehicle
-from brakedist.sim.params import FT, G, MPH, SimParams
+from brakedist.sim.params import FT, MPH, G, SimParams
 
 PAPER_SPEEDS_MPH = (15.0, 20.0, 25.0)
 PAPER_PROPORTIONS = (2, 2, 1)  # 10/10/5 sessions per surface
@@ -271,7 +271,11 @@ def simulate_session(
     faulting = surf.faulting_m * rc.standard_normal(joints_at.size)
     joints = road.joint_profile(grid, joints_at, faulting, surf.joint_width_m, surf.joint_depth_m)
     texture = road.tining_profile(
-        rc, grid, surf.tining_spacing_m, surf.tining_jitter_m, surf.tining_width_m,
+        rc,
+        grid,
+        surf.tining_spacing_m,
+        surf.tining_jitter_m,
+        surf.tining_width_m,
         surf.tining_depth_m,
     ) + road.macrotexture(rc, grid_n, dx, surf.macro_rms_m, surf.macro_min_m, surf.macro_max_m)
     tracks = {
@@ -309,8 +313,9 @@ def simulate_session(
     pitch_body = h * (a_front - a_rear) / veh.wheelbase_m
     total_mass = 4 * (veh.sprung_mass_kg + veh.unsprung_mass_kg)
     fore_aft = veh.longitudinal_coupling * sum(force.values()) / total_mass
-    hf = vehicle.modal_path(force["FL"] + force["FR"] + 0.5 * (force["RL"] + force["RR"]),
-                            veh.modes, fs)
+    hf = vehicle.modal_path(
+        force["FL"] + force["FR"] + 0.5 * (force["RL"] + force["RR"]), veh.modes, fs
+    )
     theta = vehicle.pitch_response(decel, veh, fs)
     theta_dd = vehicle.causal_second_derivative(theta, fs)
     ax = -decel - G * np.sin(theta) + pitch_body + fore_aft + hf[:, 0]
@@ -322,8 +327,9 @@ def simulate_session(
     shifts = np.array([rc.uniform(*r) for r in pt.upshift_mph])
     gear_pre = powertrain.gear_for_speed(v_set, shifts)
     gear = np.full(n, gear_pre)
-    gear[k_brake:] = [powertrain.gear_for_speed(s, shifts - 3.0) for s in v[k_brake::250]
-                      for _ in range(250)][: n - k_brake]
+    gear[k_brake:] = [
+        powertrain.gear_for_speed(s, shifts - 3.0) for s in v[k_brake::250] for _ in range(250)
+    ][: n - k_brake]
     gear[k_brake:] = np.minimum(gear[k_brake:], gear_pre)
     rpm = powertrain.engine_rpm(
         v, gear, pt, tp.rolling_radius_m, rc.uniform(*pt.converter_slip), rc.uniform(*pt.idle_rpm)
@@ -348,6 +354,10 @@ def simulate_session(
         true_distance_ft=dist_m / FT,
         expected_distance_ft=expected_m / FT,
         label_ft=brakes.read_marker(dist_m, trial.reading_error_ft),
-        extras={"gear": gear_pre, "joints_m": joints_at, "lag_s": trial.lag_s,
-                "rise_s": trial.rise_s},
+        extras={
+            "gear": gear_pre,
+            "joints_m": joints_at,
+            "lag_s": trial.lag_s,
+            "rise_s": trial.rise_s,
+        },
     )

@@ -35,9 +35,7 @@ def pitch_sequence(rng: np.random.Generator, pitches: int, ratios: tuple[float, 
     return seq / seq.sum()
 
 
-def pitch_excitation(
-    s: np.ndarray, seq: np.ndarray, circ_m: float, pulse_m: float
-) -> np.ndarray:
+def pitch_excitation(s: np.ndarray, seq: np.ndarray, circ_m: float, pulse_m: float) -> np.ndarray:
     """Unit block-edge impacts at each pitch boundary, as a function of rolled distance.
 
     Args:
