@@ -94,6 +94,8 @@ class WindowTable:
             A new table (copies of the index arrays).
         """
         sel = np.asarray(mask_or_idx)
+        if sel.dtype != np.bool_:
+            sel = sel.astype(np.int64)  # an empty list arrives as float64
         return WindowTable(self.session[sel].copy(), self.start[sel].copy(), self.length)
 
 
