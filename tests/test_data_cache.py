@@ -1,0 +1,120 @@
+"""The session cache: served on reload, byte-identical, invalidated by a change."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from brakedist.data import cache as cache_mod
+from brakedist.data import layout
+from brakedist.data.cache import SessionCache
+from conftest import write_tiny_dataset
+
+
+@pytest.fixture
+def parse_calls(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Count calls to the CSV parser (every cache miss goes through it)."""
+    calls: list[str] = []
+    real = layout.read_session_csv
+
+    def counting(source, name):
+        calls.append(name)
+        return real(source, name)
+
+    monkeypatch.setattr(layout, "read_session_csv", counting)
+    return calls
+
+
+def test_second_load_is_served_from_cache(tiny_dataset: Path, parse_calls: list[str]):
+    first = layout.load_dataset(tiny_dataset)
+    assert len(parse_calls) == 12
+    copies = [np.array(first.signal(i)) for i in range(12)]
+    second = layout.load_dataset(tiny_dataset)
+    assert len(parse_calls) == 12  # nothing parsed again
+    for i in range(12):
+        assert second.signal(i).tobytes() == copies[i].tobytes()
+        assert second.sample_rate == first.sample_rate
+    assert len(SessionCache().entries()) == 12
+
+
+def test_changed_file_is_read_again(tiny_dataset: Path, parse_calls: list[str]):
+    layout.load_dataset(tiny_dataset)
+    target = tiny_dataset / "brake_data_csv" / "session_05.csv"
+    new = np.full((37500, 3), 0.25, np.float32)
+    layout.write_session_csv(target, new, 25000.0)
+    ds = layout.load_dataset(tiny_dataset)
+    assert parse_calls[12:] == [str(target)]
+    assert np.array_equal(ds.signal(5), new)
+
+
+def test_same_size_same_mtime_change_is_caught(tiny_dataset: Path, parse_calls: list[str]):
+    # A rewrite that keeps size and mtime (the racy case) must not be trusted blindly.
+    layout.load_dataset(tiny_dataset)
+    target = tiny_dataset / "brake_data_csv" / "session_05.csv"
+    st = target.stat()
+    data = bytearray(target.read_bytes())
+    i = data.index(b"\n", 100) - 1
+    data[i] = ord("7") if data[i] != ord("7") else ord("8")
+    target.write_bytes(bytes(data))
+    os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
+    ds = layout.load_dataset(tiny_dataset)
+    assert len(parse_calls) == 13
+    x, _ = layout.read_session_csv(target, "t")
+    assert np.array_equal(ds.signal(5), x)
+
+
+def test_stat_index_skips_hashing(
+    tiny_dataset: Path, monkeypatch: pytest.MonkeyPatch, parse_calls: list[str]
+):
+    monkeypatch.setattr(cache_mod, "RACY_NS", 0)  # files are fresh; trust them at once
+    layout.load_dataset(tiny_dataset)
+    hashed: list[int] = []
+    real = cache_mod.key_for_bytes
+    monkeypatch.setattr(cache_mod, "key_for_bytes", lambda d: hashed.append(1) or real(d))
+    layout.load_dataset(tiny_dataset)
+    assert hashed == [] and len(parse_calls) == 12
+
+
+def test_copied_dataset_hits_by_content(tiny_dataset: Path, tmp_path: Path, parse_calls):
+    import shutil
+
+    layout.load_dataset(tiny_dataset)
+    copy = Path(shutil.copytree(tiny_dataset, tmp_path / "copy"))
+    layout.load_dataset(copy)
+    assert len(parse_calls) == 12
+
+
+def test_broken_entry_is_rebuilt(tiny_dataset: Path, parse_calls: list[str]):
+    layout.load_dataset(tiny_dataset)
+    store = SessionCache()
+    key = store.entries()[0]
+    npy, _ = store.paths(key)
+    npy.write_bytes(npy.read_bytes()[:100])  # truncated array file
+    ds = layout.load_dataset(tiny_dataset)
+    assert len(parse_calls) == 13
+    assert all(ds.signal(i).shape == (37500, 3) for i in range(12))
+
+
+def test_zip_members_are_cached(tmp_path: Path, parse_calls: list[str]):
+    root = write_tiny_dataset(tmp_path / "z", zip=True)
+    a = layout.load_dataset(root)
+    b = layout.load_dataset(root)
+    assert len(parse_calls) == 12
+    assert np.array_equal(a.signal(3), b.signal(3))
+
+
+def test_cache_dir_argument_overrides_env(tiny_dataset: Path, tmp_path: Path):
+    mine = tmp_path / "mine"
+    layout.load_dataset(tiny_dataset, cache_dir=mine)
+    assert len(SessionCache(mine).entries()) == 12
+    assert SessionCache().entries() == []
+
+
+def test_default_dir_follows_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
+    monkeypatch.setenv("BRAKEDIST_CACHE", str(tmp_path / "c"))
+    assert cache_mod.default_cache_dir() == tmp_path / "c"
+    monkeypatch.delenv("BRAKEDIST_CACHE")
+    assert cache_mod.default_cache_dir() == Path.home() / ".cache" / "brakedist"
