@@ -21,9 +21,11 @@ import math
 import os
 import shutil
 import tempfile
+import threading
 import zipfile
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -47,6 +49,8 @@ SUMMARY_LENGTHS = (6288, 10000)
 #: Relative tolerance of the clock check, on top of the 9-decimal rounding of time_s.
 CLOCK_RTOL = 1e-3
 CLOCK_ATOL = 2e-9
+#: Sessions loaded at once (see _load).
+_LOAD_WORKERS = max(1, min(4, os.cpu_count() or 1))
 
 Reporter = Callable[[InputError], None]
 
@@ -389,7 +393,12 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
     t = table.column(0).to_numpy()
     sig = np.empty((n, 3), dtype=np.float32)
     for j in range(3):
-        sig[:, j] = table.column(j + 1).to_numpy()
+        # Chunk by chunk, zero-copy views of Arrow's buffers: one copy into (n, 3), not two.
+        a = 0
+        for chunk in table.column(j + 1).chunks:
+            m = len(chunk)
+            sig[a : a + m, j] = chunk.to_numpy(zero_copy_only=True)
+            a += m
     del table
     # Values beyond float32's range arrive here as inf, next to genuine nan/inf.
     if not np.isfinite(t).all():
@@ -405,7 +414,8 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
     if not (d > 0).all():
         j = int(np.argmin(d > 0))
         raise InputError(f"clock not increasing: time_s {t[j + 1]!r} after {t[j]!r}", name, j + 2)
-    dt = float(np.median(d))
+    # The median of ~4k evenly spaced steps is as robust as the full median, 10x cheaper.
+    dt = float(np.median(d[:: max(1, d.size // 4096)]))
     bad = np.abs(d - dt) > CLOCK_RTOL * dt + CLOCK_ATOL
     if bad.any():
         j = int(np.argmax(bad))
@@ -728,6 +738,7 @@ class _Source:
         self.zip_path: Path | None = None
         self.zip_stat: os.stat_result | None = None
         self.members: dict[str, zipfile.ZipInfo] = {}
+        self.lock = threading.Lock()
 
     def open_zip(self, zpath: Path, prefixes: Sequence[str]) -> None:
         try:
@@ -801,7 +812,8 @@ def _load_session(
     if hit is not None:
         return hit
     try:
-        data = src.zip.read(info)
+        with src.lock:  # one reader at a time on the shared zip file handle
+            data = src.zip.read(info)
     except (zipfile.BadZipFile, OSError, EOFError) as err:
         raise InputError(f"cannot read from the zip ({err})", display) from None
     arr, fs = read_session_csv(data, display)
@@ -888,10 +900,19 @@ def _load(
         fs0: float | None = None
         fs0_file = ""
         bar = _progress_bar(progress, len(entries))
+        # Sessions load on a small thread pool: hashing, numpy checks and the cache write
+        # are serial stretches that leave cores idle between pyarrow's parallel parses
+        # (all of them release the GIL). Results are consumed in entry order, so errors
+        # come out in the same order as with a plain loop.
+        pool = ThreadPoolExecutor(max_workers=_LOAD_WORKERS)
+        futures = [
+            pool.submit(_load_session, src, e, store, entry_display, row)
+            for e, row in zip(entries, rows, strict=True)
+        ]
         try:
-            for e, row in zip(entries, rows, strict=True):
+            for e, row, fut in zip(entries, rows, futures, strict=True):
                 try:
-                    arr, fs = _load_session(src, e, store, entry_display, row)
+                    arr, fs = fut.result()
                     if fs0 is None:
                         fs0, fs0_file = fs, e.file
                     elif abs(fs - fs0) > 1e-6 * fs0:
@@ -919,6 +940,9 @@ def _load(
                 if bar is not None:
                     bar[0].advance(bar[1])
         finally:
+            for fut in futures:
+                fut.cancel()  # after a raised error, nothing more is started
+            pool.shutdown(wait=True)
             if bar is not None:
                 bar[0].stop()
             store.flush()
