@@ -55,9 +55,7 @@ def main() -> None:
     ap.add_argument("--sessions", type=int, default=8, help="number of sessions")
     ap.add_argument("--seconds", type=float, default=10.0, help="length of each session in s")
     ap.add_argument("--repeats", type=int, default=3, help="runs per measurement (best kept)")
-    ap.add_argument(
-        "--out", type=Path, default=Path(__file__).parent / "results" / "ingest.json"
-    )
+    ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "ingest.json")
     args = ap.parse_args()
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-ingest-"))
