@@ -1,0 +1,294 @@
+"""One training run: split, normalise on training sessions, fit, score the test sessions.
+
+A run folder holds ``run.json`` (the resolved spec: enough to rebuild the split),
+``best.ckpt``/``last.ckpt`` and ``curves.csv`` from training, and ``metrics.json`` and
+``predictions.csv`` from evaluation.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from brakedist.data.layout import Dataset, load_dataset, speed_class
+from brakedist.data.splits import Split, make_split
+from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
+from brakedist.errors import InputError
+from brakedist.evaluate import metrics
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write a text file via a temporary sibling and a rename.
+
+    Args:
+        path: destination.
+        text: content.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """Atomic, indented JSON.
+
+    Args:
+        path: destination.
+        obj: JSON-serialisable object.
+    """
+    write_text_atomic(path, json.dumps(obj, indent=2, default=float) + "\n")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines one training run (saved as run.json).
+
+    Args:
+        dataset: data set path.
+        model: registry name.
+        protocol: ``paper`` (window shuffle; leaks) or ``session`` (grouped K-fold).
+        fold: fold index, from 0.
+        length: window length in samples (None: the model's default).
+        preset: training preset (``paper``, ``default``, ``quick``).
+        seed: seed of the split and the training.
+        k: number of folds of the session protocol.
+        max_train_windows: train on a seeded random subset of at most this many windows
+            (the default profile uses it to keep the big CNNs within a CPU budget).
+        overrides: TrainConfig fields overriding the preset (e.g. epochs).
+        model_kwargs: extra model-factory arguments.
+    """
+
+    dataset: str
+    model: str
+    protocol: str = "session"
+    fold: int = 0
+    length: int | None = None
+    preset: str = "default"
+    seed: int = 0
+    k: int = 5
+    max_train_windows: int | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    model_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def resolved_length(self) -> int:
+        """The window length, from the spec or the model's default."""
+        from brakedist.models.registry import model_info
+
+        return int(self.length or model_info(self.model).default_length)
+
+
+def _subsample(table: WindowTable, n: int | None, seed: int) -> WindowTable:
+    if n is None or len(table) <= n:
+        return table
+    rng = np.random.default_rng([seed, 7])
+    return table.subset(np.sort(rng.choice(len(table), size=n, replace=False)))
+
+
+def split_for(ds: Dataset, spec: RunSpec) -> Split:
+    """The split a spec names (deterministic: evaluation rebuilds it from run.json).
+
+    Args:
+        ds: the data set.
+        spec: the run spec.
+    """
+    return make_split(
+        ds, spec.protocol, spec.resolved_length(), fold=spec.fold, k=spec.k, seed=spec.seed
+    )
+
+
+def write_predictions(path: Path, ds: Dataset, table: WindowTable, pred: np.ndarray) -> None:
+    """predictions.csv: file, window start, label, prediction (and surface, speed).
+
+    Args:
+        path: destination.
+        ds: the data set the windows come from.
+        table: the windows.
+        pred: predictions, ft.
+    """
+    lines = ["file,window_start,label_ft,prediction_ft,surface,speed_mph"]
+    for s, st, p in zip(table.session.tolist(), table.start.tolist(), pred.tolist(), strict=True):
+        e = ds.entries[s]
+        lines.append(f"{e.file},{st},{e.label_ft:g},{p:.4f},{e.surface},{e.speed_mph:g}")
+    write_text_atomic(path, "\n".join(lines) + "\n")
+
+
+def score(ds: Dataset, table: WindowTable, pred: np.ndarray) -> dict:
+    """Metrics of predictions on a window table.
+
+    Args:
+        ds: the data set.
+        table: the windows.
+        pred: predictions, ft.
+    """
+    return metrics(
+        pred,
+        labels_for(ds, table),
+        table.session,
+        ds.surfaces[table.session],
+        ds.speeds_mph[table.session],
+    )
+
+
+def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
+    """The reference rows' predictions on the split's test windows.
+
+    - ``mean``: the training windows' mean label;
+    - ``nominal_speed``: the training mean per (surface, nominal speed class), which is what
+      a look-up table keyed by the driver's target speed can do;
+    - ``oracle``: truth.csv's expected distance at the exact speed and surface (only for
+      simulated data): no model that sees only acceleration beats it on average.
+
+    Args:
+        ds: the data set.
+        split: the split.
+    """
+    tr, te = split.train, split.test
+    y_tr = labels_for(ds, tr).astype(float)
+    out = {"mean": np.full(len(te), y_tr.mean())}
+    keys = np.array([f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in range(ds.n_sessions)])
+    table = {k: y_tr[keys[tr.session] == k].mean() for k in set(keys[tr.session].tolist())}
+    out["nominal_speed"] = np.array([table.get(keys[s], y_tr.mean()) for s in te.session])
+    if ds.truth:
+        exp = np.array([ds.truth[ds.entries[s].file].expected_distance_ft for s in range(ds.n_sessions)])
+        out["oracle"] = exp[te.session]
+    return out
+
+
+def train_run(
+    spec: RunSpec,
+    out: str | Path,
+    *,
+    ds: Dataset | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Train one model on one fold and score its test windows.
+
+    Args:
+        spec: what to train.
+        out: run folder.
+        ds: the loaded data set (loaded from ``spec.dataset`` when None).
+        resume: continue an interrupted run from out/last.ckpt.
+        progress: progress bars.
+
+    Returns:
+        The test metrics (also written to out/metrics.json).
+    """
+    from brakedist.train.checkpoint import load_checkpoint, predict
+    from brakedist.train.config import TrainConfig
+    from brakedist.train.fit import fit
+
+    out = Path(out)
+    ds = ds or load_dataset(spec.dataset, progress=progress)
+    length = spec.resolved_length()
+    split = split_for(ds, spec)
+    if len(split.train) == 0 or len(split.val) == 0 or len(split.test) == 0:
+        raise InputError(
+            f"the {spec.protocol} split at length {length} leaves a part without windows; "
+            "use more sessions or a shorter window"
+        )
+    train_table = _subsample(split.train, spec.max_train_windows, spec.seed)
+    norm = Normalizer.fit(ds, split.sessions("train").tolist())
+    cfg = TrainConfig.from_preset(spec.preset, seed=spec.seed, **spec.overrides)
+    write_json(out / "run.json", {"spec": asdict(spec), "length": length,
+                                  "train_config": cfg.to_dict()})
+    result = fit(
+        spec.model,
+        (gather(ds, train_table), labels_for(ds, train_table)),
+        (gather(ds, split.val), labels_for(ds, split.val)),
+        cfg,
+        out,
+        length=length,
+        sample_rate=ds.sample_rate,
+        norm_mean=norm.mean,
+        norm_std=norm.std,
+        model_kwargs=spec.model_kwargs,
+        resume=resume,
+        progress=progress,
+    )
+    module, _ = load_checkpoint(result.best_checkpoint)
+    pred = predict(module, gather(ds, split.test))
+    m = score(ds, split.test, pred)
+    m.update(model=spec.model, protocol=spec.protocol, fold=spec.fold, length=length,
+             best_val_mae_ft=result.best_val_mae, best_epoch=result.best_epoch,
+             epochs_run=result.epochs_run, train_seconds=result.seconds,
+             n_train_windows=len(train_table), data=str(spec.dataset))
+    write_json(out / "metrics.json", m)
+    write_predictions(out / "predictions.csv", ds, split.test, pred)
+    return m
+
+
+def load_run(run: str | Path) -> tuple[RunSpec, Path]:
+    """The spec and best checkpoint of a run folder (or a checkpoint file's folder).
+
+    Args:
+        run: run folder, or a checkpoint inside one.
+    """
+    run = Path(run)
+    folder = run.parent if run.is_file() else run
+    meta = folder / "run.json"
+    if not meta.is_file():
+        raise InputError("not a run folder (no run.json)", file=folder)
+    try:
+        spec = RunSpec(**json.loads(meta.read_text())["spec"])
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise InputError(f"unreadable run.json ({err})", file=meta) from None
+    ckpt = run if run.is_file() else folder / "best.ckpt"
+    if not ckpt.is_file():
+        raise InputError("no best.ckpt: train the run first", file=folder)
+    return spec, ckpt
+
+
+def evaluate_run(
+    run: str | Path, data: str | Path | None = None, out: str | Path | None = None,
+    progress: bool = True,
+) -> dict:
+    """Score a trained run: its own test sessions, or every session of another data set.
+
+    Args:
+        run: run folder.
+        data: another data set; None scores the run's own test split.
+        out: folder for metrics.json and predictions.csv (default: the run folder).
+        progress: progress bars while loading.
+    """
+    from brakedist.train.checkpoint import load_checkpoint, predict
+
+    spec, ckpt = load_run(run)
+    module, meta = load_checkpoint(ckpt)
+    contract = meta.get("contract", {})
+    ds = load_dataset(data or spec.dataset, progress=progress)
+    fs = float(contract.get("sample_rate", ds.sample_rate))
+    if abs(ds.sample_rate - fs) > 1e-6 * fs:
+        raise InputError(
+            f"data sampled at {ds.sample_rate:g} Hz; the model was trained at {fs:g} Hz",
+            file=data or spec.dataset,
+        )
+    length = spec.resolved_length()
+    if data is None:
+        table = split_for(ds, spec).test
+    else:
+        table = build_windows(ds, range(ds.n_sessions), length)
+    if len(table) == 0:
+        raise InputError(f"no session is long enough for a window of {length} samples",
+                         file=data or spec.dataset)
+    pred = predict(module, gather(ds, table))
+    m = score(ds, table, pred)
+    m.update(model=spec.model, protocol=spec.protocol if data is None else "external",
+             fold=spec.fold, length=length, data=str(data or spec.dataset))
+    dest = Path(out) if out else Path(run if Path(run).is_dir() else Path(run).parent)
+    write_json(dest / "metrics.json", m)
+    write_predictions(dest / "predictions.csv", ds, table, pred)
+    return m
