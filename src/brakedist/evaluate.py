@@ -79,5 +79,8 @@ def summarize_folds(values: Sequence[float]) -> dict[str, float]:
     v = np.asarray([x for x in values if np.isfinite(x)], float)
     if v.size == 0:
         return {"mean": float("nan"), "std": float("nan"), "n": 0}
-    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
-            "n": int(v.size)}
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+        "n": int(v.size),
+    }

@@ -158,11 +158,15 @@ def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
     tr, te = split.train, split.test
     y_tr = labels_for(ds, tr).astype(float)
     out = {"mean": np.full(len(te), y_tr.mean())}
-    keys = np.array([f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in range(ds.n_sessions)])
+    keys = np.array(
+        [f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in range(ds.n_sessions)]
+    )
     table = {k: y_tr[keys[tr.session] == k].mean() for k in set(keys[tr.session].tolist())}
     out["nominal_speed"] = np.array([table.get(keys[s], y_tr.mean()) for s in te.session])
     if ds.truth:
-        exp = np.array([ds.truth[ds.entries[s].file].expected_distance_ft for s in range(ds.n_sessions)])
+        exp = np.array(
+            [ds.truth[ds.entries[s].file].expected_distance_ft for s in range(ds.n_sessions)]
+        )
         out["oracle"] = exp[te.session]
     return out
 
@@ -203,8 +207,9 @@ def train_run(
     train_table = _subsample(split.train, spec.max_train_windows, spec.seed)
     norm = Normalizer.fit(ds, split.sessions("train").tolist())
     cfg = TrainConfig.from_preset(spec.preset, seed=spec.seed, **spec.overrides)
-    write_json(out / "run.json", {"spec": asdict(spec), "length": length,
-                                  "train_config": cfg.to_dict()})
+    write_json(
+        out / "run.json", {"spec": asdict(spec), "length": length, "train_config": cfg.to_dict()}
+    )
     result = fit(
         spec.model,
         (gather(ds, train_table), labels_for(ds, train_table)),
@@ -222,10 +227,18 @@ def train_run(
     module, _ = load_checkpoint(result.best_checkpoint)
     pred = predict(module, gather(ds, split.test))
     m = score(ds, split.test, pred)
-    m.update(model=spec.model, protocol=spec.protocol, fold=spec.fold, length=length,
-             best_val_mae_ft=result.best_val_mae, best_epoch=result.best_epoch,
-             epochs_run=result.epochs_run, train_seconds=result.seconds,
-             n_train_windows=len(train_table), data=str(spec.dataset))
+    m.update(
+        model=spec.model,
+        protocol=spec.protocol,
+        fold=spec.fold,
+        length=length,
+        best_val_mae_ft=result.best_val_mae,
+        best_epoch=result.best_epoch,
+        epochs_run=result.epochs_run,
+        train_seconds=result.seconds,
+        n_train_windows=len(train_table),
+        data=str(spec.dataset),
+    )
     write_json(out / "metrics.json", m)
     write_predictions(out / "predictions.csv", ds, split.test, pred)
     return m
@@ -253,7 +266,9 @@ def load_run(run: str | Path) -> tuple[RunSpec, Path]:
 
 
 def evaluate_run(
-    run: str | Path, data: str | Path | None = None, out: str | Path | None = None,
+    run: str | Path,
+    data: str | Path | None = None,
+    out: str | Path | None = None,
     progress: bool = True,
 ) -> dict:
     """Score a trained run: its own test sessions, or every session of another data set.
@@ -282,12 +297,18 @@ def evaluate_run(
     else:
         table = build_windows(ds, range(ds.n_sessions), length)
     if len(table) == 0:
-        raise InputError(f"no session is long enough for a window of {length} samples",
-                         file=data or spec.dataset)
+        raise InputError(
+            f"no session is long enough for a window of {length} samples", file=data or spec.dataset
+        )
     pred = predict(module, gather(ds, table))
     m = score(ds, table, pred)
-    m.update(model=spec.model, protocol=spec.protocol if data is None else "external",
-             fold=spec.fold, length=length, data=str(data or spec.dataset))
+    m.update(
+        model=spec.model,
+        protocol=spec.protocol if data is None else "external",
+        fold=spec.fold,
+        length=length,
+        data=str(data or spec.dataset),
+    )
     dest = Path(out) if out else Path(run if Path(run).is_dir() else Path(run).parent)
     write_json(dest / "metrics.json", m)
     write_predictions(dest / "predictions.csv", ds, table, pred)

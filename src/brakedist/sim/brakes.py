@@ -12,6 +12,8 @@ import numpy as np
 
 from brakedist.sim.params import FT, BrakeParams, G
 
+MU_RANGE = (0.3, 1.2)  # friction utilisation of any one stop is clipped to this range
+
 
 @dataclass(frozen=True)
 class BrakeTrial:
@@ -47,7 +49,7 @@ def draw_trial(rng: np.random.Generator, p: BrakeParams, mu_mean: float) -> Brak
     return BrakeTrial(
         lag_s=float(rng.uniform(*p.lag_s)),
         rise_s=float(rng.uniform(*p.rise_s)),
-        mu=float(np.clip(mu_mean + p.mu_sigma * rng.standard_normal(), 0.3, 1.2)),
+        mu=float(np.clip(mu_mean + p.mu_sigma * rng.standard_normal(), *MU_RANGE)),
         abs_hz=float(rng.uniform(*p.abs_hz)),
         abs_depth=float(rng.uniform(*p.abs_depth)),
         abs_phase=float(rng.uniform(0, 2 * np.pi)),
@@ -144,7 +146,7 @@ def expected_distance(v0: float, mu_mean: float, p: BrakeParams, nodes: int = 9)
     wl = wl / wl.sum()
     lag = p.lag_s[0] + (xl + 1) / 2 * (p.lag_s[1] - p.lag_s[0])
     rise = p.rise_s[0] + (xl + 1) / 2 * (p.rise_s[1] - p.rise_s[0])
-    mu = np.clip(mu_mean + p.mu_sigma * xh, 0.3, 1.2)
+    mu = np.clip(mu_mean + p.mu_sigma * xh, *MU_RANGE)
     lg, rg, mg = np.meshgrid(lag, rise, mu, indexing="ij")
     w = wl[:, None, None] * wl[None, :, None] * wh[None, None, :]
     return float(np.sum(w * closed_form_distance(v0, lg, rg, mg * G)))

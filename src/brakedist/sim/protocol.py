@@ -261,7 +261,16 @@ def simulate_session(
     x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fs)])
     dx = max(1e-3, float(v.max()) / (0.8 * fs))
     x_front0 = veh.wheelbase_m + 1.0
-    grid_n = int((x[-1] + x_front0 + 1.0) / dx) + 2
+    # The road's length must not depend on the trial: the FFT synthesis (and every draw
+    # after it from the conditions stream) changes with the grid length, so a grid cut
+    # to this trial's stop would change the road, hence the signal, before the brake.
+    # Cover the longest stop any trial can make (lowest friction, deepest ABS dip).
+    b = params.brakes
+    worst_stop = v_b * (b.lag_s[1] + b.rise_s[1]) + v_b**2 / (
+        2 * brakes.MU_RANGE[0] * G * (1 - b.abs_depth[1])
+    )
+    road_len = max(float(np.sum(v_pre) / fs) + worst_stop, float(x[-1]))
+    grid_n = int((road_len + x_front0 + 1.0) / dx) + 2
     grid = np.arange(grid_n) * dx
     left = road.synth_profile(rc, grid_n, dx, surf.gd_n0_m3)
     other = road.synth_profile(rc, grid_n, dx, surf.gd_n0_m3)

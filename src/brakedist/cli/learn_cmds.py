@@ -1,0 +1,196 @@
+"""Learning commands: models, train, evaluate, sweep, predict, reproduce."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from brakedist.cli.app import command
+from brakedist.errors import InputError
+
+
+@command("models")
+def models(
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """List the registered models: parameters, multiply-adds and input form."""
+    from dataclasses import asdict
+
+    from brakedist.models.registry import list_models
+
+    infos = list_models()
+    if as_json:
+        typer.echo(json.dumps([asdict(i) for i in infos], indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="registered models")
+    for col in ("name", "input", "length", "parameters", "mult-adds", "any length"):
+        table.add_column(col, justify="left" if col in ("name", "input") else "right", no_wrap=True)
+    for i in infos:
+        table.add_row(
+            i.name,
+            i.input_form,
+            str(i.default_length),
+            f"{i.n_params:,}",
+            f"{i.macs / 1e6:.1f} M",
+            "yes" if i.length_agnostic else "no",
+        )
+    console = Console()
+    console.print(table)
+    for i in infos:
+        console.print(f"[bold]{i.name}[/bold]: {i.description}")
+
+
+def _print_metrics(m: dict) -> None:
+    per = m["per_session"]
+    typer.echo(
+        f"{m['model']} ({m['protocol']}): MAE {m['mae_ft']:.2f} ft, RMSE {m['rmse_ft']:.2f} ft, "
+        f"p95 {m['p95_abs_err_ft']:.2f} ft over {m['n_windows']} windows; "
+        f"per session MAE {per['mae_ft']:.2f} ft over {m['n_sessions']} sessions"
+    )
+
+
+@command("train")
+def train(
+    dataset: Path = typer.Argument(..., help="Data set folder or zip."),
+    model: str = typer.Option(..., "--model", help="Registered model (see `brakedist models`)."),
+    protocol: str = typer.Option(
+        "session",
+        help="session: grouped K-fold by session (honest); paper: windows "
+        "shuffled, then split (the paper's; leaks).",
+    ),
+    fold: int = typer.Option(0, help="Fold, from 0 (session: 0..K-1; paper: shuffle index)."),
+    folds: int = typer.Option(5, "--folds", help="K of the session protocol."),
+    length: int | None = typer.Option(None, help="Window length in samples (default: model's)."),
+    preset: str = typer.Option("default", help="Training preset: default, paper or quick."),
+    epochs: int | None = typer.Option(None, help="Override the preset's epochs."),
+    seed: int = typer.Option(0, help="Seed of the split and the training."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.ckpt."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    out: Path = typer.Option(..., "--out", help="Run folder to write."),
+) -> None:
+    """Train one model on one fold; writes the checkpoint, curves and test metrics."""
+    from brakedist.experiments import RunSpec, train_run
+
+    if protocol not in ("paper", "session"):
+        raise InputError(f"--protocol must be paper or session, got {protocol!r}")
+    spec = RunSpec(
+        dataset=str(dataset),
+        model=model,
+        protocol=protocol,
+        fold=fold,
+        length=length,
+        preset=preset,
+        seed=seed,
+        k=folds,
+        overrides={"epochs": epochs} if epochs else {},
+    )
+    spec.resolved_length()  # unknown model -> exit 2 before any loading
+    _print_metrics(train_run(spec, out, resume=resume, progress=not quiet))
+
+
+@command("evaluate")
+def evaluate(
+    run: Path = typer.Argument(..., help="Run folder written by `brakedist train`."),
+    data: Path | None = typer.Option(
+        None,
+        "--data",
+        help="Score every session of this data set instead of the run's own test sessions.",
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="Folder for metrics.json and predictions.csv (default: the run folder)."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+) -> None:
+    """Score a trained run: metrics.json and predictions.csv."""
+    from brakedist.experiments import evaluate_run
+
+    _print_metrics(evaluate_run(run, data, out, progress=not quiet))
+
+
+@command("sweep")
+def sweep(
+    dataset: Path = typer.Argument(..., help="Data set folder or zip."),
+    out: Path = typer.Option(..., "--out", help="Sweep folder to write."),
+    preset: str = typer.Option("default", help="Training preset of each linear run."),
+    epochs: int | None = typer.Option(8, help="Epochs per length (None: the preset's)."),
+    seed: int = typer.Option(0, help="Seed."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+) -> None:
+    """The paper's length sweep: the linear baseline at 21 lengths, both protocols."""
+    from brakedist.data.layout import load_dataset
+    from brakedist.experiments.sweep import run_sweep
+
+    ds = load_dataset(dataset, progress=not quiet)
+    res = run_sweep(
+        ds,
+        str(dataset),
+        out,
+        preset=preset,
+        seed=seed,
+        progress=not quiet,
+        overrides={"epochs": epochs} if epochs else {},
+    )
+    typer.echo(
+        f"chosen length {res['chosen_length']} (paper protocol), "
+        f"{res['chosen_by_protocol'].get('session')} (session protocol); "
+        f"table {Path(out) / 'sweep.csv'}, figure {Path(out) / 'sweep.png'}"
+    )
+
+
+@command("predict")
+def predict_cmd(
+    run: Path = typer.Argument(..., help="Run folder or checkpoint file."),
+    input_csv: Path = typer.Argument(..., help="A session CSV (time_s,ax_g,ay_g,az_g)."),
+    start: int | None = typer.Option(None, "--start", help="First row of the span (0-based)."),
+    stop: int | None = typer.Option(None, "--stop", help="One past the last row of the span."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+) -> None:
+    """Predict the braking distance for each window of a session CSV."""
+    from brakedist.predict import predict_session
+
+    res = predict_session(run, input_csv, start=start, stop=stop)
+    if as_json:
+        typer.echo(json.dumps(res, indent=2))
+        return
+    typer.echo("window_start,prediction_ft")
+    for w in res["windows"]:
+        typer.echo(f"{w['start']},{w['prediction_ft']:.2f}")
+    typer.echo(
+        f"# median {res['median_ft']:.2f} ft over {len(res['windows'])} windows "
+        f"of {res['window_length']} samples",
+        err=True,
+    )
+
+
+@command("reproduce")
+def reproduce_cmd(
+    data: Path | None = typer.Option(
+        None, "--data", help="Data set (default: simulate the default set into RUN/data)."
+    ),
+    out: Path = typer.Option(Path("runs/reproduce"), "--out", help="Run folder."),
+    profile: str = typer.Option(
+        "default",
+        help="quick (tests, ~1 min), default (~20 min on 2 cores) or paper "
+        "(the paper's full settings; meant for a GPU).",
+    ),
+    seed: int = typer.Option(0, help="Seed of simulation, splits and training."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
+) -> None:
+    """Reproduce the paper and beat it honestly: sweep, references, models, both protocols."""
+    from brakedist.experiments.reproduce import get_profile, reproduce
+
+    get_profile(profile)
+    res = reproduce(data, out, profile, seed=seed, progress=not quiet)
+    if not quiet:
+        typer.echo((Path(out) / "results.md").read_text())
+    h = res.get("headline", {})
+    if "ratio_to_oracle" in h:
+        typer.echo(
+            f"best of ours (session protocol): {h['best_model']} "
+            f"{h['best_session_mae_ft']:.2f} ft = {h['ratio_to_oracle']:.2f}x oracle"
+        )

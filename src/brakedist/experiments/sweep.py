@@ -1,0 +1,150 @@
+"""The paper's length sweep: the linear baseline at 21 window lengths, both protocols."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from brakedist.data.layout import Dataset
+from brakedist.data.windows import sweep_lengths
+from brakedist.experiments.runs import RunSpec, train_run, write_json, write_text_atomic
+
+
+def run_sweep(
+    ds: Dataset,
+    dataset_path: str,
+    out: str | Path,
+    *,
+    lengths: Sequence[int] | None = None,
+    protocols: Sequence[str] = ("paper", "session"),
+    preset: str = "default",
+    overrides: dict | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
+    """Train the linear baseline at each length and pick the length of lowest validation MAE.
+
+    The paper picks the length on its (leaky) shuffled split; we report the pick of both
+    protocols and use the paper protocol's pick as "the chosen length", as the paper did.
+
+    Args:
+        ds: the loaded data set.
+        dataset_path: its path (recorded in each run).
+        out: sweep folder (runs, sweep.csv, sweep.json, sweep.png).
+        lengths: window lengths (default: the paper's 21).
+        protocols: protocols to sweep.
+        preset: training preset of each linear run.
+        overrides: TrainConfig overrides (e.g. fewer epochs).
+        seed: seed of splits and training.
+        progress: a progress bar over the runs.
+    """
+    from rich.progress import Progress
+
+    out = Path(out)
+    lengths = list(lengths or sweep_lengths())
+    rows = []
+    with Progress(disable=not progress, transient=True) as bar:
+        task = bar.add_task("length sweep (linear)", total=len(lengths) * len(protocols))
+        for protocol in protocols:
+            for L in lengths:
+                spec = RunSpec(
+                    dataset=dataset_path,
+                    model="linear",
+                    protocol=protocol,
+                    fold=0,
+                    length=int(L),
+                    preset=preset,
+                    seed=seed,
+                    overrides=dict(overrides or {}),
+                )
+                try:
+                    m = train_run(spec, out / "runs" / f"{protocol}_L{L}", ds=ds, progress=False)
+                    rows.append(
+                        {
+                            "protocol": protocol,
+                            "length": int(L),
+                            "val_mae_ft": m["best_val_mae_ft"],
+                            "test_mae_ft": m["mae_ft"],
+                            "n_windows": m["n_windows"],
+                        }
+                    )
+                except Exception as err:  # a length with too few windows: keep going
+                    from brakedist.errors import InputError
+
+                    if not isinstance(err, InputError):
+                        raise
+                    rows.append(
+                        {
+                            "protocol": protocol,
+                            "length": int(L),
+                            "val_mae_ft": float("nan"),
+                            "test_mae_ft": float("nan"),
+                            "n_windows": 0,
+                        }
+                    )
+                bar.advance(task)
+    chosen = {}
+    for protocol in protocols:
+        r = [x for x in rows if x["protocol"] == protocol and np.isfinite(x["val_mae_ft"])]
+        chosen[protocol] = int(min(r, key=lambda x: x["val_mae_ft"])["length"]) if r else None
+    result = {
+        "lengths": lengths,
+        "rows": rows,
+        "chosen_length": chosen.get("paper"),
+        "chosen_by_protocol": chosen,
+        "paper_chosen_length": 6288,
+    }
+    lines = ["protocol,length,val_mae_ft,test_mae_ft,n_windows"]
+    lines += [
+        f"{r['protocol']},{r['length']},{r['val_mae_ft']:.4f},{r['test_mae_ft']:.4f},"
+        f"{r['n_windows']}"
+        for r in rows
+    ]
+    write_text_atomic(out / "sweep.csv", "\n".join(lines) + "\n")
+    write_json(out / "sweep.json", result)
+    plot_sweep(result, out / "sweep.png")
+    return result
+
+
+def plot_sweep(result: dict, path: Path) -> None:
+    """The analog of the paper's Fig. 2a: validation L1 against window length.
+
+    Args:
+        result: what :func:`run_sweep` returns.
+        path: PNG to write.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)
+    for protocol, style in (("paper", "o-"), ("session", "s--")):
+        r = [x for x in result["rows"] if x["protocol"] == protocol]
+        if not r:
+            continue
+        ax.plot(
+            [x["length"] for x in r],
+            [x["val_mae_ft"] for x in r],
+            style,
+            ms=4,
+            label=f"{protocol} protocol (validation)",
+        )
+        best = result["chosen_by_protocol"].get(protocol)
+        if best:
+            y = next(x["val_mae_ft"] for x in r if x["length"] == best)
+            ax.plot([best], [y], "*", color="tab:green", ms=14, zorder=5)
+    ax.axvline(6288, color="grey", lw=0.8, ls=":", label="paper's choice (6288)")
+    ax.set_xscale("log")
+    ax.set_xlabel("window length (samples at the data's rate)")
+    ax.set_ylabel("L1 loss (ft)")
+    ax.set_title("Linear baseline: error against window length")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)

@@ -1,0 +1,68 @@
+"""Prediction on a session CSV with a trained run: the deployment path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from brakedist.data.layout import read_session_csv
+from brakedist.data.windows import window_starts
+from brakedist.errors import InputError
+
+
+def predict_session(
+    run: str | Path, csv: str | Path, *, start: int | None = None, stop: int | None = None
+) -> dict:
+    """Predict each window (hop L/2) of ``[start, stop)`` of a session CSV.
+
+    Args:
+        run: run folder or checkpoint file.
+        csv: session CSV in the contract's format.
+        start: first row (0-based; default 0).
+        stop: one past the last row (default: the end).
+
+    Returns:
+        ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft"}],
+        "median_ft"}``.
+    """
+    from brakedist.experiments.runs import load_run
+    from brakedist.train.checkpoint import load_checkpoint, predict
+
+    run = Path(run)
+    if run.is_file() and run.suffix == ".ckpt" and not (run.parent / "run.json").is_file():
+        ckpt = run
+    else:
+        _, ckpt = load_run(run)
+    module, meta = load_checkpoint(ckpt)
+    contract = meta.get("contract", {})
+    L = int(contract.get("window_length", meta.get("length")))
+    fs = float(contract.get("sample_rate"))
+    sig, rate = read_session_csv(Path(csv), str(csv))
+    if abs(rate - fs) > 1e-6 * fs:
+        raise InputError(f"sampled at {rate:g} Hz; the model was trained at {fs:g} Hz", file=csv)
+    n = sig.shape[0]
+    a = 0 if start is None else int(start)
+    b = n if stop is None else int(stop)
+    if not 0 <= a < b <= n:
+        raise InputError(f"span [{a}, {b}) is not inside the file's {n} rows", file=csv)
+    span = sig[a:b]
+    if not np.isfinite(span).all():
+        row = int(np.flatnonzero(~np.isfinite(span).all(axis=1))[0]) + a + 1
+        raise InputError("NaN or infinite sample", file=csv, row=row)
+    rel = window_starts(b - a, L)
+    if rel.size == 0:
+        raise InputError(
+            f"span of {b - a} rows is shorter than one window of {L} samples", file=csv
+        )
+    view = np.lib.stride_tricks.sliding_window_view(span, L, axis=0)  # (n-L+1, 3, L)
+    pred = predict(module, np.ascontiguousarray(view[rel], dtype=np.float32))
+    return {
+        "file": str(csv),
+        "window_length": L,
+        "sample_rate": fs,
+        "windows": [
+            {"start": int(s + a), "prediction_ft": float(p)} for s, p in zip(rel, pred, strict=True)
+        ],
+        "median_ft": float(np.median(pred)),
+    }
