@@ -66,6 +66,7 @@ class Profile:
         sweep_lengths: sweep lengths (None: the paper's 21).
         sweep_preset: preset of the sweep's linear runs.
         sweep_overrides: its TrainConfig overrides.
+        sweep_max_windows: training windows per sweep length (None: all).
         models: the model rows.
         note: what the profile is for.
     """
@@ -78,6 +79,7 @@ class Profile:
     sweep_lengths: tuple[int, ...] | None
     sweep_preset: str
     sweep_overrides: dict[str, Any]
+    sweep_max_windows: int | None
     models: tuple[ModelPlan, ...]
     note: str
 
@@ -97,6 +99,7 @@ def _profiles() -> dict[str, Profile]:
             sweep_lengths=(1000, 6288),
             sweep_preset="quick",
             sweep_overrides={"epochs": 1},
+            sweep_max_windows=200,
             models=(
                 ModelPlan("linear", "baseline", "quick", {"epochs": 1}),
                 ModelPlan("resnet1d", "paper", "quick", {"epochs": 1}, 32),
@@ -114,7 +117,8 @@ def _profiles() -> dict[str, Profile]:
             paper_folds=(0,),
             sweep_lengths=None,
             sweep_preset="default",
-            sweep_overrides={"epochs": 8, "patience": 3},
+            sweep_overrides={"epochs": 8, "patience": 3, "batch_size": 128},
+            sweep_max_windows=2000,
             models=(
                 ModelPlan("linear", "baseline", "default", {"epochs": 20}),
                 ModelPlan("resnet1d", "paper", "default", {"epochs": 8}, 400),
@@ -133,6 +137,7 @@ def _profiles() -> dict[str, Profile]:
             sweep_lengths=None,
             sweep_preset="paper",
             sweep_overrides={},
+            sweep_max_windows=None,
             models=(
                 ModelPlan("linear", "baseline", "paper"),
                 ModelPlan("resnet1d", "paper", "paper"),

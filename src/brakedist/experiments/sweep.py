@@ -21,6 +21,7 @@ def run_sweep(
     protocols: Sequence[str] = ("paper", "session"),
     preset: str = "default",
     overrides: dict | None = None,
+    max_train_windows: int | None = 3000,
     seed: int = 0,
     progress: bool = True,
 ) -> dict:
@@ -37,6 +38,9 @@ def run_sweep(
         protocols: protocols to sweep.
         preset: training preset of each linear run.
         overrides: TrainConfig overrides (e.g. fewer epochs).
+        max_train_windows: train each length on a seeded subset of at most this many
+            windows (short lengths have tens of thousands of near-duplicate windows);
+            None trains on all. Validation and test always use every window.
         seed: seed of splits and training.
         progress: a progress bar over the runs.
     """
