@@ -191,7 +191,7 @@ def test_tread_tone_tracks_speed(tread_spectra):
     slope = np.sum(TREAD_SPEEDS * tones) / np.sum(TREAD_SPEEDS**2)
     r = np.corrcoef(TREAD_SPEEDS, tones)[0, 1]
     # 10 %: the pitch sequence (0.8/1.0/1.2) and the rising accelerance of the modal
-    # path skew the comb's envelope upwards (measured: orders 67-74, slope +6.6 %).
+    # path skew the comb's envelope upwards (measured: orders 67-74, slope +6.5 %).
     assert abs(slope / PITCH_SLOPE - 1) < 0.10, (np.round(tones, 1), slope)
     assert r > 0.99, (np.round(tones, 1), r)
 
