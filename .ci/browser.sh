@@ -10,7 +10,7 @@ if [ ! -x /usr/bin/chromium ]; then
     SUDO=""
     [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     $SUDO apt-get update -qq
-    $SUDO apt-get install -y -qq --no-install-recommends chromium
+    $SUDO apt-get install -y -qq chromium
 fi
 /usr/bin/chromium --version
 

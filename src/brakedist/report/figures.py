@@ -393,6 +393,8 @@ def spectra_figure(windows: Sequence[Mapping]) -> Figure:
                 ha="right",
                 fontsize=7,
                 color=color,
+                zorder=6,
+                bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none", "pad": 1},
             )
         ax.set_xlim(2.0, w["fs"] / 2)
         ax.set_title(f"{w['surface']}, {w['speed_class']} mph", fontsize=9)
