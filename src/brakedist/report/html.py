@@ -565,9 +565,11 @@ def render(data: RunData, figures: dict[str, bytes | None], seconds: float = 0.0
     parts += [
         '<h2 id="sweep">Window-length sweep</h2>',
         f"<p>The linear baseline trained at {len(sweep.get('lengths', []))} window lengths;"
-        " the length with the lowest validation MAE is used for every model:"
+        " the length with the lowest validation MAE on the paper protocol is"
         f" <b>{_e(chosen)}</b> samples"
-        f" (the paper chose {_e((res.get('paper') or {}).get('chosen_length', 6288))}).</p>",
+        f" (the paper chose {_e((res.get('paper') or {}).get('chosen_length', 6288))})."
+        " The model rows keep the paper's inputs (6288 samples in 1D, 10,000 in 2D) so"
+        " they stay comparable with its figures.</p>",
         _figure(
             "sweep",
             figures.get("sweep"),
