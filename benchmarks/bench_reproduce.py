@@ -7,6 +7,11 @@ writes benchmarks/results/reproduce_<profile>.json with the stage timings that
 CPU, it is meant for a GPU). ``--existing RUN`` reads the timings of a run already made
 instead of running again (same measurement, recorded by the run itself).
 
+``--estimate`` (for the ``paper`` profile, whose full run takes hours on a CPU) times ONE
+epoch of every run the profile makes, on fold 0 with all training windows at the
+profile's preset, and multiplies by the epochs and folds it would run; the JSON says
+it is an estimate. Simulation and loading are measured, not estimated.
+
 Run: ``.venv/bin/python benchmarks/bench_reproduce.py --profile default``
 """
 
@@ -29,8 +34,16 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None, help="data set (default: simulate)")
     ap.add_argument("--existing", type=Path, default=None, help="read timings of this run")
     ap.add_argument("--out", type=Path, default=None, help="JSON to write")
+    ap.add_argument("--estimate", action="store_true", help="one epoch per run, extrapolated")
     args = ap.parse_args()
 
+    if args.estimate:
+        record = estimate(args.profile, args.data)
+        out = args.out or Path(__file__).parent / "results" / f"reproduce_{args.profile}.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(record, indent=2) + "\n")
+        print(json.dumps(record, indent=2))
+        return
     if args.existing:
         results = json.loads((args.existing / "results.json").read_text())
         wall = results["timings"]["total_s"]
@@ -44,8 +57,11 @@ def main() -> None:
     goal = GOALS_S.get(args.profile)
     record = {
         "what": f"brakedist reproduce --profile {args.profile}, wall time by stage",
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    **{k: results["versions"][k] for k in ("torch", "lightning", "numpy")}},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            **{k: results["versions"][k] for k in ("torch", "lightning", "numpy")},
+        },
         "profile": args.profile,
         "data_simulated": "simulate_s" in results["timings"],
         "n_sessions": results["dataset"]["n_sessions"],
@@ -60,6 +76,92 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps(record, indent=2))
+
+
+def estimate(profile: str, data: Path | None) -> dict:
+    """Extrapolate a profile's wall time from one timed epoch of each of its runs."""
+    from brakedist.data import load_dataset
+    from brakedist.data.windows import sweep_lengths
+    from brakedist.experiments.reproduce import get_profile
+    from brakedist.experiments.runs import RunSpec, train_run
+    from brakedist.sim import ProtocolConfig, simulate_dataset
+
+    prof = get_profile(profile)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        if data is None:
+            data = simulate_dataset(Path(tmp) / "data", ProtocolConfig(), progress=False)
+        t_sim = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ds = load_dataset(data)
+        t_load = time.perf_counter() - t0
+
+        def one_epoch(model, protocol, length, preset, overrides, max_windows):
+            spec = RunSpec(
+                str(data),
+                model,
+                protocol,
+                0,
+                length,
+                preset,
+                overrides={**overrides, "epochs": 1},
+                max_train_windows=max_windows,
+            )
+            t = time.perf_counter()
+            train_run(spec, Path(tmp) / f"{model}_{protocol}_{length}", ds=ds, progress=False)
+            return time.perf_counter() - t
+
+        from brakedist.train.config import TrainConfig
+
+        rows, total = [], t_sim + t_load
+        sweep_epochs = TrainConfig.from_preset(prof.sweep_preset, **prof.sweep_overrides).epochs
+        lengths = list(prof.sweep_lengths or sweep_lengths())
+        for protocol in ("paper", "session"):
+            for L in lengths:
+                s = one_epoch(
+                    "linear",
+                    protocol,
+                    L,
+                    prof.sweep_preset,
+                    prof.sweep_overrides,
+                    prof.sweep_max_windows,
+                )
+                rows.append(
+                    {
+                        "run": f"sweep linear L={L} {protocol}",
+                        "epoch_s": round(s, 2),
+                        "epochs": sweep_epochs,
+                        "runs": 1,
+                    }
+                )
+                total += s * sweep_epochs
+        for plan in prof.models:
+            epochs = TrainConfig.from_preset(plan.preset, **plan.overrides).epochs
+            for protocol, folds in (("paper", prof.paper_folds), ("session", prof.session_folds)):
+                s = one_epoch(
+                    plan.name, protocol, None, plan.preset, plan.overrides, plan.max_train_windows
+                )
+                rows.append(
+                    {
+                        "run": f"{plan.name} {protocol}",
+                        "epoch_s": round(s, 2),
+                        "epochs": epochs,
+                        "runs": len(folds),
+                    }
+                )
+                total += s * epochs * len(folds)
+    return {
+        "what": f"ESTIMATE of brakedist reproduce --profile {profile}: one timed epoch per run "
+        "(fold 0, the profile's preset and window budget) times its epochs and folds; "
+        "early stopping would only shorten it",
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+        "profile": profile,
+        "simulate_s": round(t_sim, 2),
+        "load_s": round(t_load, 2),
+        "runs": rows,
+        "estimated_total_s": round(total, 1),
+        "estimated_total_h": round(total / 3600, 2),
+    }
 
 
 if __name__ == "__main__":

@@ -14,8 +14,18 @@ from brakedist.cli import app
 
 runner = CliRunner()
 
-METRIC_KEYS = {"model", "protocol", "mae_ft", "rmse_ft", "p95_abs_err_ft", "by_surface",
-               "by_speed_mph", "n_sessions", "n_windows", "per_session"}
+METRIC_KEYS = {
+    "model",
+    "protocol",
+    "mae_ft",
+    "rmse_ft",
+    "p95_abs_err_ft",
+    "by_surface",
+    "by_speed_mph",
+    "n_sessions",
+    "n_windows",
+    "per_session",
+}
 
 
 def cli(*args: str):
@@ -32,8 +42,20 @@ def assert_one_line_error(result, *needles: str) -> None:
 
 
 def train(ds: Path, out: Path, *extra: str, model: str = "specnet", epochs: int = 1):
-    return cli("train", ds, "--model", model, "--preset", "quick", "--epochs", epochs,
-               "--quiet", "--out", out, *extra)
+    return cli(
+        "train",
+        ds,
+        "--model",
+        model,
+        "--preset",
+        "quick",
+        "--epochs",
+        epochs,
+        "--quiet",
+        "--out",
+        out,
+        *extra,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +73,14 @@ def trained(tmp_path_factory) -> tuple[Path, Path]:
 
 def test_train_writes_the_run_folder(trained):
     ds, run = trained
-    for name in ("run.json", "best.ckpt", "last.ckpt", "curves.csv", "metrics.json",
-                 "predictions.csv"):
+    for name in (
+        "run.json",
+        "best.ckpt",
+        "last.ckpt",
+        "curves.csv",
+        "metrics.json",
+        "predictions.csv",
+    ):
         assert (run / name).is_file(), name
     m = json.loads((run / "metrics.json").read_text())
     assert METRIC_KEYS <= set(m)
@@ -173,8 +201,9 @@ def test_train_bad_input_exits_2(tiny_dataset, tmp_path, args, needle):
 
 
 def test_train_missing_data_set_exits_2(tmp_path):
-    res = cli("train", tmp_path / "nowhere", "--model", "linear", "--quiet", "--out",
-              tmp_path / "r")
+    res = cli(
+        "train", tmp_path / "nowhere", "--model", "linear", "--quiet", "--out", tmp_path / "r"
+    )
     assert_one_line_error(res, "nowhere")
 
 
@@ -185,8 +214,17 @@ def test_reproduce_quick_end_to_end(tmp_path):
     assert res.exit_code == 0, res.output
     results = json.loads((out / "results.json").read_text())
     pairs = {(r["model"], r["protocol"]) for r in results["rows"]}
-    for model in ("mean", "nominal_speed", "oracle", "linear", "resnet1d", "resnet2d",
-                  "specnet", "physnet", "ours_ensemble"):
+    for model in (
+        "mean",
+        "nominal_speed",
+        "oracle",
+        "linear",
+        "resnet1d",
+        "resnet2d",
+        "specnet",
+        "physnet",
+        "ours_ensemble",
+    ):
         for protocol in ("paper", "session"):
             assert (model, protocol) in pairs
     session_rows = [r for r in results["rows"] if r["protocol"] == "session"]

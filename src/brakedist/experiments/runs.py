@@ -206,7 +206,8 @@ def train_run(
         )
     train_table = _subsample(split.train, spec.max_train_windows, spec.seed)
     norm = Normalizer.fit(ds, split.sessions("train").tolist())
-    cfg = TrainConfig.from_preset(spec.preset, seed=spec.seed, **spec.overrides)
+    # The spec's seed fixes the split and, unless overrides name another, the training.
+    cfg = TrainConfig.from_preset(spec.preset, **{"seed": spec.seed, **spec.overrides})
     write_json(
         out / "run.json", {"spec": asdict(spec), "length": length, "train_config": cfg.to_dict()}
     )

@@ -53,6 +53,7 @@ class LogSpectrum(nn.Module):
         hop: frame hop in samples.
         f_max: highest frequency kept, Hz.
         eps: floor added to the power before the log.
+        f_min: lowest frequency kept, Hz (0 keeps DC).
     """
 
     def __init__(
@@ -63,6 +64,7 @@ class LogSpectrum(nn.Module):
         hop: int = 512,
         f_max: float = 2000.0,
         eps: float = 1e-6,
+        f_min: float = 0.0,
     ):
         super().__init__()
         if n_fft < win_length:
@@ -74,8 +76,11 @@ class LogSpectrum(nn.Module):
             int(hop),
         )
         self.eps = float(eps)
-        self.n_bins = min(int(f_max * n_fft / sample_rate) + 1, n_fft // 2 + 1)
-        self.register_buffer("freqs", torch.arange(self.n_bins) * (sample_rate / n_fft), False)
+        self.first_bin = int(math.ceil(f_min * n_fft / sample_rate))
+        last = min(int(f_max * n_fft / sample_rate) + 1, n_fft // 2 + 1)
+        self.n_bins = last - self.first_bin
+        bins = torch.arange(self.first_bin, last)
+        self.register_buffer("freqs", bins * (sample_rate / n_fft), False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # x: (B, C, L) -> (B, C, n_bins) log power.
@@ -84,7 +89,8 @@ class LogSpectrum(nn.Module):
         window = torch.hann_window(win, periodic=False, dtype=x.dtype, device=x.device)
         # Remove each frame's mean so the DC bin does not leak into the low bins.
         frames = (frames - frames.mean(-1, keepdim=True)) * window
-        spec = torch.fft.rfft(frames, n=self.n_fft)[..., : self.n_bins]  # (B, C, T, n_bins)
+        band = slice(self.first_bin, self.first_bin + self.n_bins)
+        spec = torch.fft.rfft(frames, n=self.n_fft)[..., band]  # (B, C, T, n_bins)
         # Power normalised by window energy, so the level does not depend on win.
         power = spec.real.square() + spec.imag.square()
         power = power.mean(-2) / window.square().sum()  # (B, C, n_bins)
@@ -100,6 +106,7 @@ class SpecTrunk(nn.Module):
     Args:
         sample_rate: samples per second.
         f_max: highest frequency analysed, Hz.
+        f_min: lowest frequency analysed, Hz.
         win_length: spectrum frame length, samples.
         n_fft: FFT size.
         width: channels of the first conv; later layers use 1.5x and 2x.
@@ -116,10 +123,11 @@ class SpecTrunk(nn.Module):
         width: int = 24,
         n_features: int = 64,
         dropout: float = 0.3,
+        f_min: float = 0.0,
     ):
         super().__init__()
         self.spectrum = LogSpectrum(
-            sample_rate, win_length, n_fft, hop=win_length // 4, f_max=f_max
+            sample_rate, win_length, n_fft, hop=win_length // 4, f_max=f_max, f_min=f_min
         )
         nb = self.spectrum.n_bins  # 328 at the defaults
         self.register_buffer("coord", torch.linspace(-1.0, 1.0, nb).view(1, 1, nb), False)
@@ -285,14 +293,22 @@ class PhysNet(nn.Module):
         return d_m * FT_PER_M  # (B,)
 
 
+# Chosen by measurement on the default simulated set, session protocol, 5 folds (MAE ft):
+# frames of 2048 / f_max 2 kHz gave specnet 1.87 and physnet 1.84; frames of 4096 (6.1 Hz
+# resolution, 3 Hz bins) gave 1.66 / 1.82; with f_max 1.2 kHz (tread, tining and engine
+# orders; nothing above carries speed) 1.61 / 1.78. One 6288-sample frame (no averaging
+# over frames) was worse (1.99); a narrower net, more epochs or f_min 150 Hz no better.
+SPECTRUM_DEFAULTS = {"win_length": 4096, "n_fft": 8192, "f_max": 1200.0}
+
+
 @register(
     "specnet",
     default_length=6288,
-    description="ours: fixed log spectrum 0-2 kHz -> 1D CNN over frequency -> MLP",
+    description="ours: fixed log spectrum 0-1.2 kHz -> 1D CNN over frequency -> MLP",
     length_agnostic=True,
 )
 def _specnet(length: int, sample_rate: float = 25_000.0, init_bias: float = 0.0, **kw):
-    return SpecNet(sample_rate=sample_rate, init_bias=init_bias, **kw)
+    return SpecNet(sample_rate=sample_rate, init_bias=init_bias, **{**SPECTRUM_DEFAULTS, **kw})
 
 
 @register(
@@ -312,4 +328,4 @@ def _resnet1d_gap(length: int, init_bias: float = 0.0, **kw):
     length_agnostic=True,
 )
 def _physnet(length: int, sample_rate: float = 25_000.0, init_bias: float = 0.0, **kw):
-    return PhysNet(sample_rate=sample_rate, init_bias=init_bias, **kw)
+    return PhysNet(sample_rate=sample_rate, init_bias=init_bias, **{**SPECTRUM_DEFAULTS, **kw})
