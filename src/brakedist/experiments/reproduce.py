@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +51,9 @@ class ModelPlan:
     preset: str
     overrides: dict[str, Any] = field(default_factory=dict)
     max_train_windows: int | None = None
+    # Extra training seeds (same split) whose runs join ``ours_ensemble`` only; the
+    # model's own row is always the single run with the profile's seed.
+    ensemble_seeds: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -86,8 +89,8 @@ class Profile:
 
 def _profiles() -> dict[str, Profile]:
     ours = (
-        ModelPlan("specnet", "ours", "default"),
-        ModelPlan("physnet", "ours", "default"),
+        ModelPlan("specnet", "ours", "default", ensemble_seeds=(1, 2)),
+        ModelPlan("physnet", "ours", "default", ensemble_seeds=(1, 2)),
     )
     return {
         "quick": Profile(
@@ -184,14 +187,18 @@ def _ensemble(ds: Dataset, out: Path, protocol: str, folds, names: list[str]) ->
 
     from brakedist.data.windows import WindowTable
 
-    if len(names) < 2:
+    if not names:
         return []
     by_file = {e.file: i for i, e in enumerate(ds.entries)}
     scored = []
     for fold in folds:
         preds, keys = [], None
+        members = []
         for name in names:
-            with open(out / "runs" / name / protocol / f"fold{fold}" / "predictions.csv") as fh:
+            fold_dir = out / "runs" / name / protocol / f"fold{fold}"
+            members += [fold_dir, *sorted(fold_dir.glob("train_seed*"))]
+        for member in members:
+            with open(member / "predictions.csv") as fh:
                 rows = list(csv.DictReader(fh))
             k = [(r["file"], int(r["window_start"])) for r in rows]
             if keys is not None and k != keys:
@@ -351,14 +358,11 @@ def reproduce(
                     max_train_windows=plan.max_train_windows,
                     overrides=dict(plan.overrides),
                 )
-                fold_metrics.append(
-                    train_run(
-                        spec,
-                        out / "runs" / plan.name / protocol / f"fold{fold}",
-                        ds=ds,
-                        progress=False,
-                    )
-                )
+                fold_dir = out / "runs" / plan.name / protocol / f"fold{fold}"
+                fold_metrics.append(train_run(spec, fold_dir, ds=ds, progress=False))
+                for extra in plan.ensemble_seeds:
+                    member = replace(spec, overrides={**spec.overrides, "seed": extra})
+                    train_run(member, fold_dir / f"train_seed{extra}", ds=ds, progress=False)
             note = (
                 f"preset {plan.preset}"
                 + (f", {plan.overrides}" if plan.overrides else "")
@@ -385,7 +389,7 @@ def reproduce(
                     "ours",
                     protocol,
                     ens,
-                    "mean of our models' predictions per window",
+                    "mean of our models' predictions per window (every training seed)",
                 )
             )
 
