@@ -132,6 +132,22 @@ def test_evaluate_on_another_data_set_scores_every_session(trained, tmp_path):
     assert own["n_sessions"] < 12  # without --data only the test sessions
 
 
+def test_evaluate_on_another_data_set_keeps_the_runs_own_results(trained):
+    ds, run = trained
+    before = (run / "metrics.json").read_text()
+    res = cli("evaluate", run, "--data", ds, "--quiet")
+    assert res.exit_code == 0, res.output
+    assert (run / "metrics.json").read_text() == before
+    m = json.loads((run / "external" / ds.name / "metrics.json").read_text())
+    assert m["n_sessions"] == 12
+
+
+def test_train_rejects_a_length_the_model_cannot_take(tiny_dataset, tmp_path):
+    res = cli("train", tiny_dataset, "--model", "resnet1d_gap", "--length", 8, "--quiet",
+              "--out", tmp_path / "r")
+    assert_one_line_error(res, "cannot take windows of 8")
+
+
 def test_evaluate_rebuilds_the_same_test_split(trained, tmp_path):
     ds, run = trained
     res = cli("evaluate", run, "--out", tmp_path / "own", "--quiet")
@@ -232,7 +248,9 @@ def test_reproduce_quick_end_to_end(tmp_path):
     md = (out / "results.md").read_text()
     assert "3.79" in md and "3.19" in md and results["leak"] in md
     assert (out / "sweep" / "sweep.png").stat().st_size > 1000
-    assert results["sweep"]["chosen_length"] in (1000, 6288)
+    paper_rows = [r for r in results["sweep"]["rows"] if r["protocol"] == "paper"]
+    best = min(paper_rows, key=lambda r: r["val_mae_ft"])
+    assert results["sweep"]["chosen_length"] == best["length"]
     # The oracle is the floor: on the session protocol nothing we trained for one epoch
     # should come close, and the mean predictor is worse than the nominal-speed table.
     by = {(r["model"], r["protocol"]): r for r in results["rows"]}

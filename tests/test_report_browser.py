@@ -1,7 +1,9 @@
 """The report opened in a real headless Chromium (Debian's package, never a downloaded one).
 
-Needs ``/usr/bin/chromium`` (``.ci/browser.sh`` installs it) and Python Playwright (the
-``browser`` extra), whose driver ships inside its wheel; ``playwright install`` is never run.
+Needs ``/usr/bin/chromium`` (``.ci/run`` installs Debian's package) and Python Playwright
+(the ``browser`` extra, which ``make test-browser`` installs), whose driver ships inside its
+wheel; ``playwright install`` is never run. Under CI (``CI=true``) a missing browser fails
+the test instead of skipping it, so CI cannot pass without having opened the page.
 """
 
 from __future__ import annotations
@@ -31,11 +33,16 @@ LAPTOP = {"width": 1280, "height": 800}
 @pytest.fixture(scope="module")
 def report_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A quick run with its report (about 20 s)."""
+    in_ci = os.environ.get("CI", "").lower() == "true"
     if not CHROMIUM.exists():
-        pytest.skip(f"{CHROMIUM} not found: install Debian's chromium (.ci/browser.sh)")
-    pytest.importorskip(
-        "playwright.sync_api", reason="the browser extra (playwright) is not installed"
-    )
+        msg = f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)"
+        pytest.fail(msg) if in_ci else pytest.skip(msg)
+    if in_ci:
+        import playwright.sync_api  # noqa: F401 - must be there in CI
+    else:
+        pytest.importorskip(
+            "playwright.sync_api", reason="the browser extra (playwright) is not installed"
+        )
     cache = tmp_path_factory.mktemp("cache")
     mp = pytest.MonkeyPatch()
     mp.setenv("BRAKEDIST_CACHE", str(cache))

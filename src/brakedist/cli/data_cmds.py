@@ -125,7 +125,8 @@ def simulate(
         None,
         "--params",
         help="TOML file overriding physics parameters "
-        "([vehicle], [tire], [powertrain], [brakes], [sensor], [road.<surface>]).",
+        "(tables vehicle, tire, powertrain, brakes, sensor, road.<surface>; "
+        "see docs/simulator.md).",
     ),
     zip_: bool = typer.Option(False, "--zip", help="Store sessions in brake_data_csv.zip."),
     force: bool = typer.Option(False, "--force", help="Replace an existing data set."),

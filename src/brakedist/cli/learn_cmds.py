@@ -36,13 +36,18 @@ def models(
             i.input_form,
             str(i.default_length),
             f"{i.n_params:,}",
-            f"{i.macs / 1e6:.1f} M",
+            _count(i.macs),
             "yes" if i.length_agnostic else "no",
         )
     console = Console()
     console.print(table)
     for i in infos:
         console.print(f"[bold]{i.name}[/bold]: {i.description}")
+
+
+def _count(n: int) -> str:
+    """Multiply-adds in a unit that keeps them readable (18.9 k, 69.6 M)."""
+    return f"{n / 1e6:.1f} M" if n >= 1e6 else f"{n / 1e3:.1f} k"
 
 
 def _print_metrics(m: dict) -> None:
@@ -87,7 +92,7 @@ def train(
         preset=preset,
         seed=seed,
         k=folds,
-        overrides={"epochs": epochs} if epochs else {},
+        overrides={} if epochs is None else {"epochs": epochs},
     )
     spec.resolved_length()  # unknown model -> exit 2 before any loading
     _print_metrics(train_run(spec, out, resume=resume, progress=not quiet))
@@ -102,7 +107,10 @@ def evaluate(
         help="Score every session of this data set instead of the run's own test sessions.",
     ),
     out: Path | None = typer.Option(
-        None, "--out", help="Folder for metrics.json and predictions.csv (default: the run folder)."
+        None,
+        "--out",
+        help="Folder for metrics.json and predictions.csv (default: the run folder; "
+        "with --data, RUN/external/<data set name>).",
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
@@ -117,7 +125,7 @@ def sweep(
     dataset: Path = typer.Argument(..., help="Data set folder or zip."),
     out: Path = typer.Option(..., "--out", help="Sweep folder to write."),
     preset: str = typer.Option("default", help="Training preset of each linear run."),
-    epochs: int | None = typer.Option(8, help="Epochs per length (None: the preset's)."),
+    epochs: int = typer.Option(8, help="Epochs per length (0 is rejected)."),
     seed: int = typer.Option(0, help="Seed."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
@@ -133,7 +141,7 @@ def sweep(
         preset=preset,
         seed=seed,
         progress=not quiet,
-        overrides={"epochs": epochs} if epochs else {},
+        overrides={} if epochs is None else {"epochs": epochs},
     )
     typer.echo(
         f"chosen length {res['chosen_length']} (paper protocol), "

@@ -23,6 +23,7 @@ import shutil
 import tempfile
 import threading
 import zipfile
+import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -728,6 +729,14 @@ class Dataset:
         }
 
 
+def _open_zip(path: Path) -> zipfile.ZipFile:
+    """Open a zip, or one clear line for a damaged one."""
+    try:
+        return zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as err:
+        raise InputError(f"not a readable zip ({err})", path) from None
+
+
 class _Source:
     """Where the session CSVs live: a folder, or a zip (standalone or inside the folder)."""
 
@@ -814,7 +823,7 @@ def _load_session(
     try:
         with src.lock:  # one reader at a time on the shared zip file handle
             data = src.zip.read(info)
-    except (zipfile.BadZipFile, OSError, EOFError) as err:
+    except (zipfile.BadZipFile, OSError, EOFError, zlib.error) as err:
         raise InputError(f"cannot read from the zip ({err})", display) from None
     arr, fs = read_session_csv(data, display)
     del data
@@ -856,7 +865,7 @@ def _load(
                     str(root / "truth.csv"),
                 )
         elif root.is_file() and zipfile.is_zipfile(root):
-            with zipfile.ZipFile(root) as zf:
+            with _open_zip(root) as zf:
                 for info in zf.infolist():
                     _check_member_name(info.filename, str(root))
                 prefix = _find_zip_prefix(zf, root)
@@ -870,6 +879,8 @@ def _load(
                         )
                 except UnicodeDecodeError as err:
                     raise InputError(f"not UTF-8 text ({err.reason})", entry_display) from None
+                except (zipfile.BadZipFile, OSError, EOFError, zlib.error) as err:
+                    raise InputError(f"damaged zip member ({err})", entry_display) from None
             src.open_zip(root, (f"{prefix}{SESSIONS_DIR}/",))
         elif root.exists():
             raise InputError("not a data set folder or zip", root)

@@ -69,7 +69,6 @@ class Profile:
         sweep_lengths: sweep lengths (None: the paper's 21).
         sweep_preset: preset of the sweep's linear runs.
         sweep_overrides: its TrainConfig overrides.
-        sweep_max_windows: training windows per sweep length (None: all).
         models: the model rows.
         note: what the profile is for.
     """
@@ -82,7 +81,6 @@ class Profile:
     sweep_lengths: tuple[int, ...] | None
     sweep_preset: str
     sweep_overrides: dict[str, Any]
-    sweep_max_windows: int | None
     models: tuple[ModelPlan, ...]
     note: str
 
@@ -102,7 +100,6 @@ def _profiles() -> dict[str, Profile]:
             sweep_lengths=(1000, 6288),
             sweep_preset="quick",
             sweep_overrides={"epochs": 1},
-            sweep_max_windows=200,
             models=(
                 ModelPlan("linear", "baseline", "quick", {"epochs": 1}),
                 ModelPlan("resnet1d", "paper", "quick", {"epochs": 1}, 32),
@@ -121,7 +118,6 @@ def _profiles() -> dict[str, Profile]:
             sweep_lengths=None,
             sweep_preset="default",
             sweep_overrides={"epochs": 8, "patience": 3, "batch_size": 128},
-            sweep_max_windows=2000,
             models=(
                 ModelPlan("linear", "baseline", "default", {"epochs": 20}),
                 ModelPlan("resnet1d", "paper", "default", {"epochs": 8}, 400),
@@ -140,7 +136,6 @@ def _profiles() -> dict[str, Profile]:
             sweep_lengths=None,
             sweep_preset="paper",
             sweep_overrides={},
-            sweep_max_windows=None,
             models=(
                 ModelPlan("linear", "baseline", "paper"),
                 ModelPlan("resnet1d", "paper", "paper"),
@@ -181,22 +176,39 @@ def _peer_predictions(ds: Dataset, split, seed: int) -> np.ndarray | None:
     return np.asarray(model.predict(gather(ds, split.test).astype(np.float64)), dtype=float)
 
 
-def _ensemble(ds: Dataset, out: Path, protocol: str, folds, names: list[str]) -> list[dict]:
-    """Average our models' window predictions (same split, same windows) and score them."""
+def _simulated_with(data: Path, cfg) -> bool:
+    """Whether ``data`` holds a complete data set simulated with exactly this protocol."""
+    import json
+
+    recipe = data / "simulation.json"
+    if not (data / "data_entry.csv").is_file() or not recipe.is_file():
+        return False
+    try:
+        saved = json.loads(recipe.read_text())["protocol"]
+    except (ValueError, KeyError):
+        return False
+    return saved == json.loads(json.dumps(asdict(cfg), default=list))
+
+
+def _ensemble(ds: Dataset, out: Path, protocol: str, folds, plans: list[ModelPlan]) -> list[dict]:
+    """Average our models' window predictions (same split, same windows) and score them.
+
+    Members: each plan's run with the profile's seed plus its ``ensemble_seeds`` runs.
+    """
     import csv
 
     from brakedist.data.windows import WindowTable
 
-    if not names:
+    if not plans:
         return []
     by_file = {e.file: i for i, e in enumerate(ds.entries)}
     scored = []
     for fold in folds:
         preds, keys = [], None
         members = []
-        for name in names:
-            fold_dir = out / "runs" / name / protocol / f"fold{fold}"
-            members += [fold_dir, *sorted(fold_dir.glob("train_seed*"))]
+        for plan in plans:
+            fold_dir = out / "runs" / plan.name / protocol / f"fold{fold}"
+            members += [fold_dir, *(fold_dir / f"train_seed{s}" for s in plan.ensemble_seeds)]
         for member in members:
             with open(member / "predictions.csv") as fh:
                 rows = list(csv.DictReader(fh))
@@ -292,11 +304,10 @@ def reproduce(
         from brakedist.sim import ProtocolConfig, simulate_dataset
 
         data = out / "data"
-        if not (data / "data_entry.csv").is_file():
+        cfg = ProtocolConfig(seed=seed, **prof.sim)
+        if not _simulated_with(data, cfg):  # absent, or from another seed or profile
             console.log(f"simulating the default data set into {data}")
-            simulate_dataset(
-                data, ProtocolConfig(seed=seed, **prof.sim), progress=progress, force=True
-            )
+            simulate_dataset(data, cfg, progress=progress, force=True)
         timings["simulate_s"] = time.time() - t0
     data = str(data)
     t = time.time()
@@ -381,7 +392,7 @@ def reproduce(
                 f"+- {row['mae_ft_std']:.2f} ft ({row['seconds']:.0f} s)"
             )
 
-        ens = _ensemble(ds, out, protocol, folds, [p.name for p in prof.models if p.kind == "ours"])
+        ens = _ensemble(ds, out, protocol, folds, [p for p in prof.models if p.kind == "ours"])
         if ens:
             rows.append(
                 _row(

@@ -8,8 +8,6 @@ A run folder holds ``run.json`` (the resolved spec: enough to rebuild the split)
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,35 +19,7 @@ from brakedist.data.splits import Split, make_split
 from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError
 from brakedist.evaluate import metrics
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write a text file via a temporary sibling and a rename.
-
-    Args:
-        path: destination.
-        text: content.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json(path: Path, obj: Any) -> None:
-    """Atomic, indented JSON.
-
-    Args:
-        path: destination.
-        obj: JSON-serialisable object.
-    """
-    write_text_atomic(path, json.dumps(obj, indent=2, default=float) + "\n")
+from brakedist.io import write_json, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -85,9 +55,9 @@ class RunSpec:
 
     def resolved_length(self) -> int:
         """The window length, from the spec or the model's default."""
-        from brakedist.models.registry import model_info
+        from brakedist.models.registry import default_length
 
-        return int(self.length or model_info(self.model).default_length)
+        return int(default_length(self.model) if self.length is None else self.length)
 
 
 def _subsample(table: WindowTable, n: int | None, seed: int) -> WindowTable:
@@ -191,13 +161,15 @@ def train_run(
     Returns:
         The test metrics (also written to out/metrics.json).
     """
+    from brakedist.models.registry import check_length
     from brakedist.train.checkpoint import load_checkpoint, predict
     from brakedist.train.config import TrainConfig
     from brakedist.train.fit import fit
 
     out = Path(out)
-    ds = ds or load_dataset(spec.dataset, progress=progress)
     length = spec.resolved_length()
+    check_length(spec.model, length, **spec.model_kwargs)  # exit 2 before any loading
+    ds = ds or load_dataset(spec.dataset, progress=progress, min_window=length)
     split = split_for(ds, spec)
     if len(split.train) == 0 or len(split.val) == 0 or len(split.test) == 0:
         raise InputError(
@@ -285,14 +257,14 @@ def evaluate_run(
     spec, ckpt = load_run(run)
     module, meta = load_checkpoint(ckpt)
     contract = meta.get("contract", {})
-    ds = load_dataset(data or spec.dataset, progress=progress)
+    length = spec.resolved_length()
+    ds = load_dataset(data or spec.dataset, progress=progress, min_window=length)
     fs = float(contract.get("sample_rate", ds.sample_rate))
     if abs(ds.sample_rate - fs) > 1e-6 * fs:
         raise InputError(
             f"data sampled at {ds.sample_rate:g} Hz; the model was trained at {fs:g} Hz",
             file=data or spec.dataset,
         )
-    length = spec.resolved_length()
     if data is None:
         table = split_for(ds, spec).test
     else:
@@ -310,7 +282,13 @@ def evaluate_run(
         length=length,
         data=str(data or spec.dataset),
     )
-    dest = Path(out) if out else Path(run if Path(run).is_dir() else Path(run).parent)
+    folder = Path(run if Path(run).is_dir() else Path(run).parent)
+    if out:
+        dest = Path(out)
+    elif data is None:
+        dest = folder
+    else:  # never overwrite the run's own test results with another data set's
+        dest = folder / "external" / Path(data).name.removesuffix(".zip")
     write_json(dest / "metrics.json", m)
     write_predictions(dest / "predictions.csv", ds, table, pred)
     return m

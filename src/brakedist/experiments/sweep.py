@@ -9,7 +9,9 @@ import numpy as np
 
 from brakedist.data.layout import Dataset
 from brakedist.data.windows import sweep_lengths
-from brakedist.experiments.runs import RunSpec, train_run, write_json, write_text_atomic
+from brakedist.errors import InputError
+from brakedist.experiments.runs import RunSpec, train_run
+from brakedist.io import write_json, write_text_atomic
 
 
 def run_sweep(
@@ -21,7 +23,6 @@ def run_sweep(
     protocols: Sequence[str] = ("paper", "session"),
     preset: str = "default",
     overrides: dict | None = None,
-    max_train_windows: int | None = 3000,
     seed: int = 0,
     progress: bool = True,
 ) -> dict:
@@ -38,9 +39,6 @@ def run_sweep(
         protocols: protocols to sweep.
         preset: training preset of each linear run.
         overrides: TrainConfig overrides (e.g. fewer epochs).
-        max_train_windows: train each length on a seeded subset of at most this many
-            windows (short lengths have tens of thousands of near-duplicate windows);
-            None trains on all. Validation and test always use every window.
         seed: seed of splits and training.
         progress: a progress bar over the runs.
     """
@@ -74,11 +72,7 @@ def run_sweep(
                             "n_windows": m["n_windows"],
                         }
                     )
-                except Exception as err:  # a length with too few windows: keep going
-                    from brakedist.errors import InputError
-
-                    if not isinstance(err, InputError):
-                        raise
+                except InputError:  # a length with too few windows: keep going
                     rows.append(
                         {
                             "protocol": protocol,

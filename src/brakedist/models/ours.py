@@ -12,8 +12,9 @@ parameters), length-agnostic, and built around what carries the label:
 
 Models:
 
-- ``specnet``: fixed log-power spectrum (Hann frames, zero-padded FFT, averaged over frames,
-  0-2 kHz) -> small 1D CNN over frequency with a frequency-coordinate channel -> MLP.
+- ``specnet``: fixed log-power spectrum (Hann frames, zero-padded FFT, averaged over frames;
+  registered with 4096-sample frames and 0-1.2 kHz, see ``SPECTRUM_DEFAULTS``) -> small 1D
+  CNN over frequency with a frequency-coordinate channel -> MLP.
 - ``resnet1d_gap``: the paper's residual blocks after a strided stem, global average
   pooling over time, dropout, Linear.
 - ``physnet``: the ``specnet`` trunk with a physics-shaped head predicting speed,
@@ -129,7 +130,7 @@ class SpecTrunk(nn.Module):
         self.spectrum = LogSpectrum(
             sample_rate, win_length, n_fft, hop=win_length // 4, f_max=f_max, f_min=f_min
         )
-        nb = self.spectrum.n_bins  # 328 at the defaults
+        nb = self.spectrum.n_bins  # 328 at the class defaults, 394 as registered
         self.register_buffer("coord", torch.linspace(-1.0, 1.0, nb).view(1, 1, nb), False)
         self.in_norm = nn.BatchNorm1d(3)  # standardise each axis' log power
         w1, w2, w3 = width, (3 * width) // 2, 2 * width

@@ -210,3 +210,38 @@ def _ensure_loaded() -> None:
     import brakedist.models.linear  # noqa: F401
     import brakedist.models.ours  # noqa: F401
     import brakedist.models.resnet  # noqa: F401
+
+
+def default_length(name: str) -> int:
+    """A model's default window length, without building it.
+
+    Args:
+        name: registry name.
+    """
+    return int(_entry(name).default_length)
+
+
+def check_length(name: str, length: int, **kw) -> None:
+    """Raise InputError unless the model builds and runs on windows of ``length`` samples.
+
+    One forward pass of a zero window, so a length a model cannot take (too short for its
+    pooling or its spectrum frames) is one clear line before any data are loaded.
+
+    Args:
+        name: registry name.
+        length: window length in samples.
+        **kw: model-factory arguments.
+    """
+    if length < 1:
+        raise InputError(f"window length must be positive, got {length}")
+    try:
+        model = create_model(name, length=length, **kw).eval()
+        with torch.no_grad():
+            model(torch.zeros(2, 3, length))
+    except InputError:
+        raise
+    except (ValueError, RuntimeError, TypeError) as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise InputError(
+            f"model {name!r} cannot take windows of {length} samples ({first})"
+        ) from None

@@ -12,8 +12,6 @@ import csv
 import html
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from brakedist.errors import InputError
+from brakedist.io import write_text_atomic
 
 RAW_WINDOW = 6288  # samples per raw window shown (the paper's length, 0.25 s at 25 kHz)
 MPH = 0.44704  # m/s per mph
@@ -701,19 +700,6 @@ def render_figures(data: RunData) -> dict[str, bytes | None]:
     return out
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     """Write the self-contained report page of a run.
 
@@ -731,5 +717,5 @@ def write_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     data = collect(run_dir)
     figs = render_figures(data)
     path = Path(out) if out is not None else Path(run_dir) / "report.html"
-    _write_atomic(path, render(data, figs, seconds=time.time() - t0))
+    write_text_atomic(path, render(data, figs, seconds=time.time() - t0))
     return path

@@ -13,6 +13,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 
+from brakedist.io import write_text_atomic
 from brakedist.sim.params import SimParams, load_params
 from brakedist.sim.protocol import (
     ProtocolConfig,
@@ -130,5 +131,5 @@ def simulate_dataset(
         path = write_dataset(out, entries, signals(), cfg.sample_rate, truth, zip=zip, force=force)
     # The recipe beside the data, so a data set says how it was made.
     recipe = {"protocol": asdict(cfg), "params": params.to_dict(), "generator": "brakedist"}
-    (path / "simulation.json").write_text(json.dumps(recipe, indent=1, default=list))
+    write_text_atomic(path / "simulation.json", json.dumps(recipe, indent=1, default=list))
     return path
