@@ -118,14 +118,7 @@ def estimate(profile: str, data: Path | None) -> dict:
         lengths = list(prof.sweep_lengths or sweep_lengths())
         for protocol in ("paper", "session"):
             for L in lengths:
-                s = one_epoch(
-                    "linear",
-                    protocol,
-                    L,
-                    prof.sweep_preset,
-                    prof.sweep_overrides,
-                    prof.sweep_max_windows,
-                )
+                s = one_epoch("linear", protocol, L, prof.sweep_preset, prof.sweep_overrides, None)
                 rows.append(
                     {
                         "run": f"sweep linear L={L} {protocol}",
