@@ -139,10 +139,10 @@ def estimate(profile: str, data: Path | None) -> dict:
                         "run": f"{plan.name} {protocol}",
                         "epoch_s": round(s, 2),
                         "epochs": epochs,
-                        "runs": len(folds),
+                        "runs": len(folds) * (1 + len(plan.ensemble_seeds)),
                     }
                 )
-                total += s * epochs * len(folds)
+                total += s * epochs * len(folds) * (1 + len(plan.ensemble_seeds))
     return {
         "what": f"ESTIMATE of brakedist reproduce --profile {profile}: one timed epoch per run "
         "(fold 0, the profile's preset and window budget) times its epochs and folds; "
