@@ -7,7 +7,6 @@ import io
 import logging
 import math
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Iterator, Sequence
@@ -23,7 +22,8 @@ from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint
 from torch.utils.data import DataLoader, Sampler, TensorDataset
 
 from brakedist.errors import InputError
-from brakedist.train.checkpoint import AtomicCheckpointIO, chmod_default, read_checkpoint
+from brakedist.io import write_text_atomic
+from brakedist.train.checkpoint import AtomicCheckpointIO, read_checkpoint
 from brakedist.train.config import TrainConfig
 from brakedist.train.module import BrakeRegressor
 
@@ -85,7 +85,7 @@ class EpochSeededSampler(Sampler[int]):
 
 
 def write_csv_atomic(path: Path, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
-    """Write ``rows`` as CSV to a temp file beside ``path``, then ``os.replace`` it.
+    """Write ``rows`` as CSV atomically (see :func:`brakedist.io.write_text_atomic`).
 
     Args:
         path: destination.
@@ -97,15 +97,7 @@ def write_csv_atomic(path: Path, rows: Sequence[dict[str, Any]], fields: Sequenc
     w.writeheader()
     for r in rows:
         w.writerow({k: r[k] for k in fields})
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(buf.getvalue())
-        chmod_default(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, buf.getvalue())
 
 
 class _Curves(Callback):
