@@ -107,42 +107,15 @@ def run_sweep(
 
 
 def plot_sweep(result: dict, path: Path) -> None:
-    """The analog of the paper's Fig. 2a: validation L1 against window length.
+    """The analog of the paper's Fig. 2a (the report's sweep figure), as a PNG.
 
     Args:
         result: what :func:`run_sweep` returns.
-        path: PNG to write.
+        path: PNG to write (atomically).
     """
-    import matplotlib
+    from brakedist.report.figures import sweep_figure, to_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)
-    for protocol, style in (("paper", "o-"), ("session", "s--")):
-        r = [x for x in result["rows"] if x["protocol"] == protocol]
-        if not r:
-            continue
-        ax.plot(
-            [x["length"] for x in r],
-            [x["val_mae_ft"] for x in r],
-            style,
-            ms=4,
-            label=f"{protocol} protocol (validation)",
-        )
-        best = result["chosen_by_protocol"].get(protocol)
-        if best:
-            y = next(x["val_mae_ft"] for x in r if x["length"] == best)
-            ax.plot([best], [y], "*", color="tab:green", ms=14, zorder=5)
-    ax.axvline(6288, color="grey", lw=0.8, ls=":", label="paper's choice (6288)")
-    ax.set_xscale("log")
-    ax.set_xlabel("window length (samples at the data's rate)")
-    ax.set_ylabel("L1 loss (ft)")
-    ax.set_title("Linear baseline: error against window length")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(to_png(sweep_figure(result)))
     tmp.replace(path)
