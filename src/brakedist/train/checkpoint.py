@@ -1,9 +1,14 @@
-"""Atomic checkpoint writes, loading a trained model, and batch prediction on raw windows."""
+"""Atomic checkpoint writes, safe loading of a trained model, batch prediction on raw windows.
+
+Checkpoints are read only through :func:`brakedist.modelfile.read_model_file` (torch's
+weights-only unpickler), Lightning's resume included: a model file cannot run code.
+"""
 
 from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -11,9 +16,10 @@ import numpy as np
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from brakedist.errors import InputError
+from brakedist.errors import InputError, excerpt
+from brakedist.modelfile import META_KEY, read_model_file
 
-META_KEY = "brakedist"
+__all__ = ["META_KEY", "AtomicCheckpointIO", "load_checkpoint", "predict", "read_checkpoint"]
 
 
 def chmod_default(path: str | os.PathLike) -> None:
@@ -27,11 +33,29 @@ def chmod_default(path: str | os.PathLike) -> None:
     os.chmod(path, 0o666 & ~umask)
 
 
-class AtomicCheckpointIO(TorchCheckpointIO):
-    """Write each checkpoint to a temp file in the target folder, then ``os.replace`` it.
+def _plain(obj: Any) -> Any:
+    """``obj`` with every mapping turned into a plain dict (recursively).
 
-    A crash mid-write leaves the previous checkpoint intact (never a truncated file that a
-    later ``resume`` would trust), and the temp file is removed on failure.
+    Lightning keeps hyperparameters in its ``AttributeDict``; the weights-only unpickler
+    that reads our files accepts plain containers only, so none other is ever written.
+    """
+    if isinstance(obj, Mapping):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_plain(v) for v in obj)
+    return obj
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Write each checkpoint atomically in plain containers; read it back weights-only.
+
+    Writes go to a temp file in the target folder, then ``os.replace``: a crash mid-write
+    leaves the previous checkpoint intact (never a truncated file that a later ``resume``
+    would trust), and the temp file is removed on failure. Reads (Lightning's
+    ``trainer.fit(ckpt_path=...)``) go through :func:`read_checkpoint`, so ``--resume`` is
+    as safe as ``predict``.
     """
 
     def save_checkpoint(
@@ -48,6 +72,10 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             raise TypeError("AtomicCheckpointIO does not support storage_options")
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
+        checkpoint = {
+            k: _plain(v) if k in ("hyper_parameters", META_KEY) else v
+            for k, v in checkpoint.items()
+        }
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as f:
@@ -60,9 +88,27 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             Path(tmp).unlink(missing_ok=True)
             raise
 
+    def load_checkpoint(
+        self, path: str | os.PathLike, map_location: Any = None, weights_only: Any = None
+    ) -> dict[str, Any]:
+        """Read a checkpoint for Lightning's restore, weights-only whatever it asks for.
+
+        Args:
+            path: the checkpoint (``trainer.fit(ckpt_path=...)``).
+            map_location: ignored: tensors load on CPU and Lightning moves them.
+            weights_only: ignored: always True (a resumed file must not run code either).
+
+        Returns:
+            The checkpoint dict.
+
+        Raises:
+            InputError: see :func:`read_checkpoint`.
+        """
+        return read_checkpoint(path)
+
 
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Load a checkpoint dict on CPU and check it is a brakedist checkpoint.
+    """Load a checkpoint dict on CPU, weights-only, and check it is a brakedist checkpoint.
 
     Args:
         path: checkpoint file.
@@ -71,27 +117,19 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         The raw checkpoint dict.
 
     Raises:
-        InputError: missing, unreadable, or not written by brakedist.
+        InputError: missing, unreadable, holding code or foreign objects (refused before
+            anything in it runs), or not written by brakedist.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("checkpoint not found", file=path)
-    try:
-        # Our own files: Lightning checkpoints hold plain containers but also its
-        # AttributeDict hparams, so the restricted weights-only loader cannot be used.
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - any unpickling failure means "not ours"
-        raise InputError(f"not a readable checkpoint ({type(err).__name__})", file=path) from None
-    if not isinstance(ckpt, dict) or META_KEY not in ckpt or "state_dict" not in ckpt:
-        raise InputError("not a brakedist checkpoint (no 'brakedist' metadata)", file=path)
-    return ckpt
+    return read_model_file(path)
 
 
-def load_checkpoint(path: str | os.PathLike):
+def load_checkpoint(path: str | os.PathLike, ckpt: dict[str, Any] | None = None):
     """Load a trained ``BrakeRegressor`` for inference.
 
     Args:
         path: a checkpoint written by ``fit`` (best.ckpt or last.ckpt).
+        ckpt: the dict :func:`read_checkpoint` already read from ``path`` (saves a second
+            read); None reads it.
 
     Returns:
         ``(module, meta)``: the module in eval mode on CPU (it takes RAW windows in g), and
@@ -103,14 +141,17 @@ def load_checkpoint(path: str | os.PathLike):
     """
     from brakedist.train.module import BrakeRegressor
 
-    ckpt = read_checkpoint(path)
+    if ckpt is None:
+        ckpt = read_checkpoint(path)
     meta = dict(ckpt[META_KEY])
     hp = dict(ckpt.get("hyper_parameters", {}))
     try:
         module = BrakeRegressor(**hp)
         module.load_state_dict(ckpt["state_dict"])
-    except (TypeError, RuntimeError, KeyError) as err:
-        raise InputError(f"checkpoint does not match this brakedist: {err}", file=path) from None
+    except (TypeError, ValueError, RuntimeError, KeyError) as err:
+        raise InputError(
+            f"checkpoint does not match this brakedist: {excerpt(str(err), 120)}", file=path
+        ) from None
     module.eval()
     return module, meta
 
