@@ -17,19 +17,28 @@ Keys:
 Every file is written atomically (temporary file in the same folder, then
 ``os.replace``), and the JSON sidecar is written last: an entry without its sidecar is
 incomplete and never trusted. A session that fails to parse is never written.
+
+The cache heals: an index or a sidecar that is not what we write (unreadable JSON, or
+valid JSON of the wrong types) is discarded with one :class:`BrakedistWarning` and
+rebuilt from the source files; it never causes a traceback.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import tempfile
 import time
+import warnings
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from brakedist.errors import BrakedistWarning
 
 #: Bump when the stored layout or the parser's semantics change: old entries then miss.
 CACHE_VERSION = 1
@@ -80,6 +89,40 @@ def key_for_zip_member(zip_path: Path, zip_stat: os.stat_result, info: zipfile.Z
     return hashlib.sha256(ident.encode()).hexdigest()[:40]
 
 
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _valid_stat_entry(key: Any, entry: Any) -> bool:
+    """An index entry as ``remember_stat`` writes it: path -> [size, mtime, hashed, key]."""
+    return (
+        isinstance(key, str)
+        and isinstance(entry, list)
+        and len(entry) == 4
+        and all(_is_int(v) and v >= 0 for v in entry[:3])
+        and isinstance(entry[3], str)
+        and len(entry[3]) == 40
+        and all(c in "0123456789abcdef" for c in entry[3])
+    )
+
+
+def _valid_sidecar(meta: Any) -> bool:
+    """A sidecar as ``put`` writes it: version, finite positive fs, a 2-D shape."""
+    if not isinstance(meta, dict) or meta.get("version") != CACHE_VERSION:
+        return False
+    fs, shape = meta.get("fs"), meta.get("shape")
+    return (
+        isinstance(fs, int | float)
+        and not isinstance(fs, bool)
+        and math.isfinite(fs)
+        and fs > 0
+        and isinstance(shape, list)
+        and len(shape) == 2
+        and all(_is_int(n) and n >= 0 for n in shape)
+        and shape[1] == 3
+    )
+
+
 def _atomic_write(path: Path, write) -> None:
     """Write ``path`` through ``write(fileobj)`` into a temp file, then rename into place."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -109,17 +152,43 @@ class SessionCache:
         self._index: dict[str, list] | None = None
         self._dirty: dict[str, list] = {}
         self.writable = True
+        self._warned: set[str] = set()
+
+    def _warn(self, kind: str, message: str) -> None:
+        """One warning per kind of damage per cache object (not one per session)."""
+        if kind not in self._warned:
+            self._warned.add(kind)
+            warnings.warn(message, BrakedistWarning, stacklevel=3)
 
     # ---- stat index -----------------------------------------------------------------
 
+    def _read_index_file(self) -> dict[str, list]:
+        """The index on disk, its bad entries dropped (and the damage warned about once)."""
+        try:
+            text = self._index_path.read_text()
+        except (OSError, ValueError):
+            return {}  # none yet (or unreadable): every file is simply hashed again
+        try:
+            raw = json.loads(text)
+        except ValueError:
+            raw = None
+        if not isinstance(raw, dict):
+            self._warn(
+                "index", f"session cache: damaged index {self._index_path} discarded; rebuilding"
+            )
+            return {}
+        good = {k: v for k, v in raw.items() if _valid_stat_entry(k, v)}
+        if len(good) != len(raw):
+            self._warn(
+                "index",
+                f"session cache: {len(raw) - len(good)} damaged entries of the index "
+                f"{self._index_path} discarded; rebuilding",
+            )
+        return good
+
     def _load_index(self) -> dict[str, list]:
         if self._index is None:
-            try:
-                self._index = json.loads(self._index_path.read_text())
-                if not isinstance(self._index, dict):
-                    self._index = {}
-            except (OSError, ValueError):
-                self._index = {}
+            self._index = self._read_index_file()
         return self._index
 
     def lookup_stat(self, path: Path, st: os.stat_result) -> str | None:
@@ -133,9 +202,9 @@ class SessionCache:
             The content key, or None when the file must be hashed.
         """
         entry = self._load_index().get(str(path))
-        if not entry or len(entry) != 4:
+        if entry is None:
             return None
-        size, mtime_ns, hashed_ns, key = entry
+        size, mtime_ns, hashed_ns, key = entry  # validated when the index was read
         if size != st.st_size or mtime_ns != st.st_mtime_ns:
             return None
         if hashed_ns - mtime_ns < RACY_NS:
@@ -160,12 +229,9 @@ class SessionCache:
             return
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            try:  # merge with what other processes wrote meanwhile
-                on_disk = json.loads(self._index_path.read_text())
-                if not isinstance(on_disk, dict):
-                    on_disk = {}
-            except (OSError, ValueError):
-                on_disk = {}
+            # Merge with what other processes wrote meanwhile (damaged entries dropped, so
+            # a rewrite also repairs the file).
+            on_disk = self._read_index_file()
             on_disk.update(self._dirty)
             data = json.dumps(on_disk, separators=(",", ":")).encode()
             _atomic_write(self._index_path, lambda fh: fh.write(data))
@@ -197,18 +263,36 @@ class SessionCache:
         """
         npy, meta_path = self.paths(key)
         try:
-            meta = json.loads(meta_path.read_text())
-            arr = np.load(npy, mmap_mode="r", allow_pickle=False)
+            text = meta_path.read_text()
         except (OSError, ValueError):
-            return None
-        if (
-            meta.get("version") != CACHE_VERSION
-            or list(arr.shape) != meta.get("shape")
-            or arr.dtype != np.float32
-            or arr.ndim != 2
-        ):
+            return None  # a miss, or an entry whose sidecar never landed: incomplete
+        try:
+            meta = json.loads(text)
+        except ValueError:
+            meta = None
+        arr = None
+        if _valid_sidecar(meta):
+            try:
+                arr = np.load(npy, mmap_mode="r", allow_pickle=False)
+            except (OSError, ValueError, EOFError):
+                arr = None
+        if arr is None or list(arr.shape) != meta["shape"] or arr.dtype != np.float32:
+            self._discard(key)
             return None
         return arr, float(meta["fs"])
+
+    def _discard(self, key: str) -> None:
+        """Remove a damaged entry (sidecar first: the entry is then incomplete, never used)."""
+        self._warn(
+            "entry",
+            f"session cache: damaged entry {key} in {self.root} discarded; rebuilding",
+        )
+        npy, meta_path = self.paths(key)
+        for p in (meta_path, npy):
+            try:
+                p.unlink()
+            except OSError:
+                pass
 
     def put(self, key: str, array: np.ndarray, fs: float) -> np.ndarray:
         """Store a parsed session and return it memory-mapped from the cache.

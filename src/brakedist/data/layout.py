@@ -11,17 +11,23 @@ DATASET/
 Row numbers in errors are 1-based data rows (the header is not counted), so session
 row ``r`` is sample index ``r - 1`` and ``valid_start``/``valid_stop`` are 0-based.
 Every problem raises :class:`~brakedist.errors.InputError`.
+
+Hostile input is bounded (see the limits below): no file is read past its cap, a zip
+member is inflated in chunks and never past its cap, error lines quote at most a short
+excerpt of the input, and every file of a data set must resolve inside its folder.
 """
 
 from __future__ import annotations
 
 import csv
+import glob
 import io
 import math
 import os
 import shutil
 import tempfile
 import threading
+import time
 import zipfile
 import zlib
 from collections import Counter
@@ -34,9 +40,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+try:
+    import fcntl
+except ImportError:  # Windows: temp folders are then cleaned by age only
+    fcntl = None  # type: ignore[assignment]
+
 from brakedist.data import cache as _cache
 from brakedist.data.windows import window_count
-from brakedist.errors import InputError
+from brakedist.errors import InputError, excerpt
 
 SURFACES = ("asphalt", "concrete")
 CHANNELS = ("ax_g", "ay_g", "az_g")
@@ -52,6 +63,106 @@ CLOCK_RTOL = 1e-3
 CLOCK_ATOL = 2e-9
 #: Sessions loaded at once (see _load).
 _LOAD_WORKERS = max(1, min(4, os.cpu_count() or 1))
+
+# ---- limits on hostile input ---------------------------------------------------------
+# Sizes are checked before reading (a file's size, a zip member's declared size) and again
+# while inflating, so a zip bomb costs one chunk of memory, not its inflated size.
+
+#: Largest session CSV, in bytes (loose file, or zip member once inflated): about 5.8 M
+#: rows of the writer's ~46 bytes, 3.9 min at 25 kHz (the paper's sessions are 8-15 s).
+#: ``$BRAKEDIST_MAX_SESSION_MB`` raises or lowers it.
+MAX_SESSION_BYTES = 256 << 20
+#: Largest data_entry.csv or truth.csv, in bytes (~1 M sessions).
+MAX_TABLE_BYTES = 64 << 20
+#: Longest line of a session CSV, in bytes (a row of four numbers is ~46).
+MAX_LINE_BYTES = 1024
+#: Longest field of data_entry.csv or truth.csv (Python's csv module's own limit).
+MAX_FIELD_CHARS = 131072
+#: Largest label: no car needs 1,000 ft to stop from any road speed (a 1e30 ft label is a
+#: unit or parsing error, and one such row drags a mean-squared fit to nonsense).
+MAX_LABEL_FT = 1000.0
+#: Zip members are inflated in chunks of this size.
+_CHUNK = 1 << 20
+
+
+def max_session_bytes() -> int:
+    """The session-size cap: ``$BRAKEDIST_MAX_SESSION_MB`` (MiB) if set, else the default.
+
+    Returns:
+        The cap in bytes.
+
+    Raises:
+        InputError: the variable is not a positive number.
+    """
+    env = os.environ.get("BRAKEDIST_MAX_SESSION_MB")
+    if not env:
+        return MAX_SESSION_BYTES
+    try:
+        mb = float(env)
+    except ValueError:
+        mb = -1.0
+    if not (mb > 0 and math.isfinite(mb)):
+        raise InputError(f"BRAKEDIST_MAX_SESSION_MB must be a positive number, got {excerpt(env)}")
+    return int(mb * (1 << 20))
+
+
+def _too_big(size: int, cap: int, what: str) -> str:
+    return f"{what} of {size:,} bytes is larger than the limit of {cap:,} bytes" + (
+        " ($BRAKEDIST_MAX_SESSION_MB)" if what.startswith("session") else ""
+    )
+
+
+def _read_file_capped(path: Path, cap: int, display: str, what: str) -> bytes:
+    """A file's bytes, refused before reading when it is larger than ``cap``."""
+    try:
+        with open(path, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size > cap:
+                raise InputError(_too_big(size, cap, what), display)
+            data = fh.read(cap + 1)  # a file that grew meanwhile is still cut at the cap
+    except FileNotFoundError:
+        raise InputError("file not found", display) from None
+    except IsADirectoryError:
+        raise InputError("is a folder, expected a CSV file", display) from None
+    except OSError as err:
+        raise InputError(f"cannot read ({err.strerror})", display) from None
+    if len(data) > cap:
+        raise InputError(_too_big(len(data), cap, what), display)
+    return data
+
+
+def _read_member_capped(
+    zf: zipfile.ZipFile, info: zipfile.ZipInfo, cap: int, display: str, what: str
+) -> bytearray:
+    """A zip member's bytes, inflated chunk by chunk and never past ``cap``.
+
+    The declared size is checked first (a bomb is refused without inflating anything);
+    the running count guards against a member that inflates past what it declares.
+    """
+    if info.file_size > cap:
+        raise InputError(_too_big(info.file_size, cap, what) + " once inflated", display)
+    buf = bytearray()
+    try:
+        with zf.open(info) as fh:
+            while chunk := fh.read(_CHUNK):
+                buf += chunk
+                if len(buf) > cap:
+                    raise InputError(_too_big(len(buf), cap, what) + " once inflated", display)
+    except (zipfile.BadZipFile, OSError, EOFError, zlib.error, RuntimeError) as err:
+        # RuntimeError: an encrypted member; NotImplementedError: an unknown compression.
+        raise InputError(f"cannot read from the zip ({excerpt(str(err), 100)})", display) from None
+    except NotImplementedError as err:
+        raise InputError(f"cannot read from the zip ({excerpt(str(err), 100)})", display) from None
+    return buf
+
+
+def _inside(path: Path, root_real: Path) -> bool:
+    """Whether ``path``, with every link followed, lies inside ``root_real`` (resolved)."""
+    try:
+        return path.resolve().is_relative_to(root_real)
+    except (OSError, RuntimeError):  # a link loop
+        return False
+
 
 Reporter = Callable[[InputError], None]
 
@@ -124,9 +235,12 @@ def _float(text: str, what: str, file: str, row: int) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise InputError(f"{what} {text.strip()!r} is not a number", file, row) from None
+        raise InputError(f"{what} {excerpt(text.strip())} is not a number", file, row) from None
     if not math.isfinite(v):
-        raise InputError(f"{what} is {text.strip()} (must be finite)", file, row)
+        t = text.strip()  # float() took it: a number's spelling, short unless padded
+        raise InputError(
+            f"{what} is {t if len(t) <= 40 else excerpt(t)} (must be finite)", file, row
+        )
     return v
 
 
@@ -137,7 +251,7 @@ def _int(text: str, what: str, file: str, row: int) -> int:
         pass
     v = _float(text, what, file, row)
     if not v.is_integer():
-        raise InputError(f"{what} {text.strip()!r} is not a whole number", file, row)
+        raise InputError(f"{what} {excerpt(text.strip())} is not a whole number", file, row)
     return int(v)
 
 
@@ -150,20 +264,44 @@ def _check_member_name(name: str, file: str, row: int | None = None) -> None:
         or ".." in p.parts
         or "\\" in name
     ):
-        raise InputError(f"path {name!r} points outside the data set", file, row)
+        raise InputError(f"path {excerpt(name)} points outside the data set", file, row)
+
+
+def _decode_table(data: bytes | bytearray, display: str) -> str:
+    """The text of a small CSV table (data_entry.csv, truth.csv), or one clear line."""
+    if b"\x00" in data[:8192]:
+        raise InputError("binary content, not a CSV text file", display)
+    try:
+        text = bytes(data).decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise InputError(f"not UTF-8 text ({err.reason} at byte {err.start})", display) from None
+    if "\r" in text and "\n" not in text:
+        raise InputError(
+            "lines end in CR only (classic Mac OS): save the file with LF or CRLF line endings",
+            display,
+        )
+    return text
 
 
 def _read_text(path: Path, display: str) -> str:
+    return _decode_table(_read_file_capped(path, MAX_TABLE_BYTES, display, "file"), display)
+
+
+def _csv_rows(text: str, display: str) -> list[list[str]]:
+    """All rows of a CSV table, or one line naming the line the csv module stopped at."""
+    # newline="": the csv module sees every line ending itself (a CR inside a quoted field
+    # stays data), as its documentation asks.
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows: list[list[str]] = []
     try:
-        return path.read_bytes().decode("utf-8-sig")
-    except FileNotFoundError:
-        raise InputError("file not found", display) from None
-    except IsADirectoryError:
-        raise InputError("is a folder, expected a CSV file", display) from None
-    except UnicodeDecodeError as err:
-        raise InputError(f"not UTF-8 text ({err.reason})", display) from None
-    except OSError as err:
-        raise InputError(f"cannot read ({err.strerror})", display) from None
+        for r in reader:
+            rows.append(r)
+    except csv.Error as err:
+        msg = str(err)
+        if "field larger than field limit" in msg:
+            msg = f"a field is longer than {MAX_FIELD_CHARS} characters (the limit)"
+        raise InputError(f"line {reader.line_num}: not readable as CSV ({msg})", display) from None
+    return rows
 
 
 # ---- data_entry.csv -----------------------------------------------------------------
@@ -171,7 +309,11 @@ def _read_text(path: Path, display: str) -> str:
 
 def _parse_data_entry(text: str, display: str, report: Reporter) -> list[tuple[int, SessionEntry]]:
     """Parse data_entry.csv text; report every bad row; return (row, entry) of good rows."""
-    rows = [r for r in csv.reader(io.StringIO(text))]
+    try:
+        rows = _csv_rows(text, display)
+    except InputError as err:
+        report(err)
+        return []
     # Blank lines are skipped but still counted, so row numbers match the file's lines.
     numbered = [(i, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
     if not numbered:
@@ -190,7 +332,11 @@ def _parse_data_entry(text: str, display: str, report: Reporter) -> list[tuple[i
             if missing:
                 parts.append("missing column(s) " + ", ".join(missing))
             if extra:
-                parts.append("unexpected column(s) " + ", ".join(repr(c) for c in extra))
+                parts.append(
+                    "unexpected column(s) "
+                    + ", ".join(excerpt(c, 30) for c in extra[:5])
+                    + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
+                )
             if dup:
                 parts.append("repeated column(s) " + ", ".join(dup))
             report(InputError("header: " + "; ".join(parts), display))
@@ -223,6 +369,13 @@ def _parse_data_entry(text: str, display: str, report: Reporter) -> list[tuple[i
             label = _float(rec["label_ft"], "label_ft", display, row)
             if label <= 0:
                 raise InputError(f"label_ft {label:g} is not positive", display, row)
+            if label > MAX_LABEL_FT:
+                raise InputError(
+                    f"label_ft {label:g} is above {MAX_LABEL_FT:g} ft, farther than any car "
+                    "needs to stop (a unit or parsing error?)",
+                    display,
+                    row,
+                )
             name = rec["file"].strip()
             if not name:
                 raise InputError("file name is empty", display, row)
@@ -244,7 +397,7 @@ def _parse_data_entry(text: str, display: str, report: Reporter) -> list[tuple[i
                 raise InputError(f"speed_mph {speed:g} is not positive", display, row)
             if name in seen:
                 raise InputError(
-                    f"duplicate file {name!r} (first at row {seen[name]})", display, row
+                    f"duplicate file {excerpt(name)} (first at row {seen[name]})", display, row
                 )
             seen[name] = row
             surface = _norm_surface(rec.get("surface", ""))
@@ -276,17 +429,16 @@ def read_data_entry(path: str | Path) -> list[SessionEntry]:
 
 
 def _parse_truth(text: str, display: str) -> dict[str, TruthRow]:
-    reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
-    if header is None:
+    rows = _csv_rows(text, display)
+    if not rows:
         raise InputError("empty file", display)
-    cols = [c.strip().lower() for c in header]
+    cols = [c.strip().lower() for c in rows[0]]
     if sorted(cols) != sorted(TRUTH_COLUMNS):
         raise InputError(
-            f"header must be {','.join(TRUTH_COLUMNS)}, found {','.join(cols)}", display
+            f"header must be {','.join(TRUTH_COLUMNS)}, found {excerpt(','.join(cols))}", display
         )
     out: dict[str, TruthRow] = {}
-    for row, cells in enumerate(reader, start=1):
+    for row, cells in enumerate(rows[1:], start=1):
         if not any(c.strip() for c in cells):
             continue
         if len(cells) != len(cols):
@@ -294,7 +446,7 @@ def _parse_truth(text: str, display: str) -> dict[str, TruthRow]:
         rec = dict(zip(cols, cells, strict=True))
         name = rec["file"].strip()
         if name in out:
-            raise InputError(f"duplicate file {name!r}", display, row)
+            raise InputError(f"duplicate file {excerpt(name)}", display, row)
         nums = {
             c: _float(rec[c], c, display, row)
             for c in ("speed_mps", "mu", "true_distance_ft", "expected_distance_ft")
@@ -319,39 +471,74 @@ def read_truth(path: str | Path) -> dict[str, TruthRow]:
 # ---- session CSVs -------------------------------------------------------------------
 
 _SESSION_TYPES = {"time_s": pa.float64(), **{c: pa.float32() for c in CHANNELS}}
+#: Session CSVs above this size are parsed on Arrow's thread pool (below it, one block or
+#: two, threads gain nothing).
+_THREADED_BYTES = 4 << 20
 
 
-def _locate_bad_row(data: bytes, display: str) -> InputError:
-    """Find the first unparseable row the slow way (only on the error path)."""
-    lines = data.split(b"\n")
-    last = len(lines) - 1
-    if lines[last] == b"":
-        last -= 1  # the final newline ends the last row; it does not start one
-    for i in range(1, last + 1):
-        line = lines[i].rstrip(b"\r")
-        fields = line.split(b",")
-        if len(fields) != len(SESSION_HEADER):
-            if i == last and not data.endswith(b"\n"):
-                return InputError(
-                    f"truncated file: last row has {len(fields)} of 4 columns", display, i
-                )
-            if line == b"":
-                return InputError("empty line", display, i)
-            return InputError(f"expected 4 columns, found {len(fields)}", display, i)
-        for name, f in zip(SESSION_HEADER, fields, strict=True):
-            try:
-                float(f)
-            except ValueError:
-                txt = f.decode(errors="replace").strip()
-                return InputError(f"{name} {txt!r} is not a number", display, i)
+def _locate_bad_row(data: bytes | bytearray, display: str) -> InputError:
+    """Find the first unparseable row the slow way (only on the error path).
+
+    Lines are visited one at a time (never a list of millions of them), and a line longer
+    than ``MAX_LINE_BYTES`` is reported by its length rather than parsed or quoted.
+    """
+    ends_with_newline = data.endswith(b"\n")
+    lines = iter(io.BytesIO(data))
+    next(lines, None)  # the header, already checked
+    prev: bytes | None = None
+    i = 0
+    for nxt in lines:
+        if prev is not None:
+            err = _check_line(prev, i, False, display)
+            if err is not None:
+                return err
+        prev, i = nxt, i + 1
+    if prev is not None:
+        err = _check_line(prev, i, not ends_with_newline, display)
+        if err is not None:
+            return err
     return InputError("cannot parse as CSV", display)
+
+
+def _check_line(raw: bytes, i: int, truncated: bool, display: str) -> InputError | None:
+    """The problem with one session row (``i`` 1-based, header not counted), if any."""
+    line = raw.rstrip(b"\n").rstrip(b"\r")
+    if len(line) > MAX_LINE_BYTES:
+        return InputError(
+            f"line of {len(line):,} bytes is longer than the limit of {MAX_LINE_BYTES}", display, i
+        )
+    fields = line.split(b",")
+    if len(fields) != len(SESSION_HEADER):
+        if truncated:
+            return InputError(
+                f"truncated file: last row has {len(fields)} of 4 columns", display, i
+            )
+        if line == b"":
+            return InputError("empty line", display, i)
+        return InputError(f"expected 4 columns, found {len(fields)}", display, i)
+    for name, f in zip(SESSION_HEADER, fields, strict=True):
+        try:
+            float(f)
+        except ValueError:
+            return InputError(f"{name} {excerpt(f.strip())} is not a number", display, i)
+    return None
+
+
+def _is_binary(head: bytes | bytearray) -> bool:
+    """NUL bytes, or mostly non-text bytes, in the first block: a recording, not a CSV."""
+    if b"\x00" in head:
+        return True
+    if len(head) < 256:
+        return False  # too little to judge by proportions (a BOM alone is 3 of 4 bytes)
+    text = bytes(range(32, 127)) + b"\t\n\r"
+    return len(head.translate(None, text)) > len(head) // 10
 
 
 def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray, float]:
     """Parse one session CSV (header ``time_s,ax_g,ay_g,az_g``).
 
     Args:
-        source: a path, or the file's bytes.
+        source: a path, or the file's bytes (a bytearray is parsed in place, not copied).
         name: how to name the file in errors.
 
     Returns:
@@ -361,28 +548,56 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
 
     Raises:
         InputError: bad header, text/NaN/inf in numbers, empty or truncated file,
-            fewer than 2 rows, non-monotonic or non-uniform clock; naming the row.
+            fewer than 2 rows, non-monotonic or non-uniform clock; naming the row. Also a
+            binary file, CR-only line endings, a line over ``MAX_LINE_BYTES`` and a file
+            over :func:`max_session_bytes`.
     """
-    if isinstance(source, bytes | bytearray | memoryview):
+    if isinstance(source, bytes | bytearray):
+        data = source
+    elif isinstance(source, memoryview):
         data = bytes(source)
     else:
-        try:
-            data = Path(source).read_bytes()
-        except FileNotFoundError:
-            raise InputError("file not found", name) from None
-        except OSError as err:
-            raise InputError(f"cannot read ({err.strerror})", name) from None
-    if not data.strip():
+        data = _read_file_capped(Path(source), max_session_bytes(), name, "session CSV")
+    if len(data) <= 65536 and not bytes(data).strip():
         raise InputError("empty file", name)
-    nl = data.find(b"\n")
-    head = (data if nl < 0 else data[:nl]).decode("utf-8-sig", errors="replace")
+    if _is_binary(data[:4096]):
+        raise InputError("binary content, not a CSV text file (time_s,ax_g,ay_g,az_g)", name)
+    nl = data.find(b"\n", 0, MAX_LINE_BYTES + 2)
+    if nl < 0:
+        if len(data) > MAX_LINE_BYTES + 1:
+            if b"\r" in data[: MAX_LINE_BYTES + 2]:
+                raise InputError(
+                    "lines end in CR only (classic Mac OS): save the file with LF or CRLF "
+                    "line endings",
+                    name,
+                )
+            raise InputError(
+                f"first line is longer than the limit of {MAX_LINE_BYTES} bytes "
+                f"(header must be {','.join(SESSION_HEADER)})",
+                name,
+            )
+        nl = len(data)
+    head = bytes(data[:nl]).decode("utf-8-sig", errors="replace")
     cols = tuple(c.strip().strip('"') for c in head.strip().split(","))
     if cols != SESSION_HEADER:
-        raise InputError(f"header must be {','.join(SESSION_HEADER)}, found {head.strip()!r}", name)
+        if "\r" in head.rstrip("\r"):
+            raise InputError(
+                "lines end in CR only (classic Mac OS): save the file with LF or CRLF line endings",
+                name,
+            )
+        raise InputError(
+            f"header must be {','.join(SESSION_HEADER)}, found {excerpt(head.strip())}", name
+        )
+    # Small files are parsed on this thread: Arrow's thread pool is then never started,
+    # so no worker thread can still be running while the interpreter exits after an error
+    # (an abort, exit 134, about one run in ten otherwise). Big files keep the pool.
+    threads = len(data) > _THREADED_BYTES
     try:
         table = pacsv.read_csv(
             pa.py_buffer(data),
-            read_options=pacsv.ReadOptions(skip_rows=1, column_names=list(SESSION_HEADER)),
+            read_options=pacsv.ReadOptions(
+                skip_rows=1, column_names=list(SESSION_HEADER), use_threads=threads
+            ),
             parse_options=pacsv.ParseOptions(ignore_empty_lines=False),
             convert_options=pacsv.ConvertOptions(column_types=_SESSION_TYPES, null_values=[]),
         )
@@ -560,9 +775,91 @@ def write_dataset(
         raise InputError("exists and is not a folder", out_dir)
     if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
         raise InputError("exists and is not empty (pass force to replace it)", out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
+        return _write_dataset(out_dir, entries, signals, fs, truth, zip)
+    except OSError as err:  # a read-only folder, a full disk: one line, not a traceback
+        raise InputError(
+            f"cannot write the data set here ({err.strerror or type(err).__name__})", out_dir
+        ) from None
+
+
+_TMP_TAG, _OLD_TAG = ".tmp-", ".old-"
+
+
+def _lock_dir(path: Path) -> int | None:
+    """Hold an exclusive ``flock`` on a folder; the kernel drops it when the process dies.
+
+    Returns:
+        The descriptor to close when done, or None where folders cannot be locked.
+    """
+    if fcntl is None:
+        return None
+    fd = os.open(path, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    return fd
+
+
+def _unlock(fd: int | None) -> None:
+    if fd is not None:
+        os.close(fd)
+
+
+def _abandoned(path: Path) -> bool:
+    """Whether a hidden temp folder was left by a writer that is gone (its lock is free)."""
+    if fcntl is None:  # no locks: trust only age
+        try:
+            return time.time() - path.stat().st_mtime > 86400
+        except OSError:
+            return False
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False  # a live writer holds it
+    finally:
+        os.close(fd)
+    # Free, but a writer could be between mkdtemp and its flock: leave the very young.
+    try:
+        return time.time() - path.stat().st_mtime > 10
+    except OSError:
+        return False
+
+
+def _clean_abandoned(out_dir: Path) -> None:
+    """Remove the temp folders a killed ``write_dataset`` into ``out_dir`` left behind.
+
+    ``.NAME.tmp-*`` (a data set half written) always goes; ``.NAME.old-*`` (the previous
+    data set, moved aside during a swap) only once ``out_dir`` exists again, so a kill
+    between the two renames of a swap never loses the old data set.
+    """
+    pattern = f".{glob.escape(out_dir.name)}"
+    for tag in (_TMP_TAG, _OLD_TAG):
+        if tag == _OLD_TAG and not out_dir.is_dir():
+            continue
+        for cand in out_dir.parent.glob(f"{pattern}{tag}*"):
+            if cand.is_dir() and not cand.is_symlink() and _abandoned(cand):
+                shutil.rmtree(cand, ignore_errors=True)
+
+
+def _write_dataset(
+    out_dir: Path,
+    entries: list[SessionEntry],
+    signals: Iterable[tuple[str, np.ndarray]] | Callable[[str], np.ndarray],
+    fs: float,
+    truth: list[TruthRow] | None,
+    zip: bool,
+) -> Path:
+    """write_dataset's body: build in a locked hidden sibling, then rename into place."""
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    _clean_abandoned(out_dir)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{_TMP_TAG}", dir=out_dir.parent))
+    held = None
+    try:
+        # Held until the rename: the next writer's clean-up knows this folder is alive.
+        held = _lock_dir(tmp)
         os.chmod(tmp, 0o777 & ~_umask())
         (tmp / "data_entry.csv").write_text(_entry_csv_text(entries))
         if truth is not None:
@@ -591,15 +888,21 @@ def write_dataset(
             if zf is not None:
                 zf.close()
         if out_dir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=out_dir.parent))
-            os.replace(out_dir, old / "d")
-            os.replace(tmp, out_dir)
-            shutil.rmtree(old, ignore_errors=True)
+            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{_OLD_TAG}", dir=out_dir.parent))
+            old_held = _lock_dir(old)
+            try:
+                os.replace(out_dir, old / "d")
+                os.replace(tmp, out_dir)
+                shutil.rmtree(old, ignore_errors=True)
+            finally:
+                _unlock(old_held)
         else:
             os.replace(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        _unlock(held)
     return out_dir
 
 
@@ -733,15 +1036,16 @@ def _open_zip(path: Path) -> zipfile.ZipFile:
     """Open a zip, or one clear line for a damaged one."""
     try:
         return zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError) as err:
-        raise InputError(f"not a readable zip ({err})", path) from None
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as err:
+        raise InputError(f"not a readable zip ({excerpt(str(err), 100)})", path) from None
 
 
 class _Source:
     """Where the session CSVs live: a folder, or a zip (standalone or inside the folder)."""
 
-    def __init__(self, display_root: str):
+    def __init__(self, display_root: str, root_real: Path):
         self.display_root = display_root
+        self.root_real = root_real  # every session file must resolve inside it
         self.folder: Path | None = None
         self.zip: zipfile.ZipFile | None = None
         self.zip_path: Path | None = None
@@ -750,10 +1054,7 @@ class _Source:
         self.lock = threading.Lock()
 
     def open_zip(self, zpath: Path, prefixes: Sequence[str]) -> None:
-        try:
-            self.zip = zipfile.ZipFile(zpath)
-        except (zipfile.BadZipFile, OSError) as err:
-            raise InputError(f"not a readable zip ({err})", zpath) from None
+        self.zip = _open_zip(zpath)
         self.zip_path = zpath
         self.zip_stat = zpath.stat()
         for info in self.zip.infolist():
@@ -783,26 +1084,40 @@ def _load_session(
     src: _Source, e: SessionEntry, store: _cache.SessionCache, entry_display: str, row: int
 ) -> tuple[np.ndarray, float]:
     """One session from the cache, or parsed (and cached) on a miss."""
+    cap = max_session_bytes()
     if src.folder is not None:
-        path = (src.folder / e.file).resolve()
-        display = str(src.folder / e.file)
+        link = src.folder / e.file
+        display = str(link)
         try:
+            path = link.resolve(strict=True)
             st = path.stat()
         except FileNotFoundError:
             raise InputError(
-                f"{e.file!r} is missing from {src.folder}", entry_display, row
+                f"{excerpt(e.file)} is missing from {src.folder}", entry_display, row
             ) from None
+        except (OSError, RuntimeError) as err:  # a link loop, a permission
+            msg = getattr(err, "strerror", None) or "a link loop"
+            raise InputError(
+                f"{excerpt(e.file)} cannot be opened ({msg})", entry_display, row
+            ) from None
+        # A link may point anywhere; following it out of the data set would let a data
+        # set read (and our error lines quote) any file. The target is never named.
+        if not path.is_relative_to(src.root_real):
+            raise InputError(
+                f"{excerpt(e.file)} is a link that leads outside the data set; refused",
+                entry_display,
+                row,
+            )
         if not path.is_file():
-            raise InputError(f"{e.file!r} is not a file", entry_display, row)
+            raise InputError(f"{excerpt(e.file)} is not a file", entry_display, row)
+        if st.st_size > cap:
+            raise InputError(_too_big(st.st_size, cap, "session CSV"), display)
         key = store.lookup_stat(path, st)
         if key is not None:
             hit = store.get(key)
             if hit is not None:
                 return hit
-        try:
-            data = path.read_bytes()
-        except OSError as err:
-            raise InputError(f"cannot read ({err.strerror})", display) from None
+        data = _read_file_capped(path, cap, display, "session CSV")
         key = _cache.key_for_bytes(data)
         hit = store.get(key)
         if hit is None:
@@ -814,17 +1129,16 @@ def _load_session(
     assert src.zip is not None and src.zip_path is not None and src.zip_stat is not None
     info = src.members.get(e.file)
     if info is None:
-        raise InputError(f"{e.file!r} is missing from {src.zip_path}", entry_display, row)
+        raise InputError(f"{excerpt(e.file)} is missing from {src.zip_path}", entry_display, row)
     display = f"{src.zip_path}:{info.filename}"
+    if info.file_size > cap:  # before the cache: a bomb costs nothing, not even a lookup
+        raise InputError(_too_big(info.file_size, cap, "session CSV") + " once inflated", display)
     key = _cache.key_for_zip_member(src.zip_path, src.zip_stat, info)
     hit = store.get(key)
     if hit is not None:
         return hit
-    try:
-        with src.lock:  # one reader at a time on the shared zip file handle
-            data = src.zip.read(info)
-    except (zipfile.BadZipFile, OSError, EOFError, zlib.error) as err:
-        raise InputError(f"cannot read from the zip ({err})", display) from None
+    with src.lock:  # one reader at a time on the shared zip file handle
+        data = _read_member_capped(src.zip, info, cap, display, "session CSV")
     arr, fs = read_session_csv(data, display)
     del data
     return store.put(key, arr, fs), fs
@@ -846,20 +1160,31 @@ def _load(
         n_problems += 1
         report(err)
 
-    src = _Source(str(root))
+    try:
+        root_real = root.resolve()
+    except (OSError, RuntimeError):
+        root_real = root.absolute()
+    src = _Source(str(root), root_real)
     truth_text: tuple[str, str] | None = None
+
+    def inside(p: Path) -> Path:
+        # data_entry.csv, truth.csv and the sessions' folder or zip obey the sessions' rule.
+        if p.exists() and not _inside(p, root_real):
+            raise InputError("is a link that leads outside the data set; refused", p)
+        return p
+
     try:
         if root.is_dir():
-            entry_path = root / "data_entry.csv"
+            entry_path = inside(root / "data_entry.csv")
             entry_display = str(entry_path)
             entry_text = _read_text(entry_path, entry_display)
-            if (root / SESSIONS_DIR).is_dir():
+            if inside(root / SESSIONS_DIR).is_dir():
                 src.folder = root / SESSIONS_DIR
-            elif (root / f"{SESSIONS_DIR}.zip").is_file():
+            elif inside(root / f"{SESSIONS_DIR}.zip").is_file():
                 src.open_zip(root / f"{SESSIONS_DIR}.zip", ("", f"{SESSIONS_DIR}/"))
             else:
                 raise InputError(f"neither {SESSIONS_DIR}/ nor {SESSIONS_DIR}.zip found", root)
-            if (root / "truth.csv").is_file():
+            if inside(root / "truth.csv").is_file():
                 truth_text = (
                     _read_text(root / "truth.csv", str(root / "truth.csv")),
                     str(root / "truth.csv"),
@@ -870,17 +1195,32 @@ def _load(
                     _check_member_name(info.filename, str(root))
                 prefix = _find_zip_prefix(zf, root)
                 entry_display = f"{root}:{prefix}data_entry.csv"
-                try:
-                    entry_text = zf.read(f"{prefix}data_entry.csv").decode("utf-8-sig")
-                    if f"{prefix}truth.csv" in zf.namelist():
-                        truth_text = (
-                            zf.read(f"{prefix}truth.csv").decode("utf-8-sig"),
-                            f"{root}:{prefix}truth.csv",
-                        )
-                except UnicodeDecodeError as err:
-                    raise InputError(f"not UTF-8 text ({err.reason})", entry_display) from None
-                except (zipfile.BadZipFile, OSError, EOFError, zlib.error) as err:
-                    raise InputError(f"damaged zip member ({err})", entry_display) from None
+                names = set(zf.namelist())
+                entry_text = _decode_table(
+                    _read_member_capped(
+                        zf,
+                        zf.getinfo(f"{prefix}data_entry.csv"),
+                        MAX_TABLE_BYTES,
+                        entry_display,
+                        "file",
+                    ),
+                    entry_display,
+                )
+                if f"{prefix}truth.csv" in names:
+                    truth_display = f"{root}:{prefix}truth.csv"
+                    truth_text = (
+                        _decode_table(
+                            _read_member_capped(
+                                zf,
+                                zf.getinfo(f"{prefix}truth.csv"),
+                                MAX_TABLE_BYTES,
+                                truth_display,
+                                "file",
+                            ),
+                            truth_display,
+                        ),
+                        truth_display,
+                    )
             src.open_zip(root, (f"{prefix}{SESSIONS_DIR}/",))
         elif root.exists():
             raise InputError("not a data set folder or zip", root)
@@ -902,7 +1242,8 @@ def _load(
                 missing = [e.file for e in entries if e.file not in truth]
                 if missing:
                     raise InputError(
-                        f"no row for {len(missing)} session(s), first {missing[0]!r}", truth_text[1]
+                        f"no row for {len(missing)} session(s), first {excerpt(missing[0])}",
+                        truth_text[1],
                     )
             except InputError as err:
                 rep(err)
