@@ -1,17 +1,23 @@
 """The Typer application and the one wrapper every command goes through.
 
 Exit status: 0 success, 2 bad input or usage (one line on stderr), 1 internal fault.
+
+Errors the data layer did not anticipate still reach the user as one line: an ``OSError``
+(a full disk, a folder that vanished) names the path and the reason, and a
+``MemoryError`` says the input is too large, both with exit 2; only a genuine bug
+(any other exception) is a traceback and exit 1.
 """
 
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Callable
 from typing import Any
 
 import typer
 
-from brakedist.errors import InputError
+from brakedist.errors import BrakedistWarning, InputError, excerpt
 
 app = typer.Typer(
     name="brakedist",
@@ -22,6 +28,21 @@ app = typer.Typer(
 )
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Our warnings as one ``warning: ...`` line; any other as Python shows it."""
+    if issubclass(category, BrakedistWarning):
+        typer.echo(f"warning: {' '.join(str(message).split())}", err=True)
+    else:
+        warnings._showwarnmsg_impl(  # type: ignore[attr-defined]
+            warnings.WarningMessage(message, category, filename, lineno, file, line)
+        )
+
+
+def _os_error_line(err: OSError) -> str:
+    where = f"{excerpt(str(err.filename), 160)[1:-1]}: " if err.filename else ""
+    return f"error: {where}{err.strerror or type(err).__name__}"
+
+
 def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Register a command whose :class:`InputError` becomes one stderr line and exit 2."""
 
@@ -29,9 +50,19 @@ def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callabl
         @functools.wraps(fn)
         def wrapper(*a: Any, **k: Any) -> Any:
             try:
-                return fn(*a, **k)
+                with warnings.catch_warnings():  # restores showwarning afterwards
+                    warnings.showwarning = _show_warning
+                    return fn(*a, **k)
             except InputError as err:
                 typer.echo(f"error: {err}", err=True)
+                raise typer.Exit(2) from None
+            except OSError as err:
+                typer.echo(_os_error_line(err), err=True)
+                raise typer.Exit(2) from None
+            except MemoryError:
+                typer.echo(
+                    "error: out of memory: the input is too large for this machine", err=True
+                )
                 raise typer.Exit(2) from None
 
         return app.command(*args, **kwargs)(wrapper)

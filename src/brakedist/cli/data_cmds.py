@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
@@ -82,7 +81,9 @@ def validate(
         raise typer.Exit(2)
     assert summary is not None
     if as_json:
-        typer.echo(json.dumps(summary, indent=2))
+        from brakedist.io import json_text
+
+        typer.echo(json_text(summary))  # strict JSON: never NaN or Infinity
     else:
         _print_summary(summary)
 
