@@ -25,19 +25,27 @@ def predict_session(
     Returns:
         ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft"}],
         "median_ft"}``.
+
+    Raises:
+        InputError: a model file that is not a brakedist checkpoint (or holds code: it is
+            refused unrun), a session CSV that breaks the contract, a span outside the file
+            or shorter than one window, a sample rate other than the model's.
     """
     from brakedist.experiments.runs import load_run
-    from brakedist.train.checkpoint import load_checkpoint, predict
+    from brakedist.modelfile import read_model_file
 
     run = Path(run)
     if run.is_file() and run.suffix == ".ckpt" and not (run.parent / "run.json").is_file():
-        ckpt = run
+        ckpt_path = run
     else:
-        _, ckpt = load_run(run)
-    module, meta = load_checkpoint(ckpt)
-    contract = meta.get("contract", {})
-    L = int(contract.get("window_length", meta.get("length")))
-    fs = float(contract.get("sample_rate"))
+        _, ckpt_path = load_run(run)
+    # The file and the input are checked before the model is built: bad input fails
+    # in about a second, without importing Lightning.
+    ckpt = read_model_file(ckpt_path)
+    meta = ckpt["brakedist"]
+    contract = meta["contract"]
+    L = int(contract["window_length"])
+    fs = float(contract["sample_rate"])
     sig, rate = read_session_csv(Path(csv), str(csv))
     if abs(rate - fs) > 1e-6 * fs:
         raise InputError(f"sampled at {rate:g} Hz; the model was trained at {fs:g} Hz", file=csv)
@@ -55,6 +63,9 @@ def predict_session(
         raise InputError(
             f"span of {b - a} rows is shorter than one window of {L} samples", file=csv
         )
+    from brakedist.train.checkpoint import load_checkpoint, predict
+
+    module, _ = load_checkpoint(ckpt_path, ckpt)
     view = np.lib.stride_tricks.sliding_window_view(span, L, axis=0)  # (n-L+1, 3, L)
     pred = predict(module, np.ascontiguousarray(view[rel], dtype=np.float32))
     return {

@@ -3,23 +3,96 @@
 A run folder holds ``run.json`` (the resolved spec: enough to rebuild the split),
 ``best.ckpt``/``last.ckpt`` and ``curves.csv`` from training, and ``metrics.json`` and
 ``predictions.csv`` from evaluation.
+
+A run owns its folder: a process writing it holds ``.brakedist.lock`` (a second one is
+refused with one line), a failed run removes what it wrote, and the data set in
+``run.json`` is an absolute, resolved path, so the run means the same from any folder.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from filelock import FileLock, Timeout
 
 from brakedist.data.layout import Dataset, load_dataset, speed_class
 from brakedist.data.splits import Split, make_split
 from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
-from brakedist.errors import InputError
+from brakedist.errors import InputError, excerpt
 from brakedist.evaluate import metrics
-from brakedist.io import write_json, write_text_atomic
+from brakedist.io import check_writable, ensure_dir, write_json, write_text_atomic
+
+#: The lock file a process writing a run folder holds (``flock``: freed if it dies).
+LOCK_NAME = ".brakedist.lock"
+
+
+@contextmanager
+def own_folder(out: str | Path, *, keep_on_failure: bool = False) -> Iterator[Path]:
+    """Create (or reuse) an output folder, hold its lock, and undo a failed write.
+
+    On an exception the entries this call created are removed (the folder too, if this
+    call created it) and a ``run.json`` it replaced is put back, so a failed run leaves
+    nothing half written. An interrupt (Ctrl-C, a kill) keeps everything: a killed
+    ``train`` resumes from its last checkpoint.
+
+    Args:
+        out: the folder.
+        keep_on_failure: keep what was written even on an exception (``--resume``: the
+            checkpoints of earlier epochs are worth more than a tidy folder).
+
+    Yields:
+        The folder.
+
+    Raises:
+        InputError: the folder cannot be created or written, or another process holds it.
+    """
+    out = Path(out)
+    created = not out.exists()
+    ensure_dir(out)
+    check_writable(out)
+    before = {p.name for p in out.iterdir()}
+    meta = out / "run.json"
+    old_meta = meta.read_bytes() if meta.is_file() else None
+    lock = FileLock(out / LOCK_NAME)
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise InputError(
+            "another brakedist process is writing this folder; wait for it or use another --out",
+            out,
+        ) from None
+    except OSError as err:
+        raise InputError(f"cannot lock the folder ({err.strerror})", out) from None
+    try:
+        yield out
+    except Exception:
+        if not keep_on_failure:
+            _undo(out, created, before, old_meta)
+        raise
+    finally:
+        lock.release()
+
+
+def _undo(out: Path, created: bool, before: set[str], old_meta: bytes | None) -> None:
+    """Remove what a failed write added to ``out`` (all of it, if it created ``out``)."""
+    if created:
+        shutil.rmtree(out, ignore_errors=True)
+        return
+    for p in out.iterdir():
+        if p.name not in before and p.name != LOCK_NAME:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+    if old_meta is not None:
+        (out / "run.json").write_bytes(old_meta)
 
 
 @dataclass(frozen=True)
@@ -160,15 +233,31 @@ def train_run(
 
     Returns:
         The test metrics (also written to out/metrics.json).
+
+    Raises:
+        InputError: a bad spec or data set; an output folder that cannot be written or
+            that another process holds. On any failure the folder is left as it was found
+            (created folders removed); with ``resume`` it is kept, checkpoints and all.
     """
     from brakedist.models.registry import check_length
+
+    length = spec.resolved_length()
+    check_length(spec.model, length, **spec.model_kwargs)  # exit 2 before any loading
+    # The data set as an absolute, resolved path: run.json must mean the same from any
+    # working directory (a relative "./d" would name another data set elsewhere).
+    spec = replace(spec, dataset=str(Path(spec.dataset).resolve()))
+    with own_folder(out, keep_on_failure=resume) as folder:
+        return _train_run(spec, folder, length, ds, resume, progress)
+
+
+def _train_run(
+    spec: RunSpec, out: Path, length: int, ds: Dataset | None, resume: bool, progress: bool
+) -> dict:
+    """train_run's body, inside the run folder's lock."""
     from brakedist.train.checkpoint import load_checkpoint, predict
     from brakedist.train.config import TrainConfig
     from brakedist.train.fit import fit
 
-    out = Path(out)
-    length = spec.resolved_length()
-    check_length(spec.model, length, **spec.model_kwargs)  # exit 2 before any loading
     ds = ds or load_dataset(spec.dataset, progress=progress, min_window=length)
     split = split_for(ds, spec)
     if len(split.train) == 0 or len(split.val) == 0 or len(split.test) == 0:
@@ -230,8 +319,10 @@ def load_run(run: str | Path) -> tuple[RunSpec, Path]:
         raise InputError("not a run folder (no run.json)", file=folder)
     try:
         spec = RunSpec(**json.loads(meta.read_text())["spec"])
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise InputError(f"unreadable run.json ({err})", file=meta) from None
+        if not isinstance(spec.dataset, str) or not isinstance(spec.model, str):
+            raise TypeError("dataset and model must be strings")
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"unreadable run.json ({excerpt(str(err), 100)})", file=meta) from None
     ckpt = run if run.is_file() else folder / "best.ckpt"
     if not ckpt.is_file():
         raise InputError("no best.ckpt: train the run first", file=folder)
@@ -251,11 +342,43 @@ def evaluate_run(
         data: another data set; None scores the run's own test split.
         out: folder for metrics.json and predictions.csv (default: the run folder).
         progress: progress bars while loading.
-    """
-    from brakedist.train.checkpoint import load_checkpoint, predict
 
+    Returns:
+        The metrics (also written to the output folder's metrics.json).
+
+    Raises:
+        InputError: not a run folder; a checkpoint that is not ours (or holds code); a
+            run.json naming its data set by a relative path (written before paths were
+            resolved: pass ``data``); an output folder that cannot be written or that
+            another process holds; data that break the contract or the model's rate.
+    """
     spec, ckpt = load_run(run)
-    module, meta = load_checkpoint(ckpt)
+    if data is None and not Path(spec.dataset).is_absolute():
+        # Written before run.json held resolved paths: relative to an unknown folder.
+        raise InputError(
+            f"run.json names its data set by the relative path {excerpt(spec.dataset)}, "
+            "which may mean another data set from here; pass --data",
+            file=Path(run),
+        )
+    folder = Path(run if Path(run).is_dir() else Path(run).parent)
+    if out:
+        dest = Path(out)
+    elif data is None:
+        dest = folder
+    else:  # never overwrite the run's own test results with another data set's
+        dest = folder / "external" / Path(data).name.removesuffix(".zip")
+    # The output folder first: a bad --out fails before the model and the data load.
+    with own_folder(dest) as dest:
+        from brakedist.train.checkpoint import load_checkpoint  # Lightning: only now
+
+        module, meta = load_checkpoint(ckpt)
+        return _evaluate(spec, module, meta, data, dest, progress)
+
+
+def _evaluate(spec: RunSpec, module, meta: dict, data, dest: Path, progress: bool) -> dict:
+    """evaluate_run's body, inside the output folder's lock."""
+    from brakedist.train.checkpoint import predict
+
     contract = meta.get("contract", {})
     length = spec.resolved_length()
     ds = load_dataset(data or spec.dataset, progress=progress, min_window=length)
@@ -280,15 +403,8 @@ def evaluate_run(
         protocol=spec.protocol if data is None else "external",
         fold=spec.fold,
         length=length,
-        data=str(data or spec.dataset),
+        data=str(Path(data).resolve()) if data else spec.dataset,
     )
-    folder = Path(run if Path(run).is_dir() else Path(run).parent)
-    if out:
-        dest = Path(out)
-    elif data is None:
-        dest = folder
-    else:  # never overwrite the run's own test results with another data set's
-        dest = folder / "external" / Path(data).name.removesuffix(".zip")
     write_json(dest / "metrics.json", m)
     write_predictions(dest / "predictions.csv", ds, table, pred)
     return m
