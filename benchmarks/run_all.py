@@ -17,6 +17,7 @@ def main() -> None:
     jobs = [
         ["bench_ingest.py"],
         ["bench_simulate.py"],
+        ["bench_memory.py"],
         ["bench_reproduce.py", "--profile", "quick"],
     ]
     if "--with-default" in sys.argv:
