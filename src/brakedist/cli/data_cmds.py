@@ -107,6 +107,11 @@ def _float_list(text: str, what: str) -> tuple[float, ...]:
 def simulate(
     out: Path = typer.Argument(..., help="Data set folder to write (must be new or empty)."),
     seed: int = typer.Option(0, help="Seed; the same seed writes the same bytes."),
+    car_seed: int | None = typer.Option(
+        None,
+        help="Seed of the car (its tyre's pitch sequence); default --seed. "
+        "'--seed 7 --car-seed 0' gives fresh sessions of the default set's car.",
+    ),
     sessions_per_surface: int = typer.Option(
         25, help="Sessions per surface (paper: 25, split 10/10/5 over 15/20/25 mph)."
     ),
@@ -143,6 +148,7 @@ def simulate(
         speed_tolerance_mph=speed_tolerance_mph,
         sample_rate=sample_rate,
         seed=seed,
+        car_seed=car_seed,
     )
     path = simulate_dataset(
         out, cfg, load_params(params), zip=zip_, force=force, progress=not quiet

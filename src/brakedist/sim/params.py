@@ -114,6 +114,10 @@ class SurfaceParams:
         macro_min_m: shortest macrotexture wavelength, m.
         macro_max_m: longest macrotexture wavelength, m.
         mu_mean: mean friction utilisation in an ABS stop, -.
+        tread_gain: tread-pitch excitation on this surface relative to the tyre's own, -
+            (L: 1 on both surfaces; a 2025 study of in-car audio found that tread tones
+            tracked speed on concrete but gave no distinct frequency on asphalt, so the
+            robustness rows lower it on asphalt to 0.1 and 0).
     """
 
     gd_n0_m3: float
@@ -130,6 +134,7 @@ class SurfaceParams:
     macro_min_m: float
     macro_max_m: float
     mu_mean: float
+    tread_gain: float = 1.0
 
 
 def _asphalt() -> SurfaceParams:

@@ -50,6 +50,9 @@ class ProtocolConfig:
         standstill_s: planned time at rest after the stop, s (L).
         speed_wander: relative rms of the driver's speed wander at "constant" speed (L).
         seed: the data set's seed; same seed, same bytes.
+        car_seed: the seed of what is drawn once per car (the tyre's pitch sequence);
+            None means ``seed``. ``seed=7, car_seed=0`` gives fresh sessions of the
+            default data set's car; another car seed is another car (DESIGN section 4).
     """
 
     sessions_per_surface: int = 25
@@ -63,6 +66,7 @@ class ProtocolConfig:
     standstill_s: tuple[float, float] = (1.0, 2.5)
     speed_wander: float = 0.002
     seed: int = 0
+    car_seed: int | None = None
 
     def check(self) -> None:
         """Raise InputError for a protocol that cannot be recorded."""
@@ -153,13 +157,14 @@ class Vehicle:
 
 
 def make_vehicle(cfg: ProtocolConfig, params: SimParams) -> Vehicle:
-    """The test car, drawn once per data set from the seed.
+    """The test car, drawn once per car from the car seed (default: the data set's seed).
 
     Args:
-        cfg: the protocol (for the seed).
+        cfg: the protocol (for ``car_seed``, else ``seed``).
         params: physics parameters.
     """
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
+    car_seed = cfg.seed if cfg.car_seed is None else cfg.car_seed
+    rng = np.random.default_rng(np.random.SeedSequence([car_seed, 2]))
     return Vehicle(tire.pitch_sequence(rng, params.tire.pitches, params.tire.pitch_ratios))
 
 
@@ -294,7 +299,7 @@ def simulate_session(
     tex_env = road.envelope_first_order(texture, dx, tp.tread_block_m)
     circ = tire.circumference(tp.rolling_radius_m)
     wheel_phase = rc.uniform(0.0, circ, size=4)
-    tread_gain = tp.pitch_force_n * (v / 10.0) ** tp.pitch_force_speed_exp
+    tread_gain = surf.tread_gain * tp.pitch_force_n * (v / 10.0) ** tp.pitch_force_speed_exp
 
     corners = {}
     for c, (name, offset) in enumerate(
