@@ -240,6 +240,8 @@ def test_reproduce_quick_end_to_end(tmp_path):
         "specnet",
         "physnet",
         "ours_ensemble",
+        "ordertrack",
+        "minirocket",
     ):
         for protocol in ("paper", "session"):
             assert (model, protocol) in pairs
@@ -247,6 +249,18 @@ def test_reproduce_quick_end_to_end(tmp_path):
     assert all(r["n_folds"] == 2 for r in session_rows)
     md = (out / "results.md").read_text()
     assert "3.79" in md and "3.19" in md and results["leak"] in md
+    # Every section, even in the quick profile: fresh sessions, speed error, robustness.
+    assert "## Fresh sessions of the same car" in md and "## Where it breaks" in md
+    assert "Speed estimate of `ordertrack`" in md
+    fresh = results["fresh"]
+    assert fresh["seed"] != results["seed"] and fresh["car_seed"] == results["seed"]
+    fresh_models = {r["model"] for r in fresh["rows"]}
+    assert {"oracle", "nominal_speed", "ordertrack", "minirocket", "resnet1d"} <= fresh_models
+    assert "resnet2d" not in fresh_models  # its windows are 10,000 samples, not these
+    for r in fresh["rows"]:
+        assert r["mae_ci"][0] <= r["mae_ft"] <= r["mae_ci"][1]
+    assert [r["name"] for r in results["robustness"]] == ["baseline", "asphalt tread absent"]
+    assert (out / "runs" / "ordertrack" / "session" / "fold0" / "model.npz").is_file()
     assert (out / "sweep" / "sweep.png").stat().st_size > 1000
     paper_rows = [r for r in results["sweep"]["rows"] if r["protocol"] == "paper"]
     best = min(paper_rows, key=lambda r: r["val_mae_ft"])

@@ -187,13 +187,29 @@ def reproduce_cmd(
         "(the paper's full settings; meant for a GPU).",
     ),
     seed: int = typer.Option(0, help="Seed of simulation, splits and training."),
+    fresh_seed: int | None = typer.Option(
+        None,
+        help="Seed of the fresh sessions of the same car that every fold model is also "
+        "scored on (default: --seed + 1000).",
+    ),
+    fresh_sessions: int | None = typer.Option(
+        None,
+        help="Fresh sessions per surface (default: the profile's; 50 in default); 0 skips.",
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
-    """Reproduce the paper and beat it honestly: sweep, references, models, both protocols."""
-    from brakedist.experiments.reproduce import get_profile, reproduce
+    """Reproduce the paper and beat it honestly: sweep, references, models, both protocols,
+    fresh sessions of the same car and the robustness table."""
+    from dataclasses import replace
 
-    get_profile(profile)
-    res = reproduce(data, out, profile, seed=seed, progress=not quiet)
+    from brakedist.experiments.reproduce import PROFILES, get_profile, reproduce
+
+    prof = get_profile(profile)
+    if fresh_sessions is not None:
+        if fresh_sessions < 0:
+            raise InputError("--fresh-sessions must not be negative")
+        PROFILES[profile] = replace(prof, fresh_sessions_per_surface=fresh_sessions)
+    res = reproduce(data, out, profile, seed=seed, progress=not quiet, fresh_seed=fresh_seed)
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())
     h = res.get("headline", {})
@@ -201,4 +217,10 @@ def reproduce_cmd(
         typer.echo(
             f"best of ours (session protocol): {h['best_model']} "
             f"{h['best_session_mae_ft']:.2f} ft = {h['ratio_to_oracle']:.2f}x oracle"
+        )
+    f = h.get("fresh")
+    if f and f.get("ratio_to_oracle") is not None:
+        typer.echo(
+            f"best of ours (fresh sessions): {f['best_model']} {f['mae_ft']:.2f} ft = "
+            f"{f['ratio_to_oracle']:.2f}x oracle [{f['ratio_ci'][0]:.2f}, {f['ratio_ci'][1]:.2f}]"
         )

@@ -15,6 +15,15 @@ import numpy as np
 from brakedist.data.layout import Dataset, load_dataset
 from brakedist.errors import InputError
 from brakedist.evaluate import summarize_folds
+from brakedist.experiments.fresh import (
+    LENGTH,
+    ROBUSTNESS,
+    bootstrap,
+    fit_ordertrack,
+    references_on,
+    robustness,
+    speed_rmse_mph,
+)
 from brakedist.experiments.runs import (
     RunSpec,
     reference_predictions,
@@ -34,6 +43,15 @@ LEAK_SENTENCE = (
     "The paper protocol shuffles overlapping windows before splitting, so windows of one "
     "session sit on both sides of the split and its test error is optimistic; the session "
     "protocol holds whole sessions out and is the honest figure."
+)
+ORDERTRACK_NOTE = (
+    "speed by log-frequency order tracking, surface by band levels, d = a v + b v^2 per "
+    "surface; fitted on training and validation sessions (no choice made on them)"
+)
+FRESH_NOTE = (
+    "every session-protocol fold model scored on fresh sessions of the same car (another "
+    "seed, same car seed) that no training, selection or tuning touched; 95 % intervals "
+    "are a bootstrap over fresh sessions"
 )
 REFERENCE_NOTE = {
     "mean": "training mean label",
@@ -71,6 +89,10 @@ class Profile:
         sweep_overrides: its TrainConfig overrides.
         models: the model rows.
         note: what the profile is for.
+        fresh_sessions_per_surface: sessions per surface of the fresh set of the same car
+            (0: no fresh-set evaluation).
+        robust_rows: names of the robustness rows (``fresh.ROBUSTNESS``) to run.
+        robust_sessions: training and test sessions per surface of each robustness row.
     """
 
     name: str
@@ -83,6 +105,9 @@ class Profile:
     sweep_overrides: dict[str, Any]
     models: tuple[ModelPlan, ...]
     note: str
+    fresh_sessions_per_surface: int = 50
+    robust_rows: tuple[str, ...] = tuple(r.name for r in ROBUSTNESS)
+    robust_sessions: tuple[int, int] = (12, 12)
 
 
 def _profiles() -> dict[str, Profile]:
@@ -108,6 +133,9 @@ def _profiles() -> dict[str, Profile]:
                 ModelPlan("physnet", "ours", "quick", {"epochs": 1}),
             ),
             note="smoke test: tiny data, one epoch; the numbers mean nothing",
+            fresh_sessions_per_surface=3,
+            robust_rows=("baseline", "asphalt tread absent"),
+            robust_sessions=(3, 3),
         ),
         "default": Profile(
             name="default",
@@ -163,17 +191,140 @@ def get_profile(name: str) -> Profile:
     return PROFILES[name]
 
 
-def _peer_predictions(ds: Dataset, split, seed: int) -> np.ndarray | None:
-    """aeon's MiniRocketRegressor on the same windows, when the peers extra is installed."""
+def _fit_peer(ds: Dataset, split, seed: int):
+    """aeon's MiniRocketRegressor fitted on the same training windows (None without aeon)."""
     try:
         from aeon.regression.convolution_based import MiniRocketRegressor
     except ImportError:
         return None
     from brakedist.data.windows import gather, labels_for
 
-    model = MiniRocketRegressor(random_state=seed)
+    model = MiniRocketRegressor(random_state=seed, n_jobs=1)
     model.fit(gather(ds, split.train).astype(np.float64), labels_for(ds, split.train))
-    return np.asarray(model.predict(gather(ds, split.test).astype(np.float64)), dtype=float)
+    return model
+
+
+def _peer_predict(model, x: np.ndarray) -> np.ndarray:
+    return np.asarray(model.predict(np.asarray(x, np.float64)), dtype=float)
+
+
+def _union(a, b):
+    """Two window tables of one length as one (training plus validation windows)."""
+    from brakedist.data.windows import WindowTable
+
+    return WindowTable(
+        np.concatenate([a.session, b.session]), np.concatenate([a.start, b.start]), a.length
+    )
+
+
+def _fresh_config(data: Path, prof: Profile, seed: int, fresh_seed: int | None):
+    """The protocol of a fresh set of the data set's car, or None (not simulated by us)."""
+    import json
+
+    from brakedist.sim import ProtocolConfig
+
+    recipe = Path(data) / "simulation.json"
+    try:
+        saved = json.loads(recipe.read_text())["protocol"]
+    except (OSError, ValueError, KeyError):
+        return None
+    car = saved.get("car_seed")
+    car = saved.get("seed", seed) if car is None else car
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+    fields.update(
+        seed=seed + 1000 if fresh_seed is None else fresh_seed,
+        car_seed=car,
+        sessions_per_surface=prof.fresh_sessions_per_surface,
+    )
+    if fields["seed"] == saved.get("seed"):
+        raise InputError("--fresh-seed must differ from the data set's seed")
+    return ProtocolConfig(**fields)
+
+
+def _fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress):
+    """Score every session-protocol fold model on a large fresh set of the same car."""
+    from brakedist.data.windows import build_windows, gather, labels_for
+    from brakedist.sim import load_params, simulate_dataset
+    from brakedist.train.checkpoint import load_checkpoint, predict
+
+    cfg = _fresh_config(data, prof, seed, fresh_seed)
+    if cfg is None:
+        console.log("fresh-set evaluation skipped: the data set was not simulated here")
+        return None
+    fresh_dir = out / "fresh_data"
+    if not _simulated_with(fresh_dir, cfg):
+        console.log(f"simulating {2 * cfg.sessions_per_surface} fresh sessions into {fresh_dir}")
+        simulate_dataset(fresh_dir, cfg, load_params(), progress=progress, force=True)
+    fds = load_dataset(fresh_dir)
+    ft = build_windows(fds, range(fds.n_sessions), LENGTH)
+    xf = gather(fds, ft)
+    y = labels_for(fds, ft).astype(float)
+    errs: dict[str, list[np.ndarray]] = {}
+    kinds: dict[str, str] = {}
+    speed = []
+
+    def add(name, kind, pred):
+        errs.setdefault(name, []).append(np.abs(np.asarray(pred, float) - y))
+        kinds[name] = kind
+
+    for fold in prof.session_folds:
+        split = split_for(
+            ds,
+            RunSpec(
+                dataset=data,
+                model="linear",
+                protocol="session",
+                fold=fold,
+                length=LENGTH,
+                seed=seed,
+                k=prof.k,
+            ),
+        )
+        for name, pred in references_on(ds, _union(split.train, split.val), fds, ft).items():
+            add(name, "reference", pred)
+        det = trackers[fold].predict_details(xf)
+        add("ordertrack", "ours", det["distance_ft"])
+        speed.append(speed_rmse_mph(fds, ft, det["speed_mps"]))
+        if fold in peers:
+            add("minirocket", "peer", _peer_predict(peers[fold], xf))
+        members = []
+        for plan in prof.models:
+            fold_dir = out / "runs" / plan.name / "session" / f"fold{fold}"
+            module, meta = load_checkpoint(fold_dir / "best.ckpt")
+            if int(meta.get("length", 0)) != LENGTH:
+                continue  # resnet2d reads 10,000-sample windows: not these windows
+            pred = predict(module, xf)
+            add(plan.name, plan.kind, pred)
+            if plan.kind == "ours":
+                members.append(pred)
+                for extra in plan.ensemble_seeds:
+                    m, _ = load_checkpoint(fold_dir / f"train_seed{extra}" / "best.ckpt")
+                    members.append(predict(m, xf))
+        if members:
+            add("ours_ensemble", "ours", np.mean(members, axis=0))
+    oracle = np.mean(errs["oracle"], axis=0) if "oracle" in errs else None
+    rows = []
+    for name, e in errs.items():
+        row = {"model": name, "kind": kinds[name]}
+        row.update(bootstrap(np.stack(e), oracle, ft.session, seed=seed))
+        if name == "ordertrack" and speed[0] is not None:
+            row["speed_rmse_mph"] = float(np.mean(speed))
+        rows.append(row)
+        console.log(
+            f"fresh   {name:13s} MAE {row['mae_ft']:.2f} ft "
+            f"[{row['mae_ci'][0]:.2f}, {row['mae_ci'][1]:.2f}]"
+        )
+    return {
+        "data": str(fresh_dir),
+        "seed": cfg.seed,
+        "car_seed": cfg.car_seed,
+        "n_sessions": fds.n_sessions,
+        "n_windows": len(ft),
+        "length": LENGTH,
+        "folds": list(prof.session_folds),
+        "note": FRESH_NOTE,
+        "rows": rows,
+    }
 
 
 def _simulated_with(data: Path, cfg) -> bool:
@@ -282,6 +433,7 @@ def reproduce(
     seed: int = 0,
     progress: bool = True,
     report: bool = True,
+    fresh_seed: int | None = None,
 ) -> dict:
     """Run everything and write RUN/results.json, RUN/results.md (and RUN/report.html).
 
@@ -290,6 +442,8 @@ def reproduce(
         out: run folder.
         profile: quick, default or paper.
         seed: seed of simulation, splits and training.
+        fresh_seed: seed of the fresh sessions (default ``seed + 1000``); the car is the
+            data set's.
         progress: progress bars and one line per finished row.
         report: write report.html at the end (when the report module is available).
     """
@@ -328,10 +482,17 @@ def reproduce(
     timings["sweep_s"] = time.time() - t
     console.log(f"sweep: chosen length {sweep['chosen_length']} (paper: 6288)")
 
+    from brakedist.data.windows import gather
+
     rows = []
+    trackers: dict[int, object] = {}  # session fold -> fitted order tracker
+    peers: dict[int, object] = {}  # session fold -> fitted MiniRocket
+    speed_rmse: dict[str, list[float]] = {}
     for protocol, folds in (("paper", prof.paper_folds), ("session", prof.session_folds)):
         refs: dict[str, list[dict]] = {}
         peer: list[dict] = []
+        track: list[dict] = []
+        t_track = 0.0
         for fold in folds:
             split = split_for(
                 ds,
@@ -347,13 +508,39 @@ def reproduce(
             )
             for name, pred in reference_predictions(ds, split).items():
                 refs.setdefault(name, []).append(score(ds, split.test, pred))
-            p = _peer_predictions(ds, split, seed)
-            if p is not None:
-                peer.append(score(ds, split.test, p))
+            model = _fit_peer(ds, split, seed)
+            if model is not None:
+                peer.append(score(ds, split.test, _peer_predict(model, gather(ds, split.test))))
+                if protocol == "session":
+                    peers[fold] = model
+            # The order tracker: no hyperparameter is chosen on validation windows, so it
+            # learns from training and validation sessions (never the test sessions).
+            t = time.time()
+            tracker = fit_ordertrack(ds, _union(split.train, split.val))
+            det = tracker.predict_details(gather(ds, split.test))
+            tracker.save(out / "runs" / "ordertrack" / protocol / f"fold{fold}" / "model.npz")
+            track.append(score(ds, split.test, det["distance_ft"]))
+            rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
+            if rm is not None:
+                speed_rmse.setdefault(protocol, []).append(rm)
+            t_track += time.time() - t
+            if protocol == "session":
+                trackers[fold] = tracker
         for name, folds_m in refs.items():
             rows.append(_row(name, "reference", protocol, folds_m, REFERENCE_NOTE.get(name, "")))
         if peer:
             rows.append(_row("minirocket", "peer", protocol, peer, "aeon MiniRocketRegressor"))
+        else:
+            console.log("minirocket row skipped: aeon is not installed (pip install aeon)")
+        row = _row("ordertrack", "ours", protocol, track, ORDERTRACK_NOTE)
+        row["seconds"] = t_track
+        if speed_rmse.get(protocol):
+            row["speed_rmse_mph"] = float(np.mean(speed_rmse[protocol]))
+        rows.append(row)
+        console.log(
+            f"{protocol:7s} ordertrack    MAE {row['mae_ft_mean']:.2f} "
+            f"+- {row['mae_ft_std']:.2f} ft ({t_track:.0f} s)"
+        )
         for plan in prof.models:
             t = time.time()
             fold_metrics = []
@@ -404,6 +591,20 @@ def reproduce(
                 )
             )
 
+    fresh = None
+    if prof.fresh_sessions_per_surface and prof.session_folds:
+        t = time.time()
+        fresh = _fresh_evaluation(
+            ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress
+        )
+        timings["fresh_s"] = time.time() - t
+    robust = []
+    if prof.robust_rows:
+        t = time.time()
+        chosen = tuple(r for r in ROBUSTNESS if r.name in prof.robust_rows)
+        robust = robustness(chosen, prof.sim, *prof.robust_sessions, seed=seed, progress=progress)
+        timings["robustness_s"] = time.time() - t
+
     timings["total_s"] = time.time() - t0
     results = {
         "profile": prof.name,
@@ -423,8 +624,10 @@ def reproduce(
         "leak": LEAK_SENTENCE,
         "sweep": sweep,
         "rows": rows,
+        "fresh": fresh,
+        "robustness": robust,
     }
-    results["headline"] = _headline(rows)
+    results["headline"] = _headline(rows, fresh)
     write_json(out / "results.json", results)
     write_text_atomic(out / "results.md", results_markdown(results))
     if report:
@@ -437,8 +640,8 @@ def reproduce(
     return results
 
 
-def _headline(rows: list[dict]) -> dict:
-    """Our best session-protocol model against the oracle."""
+def _headline(rows: list[dict], fresh: dict | None = None) -> dict:
+    """Our best session-protocol model against the oracle, and on the fresh sessions."""
     sess = {r["model"]: r for r in rows if r["protocol"] == "session"}
     ours = [r for r in sess.values() if r["kind"] == "ours"]
     if not ours:
@@ -448,6 +651,21 @@ def _headline(rows: list[dict]) -> dict:
     if "oracle" in sess:
         out["oracle_session_mae_ft"] = sess["oracle"]["mae_ft_mean"]
         out["ratio_to_oracle"] = best["mae_ft_mean"] / sess["oracle"]["mae_ft_mean"]
+    if fresh:
+        by = {r["model"]: r for r in fresh["rows"]}
+        own = [r for r in fresh["rows"] if r["kind"] == "ours"]
+        fb = min(own, key=lambda r: r["mae_ft"]) if own else None
+        if fb is not None:
+            out["fresh"] = {
+                "best_model": fb["model"],
+                "mae_ft": fb["mae_ft"],
+                "mae_ci": fb["mae_ci"],
+                "ratio_to_oracle": fb["ratio_to_oracle"],
+                "ratio_ci": fb["ratio_ci"],
+                "nominal_speed_mae_ft": by.get("nominal_speed", {}).get("mae_ft"),
+                "oracle_mae_ft": by.get("oracle", {}).get("mae_ft"),
+                "n_sessions": fresh["n_sessions"],
+            }
     return out
 
 
@@ -504,6 +722,77 @@ def results_markdown(results: dict) -> str:
             f"{h['best_session_mae_ft']:.2f} ft, {h['ratio_to_oracle']:.2f}x the oracle's "
             f"{h['oracle_session_mae_ft']:.2f} ft."
         )
+    lines += _fresh_markdown(results.get("fresh"), results["rows"])
+    lines += _robust_markdown(results.get("robustness") or [])
     t = results["timings"]
     lines += ["", f"Total time {t['total_s'] / 60:.1f} min.", ""]
     return "\n".join(lines)
+
+
+def _ci(v, ci) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+
+
+def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
+    """The fresh-sessions table and the speed estimate's error."""
+    lines = ["", "## Fresh sessions of the same car", ""]
+    if not fresh:
+        return lines + ["Not run: the data set was not simulated here (no simulation.json).", ""]
+    lines += [
+        f"Data: `{fresh['data']}` ({fresh['n_sessions']} sessions, {fresh['n_windows']} "
+        f"windows of {fresh['length']} samples; seed {fresh['seed']}, car seed "
+        f"{fresh['car_seed']}). {fresh['note'][0].upper() + fresh['note'][1:]}. The training "
+        "data set is where choices were made; this one only reports.",
+        "",
+        "| model | kind | MAE (ft) [95 % CI] | ratio to oracle [95 % CI] | speed RMSE (mph) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in sorted(fresh["rows"], key=lambda r: r["mae_ft"]):
+        sp = f"{r['speed_rmse_mph']:.2f}" if r.get("speed_rmse_mph") is not None else ""
+        lines.append(
+            f"| {r['model']} | {r['kind']} | {_ci(r['mae_ft'], r['mae_ci'])} | "
+            f"{_ci(r['ratio_to_oracle'], r['ratio_ci'])} | {sp} |"
+        )
+    lines += [
+        "",
+        "Speed estimate of `ordertrack` against truth.csv (RMSE over windows, mean over folds):",
+        "",
+    ]
+    for r in rows:
+        if r["model"] == "ordertrack" and r.get("speed_rmse_mph") is not None:
+            lines.append(f"- {r['protocol']} protocol test windows: {r['speed_rmse_mph']:.2f} mph")
+    for r in fresh["rows"]:
+        if r.get("speed_rmse_mph") is not None:
+            lines.append(f"- fresh sessions: {r['speed_rmse_mph']:.2f} mph")
+    lines.append(
+        "- the nominal speed itself is uniform within +-2 mph of the truth (RMSE 1.15 mph)"
+    )
+    return lines + [""]
+
+
+def _robust_markdown(robust: list[dict]) -> list[str]:
+    """The robustness table: the order tracker under changed physics."""
+    lines = ["## Where it breaks", ""]
+    if not robust:
+        return lines + ["Not run in this profile.", ""]
+    n = robust[0]
+    lines += [
+        f"`ordertrack` trained on {n['n_train_sessions']} and tested on "
+        f"{n['n_test_sessions']} simulated sessions per row (small sets: read the ratios, not "
+        "the second decimal). A row marked test-only trains on the default physics.",
+        "",
+        "| perturbation | test only | ordertrack (ft) | nominal table (ft) | oracle (ft) | "
+        "ratio to oracle | ratio to table | speed RMSE (mph) | surface accuracy |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in robust:
+        m = r["mae_ft"]
+        sp = "-" if r["speed_rmse_mph"] is None else f"{r['speed_rmse_mph']:.2f}"
+        lines.append(
+            f"| {r['name']} | {'yes' if r['test_only'] else ''} | {m['ordertrack']:.2f} | "
+            f"{m['nominal_speed']:.2f} | {m['oracle']:.2f} | {r['ratio_to_oracle']:.2f} | "
+            f"{r['ratio_to_nominal']:.2f} | {sp} | {r['surface_accuracy']:.2f} |"
+        )
+    return lines + [""]

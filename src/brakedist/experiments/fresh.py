@@ -1,0 +1,270 @@
+"""Fresh sessions, the order tracker's rows, bootstrap intervals and the robustness table.
+
+Fifty sessions are too few to steer by (DESIGN section 4), so every session-protocol fold
+model is also scored on a large fresh set of the *same car* (another ``--seed``, the same
+``--car-seed``) that no training, selection or tuning touched. Intervals are a bootstrap
+over fresh sessions (windows of one session are correlated, so sessions are resampled).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from brakedist.data.layout import Dataset, speed_class
+from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
+from brakedist.models.ordertrack import MPH, OrderTracker
+
+LENGTH = 6288  # the paper's window length, which every fresh row uses
+
+
+def fit_ordertrack(ds: Dataset, table: WindowTable) -> OrderTracker:
+    """Fit the order tracker on windows, with data_entry.csv's columns only (never truth).
+
+    Args:
+        ds: the data set.
+        table: training windows.
+    """
+    s = table.session
+    return OrderTracker(ds.sample_rate).fit(
+        gather(ds, table),
+        labels_for(ds, table),
+        s,
+        ds.surfaces[s],
+        ds.speeds_mph[s] * MPH,
+    )
+
+
+def true_speeds(ds: Dataset, table: WindowTable) -> np.ndarray | None:
+    """Each window's exact speed from truth.csv (m/s), for scoring only; None without it."""
+    if not ds.truth:
+        return None
+    return np.array([ds.truth[ds.entries[s].file].speed_mps for s in table.session])
+
+
+def speed_rmse_mph(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> float | None:
+    """RMSE of a speed estimate against truth.csv, mph (None without truth)."""
+    vt = true_speeds(ds, table)
+    if vt is None or len(vt) == 0:
+        return None
+    return float(np.sqrt(np.mean((np.asarray(speed_mps) - vt) ** 2)) / MPH)
+
+
+def references_on(
+    train_ds: Dataset, train: WindowTable, test_ds: Dataset, test: WindowTable
+) -> dict[str, np.ndarray]:
+    """The nominal-speed table (fitted on ``train``) and the oracle, on another set's windows.
+
+    Args:
+        train_ds: the data set of the training windows.
+        train: training windows.
+        test_ds: the data set scored.
+        test: its windows.
+    """
+    y = labels_for(train_ds, train).astype(float)
+
+    def keys(ds, table):
+        return np.array(
+            [f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in table.session]
+        )
+
+    k_tr = keys(train_ds, train)
+    lut = {k: y[k_tr == k].mean() for k in set(k_tr.tolist())}
+    out = {"nominal_speed": np.array([lut.get(k, y.mean()) for k in keys(test_ds, test)])}
+    if test_ds.truth:
+        out["oracle"] = np.array(
+            [test_ds.truth[test_ds.entries[s].file].expected_distance_ft for s in test.session]
+        )
+    return out
+
+
+def bootstrap(
+    abs_err: np.ndarray,
+    oracle_err: np.ndarray | None,
+    session: np.ndarray,
+    n_boot: int = 2000,
+    seed: int = 0,
+) -> dict[str, float | list[float] | None]:
+    """MAE and its ratio to the oracle with 95 % intervals, resampling sessions.
+
+    Args:
+        abs_err: (F, N) absolute errors of F fold models on the same N windows (or (N,)).
+        oracle_err: (N,) the oracle's absolute errors on the same windows, or None.
+        session: (N,) session id of each window.
+        n_boot: bootstrap draws.
+        seed: bootstrap seed.
+
+    Returns:
+        ``mae_ft``, ``mae_ci`` [lo, hi], ``ratio_to_oracle``, ``ratio_ci`` (None without an
+        oracle). The MAE is over the fold models and windows, as the point estimate.
+    """
+    e = np.atleast_2d(np.asarray(abs_err, float)).mean(0)  # mean over the fold models
+    ids, inv = np.unique(session, return_inverse=True)
+    n = np.bincount(inv, minlength=ids.size).astype(float)
+    se = np.bincount(inv, weights=e, minlength=ids.size)
+    so = None if oracle_err is None else np.bincount(inv, weights=oracle_err, minlength=ids.size)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, ids.size, size=(n_boot, ids.size))
+    nb = n[idx].sum(1)
+    mae_b = se[idx].sum(1) / nb
+    out: dict[str, float | list[float] | None] = {
+        "mae_ft": float(e.mean()),
+        "mae_ci": [float(v) for v in np.percentile(mae_b, [2.5, 97.5])],
+        "ratio_to_oracle": None,
+        "ratio_ci": None,
+    }
+    if so is not None:
+        out["ratio_to_oracle"] = float(e.mean() / oracle_err.mean())
+        out["ratio_ci"] = [
+            float(v) for v in np.percentile(mae_b / (so[idx].sum(1) / nb), [2.5, 97.5])
+        ]
+    return out
+
+
+@dataclass(frozen=True)
+class RobustRow:
+    """One robustness row: physics changed through ``--params`` TOML text.
+
+    Args:
+        name: short label.
+        toml: the parameter overrides.
+        test_only: the change applies to the test sessions only (training sees the default).
+        note: what it stands for.
+    """
+
+    name: str
+    toml: str
+    test_only: bool
+    note: str
+
+
+def _modes_toml(axes_scale: tuple[float, float, float]) -> str:
+    from brakedist.sim.params import SimParams
+
+    rows = []
+    for m in SimParams().vehicle.modes:
+        ax = ", ".join(f"{a * s:g}" for a, s in zip(m.axes, axes_scale, strict=True))
+        rows.append(
+            f"{{freq_hz = {m.freq_hz}, zeta = {m.zeta}, mass_kg = {m.mass_kg}, axes = [{ax}]}}"
+        )
+    return "[vehicle]\nmodes = [" + ", ".join(rows) + "]\n"
+
+
+ROBUSTNESS: tuple[RobustRow, ...] = (
+    RobustRow("baseline", "", False, "default physics (the reference for the rows below)"),
+    RobustRow(
+        "asphalt tread x0.1",
+        "[road.asphalt]\ntread_gain = 0.1\n",
+        False,
+        "asphalt tread tone weakened 10x",
+    ),
+    RobustRow(
+        "asphalt tread absent",
+        "[road.asphalt]\ntread_gain = 0.0\n",
+        False,
+        "no tread tone on asphalt",
+    ),
+    RobustRow("noise x3", "[sensor]\nnoise_g = 0.0015\n", False, "sensor noise x3"),
+    RobustRow("noise x10", "[sensor]\nnoise_g = 0.005\n", False, "sensor noise x10"),
+    RobustRow("tyre 60 pitches", "[tire]\npitches = 60\n", True, "another tyre at test time"),
+    RobustRow("tyre 75 pitches", "[tire]\npitches = 75\n", True, "another tyre at test time"),
+    RobustRow(
+        "tyre radius 0.34 m",
+        "[tire]\nrolling_radius_m = 0.34\n",
+        True,
+        "a larger tyre at test time",
+    ),
+    RobustRow(
+        "sensor moved",
+        _modes_toml((1.6, 0.5, 0.7)),
+        True,
+        "other modal participations at the mount, at test time",
+    ),
+)
+
+
+def robustness(
+    rows: tuple[RobustRow, ...],
+    sim: dict,
+    n_train_per_surface: int,
+    n_test_per_surface: int,
+    seed: int,
+    progress: bool = False,
+) -> list[dict]:
+    """Train and test the order tracker under each perturbation, beside its references.
+
+    Each row simulates a training set (``seed``, car ``seed``) and a test set of the same car
+    (seed ``seed + 500``), under the row's physics (the test set only, for ``test_only``).
+
+    Args:
+        rows: the perturbations.
+        sim: ProtocolConfig fields of the profile's data set.
+        n_train_per_surface: training sessions per surface.
+        n_test_per_surface: test sessions per surface.
+        seed: seed of the training set and the car.
+        progress: a log line per row.
+
+    Returns:
+        One dict per row: name, note, test_only, MAE of ordertrack / nominal / oracle, the
+        ratios, the speed RMSE, and whether the tracker fell back (its MAE above the table's).
+    """
+    from rich.console import Console
+
+    from brakedist.data.layout import load_dataset
+    from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+
+    console = Console(stderr=True, quiet=not progress)
+    out = []
+    with tempfile.TemporaryDirectory(prefix="brakedist-robust-") as tmp:
+        tmp = Path(tmp)
+        for i, row in enumerate(rows):
+            toml = tmp / f"row{i}.toml"
+            toml.write_text(row.toml)
+            changed = load_params(toml)
+            base = {**sim, "sessions_per_surface": n_train_per_surface}
+            train_cfg = ProtocolConfig(seed=seed, car_seed=seed, **base)
+            test_cfg = ProtocolConfig(
+                **{**base, "sessions_per_surface": n_test_per_surface},
+                seed=seed + 500,
+                car_seed=seed,
+            )
+            train_params = load_params() if row.test_only else changed
+            dtr = load_dataset(
+                simulate_dataset(tmp / f"tr{i}", train_cfg, train_params, progress=False)
+            )
+            dte = load_dataset(simulate_dataset(tmp / f"te{i}", test_cfg, changed, progress=False))
+            ttr = build_windows(dtr, range(dtr.n_sessions), LENGTH)
+            tte = build_windows(dte, range(dte.n_sessions), LENGTH)
+            tracker = fit_ordertrack(dtr, ttr)
+            det = tracker.predict_details(gather(dte, tte))
+            y = labels_for(dte, tte).astype(float)
+            refs = references_on(dtr, ttr, dte, tte)
+            mae = {
+                "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
+                "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
+                "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
+            }
+            rec = {
+                "name": row.name,
+                "note": row.note,
+                "test_only": row.test_only,
+                "n_train_sessions": dtr.n_sessions,
+                "n_test_sessions": dte.n_sessions,
+                "mae_ft": mae,
+                "ratio_to_oracle": mae["ordertrack"] / mae["oracle"],
+                "ratio_to_nominal": mae["ordertrack"] / mae["nominal_speed"],
+                "speed_rmse_mph": speed_rmse_mph(dte, tte, det["speed_mps"]),
+                "surface_accuracy": float(np.mean(det["surface"] == dte.surfaces[tte.session])),
+            }
+            out.append(rec)
+            console.log(
+                f"robustness {row.name:22s} ordertrack {mae['ordertrack']:.2f} ft, "
+                f"nominal {mae['nominal_speed']:.2f}, oracle {mae['oracle']:.2f}"
+            )
+            for d in (tmp / f"tr{i}", tmp / f"te{i}"):  # keep the disk use to one row
+                shutil.rmtree(d, ignore_errors=True)
+    return out

@@ -1,0 +1,421 @@
+"""``ordertrack``: read the exact speed off a window by order tracking, then the physics.
+
+Everything that rolls with the wheel (the tyre's tread-pitch comb, tining, the wheel-rate
+harmonics) sits at a frequency proportional to the speed, so on a log-frequency axis the
+spectrum of a window at speed ``v`` is a template shifted by ``log(v / v_ref)``, plus parts
+that do not move (body and glazing modes, the tyre-cavity line). The model:
+
+1. **Spectrum.** A Hann-windowed, zero-padded power spectrum of each axis, resampled onto a
+   log-frequency grid (``du`` natural-log units a bin, 0.1 % of frequency), log-compressed,
+   whitened (a moving mean over +-``smooth`` in log-frequency removed, unit variance).
+2. **Template, per surface** (fit). Start every training session at its nominal speed (the
+   ``speed_mph`` column of data_entry.csv: a weak label, +-2 mph), then alternate: the
+   speed-scaled template is the mean of the windows shifted to ``v_ref``; the fixed part is
+   the mean of what is left in absolute frequency; each window's speed is the shift that
+   best correlates it with the template (parabolic sub-bin peak); a session's speed is the
+   median over its windows; the common scale (which the shifts cannot see) is pinned by
+   making the mean log speed equal the mean log nominal speed. truth.csv is never read.
+3. **Surface** from a logistic regression on 48 log-spaced band levels per axis.
+4. **Coarse speed** from a ridge regression of the log speed on the same band levels; its
+   out-of-session spread ``sigma`` (grouped 5-fold) bounds the search of step 5, so the fine
+   estimate cannot land on a far, wrong peak (engine orders and fixed modes make them).
+5. **Fine speed**: the best shift within +-``nsig`` sigma of the coarse speed.
+6. **Distance**: per surface ``d = a v + b v^2`` fitted on the training sessions'
+   estimated speeds (``a``: lag plus half the rise; ``b = 1 / (2 mu g)``).
+
+Nothing here uses torch; the fitted state is a handful of arrays (saved with
+``numpy.savez`` without pickle, and JSON), and prediction needs NumPy and SciPy only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+from scipy.stats import trim_mean
+
+from brakedist.errors import InputError
+
+MPH = 0.44704  # m/s per mph (exact)
+N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
+
+
+@dataclass(frozen=True)
+class OrderTrackConfig:
+    """Settings of the order tracker (chosen on the seed-0 data set and a seed-7 fresh set).
+
+    Args:
+        band_hz: band whose correlation decides the shift, Hz (at the window's speed).
+        du: log-frequency bin, natural-log units (0.001 = 0.1 % of frequency).
+        smooth: half-width of the whitening moving mean, log-frequency units.
+        n_iter: template/speed alternations.
+        nsig: the fine search spans +- this many coarse-speed sigmas.
+        v_ref_mps: reference speed of the template coordinates, m/s.
+        speed_range: searched speeds as factors of the lowest and highest nominal speed.
+        n_fft: FFT size (zero padding samples the peak finely).
+        logistic_c: inverse L2 strength of the surface classifier.
+        train_search_mph: while fitting, a session's speed is searched within +- this of
+            its nominal speed (the protocol's +-2 mph and a margin), so that no training
+            session can lock onto a far peak and drag the template with it.
+    """
+
+    band_hz: tuple[float, float] = (150.0, 3000.0)
+    du: float = 0.001
+    smooth: float = 0.08
+    n_iter: int = 6
+    nsig: float = 3.0
+    v_ref_mps: float = 20 * MPH
+    speed_range: tuple[float, float] = (0.75, 1.2)
+    n_fft: int = 1 << 15
+    logistic_c: float = 0.1
+    train_search_mph: float = 3.0
+
+
+def _spectra(x: np.ndarray, fs: float, cfg: OrderTrackConfig, lo: float, hi: float):
+    """Whitened log spectra on the log grid and band levels of windows.
+
+    Args:
+        x: (N, 3, L) windows in g.
+        fs: sample rate, Hz.
+        cfg: settings.
+        lo: lowest grid frequency, Hz.
+        hi: highest grid frequency, Hz.
+
+    Returns:
+        ``(S, feats)``: (N, 3, U) float32 whitened log power, (N, 3 * N_BANDS) band levels.
+    """
+    n = x.shape[0]
+    nfft = max(cfg.n_fft, 1 << int(np.ceil(np.log2(x.shape[-1]))))
+    u = np.arange(np.log(lo), np.log(hi), cfg.du)
+    f = np.arange(nfft // 2 + 1) * fs / nfft
+    pos = np.interp(np.exp(u), f, np.arange(f.size))
+    i0 = np.minimum(np.floor(pos).astype(int), f.size - 2)
+    a = (pos - i0).astype(np.float32)
+    edges = np.searchsorted(f, np.geomspace(10.0, min(10_000.0, 0.45 * fs), N_BANDS + 1))
+    width = np.maximum(edges[1:] - edges[:-1], 1)
+    hann = np.hanning(x.shape[-1]).astype(np.float32)
+    S = np.empty((n, 3, u.size), np.float32)
+    feats = np.empty((n, 3, N_BANDS), np.float32)
+    for s in range(0, n, 64):  # 64 windows at a time: ~25 MB of spectrum
+        xx = np.asarray(x[s : s + 64], np.float32)
+        xx = (xx - xx.mean(-1, keepdims=True)) * hann
+        p = np.abs(np.fft.rfft(xx, n=nfft, axis=-1)) ** 2
+        cs = np.concatenate([np.zeros(p.shape[:-1] + (1,)), np.cumsum(p, -1)], -1)
+        feats[s : s + 64] = np.log((cs[..., edges[1:]] - cs[..., edges[:-1]]) / width + 1e-14)
+        lp = np.log(p + 1e-14).astype(np.float32)
+        S[s : s + 64] = lp[..., i0] * (1 - a) + lp[..., i0 + 1] * a
+    k = max(1, int(cfg.smooth / cfg.du))
+    S -= uniform_filter1d(S, 2 * k + 1, axis=-1, mode="nearest")
+    S /= S.std(-1, keepdims=True) + 1e-9
+    return S, feats.reshape(n, -1)
+
+
+def _shift(S: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    """``S(u + bins)`` per row, linearly interpolated; NaN where it leaves the grid.
+
+    Args:
+        S: (N, C, U).
+        bins: (N,) fractional shifts.
+    """
+    n, c, u = S.shape
+    idx = np.arange(u)[None, :] + bins[:, None]
+    i0 = np.floor(idx).astype(int)
+    a = (idx - i0).astype(np.float32)[:, None, :]
+    inside = ((i0 >= 0) & (i0 + 1 < u))[:, None, :]
+    i0 = np.clip(i0, 0, u - 2)[:, None, :].repeat(c, 1)
+    out = np.take_along_axis(S, i0, 2) * (1 - a) + np.take_along_axis(S, i0 + 1, 2) * a
+    return np.where(inside, out, np.nan)
+
+
+def _template(S: np.ndarray, bins: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted mean of the rows moved to the reference speed (0 where few rows reach)."""
+    z = _shift(S, bins)
+    ok = ~np.isnan(z)
+    num = (np.where(ok, z, 0.0) * w[:, None, None]).sum(0)
+    den = (ok * w[:, None, None]).sum(0)
+    t = num / np.maximum(den, 1e-12)
+    t[den < 0.3 * w.sum()] = 0.0
+    return t.astype(np.float32)
+
+
+def _match(S, T, kmin, kmax, band, center=None, halfwidth=None):
+    """The shift ``k`` (bins, sub-bin) maximising ``sum_band S(u) T(u - k)`` for each row.
+
+    Args:
+        S: (N, C, U) whitened spectra.
+        T: (C, U) template in reference coordinates.
+        kmin: lowest shift, bins.
+        kmax: highest shift, bins.
+        band: (b0, b1) grid indices of the correlated band.
+        center: (N,) centre of the allowed shifts, bins (None: all).
+        halfwidth: allowed distance from ``center``, bins (a number or (N,)).
+
+    Returns:
+        ``(k, peak)``: (N,) shifts and (N,) peak correlations.
+    """
+    n, _, u = S.shape
+    b0, b1 = band
+    ks = np.arange(kmin, kmax + 1)
+    sb = S[:, :, b0:b1]
+    scores = np.full((n, ks.size), -1e6, np.float32)
+    for j, k in enumerate(ks):
+        if b0 - k >= 0 and b1 - k <= u:
+            scores[:, j] = np.einsum("ncu,cu->n", sb, T[:, b0 - k : b1 - k]) / (b1 - b0)
+    if center is not None:
+        # Finite penalty, not -inf, so the parabola below stays defined at the edge.
+        half = np.broadcast_to(np.asarray(halfwidth, float), center.shape)[:, None]
+        scores = np.where(np.abs(ks[None, :] - center[:, None]) > half, scores - 1e3, scores)
+    j = np.clip(np.argmax(scores, 1), 1, ks.size - 2)
+    r = np.arange(n)
+    y0, y1, y2 = scores[r, j - 1], scores[r, j], scores[r, j + 1]
+    den = y0 - 2 * y1 + y2
+    off = np.clip(
+        np.where(np.abs(den) > 1e-12, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0), -0.5, 0.5
+    )
+    return ks[j] + off, y1
+
+
+class OrderTracker:
+    """Speed by order tracking, surface by band levels, distance by a per-surface fit.
+
+    Args:
+        sample_rate: Hz of the windows.
+        config: settings (default: :class:`OrderTrackConfig`).
+    """
+
+    def __init__(self, sample_rate: float = 25_000.0, config: OrderTrackConfig | None = None):
+        self.sample_rate = float(sample_rate)
+        self.config = config or OrderTrackConfig()
+        self.state: dict[str, np.ndarray] | None = None
+        self.surfaces: list[str] = []
+
+    # -- geometry of the grid ----------------------------------------------------------
+    def _grid(self, v_lo: float, v_hi: float) -> tuple[float, float]:
+        r = v_hi / v_lo
+        hi = min(self.config.band_hz[1] * r * 1.03, 0.45 * self.sample_rate)
+        return self.config.band_hz[0] / r * 0.97, hi
+
+    def _bins(self, v: np.ndarray) -> np.ndarray:
+        return np.log(np.asarray(v) / self.config.v_ref_mps) / self.config.du
+
+    def fit(
+        self,
+        X: np.ndarray,
+        y: np.ndarray,
+        groups: np.ndarray,
+        surfaces: np.ndarray,
+        nominal_speed_mps: np.ndarray,
+    ) -> OrderTracker:
+        """Learn templates, classifiers and the distance fit from training windows.
+
+        Args:
+            X: (N, 3, L) windows in g.
+            y: (N,) braking distance of each window's session, ft.
+            groups: (N,) session id of each window.
+            surfaces: (N,) surface name of each window.
+            nominal_speed_mps: (N,) the session's nominal (target) speed, m/s; a weak label.
+
+        Returns:
+            self.
+
+        Raises:
+            InputError: fewer than two sessions of a surface, or one surface only.
+        """
+        from sklearn.linear_model import LogisticRegression, RidgeCV
+        from sklearn.model_selection import GroupKFold, cross_val_predict
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
+
+        cfg = self.config
+        groups = np.asarray(groups)
+        surfaces = np.asarray(surfaces).astype(str)
+        vnom = np.asarray(nominal_speed_mps, float)
+        y = np.asarray(y, float)
+        self.surfaces = sorted(set(surfaces.tolist()))
+        for s in self.surfaces:
+            if np.unique(groups[surfaces == s]).size < 2:
+                raise InputError(f"ordertrack needs at least two training sessions on {s}")
+        v_lo = cfg.speed_range[0] * vnom.min()
+        v_hi = cfg.speed_range[1] * vnom.max()
+        lo, hi = self._grid(v_lo, v_hi)
+        S, feats = _spectra(X, self.sample_rate, cfg, lo, hi)
+        u = np.arange(np.log(lo), np.log(hi), cfg.du)
+        b = (
+            int(np.searchsorted(u, np.log(cfg.band_hz[0]))),
+            int(np.searchsorted(u, np.log(cfg.band_hz[1]))),
+        )
+        kr = (int(np.floor(self._bins(v_lo))), int(np.ceil(self._bins(v_hi))))
+        ids, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
+        w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
+        v_sess = np.array([vnom[inv == i][0] for i in range(ids.size)])
+        templates, fixed = [], []
+        for surface in self.surfaces:
+            m = surfaces == surface
+            sm, im = S[m], inv[m]
+            members = np.unique(im)
+            log_nom = np.log(v_sess[members])
+            nom_bins = self._bins(v_sess[im])
+            F = np.zeros(sm.shape[1:], np.float32)
+            gauge = 0.0  # bins between the nominal and the estimated speed scale
+            for _ in range(cfg.n_iter):
+                bins = self._bins(v_sess[im])
+                T = _template(sm - F, bins, w[m])
+                back = _shift(np.broadcast_to(T, sm.shape).copy(), -bins)
+                F = ((sm - np.nan_to_num(back)) * w[m][:, None, None]).sum(0) / w[m].sum()
+                half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
+                k, _ = _match(sm - F, T, *kr, b, nom_bins + gauge, half)
+                vk = cfg.v_ref_mps * np.exp(k * cfg.du)
+                est = np.array([np.median(vk[im == i]) for i in members])
+                # The shifts fix speeds up to a common factor; pin it so that the mean log
+                # ratio to the nominal speed is 0. Trimmed (20 % each side): robust to a
+                # stray session, nearly as efficient as the mean for uniform deviations.
+                g = trim_mean(log_nom - np.log(est), 0.2)
+                v_sess[members] = est * np.exp(g)
+                gauge = -g / cfg.du
+            templates.append(T)
+            fixed.append(F)
+        self.v_train_sessions = dict(zip(ids.tolist(), v_sess.tolist(), strict=True))
+
+        clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
+        clf.fit(feats, surfaces)
+        lv = np.log(v_sess[inv])
+        ridge = make_pipeline(StandardScaler(), RidgeCV(alphas=np.logspace(-2, 4, 13)))
+        n_splits = min(5, ids.size)
+        cvp = cross_val_predict(ridge, feats, lv, groups=groups, cv=GroupKFold(n_splits))
+        sigma = float(np.sqrt(np.mean((cvp - lv) ** 2)))
+        ridge.fit(feats, lv)
+
+        coef = []
+        y_sess = np.array([y[inv == i][0] for i in range(ids.size)])
+        s_sess = np.array([surfaces[inv == i][0] for i in range(ids.size)])
+        for surface in self.surfaces:
+            v = v_sess[s_sess == surface]
+            A = np.stack([v, v * v], 1)
+            coef.append(np.linalg.lstsq(A, y_sess[s_sess == surface], rcond=None)[0])
+
+        sc, lr = clf[0], clf[1]
+        order = [list(lr.classes_).index(s) for s in self.surfaces]
+        lr_coef = lr.coef_ if lr.coef_.shape[0] > 1 else np.vstack([-lr.coef_, lr.coef_]) / 2
+        lr_int = (
+            lr.intercept_ if lr.intercept_.size > 1 else np.r_[-lr.intercept_, lr.intercept_] / 2
+        )
+        rs, rr = ridge[0], ridge[1]
+        self.state = {
+            "grid": np.array([lo, hi, v_lo, v_hi], float),
+            "band_bins": np.array(b, np.int64),
+            "shift_range": np.array(kr, np.int64),
+            "templates": np.stack(templates),
+            "fixed": np.stack(fixed),
+            "feat_mean": sc.mean_.astype(float),
+            "feat_scale": sc.scale_.astype(float),
+            "surf_coef": (lr_coef[order] / sc.scale_).astype(float),
+            "surf_intercept": (lr_int[order] - lr_coef[order] @ (sc.mean_ / sc.scale_)),
+            "speed_coef": (rr.coef_ / rs.scale_).astype(float),
+            "speed_intercept": np.array([rr.intercept_ - rr.coef_ @ (rs.mean_ / rs.scale_)]),
+            "speed_sigma": np.array([sigma]),
+            "dist_coef": np.stack(coef),
+            "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
+        }
+        return self
+
+    def predict_details(self, X: np.ndarray) -> dict[str, np.ndarray]:
+        """Distance, speed, surface and the coarse speed of each window.
+
+        Args:
+            X: (N, 3, L) windows in g.
+
+        Returns:
+            ``distance_ft``, ``speed_mps``, ``surface``, ``coarse_speed_mps``, ``score``.
+        """
+        if self.state is None:
+            raise InputError("ordertrack: predict before fit")
+        st, cfg = self.state, self.config
+        lo, hi = st["grid"][:2]
+        out = {k: [] for k in ("distance_ft", "speed_mps", "surface", "coarse_speed_mps", "score")}
+        for s in range(0, len(X), 512):  # bounded memory for any number of windows
+            S, feats = _spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
+            pick = np.argmax(feats @ st["surf_coef"].T + st["surf_intercept"], 1)
+            lc = feats @ st["speed_coef"] + st["speed_intercept"][0]
+            center = (lc - np.log(cfg.v_ref_mps)) / cfg.du
+            half = cfg.nsig * st["speed_sigma"][0] / cfg.du
+            k = np.empty(len(S))
+            score = np.empty(len(S))
+            for j in np.unique(pick):
+                m = pick == j
+                k[m], score[m] = _match(
+                    S[m] - st["fixed"][j],
+                    st["templates"][j],
+                    *st["shift_range"],
+                    tuple(st["band_bins"]),
+                    center[m],
+                    half,
+                )
+            v = cfg.v_ref_mps * np.exp(k * cfg.du)
+            a, b = st["dist_coef"][pick].T
+            out["distance_ft"].append(a * v + b * v * v)
+            out["speed_mps"].append(v)
+            out["surface"].append(np.asarray(self.surfaces)[pick])
+            out["coarse_speed_mps"].append(np.exp(lc))
+            out["score"].append(score)
+        return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Braking distance of each window, ft.
+
+        Args:
+            X: (N, 3, L) windows in g.
+        """
+        return self.predict_details(X)["distance_ft"]
+
+    def save(self, path: str | Path) -> None:
+        """Write the fitted state as ``.npz`` (no pickle) with its settings as JSON inside.
+
+        Args:
+            path: destination file.
+        """
+        meta = {
+            "sample_rate": self.sample_rate,
+            "config": asdict(self.config),
+            "surfaces": self.surfaces,
+            "format": "brakedist-ordertrack-1",
+        }
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        try:  # a temporary sibling, then a rename: no reader sees half a model
+            with open(tmp, "wb") as fh:
+                np.savez(fh, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **self.state)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    @classmethod
+    def load(cls, path: str | Path) -> OrderTracker:
+        """Read a tracker written by :meth:`save` (never unpickles).
+
+        Args:
+            path: the ``.npz`` file.
+
+        Raises:
+            InputError: not a readable ordertrack file.
+        """
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(bytes(z["meta"]).decode())
+                state = {k: z[k] for k in z.files if k != "meta"}
+            cfg = meta["config"]
+            cfg = OrderTrackConfig(
+                **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
+            )
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
+        if meta.get("format") != "brakedist-ordertrack-1":
+            raise InputError("not an ordertrack model (unknown format)", file=path)
+        tracker = cls(meta["sample_rate"], cfg)
+        tracker.surfaces = list(meta["surfaces"])
+        tracker.state = state
+        return tracker

@@ -1,0 +1,184 @@
+"""The order tracker, the fresh-set protocol, the car seed and the bootstrap."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from brakedist.errors import InputError
+from brakedist.models.ordertrack import MPH, OrderTracker
+
+FS = 25_000.0
+L = 6288
+HZ_PER_MPS = 33.0  # a 67-pitch comb on a 2.03 m tyre, as the simulator's tyre
+
+
+def _car(rng: np.random.Generator, n_harm: int = 40):
+    """A synthetic 'car': harmonic amplitudes of its wheel-order comb (fixed per car)."""
+    return rng.uniform(0.2, 1.0, size=n_harm) * np.exp(-np.arange(n_harm) / 25)
+
+
+def _window(rng, v, amps, surface):
+    """One window: a comb at multiples of v / 2.03 m around the pitch tone, a fixed line at
+    215 Hz (the cavity mode), concrete's tining tone at v / 12.7 mm, and white noise."""
+    t = np.arange(L) / FS
+    f_wheel = v / 2.03
+    x = np.zeros(L)
+    base = int(HZ_PER_MPS * 2.03) - len(amps) // 2  # orders around the pitch tone
+    for i, a in enumerate(amps):
+        x += a * np.sin(2 * np.pi * (base + i) * f_wheel * t + rng.uniform(0, 2 * np.pi))
+    x += 2.0 * np.sin(2 * np.pi * 215.0 * t + rng.uniform(0, 2 * np.pi))
+    if surface == "concrete":
+        x += 1.5 * np.sin(2 * np.pi * v / 0.0127 * t + rng.uniform(0, 2 * np.pi))
+    x = x * 1e-3 + rng.normal(0, 5e-4 if surface == "asphalt" else 1.5e-3, L)
+    return np.stack([x, 0.5 * x + rng.normal(0, 5e-4, L), 0.3 * x + rng.normal(0, 5e-4, L)])
+
+
+def _distance_ft(v, surface):
+    mu = 0.8 if surface == "asphalt" else 0.86
+    return (v * 0.2 + v * v / (2 * mu * 9.80665)) / 0.3048
+
+
+def _sessions(rng, amps, n_per, windows=4):
+    X, y, g, s, vnom, vtrue = [], [], [], [], [], []
+    sid = 0
+    for surface in ("asphalt", "concrete"):
+        for j in range(n_per):
+            nominal = (15.0, 20.0, 25.0)[j % 3]
+            v = (nominal + rng.uniform(-2, 2)) * MPH
+            for _ in range(windows):
+                X.append(_window(rng, v, amps, surface))
+                y.append(_distance_ft(v, surface))
+                g.append(sid)
+                s.append(surface)
+                vnom.append(nominal * MPH)
+                vtrue.append(v)
+            sid += 1
+    return (np.asarray(X, np.float32), np.asarray(y), np.asarray(g), np.asarray(s),
+            np.asarray(vnom), np.asarray(vtrue))
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rng = np.random.default_rng(0)
+    amps = _car(rng)
+    train = _sessions(rng, amps, 18)
+    test = _sessions(rng, amps, 9, windows=2)
+    X, y, g, s, vnom, _ = train
+    return OrderTracker(FS).fit(X, y, g, s, vnom), train, test
+
+
+def test_reads_the_exact_speed_from_a_speed_scaled_comb(fitted):
+    """Speeds of unseen windows come back far better than the +-2 mph nominal class."""
+    tracker, _, (X, y, _, s, vnom, vtrue) = fitted
+    det = tracker.predict_details(X)
+    assert np.all(det["surface"] == s)
+    err = np.abs(det["speed_mps"] - vtrue) / MPH
+    nominal_rmse = np.sqrt(np.mean((vnom - vtrue) ** 2)) / MPH
+    # The scale is pinned by the nominal column (18 sessions a surface: a few tenths of a
+    # mph of gauge error); the shape of the comb pins each window's speed within that.
+    assert np.median(err) < 0.5, np.median(err)
+    assert np.median(err) < nominal_rmse / 2.5, (np.median(err), nominal_rmse)
+    # d = a v + b v^2 is the label's own form here, so the distance follows the speed.
+    assert np.mean(np.abs(det["distance_ft"] - y)) < 0.6
+
+
+def test_relative_speeds_are_exact_whatever_the_gauge(fitted):
+    """Shifts along log-frequency are exact: estimated / true speed is one factor per surface."""
+    tracker, _, (X, _, _, s, _, vtrue) = fitted
+    log_ratio = np.log(tracker.predict_details(X)["speed_mps"] / vtrue)
+    for surface in ("asphalt", "concrete"):
+        r = log_ratio[s == surface]
+        dev = np.abs(r - np.median(r))
+        # Most windows sit within 0.3 % (~0.06 mph at 20 mph) of one common factor; the
+        # synthetic comb's equal line spacing lets a few lock one order off.
+        assert np.mean(dev < 0.003) >= 0.8, np.sort(dev)
+
+
+def test_save_load_predicts_identically_and_never_unpickles(fitted, tmp_path):
+    tracker, _, (X, *_rest) = fitted
+    path = tmp_path / "m.npz"
+    tracker.save(path)
+    again = OrderTracker.load(path)
+    np.testing.assert_array_equal(again.predict(X), tracker.predict(X))
+    # An .npz holding an object array needs pickle to load: it is refused, not run.
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, meta=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(InputError, match="not an ordertrack model"):
+        OrderTracker.load(bad)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError):
+        OrderTracker.load(tmp_path / "junk.npz")
+
+
+def test_one_session_per_surface_is_refused():
+    rng = np.random.default_rng(1)
+    X = rng.normal(0, 1e-3, (4, 3, L)).astype(np.float32)
+    with pytest.raises(InputError, match="at least two training sessions"):
+        OrderTracker(FS).fit(
+            X, np.ones(4), np.array([0, 0, 1, 1]), np.array(["asphalt"] * 2 + ["concrete"] * 2),
+            np.full(4, 9.0),
+        )
+
+
+def test_calibration_reads_data_entry_columns_only(tiny_dataset):
+    """The fitted state is the same with truth.csv loaded or not: truth never enters."""
+    from brakedist.data import build_windows, load_dataset
+    from brakedist.experiments.fresh import fit_ordertrack
+
+    ds = load_dataset(tiny_dataset)
+    table = build_windows(ds, range(ds.n_sessions), L)
+    with_truth = fit_ordertrack(ds, table)
+    assert ds.truth
+    ds.truth = None
+    without = fit_ordertrack(ds, table)
+    for k, v in with_truth.state.items():
+        np.testing.assert_array_equal(v, without.state[k], err_msg=k)
+
+
+def test_car_seed_keeps_the_car_and_changes_the_sessions():
+    from brakedist.sim.params import SimParams
+    from brakedist.sim.protocol import ProtocolConfig, make_vehicle, session_seeds
+
+    p = SimParams()
+    default_car = make_vehicle(ProtocolConfig(seed=0), p).pitch_seq
+    fresh = ProtocolConfig(seed=7, car_seed=0)
+    np.testing.assert_array_equal(make_vehicle(fresh, p).pitch_seq, default_car)
+    assert not np.array_equal(make_vehicle(ProtocolConfig(seed=7), p).pitch_seq, default_car)
+    a = session_seeds(ProtocolConfig(seed=0), 0)[0].generate_state(4)
+    b = session_seeds(fresh, 0)[0].generate_state(4)
+    assert not np.array_equal(a, b)
+
+
+def test_fresh_set_takes_another_seed_and_the_same_car(tmp_path):
+    from brakedist.experiments.reproduce import _fresh_config, get_profile
+
+    prof = get_profile("quick")
+    data = tmp_path / "d"
+    data.mkdir()
+    protocol = {"sessions_per_surface": 5, "seed": 3, "car_seed": None, "speeds_mph": [15.0]}
+    (data / "simulation.json").write_text(json.dumps({"protocol": protocol}))
+    cfg = _fresh_config(data, prof, 3, None)
+    assert cfg.seed == 1003 and cfg.car_seed == 3
+    assert cfg.sessions_per_surface == prof.fresh_sessions_per_surface
+    with pytest.raises(InputError, match="must differ"):
+        _fresh_config(data, prof, 3, 3)
+    assert _fresh_config(tmp_path, prof, 3, None) is None  # not simulated here: no fresh set
+
+
+def test_bootstrap_interval_brackets_the_estimate_and_resamples_sessions():
+    from brakedist.experiments.fresh import bootstrap
+
+    rng = np.random.default_rng(0)
+    session = np.repeat(np.arange(40), 10)
+    oracle = rng.uniform(0, 2, size=session.size)
+    model = oracle * 1.2
+    r = bootstrap(np.stack([model, model]), oracle, session)
+    assert r["mae_ci"][0] < r["mae_ft"] < r["mae_ci"][1]
+    assert r["ratio_to_oracle"] == pytest.approx(1.2)
+    assert r["ratio_ci"] == pytest.approx([1.2, 1.2])  # a fixed ratio in every session
+    # Windows of one session move together: with one session the interval collapses.
+    one = bootstrap(model[:10], oracle[:10], session[:10])
+    assert one["mae_ci"][0] == pytest.approx(one["mae_ci"][1])
