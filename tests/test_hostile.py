@@ -695,11 +695,8 @@ def test_existing_corpus_keeps_the_rules(tiny_dataset, tmp_path, case):
     before = snapshot(tmp_path, (Path(os.environ["BRAKEDIST_CACHE"]),))
     res = CliRunner().invoke(app, ["validate", str(tiny_dataset), "--quiet", *args])
     assert res.exit_code == 2, res.output
-    assert (
-        "Traceback" not in res.output
-        and res.exception is None
-        or isinstance(res.exception, SystemExit)
-    )
+    assert "Traceback" not in res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert lines and all(ln.startswith("error: ") and len(ln) <= MAX_LINE for ln in lines)
     assert any(words in ln for ln in lines)

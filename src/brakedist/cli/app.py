@@ -28,14 +28,12 @@ app = typer.Typer(
 )
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """Our warnings as one ``warning: ...`` line; any other as Python shows it."""
+def _show_warning(default, message, category, filename, lineno, file=None, line=None) -> None:
+    """Our warnings as one ``warning: ...`` line; any other as ``default`` shows it."""
     if issubclass(category, BrakedistWarning):
         typer.echo(f"warning: {' '.join(str(message).split())}", err=True)
     else:
-        warnings._showwarnmsg_impl(  # type: ignore[attr-defined]
-            warnings.WarningMessage(message, category, filename, lineno, file, line)
-        )
+        default(message, category, filename, lineno, file, line)
 
 
 def _os_error_line(err: OSError) -> str:
@@ -51,7 +49,7 @@ def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callabl
         def wrapper(*a: Any, **k: Any) -> Any:
             try:
                 with warnings.catch_warnings():  # restores showwarning afterwards
-                    warnings.showwarning = _show_warning
+                    warnings.showwarning = functools.partial(_show_warning, warnings.showwarning)
                     return fn(*a, **k)
             except InputError as err:
                 typer.echo(f"error: {err}", err=True)
