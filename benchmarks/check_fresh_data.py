@@ -1,11 +1,15 @@
-"""Our models on a data set no choice was made on: a guard against selection on test folds.
+"""The order tracker on data sets no choice was made on: other seeds, other cars.
 
-The spectral settings of ``specnet``/``physnet`` were chosen by their 5-fold session-protocol
-error on the default data set (seed 0). This script simulates a fresh data set (another
-seed: other sessions, other exact speeds, other trials), runs the default profile's rows of
-ours plus the reference rows on it, and writes benchmarks/results/fresh_data_check.json.
+``ordertrack``'s settings were chosen on the default data set (seed 0) and one fresh set of
+its car (seed 7, car seed 0). This script runs, for each ``--seeds`` value N, a reproduction
+on a new data set (seed N, car seed N: another car and other sessions) whose fold models are
+scored on 100 fresh sessions of that car (seed N + 1000), beside the nominal-speed table,
+the oracle and aeon's MiniRocket; and one set at speeds never trained on (17 and 23 mph,
+car seed N). No CNN rows: they are the default profile's business. Writes
+benchmarks/results/fresh_data_check.json.
 
-Run: ``.venv/bin/python benchmarks/check_fresh_data.py [--seed 1]`` (~8 min on 2 cores).
+Run: ``.venv/bin/python benchmarks/check_fresh_data.py [--seeds 1 2]`` (~6 min a seed on
+2 cores).
 """
 
 from __future__ import annotations
@@ -16,10 +20,41 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
+
+def _unseen_speeds(seed: int, tmp: Path) -> dict:
+    """Train on the seed's 15/20/25 mph set, score a 17/23 mph set of the same car."""
+    from brakedist.data import build_windows, gather, load_dataset
+    from brakedist.experiments.fresh import fit_ordertrack, references_on, speed_rmse_mph
+    from brakedist.sim import ProtocolConfig, simulate_dataset
+
+    train = load_dataset(
+        simulate_dataset(tmp / "u_train", ProtocolConfig(seed=seed), progress=False)
+    )
+    cfg = ProtocolConfig(seed=seed + 2000, car_seed=seed, speeds_mph=(17.0, 23.0))
+    test = load_dataset(simulate_dataset(tmp / "u_test", cfg, progress=False))
+    ttr = build_windows(train, range(train.n_sessions), 6288)
+    tte = build_windows(test, range(test.n_sessions), 6288)
+    det = fit_ordertrack(train, ttr).predict_details(gather(test, tte))
+    y = test.labels[tte.session]
+    refs = references_on(train, ttr, test, tte)
+    mae = float(np.mean(np.abs(det["distance_ft"] - y)))
+    oracle = float(np.mean(np.abs(refs["oracle"] - y)))
+    return {
+        "speeds_mph": [17.0, 23.0],
+        "n_sessions": test.n_sessions,
+        "ordertrack_mae_ft": round(mae, 3),
+        "oracle_mae_ft": round(oracle, 3),
+        "ratio_to_oracle": round(mae / oracle, 3),
+        "speed_rmse_mph": round(speed_rmse_mph(test, tte, det["speed_mps"]), 3),
+        "note": "the nominal-speed table has no 17 or 23 mph class, so it has no row here",
+    }
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seed", type=int, default=1, help="seed of the fresh data set")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="data set seeds")
     ap.add_argument(
         "--out", type=Path, default=Path(__file__).parent / "results" / "fresh_data_check.json"
     )
@@ -33,31 +68,46 @@ def main() -> None:
         name="fresh",
         sweep_lengths=(6288,),
         paper_folds=(0,),
-        models=tuple(m for m in base.models if m.kind == "ours"),
-        note="fresh-data check: our rows and the references only",
+        models=(),
+        robust_rows=(),
+        note="fresh-data check: ordertrack, the peer and the references only",
     )
-    with tempfile.TemporaryDirectory() as tmp:
-        res = R.reproduce(
-            None, Path(tmp) / "run", "fresh", seed=args.seed, progress=False, report=False
-        )
-    rows = {
-        f"{r['protocol']}/{r['model']}": {
-            "mae_ft_mean": round(r["mae_ft_mean"], 3),
-            "mae_ft_std": round(r["mae_ft_std"], 3),
-            "folds": [round(f["mae_ft"], 3) for f in r["folds"]],
+    record = {"what": __doc__.split("\n")[0], "runs": []}
+    for seed in args.seeds:
+        with tempfile.TemporaryDirectory() as tmp:
+            from brakedist.sim import ProtocolConfig, simulate_dataset
+
+            data = simulate_dataset(
+                Path(tmp) / "data", ProtocolConfig(seed=seed, car_seed=seed), progress=False
+            )
+            res = R.reproduce(
+                data, Path(tmp) / "run", "fresh", seed=seed, progress=False, report=False
+            )
+            unseen = _unseen_speeds(seed, Path(tmp))
+        fresh = {
+            r["model"]: {
+                k: (round(v, 3) if isinstance(v, float) else v)
+                for k, v in r.items()
+                if k != "model"
+            }
+            for r in res["fresh"]["rows"]
         }
-        for r in res["rows"]
-    }
-    record = {
-        "what": __doc__.split("\n")[0],
-        "seed": args.seed,
-        "rows": rows,
-        "headline": res["headline"],
-        "total_s": round(res["timings"]["total_s"], 1),
-    }
+        folds = {f"{r['protocol']}/{r['model']}": round(r["mae_ft_mean"], 3) for r in res["rows"]}
+        record["runs"].append(
+            {
+                "seed": seed,
+                "car_seed": seed,
+                "fresh_seed": res["fresh"]["seed"],
+                "fresh_sessions": res["fresh"]["n_sessions"],
+                "fresh": fresh,
+                "five_fold_mae_ft": folds,
+                "unseen_speeds": unseen,
+                "total_s": round(res["timings"]["total_s"], 1),
+            }
+        )
+        print(json.dumps(record["runs"][-1], indent=1), flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2) + "\n")
-    print(json.dumps(record, indent=2))
 
 
 if __name__ == "__main__":

@@ -61,6 +61,10 @@ class OrderTrackConfig:
         train_search_mph: while fitting, a session's speed is searched within +- this of
             its nominal speed (the protocol's +-2 mph and a margin), so that no training
             session can lock onto a far peak and drag the template with it.
+        pool_search: the surfaces' templates are aligned to one speed scale within +- this
+            relative shift.
+        prior: weight of a Gaussian prior around the coarse speed, as a fraction of the
+            median training peak score at one coarse sigma.
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -73,6 +77,8 @@ class OrderTrackConfig:
     n_fft: int = 1 << 15
     logistic_c: float = 0.1
     train_search_mph: float = 3.0
+    pool_search: float = 0.04
+    prior: float = 0.0
 
 
 def _spectra(x: np.ndarray, fs: float, cfg: OrderTrackConfig, lo: float, hi: float):
@@ -142,7 +148,7 @@ def _template(S: np.ndarray, bins: np.ndarray, w: np.ndarray) -> np.ndarray:
     return t.astype(np.float32)
 
 
-def _match(S, T, kmin, kmax, band, center=None, halfwidth=None):
+def _match(S, T, kmin, kmax, band, center=None, halfwidth=None, penalty=0.0):
     """The shift ``k`` (bins, sub-bin) maximising ``sum_band S(u) T(u - k)`` for each row.
 
     Args:
@@ -153,6 +159,8 @@ def _match(S, T, kmin, kmax, band, center=None, halfwidth=None):
         band: (b0, b1) grid indices of the correlated band.
         center: (N,) centre of the allowed shifts, bins (None: all).
         halfwidth: allowed distance from ``center``, bins (a number or (N,)).
+        penalty: subtract ``penalty * (distance / halfwidth)^2`` from the scores (a soft
+            prior around ``center``; 0: flat inside the allowed range).
 
     Returns:
         ``(k, peak)``: (N,) shifts and (N,) peak correlations.
@@ -168,7 +176,8 @@ def _match(S, T, kmin, kmax, band, center=None, halfwidth=None):
     if center is not None:
         # Finite penalty, not -inf, so the parabola below stays defined at the edge.
         half = np.broadcast_to(np.asarray(halfwidth, float), center.shape)[:, None]
-        scores = np.where(np.abs(ks[None, :] - center[:, None]) > half, scores - 1e3, scores)
+        dist = np.abs(ks[None, :] - center[:, None]) / half
+        scores = np.where(dist > 1, scores - 1e3, scores - penalty * dist * dist)
     j = np.clip(np.argmax(scores, 1), 1, ks.size - 2)
     r = np.arange(n)
     y0, y1, y2 = scores[r, j - 1], scores[r, j], scores[r, j + 1]
@@ -252,7 +261,8 @@ class OrderTracker:
         ids, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
         w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
         v_sess = np.array([vnom[inv == i][0] for i in range(ids.size)])
-        templates, fixed = [], []
+        v_nominal = v_sess.copy()
+        templates, fixed, peaks = [], [], []
         for surface in self.surfaces:
             m = surfaces == surface
             sm, im = S[m], inv[m]
@@ -267,7 +277,7 @@ class OrderTracker:
                 back = _shift(np.broadcast_to(T, sm.shape).copy(), -bins)
                 F = ((sm - np.nan_to_num(back)) * w[m][:, None, None]).sum(0) / w[m].sum()
                 half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
-                k, _ = _match(sm - F, T, *kr, b, nom_bins + gauge, half)
+                k, peak = _match(sm - F, T, *kr, b, nom_bins + gauge, half)
                 vk = cfg.v_ref_mps * np.exp(k * cfg.du)
                 est = np.array([np.median(vk[im == i]) for i in members])
                 # The shifts fix speeds up to a common factor; pin it so that the mean log
@@ -278,6 +288,22 @@ class OrderTracker:
                 gauge = -g / cfg.du
             templates.append(T)
             fixed.append(F)
+            peaks.append(float(np.median(peak)))
+        # One tyre rolls on every surface, so one speed scale serves them all: measure how
+        # far each surface's template sits from the first's (its gauge error relative to
+        # it), then pin a single scale on all sessions, which halves the gauge's error
+        # against pinning each surface on its own half of the nominal column.
+        offset = np.zeros(len(self.surfaces))
+        s_inv = np.array([self.surfaces.index(surfaces[inv == i][0]) for i in range(ids.size)])
+        if len(self.surfaces) > 1:
+            half = int(np.ceil(np.log1p(cfg.pool_search) / cfg.du))
+            inner = (half + 1, templates[0].shape[1] - half - 1)
+            for j in range(1, len(self.surfaces)):
+                k, _ = _match(templates[0][None], templates[j], -half, half, inner)
+                offset[j] = -k[0] * cfg.du
+            common = np.log(v_sess) + offset[s_inv]
+            offset += trim_mean(np.log(v_nominal) - common, 0.2)
+            v_sess = v_sess * np.exp(offset[s_inv])
         self.v_train_sessions = dict(zip(ids.tolist(), v_sess.tolist(), strict=True))
 
         clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
@@ -318,6 +344,8 @@ class OrderTracker:
             "speed_intercept": np.array([rr.intercept_ - rr.coef_ @ (rs.mean_ / rs.scale_)]),
             "speed_sigma": np.array([sigma]),
             "dist_coef": np.stack(coef),
+            "surface_offset": offset,
+            "peak_score": np.array(peaks),
             "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
         }
         return self
@@ -346,15 +374,18 @@ class OrderTracker:
             score = np.empty(len(S))
             for j in np.unique(pick):
                 m = pick == j
+                # The coarse speed is on the common scale; the template of surface j
+                # sits ``surface_offset[j]`` from it.
                 k[m], score[m] = _match(
                     S[m] - st["fixed"][j],
                     st["templates"][j],
                     *st["shift_range"],
                     tuple(st["band_bins"]),
-                    center[m],
+                    center[m] - st["surface_offset"][j] / cfg.du,
                     half,
+                    cfg.prior * st["peak_score"][j] * cfg.nsig**2,
                 )
-            v = cfg.v_ref_mps * np.exp(k * cfg.du)
+            v = cfg.v_ref_mps * np.exp(k * cfg.du + st["surface_offset"][pick])
             a, b = st["dist_coef"][pick].T
             out["distance_ft"].append(a * v + b * v * v)
             out["speed_mps"].append(v)
