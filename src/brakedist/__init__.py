@@ -1,3 +1,47 @@
-"""brakedist: emergency-braking distance from windshield accelerometer windows."""
+"""brakedist: emergency-braking distance from windshield accelerometer windows.
+
+The Python API::
+
+    import brakedist
+    ds = brakedist.load_dataset("data/default")
+    X, y, groups = brakedist.windows(ds, 6288)
+    est = brakedist.BrakeDistanceRegressor(model="specnet").fit(X, y, groups=groups)
+
+Names are resolved on first access (PEP 562), so ``import brakedist`` stays cheap: torch
+and Lightning load only with the estimator.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
+
+#: Public name -> the module that defines it.
+_LAZY = {
+    "BrakeDistanceRegressor": "brakedist.estimator",
+    "load_dataset": "brakedist.data.layout",
+    "windows": "brakedist.api",
+    "simulate": "brakedist.api",
+}
+
+__all__ = ["BrakeDistanceRegressor", "__version__", "load_dataset", "simulate", "windows"]
+
+if TYPE_CHECKING:  # for type checkers and IDEs; never run
+    from brakedist.api import simulate, windows
+    from brakedist.data.layout import load_dataset
+    from brakedist.estimator import BrakeDistanceRegressor
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'brakedist' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -224,6 +224,42 @@ class Normalizer:
             tuple(float(v) for v in std),  # type: ignore[arg-type]
         )
 
+    @classmethod
+    def from_windows(cls, x: np.ndarray) -> Normalizer:
+        """Fit over every sample of a stack of windows (the estimator's training cases).
+
+        Overlapping windows count a sample once per window that holds it, which is what
+        the model sees; a session-span fit (:meth:`fit`) needs the sessions themselves.
+
+        Args:
+            x: array (N, 3, L) in g, N >= 1.
+
+        Returns:
+            The fitted normaliser.
+
+        Raises:
+            InputError: no window, or not 3 channels on axis 1.
+        """
+        if x.ndim != 3 or x.shape[1] != 3 or x.shape[0] == 0 or x.shape[2] == 0:
+            raise InputError(f"cannot fit the normaliser on windows of shape {x.shape}")
+        # Chunks of windows in float64: exact enough, and never a float64 copy of all of X.
+        n_tot, s1, s2 = 0, np.zeros(3), np.zeros(3)
+        step = max(1, (1 << 22) // (3 * x.shape[2]))
+        for a in range(0, x.shape[0], step):
+            c = np.asarray(x[a : a + step], dtype=np.float64)
+            s1 += c.sum(axis=(0, 2))
+            n_tot += c.shape[0] * c.shape[2]
+        mean = s1 / n_tot
+        for a in range(0, x.shape[0], step):
+            c = np.asarray(x[a : a + step], dtype=np.float64) - mean[None, :, None]
+            s2 += (c**2).sum(axis=(0, 2))
+        std = np.sqrt(s2 / n_tot)
+        std = np.where(std > 0, std, 1.0)  # a dead channel is left unscaled, as in fit()
+        return cls(
+            tuple(float(v) for v in mean),  # type: ignore[arg-type]
+            tuple(float(v) for v in std),  # type: ignore[arg-type]
+        )
+
     def apply(self, x: np.ndarray) -> np.ndarray:
         """Standardise windows.
 

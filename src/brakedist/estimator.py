@@ -1,0 +1,330 @@
+"""BrakeDistanceRegressor: a scikit-learn estimator over the training code.
+
+Arrays follow aeon's layout: ``X`` is ``(n_cases, 3, n_timepoints)`` acceleration in g
+(channels ax, ay, az), ``y`` is ``(n_cases,)`` braking distance in ft. The estimator owns
+the input contract (shape, finiteness, window length), the normalisation (fitted on the
+training cases, carried inside the model) and the model file: ``save`` writes a checkpoint
+that ``load`` (and ``brakedist predict``) reads with the weights-only unpickler, so a model
+file cannot run code.
+
+It follows scikit-learn's conventions: ``__init__`` stores its arguments unchanged, ``fit``
+returns ``self`` and sets the fitted attributes (names ending in ``_``), so ``clone``,
+``get_params``/``set_params``, ``GridSearchCV`` and ``cross_val_score`` work unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.exceptions import NotFittedError
+
+from brakedist.data.windows import Normalizer
+from brakedist.errors import InputError
+from brakedist.modelfile import META_KEY, read_model_file
+from brakedist.models.registry import check_length
+from brakedist.train.checkpoint import AtomicCheckpointIO, load_checkpoint, predict
+from brakedist.train.config import TrainConfig
+from brakedist.train.fit import fit as fit_model
+
+__all__ = ["BrakeDistanceRegressor"]
+
+#: The key under the checkpoint's metadata that holds the estimator's parameters.
+ESTIMATOR_KEY = "estimator"
+#: Version of what ``save`` writes under ``ESTIMATOR_KEY``.
+FILE_FORMAT = 1
+
+
+def _check_x(X: Any) -> np.ndarray:
+    """``X`` as a float32 ``(n, 3, L)`` array, or an InputError naming what is wrong."""
+    try:
+        x = np.asarray(X)
+    except (TypeError, ValueError) as err:  # ragged nested lists
+        raise InputError(f"X is not an array of numbers ({err})") from None
+    if x.dtype.kind not in "fiu":
+        raise InputError(f"X must hold real numbers in g, got dtype {x.dtype}")
+    if x.ndim != 3 or x.shape[1] != 3:
+        raise InputError(
+            f"X must have shape (n_cases, 3, n_timepoints) (channels ax, ay, az), got {x.shape}"
+        )
+    if x.shape[0] == 0 or x.shape[2] == 0:
+        raise InputError(f"X is empty: shape {x.shape}")
+    x = np.asarray(x, dtype=np.float32)
+    if not np.isfinite(x).all():
+        case = int(np.flatnonzero(~np.isfinite(x).all(axis=(1, 2)))[0])
+        raise InputError(f"X holds NaN or infinite values (case {case}; or beyond float32)")
+    return x
+
+
+def _check_y(y: Any, n: int) -> np.ndarray:
+    """``y`` as a float32 ``(n,)`` array of positive finite distances in ft."""
+    try:
+        t = np.asarray(y, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("y must hold numbers (braking distances in ft)") from None
+    if t.shape != (n,):
+        raise InputError(f"y must have shape ({n},), one label per case of X; got {t.shape}")
+    if not (np.isfinite(t).all() and (t > 0).all()):
+        raise InputError("y must hold positive, finite braking distances in ft")
+    return t.astype(np.float32)
+
+
+def _validation_split(
+    n: int, groups: Any, fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Training and validation case indices: whole groups (sessions) when given.
+
+    Overlapping windows of one session are near copies, so a case-level split would
+    select the model on windows it has half seen; ``groups`` keeps sessions whole.
+    """
+    if not 0 < fraction < 1:
+        raise InputError(f"val_fraction must be between 0 and 1, got {fraction}")
+    rng = np.random.default_rng([int(seed), 11])
+    if groups is None:
+        if n < 2:
+            raise InputError("fit needs at least 2 cases: one is held out for validation")
+        n_val = min(n - 1, max(1, round(fraction * n)))
+        perm = rng.permutation(n)
+        return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+    g = np.asarray(groups)
+    if g.shape != (n,):
+        raise InputError(f"groups must have shape ({n},), one per case of X; got {g.shape}")
+    uniq = np.unique(g)
+    if len(uniq) < 2:
+        raise InputError("groups names one session: fit needs 2 to hold one out for validation")
+    n_val = min(len(uniq) - 1, max(1, round(fraction * len(uniq))))
+    val = np.isin(g, rng.choice(uniq, size=n_val, replace=False))
+    return np.flatnonzero(~val), np.flatnonzero(val)
+
+
+class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
+    """Braking distance (ft) from windows of windshield acceleration (g).
+
+    Args:
+        model: registered model name (``brakedist models`` lists them).
+        preset: training preset: ``default``, ``quick`` or ``paper``.
+        sample_rate: samples per second of ``X`` (spectral models place their bins in Hz);
+            it is saved as the model's input contract.
+        length: window length in samples; None takes ``X``'s ``n_timepoints`` at fit.
+        seed: seed of the validation split and of the training.
+        max_epochs: override the preset's number of epochs (None: the preset's).
+        val_fraction: share of sessions (``groups``) or of cases held out for early
+            stopping and model selection.
+        batch_size: override the preset's batch size (None: the preset's).
+        model_kwargs: extra model-factory arguments (e.g. ``{"dropout": 0.2}``).
+        progress: show Lightning's progress bar and info lines while fitting.
+
+    Attributes:
+        length_: window length the model was trained on.
+        normalizer_: per-channel mean and std of the training cases (g).
+        best_val_mae_: validation MAE of the kept model, ft.
+        best_epoch_: 0-based epoch of the kept model.
+        n_epochs_: epochs run.
+        module_: the trained ``BrakeRegressor`` (torch module, eval mode, on CPU).
+    """
+
+    def __init__(
+        self,
+        model: str = "specnet",
+        preset: str = "default",
+        sample_rate: float = 25_000.0,
+        length: int | None = None,
+        seed: int = 0,
+        max_epochs: int | None = None,
+        val_fraction: float = 0.15,
+        batch_size: int | None = None,
+        model_kwargs: dict[str, Any] | None = None,
+        progress: bool = False,
+    ):
+        # scikit-learn's contract: store the arguments as given, validate them in fit.
+        self.model = model
+        self.preset = preset
+        self.sample_rate = sample_rate
+        self.length = length
+        self.seed = seed
+        self.max_epochs = max_epochs
+        self.val_fraction = val_fraction
+        self.batch_size = batch_size
+        self.model_kwargs = model_kwargs
+        self.progress = progress
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.three_d_array = True
+        tags.input_tags.two_d_array = False
+        return tags
+
+    # -- fitting -------------------------------------------------------------------------
+
+    def _config(self) -> TrainConfig:
+        over: dict[str, Any] = {"seed": int(self.seed)}
+        if self.max_epochs is not None:
+            over["epochs"] = int(self.max_epochs)
+        if self.batch_size is not None:
+            over["batch_size"] = int(self.batch_size)
+        return TrainConfig.from_preset(self.preset, **over)
+
+    def fit(self, X: Any, y: Any, groups: Any = None) -> BrakeDistanceRegressor:
+        """Train on windows ``X`` with labels ``y``, keeping the best epoch on validation.
+
+        Args:
+            X: ``(n_cases, 3, n_timepoints)`` acceleration in g (ax, ay, az).
+            y: ``(n_cases,)`` braking distances in ft.
+            groups: ``(n_cases,)`` session of each case; the validation set is then whole
+                sessions. None holds out a random share of cases.
+
+        Returns:
+            self.
+
+        Raises:
+            InputError: bad arrays, an unknown model or preset, a window length the model
+                cannot take, or a sample rate that is not positive.
+        """
+        x = _check_x(X)
+        t = _check_y(y, x.shape[0])
+        fs = float(self.sample_rate)
+        if not (math.isfinite(fs) and fs > 0):
+            raise InputError(f"sample_rate must be positive, got {self.sample_rate!r}")
+        length = x.shape[2] if self.length is None else int(self.length)
+        if x.shape[2] != length:
+            raise InputError(f"length={length} but X holds windows of {x.shape[2]} samples")
+        kw = dict(self.model_kwargs or {})
+        cfg = self._config()  # unknown preset: one line before any work
+        check_length(self.model, length, **kw)
+        tr, va = _validation_split(x.shape[0], groups, float(self.val_fraction), int(self.seed))
+        x_tr = x[tr]
+        norm = Normalizer.from_windows(x_tr)
+        # fit() works in a run folder (checkpoints, curves); the estimator keeps only the
+        # best model, in memory, so the folder is temporary.
+        with tempfile.TemporaryDirectory(prefix="brakedist-fit-") as tmp:
+            res = fit_model(
+                self.model,
+                (x_tr, t[tr]),
+                (x[va], t[va]),
+                cfg,
+                tmp,
+                length=length,
+                sample_rate=fs,
+                norm_mean=norm.mean,
+                norm_std=norm.std,
+                model_kwargs=kw,
+                progress=bool(self.progress),
+            )
+            ckpt = read_model_file(res.best_checkpoint)
+            self._set_fitted(ckpt, res.best_checkpoint)
+        self.best_val_mae_ = float(res.best_val_mae)
+        self.best_epoch_ = int(res.best_epoch)
+        self.n_epochs_ = int(res.epochs_run)
+        return self
+
+    def _set_fitted(self, ckpt: dict[str, Any], path: str | os.PathLike) -> None:
+        # Only what predicting needs: Lightning's loop and optimiser state would triple
+        # the file and mean nothing once training is over.
+        slim = {k: ckpt[k] for k in ("state_dict", "hyper_parameters", META_KEY) if k in ckpt}
+        self.module_, meta = load_checkpoint(path, slim)
+        self.checkpoint_ = slim
+        self.length_ = int(meta["length"])
+        c = meta["contract"]
+        self.normalizer_ = Normalizer.from_dict({"mean": c["norm_mean"], "std": c["norm_std"]})
+
+    # -- predicting ----------------------------------------------------------------------
+
+    def predict(self, X: Any) -> np.ndarray:
+        """Braking distance for each case.
+
+        Args:
+            X: ``(n_cases, 3, n_timepoints)`` acceleration in g, at the fitted sample rate;
+                ``n_timepoints`` must be the trained length unless the model takes any.
+
+        Returns:
+            ``(n_cases,)`` float64 distances in ft.
+
+        Raises:
+            NotFittedError: before ``fit`` or ``load``.
+            InputError: bad shape, values or window length.
+        """
+        if not hasattr(self, "module_"):
+            raise NotFittedError("this BrakeDistanceRegressor is not fitted: call fit or load")
+        x = _check_x(X)
+        return predict(self.module_, x).astype(np.float64)
+
+    # -- the model file ------------------------------------------------------------------
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the fitted model to one file (atomically), readable by ``load``.
+
+        The file is a brakedist checkpoint: ``brakedist predict FILE.ckpt SESSION`` and
+        ``evaluate`` read it too.
+
+        Args:
+            path: destination, conventionally ``*.ckpt``.
+
+        Returns:
+            The path written.
+
+        Raises:
+            NotFittedError: before ``fit`` or ``load``.
+        """
+        if not hasattr(self, "checkpoint_"):
+            raise NotFittedError("this BrakeDistanceRegressor is not fitted: nothing to save")
+        meta = dict(self.checkpoint_[META_KEY])
+        meta[ESTIMATOR_KEY] = {"format": FILE_FORMAT, "params": self.get_params(deep=False)}
+        payload = {**self.checkpoint_, META_KEY: meta}
+        path = Path(path)
+        AtomicCheckpointIO().save_checkpoint(payload, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> BrakeDistanceRegressor:
+        """Read a model written by ``save``, or a run's ``best.ckpt`` from ``brakedist train``.
+
+        Args:
+            path: the model file.
+
+        Returns:
+            A fitted estimator.
+
+        Raises:
+            InputError: not a brakedist model file, a damaged one, or one that holds code
+                (refused before anything in it runs).
+        """
+        ckpt = read_model_file(path)
+        meta = ckpt[META_KEY]
+        est = meta.get(ESTIMATOR_KEY)
+        if est is None:  # a checkpoint written by `brakedist train`: rebuild the parameters
+            cfg = meta.get("train_config")
+            cfg = cfg if isinstance(cfg, dict) else {}
+            kw = meta.get("model_kwargs")
+            params: dict[str, Any] = {
+                "model": meta["model"],
+                "preset": cfg.get("preset", "default"),
+                "sample_rate": float(meta["contract"]["sample_rate"]),
+                "length": int(meta["length"]),
+                "seed": cfg.get("seed", 0),
+                "model_kwargs": dict(kw) if isinstance(kw, dict) and kw else None,
+            }
+        else:
+            params = est.get("params") if isinstance(est, dict) else None
+            known = set(cls._get_param_names())
+            if not isinstance(params, dict) or not set(params) <= known:
+                raise InputError("damaged brakedist model file: bad estimator parameters", path)
+        self = cls(**params)
+        self._set_fitted(ckpt, path)
+        # The curves up to the kept epoch travel in the file; a damaged row is skipped.
+        hist = meta.get("curves", [])
+        rows = [r for r in hist if isinstance(r, dict) and _is_num(r.get("val_l1"))]
+        if rows:
+            best = min(rows, key=lambda r: (math.isnan(r["val_l1"]), r["val_l1"]))
+            self.best_val_mae_ = float(best["val_l1"])
+            self.best_epoch_ = int(best["epoch"]) if _is_num(best.get("epoch")) else -1
+        self.n_epochs_ = len(hist) if isinstance(hist, list) else 0
+        return self
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
