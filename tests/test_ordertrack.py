@@ -20,12 +20,16 @@ def _car(rng: np.random.Generator, n_harm: int = 40):
     return rng.uniform(0.2, 1.0, size=n_harm) * np.exp(-np.arange(n_harm) / 25)
 
 
-def _window(rng, v, amps, surface):
+def _window(rng, v, amps, surface, quiet_asphalt=False):
     """One window: a comb at multiples of v / 2.03 m around the pitch tone, a fixed line at
-    215 Hz (the cavity mode), concrete's tining tone at v / 12.7 mm, and white noise."""
+    215 Hz (the cavity mode), concrete's tining tone at v / 12.7 mm, and white noise.
+    ``quiet_asphalt``: asphalt windows have no comb, only noise whose level grows with v."""
     t = np.arange(L) / FS
     f_wheel = v / 2.03
     x = np.zeros(L)
+    if quiet_asphalt and surface == "asphalt":
+        x = rng.normal(0, 1e-4 * v**2, L)
+        return np.stack([x, 0.5 * x + rng.normal(0, 5e-4, L), 0.3 * x + rng.normal(0, 5e-4, L)])
     base = int(HZ_PER_MPS * 2.03) - len(amps) // 2  # orders around the pitch tone
     for i, a in enumerate(amps):
         x += a * np.sin(2 * np.pi * (base + i) * f_wheel * t + rng.uniform(0, 2 * np.pi))
@@ -41,7 +45,7 @@ def _distance_ft(v, surface):
     return (v * 0.2 + v * v / (2 * mu * 9.80665)) / 0.3048
 
 
-def _sessions(rng, amps, n_per, windows=4):
+def _sessions(rng, amps, n_per, windows=4, quiet_asphalt=False):
     X, y, g, s, vnom, vtrue = [], [], [], [], [], []
     sid = 0
     for surface in ("asphalt", "concrete"):
@@ -49,15 +53,21 @@ def _sessions(rng, amps, n_per, windows=4):
             nominal = (15.0, 20.0, 25.0)[j % 3]
             v = (nominal + rng.uniform(-2, 2)) * MPH
             for _ in range(windows):
-                X.append(_window(rng, v, amps, surface))
+                X.append(_window(rng, v, amps, surface, quiet_asphalt))
                 y.append(_distance_ft(v, surface))
                 g.append(sid)
                 s.append(surface)
                 vnom.append(nominal * MPH)
                 vtrue.append(v)
             sid += 1
-    return (np.asarray(X, np.float32), np.asarray(y), np.asarray(g), np.asarray(s),
-            np.asarray(vnom), np.asarray(vtrue))
+    return (
+        np.asarray(X, np.float32),
+        np.asarray(y),
+        np.asarray(g),
+        np.asarray(s),
+        np.asarray(vnom),
+        np.asarray(vtrue),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +107,25 @@ def test_relative_speeds_are_exact_whatever_the_gauge(fitted):
         assert np.mean(dev < 0.003) >= 0.8, np.sort(dev)
 
 
+def test_falls_back_to_the_coarse_speed_where_the_tones_are_gone():
+    """No rolling tone on asphalt: its fine speed loses out of session, the coarse one is
+    used and flagged; concrete keeps its order tracking."""
+    rng = np.random.default_rng(2)
+    amps = _car(rng)
+    X, y, g, s, vnom, _ = _sessions(rng, amps, 12, windows=3, quiet_asphalt=True)
+    tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
+    assert tracker.state["use_coarse"].tolist() == [True, False]  # asphalt, concrete
+    Xt, yt, _, st, _, vt = _sessions(rng, amps, 6, windows=2, quiet_asphalt=True)
+    det = tracker.predict_details(Xt)
+    assert det["fallback"][st == "asphalt"].all() and not det["fallback"][st == "concrete"].any()
+    np.testing.assert_array_equal(
+        det["speed_mps"][st == "asphalt"], det["coarse_speed_mps"][st == "asphalt"]
+    )
+    # The fallback still reads the speed from the noise level, better than a constant.
+    m = st == "asphalt"
+    assert np.mean(np.abs(det["distance_ft"][m] - yt[m])) < np.mean(np.abs(yt[m] - yt[m].mean()))
+
+
 def test_save_load_predicts_identically_and_never_unpickles(fitted, tmp_path):
     tracker, _, (X, *_rest) = fitted
     path = tmp_path / "m.npz"
@@ -118,7 +147,10 @@ def test_one_session_per_surface_is_refused():
     X = rng.normal(0, 1e-3, (4, 3, L)).astype(np.float32)
     with pytest.raises(InputError, match="at least two training sessions"):
         OrderTracker(FS).fit(
-            X, np.ones(4), np.array([0, 0, 1, 1]), np.array(["asphalt"] * 2 + ["concrete"] * 2),
+            X,
+            np.ones(4),
+            np.array([0, 0, 1, 1]),
+            np.array(["asphalt"] * 2 + ["concrete"] * 2),
             np.full(4, 9.0),
         )
 

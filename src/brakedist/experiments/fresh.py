@@ -210,7 +210,8 @@ def robustness(
 
     Returns:
         One dict per row: name, note, test_only, MAE of ordertrack / nominal / oracle, the
-        ratios, the speed RMSE, and whether the tracker fell back (its MAE above the table's).
+        ratios, the speed RMSE, the surface accuracy and the fraction of windows on which the
+        tracker fell back to its coarse speed.
     """
     from rich.console import Console
 
@@ -259,6 +260,7 @@ def robustness(
                 "ratio_to_nominal": mae["ordertrack"] / mae["nominal_speed"],
                 "speed_rmse_mph": speed_rmse_mph(dte, tte, det["speed_mps"]),
                 "surface_accuracy": float(np.mean(det["surface"] == dte.surfaces[tte.session])),
+                "fallback_fraction": float(np.mean(det["fallback"])),
             }
             out.append(rec)
             console.log(

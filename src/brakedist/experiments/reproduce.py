@@ -259,8 +259,11 @@ def _fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, co
     ft = build_windows(fds, range(fds.n_sessions), LENGTH)
     xf = gather(fds, ft)
     y = labels_for(fds, ft).astype(float)
+    from brakedist.models.registry import model_info
+
     errs: dict[str, list[np.ndarray]] = {}
     kinds: dict[str, str] = {}
+    macs: dict[str, int] = {}
     speed = []
 
     def add(name, kind, pred):
@@ -284,6 +287,7 @@ def _fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, co
             add(name, "reference", pred)
         det = trackers[fold].predict_details(xf)
         add("ordertrack", "ours", det["distance_ft"])
+        macs["ordertrack"] = trackers[fold].macs_per_window(LENGTH)["total"]
         speed.append(speed_rmse_mph(fds, ft, det["speed_mps"]))
         if fold in peers:
             add("minirocket", "peer", _peer_predict(peers[fold], xf))
@@ -295,6 +299,7 @@ def _fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, co
                 continue  # resnet2d reads 10,000-sample windows: not these windows
             pred = predict(module, xf)
             add(plan.name, plan.kind, pred)
+            macs[plan.name] = model_info(plan.name).macs
             if plan.kind == "ours":
                 members.append(pred)
                 for extra in plan.ensemble_seeds:
@@ -305,7 +310,7 @@ def _fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, co
     oracle = np.mean(errs["oracle"], axis=0) if "oracle" in errs else None
     rows = []
     for name, e in errs.items():
-        row = {"model": name, "kind": kinds[name]}
+        row = {"model": name, "kind": kinds[name], "macs_per_window": macs.get(name)}
         row.update(bootstrap(np.stack(e), oracle, ft.session, seed=seed))
         if name == "ordertrack" and speed[0] is not None:
             row["speed_rmse_mph"] = float(np.mean(speed))
@@ -534,6 +539,7 @@ def reproduce(
             console.log("minirocket row skipped: aeon is not installed (pip install aeon)")
         row = _row("ordertrack", "ours", protocol, track, ORDERTRACK_NOTE)
         row["seconds"] = t_track
+        row["macs_per_window"] = tracker.macs_per_window(LENGTH)
         if speed_rmse.get(protocol):
             row["speed_rmse_mph"] = float(np.mean(speed_rmse[protocol]))
         rows.append(row)
@@ -746,14 +752,17 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
         f"{fresh['car_seed']}). {fresh['note'][0].upper() + fresh['note'][1:]}. The training "
         "data set is where choices were made; this one only reports.",
         "",
-        "| model | kind | MAE (ft) [95 % CI] | ratio to oracle [95 % CI] | speed RMSE (mph) |",
-        "|---|---|---|---|---|",
+        "| model | kind | MAE (ft) [95 % CI] | ratio to oracle [95 % CI] | speed RMSE (mph) | "
+        "mult-adds a window |",
+        "|---|---|---|---|---|---|",
     ]
     for r in sorted(fresh["rows"], key=lambda r: r["mae_ft"]):
         sp = f"{r['speed_rmse_mph']:.2f}" if r.get("speed_rmse_mph") is not None else ""
+        m = r.get("macs_per_window")
         lines.append(
             f"| {r['model']} | {r['kind']} | {_ci(r['mae_ft'], r['mae_ci'])} | "
-            f"{_ci(r['ratio_to_oracle'], r['ratio_ci'])} | {sp} |"
+            f"{_ci(r['ratio_to_oracle'], r['ratio_ci'])} | {sp} | "
+            f"{'' if m is None else f'{m / 1e6:.1f} M'} |"
         )
     lines += [
         "",
@@ -769,6 +778,10 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
     lines.append(
         "- the nominal speed itself is uniform within +-2 mph of the truth (RMSE 1.15 mph)"
     )
+    lines.append(
+        "- mult-adds: products as the registry counts them for the CNNs (no FFT); "
+        "`ordertrack`'s figure includes its FFTs (n log2 n per axis)"
+    )
     return lines + [""]
 
 
@@ -781,11 +794,13 @@ def _robust_markdown(robust: list[dict]) -> list[str]:
     lines += [
         f"`ordertrack` trained on {n['n_train_sessions']} and tested on "
         f"{n['n_test_sessions']} simulated sessions per row (small sets: read the ratios, not "
-        "the second decimal). A row marked test-only trains on the default physics.",
+        "the second decimal). A row marked test-only trains on the default physics. "
+        "'fell back': the share of windows whose surface's fine speed lost to the coarse "
+        "band-level speed on the training sessions, so the coarse speed was used and flagged.",
         "",
         "| perturbation | test only | ordertrack (ft) | nominal table (ft) | oracle (ft) | "
-        "ratio to oracle | ratio to table | speed RMSE (mph) | surface accuracy |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "ratio to oracle | ratio to table | speed RMSE (mph) | surface accuracy | fell back |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in robust:
         m = r["mae_ft"]
@@ -793,6 +808,7 @@ def _robust_markdown(robust: list[dict]) -> list[str]:
         lines.append(
             f"| {r['name']} | {'yes' if r['test_only'] else ''} | {m['ordertrack']:.2f} | "
             f"{m['nominal_speed']:.2f} | {m['oracle']:.2f} | {r['ratio_to_oracle']:.2f} | "
-            f"{r['ratio_to_nominal']:.2f} | {sp} | {r['surface_accuracy']:.2f} |"
+            f"{r['ratio_to_nominal']:.2f} | {sp} | {r['surface_accuracy']:.2f} | "
+            f"{r['fallback_fraction']:.0%} |"
         )
     return lines + [""]

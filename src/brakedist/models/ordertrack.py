@@ -22,6 +22,11 @@ that do not move (body and glazing modes, the tyre-cavity line). The model:
 5. **Fine speed**: the best shift within +-``nsig`` sigma of the coarse speed.
 6. **Distance**: per surface ``d = a v + b v^2`` fitted on the training sessions'
    estimated speeds (``a``: lag plus half the rise; ``b = 1 / (2 mu g)``).
+7. **Fallback**: per surface, the fine speed (a template without the session, searched
+   around an out-of-session coarse speed) and the coarse speed alone are each judged by the
+   distance error they give on the training sessions; where the coarse one wins (the
+   rolling tones are too weak to track), that surface uses it, and its predictions carry a
+   ``fallback`` flag.
 
 Nothing here uses torch; the fitted state is a handful of arrays (saved with
 ``numpy.savez`` without pickle, and JSON), and prediction needs NumPy and SciPy only.
@@ -262,7 +267,7 @@ class OrderTracker:
         w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
         v_sess = np.array([vnom[inv == i][0] for i in range(ids.size)])
         v_nominal = v_sess.copy()
-        templates, fixed, peaks = [], [], []
+        templates, fixed, peaks, own = [], [], [], []
         for surface in self.surfaces:
             m = surfaces == surface
             sm, im = S[m], inv[m]
@@ -289,6 +294,10 @@ class OrderTracker:
             templates.append(T)
             fixed.append(F)
             peaks.append(float(np.median(peak)))
+            # Each session's own contribution to the template, kept to judge the tracker
+            # out of session below (a template without the session it is tested on).
+            z = np.nan_to_num(_shift(sm - F, self._bins(v_sess[im])))
+            own.append({i: z[im == i].mean(0) for i in members})
         # One tyre rolls on every surface, so one speed scale serves them all: measure how
         # far each surface's template sits from the first's (its gauge error relative to
         # it), then pin a single scale on all sessions, which halves the gauge's error
@@ -315,13 +324,50 @@ class OrderTracker:
         sigma = float(np.sqrt(np.mean((cvp - lv) ** 2)))
         ridge.fit(feats, lv)
 
-        coef = []
+        # Which speed to trust, per surface, judged out of session on the training data:
+        # the fine speed from a template without the session, searched around the coarse
+        # speed that a ridge without the session gives (as at prediction), against that
+        # coarse speed alone. Where the rolling tones are gone (a quiet tread), the fine
+        # search locks onto noise and the coarse speed wins: the tracker falls back.
         y_sess = np.array([y[inv == i][0] for i in range(ids.size)])
-        s_sess = np.array([surfaces[inv == i][0] for i in range(ids.size)])
+        v_coarse = np.exp(cvp)
+        v_fine = np.empty(len(y))
+        for j in range(len(self.surfaces)):
+            n_s = len(own[j])
+            for i, z_i in own[j].items():
+                m = inv == i
+                t_loo = (n_s * templates[j] - z_i) / max(n_s - 1, 1)
+                k, _ = _match(
+                    S[m] - fixed[j],
+                    t_loo,
+                    *kr,
+                    b,
+                    (cvp[m] - np.log(cfg.v_ref_mps) - offset[j]) / cfg.du,
+                    cfg.nsig * sigma / cfg.du,
+                )
+                v_fine[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
+        coef, use_coarse, oos = [], [], {}
         for surface in self.surfaces:
-            v = v_sess[s_sess == surface]
-            A = np.stack([v, v * v], 1)
-            coef.append(np.linalg.lstsq(A, y_sess[s_sess == surface], rcond=None)[0])
+            m = surfaces == surface
+            ids_j = np.unique(inv[m])
+            fits = {}
+            for name, v_win, v_ses in (
+                ("fine", v_fine, v_sess),
+                (
+                    "coarse",
+                    v_coarse,
+                    np.array([v_coarse[inv == i].mean() for i in range(ids.size)]),
+                ),
+            ):
+                v = v_ses[ids_j]
+                c = np.linalg.lstsq(np.stack([v, v * v], 1), y_sess[ids_j], rcond=None)[0]
+                err = np.mean(np.abs(c[0] * v_win[m] + c[1] * v_win[m] ** 2 - y[m]))
+                fits[name] = (err, c)
+            pick = "coarse" if fits["coarse"][0] < fits["fine"][0] else "fine"
+            coef.append(fits[pick][1])
+            use_coarse.append(pick == "coarse")
+            oos[surface] = {k: float(v[0]) for k, v in fits.items()}
+        self.out_of_session_mae_ft = oos
 
         sc, lr = clf[0], clf[1]
         order = [list(lr.classes_).index(s) for s in self.surfaces]
@@ -345,6 +391,7 @@ class OrderTracker:
             "speed_sigma": np.array([sigma]),
             "dist_coef": np.stack(coef),
             "surface_offset": offset,
+            "use_coarse": np.array(use_coarse, bool),
             "peak_score": np.array(peaks),
             "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
         }
@@ -357,13 +404,16 @@ class OrderTracker:
             X: (N, 3, L) windows in g.
 
         Returns:
-            ``distance_ft``, ``speed_mps``, ``surface``, ``coarse_speed_mps``, ``score``.
+            ``distance_ft``, ``speed_mps``, ``surface``, ``coarse_speed_mps``, ``score``, and
+            ``fallback`` (True where the surface's fine speed lost to the coarse one at fit
+            time, so the coarse speed is used: the rolling tones did not carry).
         """
         if self.state is None:
             raise InputError("ordertrack: predict before fit")
         st, cfg = self.state, self.config
         lo, hi = st["grid"][:2]
-        out = {k: [] for k in ("distance_ft", "speed_mps", "surface", "coarse_speed_mps", "score")}
+        keys = ("distance_ft", "speed_mps", "surface", "coarse_speed_mps", "score", "fallback")
+        out = {k: [] for k in keys}
         for s in range(0, len(X), 512):  # bounded memory for any number of windows
             S, feats = _spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
             pick = np.argmax(feats @ st["surf_coef"].T + st["surf_intercept"], 1)
@@ -386,13 +436,41 @@ class OrderTracker:
                     cfg.prior * st["peak_score"][j] * cfg.nsig**2,
                 )
             v = cfg.v_ref_mps * np.exp(k * cfg.du + st["surface_offset"][pick])
+            fallback = st["use_coarse"][pick]
+            v = np.where(fallback, np.exp(lc), v)
             a, b = st["dist_coef"][pick].T
             out["distance_ft"].append(a * v + b * v * v)
             out["speed_mps"].append(v)
             out["surface"].append(np.asarray(self.surfaces)[pick])
             out["coarse_speed_mps"].append(np.exp(lc))
+            out["fallback"].append(fallback)
             out["score"].append(score)
         return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+
+    def macs_per_window(self, length: int = 6288) -> dict[str, int]:
+        """Multiply-adds for one window, counted as the registry counts the CNNs' (products).
+
+        Args:
+            length: window length, samples.
+
+        Returns:
+            ``correlation`` (the template match over every shift, 3 axes), ``regressions``
+            (surface and coarse speed), ``fft`` (``n log2 n`` per axis for the real FFT,
+            which the CNN counts leave out) and ``total``.
+        """
+        if self.state is None:
+            raise InputError("ordertrack: not fitted")
+        st = self.state
+        n_shift = int(st["shift_range"][1] - st["shift_range"][0] + 1)
+        band = int(st["band_bins"][1] - st["band_bins"][0])
+        nfft = max(self.config.n_fft, 1 << int(np.ceil(np.log2(length))))
+        out = {
+            "correlation": 3 * n_shift * band,
+            "regressions": int(st["surf_coef"].size + st["speed_coef"].size),
+            "fft": int(3 * nfft * np.log2(nfft)),
+        }
+        out["total"] = sum(out.values())
+        return out
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """Braking distance of each window, ft.
