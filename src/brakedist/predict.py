@@ -1,4 +1,4 @@
-"""Prediction on a session CSV with a trained run: the deployment path."""
+"""Prediction on a session file (CSV, MDF4, TDMS or WAV) with a trained run: the deployment path."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.layout import read_session_csv
+from brakedist.data.layout import read_session
 from brakedist.data.windows import window_starts
 from brakedist.errors import InputError
 
@@ -18,7 +18,8 @@ def predict_session(
 
     Args:
         run: run folder or checkpoint file.
-        csv: session CSV in the contract's format.
+        csv: session CSV in the contract's format, or a recording (``.mf4``, ``.mdf``,
+            ``.tdms``, ``.wav``; see :mod:`brakedist.data.formats`).
         start: first row (0-based; default 0).
         stop: one past the last row (default: the end).
 
@@ -46,9 +47,13 @@ def predict_session(
     contract = meta["contract"]
     L = int(contract["window_length"])
     fs = float(contract["sample_rate"])
-    sig, rate = read_session_csv(Path(csv), str(csv))
+    sig, rate = read_session(Path(csv), str(csv))
     if abs(rate - fs) > 1e-6 * fs:
-        raise InputError(f"sampled at {rate:g} Hz; the model was trained at {fs:g} Hz", file=csv)
+        raise InputError(
+            f"sampled at {rate:g} Hz; the model was trained at {fs:g} Hz "
+            f"(brakedist import --sample-rate {fs:g} resamples a data set)",
+            file=csv,
+        )
     n = sig.shape[0]
     a = 0 if start is None else int(start)
     b = n if stop is None else int(stop)

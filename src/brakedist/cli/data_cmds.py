@@ -160,3 +160,51 @@ def simulate(
         if problems:  # our own writer broke the contract: an internal fault
             raise RuntimeError("simulated data set fails validation: " + problems[0])
         _print_summary(summary)
+
+
+# ---- import -------------------------------------------------------------------------
+
+
+@command("import")
+def import_cmd(
+    dataset: Path = typer.Argument(
+        ...,
+        help="Data set folder whose data_entry.csv names recordings (.mf4, .mdf, .tdms, "
+        ".wav) or CSV files.",
+    ),
+    out: Path = typer.Option(..., "--out", help="Data set folder to write, in the CSV layout."),
+    columns: str | None = typer.Option(
+        None,
+        "--columns",
+        help="Channel names t,x,y,z (t may be empty where the format holds the clock: "
+        "',X,Y,Z'); default ax_g, ay_g, az_g. A WAV's three channels are taken in axis order.",
+    ),
+    units: str | None = typer.Option(
+        None,
+        "--units",
+        help="g or m/s2, for channels that declare no unit (a WAV never does); default g. "
+        "m/s2 is converted with g = 9.80665.",
+    ),
+    sample_rate: float = typer.Option(
+        25_000.0, "--sample-rate", help="Rate to resample every session to (resample_poly), Hz."
+    ),
+    force: bool = typer.Option(False, "--force", help="Replace an existing data set."),
+    quiet: bool = typer.Option(False, "--quiet", help="No per-session lines on stderr."),
+) -> None:
+    """Convert recordings (MDF4, TDMS, WAV, CSV with a column map) to the paper's layout."""
+    # Per command, as the others: `brakedist --help` must not load the data layer.
+    from brakedist.data.convert import import_dataset
+
+    def tell(name: str) -> None:
+        typer.echo(f"converted {name}", err=True)
+
+    path = import_dataset(
+        dataset,
+        out,
+        columns=columns,
+        units=units,
+        sample_rate=sample_rate,
+        force=force,
+        progress=None if quiet else tell,
+    )
+    typer.echo(str(path))

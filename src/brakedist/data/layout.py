@@ -46,11 +46,12 @@ except ImportError:  # Windows: temp folders are then cleaned by age only
     fcntl = None  # type: ignore[assignment]
 
 from brakedist.data import cache as _cache
+from brakedist.data import formats as _formats
 from brakedist.data.windows import window_count
 from brakedist.errors import InputError, excerpt
 
 SURFACES = ("asphalt", "concrete")
-CHANNELS = ("ax_g", "ay_g", "az_g")
+CHANNELS = _formats.CHANNELS
 SESSION_HEADER = ("time_s", *CHANNELS)
 ENTRY_COLUMNS = ("label_ft", "file", "valid_start", "valid_stop", "speed_mph")
 ENTRY_OPTIONAL = ("surface",)
@@ -58,9 +59,7 @@ TRUTH_COLUMNS = ("file", "surface", "speed_mps", "mu", "true_distance_ft", "expe
 SESSIONS_DIR = "brake_data_csv"
 #: Window lengths reported by the summary by default (the 1D and 2D models' inputs).
 SUMMARY_LENGTHS = (6288, 10000)
-#: Relative tolerance of the clock check, on top of the 9-decimal rounding of time_s.
-CLOCK_RTOL = 1e-3
-CLOCK_ATOL = 2e-9
+CLOCK_RTOL, CLOCK_ATOL = _formats.CLOCK_RTOL, _formats.CLOCK_ATOL  # the clock check's
 #: Sessions loaded at once (see _load).
 _LOAD_WORKERS = max(1, min(4, os.cpu_count() or 1))
 
@@ -626,25 +625,25 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
         raise InputError(
             f"{CHANNELS[c]} is {sig[r, c]} (NaN, inf, or beyond float32 range)", name, int(r) + 1
         )
-    d = np.diff(t)
-    if not (d > 0).all():
-        j = int(np.argmin(d > 0))
-        raise InputError(f"clock not increasing: time_s {t[j + 1]!r} after {t[j]!r}", name, j + 2)
-    # The median of ~4k evenly spaced steps is as robust as the full median, 10x cheaper.
-    dt = float(np.median(d[:: max(1, d.size // 4096)]))
-    bad = np.abs(d - dt) > CLOCK_RTOL * dt + CLOCK_ATOL
-    if bad.any():
-        j = int(np.argmax(bad))
-        raise InputError(
-            f"non-uniform clock: step {d[j]:.9g} s from the previous row, expected {dt:.9g} s",
-            name,
-            j + 2,
-        )
-    fs_est = (n - 1) / (t[-1] - t[0])
-    fs = float(round(fs_est))
-    if abs(fs_est - fs) > 1e-6 * fs_est:
-        fs = float(f"{fs_est:.9g}")
-    return sig, fs
+    return sig, _formats.rate_from_clock(t, name)
+
+
+def read_session(source: str | Path | bytes, name: str) -> tuple[np.ndarray, float]:
+    """One session file by its name's suffix: a recording (``.mf4``, ``.mdf``, ``.tdms``,
+    ``.wav``; see :mod:`brakedist.data.formats`) or the contract's CSV.
+
+    Args:
+        source: a path, or the file's bytes.
+        name: the file's name (its suffix picks the reader), used in errors.
+
+    Returns:
+        ``(signal, fs)`` as :func:`read_session_csv`.
+    """
+    if not _formats.is_recording(name):
+        return read_session_csv(source, name)
+    if not isinstance(source, bytes | bytearray | memoryview):
+        source = _read_file_capped(Path(source), max_session_bytes(), name, "session file")
+    return _formats.read_recording(bytes(source), name)
 
 
 def _session_table(signal_g: np.ndarray, fs: float) -> pa.Table:
@@ -1121,7 +1120,7 @@ def _load_session(
         key = _cache.key_for_bytes(data)
         hit = store.get(key)
         if hit is None:
-            arr, fs = read_session_csv(data, display)
+            arr, fs = read_session(data, display)
             del data
             hit = store.put(key, arr, fs), fs
         store.remember_stat(path, st, key)
@@ -1139,7 +1138,7 @@ def _load_session(
         return hit
     with src.lock:  # one reader at a time on the shared zip file handle
         data = _read_member_capped(src.zip, info, cap, display, "session CSV")
-    arr, fs = read_session_csv(data, display)
+    arr, fs = read_session(data, display)
     del data
     return store.put(key, arr, fs), fs
 

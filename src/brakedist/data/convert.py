@@ -1,0 +1,166 @@
+"""``brakedist import``: a data set of recordings -> the paper's CSV layout at one rate.
+
+The source is a data set folder whose ``data_entry.csv`` names session files of any kind
+this package reads (MDF4, TDMS, WAV, the contract's CSV, or a CSV with a column map). Each
+session is read, converted to g, resampled to the target rate with
+``scipy.signal.resample_poly`` where its rate differs, and written as a session CSV; its
+valid span is moved to the same times at the new rate (start rounded up, stop down, so the
+span never grows past what was marked valid). ``truth.csv`` travels along.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path, PurePosixPath
+
+import numpy as np
+
+from brakedist.data import formats
+from brakedist.data.layout import (
+    SESSIONS_DIR,
+    SessionEntry,
+    _check_member_name,
+    _read_file_capped,
+    max_session_bytes,
+    read_data_entry,
+    read_session_csv,
+    read_truth,
+    write_dataset,
+)
+from brakedist.errors import InputError, excerpt
+
+__all__ = ["import_dataset", "read_any"]
+
+
+def read_any(
+    data: bytes,
+    name: str,
+    columns: formats.ChannelMap | None = None,
+    units: str | None = None,
+) -> tuple[np.ndarray, float]:
+    """One session file of any supported kind, with an optional column map and unit.
+
+    Args:
+        data: the file's bytes.
+        name: its name (the suffix picks the reader), used in errors.
+        columns: axis and time names; None: the contract's names.
+        units: ``g`` or ``m/s2``, or None.
+
+    Returns:
+        ``(signal, fs)``: float32 (n, 3) in g and the rate in Hz.
+
+    Raises:
+        InputError: see the readers in :mod:`brakedist.data.formats`.
+    """
+    if formats.is_recording(name):
+        return formats.read_recording(data, name, columns=columns, units=units)
+    if columns is None and formats.parse_units(units) in (None, "g"):
+        return read_session_csv(data, name)  # the contract's own CSV: the strict reader
+    return formats.read_mapped_csv(
+        data, name, columns or formats.ChannelMap("time_s"), formats.parse_units(units)
+    )
+
+
+def _csv_name(file: str) -> str:
+    p = PurePosixPath(file)
+    return str(p.with_suffix(".csv"))
+
+
+def import_dataset(
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    columns: str | None = None,
+    units: str | None = None,
+    sample_rate: float = 25_000.0,
+    force: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> Path:
+    """Convert a data set of recordings to the paper's CSV layout at ``sample_rate``.
+
+    Args:
+        src: the source data set folder (``data_entry.csv`` and ``brake_data_csv/``).
+        out: the data set folder to write (new or empty unless ``force``).
+        columns: ``t,x,y,z`` channel names (``--columns``); None: ``ax_g, ay_g, az_g``.
+        units: ``g`` or ``m/s2`` for channels that declare no unit (``--units``).
+        sample_rate: the rate every session is resampled to, Hz.
+        force: replace an existing data set at ``out``.
+        progress: called with each session's file name as it is converted.
+
+    Returns:
+        The written data set folder.
+
+    Raises:
+        InputError: a source that is not a data set folder, a session that cannot be read
+            (missing channel, unit that is not an acceleration, unknown rate), a rate that
+            cannot be resampled, two sessions that would share a CSV name, or a valid span
+            that vanishes at the new rate.
+    """
+    root = Path(src)
+    if not (root / "data_entry.csv").is_file() or not (root / SESSIONS_DIR).is_dir():
+        raise InputError(
+            f"not a data set folder (data_entry.csv and {SESSIONS_DIR}/ are needed)", root
+        )
+    if not (math.isfinite(sample_rate) and sample_rate > 0):
+        raise InputError(f"--sample-rate must be positive, got {sample_rate:g}")
+    cmap = formats.ChannelMap.parse(columns) if columns is not None else None
+    unit = formats.parse_units(units)
+    entries = read_data_entry(root / "data_entry.csv")
+    truth_path = root / "truth.csv"
+    truth = read_truth(truth_path) if truth_path.is_file() else None
+    sessions = (root / SESSIONS_DIR).resolve()
+    entry_display = str(root / "data_entry.csv")
+
+    def read(i: int, e: SessionEntry) -> tuple[np.ndarray, float]:
+        _check_member_name(e.file, entry_display, i + 1)
+        path = (sessions / e.file).resolve()
+        # The layout's rule: a session must resolve inside its data set (never named).
+        if not path.is_relative_to(sessions):
+            raise InputError(
+                f"{excerpt(e.file)} leads outside the data set; refused", entry_display, i + 1
+            )
+        if not path.is_file():
+            raise InputError(f"{excerpt(e.file)} is missing", entry_display, i + 1)
+        display = str(root / SESSIONS_DIR / e.file)
+        data = _read_file_capped(path, max_session_bytes(), display, "session file")
+        return read_any(data, display, cmap, unit)
+
+    # Pass 1: every file's rate and length, so data_entry.csv (written first) holds the
+    # moved spans; only one session is in memory at a time, in either pass.
+    new_entries, names = [], {}
+    for i, e in enumerate(entries):
+        sig, fs = read(i, e)
+        up, down = formats.resample_ratio(fs, sample_rate, e.file)
+        n_new = -(-sig.shape[0] * up // down)  # resample_poly's length: ceil(n up / down)
+        start = -(-e.valid_start * up // down)
+        stop = min(n_new, e.valid_stop * up // down)
+        if stop <= start:
+            raise InputError(f"valid span vanishes at {sample_rate:g} Hz", entry_display, i + 1)
+        name = _csv_name(e.file)
+        if name in names:
+            raise InputError(
+                f"{excerpt(e.file)} and {excerpt(names[name])} would both become {name}",
+                entry_display,
+                i + 1,
+            )
+        names[name] = e.file
+        new_entries.append(replace(e, file=name, valid_start=start, valid_stop=stop))
+        del sig
+    by_new = {ne.file: (i, e) for i, (ne, e) in enumerate(zip(new_entries, entries, strict=True))}
+
+    def signal(name: str) -> np.ndarray:
+        i, e = by_new[name]
+        sig, fs = read(i, e)
+        if progress is not None:
+            progress(e.file)
+        return formats.resample(sig, fs, sample_rate, e.file)
+
+    new_truth = None
+    if truth is not None:
+        new_truth = [
+            replace(truth[e.file], file=_csv_name(e.file)) for e in entries if e.file in truth
+        ]
+    return write_dataset(out, new_entries, signal, sample_rate, truth=new_truth, force=force)
