@@ -462,7 +462,8 @@ def _predict_cases(tmp_path: Path) -> dict[str, tuple[Path, tuple[str, ...]]]:
     folder = tmp_path / "a_folder.csv"
     folder.mkdir()
     return {
-        "binary-mdf4": (mdf, ("recording.mf4", "binary content")),
+        # .mf4 is read as MDF4 now (brakedist.data.formats): refused as a bad recording.
+        "binary-mdf4": (mdf, ("recording.mf4", "not a readable")),
         "one-50mb-line": (long, ("long.csv", "longer than the limit")),
         "cr-only": (cr, ("cr.csv", "CR only")),
         "a-folder": (folder, ("a_folder.csv",)),

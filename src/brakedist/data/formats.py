@@ -24,9 +24,14 @@ file is read, so CSV-only use needs none of them.
 
 from __future__ import annotations
 
+import gc
 import importlib
 import io
+import logging
 import math
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import PurePosixPath
@@ -128,6 +133,27 @@ def _library(module: str, fmt: str) -> Any:
         return importlib.import_module(module)
     except ImportError:
         raise InputError(f"reading {fmt} files needs the '{module}' package: {_PIP}") from None
+
+
+@contextmanager
+def _quiet(logger: str) -> Iterator[None]:
+    """Keep a reader library's own complaints off stderr: our error is the one line.
+
+    asammdf's ``MDF4.__del__`` raises on a half-opened file ("Exception ignored in ..."
+    and a traceback at collection), and the libraries log warnings that Python's
+    last-resort handler would print. Both are muted while reading; the half-built objects
+    are collected before the hook is put back.
+    """
+    log = logging.getLogger(logger)
+    level, hook = log.level, sys.unraisablehook
+    log.setLevel(logging.CRITICAL + 1)
+    sys.unraisablehook = lambda _unraisable: None
+    try:
+        yield
+    finally:
+        gc.collect()
+        sys.unraisablehook = hook
+        log.setLevel(level)
 
 
 # ---- clock, units, resampling --------------------------------------------------------
@@ -283,10 +309,21 @@ def _missing(channel: str, found: list[str], name: str) -> InputError:
 def read_mdf(data: bytes, name: str, columns: ChannelMap, units: str | None):
     """An MDF (3 or 4) recording. See :func:`read_recording`."""
     asammdf = _library("asammdf", "MDF4")
+    with _quiet("asammdf"):
+        return _read_mdf(asammdf, data, name, columns, units)
+
+
+def _read_mdf(asammdf: Any, data: bytes, name: str, columns: ChannelMap, units: str | None):
+    failure = None
     try:
         mdf = asammdf.MDF(io.BytesIO(data))
     except Exception as err:  # noqa: BLE001 - any parse failure means "not an MDF file"
-        raise InputError(f"not a readable MDF file ({type(err).__name__})", name) from None
+        failure = type(err).__name__
+    if failure is not None:
+        # Raised outside the except block: as the exception's context, the library's
+        # traceback would keep its half-built objects alive past _quiet. Named by suffix,
+        # not "MDF": a line must not echo what a hostile header says.
+        raise InputError(f"not a readable .mf4/.mdf recording ({failure})", name)
     try:
         found = list(mdf.channels_db)
         cols, scales, clock = [], [], None
@@ -317,6 +354,11 @@ def read_mdf(data: bytes, name: str, columns: ChannelMap, units: str | None):
 def read_tdms(data: bytes, name: str, columns: ChannelMap, units: str | None):
     """A TDMS (LabVIEW) recording. See :func:`read_recording`."""
     nptdms = _library("nptdms", "TDMS")
+    with _quiet("nptdms"):
+        return _read_tdms(nptdms, data, name, columns, units)
+
+
+def _read_tdms(nptdms: Any, data: bytes, name: str, columns: ChannelMap, units: str | None):
     try:
         f = nptdms.TdmsFile.read(io.BytesIO(data))
         channels = {}
@@ -324,7 +366,7 @@ def read_tdms(data: bytes, name: str, columns: ChannelMap, units: str | None):
             for c in g.channels():
                 channels.setdefault(c.name, c)  # the first group that holds the name
     except Exception as err:  # noqa: BLE001 - any parse failure means "not a TDMS file"
-        raise InputError(f"not a readable TDMS file ({type(err).__name__})", name) from None
+        raise InputError(f"not a readable .tdms recording ({type(err).__name__})", name) from None
     found = list(channels)
     cols, scales, steps = [], [], set()
     for ch in columns.axes:
@@ -363,7 +405,7 @@ def read_wav(data: bytes, name: str, columns: ChannelMap, units: str | None):
         info = sf.info(io.BytesIO(data))
         x, fs = sf.read(io.BytesIO(data), dtype="float64", always_2d=True)
     except Exception as err:  # noqa: BLE001 - any parse failure means "not a WAV file"
-        raise InputError(f"not a readable WAV file ({type(err).__name__})", name) from None
+        raise InputError(f"not a readable .wav recording ({type(err).__name__})", name) from None
     if info.subtype not in ("FLOAT", "DOUBLE"):
         raise InputError(
             f"WAV samples are {info.subtype}: integer PCM has no physical scale; store the "
