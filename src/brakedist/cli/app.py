@@ -17,6 +17,7 @@ from typing import Any
 
 import typer
 
+from brakedist import __version__
 from brakedist.errors import BrakedistWarning, InputError, excerpt
 
 app = typer.Typer(
@@ -26,6 +27,25 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"brakedist {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False,
+        "--version",
+        callback=_version,
+        is_eager=True,
+        help="Print the version and exit.",
+    ),
+) -> None:
+    """Emergency-braking distance from a quarter second of windshield accelerometer data."""
 
 
 def _show_warning(default, message, category, filename, lineno, file=None, line=None) -> None:

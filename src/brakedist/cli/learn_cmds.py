@@ -9,6 +9,20 @@ import typer
 
 from brakedist.cli.app import command
 from brakedist.errors import InputError
+from brakedist.io import json_text
+
+# The choices, for --help. Listed here because the owners are costly to import for a help
+# page (the model registry imports torch, the presets' package Lightning);
+# tests/test_cli.py checks each against its owner.
+MODEL_CHOICES = ("linear", "physnet", "resnet1d", "resnet1d_gap", "resnet2d", "specnet")
+PROTOCOL_CHOICES = ("paper", "session")
+PRESET_CHOICES = ("default", "paper", "quick")
+PROFILE_CHOICES = ("quick", "default", "paper")
+
+
+def _choices(values: tuple[str, ...]) -> str:
+    # Not "[a|b]": the help is rendered as rich markup, which would eat square brackets.
+    return "(" + " | ".join(values) + ")"
 
 
 @command("models")
@@ -59,24 +73,37 @@ def _print_metrics(m: dict) -> None:
     )
 
 
+def _show_metrics(m: dict, as_json: bool) -> None:
+    """The metrics on stdout: one line, or strict JSON (never NaN) with ``--json``."""
+    if as_json:
+        typer.echo(json_text(m))
+    else:
+        _print_metrics(m)
+
+
 @command("train")
 def train(
     dataset: Path = typer.Argument(..., help="Data set folder or zip."),
-    model: str = typer.Option(..., "--model", help="Registered model (see `brakedist models`)."),
+    model: str = typer.Option(
+        ...,
+        "--model",
+        help=f"Registered model {_choices(MODEL_CHOICES)} (details: `brakedist models`).",
+    ),
     protocol: str = typer.Option(
         "session",
-        help="session: grouped K-fold by session (honest); paper: windows "
-        "shuffled, then split (the paper's; leaks).",
+        help=f"{_choices(PROTOCOL_CHOICES)} session: grouped K-fold by session (honest); "
+        "paper: windows shuffled, then split (the paper's; leaks).",
     ),
     fold: int = typer.Option(0, help="Fold, from 0 (session: 0..K-1; paper: shuffle index)."),
     folds: int = typer.Option(5, "--folds", help="K of the session protocol."),
     length: int | None = typer.Option(None, help="Window length in samples (default: model's)."),
-    preset: str = typer.Option("default", help="Training preset: default, paper or quick."),
+    preset: str = typer.Option("default", help=f"Training preset {_choices(PRESET_CHOICES)}."),
     epochs: int | None = typer.Option(None, help="Override the preset's epochs."),
     seed: int = typer.Option(0, help="Seed of the split and the training."),
     resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.ckpt."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
     out: Path = typer.Option(..., "--out", help="Run folder to write."),
+    as_json: bool = typer.Option(False, "--json", help="Print the test metrics as JSON."),
 ) -> None:
     """Train one model on one fold; writes the checkpoint, curves and test metrics."""
     from brakedist.experiments import RunSpec, train_run
@@ -95,7 +122,7 @@ def train(
         overrides={} if epochs is None else {"epochs": epochs},
     )
     spec.resolved_length()  # unknown model -> exit 2 before any loading
-    _print_metrics(train_run(spec, out, resume=resume, progress=not quiet))
+    _show_metrics(train_run(spec, out, resume=resume, progress=not quiet), as_json)
 
 
 @command("evaluate")
@@ -113,18 +140,21 @@ def evaluate(
         "with --data, RUN/external/<data set name>).",
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    as_json: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
 ) -> None:
     """Score a trained run: metrics.json and predictions.csv."""
     from brakedist.experiments import evaluate_run
 
-    _print_metrics(evaluate_run(run, data, out, progress=not quiet))
+    _show_metrics(evaluate_run(run, data, out, progress=not quiet), as_json)
 
 
 @command("sweep")
 def sweep(
     dataset: Path = typer.Argument(..., help="Data set folder or zip."),
     out: Path = typer.Option(..., "--out", help="Sweep folder to write."),
-    preset: str = typer.Option("default", help="Training preset of each linear run."),
+    preset: str = typer.Option(
+        "default", help=f"Training preset of each linear run {_choices(PRESET_CHOICES)}."
+    ),
     epochs: int = typer.Option(8, help="Epochs per length (0 is rejected)."),
     seed: int = typer.Option(0, help="Seed."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
@@ -153,12 +183,15 @@ def sweep(
 @command("predict")
 def predict_cmd(
     run: Path = typer.Argument(..., help="Run folder or checkpoint file."),
-    input_csv: Path = typer.Argument(..., help="A session CSV (time_s,ax_g,ay_g,az_g)."),
+    input_csv: Path = typer.Argument(
+        ...,
+        help="A session CSV (time_s,ax_g,ay_g,az_g) or a recording (.mf4, .mdf, .tdms, .wav).",
+    ),
     start: int | None = typer.Option(None, "--start", help="First row of the span (0-based)."),
     stop: int | None = typer.Option(None, "--stop", help="One past the last row of the span."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
-    """Predict the braking distance for each window of a session CSV."""
+    """Predict the braking distance for each window of a session CSV or recording."""
     from brakedist.predict import predict_session
 
     res = predict_session(run, input_csv, start=start, stop=stop)
@@ -183,7 +216,8 @@ def reproduce_cmd(
     out: Path = typer.Option(Path("runs/reproduce"), "--out", help="Run folder."),
     profile: str = typer.Option(
         "default",
-        help="quick (tests, ~1 min), default (~20 min on 2 cores) or paper "
+        help=f"{_choices(PROFILE_CHOICES)} quick (tests, ~1 min), default (~20 min on 2 cores), "
+        "paper "
         "(the paper's full settings; meant for a GPU).",
     ),
     seed: int = typer.Option(0, help="Seed of simulation, splits and training."),

@@ -7,10 +7,11 @@ import io
 import logging
 import math
 import os
+import sys
 import time
 import warnings
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,13 @@ from typing import Any
 import lightning.pytorch as pl
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint
+from lightning.pytorch.callbacks import (
+    Callback,
+    EarlyStopping,
+    ModelCheckpoint,
+    ModelSummary,
+    TQDMProgressBar,
+)
 from torch.utils.data import DataLoader, Sampler, TensorDataset
 
 from brakedist.errors import InputError
@@ -129,6 +136,42 @@ class _Curves(Callback):
         write_csv_atomic(self.path, pl_module.history, CURVE_FIELDS)
 
 
+class _StderrProgressBar(TQDMProgressBar):
+    """Lightning's tqdm bar, drawn on stderr.
+
+    Lightning's bar writes to stdout, so ``brakedist train ... | jq`` would read bar frames
+    mixed with the results; stdout carries results only. Each bar is built while stdout
+    points at stderr, which is where tqdm then keeps writing.
+    """
+
+    def init_sanity_tqdm(self):
+        with redirect_stdout(sys.stderr):
+            return super().init_sanity_tqdm()
+
+    def init_train_tqdm(self):
+        with redirect_stdout(sys.stderr):
+            return super().init_train_tqdm()
+
+    def init_validation_tqdm(self):
+        with redirect_stdout(sys.stderr):
+            return super().init_validation_tqdm()
+
+    def init_predict_tqdm(self):
+        with redirect_stdout(sys.stderr):
+            return super().init_predict_tqdm()
+
+    def init_test_tqdm(self):
+        with redirect_stdout(sys.stderr):
+            return super().init_test_tqdm()
+
+
+def _stderr_is_terminal() -> bool:
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):  # replaced or closed stream
+        return False
+
+
 def _check_arrays(name: str, xy: tuple[np.ndarray, np.ndarray], length: int) -> None:
     x, y = xy
     if x.ndim != 3 or x.shape[1] != 3 or x.shape[2] != length:
@@ -201,7 +244,8 @@ def fit(
         norm_std: per-channel standard deviation (3 values, g).
         model_kwargs: extra model-factory arguments.
         resume: continue from ``out_dir/last.ckpt`` (an InputError if it is missing).
-        progress: show a progress bar and Lightning's info lines.
+        progress: show Lightning's info lines and model summary (on stderr), and a
+            progress bar when stderr is a terminal (on stderr: stdout is for results).
         callbacks: extra Lightning callbacks (tests use one to simulate an interruption).
 
     Returns:
@@ -271,10 +315,13 @@ def fit(
     cbs: list[Callback] = [_Curves(curves_path), ckpt_cb, *callbacks]
     if cfg.patience > 0:
         cbs.append(EarlyStopping(monitor="val_l1", mode="min", patience=cfg.patience))
+    # A bar only on a terminal: piped or logged, its frames are noise. The summary is the
+    # plain one, logged to stderr (the rich one Lightning picks prints to stdout).
+    bar = progress and _stderr_is_terminal()
+    if bar:
+        cbs.append(_StderrProgressBar())
     if progress:
-        from lightning.pytorch.callbacks import TQDMProgressBar
-
-        cbs.append(TQDMProgressBar())
+        cbs.append(ModelSummary())
 
     with _quiet_lightning(not progress):
         trainer = pl.Trainer(
@@ -285,8 +332,8 @@ def fit(
             logger=False,
             callbacks=cbs,
             plugins=[AtomicCheckpointIO()],
-            enable_progress_bar=progress,
-            enable_model_summary=progress,
+            enable_progress_bar=bar,
+            enable_model_summary=False,  # the ModelSummary callback above, when progress
             num_sanity_val_steps=0,
             gradient_clip_val=cfg.grad_clip if cfg.grad_clip > 0 else None,
             default_root_dir=out,

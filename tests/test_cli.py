@@ -1,0 +1,55 @@
+"""The CLI as people expect it: --version, choices in --help, --json, a clean stdout."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+import brakedist
+from brakedist.cli import app, learn_cmds
+from brakedist.experiments.reproduce import PROFILES
+from brakedist.models.registry import model_names
+from brakedist.train.config import presets
+
+runner = CliRunner()
+# The module, not the function brakedist.train re-exports under the same name.
+fit_mod = importlib.import_module("brakedist.train.fit")
+
+
+def test_version():
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.stdout.strip() == f"brakedist {brakedist.__version__}"
+
+
+def test_help_choices_match_their_owners():
+    assert list(learn_cmds.MODEL_CHOICES) == sorted(model_names())
+    assert set(learn_cmds.PRESET_CHOICES) == set(presets())
+    assert set(learn_cmds.PROFILE_CHOICES) == set(PROFILES)
+    helps = {c: runner.invoke(app, [c, "--help"]).stdout for c in ("train", "sweep", "reproduce")}
+    flat = {c: " ".join(h.replace("│", " ").split()) for c, h in helps.items()}
+    for name in model_names():
+        assert name in flat["train"], name
+    assert "(paper | session)" in flat["train"]
+    assert "(default | paper | quick)" in flat["train"] and "(default | paper" in flat["sweep"]
+    assert "(quick | default | paper)" in flat["reproduce"]
+
+
+def test_train_and_evaluate_json_keep_stdout_clean(
+    tiny_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    # Progress on and "a terminal" on stderr: the bar is drawn, and must not reach stdout.
+    monkeypatch.setattr(fit_mod, "_stderr_is_terminal", lambda: True)
+    run = tmp_path / "run"
+    args = ["train", str(tiny_dataset), "--model", "linear", "--preset", "quick"]
+    r = runner.invoke(app, [*args, "--length", "2000", "--out", str(run), "--json"])
+    assert r.exit_code == 0, r.output
+    m = json.loads(r.stdout)  # nothing but the JSON: no bar frame, no model summary
+    assert m["model"] == "linear" and m["mae_ft"] > 0
+    assert "Epoch 1" in r.stderr  # the bar drew, on stderr (the summary is logged, to stderr)
+    r = runner.invoke(app, ["evaluate", str(run), "--json", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["mae_ft"] == pytest.approx(m["mae_ft"], rel=1e-6)
