@@ -66,3 +66,27 @@ def tiny_dataset(tmp_path: Path, _tiny_template: Path) -> Path:
     """A small valid data set folder of one's own (see :func:`write_tiny_dataset`)."""
     # Copying the session-wide template is ~10x cheaper than writing it again.
     return Path(shutil.copytree(_tiny_template, tmp_path / "tiny"))
+
+
+@pytest.fixture(scope="session")
+def quick_reproduction(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, str]:
+    """One ``brakedist reproduce --profile quick`` for the whole test session (~2 min).
+
+    The report tests and the end-to-end test read the same run, rather than each paying
+    for a reproduction of its own. Returns ``(run folder, exit code, output)``.
+    """
+    from typer.testing import CliRunner
+
+    from brakedist.cli import app
+
+    mp = pytest.MonkeyPatch()
+    mp.setenv("BRAKEDIST_CACHE", str(tmp_path_factory.mktemp("cache-quick")))
+    mp.setenv("MPLCONFIGDIR", str(tmp_path_factory.mktemp("mpl-quick")))
+    try:
+        out = tmp_path_factory.mktemp("reproduce") / "rq"
+        res = CliRunner().invoke(
+            app, ["reproduce", "--profile", "quick", "--out", str(out), "--quiet"]
+        )
+    finally:
+        mp.undo()
+    return out, res.exit_code, res.output

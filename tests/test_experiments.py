@@ -223,11 +223,10 @@ def test_train_missing_data_set_exits_2(tmp_path):
     assert_one_line_error(res, "nowhere")
 
 
-def test_reproduce_quick_end_to_end(tmp_path):
+def test_reproduce_quick_end_to_end(quick_reproduction):
     """Simulates a small set, sweeps, trains every model under both protocols, writes tables."""
-    out = tmp_path / "rq"
-    res = cli("reproduce", "--profile", "quick", "--out", out, "--quiet")
-    assert res.exit_code == 0, res.output
+    out, code, output = quick_reproduction
+    assert code == 0, output
     results = json.loads((out / "results.json").read_text())
     pairs = {(r["model"], r["protocol"]) for r in results["rows"]}
     for model in (

@@ -17,18 +17,11 @@ from brakedist.errors import InputError
 
 
 @pytest.fixture(scope="module")
-def quick_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One quick reproduction per module (about 20 s), without its report."""
-    mp = pytest.MonkeyPatch()
-    mp.setenv("BRAKEDIST_CACHE", str(tmp_path_factory.mktemp("cache")))
-    mp.setenv("MPLCONFIGDIR", str(tmp_path_factory.mktemp("mpl")))
-    try:
-        from brakedist.experiments.reproduce import reproduce
-
-        run = tmp_path_factory.mktemp("run") / "quick"
-        reproduce(None, run, "quick", progress=False, report=False)
-    finally:
-        mp.undo()
+def quick_run(quick_reproduction) -> Path:
+    """The session's quick reproduction (see conftest), its own report removed."""
+    run, code, output = quick_reproduction
+    assert code == 0, output
+    (run / "report.html").unlink(missing_ok=True)  # the tests below write it themselves
     return run
 
 
@@ -233,7 +226,8 @@ def test_page_written_in_run(page, quick_run: Path):
 def test_page_table_has_a_row_per_model_and_protocol(page, quick_run: Path):
     _, _, p = page
     results = json.loads((quick_run / "results.json").read_text())
-    assert sorted(p.rows) == sorted((r["model"], r["protocol"]) for r in results["rows"])
+    table = [row for row in p.rows if row[1] != "fresh"]  # the fresh table has its own test
+    assert sorted(table) == sorted((r["model"], r["protocol"]) for r in results["rows"])
 
 
 def test_page_states_the_leak_near_the_table(page, quick_run: Path):
@@ -312,3 +306,13 @@ def test_cli_report(quick_run: Path, tmp_path: Path):
     res = CliRunner().invoke(app, ["report", str(tmp_path / "nope")])
     assert res.exit_code == 2
     assert "not a run folder" in res.output
+
+
+def test_page_shows_the_fresh_sessions_and_the_robustness_table(page, quick_run: Path):
+    _, text, p = page
+    results = json.loads((quick_run / "results.json").read_text())
+    assert {"fresh", "fresh-table", "robustness", "robustness-table"} <= p.ids
+    for r in results["fresh"]["rows"]:
+        assert f'data-model="{r["model"]}"' in text
+    for r in results["robustness"]:
+        assert f'data-row="{r["name"]}"' in text

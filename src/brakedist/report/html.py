@@ -420,6 +420,82 @@ def results_table(results: dict) -> str:
     )
 
 
+def _ci_cell(v: Any, ci: Any) -> str:
+    if not _finite(v):
+        return "<td>–</td>"
+    return f'<td>{v:.2f} <span class="muted">[{ci[0]:.2f}, {ci[1]:.2f}]</span></td>'
+
+
+def fresh_table(results: dict) -> str:
+    """Fresh sessions of the same car: every fold model on data no choice was made on.
+
+    Args:
+        results: results.json.
+    """
+    fresh = results.get("fresh")
+    if not fresh:
+        return '<p class="muted" id="fresh-missing">No fresh-set evaluation in this run.</p>'
+    body = []
+    for r in sorted(fresh["rows"], key=lambda r: r["mae_ft"]):
+        m = r.get("macs_per_window")
+        sp = r.get("speed_rmse_mph")
+        body.append(
+            f'<tr class="kind-{_e(r["kind"])}" data-model="{_e(r["model"])}" '
+            'data-protocol="fresh">'
+            f'<td class="l model">{_e(r["model"])}</td><td class="l">{_e(r["kind"])}</td>'
+            + _ci_cell(r["mae_ft"], r["mae_ci"])
+            + _ci_cell(r.get("ratio_to_oracle"), r.get("ratio_ci"))
+            + f"<td>{'' if sp is None else f'{sp:.2f}'}</td>"
+            + f"<td>{'' if m is None else f'{m / 1e6:.1f} M'}</td></tr>"
+        )
+    return (
+        f"<p>{_e(fresh['n_sessions'])} fresh sessions ({_e(fresh['n_windows'])} windows; seed "
+        f"{_e(fresh['seed'])}, car seed {_e(fresh['car_seed'])}): {_e(fresh['note'])}. The "
+        "training data set is where choices were made; this one only reports.</p>"
+        '<div class="tablewrap"><table id="fresh-table"><thead><tr>'
+        '<th class="l">model</th><th class="l">kind</th><th>MAE (ft) [95 % CI]</th>'
+        "<th>ratio to oracle [95 % CI]</th><th>speed RMSE (mph)</th>"
+        "<th>mult-adds a window</th></tr></thead>"
+        f"<tbody>{''.join(body)}</tbody></table></div>"
+    )
+
+
+def robustness_table(results: dict) -> str:
+    """The order tracker under changed physics, beside its nominal table and oracle.
+
+    Args:
+        results: results.json.
+    """
+    rows = results.get("robustness") or []
+    if not rows:
+        return '<p class="muted" id="robustness-missing">Not run in this profile.</p>'
+    body = []
+    for r in rows:
+        m = r["mae_ft"]
+        sp = r.get("speed_rmse_mph")
+        body.append(
+            f'<tr data-row="{_e(r["name"])}"><td class="l">{_e(r["name"])}</td>'
+            f"<td>{'yes' if r['test_only'] else ''}</td><td>{m['ordertrack']:.2f}</td>"
+            f"<td>{m['nominal_speed']:.2f}</td><td>{m['oracle']:.2f}</td>"
+            f"<td>{r['ratio_to_oracle']:.2f}</td><td>{r['ratio_to_nominal']:.2f}</td>"
+            f"<td>{'–' if sp is None else f'{sp:.2f}'}</td>"
+            f"<td>{r.get('fallback_fraction', 0):.0%}</td></tr>"
+        )
+    n = rows[0]
+    return (
+        f"<p>Each row simulates {_e(n['n_train_sessions'])} training and "
+        f"{_e(n['n_test_sessions'])} test sessions under changed physics (test-only rows train "
+        "on the default). Where a cue is gone the tracker must not fall below the nominal-speed "
+        "table: a ratio to the table above 1 is a failure, shown as it is. ‘fell back’: the "
+        "share of windows on the coarse band-level speed, flagged.</p>"
+        '<div class="tablewrap"><table id="robustness-table"><thead><tr>'
+        '<th class="l">perturbation</th><th>test only</th><th>ordertrack (ft)</th>'
+        "<th>nominal table (ft)</th><th>oracle (ft)</th><th>ratio to oracle</th>"
+        "<th>ratio to table</th><th>speed RMSE (mph)</th><th>fell back</th></tr></thead>"
+        f"<tbody>{''.join(body)}</tbody></table></div>"
+    )
+
+
 def paper_comparison(results: dict) -> str:
     """The paper's figures beside ours, model by model.
 
@@ -558,6 +634,10 @@ def render(data: RunData, figures: dict[str, bytes | None], seconds: float = 0.0
         " over folds, per window unless noted. “paper (ft)” is the paper’s own test L1"
         " (its protocol).</p>",
         results_table(res),
+        '<h2 id="fresh">Fresh sessions of the same car</h2>',
+        fresh_table(res),
+        '<h2 id="robustness">Where it breaks</h2>',
+        robustness_table(res),
     ]
 
     chosen = sweep.get("chosen_length")
