@@ -260,6 +260,12 @@ def test_reproduce_quick_end_to_end(quick_reproduction):
         assert r["mae_ci"][0] <= r["mae_ft"] <= r["mae_ci"][1]
     assert [r["name"] for r in results["robustness"]] == ["baseline", "asphalt tread absent"]
     assert (out / "runs" / "ordertrack" / "session" / "fold0" / "model.npz").is_file()
+    # No fresh session is a training session: none of their signals coincide.
+    from brakedist.data import load_dataset
+
+    train, fresh_ds = load_dataset(out / "data"), load_dataset(out / "fresh_data")
+    heads = {train.signal(i)[:2000].tobytes() for i in range(train.n_sessions)}
+    assert not heads & {fresh_ds.signal(i)[:2000].tobytes() for i in range(fresh_ds.n_sessions)}
     assert (out / "sweep" / "sweep.png").stat().st_size > 1000
     paper_rows = [r for r in results["sweep"]["rows"] if r["protocol"] == "paper"]
     best = min(paper_rows, key=lambda r: r["val_mae_ft"])
