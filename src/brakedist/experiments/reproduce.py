@@ -762,7 +762,7 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
         lines.append(
             f"| {r['model']} | {r['kind']} | {_ci(r['mae_ft'], r['mae_ci'])} | "
             f"{_ci(r['ratio_to_oracle'], r['ratio_ci'])} | {sp} | "
-            f"{'' if m is None else f'{m / 1e6:.1f} M'} |"
+            f"{'' if m is None else (f'{m / 1e6:.1f} M' if m >= 1e5 else f'{m / 1e3:.1f} k')} |"
         )
     lines += [
         "",

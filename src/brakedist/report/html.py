@@ -420,6 +420,12 @@ def results_table(results: dict) -> str:
     )
 
 
+def _macs(m: Any) -> str:
+    if m is None:
+        return ""
+    return f"{m / 1e6:.1f} M" if m >= 1e5 else f"{m / 1e3:.1f} k"
+
+
 def _ci_cell(v: Any, ci: Any) -> str:
     if not _finite(v):
         return "<td>–</td>"
@@ -446,7 +452,7 @@ def fresh_table(results: dict) -> str:
             + _ci_cell(r["mae_ft"], r["mae_ci"])
             + _ci_cell(r.get("ratio_to_oracle"), r.get("ratio_ci"))
             + f"<td>{'' if sp is None else f'{sp:.2f}'}</td>"
-            + f"<td>{'' if m is None else f'{m / 1e6:.1f} M'}</td></tr>"
+            + f"<td>{_macs(m)}</td></tr>"
         )
     return (
         f"<p>{_e(fresh['n_sessions'])} fresh sessions ({_e(fresh['n_windows'])} windows; seed "
