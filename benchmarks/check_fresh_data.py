@@ -26,7 +26,8 @@ import numpy as np
 def _unseen_speeds(seed: int, tmp: Path) -> dict:
     """Train on the seed's 15/20/25 mph set, score a 17/23 mph set of the same car."""
     from brakedist.data import build_windows, gather, load_dataset
-    from brakedist.experiments.fresh import fit_ordertrack, references_on, speed_rmse_mph
+    from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph
+    from brakedist.experiments.runs import references_on
     from brakedist.sim import ProtocolConfig, simulate_dataset
 
     train = load_dataset(

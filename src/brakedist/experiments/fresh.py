@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.layout import Dataset, speed_class
+from brakedist.data.layout import Dataset
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
+from brakedist.experiments.runs import references_on
 from brakedist.models.ordertrack import MPH, OrderTracker
 
 LENGTH = 6288  # the paper's window length, which every fresh row uses
@@ -52,34 +53,6 @@ def speed_rmse_mph(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> fl
     if vt is None or len(vt) == 0:
         return None
     return float(np.sqrt(np.mean((np.asarray(speed_mps) - vt) ** 2)) / MPH)
-
-
-def references_on(
-    train_ds: Dataset, train: WindowTable, test_ds: Dataset, test: WindowTable
-) -> dict[str, np.ndarray]:
-    """The nominal-speed table (fitted on ``train``) and the oracle, on another set's windows.
-
-    Args:
-        train_ds: the data set of the training windows.
-        train: training windows.
-        test_ds: the data set scored.
-        test: its windows.
-    """
-    y = labels_for(train_ds, train).astype(float)
-
-    def keys(ds, table):
-        return np.array(
-            [f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in table.session]
-        )
-
-    k_tr = keys(train_ds, train)
-    lut = {k: y[k_tr == k].mean() for k in set(k_tr.tolist())}
-    out = {"nominal_speed": np.array([lut.get(k, y.mean()) for k in keys(test_ds, test)])}
-    if test_ds.truth:
-        out["oracle"] = np.array(
-            [test_ds.truth[test_ds.entries[s].file].expected_distance_ft for s in test.session]
-        )
-    return out
 
 
 def bootstrap(

@@ -20,13 +20,13 @@ from brakedist.experiments.fresh import (
     ROBUSTNESS,
     bootstrap,
     fit_ordertrack,
-    references_on,
     robustness,
     speed_rmse_mph,
 )
 from brakedist.experiments.runs import (
     RunSpec,
     reference_predictions,
+    references_on,
     score,
     split_for,
     train_run,

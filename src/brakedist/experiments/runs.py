@@ -189,28 +189,47 @@ def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
     """The reference rows' predictions on the split's test windows.
 
     - ``mean``: the training windows' mean label;
+    - ``nominal_speed`` and ``oracle``: see :func:`references_on`.
+
+    Args:
+        ds: the data set.
+        split: the split.
+    """
+    out = {"mean": np.full(len(split.test), labels_for(ds, split.train).astype(float).mean())}
+    out.update(references_on(ds, split.train, ds, split.test))
+    return out
+
+
+def references_on(
+    train_ds: Dataset, train: WindowTable, test_ds: Dataset, test: WindowTable
+) -> dict[str, np.ndarray]:
+    """The nominal-speed table (fitted on ``train``) and the oracle, on any set's windows.
+
     - ``nominal_speed``: the training mean per (surface, nominal speed class), which is what
       a look-up table keyed by the driver's target speed can do;
     - ``oracle``: truth.csv's expected distance at the exact speed and surface (only for
       simulated data): no model that sees only acceleration beats it on average.
 
     Args:
-        ds: the data set.
-        split: the split.
+        train_ds: the data set of the training windows.
+        train: training windows.
+        test_ds: the data set scored.
+        test: its windows.
     """
-    tr, te = split.train, split.test
-    y_tr = labels_for(ds, tr).astype(float)
-    out = {"mean": np.full(len(te), y_tr.mean())}
-    keys = np.array(
-        [f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in range(ds.n_sessions)]
-    )
-    table = {k: y_tr[keys[tr.session] == k].mean() for k in set(keys[tr.session].tolist())}
-    out["nominal_speed"] = np.array([table.get(keys[s], y_tr.mean()) for s in te.session])
-    if ds.truth:
-        exp = np.array(
-            [ds.truth[ds.entries[s].file].expected_distance_ft for s in range(ds.n_sessions)]
+    y = labels_for(train_ds, train).astype(float)
+
+    def keys(ds, table):
+        return np.array(
+            [f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in table.session]
         )
-        out["oracle"] = exp[te.session]
+
+    k_tr = keys(train_ds, train)
+    lut = {k: y[k_tr == k].mean() for k in set(k_tr.tolist())}
+    out = {"nominal_speed": np.array([lut.get(k, y.mean()) for k in keys(test_ds, test)])}
+    if test_ds.truth:
+        out["oracle"] = np.array(
+            [test_ds.truth[test_ds.entries[s].file].expected_distance_ft for s in test.session]
+        )
     return out
 
 

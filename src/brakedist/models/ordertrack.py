@@ -68,8 +68,6 @@ class OrderTrackConfig:
             session can lock onto a far peak and drag the template with it.
         pool_search: the surfaces' templates are aligned to one speed scale within +- this
             relative shift.
-        prior: weight of a Gaussian prior around the coarse speed, as a fraction of the
-            median training peak score at one coarse sigma.
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -83,7 +81,6 @@ class OrderTrackConfig:
     logistic_c: float = 0.1
     train_search_mph: float = 3.0
     pool_search: float = 0.04
-    prior: float = 0.0
 
 
 def _spectra(x: np.ndarray, fs: float, cfg: OrderTrackConfig, lo: float, hi: float):
@@ -153,7 +150,7 @@ def _template(S: np.ndarray, bins: np.ndarray, w: np.ndarray) -> np.ndarray:
     return t.astype(np.float32)
 
 
-def _match(S, T, kmin, kmax, band, center=None, halfwidth=None, penalty=0.0):
+def _match(S, T, kmin, kmax, band, center=None, halfwidth=None):
     """The shift ``k`` (bins, sub-bin) maximising ``sum_band S(u) T(u - k)`` for each row.
 
     Args:
@@ -164,8 +161,6 @@ def _match(S, T, kmin, kmax, band, center=None, halfwidth=None, penalty=0.0):
         band: (b0, b1) grid indices of the correlated band.
         center: (N,) centre of the allowed shifts, bins (None: all).
         halfwidth: allowed distance from ``center``, bins (a number or (N,)).
-        penalty: subtract ``penalty * (distance / halfwidth)^2`` from the scores (a soft
-            prior around ``center``; 0: flat inside the allowed range).
 
     Returns:
         ``(k, peak)``: (N,) shifts and (N,) peak correlations.
@@ -181,8 +176,7 @@ def _match(S, T, kmin, kmax, band, center=None, halfwidth=None, penalty=0.0):
     if center is not None:
         # Finite penalty, not -inf, so the parabola below stays defined at the edge.
         half = np.broadcast_to(np.asarray(halfwidth, float), center.shape)[:, None]
-        dist = np.abs(ks[None, :] - center[:, None]) / half
-        scores = np.where(dist > 1, scores - 1e3, scores - penalty * dist * dist)
+        scores = np.where(np.abs(ks[None, :] - center[:, None]) > half, scores - 1e3, scores)
     j = np.clip(np.argmax(scores, 1), 1, ks.size - 2)
     r = np.arange(n)
     y0, y1, y2 = scores[r, j - 1], scores[r, j], scores[r, j + 1]
@@ -267,7 +261,7 @@ class OrderTracker:
         w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
         v_sess = np.array([vnom[inv == i][0] for i in range(ids.size)])
         v_nominal = v_sess.copy()
-        templates, fixed, peaks, own = [], [], [], []
+        templates, fixed, own = [], [], []
         for surface in self.surfaces:
             m = surfaces == surface
             sm, im = S[m], inv[m]
@@ -282,7 +276,7 @@ class OrderTracker:
                 back = _shift(np.broadcast_to(T, sm.shape).copy(), -bins)
                 F = ((sm - np.nan_to_num(back)) * w[m][:, None, None]).sum(0) / w[m].sum()
                 half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
-                k, peak = _match(sm - F, T, *kr, b, nom_bins + gauge, half)
+                k, _ = _match(sm - F, T, *kr, b, nom_bins + gauge, half)
                 vk = cfg.v_ref_mps * np.exp(k * cfg.du)
                 est = np.array([np.median(vk[im == i]) for i in members])
                 # The shifts fix speeds up to a common factor; pin it so that the mean log
@@ -293,7 +287,6 @@ class OrderTracker:
                 gauge = -g / cfg.du
             templates.append(T)
             fixed.append(F)
-            peaks.append(float(np.median(peak)))
             # Each session's own contribution to the template, kept to judge the tracker
             # out of session below (a template without the session it is tested on).
             z = np.nan_to_num(_shift(sm - F, self._bins(v_sess[im])))
@@ -313,7 +306,6 @@ class OrderTracker:
             common = np.log(v_sess) + offset[s_inv]
             offset += trim_mean(np.log(v_nominal) - common, 0.2)
             v_sess = v_sess * np.exp(offset[s_inv])
-        self.v_train_sessions = dict(zip(ids.tolist(), v_sess.tolist(), strict=True))
 
         clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
         clf.fit(feats, surfaces)
@@ -392,7 +384,6 @@ class OrderTracker:
             "dist_coef": np.stack(coef),
             "surface_offset": offset,
             "use_coarse": np.array(use_coarse, bool),
-            "peak_score": np.array(peaks),
             "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
         }
         return self
@@ -433,7 +424,6 @@ class OrderTracker:
                     tuple(st["band_bins"]),
                     center[m] - st["surface_offset"][j] / cfg.du,
                     half,
-                    cfg.prior * st["peak_score"][j] * cfg.nsig**2,
                 )
             v = cfg.v_ref_mps * np.exp(k * cfg.du + st["surface_offset"][pick])
             fallback = st["use_coarse"][pick]
