@@ -19,6 +19,9 @@ def main() -> None:
         ["bench_simulate.py"],
         ["bench_memory.py"],
         ["bench_reproduce.py", "--profile", "quick"],
+        ["bench_inference.py"],
+        ["bench_stream.py"],
+        ["bench_train.py"],
     ]
     if "--with-default" in sys.argv:
         jobs.append(["bench_reproduce.py", "--profile", "default"])
