@@ -61,6 +61,21 @@ def _os_error_line(err: OSError) -> str:
     return f"error: {where}{err.strerror or type(err).__name__}"
 
 
+#: A missing optional package -> the extra of pyproject.toml that installs it. A command run
+#: without it says so in one line (exit 2) rather than with a traceback.
+_EXTRA_OF = {
+    "torch": "train",
+    "lightning": "train",
+    "sklearn": "train",
+    "aeon": "train",
+    "scipy": "runtime",
+    "matplotlib": "train",
+    "onnx": "export",
+    "onnxscript": "export",
+    "onnxruntime": "runtime",
+}
+
+
 def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Register a command whose :class:`InputError` becomes one stderr line and exit 2."""
 
@@ -76,6 +91,16 @@ def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callabl
                 raise typer.Exit(2) from None
             except OSError as err:
                 typer.echo(_os_error_line(err), err=True)
+                raise typer.Exit(2) from None
+            except ModuleNotFoundError as err:
+                extra = _EXTRA_OF.get((err.name or "").split(".")[0])
+                if extra is None:
+                    raise
+                typer.echo(
+                    f"error: this command needs {err.name.split('.')[0]}: "
+                    f"pip install 'brakedist[{extra}]'",
+                    err=True,
+                )
                 raise typer.Exit(2) from None
             except MemoryError:
                 typer.echo(

@@ -160,7 +160,7 @@ def sweep(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """The paper's length sweep: the linear baseline at 21 lengths, both protocols."""
-    from brakedist.data.layout import load_dataset
+    from brakedist.data.dataset import load_dataset
     from brakedist.experiments.sweep import run_sweep
 
     ds = load_dataset(dataset, progress=not quiet)
@@ -182,7 +182,11 @@ def sweep(
 
 @command("predict")
 def predict_cmd(
-    run: Path = typer.Argument(..., help="Run folder or checkpoint file."),
+    run: Path = typer.Argument(
+        ...,
+        help="Run folder or checkpoint file (torch), MODEL.onnx from `brakedist export` "
+        "(ONNX Runtime, no torch), or an ordertrack model.npz.",
+    ),
     input_csv: Path = typer.Argument(
         ...,
         help="A session CSV (time_s,ax_g,ay_g,az_g) or a recording (.mf4, .mdf, .tdms, .wav).",

@@ -1,0 +1,8 @@
+"""From a trained run to something a car can run.
+
+- :mod:`~brakedist.deploy.export`: ``brakedist export`` (ONNX, int8), needs torch.
+- :mod:`~brakedist.deploy.runtime`: :func:`load_predictor` and :func:`predict_file`; an
+  exported model needs only numpy and onnxruntime (the ``runtime`` extra).
+
+Nothing is imported here, so that ``import brakedist.deploy.runtime`` pulls no torch.
+"""

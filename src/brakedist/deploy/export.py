@@ -1,0 +1,337 @@
+"""``brakedist export``: a trained run as one self-contained ONNX file and a JSON sidecar.
+
+The graph takes RAW windows ``x: (batch, 3, L)`` float32 in g (the normalisation is inside
+it, as in the checkpoint) and returns ``distance_ft: (batch,)``; the batch axis is dynamic,
+L is the trained length. Weights are stored inside the file (no external data). The
+sidecar ``MODEL.json`` holds the input contract, the training data's hash, the package
+version, the parity check against torch, the int8 figures, and the run's calibration.
+
+torch (and onnx, onnxscript, onnxruntime: the ``export`` extra) are needed here; the file
+it writes is read by :mod:`brakedist.deploy.runtime` with onnxruntime alone.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from brakedist import __version__
+from brakedist.deploy.runtime import AXES, SIDECAR_FORMAT, _calibration_of, ort_session
+from brakedist.errors import InputError
+from brakedist.io import write_json
+
+#: ONNX opset of the export (DFT for specnet's spectra needs >= 17).
+OPSET = 18
+#: Largest |ORT - torch| accepted at export, ft.
+PARITY_FT = 1e-3
+#: Training windows that calibrate the int8 activation ranges; test windows that score it.
+N_CALIBRATION = 128
+N_TEST = 512
+INPUT_NAME, OUTPUT_NAME = "x", "distance_ft"
+
+
+class _Graph(nn.Module):
+    """The exported graph: per-channel normalisation, then the registry model."""
+
+    def __init__(self, module: nn.Module):
+        super().__init__()
+        self.model = module.model
+        self.register_buffer("mean", module.norm_mean.detach().clone()[None, :, None])
+        self.register_buffer("std", module.norm_std.detach().clone()[None, :, None])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # x: (B, 3, L) raw g -> (B,) ft
+        return self.model((x - self.mean) / self.std)
+
+
+def onnx_bytes(module: nn.Module, length: int, *, opset: int = OPSET) -> bytes:
+    """Export a ``BrakeRegressor`` (raw windows in, ft out) to ONNX, checked in full.
+
+    Args:
+        module: the trained module (``norm_mean``, ``norm_std`` and ``model``).
+        length: window length, samples (fixed in the graph).
+        opset: ONNX opset.
+
+    Returns:
+        The serialised model: one file, dynamic batch axis, no external data.
+    """
+    import onnx
+
+    graph = _Graph(module).eval()
+    # Batch 2 in the example: a batch of 1 would let the exporter specialise the axis.
+    x = torch.zeros(2, 3, int(length))
+    batch = torch.export.Dim("batch", min=1, max=1 << 20)
+    logging.getLogger("torch.onnx").setLevel(logging.ERROR)  # "torchvision not installed"
+    with warnings.catch_warnings(), torch.inference_mode(False):
+        warnings.simplefilter("ignore")
+        prog = torch.onnx.export(
+            graph,
+            (x,),
+            dynamo=True,
+            opset_version=opset,
+            input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME],
+            dynamic_shapes={"x": {0: batch}},
+            external_data=False,
+            optimize=True,
+            verbose=False,
+        )
+    proto = prog.model_proto
+    onnx.checker.check_model(proto, full_check=True)
+    return proto.SerializeToString()
+
+
+class _Windows:
+    """An ``onnxruntime.quantization.CalibrationDataReader`` over windows, 16 at a time."""
+
+    def __init__(self, x: np.ndarray):
+        self._batches = iter([x[i : i + 16] for i in range(0, len(x), 16)])
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        b = next(self._batches, None)
+        return None if b is None else {INPUT_NAME: np.ascontiguousarray(b, np.float32)}
+
+
+def quantize_int8(model: bytes, calibration: np.ndarray) -> bytes:
+    """Static int8 quantisation (QDQ, per-channel int8 weights, uint8 activations).
+
+    Args:
+        model: the float model.
+        calibration: ``(n, 3, L)`` training windows in g that set the activation ranges.
+
+    Returns:
+        The quantised model, checked.
+    """
+    import onnx
+    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    with tempfile.TemporaryDirectory(prefix="brakedist-int8-") as tmp:
+        f32, pre, q8 = (Path(tmp) / n for n in ("f32.onnx", "pre.onnx", "int8.onnx"))
+        f32.write_bytes(model)
+        quant_pre_process(str(f32), str(pre), skip_symbolic_shape=True)
+        quantize_static(
+            str(pre),
+            str(q8),
+            _Windows(calibration),
+            quant_format=QuantFormat.QDQ,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            per_channel=True,
+        )
+        proto = onnx.load(str(q8))
+    onnx.checker.check_model(proto, full_check=True)
+    return proto.SerializeToString()
+
+
+def _run_ort(model: bytes, x: np.ndarray, threads: int | None = None) -> np.ndarray:
+    sess = ort_session(model, threads)
+    return np.concatenate(
+        [sess.run(None, {INPUT_NAME: x[i : i + 256]})[0] for i in range(0, len(x), 256)]
+    ).astype(np.float64)
+
+
+def _seconds(model: bytes, x: np.ndarray, repeats: int = 3) -> float:
+    """Best-of-``repeats`` wall time of one pass over ``x`` on one thread."""
+    sess = ort_session(model, threads=1)
+    sess.run(None, {INPUT_NAME: x[:2]})  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        sess.run(None, {INPUT_NAME: x})
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def data_sha256(ds, sessions) -> str:
+    """The training data's hash: file, label, span and float32 samples of each session.
+
+    Args:
+        ds: the loaded data set.
+        sessions: training session ids, in order.
+
+    Returns:
+        Hex SHA-256 over, per session, ``file\\nlabel\\nvalid_start\\nvalid_stop\\n`` and the
+        valid span's samples as little-endian float32 ``(n, 3)``.
+    """
+    h = hashlib.sha256(b"brakedist-train-data-1\n")
+    for s in sessions:
+        e = ds.entries[int(s)]
+        h.update(f"{e.file}\n{e.label_ft!r}\n{e.valid_start}\n{e.valid_stop}\n".encode())
+        h.update(np.ascontiguousarray(ds.valid(int(s)), dtype="<f4").tobytes())
+    return h.hexdigest()
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        from brakedist.train.checkpoint import chmod_default
+
+        chmod_default(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _run_windows(spec, length: int, progress: bool) -> dict[str, Any] | None:
+    """Training and test windows of a run, and its data hash; None without the data set."""
+    from brakedist.data.dataset import load_dataset
+    from brakedist.data.windows import gather, labels_for
+    from brakedist.experiments.runs import split_for
+
+    if spec is None or not Path(spec.dataset).exists():
+        return None
+    ds = load_dataset(spec.dataset, progress=progress, min_window=length)
+    split = split_for(ds, spec)
+    rng = np.random.default_rng([spec.seed, 8])
+
+    def pick(table, n):
+        if len(table) > n:
+            table = table.subset(np.sort(rng.choice(len(table), size=n, replace=False)))
+        return table
+
+    cal, test = pick(split.train, N_CALIBRATION), pick(split.test, N_TEST)
+    return {
+        "sha256": data_sha256(ds, split.sessions("train")),
+        "dataset": str(spec.dataset),
+        "calibration": gather(ds, cal),
+        "test": gather(ds, test),
+        "test_labels": labels_for(ds, test).astype(np.float64),
+    }
+
+
+def export_run(
+    run: str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    *,
+    int8: bool = False,
+    progress: bool = False,
+) -> dict:
+    """Export a trained run (or checkpoint) to ``MODEL.onnx`` and its sidecar ``MODEL.json``.
+
+    Args:
+        run: run folder or ``.ckpt``.
+        out: the ``.onnx`` to write (default ``RUN/model.onnx``, ``RUN/model.int8.onnx``
+            with ``int8``).
+        int8: quantise (static, calibrated on the run's training windows) and measure its
+            MAE against the float model's on the run's test windows.
+        progress: progress bar while the data set loads.
+
+    Returns:
+        The sidecar (also written), with ``"model_file"`` naming the ``.onnx``.
+
+    Raises:
+        InputError: not a run or checkpoint; ``int8`` without the run's data set; an
+            ``out`` not ending in ``.onnx``.
+        RuntimeError: the exported graph disagrees with torch by more than 1e-3 ft.
+    """
+    from brakedist.deploy.runtime import TorchPredictor
+    from brakedist.experiments.runs import load_run
+
+    run = Path(run)
+    tp = TorchPredictor(run)
+    module = tp.module
+    length = int(tp.contract["window_length"])
+    spec = None
+    if (tp.ckpt_path.parent / "run.json").is_file():
+        spec, _ = load_run(tp.ckpt_path.parent)
+    folder = tp.ckpt_path.parent
+    out = Path(out) if out is not None else folder / ("model.int8.onnx" if int8 else "model.onnx")
+    if out.suffix != ".onnx":
+        raise InputError(
+            "--out must end in .onnx (the sidecar gets the same stem, .json)", file=out
+        )
+    data = _run_windows(spec, length, progress)
+    if int8 and data is None:
+        raise InputError(
+            "--int8 needs the run's data set (run.json names it) to calibrate", file=run
+        )
+
+    model = onnx_bytes(module, length)
+    # Parity on real windows where the data set is there, else on noise at the data's scale.
+    if data is not None:
+        xp = data["test"][:64]
+    else:
+        g = np.random.default_rng(0)
+        m, s = module.norm_mean.numpy(), module.norm_std.numpy()
+        xp = m[None, :, None] + s[None, :, None] * g.standard_normal((16, 3, length))
+        xp = xp.astype(np.float32)
+    ref = tp.predict(xp)
+    parity = float(np.abs(_run_ort(model, xp) - ref).max())
+    if not parity <= PARITY_FT:
+        raise RuntimeError(f"exported graph differs from torch by {parity:.3g} ft (> {PARITY_FT})")
+
+    side: dict[str, Any] = {
+        "format": SIDECAR_FORMAT,
+        "contract": {
+            "sample_rate": float(tp.contract["sample_rate"]),
+            "window_length": length,
+            "axes": list(AXES),
+            "units": "g",
+            "label_unit": "ft",
+            "model": tp.contract["model"],
+            "data_sha256": None if data is None else data["sha256"],
+            "version": __version__,
+        },
+        "input": {"name": INPUT_NAME, "shape": ["batch", 3, length], "dtype": "float32"},
+        "output": {"name": OUTPUT_NAME, "shape": ["batch"], "dtype": "float32"},
+        "normalisation": {
+            "in_graph": True,
+            "mean_g": module.norm_mean.tolist(),
+            "std_g": module.norm_std.tolist(),
+        },
+        "opset": OPSET,
+        "source": {
+            "checkpoint": str(tp.ckpt_path.resolve()),
+            "dataset": None if data is None else data["dataset"],
+        },
+        "parity": {
+            "max_abs_diff_ft": parity,
+            "windows": len(xp),
+            "on": "test windows" if data is not None else "noise at the data's scale",
+        },
+        "quantization": None,
+        "calibration": _calibration_of(folder),
+    }
+    if int8:
+        q = quantize_int8(model, data["calibration"])
+        xt, yt = data["test"], data["test_labels"]
+        p32, p8 = _run_ort(model, xt), _run_ort(q, xt)
+        mae32, mae8 = float(np.abs(p32 - yt).mean()), float(np.abs(p8 - yt).mean())
+        t32, t8 = _seconds(model, xt[:256]), _seconds(q, xt[:256])
+        side["quantization"] = {
+            "method": "onnxruntime quantize_static, QDQ, per-channel int8 weights, "
+            "uint8 activations, MinMax",
+            "calibration_windows": len(data["calibration"]),
+            "test_windows": len(xt),
+            "mae_ft_float": mae32,
+            "mae_ft_int8": mae8,
+            "mae_change_ft": mae8 - mae32,
+            "mean_abs_diff_ft": float(np.abs(p8 - p32).mean()),
+            "max_abs_diff_ft": float(np.abs(p8 - p32).max()),
+            "within_0_1_ft": bool(abs(mae8 - mae32) <= 0.1),
+            "seconds_float_1thread": t32,
+            "seconds_int8_1thread": t8,
+            "speedup": t32 / t8,
+            "timed_windows": min(256, len(xt)),
+        }
+        model = q
+    _write_bytes_atomic(out, model)
+    write_json(out.with_suffix(".json"), side)
+    return {**side, "model_file": str(out)}
