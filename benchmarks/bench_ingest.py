@@ -33,7 +33,9 @@ import pyarrow
 import pyarrow.csv as pacsv
 
 from brakedist.data import cache as cache_mod
-from brakedist.data.layout import SessionEntry, load_dataset, write_dataset
+from brakedist.data.contract import SessionEntry
+from brakedist.data.dataset import load_dataset
+from brakedist.data.writer import write_dataset
 
 FS = 25000.0
 

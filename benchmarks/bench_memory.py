@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.layout import SessionEntry, write_dataset
+from brakedist.data.contract import SessionEntry
+from brakedist.data.writer import write_dataset
 
 FS = 25000.0
 CHILD = """

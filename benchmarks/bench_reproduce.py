@@ -81,7 +81,7 @@ def main() -> None:
 def estimate(profile: str, data: Path | None) -> dict:
     """Extrapolate a profile's wall time from one timed epoch of each of its runs."""
     from brakedist.data import load_dataset
-    from brakedist.data.windows import sweep_lengths
+    from brakedist.data.contract import sweep_lengths
     from brakedist.experiments.reproduce import get_profile
     from brakedist.experiments.runs import RunSpec, train_run
     from brakedist.sim import ProtocolConfig, simulate_dataset

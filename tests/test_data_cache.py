@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from brakedist.data import cache as cache_mod
-from brakedist.data import layout
+from brakedist.data import session
 from brakedist.data.cache import SessionCache
+from brakedist.data.dataset import load_dataset
+from brakedist.data.writer import write_session_csv
 from conftest import write_tiny_dataset
 
 
@@ -18,21 +20,21 @@ from conftest import write_tiny_dataset
 def parse_calls(monkeypatch: pytest.MonkeyPatch) -> list[str]:
     """Count calls to the CSV parser (every cache miss goes through it)."""
     calls: list[str] = []
-    real = layout.read_session_csv
+    real = session.read_session_csv
 
     def counting(source, name):
         calls.append(name)
         return real(source, name)
 
-    monkeypatch.setattr(layout, "read_session_csv", counting)
+    monkeypatch.setattr(session, "read_session_csv", counting)
     return calls
 
 
 def test_second_load_is_served_from_cache(tiny_dataset: Path, parse_calls: list[str]):
-    first = layout.load_dataset(tiny_dataset)
+    first = load_dataset(tiny_dataset)
     assert len(parse_calls) == 12
     copies = [np.array(first.signal(i)) for i in range(12)]
-    second = layout.load_dataset(tiny_dataset)
+    second = load_dataset(tiny_dataset)
     assert len(parse_calls) == 12  # nothing parsed again
     for i in range(12):
         assert second.signal(i).tobytes() == copies[i].tobytes()
@@ -41,18 +43,18 @@ def test_second_load_is_served_from_cache(tiny_dataset: Path, parse_calls: list[
 
 
 def test_changed_file_is_read_again(tiny_dataset: Path, parse_calls: list[str]):
-    layout.load_dataset(tiny_dataset)
+    load_dataset(tiny_dataset)
     target = tiny_dataset / "brake_data_csv" / "session_05.csv"
     new = np.full((37500, 3), 0.25, np.float32)
-    layout.write_session_csv(target, new, 25000.0)
-    ds = layout.load_dataset(tiny_dataset)
+    write_session_csv(target, new, 25000.0)
+    ds = load_dataset(tiny_dataset)
     assert parse_calls[12:] == [str(target)]
     assert np.array_equal(ds.signal(5), new)
 
 
 def test_same_size_same_mtime_change_is_caught(tiny_dataset: Path, parse_calls: list[str]):
     # A rewrite that keeps size and mtime (the racy case) must not be trusted blindly.
-    layout.load_dataset(tiny_dataset)
+    load_dataset(tiny_dataset)
     target = tiny_dataset / "brake_data_csv" / "session_05.csv"
     st = target.stat()
     data = bytearray(target.read_bytes())
@@ -60,9 +62,9 @@ def test_same_size_same_mtime_change_is_caught(tiny_dataset: Path, parse_calls: 
     data[i] = ord("7") if data[i] != ord("7") else ord("8")
     target.write_bytes(bytes(data))
     os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
-    ds = layout.load_dataset(tiny_dataset)
+    ds = load_dataset(tiny_dataset)
     assert len(parse_calls) == 13
-    x, _ = layout.read_session_csv(target, "t")
+    x, _ = session.read_session_csv(target, "t")
     assert np.array_equal(ds.signal(5), x)
 
 
@@ -70,45 +72,45 @@ def test_stat_index_skips_hashing(
     tiny_dataset: Path, monkeypatch: pytest.MonkeyPatch, parse_calls: list[str]
 ):
     monkeypatch.setattr(cache_mod, "RACY_NS", 0)  # files are fresh; trust them at once
-    layout.load_dataset(tiny_dataset)
+    load_dataset(tiny_dataset)
     hashed: list[int] = []
     real = cache_mod.key_for_bytes
     monkeypatch.setattr(cache_mod, "key_for_bytes", lambda d: hashed.append(1) or real(d))
-    layout.load_dataset(tiny_dataset)
+    load_dataset(tiny_dataset)
     assert hashed == [] and len(parse_calls) == 12
 
 
 def test_copied_dataset_hits_by_content(tiny_dataset: Path, tmp_path: Path, parse_calls):
     import shutil
 
-    layout.load_dataset(tiny_dataset)
+    load_dataset(tiny_dataset)
     copy = Path(shutil.copytree(tiny_dataset, tmp_path / "copy"))
-    layout.load_dataset(copy)
+    load_dataset(copy)
     assert len(parse_calls) == 12
 
 
 def test_broken_entry_is_rebuilt(tiny_dataset: Path, parse_calls: list[str]):
-    layout.load_dataset(tiny_dataset)
+    load_dataset(tiny_dataset)
     store = SessionCache()
     key = store.entries()[0]
     npy, _ = store.paths(key)
     npy.write_bytes(npy.read_bytes()[:100])  # truncated array file
-    ds = layout.load_dataset(tiny_dataset)
+    ds = load_dataset(tiny_dataset)
     assert len(parse_calls) == 13
     assert all(ds.signal(i).shape == (37500, 3) for i in range(12))
 
 
 def test_zip_members_are_cached(tmp_path: Path, parse_calls: list[str]):
     root = write_tiny_dataset(tmp_path / "z", zip=True)
-    a = layout.load_dataset(root)
-    b = layout.load_dataset(root)
+    a = load_dataset(root)
+    b = load_dataset(root)
     assert len(parse_calls) == 12
     assert np.array_equal(a.signal(3), b.signal(3))
 
 
 def test_cache_dir_argument_overrides_env(tiny_dataset: Path, tmp_path: Path):
     mine = tmp_path / "mine"
-    layout.load_dataset(tiny_dataset, cache_dir=mine)
+    load_dataset(tiny_dataset, cache_dir=mine)
     assert len(SessionCache(mine).entries()) == 12
     assert SessionCache().entries() == []
 

@@ -8,16 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brakedist.data.layout import (
-    SessionEntry,
-    load_dataset,
-    read_data_entry,
-    read_session_csv,
-    read_truth,
-    session_csv_bytes,
-    write_dataset,
-    write_session_csv,
-)
+from brakedist.data.contract import SessionEntry
+from brakedist.data.dataset import load_dataset
+from brakedist.data.rows import read_data_entry, read_truth
+from brakedist.data.session import read_session_csv
+from brakedist.data.writer import session_csv_bytes, write_dataset, write_session_csv
 from brakedist.errors import InputError
 from conftest import TINY_ROWS, write_tiny_dataset
 

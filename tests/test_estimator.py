@@ -15,7 +15,7 @@ from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import GroupKFold, cross_val_score
 
 import brakedist
-from brakedist.data.layout import load_dataset
+from brakedist.data.dataset import load_dataset
 from brakedist.errors import InputError
 from brakedist.estimator import BrakeDistanceRegressor, _validation_split
 from brakedist.predict import predict_session

@@ -159,7 +159,7 @@ def test_evaluate_rebuilds_the_same_test_split(trained, tmp_path):
 
 
 def _session_csv(path: Path, n: int, fs: float, nan_row: int | None = None) -> Path:
-    from brakedist.data.layout import write_session_csv
+    from brakedist.data.writer import write_session_csv
 
     x = np.random.default_rng(1).normal(0, 0.01, (n, 3)).astype(np.float32)
     write_session_csv(path, x, fs)

@@ -14,18 +14,16 @@ from typer.testing import CliRunner
 
 from brakedist.cli import app
 from brakedist.data import formats
+from brakedist.data.contract import SessionEntry
 from brakedist.data.convert import import_dataset
-from brakedist.data.layout import (
-    SessionEntry,
-    load_dataset,
-    read_session,
-    write_dataset,
-    write_session_csv,
-)
+from brakedist.data.dataset import load_dataset
+from brakedist.data.session import read_session
 from brakedist.data.windows import build_windows, gather
+from brakedist.data.writer import write_dataset, write_session_csv
 from brakedist.errors import InputError
 from brakedist.estimator import BrakeDistanceRegressor
 from brakedist.predict import predict_session
+from brakedist.units import G
 
 AXES = ("ax_g", "ay_g", "az_g")
 N = 30_000
@@ -137,7 +135,7 @@ def test_resampling_matches_resample_poly_and_keeps_a_tone():
 
 def test_units_and_column_maps(tmp_path: Path):
     x = signal()
-    ms2 = (x.astype(np.float64) * formats.G0_MPS2).astype(np.float32)
+    ms2 = (x.astype(np.float64) * G).astype(np.float32)
     # MDF4 and TDMS say their unit: m/s^2 is converted without options.
     for p in (
         write_mf4(tmp_path / "u.mf4", ms2, 25_000.0, unit="m/s^2"),
@@ -169,7 +167,7 @@ def test_import_a_mapped_csv_in_m_per_s2(tmp_path: Path):
         "label_ft,file,valid_start,valid_stop,speed_mph\n12,log.csv,4000,26000,15\n"
     )
     t = np.arange(N) / 25_000.0
-    a = x.astype(np.float64) * formats.G0_MPS2
+    a = x.astype(np.float64) * G
     rows = ["time,accx,accy,accz,temp"] + [
         f"{t[i]:.9f},{a[i, 0]:.17g},{a[i, 1]:.17g},{a[i, 2]:.17g},20" for i in range(N)
     ]

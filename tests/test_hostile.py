@@ -33,7 +33,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from brakedist.cli import app
-from brakedist.data import layout
+from brakedist.data import contract, writer
+from brakedist.data.dataset import load_dataset
 from brakedist.errors import BrakedistWarning, InputError
 from conftest import write_tiny_dataset
 
@@ -295,10 +296,10 @@ def test_member_inflating_past_the_cap_is_stopped_while_streaming(tmp_path):
     with zipfile.ZipFile(z) as zf:
         info = zf.getinfo("s.csv")
         with pytest.raises(InputError, match="once inflated"):
-            layout._read_member_capped(zf, info, 8 << 20, "b.zip:s.csv", "session CSV")
+            contract.read_member_capped(zf, info, 8 << 20, "b.zip:s.csv", "session CSV")
         info.file_size = 1 << 20  # a lie: under the cap
         with pytest.raises(InputError):
-            layout._read_member_capped(zf, info, 8 << 20, "b.zip:s.csv", "session CSV")
+            contract.read_member_capped(zf, info, 8 << 20, "b.zip:s.csv", "session CSV")
 
 
 def test_validate_json_is_strict(tiny_dataset, env):
@@ -354,7 +355,7 @@ def test_damaged_cache_is_rebuilt_with_one_warning(tiny_dataset, tmp_path, env, 
 def test_cache_warning_is_a_brakedist_warning(tiny_dataset, tmp_path):
     from brakedist.data.cache import SessionCache
 
-    layout.load_dataset(tiny_dataset, cache_dir=tmp_path / "c")
+    load_dataset(tiny_dataset, cache_dir=tmp_path / "c")
     (tmp_path / "c" / "v1" / "stat-index.json").write_text('"just a string"')
     with pytest.warns(BrakedistWarning, match="damaged index"):
         assert SessionCache(tmp_path / "c").lookup_stat(tmp_path, os.stat(tmp_path)) is None
@@ -635,7 +636,8 @@ def test_run_json_paths_are_absolute(trained, tmp_path, monkeypatch, env):
 
 
 def test_killed_simulates_temp_folder_is_cleaned_by_the_next(tmp_path):
-    from brakedist.data.layout import SessionEntry, write_dataset
+    from brakedist.data.contract import SessionEntry
+    from brakedist.data.writer import write_dataset
 
     entries = [SessionEntry(20.0, "a.csv", 0, 100, 20.0, "asphalt")]
     sig = [("a.csv", np.zeros((200, 3), np.float32))]
@@ -646,14 +648,14 @@ def test_killed_simulates_temp_folder_is_cleaned_by_the_next(tmp_path):
     live = tmp_path / ".d.tmp-live"  # a writer still at work (it holds the flock)
     live.mkdir()
     os.utime(live, (time.time() - 3600, time.time() - 3600))
-    fd = layout._lock_dir(live)
+    fd = writer._lock_dir(live)
     other = tmp_path / ".e.tmp-other"  # another data set's: not ours to touch
     other.mkdir()
     os.utime(other, (time.time() - 3600, time.time() - 3600))
     try:
         write_dataset(tmp_path / "d", entries, sig, 1000.0)
     finally:
-        layout._unlock(fd)
+        writer._unlock(fd)
     assert not dead.exists()
     assert live.exists() and other.exists()
     assert (tmp_path / "d" / "data_entry.csv").is_file()
@@ -713,7 +715,7 @@ _ROWS = 120
 @pytest.fixture(scope="module")
 def fuzz_base(tmp_path_factory) -> Path:
     """A minimal valid data set (two sessions of 120 rows at 1 kHz) to mutate."""
-    from brakedist.data.layout import SessionEntry
+    from brakedist.data.contract import SessionEntry
 
     root = tmp_path_factory.mktemp("fuzz") / "base"
     entries = [
@@ -722,7 +724,7 @@ def fuzz_base(tmp_path_factory) -> Path:
     ]
     rng = np.random.default_rng(0)
     sig = [(e.file, rng.normal(0, 0.01, (_ROWS, 3)).astype(np.float32)) for e in entries]
-    return layout.write_dataset(root, entries, sig, _FS)
+    return writer.write_dataset(root, entries, sig, _FS)
 
 
 _ALPHABET = b"0123456789.,-+eEnaifNA \t\r\n\"'x\x00\xff\xef\xbb\xbf"

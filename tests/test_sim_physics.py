@@ -14,8 +14,8 @@ import pytest
 from scipy import signal
 
 from brakedist.sim import ProtocolConfig, SimParams, brakes, road, sensor, vehicle
-from brakedist.sim.params import FT, MPH, G
 from brakedist.sim.protocol import SessionPlan, make_vehicle, simulate_session
+from brakedist.units import FT, MPH, G
 
 PARAMS = SimParams()
 CFG = ProtocolConfig()  # 25 kHz, seed 0

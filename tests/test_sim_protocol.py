@@ -17,7 +17,6 @@ from typer.testing import CliRunner
 
 from brakedist.cli import app
 from brakedist.sim import ProtocolConfig, SimParams, simulate_dataset
-from brakedist.sim.params import MPH
 from brakedist.sim.protocol import (
     SessionPlan,
     make_vehicle,
@@ -26,6 +25,7 @@ from brakedist.sim.protocol import (
     session_seeds,
     simulate_session,
 )
+from brakedist.units import MPH
 
 PARAMS = SimParams()
 

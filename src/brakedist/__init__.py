@@ -21,7 +21,7 @@ __version__ = "0.1.0"
 #: Public name -> the module that defines it.
 _LAZY = {
     "BrakeDistanceRegressor": "brakedist.estimator",
-    "load_dataset": "brakedist.data.layout",
+    "load_dataset": "brakedist.data.dataset",
     "windows": "brakedist.api",
     "simulate": "brakedist.api",
 }
@@ -30,7 +30,7 @@ __all__ = ["BrakeDistanceRegressor", "__version__", "load_dataset", "simulate", 
 
 if TYPE_CHECKING:  # for type checkers and IDEs; never run
     from brakedist.api import simulate, windows
-    from brakedist.data.layout import load_dataset
+    from brakedist.data.dataset import load_dataset
     from brakedist.estimator import BrakeDistanceRegressor
 
 

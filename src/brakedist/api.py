@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.layout import Dataset, load_dataset
+from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
 from brakedist.sim import ProtocolConfig, simulate_dataset
 

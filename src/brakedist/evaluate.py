@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from brakedist.data.layout import speed_class
+from brakedist.data.contract import speed_class
 
 
 def _errors(pred: np.ndarray, label: np.ndarray) -> dict[str, float]:

@@ -6,18 +6,93 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from brakedist.errors import InputError
 
 
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write a text file via a temporary sibling and a rename.
+def _umask() -> int:
+    """The process umask, read without changing it where the kernel allows."""
+    try:
+        # Linux: read-only, so no thread that creates a file meanwhile sees a wrong umask.
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def default_mode(folder: bool = False) -> int:
+    """The one permission rule: the mode a plain ``open`` (or ``mkdir``) would give.
+
+    ``mkstemp`` and ``mkdtemp`` create 0600 and 0700 entries; every file and folder we
+    write atomically is given ``0o666`` (folders ``0o777``) less the umask instead, so our
+    outputs look like any other program's.
+
+    Args:
+        folder: the mode of a folder rather than of a file.
+
+    Returns:
+        The mode bits.
+    """
+    return (0o777 if folder else 0o666) & ~_umask()
+
+
+Writer = Callable[[BinaryIO], object]
+
+
+def atomic_write(path: str | Path, data: bytes | str | Writer, *, fsync: bool = False) -> Path:
+    """Write a file via a temporary sibling and a rename: the one atomic writer.
+
+    A crash mid-write leaves the previous file (or none), never a truncated one; the
+    temporary file is removed on any failure. The file gets :func:`default_mode`.
+
+    Args:
+        path: destination; its folder must exist.
+        data: the bytes, the text (UTF-8), or ``write(fileobj)`` that writes into a binary
+            file object (``np.save``, ``torch.save``, pyarrow's CSV writer).
+        fsync: flush the file to the disk before the rename (checkpoints).
+
+    Returns:
+        ``path``, as a ``Path``.
+
+    Raises:
+        OSError: as raised by the file system (callers that face users turn it into an
+            :class:`~brakedist.errors.InputError`, as :func:`write_text_atomic` does).
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            if isinstance(data, str):
+                fh.write(data.encode("utf-8"))
+            elif isinstance(data, bytes | bytearray | memoryview):
+                fh.write(data)
+            else:
+                data(fh)
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
+        os.chmod(tmp, default_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_text_atomic(path: str | Path, text: str | bytes) -> None:
+    """Write a file atomically (:func:`atomic_write`), creating its folder; errors in one line.
 
     Args:
         path: destination (its folder is created).
-        text: content.
+        text: content, text (UTF-8) or bytes.
 
     Raises:
         InputError: the folder cannot be created or written (one line, not an OSError).
@@ -25,20 +100,9 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     path = Path(path)
     ensure_dir(path.parent)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        atomic_write(path, text)
     except OSError as err:
-        raise InputError(f"cannot write here ({err.strerror})", path.parent) from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except OSError as err:
-        Path(tmp).unlink(missing_ok=True)
-        raise InputError(f"cannot write ({err.strerror})", path) from None
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        raise InputError(f"cannot write ({err.strerror or type(err).__name__})", path) from None
 
 
 def _finite(obj: Any) -> Any:

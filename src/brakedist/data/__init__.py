@@ -1,38 +1,68 @@
-"""The data layer: the contract's layout, the session cache, windows and splits."""
+"""The data layer: the contract, session readers, the writer, Dataset, cache, windows, splits.
 
-from brakedist.data.layout import (
-    CHANNELS,
-    SURFACES,
-    Dataset,
-    SessionEntry,
-    TruthRow,
-    load_dataset,
-    read_data_entry,
-    read_session_csv,
-    read_truth,
-    speed_class,
-    write_dataset,
-    write_session_csv,
-)
-from brakedist.data.splits import Split, make_split, session_folds
-from brakedist.data.validate import validate_dataset
-from brakedist.data.windows import (
-    Normalizer,
-    WindowTable,
-    build_windows,
-    gather,
-    labels_for,
-    sweep_lengths,
-    to_2d,
-    window_count,
-    window_starts,
-)
+=================  ===================================================================
+module             what it owns
+=================  ===================================================================
+``contract``       column names, ``PAPER_LENGTH``, entry and truth rows, the window
+                   arithmetic, the limits on hostile input and the bounded readers
+``rows``           ``data_entry.csv`` and ``truth.csv``: parsed and written
+``session``        one session file (the CSV, or a recording via ``formats``)
+``formats``        MDF4, TDMS, WAV and column-mapped CSV readers
+``writer``         session CSVs and whole data sets, all or nothing
+``dataset``        :class:`Dataset` and :func:`load_dataset`
+``cache``          parsed sessions on disk, keyed by content
+``windows``        window tables, ``gather``, the normaliser
+``splits``         the paper and session protocols
+``validate``       every problem of a data set at once
+``convert``        ``brakedist import``
+=================  ===================================================================
+
+Names are resolved on first access (PEP 562), so importing one module of the layer (the
+contract's constants, say) loads neither pyarrow nor the rest.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: Public name -> the module that defines it.
+_LAZY = {
+    "CHANNELS": "contract",
+    "PAPER_LENGTH": "contract",
+    "SURFACES": "contract",
+    "SessionEntry": "contract",
+    "TruthRow": "contract",
+    "speed_class": "contract",
+    "sweep_lengths": "contract",
+    "window_count": "contract",
+    "window_starts": "contract",
+    "read_data_entry": "rows",
+    "read_truth": "rows",
+    "read_session": "session",
+    "read_session_csv": "session",
+    "write_dataset": "writer",
+    "write_session_csv": "writer",
+    "Dataset": "dataset",
+    "load_dataset": "dataset",
+    "Split": "splits",
+    "make_split": "splits",
+    "session_folds": "splits",
+    "validate_dataset": "validate",
+    "Normalizer": "windows",
+    "WindowTable": "windows",
+    "build_windows": "windows",
+    "gather": "windows",
+    "labels_for": "windows",
+    "to_2d": "windows",
+}
 
 __all__ = [
     "CHANNELS",
-    "SURFACES",
     "Dataset",
     "Normalizer",
+    "PAPER_LENGTH",
+    "SURFACES",
     "SessionEntry",
     "Split",
     "TruthRow",
@@ -43,6 +73,7 @@ __all__ = [
     "load_dataset",
     "make_split",
     "read_data_entry",
+    "read_session",
     "read_session_csv",
     "read_truth",
     "session_folds",
@@ -55,3 +86,16 @@ __all__ = [
     "write_dataset",
     "write_session_csv",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'brakedist.data' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"brakedist.data.{module}"), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -29,7 +29,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import time
 import warnings
 import zipfile
@@ -39,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from brakedist.errors import BrakedistWarning
+from brakedist.io import atomic_write
 
 #: Bump when the stored layout or the parser's semantics change: old entries then miss.
 CACHE_VERSION = 1
@@ -121,21 +121,6 @@ def _valid_sidecar(meta: Any) -> bool:
         and all(_is_int(n) and n >= 0 for n in shape)
         and shape[1] == 3
     )
-
-
-def _atomic_write(path: Path, write) -> None:
-    """Write ``path`` through ``write(fileobj)`` into a temp file, then rename into place."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 class SessionCache:
@@ -234,7 +219,7 @@ class SessionCache:
             on_disk = self._read_index_file()
             on_disk.update(self._dirty)
             data = json.dumps(on_disk, separators=(",", ":")).encode()
-            _atomic_write(self._index_path, lambda fh: fh.write(data))
+            atomic_write(self._index_path, data)
             self._dirty.clear()
         except OSError:
             pass  # an unwritable index only costs a re-hash next time
@@ -309,9 +294,9 @@ class SessionCache:
         meta = {"version": CACHE_VERSION, "fs": fs, "shape": list(array.shape), "dtype": "float32"}
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            _atomic_write(npy, lambda fh: np.save(fh, array, allow_pickle=False))
+            atomic_write(npy, lambda fh: np.save(fh, array, allow_pickle=False))
             # The sidecar goes last: its presence marks the entry complete.
-            _atomic_write(meta_path, lambda fh: fh.write(json.dumps(meta).encode()))
+            atomic_write(meta_path, json.dumps(meta))
         except OSError:
             self.writable = False
             return array

@@ -19,17 +19,17 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from brakedist.data import formats
-from brakedist.data.layout import (
+from brakedist.data.contract import (
+    PAPER_SAMPLE_RATE,
     SESSIONS_DIR,
     SessionEntry,
-    _check_member_name,
-    _read_file_capped,
+    check_member_name,
     max_session_bytes,
-    read_data_entry,
-    read_session_csv,
-    read_truth,
-    write_dataset,
+    read_file_capped,
 )
+from brakedist.data.rows import read_data_entry, read_truth
+from brakedist.data.session import read_session_csv
+from brakedist.data.writer import write_dataset
 from brakedist.errors import InputError, excerpt
 
 __all__ = ["import_dataset", "read_any"]
@@ -75,7 +75,7 @@ def import_dataset(
     *,
     columns: str | None = None,
     units: str | None = None,
-    sample_rate: float = 25_000.0,
+    sample_rate: float = PAPER_SAMPLE_RATE,
     force: bool = False,
     progress: Callable[[str], None] | None = None,
 ) -> Path:
@@ -115,7 +115,7 @@ def import_dataset(
     entry_display = str(root / "data_entry.csv")
 
     def read(i: int, e: SessionEntry) -> tuple[np.ndarray, float]:
-        _check_member_name(e.file, entry_display, i + 1)
+        check_member_name(e.file, entry_display, i + 1)
         path = (sessions / e.file).resolve()
         # The layout's rule: a session must resolve inside its data set (never named).
         if not path.is_relative_to(sessions):
@@ -125,7 +125,7 @@ def import_dataset(
         if not path.is_file():
             raise InputError(f"{excerpt(e.file)} is missing", entry_display, i + 1)
         display = str(root / SESSIONS_DIR / e.file)
-        data = _read_file_capped(path, max_session_bytes(), display, "session file")
+        data = read_file_capped(path, max_session_bytes(), display, "session file")
         return read_any(data, display, cmap, unit)
 
     # Pass 1: every file's rate and length, so data_entry.csv (written first) holds the

@@ -1,6 +1,6 @@
 """Readers for the files test engineers record: MDF4, TDMS, WAV, and CSV with a column map.
 
-Every reader returns what :func:`brakedist.data.layout.read_session_csv` returns: a
+Every reader returns what :func:`brakedist.data.session.read_session_csv` returns: a
 C-contiguous float32 ``(n, 3)`` array in g (ax, ay, az) and the sample rate in Hz, so a
 recording can stand wherever a session CSV does (``predict``, a ``data_entry.csv`` row
 whose ``file`` ends in ``.mf4``, ``.mdf``, ``.tdms`` or ``.wav``, ``brakedist import``).
@@ -41,12 +41,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+from brakedist.data.contract import CHANNELS
 from brakedist.errors import InputError, excerpt
+from brakedist.units import G
 
-#: The accelerometer channels, in axis order: every reader looks for these names.
-CHANNELS = ("ax_g", "ay_g", "az_g")
-#: Standard gravity (ISO 80000-3), m/s^2 per g.
-G0_MPS2 = 9.80665
 #: Suffix -> reader name of the recording formats (anything else is read as a CSV).
 RECORDING_SUFFIXES = {".mf4": "mdf", ".mdf": "mdf", ".tdms": "tdms", ".wav": "wav"}
 #: Relative tolerance of the clock check, on top of the 9-decimal rounding of time_s.
@@ -211,7 +209,7 @@ def _scale(declared: Any, requested: str | None, channel: str, name: str) -> flo
             f"channel {excerpt(channel)} declares {unit} but --units says {requested}", name
         )
     unit = unit or requested or "g"
-    return 1.0 if unit == "g" else 1.0 / G0_MPS2
+    return 1.0 if unit == "g" else 1.0 / G
 
 
 def _finish(cols: list[np.ndarray], scales: list[float], name: str) -> np.ndarray:
@@ -454,7 +452,7 @@ def read_mapped_csv(data: bytes, name: str, columns: ChannelMap, units: str | No
                 raise _missing(c, [], name) from None
         raise InputError(f"unreadable CSV ({excerpt(text.splitlines()[0], 100)})", name) from None
     cols = [table.column(c).to_numpy() for c in want]
-    scale = 1.0 if units in (None, "g") else 1.0 / G0_MPS2
+    scale = 1.0 if units in (None, "g") else 1.0 / G
     sig = _finish(cols[1:], [scale] * 3, name)
     t = cols[0]
     if not np.isfinite(t).all():

@@ -14,16 +14,13 @@ Two protocols, both always reported:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from brakedist.data.layout import speed_class
+from brakedist.data.contract import speed_class
+from brakedist.data.dataset import Dataset
 from brakedist.data.windows import WindowTable, build_windows
 from brakedist.errors import InputError
-
-if TYPE_CHECKING:
-    from brakedist.data.layout import Dataset
 
 PROTOCOLS = ("paper", "session")
 PARTS = ("train", "val", "test")

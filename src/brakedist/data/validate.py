@@ -4,14 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from brakedist.data.layout import _load
+from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.dataset import load_checked
 from brakedist.errors import InputError
 
 
 def validate_dataset(
     path: str | Path,
     *,
-    min_window: int = 6288,
+    min_window: int = PAPER_LENGTH,
     cache_dir: str | Path | None = None,
     progress: bool = False,
 ) -> tuple[dict | None, list[str]]:
@@ -35,7 +36,7 @@ def validate_dataset(
     def collect(err: InputError) -> None:
         problems.append(str(err))
 
-    ds = _load(path, cache_dir, progress, min_window, collect)
+    ds = load_checked(path, cache_dir, progress, min_window, collect)
     if ds is None or problems:
         if not problems:
             problems.append(str(InputError("no sessions", path)))

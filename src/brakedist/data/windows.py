@@ -8,63 +8,14 @@ out of the memory-mapped sessions only when a batch needs them (:func:`gather`).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from brakedist.data.contract import window_starts
+from brakedist.data.dataset import Dataset
 from brakedist.errors import InputError
-
-if TYPE_CHECKING:
-    from brakedist.data.layout import Dataset
-
-
-def _hop(L: int, hop: int | None) -> int:
-    h = L // 2 if hop is None else int(hop)
-    if L < 1 or h < 1:
-        raise InputError(f"window length {L} and hop {h} must both be >= 1")
-    return h
-
-
-def window_count(n: int, L: int, hop: int | None = None) -> int:
-    """Number of windows of length ``L`` in ``n`` samples: floor((n - L) / hop) + 1.
-
-    Args:
-        n: samples in the span.
-        L: window length in samples.
-        hop: step between window starts; None means ``L // 2`` (50 % overlap).
-
-    Returns:
-        The count, 0 when ``n < L``.
-    """
-    h = _hop(L, hop)
-    return 0 if n < L else (n - L) // h + 1
-
-
-def window_starts(n: int, L: int, hop: int | None = None) -> np.ndarray:
-    """Starts of the windows in a span of ``n`` samples, relative to the span's start.
-
-    Args:
-        n: samples in the span.
-        L: window length in samples.
-        hop: step between window starts; None means ``L // 2``.
-
-    Returns:
-        int64 array of length :func:`window_count` (n, L, hop).
-    """
-    h = _hop(L, hop)
-    return np.arange(window_count(n, L, h), dtype=np.int64) * h
-
-
-def sweep_lengths() -> list[int]:
-    """The paper's 21 window lengths: ``ceil(geomspace(100, 25000, 21))``; contains 6288.
-
-    Returns:
-        Increasing lengths in samples.
-    """
-    return [int(math.ceil(v)) for v in np.geomspace(100, 25000, 21)]
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.layout import Dataset
+from brakedist.data.dataset import Dataset
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
 from brakedist.experiments.runs import references_on
 from brakedist.models.ordertrack import MPH, OrderTracker
@@ -188,7 +188,7 @@ def robustness(
     """
     from rich.console import Console
 
-    from brakedist.data.layout import load_dataset
+    from brakedist.data.dataset import load_dataset
     from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 
     console = Console(stderr=True, quiet=not progress)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from brakedist.data.layout import Dataset, load_dataset
+from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.errors import InputError
 from brakedist.evaluate import summarize_folds
 from brakedist.experiments.fresh import (

@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 from filelock import FileLock, Timeout
 
-from brakedist.data.layout import Dataset, load_dataset, speed_class
+from brakedist.data.contract import speed_class
+from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.splits import Split, make_split
 from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError, excerpt

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.layout import Dataset
-from brakedist.data.windows import sweep_lengths
+from brakedist.data.contract import sweep_lengths
+from brakedist.data.dataset import Dataset
 from brakedist.errors import InputError
 from brakedist.experiments.runs import RunSpec, train_run
 from brakedist.io import write_json, write_text_atomic

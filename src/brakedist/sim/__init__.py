@@ -13,6 +13,9 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 
+from brakedist.data.contract import SessionEntry, TruthRow
+from brakedist.data.writer import write_dataset
+from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
 from brakedist.sim.params import SimParams, load_params
 from brakedist.sim.protocol import (
@@ -70,9 +73,6 @@ def simulate_dataset(
     Returns:
         The data set folder.
     """
-    from brakedist.data.layout import SessionEntry, TruthRow, write_dataset
-    from brakedist.errors import InputError
-
     cfg = cfg or ProtocolConfig()
     params = params or SimParams()
     cfg.check()
@@ -85,7 +85,7 @@ def simulate_dataset(
     workers = workers or min(4, os.cpu_count() or 1)
     sessions: list[SimSession] = []
 
-    from rich.progress import Progress
+    from rich.progress import Progress  # rich loads only when simulating, not on import
 
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("simulating sessions", total=len(plans))

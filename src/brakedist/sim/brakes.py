@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brakedist.sim.params import FT, BrakeParams, G
+from brakedist.sim.params import BrakeParams
+from brakedist.units import FT, G
 
 MU_RANGE = (0.3, 1.2)  # friction utilisation of any one stop is clipped to this range
 

@@ -17,11 +17,6 @@ from typing import Any
 
 from brakedist.errors import InputError
 
-G = 9.80665  # standard gravity, m/s^2
-MPH = 0.44704  # m/s per mph
-FT = 0.3048  # m per ft
-
-
 @dataclass(frozen=True)
 class Mode:
     """One structural mode of the tyre-force -> windshield path.

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from brakedist.sim.params import MPH, PowertrainParams
+from brakedist.sim.params import PowertrainParams
+from brakedist.units import MPH
 
 
 def gear_for_speed(speed_mps: float, shift_points_mph: np.ndarray) -> int:

@@ -28,7 +28,8 @@ import numpy as np
 
 from brakedist.errors import InputError
 from brakedist.sim import brakes, powertrain, road, sensor, tire, vehicle
-from brakedist.sim.params import FT, MPH, G, SimParams
+from brakedist.sim.params import SimParams
+from brakedist.units import FT, MPH, G
 
 PAPER_SPEEDS_MPH = (15.0, 20.0, 25.0)
 PAPER_PROPORTIONS = (2, 2, 1)  # 10/10/5 sessions per surface

@@ -1,0 +1,263 @@
+"""Writing the contract's layout: session CSVs and whole data sets, all or nothing.
+
+A session CSV is written through :func:`brakedist.io.atomic_write`; a data set is built
+in a locked hidden sibling folder and renamed into place, so a crash leaves either the
+old data set or the new one, never a mix, and the next writer removes what a killed one
+left behind.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+import os
+import shutil
+import tempfile
+import time
+import zipfile
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+
+try:
+    import fcntl
+except ImportError:  # Windows: temp folders are then cleaned by age only
+    fcntl = None  # type: ignore[assignment]
+
+from brakedist.data.contract import CHANNELS, SESSIONS_DIR, SessionEntry, TruthRow
+from brakedist.data.rows import entry_csv_text, truth_csv_text
+from brakedist.errors import InputError
+from brakedist.io import atomic_write, default_mode
+
+
+def _session_table(signal_g: np.ndarray, fs: float) -> pa.Table:
+    sig = np.asarray(signal_g)
+    if sig.ndim != 2 or sig.shape[1] != 3:
+        raise InputError(f"a session must be an (n, 3) array, got shape {sig.shape}")
+    if not (fs > 0 and math.isfinite(fs)):
+        raise InputError(f"sample rate {fs} must be positive")
+    sig = sig.astype(np.float32, copy=False)
+    t = np.round(np.arange(sig.shape[0], dtype=np.float64) / fs, 9)
+    return pa.table({"time_s": t, **{c: sig[:, j] for j, c in enumerate(CHANNELS)}})
+
+
+# Unquoted header (the contract's exact text) and large batches (fewer, bigger writes).
+_WRITE_OPTIONS = pacsv.WriteOptions(quoting_style="none", quoting_header="none", batch_size=1 << 16)
+
+
+def session_csv_bytes(signal_g: np.ndarray, fs: float) -> bytes:
+    """The CSV text of one session, as :func:`write_session_csv` writes it.
+
+    Args:
+        signal_g: (n, 3) acceleration in g.
+        fs: sample rate in Hz.
+
+    Returns:
+        The file's bytes.
+    """
+    sink = pa.BufferOutputStream()
+    pacsv.write_csv(_session_table(signal_g, fs), sink, write_options=_WRITE_OPTIONS)
+    return sink.getvalue().to_pybytes()
+
+
+def write_session_csv(path: str | Path, signal_g: np.ndarray, fs: float) -> None:
+    """Write one session CSV atomically (:func:`brakedist.io.atomic_write`).
+
+    Args:
+        path: the target file.
+        signal_g: (n, 3) acceleration in g (stored as float32).
+        fs: sample rate in Hz; ``time_s`` is ``round(arange(n) / fs, 9)``.
+    """
+    table = _session_table(signal_g, fs)
+    atomic_write(path, lambda fh: pacsv.write_csv(table, fh, write_options=_WRITE_OPTIONS))
+
+
+def _iter_signals(
+    entries: Sequence[SessionEntry],
+    signals: Iterable[tuple[str, np.ndarray]] | Callable[[str], np.ndarray],
+) -> Iterator[tuple[SessionEntry, np.ndarray]]:
+    by_file = {e.file: e for e in entries}
+    if len(by_file) != len(entries):
+        raise InputError("duplicate file names in the entries")
+    if callable(signals):
+        for e in entries:
+            yield e, signals(e.file)
+        return
+    done: set[str] = set()
+    for name, arr in signals:
+        if name not in by_file:
+            raise InputError(f"signal for {name!r}, which no entry names")
+        if name in done:
+            raise InputError(f"second signal for {name!r}")
+        done.add(name)
+        yield by_file[name], arr
+    missing = [e.file for e in entries if e.file not in done]
+    if missing:
+        raise InputError(f"no signal for {len(missing)} entries, first {missing[0]!r}")
+
+
+def write_dataset(
+    out_dir: str | Path,
+    entries: list[SessionEntry],
+    signals: Iterable[tuple[str, np.ndarray]] | Callable[[str], np.ndarray],
+    fs: float,
+    truth: list[TruthRow] | None = None,
+    zip: bool = False,
+    force: bool = False,
+) -> Path:
+    """Write a whole data set in the contract's layout, all or nothing.
+
+    Everything is built in a hidden sibling folder and renamed into place at the end,
+    so a crash leaves either the old data set or the new one, never a mix.
+
+    Args:
+        out_dir: the data set folder to create.
+        entries: one entry per session (written as data_entry.csv, with the surface column).
+        signals: (file, array (n, 3)) pairs in any order, consumed one at a time so the
+            producer can generate and free each session in turn; or a callable
+            ``file -> array`` called once per entry, in entry order.
+        fs: sample rate in Hz of every session.
+        truth: rows of truth.csv, or None to write none.
+        zip: store the sessions in brake_data_csv.zip instead of brake_data_csv/.
+        force: replace an existing non-empty out_dir (only once the new one is complete).
+
+    Returns:
+        The data set folder.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError("exists and is not a folder", out_dir)
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
+        raise InputError("exists and is not empty (pass force to replace it)", out_dir)
+    try:
+        return _write_dataset(out_dir, entries, signals, fs, truth, zip)
+    except OSError as err:  # a read-only folder, a full disk: one line, not a traceback
+        raise InputError(
+            f"cannot write the data set here ({err.strerror or type(err).__name__})", out_dir
+        ) from None
+
+
+_TMP_TAG, _OLD_TAG = ".tmp-", ".old-"
+
+
+def _lock_dir(path: Path) -> int | None:
+    """Hold an exclusive ``flock`` on a folder; the kernel drops it when the process dies.
+
+    Returns:
+        The descriptor to close when done, or None where folders cannot be locked.
+    """
+    if fcntl is None:
+        return None
+    fd = os.open(path, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    return fd
+
+
+def _unlock(fd: int | None) -> None:
+    if fd is not None:
+        os.close(fd)
+
+
+def _abandoned(path: Path) -> bool:
+    """Whether a hidden temp folder was left by a writer that is gone (its lock is free)."""
+    if fcntl is None:  # no locks: trust only age
+        try:
+            return time.time() - path.stat().st_mtime > 86400
+        except OSError:
+            return False
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False  # a live writer holds it
+    finally:
+        os.close(fd)
+    # Free, but a writer could be between mkdtemp and its flock: leave the very young.
+    try:
+        return time.time() - path.stat().st_mtime > 10
+    except OSError:
+        return False
+
+
+def _clean_abandoned(out_dir: Path) -> None:
+    """Remove the temp folders a killed ``write_dataset`` into ``out_dir`` left behind.
+
+    ``.NAME.tmp-*`` (a data set half written) always goes; ``.NAME.old-*`` (the previous
+    data set, moved aside during a swap) only once ``out_dir`` exists again, so a kill
+    between the two renames of a swap never loses the old data set.
+    """
+    pattern = f".{glob.escape(out_dir.name)}"
+    for tag in (_TMP_TAG, _OLD_TAG):
+        if tag == _OLD_TAG and not out_dir.is_dir():
+            continue
+        for cand in out_dir.parent.glob(f"{pattern}{tag}*"):
+            if cand.is_dir() and not cand.is_symlink() and _abandoned(cand):
+                shutil.rmtree(cand, ignore_errors=True)
+
+
+def _write_dataset(
+    out_dir: Path,
+    entries: list[SessionEntry],
+    signals: Iterable[tuple[str, np.ndarray]] | Callable[[str], np.ndarray],
+    fs: float,
+    truth: list[TruthRow] | None,
+    zip: bool,
+) -> Path:
+    """write_dataset's body: build in a locked hidden sibling, then rename into place."""
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    _clean_abandoned(out_dir)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{_TMP_TAG}", dir=out_dir.parent))
+    held = None
+    try:
+        # Held until the rename: the next writer's clean-up knows this folder is alive.
+        held = _lock_dir(tmp)
+        os.chmod(tmp, default_mode(folder=True))
+        (tmp / "data_entry.csv").write_text(entry_csv_text(entries))
+        if truth is not None:
+            (tmp / "truth.csv").write_text(truth_csv_text(truth))
+        zf = None
+        if zip:
+            # Deflate level 1: float text still shrinks ~2x at a fraction of level 6's cost.
+            zf = zipfile.ZipFile(
+                tmp / f"{SESSIONS_DIR}.zip", "w", zipfile.ZIP_DEFLATED, compresslevel=1
+            )
+        else:
+            (tmp / SESSIONS_DIR).mkdir()
+        try:
+            for e, arr in _iter_signals(entries, signals):
+                n = int(np.shape(arr)[0])
+                if e.valid_stop > n:
+                    raise InputError(f"valid_stop {e.valid_stop} beyond the {n} rows", e.file)
+                if zf is not None:
+                    zf.writestr(f"{SESSIONS_DIR}/{e.file}", session_csv_bytes(arr, fs))
+                else:
+                    dest = tmp / SESSIONS_DIR / e.file
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    write_session_csv(dest, arr, fs)
+                del arr  # let the producer's array go before the next one is made
+        finally:
+            if zf is not None:
+                zf.close()
+        if out_dir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{_OLD_TAG}", dir=out_dir.parent))
+            old_held = _lock_dir(old)
+            try:
+                os.replace(out_dir, old / "d")
+                os.replace(tmp, out_dir)
+                shutil.rmtree(old, ignore_errors=True)
+            finally:
+                _unlock(old_held)
+        else:
+            os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        _unlock(held)
+    return out_dir
