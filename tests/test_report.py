@@ -27,7 +27,7 @@ def quick_run(quick_reproduction) -> Path:
 
 @pytest.fixture(scope="module")
 def run_data(quick_run: Path):
-    from brakedist.report.html import collect
+    from brakedist.report.collect import collect
 
     return collect(quick_run)
 
@@ -92,7 +92,7 @@ def test_predicted_vs_measured_has_identity_and_surfaces(run_data):
 
 def test_error_by_group_figure(run_data):
     from brakedist.report import figures as F
-    from brakedist.report.html import error_models
+    from brakedist.report.collect import error_models
 
     models = error_models(run_data.results, run_data.predictions)
     assert {"resnet1d", "resnet2d"} <= set(models)
@@ -151,7 +151,7 @@ def test_figures_survive_empty_input():
 
 
 def test_tones_follow_speed_and_surface():
-    from brakedist.report.html import tones_hz
+    from brakedist.report.collect import tones_hz
 
     t = tones_hz(10.0, "concrete")
     assert t["wheel"] == pytest.approx(10.0 / (2 * np.pi * 0.323), rel=1e-3)
