@@ -128,3 +128,23 @@ def test_specnet_resolves_frequency():
         x = torch.sin(2 * torch.pi * f * t).expand(1, 3, -1)
         peaks.append(int(spec(x)[0, 0].argmax()))
     assert peaks[0] < peaks[1] < peaks[2]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_factory_takes_length_and_sample_rate(name):
+    # One call shape for every model: no caller inspects a factory's signature.
+    from brakedist.models.registry import _entry, default_length
+
+    e = _entry(name)
+    model = e.factory(default_length(name), 12_500.0)
+    assert isinstance(model, torch.nn.Module)
+
+
+@pytest.mark.parametrize("name", ["specnet", "physnet"])
+def test_spectral_models_place_their_bins_by_the_sample_rate(name):
+    a = create_model(name, sample_rate=25_000.0).trunk.spectrum
+    b = create_model(name, sample_rate=12_500.0).trunk.spectrum
+    assert (a.sample_rate, b.sample_rate) == (25_000.0, 12_500.0)
+    # At half the rate a bin (sample_rate / n_fft) is half as wide, so the same 0-1.2 kHz
+    # band holds twice as many.
+    assert abs(b.n_bins - 2 * a.n_bins) <= 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from brakedist.data.contract import PAPER_LENGTH
 from brakedist.models.registry import register
 
 
@@ -35,8 +36,9 @@ class LinearBaseline(nn.Module):
 @register(
     "linear",
     input_form="1d",
-    default_length=6288,
+    default_length=PAPER_LENGTH,
     description="paper baseline: flatten -> one Linear(3L, 1)",
 )
-def _linear(length: int, init_bias: float = 0.0) -> nn.Module:
+def _linear(length: int, sample_rate: float, init_bias: float = 0.0) -> nn.Module:
+    # sample_rate unused: the baseline weighs samples, not frequencies.
     return LinearBaseline(length, init_bias=init_bias)

@@ -29,11 +29,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.models.registry import register
 from brakedist.models.resnet import ResidualBlock
+from brakedist.units import FT, G
 
-FT_PER_M = 1.0 / 0.3048
-G = 9.81  # m/s^2
+FT_PER_M = 1.0 / FT
 
 
 class LogSpectrum(nn.Module):
@@ -59,7 +60,7 @@ class LogSpectrum(nn.Module):
 
     def __init__(
         self,
-        sample_rate: float = 25_000.0,
+        sample_rate: float = PAPER_SAMPLE_RATE,
         win_length: int = 2048,
         n_fft: int = 4096,
         hop: int = 512,
@@ -117,7 +118,7 @@ class SpecTrunk(nn.Module):
 
     def __init__(
         self,
-        sample_rate: float = 25_000.0,
+        sample_rate: float = PAPER_SAMPLE_RATE,
         f_max: float = 2000.0,
         win_length: int = 2048,
         n_fft: int = 4096,
@@ -177,7 +178,7 @@ class SpecNet(nn.Module):
         **trunk_kw: passed to ``SpecTrunk`` (f_max, win_length, n_fft, width, ...).
     """
 
-    def __init__(self, sample_rate: float = 25_000.0, init_bias: float = 0.0, **trunk_kw):
+    def __init__(self, sample_rate: float = PAPER_SAMPLE_RATE, init_bias: float = 0.0, **trunk_kw):
         super().__init__()
         self.trunk = SpecTrunk(sample_rate=sample_rate, **trunk_kw)
         self.fc = nn.Linear(self.trunk.n_features, 1)
@@ -252,7 +253,7 @@ class PhysNet(nn.Module):
 
     def __init__(
         self,
-        sample_rate: float = 25_000.0,
+        sample_rate: float = PAPER_SAMPLE_RATE,
         init_bias: float = 0.0,
         mu_min: float = 0.5,
         mu_max: float = 1.0,
@@ -304,29 +305,30 @@ SPECTRUM_DEFAULTS = {"win_length": 4096, "n_fft": 8192, "f_max": 1200.0}
 
 @register(
     "specnet",
-    default_length=6288,
+    default_length=PAPER_LENGTH,
     description="ours: fixed log spectrum 0-1.2 kHz -> 1D CNN over frequency -> MLP",
     length_agnostic=True,
 )
-def _specnet(length: int, sample_rate: float = 25_000.0, init_bias: float = 0.0, **kw):
+def _specnet(length: int, sample_rate: float, init_bias: float = 0.0, **kw):
     return SpecNet(sample_rate=sample_rate, init_bias=init_bias, **{**SPECTRUM_DEFAULTS, **kw})
 
 
 @register(
     "resnet1d_gap",
-    default_length=6288,
+    default_length=PAPER_LENGTH,
     description="ours: strided stem + paper residual blocks, global average pool, dropout",
     length_agnostic=True,
 )
-def _resnet1d_gap(length: int, init_bias: float = 0.0, **kw):
+def _resnet1d_gap(length: int, sample_rate: float, init_bias: float = 0.0, **kw):
+    # Length and rate unused: global pooling takes any length; the stem sees samples.
     return ResNet1dGAP(init_bias=init_bias, **kw)
 
 
 @register(
     "physnet",
-    default_length=6288,
+    default_length=PAPER_LENGTH,
     description="ours: spectral trunk, head v t + v^2/(2 mu g) with bounded mu",
     length_agnostic=True,
 )
-def _physnet(length: int, sample_rate: float = 25_000.0, init_bias: float = 0.0, **kw):
+def _physnet(length: int, sample_rate: float, init_bias: float = 0.0, **kw):
     return PhysNet(sample_rate=sample_rate, init_bias=init_bias, **{**SPECTRUM_DEFAULTS, **kw})

@@ -4,6 +4,11 @@ Contract: a model is an ``nn.Module`` taking ``x`` of shape ``(B, 3, L)`` float3
 normalised (channels ax, ay, az), and returning ``(B,)`` float32 braking distances in ft.
 2D models reshape internally (row by row), so one data pipeline, one export and one test
 serve every model.
+
+The registry knows no model: each model module registers its factories when imported, and
+the package (``brakedist.models``, whose ``__init__`` imports every model module, as timm's
+does) is imported before any of its modules, so the registry is full whenever it is used.
+Every factory is called as ``factory(length, sample_rate, **kw)``.
 """
 
 from __future__ import annotations
@@ -14,11 +19,10 @@ from functools import cache
 
 import torch
 from torch import nn
+from torch.utils.flop_counter import FlopCounterMode
 
+from brakedist.data.contract import PAPER_LENGTH_2D, PAPER_SAMPLE_RATE
 from brakedist.errors import InputError
-
-#: The only length a 2D model accepts: 10,000 samples reshaped row by row to 100 x 100.
-LENGTH_2D = 10_000
 
 Factory = Callable[..., nn.Module]
 
@@ -69,7 +73,10 @@ def register(
     description: str,
     length_agnostic: bool = False,
 ) -> Callable[[Factory], Factory]:
-    """Register a model factory ``fn(length: int, **kw) -> nn.Module`` under ``name``.
+    """Register a model factory ``fn(length, sample_rate, **kw) -> nn.Module`` under ``name``.
+
+    ``length`` is the window length in samples and ``sample_rate`` the windows' rate in Hz;
+    a factory that needs neither still takes both, so no caller inspects signatures.
 
     Args:
         name: registry name (unique).
@@ -94,19 +101,21 @@ def register(
 
 
 def _entry(name: str) -> _Entry:
-    _ensure_loaded()
     if name not in _REGISTRY:
         known = ", ".join(sorted(_REGISTRY))
         raise InputError(f"unknown model {name!r}; known models: {known}")
     return _REGISTRY[name]
 
 
-def create_model(name: str, length: int | None = None, **kw) -> nn.Module:
+def create_model(
+    name: str, length: int | None = None, sample_rate: float = PAPER_SAMPLE_RATE, **kw
+) -> nn.Module:
     """Build a registered model.
 
     Args:
         name: registry name.
         length: window length in samples; the model's default length when None.
+        sample_rate: the windows' sample rate in Hz (spectral models place bins by it).
         **kw: passed to the factory (e.g. ``init_bias``, ``dropout``).
 
     Returns:
@@ -119,17 +128,16 @@ def create_model(name: str, length: int | None = None, **kw) -> nn.Module:
     length = e.default_length if length is None else int(length)
     if length < 1:
         raise InputError(f"model {name!r}: window length must be positive, got {length}")
-    if e.input_form == "2d" and length != LENGTH_2D:
+    if e.input_form == "2d" and length != PAPER_LENGTH_2D:
         raise InputError(
-            f"model {name!r} is a 2D model and takes windows of exactly {LENGTH_2D} samples "
+            f"model {name!r} is a 2D model and takes windows of exactly {PAPER_LENGTH_2D} samples "
             f"(3 x 100 x 100), got {length}"
         )
-    return e.factory(length, **kw)
+    return e.factory(length, float(sample_rate), **kw)
 
 
 def model_names() -> list[str]:
     """Names of all registered models, sorted."""
-    _ensure_loaded()
     return sorted(_REGISTRY)
 
 
@@ -182,8 +190,6 @@ def count_macs(model: nn.Module, length: int) -> int:
     Returns:
         FlopCounterMode's total flops / 2 (convolutions and matmuls).
     """
-    from torch.utils.flop_counter import FlopCounterMode
-
     was_training = model.training
     model.eval()
     x = torch.zeros(1, 3, length)
@@ -205,13 +211,6 @@ def _measure(name: str) -> tuple[int, int]:
     return count_params(model), count_macs(model, e.default_length)
 
 
-def _ensure_loaded() -> None:
-    # Importing the model modules runs their @register decorators.
-    import brakedist.models.linear  # noqa: F401
-    import brakedist.models.ours  # noqa: F401
-    import brakedist.models.resnet  # noqa: F401
-
-
 def default_length(name: str) -> int:
     """A model's default window length, without building it.
 
@@ -221,7 +220,7 @@ def default_length(name: str) -> int:
     return int(_entry(name).default_length)
 
 
-def check_length(name: str, length: int, **kw) -> None:
+def check_length(name: str, length: int, sample_rate: float = PAPER_SAMPLE_RATE, **kw) -> None:
     """Raise InputError unless the model builds and runs on windows of ``length`` samples.
 
     One forward pass of a zero window, so a length a model cannot take (too short for its
@@ -230,12 +229,13 @@ def check_length(name: str, length: int, **kw) -> None:
     Args:
         name: registry name.
         length: window length in samples.
+        sample_rate: the windows' sample rate in Hz.
         **kw: model-factory arguments.
     """
     if length < 1:
         raise InputError(f"window length must be positive, got {length}")
     try:
-        model = create_model(name, length=length, **kw).eval()
+        model = create_model(name, length, sample_rate, **kw).eval()
         with torch.no_grad():
             model(torch.zeros(2, 3, length))
     except InputError:

@@ -19,7 +19,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from brakedist.models.registry import LENGTH_2D, register
+from brakedist.data.contract import PAPER_LENGTH, PAPER_LENGTH_2D
+from brakedist.models.registry import register
 
 _CONV = {1: nn.Conv1d, 2: nn.Conv2d}
 _BN = {1: nn.BatchNorm1d, 2: nn.BatchNorm2d}
@@ -112,18 +113,20 @@ class PaperResNet(nn.Module):
 @register(
     "resnet1d",
     input_form="1d",
-    default_length=6288,
+    default_length=PAPER_LENGTH,
     description="paper 1D residual CNN (Table 1), flatten head",
 )
-def _resnet1d(length: int, init_bias: float = 0.0) -> nn.Module:
+def _resnet1d(length: int, sample_rate: float, init_bias: float = 0.0) -> nn.Module:
+    # sample_rate unused: the paper's CNN sees samples, not frequencies.
     return PaperResNet(length, dim=1, init_bias=init_bias)
 
 
 @register(
     "resnet2d",
     input_form="2d",
-    default_length=LENGTH_2D,
+    default_length=PAPER_LENGTH_2D,
     description="paper 2D residual CNN (Table 1, k x k kernels) on 3 x 100 x 100",
 )
-def _resnet2d(length: int, init_bias: float = 0.0) -> nn.Module:
+def _resnet2d(length: int, sample_rate: float, init_bias: float = 0.0) -> nn.Module:
+    # sample_rate unused, as for resnet1d.
     return PaperResNet(length, dim=2, init_bias=init_bias)
