@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Sequence
 from typing import Any
 
@@ -81,11 +80,10 @@ class BrakeRegressor(pl.LightningModule):
         self.model_kwargs = model_kwargs
         entry = _entry(model_name)
         self.input_form, self.length_agnostic = entry.input_form, entry.length_agnostic
-        kw = dict(model_kwargs)
-        # Spectral models need the sample rate to place their bins in Hz.
-        if "sample_rate" in inspect.signature(entry.factory).parameters:
-            kw.setdefault("sample_rate", self.sample_rate)
-        self.model = create_model(model_name, self.length, init_bias=float(init_bias), **kw)
+        # Every factory takes (length, sample_rate, **kw): spectral models place bins in Hz.
+        self.model = create_model(
+            model_name, self.length, self.sample_rate, init_bias=float(init_bias), **model_kwargs
+        )
         self.register_buffer("norm_mean", torch.tensor(norm_mean, dtype=torch.float32))
         self.register_buffer("norm_std", torch.tensor(norm_std, dtype=torch.float32))
         # Learning curves (one dict per epoch), kept in the checkpoint so resume continues them.
