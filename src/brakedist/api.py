@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
 from brakedist.sim import ProtocolConfig, simulate_dataset
@@ -20,7 +21,7 @@ __all__ = ["simulate", "windows"]
 
 
 def windows(
-    ds: Dataset | str | os.PathLike, length: int = 6288, hop: int | None = None
+    ds: Dataset | str | os.PathLike, length: int = PAPER_LENGTH, hop: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every window of every session's valid span, as arrays.
 
@@ -48,7 +49,7 @@ def simulate(
     *,
     sessions_per_surface: int = 25,
     seed: int = 0,
-    sample_rate: float = 25_000.0,
+    sample_rate: float = PAPER_SAMPLE_RATE,
     force: bool = False,
     progress: bool = False,
     **protocol,

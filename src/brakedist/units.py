@@ -1,8 +1,9 @@
-"""Units: the one owner of the conversion constants (g, ft, mph) and their helpers.
+"""Units: the one owner of the conversion constants g, ft and mph.
 
 Every module converts through these names, never through its own literal: the simulator
 (SI inside, g and ft at its edge), the data readers (m/s2 recordings to g), the models
-with a physics head (m/s and m/s^2 to ft) and the report (mph to m/s).
+with a physics head (m/s and m/s^2 to ft) and the report (mph to m/s). Convert by
+multiplying or dividing: ``mph * MPH`` is m/s, ``metres / FT`` is ft, ``mps2 / G`` is g.
 """
 
 from __future__ import annotations
@@ -14,50 +15,3 @@ FT = 0.3048
 #: One mile per hour, m/s (exact: 1609.344 m / 3600 s). Nominal speeds are in mph.
 MPH = 0.44704
 
-
-def mph_to_mps(mph: float) -> float:
-    """Miles per hour to metres per second.
-
-    Args:
-        mph: speed, mph.
-
-    Returns:
-        The speed, m/s.
-    """
-    return mph * MPH
-
-
-def mps_to_mph(mps: float) -> float:
-    """Metres per second to miles per hour.
-
-    Args:
-        mps: speed, m/s.
-
-    Returns:
-        The speed, mph.
-    """
-    return mps / MPH
-
-
-def m_to_ft(m: float) -> float:
-    """Metres to feet.
-
-    Args:
-        m: length, m.
-
-    Returns:
-        The length, ft.
-    """
-    return m / FT
-
-
-def ft_to_m(ft: float) -> float:
-    """Feet to metres.
-
-    Args:
-        ft: length, ft.
-
-    Returns:
-        The length, m.
-    """
-    return ft * FT

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from brakedist.cli.app import command
+from brakedist.data.contract import PAPER_LENGTH
 
 # ---- validate -----------------------------------------------------------------------
 
@@ -59,7 +60,7 @@ def validate(
         False, "--json", help="Print the summary as JSON on stdout instead of tables."
     ),
     window_length: int = typer.Option(
-        6288,
+        PAPER_LENGTH,
         "--window-length",
         min=1,
         help="Shortest acceptable valid span in samples (one window of the model).",

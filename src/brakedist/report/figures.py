@@ -17,12 +17,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from brakedist.data.contract import PAPER_LENGTH  # the paper's chosen window (Fig. 2a)
+
 # One colour per surface and per protocol, the same in every figure.
 SURFACE_COLORS = {"asphalt": "#4c72b0", "concrete": "#dd8452", "unknown": "#8c8c8c"}
 PROTOCOL_COLORS = {"paper": "#c44e52", "session": "#4c72b0"}
 AXIS_COLORS = ("#4c72b0", "#55a868", "#c44e52")  # x, y, z
 MODEL_COLORS = ("#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860", "#da8bc3")
-PAPER_LENGTH = 6288  # the paper's chosen window (Fig. 2a)
 WIDTH_IN = 10.5  # figure width; at DPI this fills the page's ~1100 px column
 DPI = 100
 
