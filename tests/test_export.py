@@ -1,0 +1,169 @@
+"""brakedist export: ONNX parity with torch for every registered model, the file, the sidecar."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+onnx = pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+torch = pytest.importorskip("torch")
+
+from brakedist.cli import app  # noqa: E402
+from brakedist.deploy.export import PARITY_FT, onnx_bytes  # noqa: E402
+from brakedist.deploy.runtime import ort_session  # noqa: E402
+from brakedist.models.registry import model_info, model_names  # noqa: E402
+from brakedist.train.module import BrakeRegressor  # noqa: E402
+
+pytestmark = pytest.mark.onnx
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def real_windows(tmp_path_factory) -> np.ndarray:
+    """Simulated sessions' constant-speed spans (real accelerometer-like signal), in g."""
+    from brakedist.api import simulate
+    from brakedist.data import load_dataset
+
+    root = simulate(tmp_path_factory.mktemp("sim") / "d", sessions_per_surface=1, seed=3)
+    ds = load_dataset(root)
+    return np.stack([ds.valid(i)[:10_000].T for i in range(ds.n_sessions)]).astype(np.float32)
+
+
+def _randomised(name: str, x: np.ndarray) -> BrakeRegressor:
+    """A model of ``name`` with every weight and BN statistic random (none left at 0 or 1),
+    so its output depends on the input and a wrong op shows as a difference."""
+    L = model_info(name).default_length
+    torch.manual_seed(0)  # the factory's own init draws from the global generator
+    g = torch.Generator().manual_seed(0)
+    xs = x[..., :L].astype(np.float64)
+    m = BrakeRegressor(name, L, 25_000.0, xs.mean((0, 2)), xs.std((0, 2)), init_bias=40.0)
+    with torch.no_grad():
+        for p in m.model.parameters():
+            p.add_(0.1 * torch.randn(p.shape, generator=g))
+        for mod in m.model.modules():
+            if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
+                mod.running_mean.normal_(0, 0.1, generator=g)
+                mod.running_var.uniform_(0.5, 2.0, generator=g)
+    return m.eval()
+
+
+@pytest.mark.parametrize("name", model_names())
+def test_ort_matches_torch_on_real_windows(name, real_windows):
+    L = model_info(name).default_length
+    m = _randomised(name, real_windows)
+    model = onnx_bytes(m, L)
+    proto = onnx.load_from_string(model)
+    onnx.checker.check_model(proto, full_check=True)
+    # One file: every weight inside it, none in external data.
+    assert all(t.data_location != onnx.TensorProto.EXTERNAL for t in proto.graph.initializer)
+    # The batch axis is symbolic; channels and length are fixed.
+    dims = proto.graph.input[0].type.tensor_type.shape.dim
+    assert dims[0].dim_param and [d.dim_value for d in dims[1:]] == [3, L]
+    sess = ort_session(model, threads=1)
+    x = np.concatenate([real_windows[..., :L], real_windows[..., -L:]])  # 2 windows a session
+    with torch.inference_mode():
+        ref = m(torch.from_numpy(x)).numpy().astype(np.float64)
+    assert ref.std() > 0.01, "the model must not be constant for the check to mean anything"
+    got = sess.run(None, {"x": x})[0].astype(np.float64)
+    assert got.shape == (len(x),)
+    assert np.abs(got - ref).max() <= PARITY_FT
+    one = sess.run(None, {"x": x[:1]})[0]  # batch 1 through the same graph
+    assert abs(float(one[0]) - ref[0]) <= PARITY_FT
+
+
+def _train(ds: Path, out: Path, model: str = "linear") -> None:
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(ds),
+            "--model",
+            model,
+            "--preset",
+            "quick",
+            "--epochs",
+            "1",
+            "--quiet",
+            "--out",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    """A quick linear run on the tiny data set, with a stand-in calibration.json."""
+    from conftest import write_tiny_dataset
+
+    root = tmp_path_factory.mktemp("exp")
+    ds = write_tiny_dataset(root / "tiny")
+    _train(ds, root / "run")
+    # A stand-in for the conformal calibration's file (its format is not this test's).
+    (root / "run" / "calibration.json").write_text(json.dumps({"stand_in": [1.5, 2.5]}))
+    return root / "run"
+
+
+def test_export_writes_model_and_sidecar(run, tmp_path):
+    out = tmp_path / "m.onnx"
+    res = runner.invoke(app, ["export", str(run), "--out", str(out), "--json", "--quiet"])
+    assert res.exit_code == 0, res.output
+    side = json.loads(res.stdout)
+    assert json.loads(out.with_suffix(".json").read_text()) == {
+        k: v for k, v in side.items() if k != "model_file"
+    }
+    c = side["contract"]
+    assert c["sample_rate"] == 25_000.0 and c["window_length"] == 6288
+    assert c["axes"] == ["ax_g", "ay_g", "az_g"] and c["units"] == "g"
+    assert c["label_unit"] == "ft" and c["model"] == "linear"
+    assert len(c["data_sha256"]) == 64 and c["version"]
+    assert side["calibration"] == {"stand_in": [1.5, 2.5]}
+    assert side["parity"]["max_abs_diff_ft"] <= PARITY_FT
+    assert side["parity"]["on"] == "test windows"
+    onnx.checker.check_model(onnx.load(str(out)), full_check=True)
+    # The same training data gives the same hash; the default output is RUN/model.onnx.
+    res = runner.invoke(app, ["export", str(run), "--quiet"])
+    assert res.exit_code == 0, res.output
+    again = json.loads((run / "model.json").read_text())
+    assert again["contract"]["data_sha256"] == c["data_sha256"]
+
+
+def test_data_hash_changes_with_the_training_data(tmp_path):
+    from conftest import write_tiny_dataset
+
+    from brakedist.data import load_dataset
+    from brakedist.deploy.export import data_sha256
+
+    a = load_dataset(write_tiny_dataset(tmp_path / "a", seed=0))
+    b = load_dataset(write_tiny_dataset(tmp_path / "b", seed=1))
+    assert data_sha256(a, [0, 1]) == data_sha256(a, [0, 1])
+    assert data_sha256(a, [0, 1]) != data_sha256(b, [0, 1])
+    assert data_sha256(a, [0, 1]) != data_sha256(a, [0, 2])
+
+
+def test_int8_is_quantised_and_measured(run, tmp_path):
+    out = tmp_path / "q.onnx"
+    res = runner.invoke(app, ["export", str(run), "--int8", "--out", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert "int8 MAE" in res.stderr
+    q = json.loads(out.with_suffix(".json").read_text())["quantization"]
+    ops = {n.op_type for n in onnx.load(str(out)).graph.node}
+    assert "QuantizeLinear" in ops and "DequantizeLinear" in ops
+    assert q["calibration_windows"] > 0 and q["test_windows"] > 0
+    assert q["mae_change_ft"] == pytest.approx(q["mae_ft_int8"] - q["mae_ft_float"])
+    assert q["within_0_1_ft"] == (abs(q["mae_change_ft"]) <= 0.1)
+    assert q["speedup"] > 0 and np.isfinite(q["mean_abs_diff_ft"])
+
+
+def test_export_bad_arguments_exit_2(run, tmp_path):
+    res = runner.invoke(app, ["export", str(run), "--format", "tflite"])
+    assert res.exit_code == 2 and "only onnx" in res.output
+    res = runner.invoke(app, ["export", str(run), "--out", str(tmp_path / "m.bin")])
+    assert res.exit_code == 2 and ".onnx" in res.output
+    res = runner.invoke(app, ["export", str(tmp_path / "nowhere")])
+    assert res.exit_code == 2 and "Traceback" not in res.output

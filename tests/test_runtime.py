@@ -1,0 +1,185 @@
+"""The torch-free runtime: an exported model predicts as its run does, with no torch at all."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+pytest.importorskip("onnx")
+pytest.importorskip("onnxruntime")
+
+from brakedist.cli import app  # noqa: E402
+from brakedist.deploy.runtime import load_predictor, predict_file  # noqa: E402
+from brakedist.errors import InputError  # noqa: E402
+
+pytestmark = pytest.mark.onnx
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> tuple[Path, Path, Path]:
+    """(run, MODEL.onnx, a session CSV longer than the training windows' spans)."""
+    from conftest import write_tiny_dataset
+
+    root = tmp_path_factory.mktemp("rt")
+    ds = write_tiny_dataset(root / "tiny")
+    run = root / "run"
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(ds),
+            "--model",
+            "resnet1d_gap",
+            "--preset",
+            "quick",
+            "--epochs",
+            "1",
+            "--quiet",
+            "--out",
+            str(run),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    model = root / "m" / "model.onnx"
+    res = runner.invoke(app, ["export", str(run), "--out", str(model), "--quiet"])
+    assert res.exit_code == 0, res.output
+    return run, model, ds / "brake_data_csv" / "session_00.csv"
+
+
+def _predict_json(*args) -> dict:
+    res = runner.invoke(app, ["predict", *map(str, args), "--json"])
+    assert res.exit_code == 0, res.output
+    return json.loads(res.stdout)
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k in ("file", "window_length", "sample_rate"):
+        assert a[k] == b[k]
+    assert [w["start"] for w in a["windows"]] == [w["start"] for w in b["windows"]]
+    pa = np.array([w["prediction_ft"] for w in a["windows"]])
+    pb = np.array([w["prediction_ft"] for w in b["windows"]])
+    assert len(pa) >= 3 and pa.std() > 1e-3  # windows that differ, so the check can fail
+    assert np.abs(pa - pb).max() <= 1e-3
+    assert abs(a["median_ft"] - b["median_ft"]) <= 1e-3
+
+
+def test_onnx_predict_json_matches_the_run(exported):
+    run, model, csv = exported
+    _assert_same(_predict_json(model, csv), _predict_json(run, csv))
+    a = _predict_json(model, csv, "--start", 100, "--stop", 100 + 6288 * 2)
+    _assert_same(a, _predict_json(run, csv, "--start", 100, "--stop", 100 + 6288 * 2))
+    assert a["windows"][0]["start"] == 100
+
+
+def test_the_onnx_path_imports_no_torch(exported):
+    _, model, csv = exported
+    code = (
+        "import sys, json\n"
+        "import brakedist.cli\n"
+        "from brakedist.deploy.runtime import load_predictor, predict_file\n"
+        f"r = predict_file(load_predictor({str(model)!r}), {str(csv)!r})\n"
+        "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'lightning'})\n"
+        "print(json.dumps({'n': len(r['windows']), 'heavy': heavy}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    res = json.loads(out.stdout)
+    assert res["n"] > 0 and res["heavy"] == []
+
+
+def test_calibration_comes_from_the_sidecar(exported, tmp_path):
+    _, model, _ = exported
+    assert load_predictor(model).calibration is None  # the run had none
+    dst = tmp_path / "c.onnx"
+    shutil.copy(model, dst)
+    side = json.loads(model.with_suffix(".json").read_text())
+    side["calibration"] = {"stand_in": 1}
+    dst.with_suffix(".json").write_text(json.dumps(side))
+    assert load_predictor(dst).calibration == {"stand_in": 1}
+
+
+def test_bad_model_files_are_one_line(exported, tmp_path):
+    _, model, csv = exported
+    lone = tmp_path / "lone.onnx"
+    shutil.copy(model, lone)
+    with pytest.raises(InputError, match="no sidecar"):
+        load_predictor(lone)
+    side = json.loads(model.with_suffix(".json").read_text())
+    side["contract"]["axes"] = ["x", "y", "z"]
+    lone.with_suffix(".json").write_text(json.dumps(side))
+    with pytest.raises(InputError, match="contract"):
+        load_predictor(lone)
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    shutil.copy(model.with_suffix(".json"), junk.with_suffix(".json"))
+    res = runner.invoke(app, ["predict", str(junk), str(csv)])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    pred = load_predictor(model)
+    with pytest.raises(InputError, match="6288"):
+        pred.predict(np.zeros((2, 3, 100), np.float32))
+
+
+def test_ordertrack_npz_loads_as_a_predictor(tmp_path):
+    from test_ordertrack import FS, _car, _sessions
+
+    from brakedist.models.ordertrack import OrderTracker
+
+    rng = np.random.default_rng(0)
+    amps = _car(rng)
+    X, y, g, s, vnom, _ = _sessions(rng, amps, 6, windows=2)
+    tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
+    tracker.save(tmp_path / "model.npz")
+    pred = load_predictor(tmp_path / "model.npz")
+    assert pred.contract["model"] == "ordertrack"
+    L = pred.contract["window_length"]
+    np.testing.assert_array_equal(pred.predict(X[:4, :, :L]), tracker.predict(X[:4, :, :L]))
+    # A folder holding only model.npz (as reproduce writes it) is the same model.
+    assert load_predictor(tmp_path).contract["model"] == "ordertrack"
+
+
+def _venv_python(venv: Path) -> Path:
+    return venv / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
+
+
+@pytest.mark.slow
+def test_predict_in_a_venv_without_torch(exported, tmp_path):
+    """``pip install brakedist[runtime]`` predicts an exported model as the run does, and a
+    command that needs torch says in one line which extra to install."""
+    run, model, csv = exported
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    py = _venv_python(venv)
+    pip = [str(py), "-m", "pip", "install", "--quiet", "--disable-pip-version-check"]
+    # The runtime's dependencies as pyproject.toml lists them (pip's cache or wheels serve
+    # them), then brakedist itself without resolving anything more.
+    subprocess.run([*pip, "-e", f"{ROOT}[runtime]"], check=True, timeout=900)
+    listed = subprocess.run(
+        [str(py), "-m", "pip", "list", "--format=json"], capture_output=True, text=True, check=True
+    ).stdout
+    names = {p["name"].lower() for p in json.loads(listed)}
+    assert "onnxruntime" in names and not names & {"torch", "lightning", "pytorch-lightning"}
+    exe = venv / "bin" / "brakedist"
+    env = {**os.environ, "PYTHONPATH": ""}
+    got = subprocess.run(
+        [str(exe), "predict", str(model), str(csv), "--json"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert got.returncode == 0, got.stderr
+    _assert_same(json.loads(got.stdout), _predict_json(run, csv))
+    for args in (["predict", str(run), str(csv)], ["models"]):
+        bad = subprocess.run([str(exe), *args], capture_output=True, text=True, env=env)
+        assert bad.returncode == 2, bad.stderr
+        lines = [ln for ln in bad.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "brakedist[train]" in lines[0], bad.stderr
