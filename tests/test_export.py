@@ -134,10 +134,9 @@ def test_export_writes_model_and_sidecar(run, tmp_path):
 
 
 def test_data_hash_changes_with_the_training_data(tmp_path):
-    from conftest import write_tiny_dataset
-
     from brakedist.data import load_dataset
     from brakedist.deploy.export import data_sha256
+    from conftest import write_tiny_dataset
 
     a = load_dataset(write_tiny_dataset(tmp_path / "a", seed=0))
     b = load_dataset(write_tiny_dataset(tmp_path / "b", seed=1))

@@ -17,7 +17,7 @@ pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 
 from brakedist.cli import app  # noqa: E402
-from brakedist.deploy.runtime import load_predictor, predict_file  # noqa: E402
+from brakedist.deploy.runtime import load_predictor  # noqa: E402
 from brakedist.errors import InputError  # noqa: E402
 
 pytestmark = pytest.mark.onnx
@@ -130,9 +130,8 @@ def test_bad_model_files_are_one_line(exported, tmp_path):
 
 
 def test_ordertrack_npz_loads_as_a_predictor(tmp_path):
-    from test_ordertrack import FS, _car, _sessions
-
     from brakedist.models.ordertrack import OrderTracker
+    from test_ordertrack import FS, _car, _sessions
 
     rng = np.random.default_rng(0)
     amps = _car(rng)
