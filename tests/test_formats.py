@@ -17,6 +17,7 @@ from brakedist.data import formats
 from brakedist.data.contract import SessionEntry
 from brakedist.data.convert import import_dataset
 from brakedist.data.dataset import load_dataset
+from brakedist.data.resample import resample, resample_ratio
 from brakedist.data.session import read_session
 from brakedist.data.windows import build_windows, gather
 from brakedist.data.writer import write_dataset, write_session_csv
@@ -122,15 +123,15 @@ def test_resampling_matches_resample_poly_and_keeps_a_tone():
     fs_in = 48_000.0
     t = np.arange(48_000) / fs_in
     x = np.stack([np.sin(2 * np.pi * 300 * t)] * 3, axis=1).astype(np.float32)
-    y = formats.resample(x, fs_in, 25_000.0)
+    y = resample(x, fs_in, 25_000.0)
     assert y.shape == (25_000, 3)
     # A 300 Hz tone (the tread-pitch band) survives: same amplitude away from the edges.
     t2 = np.arange(25_000) / 25_000.0
     ref = np.sin(2 * np.pi * 300 * t2)
     assert np.abs(y[1000:-1000, 0] - ref[1000:-1000]).max() < 1e-3
-    assert formats.resample_ratio(25_000.0, 25_000.0) == (1, 1)
+    assert resample_ratio(25_000.0, 25_000.0) == (1, 1)
     with pytest.raises(InputError, match="ratio"):
-        formats.resample_ratio(25_000.3, 25_000.0)
+        resample_ratio(25_000.3, 25_000.0)
 
 
 def test_units_and_column_maps(tmp_path: Path):

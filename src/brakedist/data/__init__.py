@@ -4,10 +4,12 @@
 module             what it owns
 =================  ===================================================================
 ``contract``       column names, ``PAPER_LENGTH``, entry and truth rows, the window
-                   arithmetic, the limits on hostile input and the bounded readers
+                   arithmetic, the clock check, the limits on hostile input and the
+                   bounded readers
 ``rows``           ``data_entry.csv`` and ``truth.csv``: parsed and written
 ``session``        one session file (the CSV, or a recording via ``formats``)
 ``formats``        MDF4, TDMS, WAV and column-mapped CSV readers
+``resample``       a session to another rate (``resample_poly``)
 ``writer``         session CSVs and whole data sets, all or nothing
 ``dataset``        :class:`Dataset` and :func:`load_dataset`
 ``cache``          parsed sessions on disk, keyed by content

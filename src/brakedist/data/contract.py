@@ -51,6 +51,9 @@ PAPER_LENGTH_2D = 10_000
 PAPER_SAMPLE_RATE = 25_000.0
 #: Window lengths reported by the summary by default (the 1D and 2D models' inputs).
 SUMMARY_LENGTHS = (PAPER_LENGTH, PAPER_LENGTH_2D)
+#: Relative tolerance of the clock check, on top of the 9-decimal rounding of time_s.
+CLOCK_RTOL = 1e-3
+CLOCK_ATOL = 2e-9
 
 # ---- limits on hostile input ---------------------------------------------------------
 # Sizes are checked before reading (a file's size, a zip member's declared size) and again
@@ -95,6 +98,7 @@ def max_session_bytes() -> int:
 
 
 def too_big(size: int, cap: int, what: str) -> str:
+    """The error text for ``what`` of ``size`` bytes over the ``cap``."""
     return f"{what} of {size:,} bytes is larger than the limit of {cap:,} bytes" + (
         " ($BRAKEDIST_MAX_SESSION_MB)" if what.startswith("session") else ""
     )
@@ -168,6 +172,7 @@ Reporter = Callable[[InputError], None]
 
 
 def raise_error(err: InputError) -> None:
+    """The :data:`Reporter` that stops at the first problem."""
     raise err
 
 
@@ -217,6 +222,7 @@ def speed_class(speed_mph: float) -> str:
 
 
 def norm_surface(value: str) -> str:
+    """``asphalt`` or ``concrete`` (any case, padded), else ``unknown``."""
     v = value.strip().lower()
     return v if v in SURFACES else "unknown"
 
@@ -268,3 +274,43 @@ def sweep_lengths() -> list[int]:
         Increasing lengths in samples.
     """
     return [int(math.ceil(v)) for v in np.geomspace(100, 25000, 21)]
+
+
+# ---- the clock: uniform sampling, the rate read from it --------------------------------
+
+
+def rate_from_clock(t: np.ndarray, name: str) -> float:
+    """The sample rate of a uniform, increasing clock.
+
+    Args:
+        t: float64 times in s, finite, at least 2.
+        name: the file, for errors.
+
+    Returns:
+        ``(n - 1) / (t_last - t_first)`` in Hz, snapped to a whole number of Hz when within
+        1 ppm of one.
+
+    Raises:
+        InputError: a clock that does not increase, or is not uniform (naming the row:
+            1-based, row r is sample r - 1).
+    """
+    n = t.shape[0]
+    d = np.diff(t)
+    if not (d > 0).all():
+        j = int(np.argmin(d > 0))
+        raise InputError(f"clock not increasing: time_s {t[j + 1]!r} after {t[j]!r}", name, j + 2)
+    # The median of ~4k evenly spaced steps is as robust as the full median, 10x cheaper.
+    dt = float(np.median(d[:: max(1, d.size // 4096)]))
+    bad = np.abs(d - dt) > CLOCK_RTOL * dt + CLOCK_ATOL
+    if bad.any():
+        j = int(np.argmax(bad))
+        raise InputError(
+            f"non-uniform clock: step {d[j]:.9g} s from the previous row, expected {dt:.9g} s",
+            name,
+            j + 2,
+        )
+    fs_est = (n - 1) / (t[-1] - t[0])
+    fs = float(round(fs_est))
+    if abs(fs_est - fs) > 1e-6 * fs_est:
+        fs = float(f"{fs_est:.9g}")
+    return fs

@@ -27,6 +27,7 @@ from brakedist.data.contract import (
     max_session_bytes,
     read_file_capped,
 )
+from brakedist.data.resample import resample, resample_ratio
 from brakedist.data.rows import read_data_entry, read_truth
 from brakedist.data.session import read_session_csv
 from brakedist.data.writer import write_dataset
@@ -133,7 +134,7 @@ def import_dataset(
     new_entries, names = [], {}
     for i, e in enumerate(entries):
         sig, fs = read(i, e)
-        up, down = formats.resample_ratio(fs, sample_rate, e.file)
+        up, down = resample_ratio(fs, sample_rate, e.file)
         n_new = -(-sig.shape[0] * up // down)  # resample_poly's length: ceil(n up / down)
         start = -(-e.valid_start * up // down)
         stop = min(n_new, e.valid_stop * up // down)
@@ -156,7 +157,7 @@ def import_dataset(
         sig, fs = read(i, e)
         if progress is not None:
             progress(e.file)
-        return formats.resample(sig, fs, sample_rate, e.file)
+        return resample(sig, fs, sample_rate, e.file)
 
     new_truth = None
     if truth is not None:

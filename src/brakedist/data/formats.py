@@ -33,7 +33,6 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from fractions import Fraction
 from pathlib import PurePosixPath
 from typing import Any
 
@@ -41,17 +40,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-from brakedist.data.contract import CHANNELS
+from brakedist.data.contract import CHANNELS, rate_from_clock
 from brakedist.errors import InputError, excerpt
 from brakedist.units import G
 
 #: Suffix -> reader name of the recording formats (anything else is read as a CSV).
 RECORDING_SUFFIXES = {".mf4": "mdf", ".mdf": "mdf", ".tdms": "tdms", ".wav": "wav"}
-#: Relative tolerance of the clock check, on top of the 9-decimal rounding of time_s.
-CLOCK_RTOL = 1e-3
-CLOCK_ATOL = 2e-9
-#: Largest terms of the rational resampling ratio (filter length grows with them).
-MAX_RATIO_TERM = 1000
 
 _G_NAMES = {"g", "gn", "g0", "g_n"}
 _MPS2_NAMES = {"m/s2", "m/s^2", "m/s²", "m s-2", "m*s-2", "ms-2", "m/s/s", "mps2", "m/(s^2)"}
@@ -154,44 +148,7 @@ def _quiet(logger: str) -> Iterator[None]:
         log.setLevel(level)
 
 
-# ---- clock, units, resampling --------------------------------------------------------
-
-
-def rate_from_clock(t: np.ndarray, name: str) -> float:
-    """The sample rate of a uniform, increasing clock.
-
-    Args:
-        t: float64 times in s, finite, at least 2.
-        name: the file, for errors.
-
-    Returns:
-        ``(n - 1) / (t_last - t_first)`` in Hz, snapped to a whole number of Hz when within
-        1 ppm of one.
-
-    Raises:
-        InputError: a clock that does not increase, or is not uniform (naming the row:
-            1-based, row r is sample r - 1).
-    """
-    n = t.shape[0]
-    d = np.diff(t)
-    if not (d > 0).all():
-        j = int(np.argmin(d > 0))
-        raise InputError(f"clock not increasing: time_s {t[j + 1]!r} after {t[j]!r}", name, j + 2)
-    # The median of ~4k evenly spaced steps is as robust as the full median, 10x cheaper.
-    dt = float(np.median(d[:: max(1, d.size // 4096)]))
-    bad = np.abs(d - dt) > CLOCK_RTOL * dt + CLOCK_ATOL
-    if bad.any():
-        j = int(np.argmax(bad))
-        raise InputError(
-            f"non-uniform clock: step {d[j]:.9g} s from the previous row, expected {dt:.9g} s",
-            name,
-            j + 2,
-        )
-    fs_est = (n - 1) / (t[-1] - t[0])
-    fs = float(round(fs_est))
-    if abs(fs_est - fs) > 1e-6 * fs_est:
-        fs = float(f"{fs_est:.9g}")
-    return fs
+# ---- units -----------------------------------------------------------------------------
 
 
 def _scale(declared: Any, requested: str | None, channel: str, name: str) -> float:
@@ -231,59 +188,6 @@ def _finish(cols: list[np.ndarray], scales: list[float], name: str) -> np.ndarra
         r, c = np.argwhere(~finite)[0]
         raise InputError(f"{CHANNELS[c]} is {sig[r, c]} (NaN or inf)", name, int(r) + 1)
     return sig
-
-
-def resample(sig: np.ndarray, fs_from: float, fs_to: float, name: str = "") -> np.ndarray:
-    """Resample a session to another rate with ``scipy.signal.resample_poly``.
-
-    Args:
-        sig: (n, 3) samples.
-        fs_from: its rate, Hz.
-        fs_to: the target rate, Hz.
-        name: the file, for errors.
-
-    Returns:
-        float32 (m, 3), ``m = ceil(n * up / down)``; ``sig`` itself (as float32) when the
-        rates are equal.
-
-    Raises:
-        InputError: no ratio of whole numbers up to ``MAX_RATIO_TERM`` within 1 ppm.
-    """
-    up, down = resample_ratio(fs_from, fs_to, name)
-    if up == down:
-        return np.ascontiguousarray(sig, dtype=np.float32)
-    # scipy.signal costs ~0.7 s to import; the data layer imports this module on every
-    # load, and only a conversion at another rate needs it.
-    from scipy.signal import resample_poly
-
-    out = resample_poly(np.asarray(sig, dtype=np.float64), up, down, axis=0)
-    return np.ascontiguousarray(out, dtype=np.float32)
-
-
-def resample_ratio(fs_from: float, fs_to: float, name: str = "") -> tuple[int, int]:
-    """``(up, down)`` with ``fs_from * up / down == fs_to`` within 1 ppm.
-
-    Args:
-        fs_from: the recording's rate, Hz.
-        fs_to: the target rate, Hz.
-        name: the file, for errors.
-
-    Returns:
-        The two whole-number factors (``(1, 1)`` for equal rates).
-
-    Raises:
-        InputError: a rate that is not positive, or no close ratio of small terms.
-    """
-    if not (fs_from > 0 and fs_to > 0 and math.isfinite(fs_from) and math.isfinite(fs_to)):
-        raise InputError(f"cannot resample {fs_from:g} Hz to {fs_to:g} Hz", name)
-    r = Fraction(fs_to / fs_from).limit_denominator(MAX_RATIO_TERM)
-    if abs(float(r) * fs_from - fs_to) > 1e-6 * fs_to or r.numerator > MAX_RATIO_TERM:
-        raise InputError(
-            f"{fs_from:g} Hz is no ratio of whole numbers up to {MAX_RATIO_TERM} away from "
-            f"{fs_to:g} Hz; resample the recording first",
-            name,
-        )
-    return r.numerator, r.denominator
 
 
 # ---- the readers ---------------------------------------------------------------------

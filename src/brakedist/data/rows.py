@@ -75,6 +75,7 @@ def decode_table(data: bytes | bytearray, display: str) -> str:
 
 
 def read_table_text(path: Path, display: str) -> str:
+    """The text of a data_entry.csv or truth.csv file, read within ``MAX_TABLE_BYTES``."""
     return decode_table(read_file_capped(path, MAX_TABLE_BYTES, display, "file"), display)
 
 

@@ -28,6 +28,7 @@ from brakedist.data.contract import (
     SessionEntry,
     check_member_name,
     max_session_bytes,
+    rate_from_clock,
     read_file_capped,
     read_member_capped,
     too_big,
@@ -192,7 +193,7 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
         raise InputError(
             f"{CHANNELS[c]} is {sig[r, c]} (NaN, inf, or beyond float32 range)", name, int(r) + 1
         )
-    return sig, formats.rate_from_clock(t, name)
+    return sig, rate_from_clock(t, name)
 
 
 def read_session(source: str | Path | bytes, name: str) -> tuple[np.ndarray, float]:
@@ -326,6 +327,7 @@ def load_session(
 
 
 def display_of(src: SessionSource, e: SessionEntry) -> str:
+    """How errors name entry ``e``'s session file (a path, or ``ZIP:member``)."""
     if src.folder is not None:
         return str(src.folder / e.file)
     info = src.members.get(e.file)
