@@ -84,3 +84,56 @@ def summarize_folds(values: Sequence[float]) -> dict[str, float]:
         "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
         "n": int(v.size),
     }
+
+
+def add_intervals(folder, cal, *, same_as_calibration: bool = False) -> dict:
+    """Add the calibrated intervals to ``folder/predictions.csv`` and score their coverage.
+
+    Columns ``lo80_ft, hi80_ft, lo90_ft, hi90_ft, lo95_ft, hi95_ft`` (empty where a level
+    is withheld for too few calibration sessions) are appended, Mondrian by each window's
+    known surface. The window guards of ``predict``/``stream`` are not applied here: the
+    sessions of a data set passed its contract checks.
+
+    predictions.csv is read back because ``experiments.runs`` writes it; the intervals
+    belong in that writer once it takes extra columns.
+
+    Args:
+        folder: the folder ``evaluate`` wrote (its predictions.csv).
+        cal: the run's :class:`~brakedist.deploy.conformal.Calibration`.
+        same_as_calibration: the scored sessions are the calibration sessions (then the
+            coverage is no test, and says so).
+
+    Returns:
+        ``{"by_surface": coverage, "surface_unknown": coverage with the widest interval,
+        "note"}`` (see :func:`brakedist.deploy.conformal.coverage`).
+    """
+    import csv
+    from pathlib import Path
+
+    from brakedist.deploy.conformal import LEVELS, coverage, interval_columns, level_key
+    from brakedist.io import write_text_atomic
+
+    path = Path(folder) / "predictions.csv"
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    head, body = rows[0], rows[1:]
+    col = {name: i for i, name in enumerate(head)}
+    pred = np.array([float(r[col["prediction_ft"]]) for r in body])
+    label = np.array([float(r[col["label_ft"]]) for r in body])
+    surface = [r[col["surface"]] for r in body]
+    session = np.array([r[col["file"]] for r in body])
+    ivl = interval_columns(pred, surface, cal)
+    names = [f"{side}{level_key(lv)}_ft" for lv in LEVELS for side in ("lo", "hi")]
+    keep = [i for i, name in enumerate(head) if name not in names]  # a second evaluate
+    lines = [",".join([head[i] for i in keep] + names)]
+    for j, r in enumerate(body):
+        vals = [f"{ivl[n][j]:.4f}" if np.isfinite(ivl[n][j]) else "" for n in names]
+        lines.append(",".join([r[i] for i in keep] + vals))
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return {
+        "by_surface": coverage(pred, label, session, surface, cal),
+        "surface_unknown": coverage(pred, label, session, surface, cal, surface_known=False),
+        "note": "on the calibration sessions: not a test of coverage"
+        if same_as_calibration
+        else "sessions no calibration saw",
+    }

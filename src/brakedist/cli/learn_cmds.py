@@ -142,10 +142,31 @@ def evaluate(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
     as_json: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
 ) -> None:
-    """Score a trained run: metrics.json and predictions.csv."""
+    """Score a trained run: metrics.json and predictions.csv (with RUN/calibration.json:
+    interval columns lo80_ft, hi80_ft, ... and their coverage per surface)."""
     from brakedist.experiments import evaluate_run
 
-    _show_metrics(evaluate_run(run, data, out, progress=not quiet), as_json)
+    m = evaluate_run(run, data, out, progress=not quiet)
+    folder = run if run.is_dir() else run.parent
+    if (folder / "calibration.json").is_file():
+        from brakedist.deploy.conformal import Calibration
+        from brakedist.evaluate import add_intervals
+        from brakedist.experiments.runs import own_folder
+        from brakedist.io import write_json
+
+        cal = Calibration.from_dict(json.loads((folder / "calibration.json").read_text()))
+        # Where evaluate_run wrote (its rule, repeated: it does not return the folder).
+        dest = Path(out) if out else folder if data is None else (
+            folder / "external" / Path(data).name.removesuffix(".zip")
+        )
+        used = cal.meta.get("calibration_data")
+        same = (data is None and cal.meta.get("calibration_sessions") != "every session") or (
+            data is not None and used == str(Path(data).resolve())
+        )
+        with own_folder(dest) as dest:
+            m["intervals"] = add_intervals(dest, cal, same_as_calibration=same)
+            write_json(dest / "metrics.json", m)
+    _show_metrics(m, as_json)
 
 
 @command("sweep")

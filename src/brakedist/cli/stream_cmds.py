@@ -1,0 +1,91 @@
+"""Streaming and calibration commands: ``brakedist stream`` and ``brakedist calibrate``."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import typer
+
+from brakedist.cli.app import command
+
+
+@command("calibrate")
+def calibrate_cmd(
+    run: Path = typer.Argument(..., help="Run folder written by `brakedist train`."),
+    data: Path = typer.Option(
+        ...,
+        "--data",
+        help="Sessions of the same car the run never trained or selected on (e.g. `brakedist "
+        "simulate OUT --seed S --car-seed C` with the training set's car seed). The run's own "
+        "data set: its test sessions only.",
+    ),
+    full_scale_g: float | None = typer.Option(
+        None, "--full-scale-g", help="The sensor's range in g (default 500, the simulator's)."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
+) -> None:
+    """Calibrate a run's intervals (split conformal by session, per surface) and input
+    guards; writes RUN/calibration.json, which predict, stream, evaluate and export read."""
+    from brakedist.deploy.conformal import calibrate_run
+    from brakedist.experiments.runs import own_folder
+    from brakedist.io import json_text, write_json
+
+    folder = run if run.is_dir() else run.parent
+    with own_folder(folder) as folder:
+        cal = calibrate_run(run, data, full_scale_g=full_scale_g, progress=not quiet)
+        d = cal.to_dict()
+        write_json(folder / "calibration.json", d)
+    if as_json:
+        typer.echo(json_text(d))
+        return
+    for s in cal.surfaces:
+        hw = ", ".join(
+            f"{k} %: +-{v:.2f} ft" if v is not None else f"{k} %: withheld (too few sessions)"
+            for k, v in d["half_width_ft"][s].items()
+        )
+        typer.echo(f"{s} ({cal.n_sessions[s]} sessions): {hw}")
+    typer.echo(f"wrote {folder / 'calibration.json'}", err=True)
+
+
+@command("stream")
+def stream_cmd(
+    model: Path = typer.Argument(
+        ..., help="MODEL.onnx (ONNX Runtime, no torch), a run folder or .ckpt (torch)."
+    ),
+    follow: Path | None = typer.Option(
+        None, "--follow", help="Read this file as it grows (like tail -f) instead of stdin."
+    ),
+    idle_timeout: float | None = typer.Option(
+        None, "--idle-timeout", help="With --follow: stop after this many seconds without a row."
+    ),
+    surface: str | None = typer.Option(
+        None,
+        "--surface",
+        help="The road surface if known (asphalt, concrete); otherwise the interval is the "
+        "wider of the calibrated surfaces'.",
+    ),
+) -> None:
+    """Predict as rows come: session-CSV rows (header, then time_s,ax_g,ay_g,az_g) in, one
+    JSON line per hop (half a window) out: time_s, estimate_ft, interval_ft, flags,
+    latency_ms. Gaps, clock steps, NaN and malformed rows give flagged lines, never a stop."""
+    from brakedist.deploy.runtime import load_predictor
+    from brakedist.deploy.stream import Streamer, follow_lines, run_stream
+
+    pred = load_predictor(model)
+    name = str(follow) if follow is not None else "<stdin>"
+    streamer = Streamer(pred, surface=surface, name=name)
+    lines = (
+        follow_lines(follow, idle_timeout_s=idle_timeout)
+        if follow is not None
+        else sys.stdin.buffer
+    )
+    try:
+        run_stream(streamer, lines, sys.stdout)
+    except BrokenPipeError:  # the reader went away (e.g. `| head`): a normal end
+        # Point stdout at /dev/null so Python's flush at exit does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except KeyboardInterrupt:
+        pass

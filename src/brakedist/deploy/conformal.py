@@ -1,0 +1,438 @@
+"""Calibrated intervals: split conformal on held-out sessions, Mondrian by surface.
+
+The score is a window's absolute error ``|prediction - label|`` in ft. Windows of one
+session share its label and overlap by half, so they are not exchangeable with each other;
+sessions are. Each session therefore counts once: its windows' errors form one empirical
+CDF ``F_s``, the calibration CDF is their average ``F(t) = mean_s F_s(t)`` (the "pooled CDF"
+of Dunn, Wasserman & Ramdas, *Distribution-free prediction sets for two-layer hierarchical
+models*, JASA 2022), and the level-``1 - a`` half-width is the smallest ``t`` with
+``F(t) >= (1 - a)(n + 1) / n`` over the ``n`` calibration sessions: the usual split-conformal
+finite-sample correction with sessions as the unit. The interval ``[pred - q, pred + q]``
+then covers a window of a new session of that surface about ``1 - a`` of the time. A
+session's median or max error would instead calibrate the session's summary (the median
+under-covers single windows, the max over-covers them), and one random window per session
+throws most windows away. Where ``(1 - a)(n + 1) > n`` no finite ``q`` exists and the
+interval is withheld (``null``): at 95 % that takes 19 sessions of a surface.
+
+Mondrian: one set of half-widths per surface (friction, and with it the scatter, differs by
+surface). At prediction time the surface is known only if the user gives it (``--surface``);
+otherwise the wider of the surfaces' half-widths is used, which covers whichever surface it
+is.
+
+crepes and MAPIE were considered: both take one score per calibration object and neither
+weights objects, so they fit only the one-window-per-session variant; the pooled CDF is
+the ten lines of :func:`session_quantile`, so it is written here.
+
+The planner should use the **upper** bound: braking distance is a one-sided risk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from brakedist.errors import InputError
+
+#: Nominal coverage levels, and their keys in JSON ("80", "90", "95").
+LEVELS: tuple[float, ...] = (0.80, 0.90, 0.95)
+#: Format tag of RUN/calibration.json (bumped when a reader could misread an older file).
+FORMAT = "brakedist-calibration-1"
+
+
+def level_key(level: float) -> str:
+    """JSON key of a level: 0.9 -> "90"."""
+    return f"{round(level * 100):d}"
+
+
+def session_quantile(abs_err: np.ndarray, session: np.ndarray, level: float) -> float:
+    """Split-conformal half-width with each session weighted once (pooled per-session CDF).
+
+    Args:
+        abs_err: (N,) absolute errors of calibration windows, ft.
+        session: (N,) session id of each window.
+        level: nominal coverage, e.g. 0.9.
+
+    Returns:
+        The half-width in ft, or ``inf`` when there are too few sessions for the level.
+    """
+    e = np.asarray(abs_err, float)
+    ids, inv = np.unique(np.asarray(session), return_inverse=True)
+    n = ids.size
+    if n == 0:
+        return float("inf")
+    target = level * (n + 1) / n  # the finite-sample correction, sessions as the unit
+    if target > 1.0 + 1e-12:
+        return float("inf")
+    w = 1.0 / (n * np.bincount(inv, minlength=n)[inv])  # each session's windows sum to 1/n
+    order = np.argsort(e, kind="stable")
+    cdf = np.cumsum(w[order])
+    i = int(np.searchsorted(cdf, min(target, 1.0) - 1e-12))
+    return float(e[order][min(i, e.size - 1)])
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What ``RUN/calibration.json`` holds (see :meth:`to_dict` for the JSON).
+
+    Attributes:
+        half_width_ft: surface -> level key -> half-width (inf: withheld).
+        n_sessions: surface -> calibration sessions.
+        label_range_ft: (min, max) of the training labels.
+        ood: the spectral reference of :mod:`brakedist.deploy.guards` (a JSON dict).
+        full_scale_g: the sensor's range (samples at it are clipped).
+        meta: provenance: model, data sets, sessions, rules.
+    """
+
+    half_width_ft: dict[str, dict[str, float]]
+    n_sessions: dict[str, int]
+    label_range_ft: tuple[float, float]
+    ood: dict = field(default_factory=dict)
+    full_scale_g: float = 500.0
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def surfaces(self) -> list[str]:
+        """Calibrated surfaces, sorted."""
+        return sorted(self.half_width_ft)
+
+    def half_widths(self, surface: str | None) -> dict[str, float]:
+        """Half-width per level for a surface; the widest over surfaces when None.
+
+        Args:
+            surface: the surface, or None when unknown.
+
+        Raises:
+            InputError: a surface the calibration has not seen.
+        """
+        if surface is None:
+            return {
+                level_key(lv): max(self.half_width_ft[s][level_key(lv)] for s in self.surfaces)
+                for lv in LEVELS
+            }
+        if surface not in self.half_width_ft:
+            raise InputError(
+                f"surface {surface!r} is not calibrated; choose one of {', '.join(self.surfaces)}"
+            )
+        return dict(self.half_width_ft[surface])
+
+    def to_dict(self) -> dict:
+        """JSON-ready (a withheld level is ``null``)."""
+
+        def fin(v: float) -> float | None:
+            return round(float(v), 4) if np.isfinite(v) else None
+
+        return {
+            "format": FORMAT,
+            "levels": [level_key(lv) for lv in LEVELS],
+            "half_width_ft": {
+                s: {k: fin(v) for k, v in d.items()} for s, d in self.half_width_ft.items()
+            },
+            "n_sessions": dict(self.n_sessions),
+            "label_range_ft": [float(v) for v in self.label_range_ft],
+            "full_scale_g": float(self.full_scale_g),
+            "ood": self.ood,
+            "meta": self.meta,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Calibration:
+        """Inverse of :meth:`to_dict`.
+
+        Args:
+            d: the JSON object.
+
+        Raises:
+            InputError: not a calibration of this format.
+        """
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise InputError(f"not a {FORMAT} calibration")
+        try:
+            hw = {
+                str(s): {
+                    level_key(lv): float("inf")
+                    if v.get(level_key(lv)) is None
+                    else float(v[level_key(lv)])
+                    for lv in LEVELS
+                }
+                for s, v in d["half_width_ft"].items()
+            }
+            lo, hi = (float(v) for v in d["label_range_ft"])
+            return cls(
+                hw,
+                {str(k): int(v) for k, v in d["n_sessions"].items()},
+                (lo, hi),
+                dict(d.get("ood") or {}),
+                float(d.get("full_scale_g", 500.0)),
+                dict(d.get("meta") or {}),
+            )
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise InputError(f"bad calibration record ({type(err).__name__}: {err})") from None
+
+
+def fit_calibration(
+    abs_err: np.ndarray,
+    session: np.ndarray,
+    surface: Sequence[str],
+    label_range_ft: tuple[float, float],
+    *,
+    ood: dict | None = None,
+    full_scale_g: float = 500.0,
+    meta: dict | None = None,
+) -> Calibration:
+    """Half-widths per surface and level from calibration windows.
+
+    Args:
+        abs_err: (N,) absolute errors of calibration windows, ft.
+        session: (N,) session id per window.
+        surface: (N,) surface per window.
+        label_range_ft: training labels' (min, max).
+        ood: the spectral reference (:func:`brakedist.deploy.guards.fit_reference`).
+        full_scale_g: the sensor's range.
+        meta: provenance.
+
+    Returns:
+        The calibration.
+    """
+    surface = np.asarray(surface)
+    session = np.asarray(session)
+    hw, ns = {}, {}
+    for s in sorted(set(surface.tolist())):
+        m = surface == s
+        hw[s] = {level_key(lv): session_quantile(abs_err[m], session[m], lv) for lv in LEVELS}
+        ns[s] = int(np.unique(session[m]).size)
+    return Calibration(hw, ns, label_range_ft, ood or {}, full_scale_g, meta or {})
+
+
+#: Flags under which no interval is given: the window is not like the calibration
+#: sessions (or not a measurement at all), so no width has a guarantee.
+WITHHOLD = frozenset(
+    {"nonfinite", "clipped", "flat", "ood_spectrum", "gap", "clock_step", "malformed"}
+)
+#: Flags that widen the interval by this factor on the half-width (an assumption, not
+#: calibrated: resampling and extrapolating past the trained labels add error of unknown
+#: size, but the window is still a measurement of the kind calibrated).
+WIDEN = {"resampled": 1.5, "ood_label": 1.5}
+
+
+def interval(
+    pred_ft: float | None, flags: Sequence[str], cal: Calibration | None, surface: str | None
+) -> dict[str, list[float] | None] | None:
+    """The intervals of one prediction, ``{"80": [lo, hi], ...}``, or None when withheld.
+
+    Rule: any flag in :data:`WITHHOLD` withholds every level; each flag in :data:`WIDEN`
+    multiplies the half-widths by its factor; a level with too few calibration sessions is
+    ``None``. No calibration, or no prediction: None.
+
+    Args:
+        pred_ft: the prediction, ft (None: none was made).
+        flags: the window's flags.
+        cal: the calibration, or None.
+        surface: the surface if known (None: the widest of the calibrated surfaces).
+    """
+    if cal is None or pred_ft is None or not np.isfinite(pred_ft) or WITHHOLD & set(flags):
+        return None
+    scale = float(np.prod([WIDEN[f] for f in set(flags) if f in WIDEN]))
+    out: dict[str, list[float] | None] = {}
+    for k, q in cal.half_widths(surface).items():
+        if not np.isfinite(q):
+            out[k] = None
+        else:
+            h = q * scale
+            out[k] = [round(pred_ft - h, 3), round(pred_ft + h, 3)]
+    return out
+
+
+def interval_columns(
+    pred: np.ndarray, surface: Sequence[str], cal: Calibration
+) -> dict[str, np.ndarray]:
+    """Interval columns for predictions.csv (Mondrian by each window's known surface).
+
+    Args:
+        pred: (N,) predictions, ft.
+        surface: (N,) surface per window (a surface the calibration lacks: the widest).
+        cal: the calibration.
+
+    Returns:
+        ``lo80_ft``, ``hi80_ft``, ... each (N,) (NaN where withheld).
+    """
+    pred = np.asarray(pred, float)
+    surface = np.asarray(surface)
+    out = {}
+    for lv in LEVELS:
+        k = level_key(lv)
+        h = np.array(
+            [cal.half_widths(s if s in cal.half_width_ft else None)[k] for s in surface.tolist()]
+        ).reshape(pred.shape)
+        h = np.where(np.isfinite(h), h, np.nan)
+        out[f"lo{k}_ft"] = pred - h
+        out[f"hi{k}_ft"] = pred + h
+    return out
+
+
+def coverage(
+    pred: np.ndarray,
+    label: np.ndarray,
+    session: np.ndarray,
+    surface: Sequence[str],
+    cal: Calibration,
+    *,
+    surface_known: bool = True,
+) -> dict:
+    """Coverage and mean width per surface and level, each session weighted once.
+
+    Args:
+        pred: (N,) predictions, ft.
+        label: (N,) labels, ft.
+        session: (N,) session id per window.
+        surface: (N,) surface per window.
+        cal: the calibration.
+        surface_known: intervals of each window's own surface (True) or, as at prediction
+            time without ``--surface``, the widest of the calibrated surfaces (False).
+
+    Returns:
+        ``{surface: {level: {"coverage", "coverage_windows", "mean_width_ft",
+        "upper_excess_ft", "n_sessions", "n_windows"}}}``; coverage is the mean over sessions
+        of each session's share of covered windows, ``coverage_windows`` the plain share.
+    """
+    pred = np.asarray(pred, float)
+    label = np.asarray(label, float)
+    session = np.asarray(session)
+    surface = np.asarray(surface)
+    cols = interval_columns(pred, surface if surface_known else [""] * pred.size, cal)
+    out: dict = {}
+    for s in sorted(set(surface.tolist())):
+        m = surface == s
+        ids, inv = np.unique(session[m], return_inverse=True)
+        out[s] = {}
+        for lv in LEVELS:
+            k = level_key(lv)
+            lo, hi = cols[f"lo{k}_ft"][m], cols[f"hi{k}_ft"][m]
+            if not np.isfinite(lo).all():
+                out[s][k] = None
+                continue
+            hit = (label[m] >= lo) & (label[m] <= hi)
+            per = np.bincount(inv, weights=hit) / np.bincount(inv)
+            out[s][k] = {
+                "coverage": float(per.mean()),
+                "coverage_windows": float(hit.mean()),
+                "mean_width_ft": float(np.mean(hi - lo)),
+                "upper_excess_ft": float(np.mean(hi - label[m])),
+                "n_sessions": int(ids.size),
+                "n_windows": int(m.sum()),
+            }
+    return out
+
+
+def _fingerprints(ds, sessions) -> dict[bytes, int]:
+    """A digest of each session's first samples: the same recording under two names."""
+    import hashlib
+
+    return {
+        hashlib.sha256(np.ascontiguousarray(ds.signal(int(s))[:4096]).tobytes()).digest(): int(s)
+        for s in sessions
+    }
+
+
+def calibrate_run(
+    run, data, *, full_scale_g: float | None = None, progress: bool = False
+) -> Calibration:
+    """Calibrate a trained run's intervals and input guards on sessions it never saw.
+
+    ``data`` is a data set of the same car whose sessions the run neither trained nor
+    selected on: a fresh simulated set (``brakedist simulate --seed S --car-seed C`` with the
+    training set's car seed), or more recordings of the vehicle. If it is the run's own data
+    set, only the run's test sessions are used (they were neither trained nor selected on,
+    but then ``evaluate``'s coverage on them is no test). A session of ``data`` whose
+    samples equal a training session's is refused.
+
+    Args:
+        run: run folder (``brakedist train``'s).
+        data: the calibration data set.
+        full_scale_g: the sensor's range (default: the simulator's 500 g).
+        progress: progress bars while loading.
+
+    Returns:
+        The calibration (the caller writes ``to_dict()`` to ``RUN/calibration.json``).
+
+    Raises:
+        InputError: not a run; a data set that breaks the contract, has another sample
+            rate, or holds training sessions.
+    """
+    # Data-set and training-side imports here, not at module level: the torch-free runtime
+    # imports this module for :func:`interval` and must not pull the data layer or torch.
+    from pathlib import Path
+
+    from brakedist.data.dataset import load_dataset
+    from brakedist.data.windows import build_windows, gather, labels_for
+    from brakedist.deploy import guards
+    from brakedist.deploy.runtime import load_predictor
+    from brakedist.experiments.runs import load_run, split_for
+
+    spec, _ = load_run(run)
+    pred = load_predictor(run)
+    L = int(pred.contract["window_length"])
+    fs = float(pred.contract["sample_rate"])
+    ds_tr = load_dataset(spec.dataset, progress=progress, min_window=L)
+    split = split_for(ds_tr, spec)
+    train_ids = split.sessions("train")
+    same = Path(data).resolve() == Path(spec.dataset).resolve()
+    ds_cal = ds_tr if same else load_dataset(data, progress=progress, min_window=L)
+    if abs(ds_cal.sample_rate - fs) > 1e-6 * fs:
+        raise InputError(
+            f"calibration data sampled at {ds_cal.sample_rate:g} Hz; the model's rate is {fs:g}",
+            file=data,
+        )
+    cal_ids = split.sessions("test") if same else np.arange(ds_cal.n_sessions)
+    if not same:
+        seen = _fingerprints(ds_tr, np.concatenate([train_ids, split.sessions("val")]))
+        for fp, s in _fingerprints(ds_cal, cal_ids).items():
+            if fp in seen:
+                raise InputError(
+                    f"session {ds_cal.entries[s].file} is also a training or validation "
+                    "session of the run: calibrate on sessions it never saw",
+                    file=data,
+                )
+    errs, sess, surf, cal_spec = [], [], [], []
+    for s in cal_ids.tolist():  # one session at a time: bounded memory
+        t = build_windows(ds_cal, [s], L)
+        if len(t) == 0:
+            continue
+        x = gather(ds_cal, t)
+        errs.append(np.abs(pred.predict(x) - labels_for(ds_cal, t)))
+        sess.append(np.full(len(t), s))
+        surf.append(np.full(len(t), ds_cal.entries[s].surface))
+        cal_spec.append(guards.log_spectrum(x, fs))
+    if not errs:
+        raise InputError("no calibration session is long enough for one window", file=data)
+    tr_spec, tr_sess = [], []
+    for s in train_ids.tolist():
+        t = build_windows(ds_tr, [s], L)
+        tr_spec.append(guards.log_spectrum(gather(ds_tr, t), fs))
+        tr_sess.append(np.full(len(t), s))
+    ood = guards.fit_reference(
+        np.concatenate(tr_spec), np.concatenate(tr_sess), np.concatenate(cal_spec), fs, L
+    )
+    labels = ds_tr.labels[train_ids]
+    meta = {
+        "model": pred.contract.get("model"),
+        "run": str(Path(run).resolve()),
+        "train_data": spec.dataset,
+        "calibration_data": str(Path(data).resolve()),
+        "calibration_sessions": "the run's test sessions" if same else "every session",
+        "n_windows": int(sum(e.size for e in errs)),
+        "score": "|prediction - label| per window; each session weighted once (pooled CDF)",
+        "withhold_flags": sorted(WITHHOLD),
+        "widen_flags": WIDEN,
+        "unknown_surface": "the widest of the calibrated surfaces",
+    }
+    return fit_calibration(
+        np.concatenate(errs),
+        np.concatenate(sess),
+        np.concatenate(surf),
+        (float(labels.min()), float(labels.max())),
+        ood=ood,
+        full_scale_g=guards.FULL_SCALE_G if full_scale_g is None else float(full_scale_g),
+        meta=meta,
+    )

@@ -1,0 +1,114 @@
+"""Input guards, each on a crafted window (brakedist.deploy.guards)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from brakedist.deploy import guards
+from brakedist.errors import InputError
+from brakedist.sim.params import SensorParams
+
+FS, L = 25_000.0, 6288
+
+
+def _noise(n=1, seed=0, scale=0.02):
+    """Windows of broadband noise with two tones, like a road: (n, 3, L) float32 in g."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(L) / FS
+    tone = 0.01 * np.sin(2 * np.pi * 300 * t) + 0.005 * np.sin(2 * np.pi * 700 * t)
+    return (scale * rng.standard_normal((n, 3, L)) + tone).astype(np.float32)
+
+
+def test_full_scale_is_the_simulated_sensors():
+    assert guards.FULL_SCALE_G == SensorParams().full_scale_g
+
+
+def test_clean_windows_have_no_signal_flags():
+    assert guards.signal_flags(_noise(3)) == [[], [], []]
+
+
+def test_nan_inf_clipped_and_flat_each_flagged():
+    x = _noise(4)
+    x[0, 1, 100] = np.nan
+    x[1, 2, 5] = np.inf
+    x[2, 0, 3000] = -500.0  # at the sensor's range
+    x[3, 2, 1000 : 1000 + guards.FLAT_RUN] = 0.125  # stuck channel
+    flags = guards.signal_flags(x)
+    assert flags[0] == ["nonfinite"] and flags[1] == ["nonfinite"]
+    assert flags[2] == ["clipped"]
+    assert flags[3] == ["flat"]
+    y = _noise(1)
+    y[0, 0, 10] = 400.0  # large but inside the range
+    y[0, 1, 0 : guards.FLAT_RUN - 1] = 0.0  # one sample short of a flat line
+    assert guards.signal_flags(y) == [[]]
+
+
+def test_rate_close_and_rational_is_resampled_far_is_refused():
+    assert guards.rate_ratio(25_000.0, FS) is None
+    assert guards.rate_ratio(25_600.0, FS) == (125, 128)
+    assert guards.rate_ratio(24_000.0, FS) == (25, 24)
+    with pytest.raises(InputError, match="within 10%"):
+        guards.rate_ratio(44_100.0, FS)
+    with pytest.raises(InputError, match="no ratio"):
+        guards.rate_ratio(25_001.37, FS)
+
+
+def test_resampled_tone_matches_the_tone_at_the_models_rate():
+    t_in = np.arange(int(0.3 * 25_600)) / 25_600
+    sig = np.stack([np.sin(2 * np.pi * 300 * t_in)] * 3, axis=1).astype(np.float32)
+    out, flagged = guards.resample(sig, 25_600.0, FS)
+    assert flagged and abs(out.shape[0] - 0.3 * FS) <= 1
+    t_out = np.arange(out.shape[0]) / FS
+    core = slice(200, -200)  # away from the filter's edges
+    assert np.max(np.abs(out[core, 0] - np.sin(2 * np.pi * 300 * t_out[core]))) < 1e-2
+    same, flagged = guards.resample(sig, FS, FS)
+    assert not flagged and same is sig
+
+
+def _reference(seed=0):
+    x = _noise(40, seed=seed)
+    spec = guards.log_spectrum(x, FS)
+    sess = np.repeat(np.arange(8), 5)
+    cal = guards.log_spectrum(_noise(20, seed=seed + 1), FS)
+    return guards.fit_reference(spec, sess, cal, FS, L)
+
+
+def test_spectral_guard_flags_a_sine_sweep_not_more_of_the_same():
+    ref = _reference()
+    cal = {"ood": ref, "label_range_ft": [10.0, 40.0]}
+    same = _noise(10, seed=7)
+    assert guards.window_flags(same, np.full(10, 20.0), cal, FS) == [[]] * 10
+    t = np.arange(L) / FS
+    sweep = 0.02 * np.sin(2 * np.pi * (100 * t + 0.5 * 4900 / t[-1] * t**2))
+    x = (np.tile(sweep, (1, 3, 1)) + 1e-3 * np.random.default_rng(1).standard_normal((1, 3, L)))
+    assert guards.window_flags(x.astype(np.float32), np.array([20.0]), cal, FS) == [
+        ["ood_spectrum"]
+    ]
+
+
+def test_prediction_outside_the_trained_labels_and_resampling_are_flagged():
+    cal = {"label_range_ft": [10.0, 40.0]}
+    flags = guards.window_flags(_noise(3), np.array([9.0, 20.0, 41.0]), cal, FS, resampled=True)
+    assert flags == [["ood_label", "resampled"], ["resampled"], ["ood_label", "resampled"]]
+
+
+@pytest.mark.slow
+def test_fresh_sessions_of_the_car_pass_the_spectral_guard(tmp_path):
+    """The reference from one simulated set; a fresh set of the same car gets no flag."""
+    from brakedist.data.dataset import load_dataset
+    from brakedist.data.windows import build_windows, gather
+    from brakedist.sim import ProtocolConfig, simulate_dataset
+
+    def spectra(seed, n):
+        cfg = ProtocolConfig(seed=seed, car_seed=0, sessions_per_surface=n)
+        ds = load_dataset(simulate_dataset(tmp_path / f"s{seed}", cfg, progress=False))
+        t = build_windows(ds, range(ds.n_sessions), L)
+        return guards.log_spectrum(gather(ds, t), FS), t.session, gather(ds, t)
+
+    tr, tr_s, _ = spectra(0, 4)
+    cal, _, _ = spectra(11, 3)
+    ref = guards.fit_reference(tr, tr_s, cal, FS, L)
+    _, _, x = spectra(12, 2)
+    flags = guards.window_flags(x, None, {"ood": ref}, FS)
+    assert sum("ood_spectrum" in f for f in flags) == 0, len(flags)
