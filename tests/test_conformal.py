@@ -103,3 +103,17 @@ def test_from_dict_refuses_other_files():
         Calibration.from_dict({"format": "something else"})
     with pytest.raises(InputError):
         Calibration.from_dict({"format": "brakedist-calibration-1", "half_width_ft": 3})
+
+
+def test_interval_figure_has_a_panel_per_surface(tmp_path, monkeypatch):
+    monkeypatch.setenv("MPLCONFIGDIR", str(tmp_path))
+    from brakedist.report.figures import intervals_figure, to_png
+
+    ses = np.repeat(np.array(["a", "b", "c", "d"]), 3)
+    surf = np.repeat(np.array(["asphalt", "asphalt", "concrete", "concrete"]), 3)
+    y = np.repeat([10.0, 20.0, 15.0, 30.0], 3)
+    p = y + np.tile([-1.0, 0.0, 1.0], 4)
+    fig = intervals_figure(y, p, p - 2, p + 2, ses, surf)
+    assert len(fig.axes) == 2
+    assert "cover 100%" in fig.axes[0].get_title()
+    assert to_png(fig)[:4] == b"\x89PNG"

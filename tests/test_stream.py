@@ -176,3 +176,37 @@ def test_follow_reads_a_growing_file(tmp_path):
     got = list(follow_lines(path, poll_s=0.02, idle_timeout_s=1.0))
     th.join()
     assert got == lines
+
+
+@pytest.mark.slow
+def test_calibrate_evaluate_and_stream_commands_end_to_end(tiny_dataset, tmp_path):
+    """train -> calibrate (the run's own set: its test sessions) -> evaluate -> stream."""
+    from typer.testing import CliRunner
+
+    from brakedist.cli import app
+
+    runner = CliRunner()
+    run = tmp_path / "run"
+    args = ["train", str(tiny_dataset), "--model", "linear", "--preset", "quick"]
+    r = runner.invoke(app, [*args, "--length", "2000", "--out", str(run), "--quiet"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["calibrate", str(run), "--data", str(tiny_dataset), "--json",
+                            "--quiet"])
+    assert r.exit_code == 0, r.output
+    cal = json.loads(r.stdout)
+    assert cal["meta"]["calibration_sessions"] == "the run's test sessions"
+    assert (run / "calibration.json").is_file()
+    r = runner.invoke(app, ["evaluate", str(run), "--json", "--quiet"])
+    assert r.exit_code == 0, r.output
+    m = json.loads(r.stdout)
+    assert m["intervals"]["note"].startswith("on the calibration sessions")
+    head = (run / "predictions.csv").read_text().splitlines()[0].split(",")
+    assert head[-6:] == ["lo80_ft", "hi80_ft", "lo90_ft", "hi90_ft", "lo95_ft", "hi95_ft"]
+    csv = sorted((tiny_dataset / "brake_data_csv").glob("*.csv"))[0].read_bytes()
+    r = runner.invoke(app, ["stream", str(run)], input=csv)
+    assert r.exit_code == 0, r.output
+    lines = [json.loads(s) for s in r.stdout.splitlines()]
+    assert lines and all({"time_s", "estimate_ft", "interval_ft", "flags", "latency_ms"}
+                         <= set(x) for x in lines)
+    r = runner.invoke(app, ["stream", str(run)], input=b"not,a,header\n1,2,3\n")
+    assert r.exit_code == 2 and "header" in r.output

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from brakedist.deploy import guards
 from brakedist.errors import InputError
 
 #: Nominal coverage levels, and their keys in JSON ("80", "90", "95").
@@ -244,6 +245,35 @@ def interval(
     return out
 
 
+def annotate(
+    x: np.ndarray,
+    pred_ft: np.ndarray,
+    calibration: dict | None,
+    fs: float,
+    *,
+    resampled: bool = False,
+    surface: str | None = None,
+) -> list[dict]:
+    """``{"flags", "interval_ft"}`` for each window: what ``predict --json`` adds per window.
+
+    Args:
+        x: (n, 3, L) windows in g (as the model saw them).
+        pred_ft: (n,) predictions (NaN where none was made).
+        calibration: the predictor's calibration JSON, or None (flags of the signal only,
+            no interval).
+        fs: the model's sample rate, Hz.
+        resampled: the windows were resampled to ``fs``.
+        surface: the surface if known (None: the widest calibrated interval).
+    """
+    cal = Calibration.from_dict(calibration) if calibration else None
+    flags = guards.window_flags(x, pred_ft, calibration, fs, resampled=resampled)
+    out = []
+    for p, f in zip(np.asarray(pred_ft, float).tolist(), flags, strict=True):
+        out.append({"flags": f, "interval_ft": interval(p if np.isfinite(p) else None, f, cal,
+                                                        surface)})
+    return out
+
+
 def interval_columns(
     pred: np.ndarray, surface: Sequence[str], cal: Calibration
 ) -> dict[str, np.ndarray]:
@@ -366,7 +396,6 @@ def calibrate_run(
 
     from brakedist.data.dataset import load_dataset
     from brakedist.data.windows import build_windows, gather, labels_for
-    from brakedist.deploy import guards
     from brakedist.deploy.runtime import load_predictor
     from brakedist.experiments.runs import load_run, split_for
 

@@ -142,6 +142,11 @@ def read_runs(run_dir: Path) -> tuple[dict, dict]:
                     ),
                     "file": np.array([x for p in parts for x in p["file"]]),
                 }
+                if all("hi90_ft" in p for p in parts):  # `evaluate` with a calibration
+                    for c in ("lo90_ft", "hi90_ft"):
+                        preds[model_dir.name][proto_dir.name][c] = np.array(
+                            [float(x) if x else np.nan for p in parts for x in p[c]]
+                        )
     return curves, preds
 
 

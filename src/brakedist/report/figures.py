@@ -441,3 +441,61 @@ def label_vs_oracle_figure(
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     return fig
+
+
+def intervals_figure(
+    label_ft: Sequence[float],
+    prediction_ft: Sequence[float],
+    lo_ft: Sequence[float],
+    hi_ft: Sequence[float],
+    session: Sequence[str],
+    surfaces: Sequence[str],
+    level: str = "90",
+) -> Figure:
+    """Calibrated intervals per test session, sorted by label, one panel per surface.
+
+    Each session shows its windows' median prediction with the median interval, and its
+    measured distance; a planner reads the upper end (braking distance is a one-sided risk).
+
+    Args:
+        label_ft: label per window.
+        prediction_ft: prediction per window.
+        lo_ft: lower bound per window (NaN where withheld).
+        hi_ft: upper bound per window.
+        session: session (file) per window.
+        surfaces: surface per window.
+        level: the level shown, for the title.
+
+    Returns:
+        One panel per surface.
+    """
+    y, p = np.asarray(label_ft, float), np.asarray(prediction_ft, float)
+    lo, hi = np.asarray(lo_ft, float), np.asarray(hi_ft, float)
+    ses, surf = np.asarray(session), np.asarray(surfaces)
+    names = sorted(set(surf.tolist()))
+    fig = _figure(3.4, width_in=WIDTH_IN)
+    axes = fig.subplots(1, max(1, len(names)), squeeze=False)[0]
+    if not names:
+        _empty(axes[0], "no intervals")
+        return fig
+    for ax, name in zip(axes, names, strict=False):
+        ids = sorted(set(ses[surf == name].tolist()))
+        rows = []
+        for s in ids:
+            k = (ses == s) & (surf == name)
+            rows.append((y[k][0], np.median(p[k]), np.median(lo[k]), np.median(hi[k]),
+                         float(np.mean((y[k] >= lo[k]) & (y[k] <= hi[k])))))
+        rows.sort()
+        lab, med, l_, h_, cov = (np.array(c) for c in zip(*rows, strict=True))
+        x = np.arange(len(rows))
+        c = surface_color(name)
+        ax.vlines(x, l_, h_, color=c, alpha=0.5, lw=3, label=f"{level} % interval")
+        ax.scatter(x, med, s=10, color=c, label="median prediction")
+        ax.scatter(x, lab, s=14, color="black", marker="x", label="measured")
+        ax.set_title(f"{name}: {level} % intervals cover {np.mean(cov):.0%} of windows "
+                     f"({len(rows)} sessions)", fontsize=10)
+        ax.set_xlabel("test session, sorted by measured distance")
+        ax.set_ylabel("braking distance (ft)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    return fig

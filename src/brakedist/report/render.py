@@ -118,6 +118,13 @@ def render_figures(data: RunData) -> dict[str, bytes | None]:
     out["error_by_group"] = png(F.error_by_group_figure(sel)) if sel else None
     out["raw_windows"] = png(F.raw_windows_figure(data.windows)) if data.windows else None
     out["spectra"] = png(F.spectra_figure(data.windows)) if data.windows else None
+    # The first model whose session folds carry calibrated intervals (`evaluate` wrote them).
+    ivl = [d["session"] for d in data.predictions.values() if "hi90_ft" in d.get("session", {})]
+    if ivl:
+        d = ivl[0]
+        out["intervals"] = png(F.intervals_figure(
+            d["label_ft"], d["prediction_ft"], d["lo90_ft"], d["hi90_ft"], d["file"], d["surface"]
+        ))
     if data.oracle is not None:
         o = data.oracle
         out["label_vs_oracle"] = png(

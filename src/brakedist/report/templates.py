@@ -110,6 +110,12 @@ comparable with its figures.</p>
 <h2 id="predictions">Predicted against measured distance</h2>
 {{ figure("pred_vs_measured", "Every test window of every fold, coloured by surface; on the "
   "black identity line a prediction is exact. Labels are whole feet, hence the columns.") }}
+{%- if figures.get("intervals") %}
+<h2 id="intervals">Calibrated intervals</h2>
+{{ figure("intervals", "90 % split-conformal intervals (calibrated on held-out sessions, per "
+  "surface) of each test session: bar = median interval of its windows, dot = median "
+  "prediction, cross = measured. A planner uses the upper bound.") }}
+{%- endif %}
 <h2 id="errors">Absolute error per speed class and surface</h2>
 {{ figure("error_by_group", "Mean absolute error of test windows per surface and nominal speed "
   "class, for our best model and the paper’s models, per protocol.") }}
