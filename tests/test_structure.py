@@ -1,0 +1,239 @@
+"""The source tree's shape (DESIGN section 6): no import loops, files of one concern, no
+hidden imports.
+
+Read from the code with ``ast`` (nothing is imported or run), over every module under
+``src/brakedist``. Each check carries the list of what is known not to meet it yet, with
+its owner; an entry that no longer applies fails too, so the lists only shrink.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+PKG = SRC / "brakedist"
+MAX_LINES = 400
+
+#: Files over MAX_LINES not split yet (path under src/brakedist -> owner).
+NOT_YET_SPLIT = {
+    "experiments/reproduce.py": "lead: profiles and results",
+    "experiments/runs.py": "lead (RunFolder)",
+    "models/ordertrack.py": "lead",
+    "train/fit.py": "C",
+    "report/figures.py": "B adds a figure",
+    "deploy/conformal.py": "B",
+}
+
+#: Import loops known today (sorted module names of the loop -> owner).
+KNOWN_CYCLES = {
+    ("brakedist.train.checkpoint", "brakedist.train.module"): "C",
+    # evaluate -> deploy.conformal -> experiments.runs -> evaluate (and deploy.runtime).
+    (
+        "brakedist.deploy.conformal",
+        "brakedist.deploy.runtime",
+        "brakedist.evaluate",
+        "brakedist.experiments.runs",
+    ): "B",
+}
+
+#: Files whose imports inside functions are not all explained yet (path -> owner).
+UNEXPLAINED_OK = {
+    "cli/data_cmds.py": "C and nobody (validate, import)",
+    "cli/deploy_cmds.py": "A",
+    "cli/learn_cmds.py": "C",
+    "cli/report_cmds.py": "nobody",
+    "cli/stream_cmds.py": "B",
+    "deploy/conformal.py": "B",
+    "deploy/export.py": "A",
+    "deploy/guards.py": "B",
+    "deploy/runtime.py": "A",
+    "deploy/stream.py": "B",
+    "evaluate.py": "B",
+    "experiments/fresh.py": "lead",
+    "experiments/reproduce.py": "lead",
+    "experiments/runs.py": "lead",
+    "experiments/sweep.py": "lead",
+    "models/ordertrack.py": "lead",
+    "report/figures.py": "B",
+    "sim/__init__.py": "C (sim writer)",
+    "train/checkpoint.py": "C",
+}
+
+
+def _files() -> list[Path]:
+    return sorted(p for p in PKG.rglob("*.py") if "egg-info" not in str(p))
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(SRC).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _targets(path: Path, tree: ast.Module, modules: set[str]) -> set[str]:
+    """The project modules a file imports, anywhere in it (functions and TYPE_CHECKING too).
+
+    ``from pkg import name`` counts as importing ``pkg.name`` where that is a module, else
+    ``pkg``. Importing ``a.b`` is not counted as importing ``a``: a package's
+    ``__init__`` that imports its modules (as ``brakedist.models`` does) makes no loop.
+    """
+    me = _module_name(path)
+    package = me if path.name == "__init__.py" else me.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name in modules)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            for a in node.names:
+                if f"{mod}.{a.name}" in modules:
+                    out.add(f"{mod}.{a.name}")
+                elif mod in modules:
+                    out.add(mod)
+    out.discard(me)
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    files = _files()
+    modules = {_module_name(p) for p in files}
+    return {_module_name(p): _targets(p, ast.parse(p.read_text()), modules) for p in files}
+
+
+def _cycles(graph: dict[str, set[str]]) -> set[tuple[str, ...]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: set[tuple[str, ...]] = set()
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.add(tuple(sorted(comp)))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_cycle_finder_finds_a_loop_and_only_loops():
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert _cycles(g) == {("a", "b", "c")}
+    assert _cycles({"a": {"b"}, "b": set()}) == set()
+
+
+def test_the_import_walker_sees_every_kind_of_import(tmp_path: Path):
+    code = (
+        "from typing import TYPE_CHECKING\n"
+        "import brakedist.units\n"
+        "from brakedist.data import cache\n"
+        "from brakedist.io import atomic_write\n"
+        "if TYPE_CHECKING:\n"
+        "    from brakedist.errors import InputError\n"
+        "def f():\n"
+        "    from . import rows\n"
+    )
+    path = PKG / "data" / "contract.py"  # any module of a package, for the relative import
+    modules = {
+        "brakedist.units",
+        "brakedist.data",
+        "brakedist.data.cache",
+        "brakedist.data.rows",
+        "brakedist.io",
+        "brakedist.errors",
+    }
+    assert _targets(path, ast.parse(code), modules) == modules - {"brakedist.data"}
+
+
+def test_no_import_loops():
+    found = _cycles(_graph())
+    new = {c: "" for c in found if c not in KNOWN_CYCLES}
+    gone = [c for c in KNOWN_CYCLES if c not in found]
+    assert not new, f"import loops: {sorted(new)}"
+    assert not gone, f"no longer loops, remove from KNOWN_CYCLES: {gone}"
+
+
+def test_files_stay_under_the_line_limit():
+    sizes = {str(p.relative_to(PKG)): len(p.read_text().splitlines()) for p in _files()}
+    over = {f: n for f, n in sizes.items() if n > MAX_LINES and f not in NOT_YET_SPLIT}
+    split = [f for f in NOT_YET_SPLIT if sizes.get(f, 0) <= MAX_LINES]
+    assert not over, f"over {MAX_LINES} lines, split by concern: {over}"
+    assert not split, f"now within the limit (or gone), remove from NOT_YET_SPLIT: {split}"
+
+
+def _explained(lines: list[str], lineno: int) -> bool:
+    """A ``#`` comment on the import's line, or above the run of imports it belongs to."""
+    if "#" in lines[lineno - 1]:
+        return True
+    i = lineno - 2
+    while i >= 0 and lines[i].strip().startswith(("import ", "from ")):
+        i -= 1
+    return i >= 0 and lines[i].strip().startswith("#")
+
+
+def _function_imports() -> list[tuple[str, int, str, bool]]:
+    """Every import inside a function: (file, line, statement, has a reason beside it)."""
+    out = []
+    for p in _files():
+        lines = p.read_text().splitlines()
+        for fn in ast.walk(ast.parse("\n".join(lines))):
+            if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.Import | ast.ImportFrom):
+                    stmt = " ".join(ln.strip() for ln in lines[node.lineno - 1 : node.end_lineno])
+                    reason = _explained(lines, node.lineno)
+                    out.append((str(p.relative_to(PKG)), node.lineno, stmt, reason))
+    return sorted(set(out))
+
+
+def test_a_comment_above_a_run_of_imports_explains_them_all():
+    lines = ["def f():", "    # why", "    import a", "    import b", "", "    import c"]
+    assert [_explained(lines, n) for n in (3, 4, 6)] == [True, True, False]
+
+
+def test_imports_inside_functions_say_why():
+    found = _function_imports()
+    bare = {f for f, _, _, reason in found if not reason}
+    new = sorted((f, n, s) for f, n, s, reason in found if not reason and f not in UNEXPLAINED_OK)
+    stale = sorted(set(UNEXPLAINED_OK) - bare)
+    assert not new, f"imports inside functions with no '# reason' beside them: {new}"
+    assert not stale, f"all explained now (or gone), remove from UNEXPLAINED_OK: {stale}"
+
+
+def test_the_model_registry_imports_no_model():
+    # As in timm: the models register themselves; the package's __init__ imports them.
+    g = _graph()
+    models = {
+        m for m in g if m.startswith("brakedist.models.") and m != "brakedist.models.registry"
+    }
+    assert not g["brakedist.models.registry"] & models
+    assert {"brakedist.models.linear", "brakedist.models.resnet", "brakedist.models.ours"} <= g[
+        "brakedist.models"
+    ]
