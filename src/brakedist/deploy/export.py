@@ -12,6 +12,7 @@ it writes is read by :mod:`brakedist.deploy.runtime` with onnxruntime alone.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import logging
 import os
@@ -23,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from brakedist import __version__
@@ -40,12 +42,60 @@ N_TEST = 512
 INPUT_NAME, OUTPUT_NAME = "x", "distance_ft"
 
 
+class _Conv1dAs2d(nn.Module):
+    """A ``Conv1d`` computed as a ``Conv2d`` on ``(B, C, 1, L)``: the same numbers.
+
+    ONNX Runtime's blocked-channel (NCHWc) convolutions, its fastest on x86, serve 2D
+    convolutions only: as 1D, resnet1d ran at ~35 % of a one-core sgemm; as 2D with the
+    runtime's small calls, ~60 % (benchmarks/bench_inference.py measures both).
+    """
+
+    def __init__(self, conv: nn.Conv1d):
+        super().__init__()
+        self.weight = nn.Parameter(conv.weight.detach()[:, :, None, :].clone())
+        self.bias = None if conv.bias is None else nn.Parameter(conv.bias.detach().clone())
+        self.stride, self.padding = (1, conv.stride[0]), (0, conv.padding[0])
+        self.dilation, self.groups = (1, conv.dilation[0]), conv.groups
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # x: (B, C, L) -> (B, C, 1, L) -> conv -> (B, C', L')
+        y = F.conv2d(
+            x.unsqueeze(2),
+            self.weight,
+            self.bias,
+            self.stride,
+            self.padding,
+            self.dilation,
+            self.groups,
+        )
+        return y.squeeze(2)
+
+
+def _convs_as_2d(model: nn.Module) -> nn.Module:
+    """A copy of ``model`` with each zero-padded ``Conv1d`` replaced by :class:`_Conv1dAs2d`."""
+    model = copy.deepcopy(model)
+
+    def swap(mod: nn.Module) -> None:
+        for name, child in mod.named_children():
+            if (
+                isinstance(child, nn.Conv1d)
+                and isinstance(child.padding, tuple)
+                and child.padding_mode == "zeros"
+            ):
+                setattr(mod, name, _Conv1dAs2d(child))
+            else:
+                swap(child)
+
+    swap(model)
+    return model
+
+
 class _Graph(nn.Module):
     """The exported graph: per-channel normalisation, then the registry model."""
 
-    def __init__(self, module: nn.Module):
+    def __init__(self, module: nn.Module, conv2d: bool = True):
         super().__init__()
-        self.model = module.model
+        self.model = _convs_as_2d(module.model) if conv2d else module.model
         self.register_buffer("mean", module.norm_mean.detach().clone()[None, :, None])
         self.register_buffer("std", module.norm_std.detach().clone()[None, :, None])
 
@@ -54,20 +104,21 @@ class _Graph(nn.Module):
         return self.model((x - self.mean) / self.std)
 
 
-def onnx_bytes(module: nn.Module, length: int, *, opset: int = OPSET) -> bytes:
+def onnx_bytes(module: nn.Module, length: int, *, opset: int = OPSET, conv2d: bool = True) -> bytes:
     """Export a ``BrakeRegressor`` (raw windows in, ft out) to ONNX, checked in full.
 
     Args:
         module: the trained module (``norm_mean``, ``norm_std`` and ``model``).
         length: window length, samples (fixed in the graph).
         opset: ONNX opset.
+        conv2d: export each 1D convolution as a 2D one (see :class:`_Conv1dAs2d`).
 
     Returns:
         The serialised model: one file, dynamic batch axis, no external data.
     """
     import onnx
 
-    graph = _Graph(module).eval()
+    graph = _Graph(module, conv2d).eval()
     # Batch 2 in the example: a batch of 1 would let the exporter specialise the axis.
     x = torch.zeros(2, 3, int(length))
     batch = torch.export.Dim("batch", min=1, max=1 << 20)

@@ -30,8 +30,12 @@ from brakedist.errors import InputError, excerpt
 AXES = ["ax_g", "ay_g", "az_g"]
 #: Sidecar format tag (bumped when a reader could misread an older file).
 SIDECAR_FORMAT = "brakedist-onnx-1"
-#: Windows per forward pass.
+#: Windows cut from a file at a time (bounds the copy of a long file's windows).
 BATCH = 256
+#: Windows per ONNX Runtime call. Small calls keep a window's activations in cache: resnet1d
+#: (exported with 2D convolutions) ran at ~60 % of a one-core sgemm in calls of 4 windows,
+#: ~30 % in calls of 64 (benchmarks/bench_inference.py measures both).
+ORT_CHUNK = 4
 
 
 class Predictor(Protocol):
@@ -126,13 +130,14 @@ class OnnxPredictor:
     Args:
         path: ``MODEL.onnx``; its sidecar ``MODEL.json`` must lie beside it.
         threads: intra-op threads (None: ONNX Runtime's default).
+        chunk: windows per ONNX Runtime call.
 
     Raises:
         InputError: no sidecar, a sidecar of another format, or a file ONNX Runtime
             cannot read.
     """
 
-    def __init__(self, path: str | os.PathLike, threads: int | None = None):
+    def __init__(self, path: str | os.PathLike, threads: int | None = None, chunk: int = ORT_CHUNK):
         path = Path(path)
         if not path.is_file():
             raise InputError("model file not found", file=path)
@@ -157,6 +162,7 @@ class OnnxPredictor:
                 f"not a model ONNX Runtime reads ({excerpt(str(err), 80)})", file=path
             ) from None
         self._input = self.session.get_inputs()[0].name
+        self.chunk = max(1, int(chunk))
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Distances (ft) of raw windows.
@@ -169,8 +175,10 @@ class OnnxPredictor:
         """
         x = _check_windows(x, self.contract["window_length"])
         out = np.empty(len(x), dtype=np.float64)
-        for i in range(0, len(x), BATCH):
-            out[i : i + BATCH] = self.session.run(None, {self._input: x[i : i + BATCH]})[0]
+        for i in range(0, len(x), self.chunk):
+            out[i : i + self.chunk] = self.session.run(None, {self._input: x[i : i + self.chunk]})[
+                0
+            ]
         return out
 
 
