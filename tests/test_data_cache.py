@@ -54,8 +54,11 @@ def test_changed_file_is_read_again(tiny_dataset: Path, parse_calls: list[str]):
 
 def test_same_size_same_mtime_change_is_caught(tiny_dataset: Path, parse_calls: list[str]):
     # A rewrite that keeps size and mtime (the racy case) must not be trusted blindly.
-    load_dataset(tiny_dataset)
     target = tiny_dataset / "brake_data_csv" / "session_05.csv"
+    # The racy case is a file written just before it was hashed: copytree keeps the
+    # session template's mtime, which is seconds old when other tests ran first.
+    os.utime(target)
+    load_dataset(tiny_dataset)
     st = target.stat()
     data = bytearray(target.read_bytes())
     i = data.index(b"\n", 100) - 1

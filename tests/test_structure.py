@@ -39,10 +39,9 @@ KNOWN_CYCLES = {
 
 #: Files whose imports inside functions are not all explained yet (path -> owner).
 UNEXPLAINED_OK = {
-    "cli/data_cmds.py": "C and nobody (validate, import)",
+    "cli/data_cmds.py": "C (simulate)",
     "cli/deploy_cmds.py": "A",
     "cli/learn_cmds.py": "C",
-    "cli/report_cmds.py": "nobody",
     "cli/stream_cmds.py": "B",
     "deploy/conformal.py": "B",
     "deploy/export.py": "A",

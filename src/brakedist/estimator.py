@@ -24,6 +24,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.exceptions import NotFittedError
 
+from brakedist.data.contract import PAPER_SAMPLE_RATE
 from brakedist.data.windows import Normalizer
 from brakedist.errors import InputError
 from brakedist.modelfile import META_KEY, read_model_file
@@ -132,7 +133,7 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         self,
         model: str = "specnet",
         preset: str = "default",
-        sample_rate: float = 25_000.0,
+        sample_rate: float = PAPER_SAMPLE_RATE,
         length: int | None = None,
         seed: int = 0,
         max_epochs: int | None = None,
@@ -195,7 +196,7 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             raise InputError(f"length={length} but X holds windows of {x.shape[2]} samples")
         kw = dict(self.model_kwargs or {})
         cfg = self._config()  # unknown preset: one line before any work
-        check_length(self.model, length, **kw)
+        check_length(self.model, length, fs, **kw)
         tr, va = _validation_split(x.shape[0], groups, float(self.val_fraction), int(self.seed))
         x_tr = x[tr]
         norm = Normalizer.from_windows(x_tr)

@@ -8,12 +8,14 @@ import typer
 
 from brakedist.cli.app import command
 from brakedist.data.contract import PAPER_LENGTH
+from brakedist.io import json_text
 
 # ---- validate -----------------------------------------------------------------------
 
 
 def _print_summary(s: dict) -> None:
     """The summary as rich tables on stdout."""
+    # rich's console and tables load only when a summary is printed as tables.
     from rich.console import Console
     from rich.table import Table
 
@@ -71,6 +73,7 @@ def validate(
 
     Exit 0 when it is valid; exit 2 with one line per problem on stderr otherwise.
     """
+    # Per command: `brakedist --help` must not load the data layer (pyarrow).
     from brakedist.data.validate import validate_dataset
 
     summary, problems = validate_dataset(
@@ -82,8 +85,6 @@ def validate(
         raise typer.Exit(2)
     assert summary is not None
     if as_json:
-        from brakedist.io import json_text
-
         typer.echo(json_text(summary))  # strict JSON: never NaN or Infinity
     else:
         _print_summary(summary)

@@ -17,6 +17,7 @@ def report(
     ),
 ) -> None:
     """Write RUN/report.html: results, sweep, curves, errors and data, every image embedded."""
+    # Per command: matplotlib, Jinja2 and the data layer load only for a report.
     from brakedist.report import write_report
 
     path = write_report(run, out)
