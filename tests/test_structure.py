@@ -9,6 +9,8 @@ its owner; an entry that no longer applies fails too, so the lists only shrink.
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -236,3 +238,19 @@ def test_the_model_registry_imports_no_model():
     assert {"brakedist.models.linear", "brakedist.models.resnet", "brakedist.models.ours"} <= g[
         "brakedist.models"
     ]
+
+
+def test_the_contract_loads_no_pyarrow_and_the_models_package_fills_the_registry():
+    # brakedist.data resolves its names lazily, so the models (which take PAPER_LENGTH from
+    # the contract) and the CLI's --help do not pay for pyarrow.
+    code = (
+        "import sys\n"
+        "import brakedist.data.contract\n"
+        "assert 'pyarrow' not in sys.modules, 'pyarrow loaded'\n"
+        "from brakedist.models.registry import model_names\n"
+        "print(' '.join(model_names()))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    ).stdout.split()
+    assert {"linear", "resnet1d", "resnet2d", "specnet", "physnet", "resnet1d_gap"} <= set(out)
