@@ -74,7 +74,9 @@ def stream_cmd(
     from brakedist.deploy.runtime import load_predictor
     from brakedist.deploy.stream import Streamer, follow_lines, run_stream
 
-    pred = load_predictor(model)
+    # One intra-op thread: a hop is one window (batch 1), and ONNX Runtime's thread pool
+    # spinning on a shared core costs more than it gains (measured in bench_stream.py).
+    pred = load_predictor(model, threads=1)
     name = str(follow) if follow is not None else "<stdin>"
     streamer = Streamer(pred, surface=surface, name=name)
     lines = (

@@ -120,6 +120,9 @@ class Streamer:
         self._pending: list[np.ndarray] = []  # rows before the rate is known (< RATE_ROWS)
         self._pending_bad: list[int] = []
         self.rows_seen = 0
+        # One prediction before the first row: the first hop's latency is then the model's,
+        # not the import and graph build of a lazily loaded predictor.
+        predictor.predict(np.zeros((1, 3, self.L), dtype=np.float32))
 
     def _setup(self, rate: float) -> None:
         """Size the ring for the input's rate (resampled when close, refused when far)."""
