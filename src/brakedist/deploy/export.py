@@ -171,15 +171,20 @@ def quantize_int8(model: bytes, calibration: np.ndarray) -> bytes:
         f32, pre, q8 = (Path(tmp) / n for n in ("f32.onnx", "pre.onnx", "int8.onnx"))
         f32.write_bytes(model)
         quant_pre_process(str(f32), str(pre), skip_symbolic_shape=True)
-        quantize_static(
-            str(pre),
-            str(q8),
-            _Windows(calibration),
-            quant_format=QuantFormat.QDQ,
-            activation_type=QuantType.QUInt8,
-            weight_type=QuantType.QInt8,
-            per_channel=True,
-        )
+        # Its root-logger notes (per-channel axes of BN weights it leaves float) are noise.
+        logging.disable(logging.WARNING)
+        try:
+            quantize_static(
+                str(pre),
+                str(q8),
+                _Windows(calibration),
+                quant_format=QuantFormat.QDQ,
+                activation_type=QuantType.QUInt8,
+                weight_type=QuantType.QInt8,
+                per_channel=True,
+            )
+        finally:
+            logging.disable(logging.NOTSET)
         proto = onnx.load(str(q8))
     onnx.checker.check_model(proto, full_check=True)
     return proto.SerializeToString()
