@@ -112,3 +112,39 @@ def test_fresh_sessions_of_the_car_pass_the_spectral_guard(tmp_path):
     _, _, x = spectra(12, 2)
     flags = guards.window_flags(x, None, {"ood": ref}, FS)
     assert sum("ood_spectrum" in f for f in flags) == 0, len(flags)
+
+
+class _StandIn:
+    """A Predictor (brakedist.deploy.runtime's interface): 20 ft plus a window's az mean."""
+
+    def __init__(self, calibration):
+        self.contract = {"sample_rate": FS, "window_length": L}
+        self.calibration = calibration
+
+    def predict(self, x):
+        return 20.0 + np.asarray(x, np.float64)[:, 2, :].mean(axis=1)
+
+
+def test_predict_file_resamples_a_close_rate_and_annotates_each_window(tmp_path):
+    from brakedist.deploy.conformal import fit_calibration
+    from brakedist.deploy.runtime import predict_file
+
+    rate = 25_600.0
+    n = int(0.9 * rate)
+    t = np.arange(n) / rate
+    x = (0.01 * np.random.default_rng(0).standard_normal((n, 3))).astype(np.float32)
+    path = tmp_path / "s.csv"
+    path.write_text("time_s,ax_g,ay_g,az_g\n" + "".join(
+        f"{ti:.9f},{a:.7g},{b:.7g},{c:.7g}\n" for ti, (a, b, c) in zip(t, x, strict=True)
+    ))
+    ses = np.repeat(np.arange(40), 3)
+    cal = fit_calibration(np.abs(np.random.default_rng(1).standard_normal(ses.size)), ses,
+                          np.where(ses < 20, "asphalt", "concrete"), (0.0, 100.0)).to_dict()
+    res = predict_file(_StandIn(cal), path, surface="asphalt")
+    w = res["windows"]
+    assert len(w) == (int(0.9 * FS) - L) // (L // 2) + 1
+    assert [v["start"] for v in w[:2]] == [0, round(L // 2 * rate / FS)]  # rows of the file
+    assert all(v["flags"] == ["resampled"] for v in w)
+    lo, hi = w[0]["interval_ft"]["90"]
+    half = cal["half_width_ft"]["asphalt"]["90"] * 1.5  # resampled: widened
+    assert hi - lo == pytest.approx(2 * half, abs=2e-3)

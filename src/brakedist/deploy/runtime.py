@@ -24,6 +24,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from brakedist import __version__
+from brakedist.deploy import guards
+from brakedist.deploy.conformal import annotate
 from brakedist.errors import InputError, excerpt
 
 #: Axes of a window, in the order the models read them.
@@ -317,7 +319,12 @@ def load_predictor(path: str | os.PathLike, *, threads: int | None = None) -> Pr
 
 
 def predict_file(
-    pred: Predictor, path: str | os.PathLike, *, start: int | None = None, stop: int | None = None
+    pred: Predictor,
+    path: str | os.PathLike,
+    *,
+    start: int | None = None,
+    stop: int | None = None,
+    surface: str | None = None,
 ) -> dict:
     """Predict each window (hop L/2) of ``[start, stop)`` of a session file.
 
@@ -327,14 +334,19 @@ def predict_file(
             ``.tdms``, ``.wav``; see :mod:`brakedist.data.formats`).
         start: first row (0-based; default 0).
         stop: one past the last row (default: the end).
+        surface: the road surface if known, for the interval (None: the wider of the
+            calibrated surfaces').
 
     Returns:
-        ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft"}],
-        "median_ft"}``: the same for every kind of model file.
+        ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft",
+        "flags", "interval_ft"}], "median_ft"}``: the same for every kind of model file.
+        ``flags`` and ``interval_ft`` (``{"80": [lo, hi], ...}``, None when withheld or
+        uncalibrated) come from :func:`brakedist.deploy.conformal.annotate`.
 
     Raises:
         InputError: a session file that breaks the contract, a span outside the file or
-            shorter than one window, a sample rate other than the model's, a NaN.
+            shorter than one window, a sample rate far from the model's (a close one is
+            resampled and flagged), a NaN.
     """
     from brakedist.data.contract import window_starts
     from brakedist.data.session import read_session
@@ -342,12 +354,6 @@ def predict_file(
     L = int(pred.contract["window_length"])
     fs = float(pred.contract["sample_rate"])
     sig, rate = read_session(Path(path), str(path))
-    if abs(rate - fs) > 1e-6 * fs:
-        raise InputError(
-            f"sampled at {rate:g} Hz; the model was trained at {fs:g} Hz "
-            f"(brakedist import --sample-rate {fs:g} resamples a data set)",
-            file=path,
-        )
     n = sig.shape[0]
     a = 0 if start is None else int(start)
     b = n if stop is None else int(stop)
@@ -357,24 +363,33 @@ def predict_file(
     if not np.isfinite(span).all():
         row = int(np.flatnonzero(~np.isfinite(span).all(axis=1))[0]) + a + 1
         raise InputError("NaN or infinite sample", file=path, row=row)
-    rel = window_starts(b - a, L)
+    try:  # a close rate (25.6 kS/s) is resampled and flagged; a far one refused
+        span, resampled = guards.resample(span, rate, fs)
+    except InputError as err:
+        raise InputError(err.message, file=path) from None
+    rel = window_starts(span.shape[0], L)
     if rel.size == 0:
         raise InputError(
             f"span of {b - a} rows is shorter than one window of {L} samples", file=path
         )
     view = np.lib.stride_tricks.sliding_window_view(span, L, axis=0)  # (n-L+1, 3, L)
     out = np.empty(len(rel), dtype=np.float64)
+    notes: list[dict] = []
     # A batch at a time: never all windows copied at once (a long file has thousands).
     for i in range(0, len(rel), BATCH):
-        out[i : i + BATCH] = pred.predict(
-            np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
-        )
+        x = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
+        out[i : i + BATCH] = pred.predict(x)
+        notes += annotate(x, out[i : i + BATCH], pred.calibration, fs, resampled=resampled,
+                          surface=surface)
+    # Starts are rows of the file (at its own rate, when it was resampled).
+    file_rows = np.round(rel * (rate / fs)).astype(np.int64) if resampled else rel
     return {
         "file": str(path),
         "window_length": L,
         "sample_rate": fs,
         "windows": [
-            {"start": int(s + a), "prediction_ft": float(p)} for s, p in zip(rel, out, strict=True)
+            {"start": int(s + a), "prediction_ft": float(p), **note}
+            for s, p, note in zip(file_rows, out, notes, strict=True)
         ],
         "median_ft": float(np.median(out)),
     }
