@@ -3,12 +3,15 @@
 The score is a window's absolute error ``|prediction - label|`` in ft. Windows of one
 session share its label and overlap by half, so they are not exchangeable with each other;
 sessions are. Each session therefore counts once: its windows' errors form one empirical
-CDF ``F_s``, the calibration CDF is their average ``F(t) = mean_s F_s(t)`` (the "pooled CDF"
+CDF ``F_s``, the calibration CDF is their average ``F(t) = mean_s F_s(t)`` ("CDF pooling"
 of Dunn, Wasserman & Ramdas, *Distribution-free prediction sets for two-layer hierarchical
-models*, JASA 2022), and the level-``1 - a`` half-width is the smallest ``t`` with
-``F(t) >= (1 - a)(n + 1) / n`` over the ``n`` calibration sessions: the usual split-conformal
-finite-sample correction with sessions as the unit. The interval ``[pred - q, pred + q]``
-then covers a window of a new session of that surface about ``1 - a`` of the time. A
+models*, JASA 2023), and the level-``1 - a`` half-width is the smallest ``t`` with
+``F(t) >= (1 - a)(n + 1) / n`` over the ``n`` calibration sessions: split conformal's
+correction with sessions as the unit. The interval ``[pred - q, pred + q]`` then covers a
+window of a new session of that surface about ``1 - a`` of the time. CDF pooling's
+coverage is asymptotic (the paper proves a finite-sample guarantee only for repeated
+subsampling, at wider intervals); the finite-sample behaviour is what
+``benchmarks/check_intervals.py`` measures on fresh sessions. A
 session's median or max error would instead calibrate the session's summary (the median
 under-covers single windows, the max over-covers them), and one random window per session
 throws most windows away. Where ``(1 - a)(n + 1) > n`` no finite ``q`` exists and the
