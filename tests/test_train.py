@@ -86,13 +86,14 @@ def test_presets():
 
 
 def test_sampler_depends_on_seed_and_epoch_only():
-    s = EpochSeededSampler(50, seed=3)
+    s = EpochSeededSampler(50, seed=3, batch_size=8)
     a = list(s)
     s.set_epoch(1)
     b = list(s)
     torch.manual_seed(123)  # the global RNG must not matter
     s.set_epoch(0)
-    assert list(s) == a and a != b and sorted(a) == list(range(50))
+    assert list(s) == a and a != b and sorted(sum(a, [])) == list(range(50))
+    assert [len(x) for x in a] == [8] * 6 + [2]  # whole batches, the last one short
 
 
 # -- fit -----------------------------------------------------------------------------------
@@ -119,7 +120,8 @@ def test_checkpoint_holds_config_and_contract(run, data):
     meta = ckpt["brakedist"]
     assert meta["model"] == "specnet" and meta["length"] == L
     cfg = TrainConfig.from_preset("quick", epochs=4, scheduler="cosine")
-    assert meta["train_config"] == cfg.to_dict()
+    # "auto" precision is saved as the one trained with (fp32 for specnet on a CPU).
+    assert meta["train_config"] == {**cfg.to_dict(), "precision": "32"}
     c = meta["contract"]
     assert c["sample_rate"] == SR and c["window_length"] == L
     assert c["channels"] == ["ax_g", "ay_g", "az_g"] and c["input_form"] == "1d"

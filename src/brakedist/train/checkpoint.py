@@ -22,6 +22,10 @@ from brakedist.modelfile import META_KEY, read_model_file
 __all__ = ["META_KEY", "AtomicCheckpointIO", "load_checkpoint", "predict", "read_checkpoint"]
 
 
+# The file Lightning's ddp_spawn launcher writes rank 0's final weights to (a state dict).
+_SPAWN_WEIGHTS = ".temp.ckpt"
+
+
 def chmod_default(path: str | os.PathLike) -> None:
     """Give a ``mkstemp`` file (mode 0600) the mode a plain ``open`` would give it.
 
@@ -104,6 +108,10 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         Raises:
             InputError: see :func:`read_checkpoint`.
         """
+        if Path(path).name == _SPAWN_WEIGHTS:
+            # ddp_spawn hands rank 0's weights back through a bare state dict it wrote
+            # itself; still read weights-only.
+            return torch.load(path, map_location="cpu", weights_only=True)
         return read_checkpoint(path)
 
 

@@ -9,6 +9,8 @@ from brakedist.errors import InputError
 
 _OPTIMIZERS = ("sgd", "adamw")
 _SCHEDULERS = ("none", "cosine")
+PRECISIONS = ("auto", "32", "bf16")
+STRATEGIES = ("auto", "ddp", "ddp_spawn")
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,15 @@ class TrainConfig:
         scheduler: ``"none"`` or ``"cosine"`` (cosine annealing over ``epochs``, per epoch).
         grad_clip: gradient-norm clip; 0 turns it off.
         num_workers: DataLoader workers (0: load in the main process).
+        precision: ``"32"`` (fp32), ``"bf16"`` (Lightning's ``bf16-mixed``: bf16 autocast,
+            fp32 weights) or ``"auto"``: per model and device, as measured
+            (:func:`brakedist.train.fit.resolve_precision`).
+        devices: processes (one per GPU, or CPU processes) training data-parallel; the
+            batch size is the global batch (each process takes ``batch_size / devices``), so
+            the optimisation does not depend on the number of devices.
+        strategy: ``"auto"`` (Lightning's: ``ddp`` for several devices), ``"ddp"`` (one
+            process per device, launched by Lightning, torchrun or SLURM) or ``"ddp_spawn"``
+            (processes spawned from this one: notebooks, tests).
     """
 
     preset: str = "default"
@@ -43,6 +54,9 @@ class TrainConfig:
     scheduler: str = "cosine"
     grad_clip: float = 1.0
     num_workers: int = 0
+    precision: str = "auto"
+    devices: int = 1
+    strategy: str = "auto"
 
     def __post_init__(self) -> None:
         if self.optimizer not in _OPTIMIZERS:
@@ -53,6 +67,17 @@ class TrainConfig:
             raise InputError(f"lr must be positive, got {self.lr}")
         if self.epochs < 1 or self.batch_size < 1:
             raise InputError("epochs and batch_size must be at least 1")
+        if self.precision not in PRECISIONS:
+            raise InputError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.strategy not in STRATEGIES:
+            raise InputError(f"strategy must be one of {STRATEGIES}, got {self.strategy!r}")
+        if self.devices < 1:
+            raise InputError(f"devices must be at least 1, got {self.devices}")
+        if self.batch_size % self.devices:
+            raise InputError(
+                f"batch_size {self.batch_size} must be a multiple of devices {self.devices} "
+                "(it is the global batch, split evenly)"
+            )
         if self.patience < 0 or self.grad_clip < 0 or self.num_workers < 0:
             raise InputError("patience, grad_clip and num_workers must be >= 0")
 

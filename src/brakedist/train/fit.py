@@ -12,7 +12,7 @@ import time
 import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, redirect_stdout
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,7 @@ from lightning.pytorch.callbacks import (
     ModelSummary,
     TQDMProgressBar,
 )
-from torch.utils.data import DataLoader, Sampler, TensorDataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
@@ -35,6 +35,10 @@ from brakedist.train.config import TrainConfig
 from brakedist.train.module import BrakeRegressor
 
 CURVE_FIELDS = ("epoch", "train_l1", "val_l1", "lr")
+
+# bf16 autocast pays on a CPU with AMX / AVX512-BF16 only for some models (measured by
+# benchmarks/bench_train.py on this project's 2-core Xeon; see README "Training speed").
+_BF16_ON_CPU = frozenset({"resnet2d"})
 
 
 @dataclass(frozen=True)
@@ -60,20 +64,39 @@ class FitResult:
     seconds: float
 
 
-class EpochSeededSampler(Sampler[int]):
-    """Random permutation drawn from a generator seeded with ``seed + epoch``.
+def _rank_world() -> tuple[int, int]:
+    """This process's rank and the number of processes (0, 1 outside DDP)."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+class EpochSeededSampler(Sampler[list[int]]):
+    """Batches of a random permutation drawn from a generator seeded with ``seed + epoch``.
 
     The order of epoch ``e`` depends only on ``(seed, e)``, never on the global RNG, so a
     resumed run sees the same batches as an uninterrupted one. Lightning calls
-    ``set_epoch`` before each training epoch.
+    ``set_epoch`` before each training epoch. It yields whole batches of indices (one
+    fancy-index gather per batch, no per-window fetch and collate).
+
+    Under DDP (read when iterated, so it works for spawned processes) process ``r`` of
+    ``w`` takes the windows of each global batch at positions ``r, r + w, ...``: the
+    processes' batches together are exactly the one-process batch, so with the gradients
+    averaged the optimisation is that of one process (up to float summation order, and
+    BatchNorm statistics, which are per process on CPU). Every process runs the same
+    number of steps (DDP needs it); a permutation tail that cannot be split evenly
+    (fewer than ``w`` windows) is dropped, and so is a last batch of one window per
+    process (BatchNorm cannot train on it).
 
     Args:
         n: dataset size.
         seed: base seed.
+        batch_size: global batch size (a multiple of the number of processes).
     """
 
-    def __init__(self, n: int, seed: int):
+    def __init__(self, n: int, seed: int, batch_size: int = 1):
         self.n, self.seed, self.epoch = int(n), int(seed), 0
+        self.batch_size = int(batch_size)
 
     def set_epoch(self, epoch: int) -> None:
         """Select the epoch whose permutation ``__iter__`` yields.
@@ -83,12 +106,67 @@ class EpochSeededSampler(Sampler[int]):
         """
         self.epoch = int(epoch)
 
-    def __iter__(self) -> Iterator[int]:
+    def _bounds(self) -> list[tuple[int, int]]:
+        _, w = _rank_world()
+        stop = self.n - self.n % w
+        out = [(a, min(a + self.batch_size, stop)) for a in range(0, stop, self.batch_size)]
+        if len(out) > 1 and out[-1][1] - out[-1][0] == w < self.batch_size:
+            out.pop()
+        return out
+
+    def __iter__(self) -> Iterator[list[int]]:
+        r, w = _rank_world()
         g = torch.Generator().manual_seed(self.seed + self.epoch)
-        return iter(torch.randperm(self.n, generator=g).tolist())
+        perm = torch.randperm(self.n, generator=g)
+        for a, b in self._bounds():
+            yield perm[a + r : b : w].tolist()
 
     def __len__(self) -> int:
-        return self.n
+        return len(self._bounds())
+
+
+class _EvalBatches(Sampler[list[int]]):
+    """Consecutive batches for evaluation; process ``r`` of ``w`` takes the ``r``-th slice.
+
+    No window is repeated or dropped (unlike ``DistributedSampler``, which pads), so the
+    metrics summed across processes are exactly those of one process. Every process gets
+    at least one batch when there are at least ``w`` windows (Lightning requires it).
+    """
+
+    def __init__(self, n: int, batch_size: int):
+        self.n, self.batch_size = int(n), int(batch_size)
+
+    def _mine(self) -> tuple[range, int]:
+        r, w = _rank_world()
+        lo, hi = r * self.n // w, (r + 1) * self.n // w
+        return range(lo, hi, self.batch_size), hi
+
+    def __iter__(self) -> Iterator[list[int]]:
+        starts, hi = self._mine()
+        for a in starts:
+            yield list(range(a, min(a + self.batch_size, hi)))
+
+    def __len__(self) -> int:
+        return len(self._mine()[0])
+
+
+class _Windows(Dataset):
+    """Windows and labels held once in memory; indexed by a whole batch of indices.
+
+    Held as numpy arrays (no copy when they already are contiguous float32, as ``gather``
+    returns them): ``ddp_spawn`` pickles them by value, where torch tensors would go
+    through shared memory that small ``/dev/shm`` mounts (containers) refuse.
+    """
+
+    def __init__(self, xy: tuple[np.ndarray, np.ndarray]):
+        self.x = np.ascontiguousarray(xy[0], dtype=np.float32)
+        self.y = np.ascontiguousarray(xy[1], dtype=np.float32)
+
+    def __len__(self) -> int:
+        return len(self.y)
+
+    def __getitem__(self, idx: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.from_numpy(self.x[idx]), torch.from_numpy(self.y[idx])
 
 
 def write_csv_atomic(path: Path, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
@@ -133,7 +211,8 @@ class _Curves(Callback):
         }
         # Drop any rows from a previous, longer run of the same epochs (re-run after resume).
         pl_module.history = [r for r in pl_module.history if r["epoch"] < row["epoch"]] + [row]
-        write_csv_atomic(self.path, pl_module.history, CURVE_FIELDS)
+        if trainer.is_global_zero:
+            write_csv_atomic(self.path, pl_module.history, CURVE_FIELDS)
 
 
 class _StderrProgressBar(TQDMProgressBar):
@@ -172,6 +251,80 @@ def _stderr_is_terminal() -> bool:
         return False
 
 
+def resolve_precision(precision: str, model_name: str, device: str) -> str:
+    """The precision to train with: ``"32"`` or ``"bf16"``.
+
+    Args:
+        precision: ``"32"``, ``"bf16"`` or ``"auto"`` (per model and device, as measured).
+        model_name: registry name.
+        device: ``"cpu"`` or ``"cuda"``.
+
+    Returns:
+        ``"32"`` or ``"bf16"``.
+    """
+    if precision != "auto":
+        return precision
+    if device == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "32"
+    return "bf16" if model_name in _BF16_ON_CPU and _cpu_has_bf16() else "32"
+
+
+def _cpu_has_bf16() -> bool:
+    """Whether this CPU has native bf16 matrix units (AMX or AVX512-BF16)."""
+    cap = torch.backends.cpu.get_cpu_capability()
+    if cap in ("AVX512_BF16", "AMX"):  # not every torch build reports these
+        return True
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = f.read(65536)
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def trainer_kwargs(cfg: TrainConfig, model_name: str) -> dict[str, Any]:
+    """The Trainer's accelerator, devices, strategy, precision and determinism for ``cfg``.
+
+    ``accelerator="auto"``: a GPU where one is visible (CUDA path unverified on a GPU in
+    this project: see README), else the CPU. Deterministic kernels: required on CPU;
+    on CUDA ``warn`` (``torch.use_deterministic_algorithms(True, warn_only=True)``), as
+    some CUDA kernels have no deterministic version. Several devices: our own samplers
+    shard the data (``use_distributed_sampler=False``), and on GPUs BatchNorm statistics are
+    synchronised (``SyncBatchNorm``, CUDA only), so N devices train as one.
+
+    Args:
+        cfg: the training configuration.
+        model_name: registry name (the automatic precision depends on it).
+
+    Returns:
+        Keyword arguments for ``lightning.pytorch.Trainer``.
+    """
+    cuda = torch.cuda.is_available()
+    prec = resolve_precision(cfg.precision, model_name, "cuda" if cuda else "cpu")
+    kw: dict[str, Any] = {
+        "accelerator": "auto",
+        "devices": cfg.devices,
+        "precision": "bf16-mixed" if prec == "bf16" else "32-true",
+        "deterministic": "warn" if cuda else True,
+        "use_distributed_sampler": False,
+    }
+    if cfg.devices > 1 or cfg.strategy != "auto":
+        kw["strategy"] = cfg.strategy
+        kw["sync_batchnorm"] = cuda and cfg.devices > 1
+    return kw
+
+
+def read_curves(path: Path) -> list[dict[str, float]]:
+    """The rows of a curves.csv as dicts of floats (``epoch`` as int).
+
+    Args:
+        path: curves.csv written by ``fit``.
+    """
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{k: int(v) if k == "epoch" else float(v) for k, v in r.items()} for r in rows]
+
+
 def _check_arrays(name: str, xy: tuple[np.ndarray, np.ndarray], length: int) -> None:
     x, y = xy
     if x.ndim != 3 or x.shape[1] != 3 or x.shape[2] != length:
@@ -182,12 +335,6 @@ def _check_arrays(name: str, xy: tuple[np.ndarray, np.ndarray], length: int) -> 
         raise InputError(f"{name} set is empty")
     if not (np.isfinite(y).all() and np.isfinite(x).all()):
         raise InputError(f"{name} set holds NaN or infinite values")
-
-
-def _tensors(xy: tuple[np.ndarray, np.ndarray]) -> TensorDataset:
-    x = torch.from_numpy(np.ascontiguousarray(xy[0], dtype=np.float32))
-    y = torch.from_numpy(np.ascontiguousarray(xy[1], dtype=np.float32))
-    return TensorDataset(x, y)
 
 
 @contextmanager
@@ -273,6 +420,9 @@ def fit(
         ckpt_path = str(last_path)
     out.mkdir(parents=True, exist_ok=True)
 
+    # The checkpoint records the precision trained with, not "auto".
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    cfg = replace(cfg, precision=resolve_precision(cfg.precision, model_name, device))
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     module = BrakeRegressor(
         model_name,
@@ -286,20 +436,21 @@ def fit(
         init_bias=float(np.mean(train[1], dtype=np.float64)),
     )
 
-    train_ds, val_ds = _tensors(train), _tensors(val)
-    n = len(train_ds)
+    # Held once, indexed a batch at a time: no per-epoch re-read, no per-window collate.
+    train_ds, val_ds = _Windows(train), _Windows(val)
+    per_rank = cfg.batch_size // cfg.devices
     train_dl = DataLoader(
         train_ds,
-        batch_size=cfg.batch_size,
-        sampler=EpochSeededSampler(n, cfg.seed),
+        batch_size=None,  # the sampler yields whole batches
+        sampler=EpochSeededSampler(len(train_ds), cfg.seed, cfg.batch_size),
         num_workers=cfg.num_workers,
         # Its own generator: the iterator's worker base seed must not draw from the global
         # RNG, which holds the dropout stream.
         generator=torch.Generator().manual_seed(cfg.seed),
-        # BatchNorm cannot train on a batch of one: drop a last batch of size 1.
-        drop_last=(n % cfg.batch_size == 1 and n > 1),
     )
-    val_dl = DataLoader(val_ds, batch_size=max(cfg.batch_size, 256), shuffle=False)
+    val_dl = DataLoader(
+        val_ds, batch_size=None, sampler=_EvalBatches(len(val_ds), max(per_rank, 256))
+    )
 
     ckpt_cb = ModelCheckpoint(
         dirpath=out,
@@ -322,25 +473,30 @@ def fit(
         cbs.append(_StderrProgressBar())
     if progress:
         cbs.append(ModelSummary())
+    common = {
+        "max_epochs": cfg.epochs,
+        "logger": False,
+        "callbacks": cbs,
+        "plugins": [AtomicCheckpointIO()],
+        "enable_progress_bar": bar,
+        "enable_model_summary": False,  # the ModelSummary callback above, when progress
+        "num_sanity_val_steps": 0,
+        "gradient_clip_val": cfg.grad_clip if cfg.grad_clip > 0 else None,
+        "default_root_dir": out,
+    }
 
+    if cfg.devices > 1 and len(val_ds) < cfg.devices:
+        raise InputError(f"{len(val_ds)} validation windows cannot feed {cfg.devices} devices")
+    if cfg.strategy == "ddp_spawn":
+        # Spawned processes receive the module's tensors through shared memory; the default
+        # file-descriptor passing fails in some containers ("unable to resize file").
+        torch.multiprocessing.set_sharing_strategy("file_system")
     with _quiet_lightning(not progress):
-        trainer = pl.Trainer(
-            accelerator="auto",
-            devices=1,
-            max_epochs=cfg.epochs,
-            deterministic=True,
-            logger=False,
-            callbacks=cbs,
-            plugins=[AtomicCheckpointIO()],
-            enable_progress_bar=bar,
-            enable_model_summary=False,  # the ModelSummary callback above, when progress
-            num_sanity_val_steps=0,
-            gradient_clip_val=cfg.grad_clip if cfg.grad_clip > 0 else None,
-            default_root_dir=out,
-        )
+        trainer = pl.Trainer(**trainer_kwargs(cfg, model_name), **common)
         trainer.fit(module, train_dl, val_dl, ckpt_path=ckpt_path)
 
-    hist = module.history
+    # From curves.csv, not the module: under ddp_spawn this process's module never trained.
+    hist = read_curves(curves_path) if curves_path.is_file() else []
     if not hist:
         raise InputError("training ran no epoch", file=out)
     vals = [r["val_l1"] for r in hist]

@@ -8,6 +8,7 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
+from torchmetrics import MeanAbsoluteError
 
 from brakedist.models.registry import _entry, create_model
 from brakedist.train.checkpoint import META_KEY
@@ -31,8 +32,9 @@ class BrakeRegressor(pl.LightningModule):
     per-channel normalisation is held as buffers (``norm_mean``, ``norm_std``, shape
     ``(3,)``), so a checkpoint carries everything needed to predict on raw data.
 
-    Metrics are exact per-window means over each epoch (not means of batch means):
-    ``train_l1`` (running, train mode) and ``val_l1`` (validation MAE, ft).
+    Metrics are exact per-window means over each epoch (not means of batch means), summed
+    across processes under DDP (torchmetrics): ``train_l1`` (running, train mode) and
+    ``val_l1`` (validation MAE, ft).
 
     Args:
         model_name: registry name.
@@ -88,8 +90,9 @@ class BrakeRegressor(pl.LightningModule):
         self.register_buffer("norm_std", torch.tensor(norm_std, dtype=torch.float32))
         # Learning curves (one dict per epoch), kept in the checkpoint so resume continues them.
         self.history: list[dict[str, float]] = []
-        self._reset("train")
-        self._reset("val")
+        # Exact epoch MAEs, summed across processes (states are not saved in checkpoints).
+        self.train_mae = MeanAbsoluteError()
+        self.val_mae = MeanAbsoluteError()
 
     # -- forward and steps ---------------------------------------------------------------
 
@@ -98,16 +101,13 @@ class BrakeRegressor(pl.LightningModule):
         x = (x - self.norm_mean[None, :, None]) / self.norm_std[None, :, None]
         return self.model(x)
 
-    def _reset(self, stage: str) -> None:
-        setattr(self, f"_{stage}_sum", 0.0)
-        setattr(self, f"_{stage}_n", 0)
-
-    def _accumulate(self, stage: str, err: torch.Tensor) -> None:
-        setattr(self, f"_{stage}_sum", getattr(self, f"_{stage}_sum") + float(err.abs().sum()))
-        setattr(self, f"_{stage}_n", getattr(self, f"_{stage}_n") + err.numel())
-
     def epoch_mae(self, stage: str) -> float:
-        """Mean absolute error (ft) over the windows seen so far this epoch.
+        """Mean absolute error (ft) over the windows seen so far this epoch, all processes.
+
+        The sum of absolute errors and the window count are torchmetrics states reduced
+        by sum across processes, so under DDP this is the exact per-window MAE of the whole
+        epoch, as one process would report it (not a mean of per-process means). Under DDP
+        every process must call it (it is a collective).
 
         Args:
             stage: ``"train"`` or ``"val"``.
@@ -115,25 +115,33 @@ class BrakeRegressor(pl.LightningModule):
         Returns:
             The MAE, or NaN if no window was seen.
         """
-        n = getattr(self, f"_{stage}_n")
-        return getattr(self, f"_{stage}_sum") / n if n else float("nan")
+        metric = self.train_mae if stage == "train" else self.val_mae
+        # The states reduced here rather than by metric.compute(): a process that saw no
+        # window (a tiny validation set split over processes) must join the reduction too.
+        t = torch.stack([metric.sum_abs_error.double().sum(), metric.total.double().sum()])
+        trainer = self._trainer
+        if trainer is not None and trainer.world_size > 1:
+            t = trainer.strategy.reduce(t, reduce_op="sum")
+        total, n = float(t[0]), float(t[1])
+        return total / n if n else float("nan")
 
     def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], batch_idx: int):
         x, y = batch
-        pred = self(x)
+        # The loss in fp32 whatever autocast made of the network's output.
+        pred = self(x).float()
         loss = F.l1_loss(pred, y)
-        self._accumulate("train", pred.detach() - y)
+        self.train_mae.update(pred.detach(), y)
         return loss
 
     def validation_step(self, batch: tuple[torch.Tensor, torch.Tensor], batch_idx: int):
         x, y = batch
-        self._accumulate("val", self(x) - y)
+        self.val_mae.update(self(x).float(), y)
 
     def on_train_epoch_start(self) -> None:
         # Dropout's randomness is a function of (seed, epoch) only, so a resumed run draws
         # the same masks as an uninterrupted one (Lightning does not restore the global RNG).
         torch.manual_seed(self.cfg.seed + self.current_epoch)
-        self._reset("train")
+        self.train_mae.reset()
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
         # Reseed per batch too: creating a DataLoader iterator draws from the global RNG,
@@ -141,13 +149,14 @@ class BrakeRegressor(pl.LightningModule):
         torch.manual_seed(_mix(self.cfg.seed, self.current_epoch, batch_idx))
 
     def on_train_epoch_end(self) -> None:
-        self.log("train_l1", self.epoch_mae("train"))
+        # Already summed over processes; sync_dist averages identical values (no change).
+        self.log("train_l1", self.epoch_mae("train"), sync_dist=True)
 
     def on_validation_epoch_start(self) -> None:
-        self._reset("val")
+        self.val_mae.reset()
 
     def on_validation_epoch_end(self) -> None:
-        self.log("val_l1", self.epoch_mae("val"))
+        self.log("val_l1", self.epoch_mae("val"), sync_dist=True)
 
     # -- optimisation --------------------------------------------------------------------
 
