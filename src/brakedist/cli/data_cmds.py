@@ -138,10 +138,33 @@ def simulate(
     ),
     zip_: bool = typer.Option(False, "--zip", help="Store sessions in brake_data_csv.zip."),
     force: bool = typer.Option(False, "--force", help="Replace an existing data set."),
+    shard: str | None = typer.Option(
+        None,
+        "--shard",
+        help="I/N (0 <= I < N): write only shard I of N into OUT. Shards run in any order or "
+        "at once (e.g. a job array: --shard $SLURM_ARRAY_TASK_ID/N); the last one assembles "
+        "the index, giving the same bytes as one run. No --zip or --force.",
+    ),
+    merge: bool = typer.Option(
+        False, "--merge", help="Only assemble OUT's index from its shards (all must be in)."
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar or summary."),
 ) -> None:
     """Simulate braking sessions from physics, in the paper's file layout."""
     from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+
+    if merge:
+        from brakedist.sim.shard import merge_shards
+
+        merge_shards(out)
+        if not quiet:
+            _validated_summary(out)
+        return
+    shard_ = None
+    if shard is not None:
+        from brakedist.sim.shard import parse_shard
+
+        shard_ = parse_shard(shard)
 
     cfg = ProtocolConfig(
         sessions_per_surface=sessions_per_surface,
@@ -153,15 +176,24 @@ def simulate(
         car_seed=car_seed,
     )
     path = simulate_dataset(
-        out, cfg, load_params(params), zip=zip_, force=force, progress=not quiet
+        out, cfg, load_params(params), zip=zip_, force=force, progress=not quiet, shard=shard_
     )
-    if not quiet:
-        from brakedist.data import validate_dataset
+    if quiet:
+        return
+    if shard_ is not None and not (path / "data_entry.csv").exists():
+        typer.echo(f"shard {shard}: written; the data set completes with its last shard", err=True)
+        return
+    _validated_summary(path)
 
-        summary, problems = validate_dataset(path)
-        if problems:  # our own writer broke the contract: an internal fault
-            raise RuntimeError("simulated data set fails validation: " + problems[0])
-        _print_summary(summary)
+
+def _validated_summary(path: Path) -> None:
+    """Validate a data set we wrote and print its summary."""
+    from brakedist.data import validate_dataset
+
+    summary, problems = validate_dataset(path)
+    if problems:  # our own writer broke the contract: an internal fault
+        raise RuntimeError("simulated data set fails validation: " + problems[0])
+    _print_summary(summary)
 
 
 # ---- import -------------------------------------------------------------------------

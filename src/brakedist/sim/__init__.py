@@ -55,6 +55,7 @@ def simulate_dataset(
     force: bool = False,
     progress: bool = True,
     workers: int | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> Path:
     """Simulate every session of the protocol and write the data set, all or nothing.
 
@@ -69,6 +70,9 @@ def simulate_dataset(
         force: replace an existing non-empty folder once the new one is complete.
         progress: show a progress bar.
         workers: processes (default: the CPU count, at most 4).
+        shard: ``(i, n)``: write only shard ``i`` of ``n`` into ``out``
+            (:func:`brakedist.sim.shard.simulate_shard`); the data set is complete, byte for
+            byte as one run writes it, once all ``n`` are written, in any order or at once.
 
     Returns:
         The data set folder.
@@ -79,6 +83,12 @@ def simulate_dataset(
     for s in cfg.surfaces:
         params.surface(s)
     out = Path(out)
+    if shard is not None:
+        if zip or force:
+            raise InputError("--shard writes a folder data set: no --zip or --force with it")
+        from brakedist.sim.shard import simulate_shard
+
+        return simulate_shard(out, cfg, params, shard, progress=progress, workers=workers)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
         raise InputError("exists and is not empty (pass --force to replace it)", out)
     plans = plan_sessions(cfg)
@@ -100,28 +110,7 @@ def simulate_dataset(
                 sessions.append(_one(job))
                 bar.advance(task)
         bar.update(task, description="writing CSV files")
-        entries = [
-            SessionEntry(
-                label_ft=s.label_ft,
-                file=s.plan.file,
-                valid_start=s.valid_start,
-                valid_stop=s.valid_stop,
-                speed_mph=s.plan.speed_mph,
-                surface=s.plan.surface,
-            )
-            for s in sessions
-        ]
-        truth = [
-            TruthRow(
-                file=s.plan.file,
-                surface=s.plan.surface,
-                speed_mps=round(s.speed_mps, 6),
-                mu=round(s.mu, 6),
-                true_distance_ft=round(s.true_distance_ft, 4),
-                expected_distance_ft=round(s.expected_distance_ft, 4),
-            )
-            for s in sessions
-        ]
+        entries, truth = _rows(sessions)
 
         def signals():
             for s in sessions:
@@ -130,6 +119,37 @@ def simulate_dataset(
 
         path = write_dataset(out, entries, signals(), cfg.sample_rate, truth, zip=zip, force=force)
     # The recipe beside the data, so a data set says how it was made.
-    recipe = {"protocol": asdict(cfg), "params": params.to_dict(), "generator": "brakedist"}
-    write_text_atomic(path / "simulation.json", json.dumps(recipe, indent=1, default=list))
+    write_text_atomic(path / "simulation.json", _recipe_text(cfg, params))
     return path
+
+
+def _recipe_text(cfg: ProtocolConfig, params: SimParams) -> str:
+    recipe = {"protocol": asdict(cfg), "params": params.to_dict(), "generator": "brakedist"}
+    return json.dumps(recipe, indent=1, default=list)
+
+
+def _rows(sessions: list[SimSession]) -> tuple[list[SessionEntry], list[TruthRow]]:
+    """data_entry.csv and truth.csv rows of simulated sessions, in their order."""
+    entries = [
+        SessionEntry(
+            label_ft=s.label_ft,
+            file=s.plan.file,
+            valid_start=s.valid_start,
+            valid_stop=s.valid_stop,
+            speed_mph=s.plan.speed_mph,
+            surface=s.plan.surface,
+        )
+        for s in sessions
+    ]
+    truth = [
+        TruthRow(
+            file=s.plan.file,
+            surface=s.plan.surface,
+            speed_mps=round(s.speed_mps, 6),
+            mu=round(s.mu, 6),
+            true_distance_ft=round(s.true_distance_ft, 4),
+            expected_distance_ft=round(s.expected_distance_ft, 4),
+        )
+        for s in sessions
+    ]
+    return entries, truth
