@@ -335,3 +335,48 @@ def test_antialias_filter():
     assert db[np.argmin(np.abs(f - 0.5 * FS))] < -40
     assert db[np.argmin(np.abs(f - 0.48 * FS))] < -40
     assert np.abs(db[f < 0.3 * FS]).max() < 0.1  # flat pass band
+
+
+# ---- robustness mechanisms (off in the default car) -------------------------------------
+
+
+@pytest.mark.parametrize("slope", [0.0, 2.0])
+def test_macrotexture_spectrum_falls_as_n_to_the_minus_slope(slope):
+    # 10-400 cycle/m, as the robustness row's laser-profile texture.
+    dx = 1e-3
+    z = road.macrotexture(np.random.default_rng(3), 2**18, dx, 0.25e-3, 1 / 400, 1 / 10, slope)
+    assert z.std() == pytest.approx(0.25e-3, rel=1e-9)  # scaled to the rms exactly
+    n, psd = signal.periodogram(z, fs=1 / dx)
+    band = (n >= 12) & (n <= 380)
+    fit = np.polyfit(np.log(n[band]), np.log(psd[band]), 1)[0]
+    # Unit-modulus phases: every in-band bin carries exactly the designed power, so the
+    # fitted exponent is exact up to the periodogram's leakage at the band edges.
+    assert fit == pytest.approx(-slope, abs=0.05)
+    assert psd[(n > 450) & (n < 500)].max() < 1e-6 * psd[band].max()  # nothing above the band
+
+
+def test_aero_buffet_rms_grows_as_dynamic_pressure():
+    p = dataclasses.replace(PARAMS.vehicle, aero_g_at_30mps=0.05)
+    rms = {}
+    for v in (10.0, 20.0, 30.0):
+        acc = vehicle.aero_buffet(np.full(200_000, v), p, FS, np.random.default_rng(1))
+        rms[v] = acc[5000:].std(axis=0) / G  # skip the filter's start
+    # At 30 m/s the designed rms along the glass normal (0.5, 0, 0.866); 200k samples of a
+    # 500 Hz-wide process: ~1 % sampling error.
+    assert rms[30.0] == pytest.approx(0.05 * np.array(vehicle.AERO_AXES), rel=0.03, abs=1e-9)
+    assert rms[10.0][2] / rms[30.0][2] == pytest.approx((10 / 30) ** 2, rel=0.03)
+    assert rms[20.0][2] / rms[30.0][2] == pytest.approx((20 / 30) ** 2, rel=0.03)
+    assert vehicle.aero_buffet(np.full(10, 9.0), PARAMS.vehicle, FS, None) is None  # off
+
+
+def test_aero_buffet_in_a_session_adds_broadband_power_and_keeps_the_rest():
+    on = dataclasses.replace(
+        PARAMS, vehicle=dataclasses.replace(PARAMS.vehicle, aero_g_at_30mps=0.05)
+    )
+    a, b = _session("asphalt", 9.0), _session("asphalt", 9.0, params=on)
+    assert a.label_ft == b.label_ft and a.valid_start == b.valid_start  # physics unchanged
+    diff = (b.signal_g - a.signal_g)[a.valid_start : a.valid_stop].astype(float)
+    # Expected z rms at 9 m/s: 0.05 g (9/30)^2 0.866 = 3.9 mg (the sensor's AC coupling and
+    # anti-alias filter pass the 500 Hz band; quantisation adds well under 1 %).
+    assert diff[:, 2].std() == pytest.approx(0.05 * 0.09 * 0.866, rel=0.1)
+    assert diff[:, 1].std() < 1e-4  # nothing across the glass

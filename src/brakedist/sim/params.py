@@ -17,6 +17,7 @@ from typing import Any
 
 from brakedist.errors import InputError
 
+
 @dataclass(frozen=True)
 class Mode:
     """One structural mode of the tyre-force -> windshield path.
@@ -71,6 +72,12 @@ class VehicleParams:
     pitch_zeta: float = 0.45  # L: damped dive/rebound
     track_coherence: float = 0.7  # L: left/right road correlation
     longitudinal_coupling: float = 0.15  # L: fore-aft share of vertical tyre force
+    # Aerodynamic buffeting of the glass (vehicle.aero_buffet): turbulent wall pressure
+    # scales with the dynamic pressure rho v^2 / 2 [Bull 1996; Goody 2004], so its rms
+    # grows as v^2. Off (0) in the default car, L; a robustness row turns it on.
+    aero_g_at_30mps: float = 0.0  # rms at the mount at 30 m/s, g
+    aero_speed_exp: float = 2.0  # rms ~ v^exp [dynamic pressure]
+    aero_corner_hz: float = 500.0  # L: first-order roll-off of the broadband spectrum
     modes: tuple[Mode, ...] = field(default_factory=_default_modes)
 
 
@@ -108,6 +115,9 @@ class SurfaceParams:
         macro_rms_m: random macrotexture rms height, m.
         macro_min_m: shortest macrotexture wavelength, m.
         macro_max_m: longest macrotexture wavelength, m.
+        macro_slope: the macrotexture's height PSD falls as n^-macro_slope over its band, -
+            (0, flat, on both surfaces, L; laser profiles of asphalt fall about as n^-2
+            over 10-400 cycle/m, a robustness row).
         mu_mean: mean friction utilisation in an ABS stop, -.
         tread_gain: tread-pitch excitation on this surface relative to the tyre's own, -
             (L: 1 on both surfaces; a 2025 study of in-car audio found that tread tones
@@ -130,6 +140,7 @@ class SurfaceParams:
     macro_max_m: float
     mu_mean: float
     tread_gain: float = 1.0
+    macro_slope: float = 0.0
 
 
 def _asphalt() -> SurfaceParams:

@@ -292,7 +292,9 @@ def simulate_session(
         surf.tining_jitter_m,
         surf.tining_width_m,
         surf.tining_depth_m,
-    ) + road.macrotexture(rc, grid_n, dx, surf.macro_rms_m, surf.macro_min_m, surf.macro_max_m)
+    ) + road.macrotexture(
+        rc, grid_n, dx, surf.macro_rms_m, surf.macro_min_m, surf.macro_max_m, surf.macro_slope
+    )
     tracks = {
         side: road.envelope_moving_average(prof + joints, dx, tp.contact_length_m)
         for side, prof in (("L", left), ("R", right))
@@ -336,6 +338,10 @@ def simulate_session(
     ax = -decel - G * np.sin(theta) + pitch_body + fore_aft + hf[:, 0]
     ay = roll + hf[:, 1]
     az = heave + hf[:, 2] - theta_dd * veh.windshield_from_front_axle_m
+    # Its own stream, a child of the noise stream: the sensor noise keeps its draws.
+    aero = vehicle.aero_buffet(v, veh, fs, np.random.default_rng(noise_ss.spawn(1)[0]))
+    if aero is not None:
+        ax, ay, az = ax + aero[:, 0], ay + aero[:, 1], az + aero[:, 2]
 
     # Engine: this trial's shift points; coast-down downshifts 3 mph lower while braking.
     pt = params.powertrain

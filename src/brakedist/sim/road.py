@@ -154,11 +154,14 @@ def macrotexture(
     rms_m: float,
     lambda_min_m: float,
     lambda_max_m: float,
+    slope: float = 0.0,
 ) -> np.ndarray:
-    """Broadband random macrotexture with a flat height spectrum over a wavelength band.
+    """Broadband random macrotexture: height PSD proportional to n^-slope over a band.
 
-    Wavelengths shorter than two grid steps cannot be represented; the tread envelopes
-    them anyway (see :func:`envelope_first_order`), so the band is cut at 2 dx.
+    ``slope`` 0 is a flat height spectrum; about 2 is what laser profiles of asphalt
+    measure over 10-400 cycle/m (a robustness row of ``reproduce``). Wavelengths shorter
+    than two grid steps cannot be represented; the tread envelopes them anyway (see
+    :func:`envelope_first_order`), so the band is cut at 2 dx.
 
     Args:
         rng: random generator.
@@ -167,6 +170,7 @@ def macrotexture(
         rms_m: rms height over the band, m.
         lambda_min_m: shortest wavelength, m.
         lambda_max_m: longest wavelength, m.
+        slope: exponent of the height PSD's fall with spatial frequency n, -.
     """
     if rms_m <= 0:
         return np.zeros(n_points)
@@ -175,6 +179,8 @@ def macrotexture(
     band = (freqs >= 1.0 / lambda_max_m) & (freqs <= n_hi)
     spectrum = np.zeros(freqs.size, dtype=complex)
     spectrum[band] = np.exp(1j * rng.uniform(0.0, 2.0 * np.pi, band.sum()))
+    if slope:  # amplitude ~ sqrt(PSD); skipped at 0 so a flat band keeps its exact bytes
+        spectrum[band] *= freqs[band] ** (-0.5 * slope)
     z = np.fft.irfft(spectrum, n=n_points)
     return z * (rms_m / max(z.std(), 1e-30))
 

@@ -13,6 +13,7 @@ import numpy as np
 from scipy import signal
 
 from brakedist.sim.params import Mode, VehicleParams
+from brakedist.units import G
 
 
 def quarter_car_matrices(p: VehicleParams) -> tuple[np.ndarray, ...]:
@@ -152,3 +153,34 @@ def modal_path(force: np.ndarray, modes: tuple[Mode, ...], fs: float) -> np.ndar
         y = signal.sosfilt(sos, force)
         out += y[:, None] * np.asarray(m.axes)[None, :]
     return out
+
+
+# Normal of a windshield raked 60 deg from vertical, along (x fore-aft, y lateral, z up):
+# the glass is pushed along its normal by the wall pressure (L).
+AERO_AXES = (0.5, 0.0, 0.866)
+
+
+def aero_buffet(
+    v: np.ndarray, p: VehicleParams, fs: float, rng: np.random.Generator
+) -> np.ndarray | None:
+    """Aerodynamic buffeting of the glass at the mount, m/s^2, shape (n, 3) (None when off).
+
+    Turbulent wall pressure on the glass is broadband and its rms scales with the dynamic
+    pressure rho v^2 / 2 [Bull 1996; Goody 2004]: a unit-rms white source shaped by a
+    first-order low-pass at ``aero_corner_hz`` (L; measured wall-pressure spectra are flat
+    then fall, the roll-off is the stated simplification), scaled sample by sample to
+    ``aero_g_at_30mps * (v / 30 m/s) ** aero_speed_exp`` and projected on the glass normal.
+
+    Args:
+        v: vehicle speed, m/s, shape (n,).
+        p: vehicle parameters (the ``aero_*`` fields).
+        fs: sample rate, Hz.
+        rng: the buffeting's own stream (the sensor-noise stream's child).
+    """
+    if p.aero_g_at_30mps <= 0:
+        return None
+    sos = signal.butter(1, p.aero_corner_hz, fs=fs, output="sos")
+    impulse = signal.sosfilt(sos, np.r_[1.0, np.zeros(int(20 * fs / p.aero_corner_hz))])
+    shaped = signal.sosfilt(sos, rng.standard_normal(v.size)) / np.sqrt(np.sum(impulse**2))
+    level = p.aero_g_at_30mps * G * (np.abs(v) / 30.0) ** p.aero_speed_exp
+    return (shaped * level)[:, None] * np.asarray(AERO_AXES)[None, :]
