@@ -214,3 +214,31 @@ def test_bootstrap_interval_brackets_the_estimate_and_resamples_sessions():
     # Windows of one session move together: with one session the interval collapses.
     one = bootstrap(model[:10], oracle[:10], session[:10])
     assert one["mae_ci"][0] == pytest.approx(one["mae_ci"][1])
+
+
+def test_another_tyre_is_flagged_and_takes_the_coarse_speed(fitted):
+    """A comb of other orders (a tyre with 8 % fewer pitches) matches the learned template
+    worse than the training sessions did out of session: those windows are flagged ``ood``
+    and use the coarse speed. The tracker's own car is flagged at about the quantile."""
+    tracker, _, (X, *_rest) = fitted
+    own = tracker.predict_details(X)
+    rng = np.random.default_rng(5)
+    amps = _car(rng)
+    other = []
+    t = np.arange(L) / FS
+    base = int(HZ_PER_MPS * 2.03) - len(amps) // 2
+    for v in rng.uniform(15, 25, 40) * MPH:
+        w = _window(rng, v, np.zeros_like(amps), "concrete")  # the fixed line, tining, noise
+        # Its comb: the same line amplitudes at 0.92x the orders.
+        comb = sum(
+            a * np.sin(2 * np.pi * 0.92 * (base + i) * v / 2.03 * t + rng.uniform(0, 2 * np.pi))
+            for i, a in enumerate(amps)
+        )
+        other.append(w + 1e-3 * comb * np.array([[1.0], [0.5], [0.3]]))
+    det = tracker.predict_details(np.asarray(other, np.float32))
+    assert own["ood"].mean() <= 0.15, own["ood"].mean()  # 5 % quantile, plus search edges
+    assert det["ood"].mean() >= own["ood"].mean() + 0.3, (det["ood"].mean(), own["ood"].mean())
+    assert np.array_equal(det["fallback"] & det["ood"], det["ood"])  # flagged -> coarse
+    np.testing.assert_allclose(
+        det["speed_mps"][det["ood"]], det["coarse_speed_mps"][det["ood"]], rtol=1e-12
+    )

@@ -143,6 +143,20 @@ ROBUSTNESS: tuple[RobustRow, ...] = (
     ),
     RobustRow("noise x3", "[sensor]\nnoise_g = 0.0015\n", False, "sensor noise x3"),
     RobustRow("noise x10", "[sensor]\nnoise_g = 0.005\n", False, "sensor noise x10"),
+    RobustRow(
+        "wind noise",
+        "[vehicle]\naero_g_at_30mps = 0.05\n",
+        False,
+        "broadband aero buffeting of the glass growing as v^2: 0.05 g rms at 30 m/s, "
+        "4.4 mg at 20 mph (9x the sensor's noise)",
+    ),
+    RobustRow(
+        "asphalt texture n^-2",
+        "[road.asphalt]\nmacro_slope = 2.0\nmacro_min_m = 0.0025\nmacro_max_m = 0.1\n",
+        False,
+        "asphalt macrotexture falling as n^-2 over 10-400 cycle/m (a laser profile's "
+        "shape) instead of flat over 20-2000, same rms",
+    ),
     RobustRow("tyre 60 pitches", "[tire]\npitches = 60\n", True, "another tyre at test time"),
     RobustRow("tyre 75 pitches", "[tire]\npitches = 75\n", True, "another tyre at test time"),
     RobustRow(
@@ -193,27 +207,31 @@ def robustness(
 
     console = Console(stderr=True, quiet=not progress)
     out = []
+    base = {**sim, "sessions_per_surface": n_train_per_surface}
+    train_cfg = ProtocolConfig(seed=seed, car_seed=seed, **base)
+    test_cfg = ProtocolConfig(
+        **{**base, "sessions_per_surface": n_test_per_surface}, seed=seed + 500, car_seed=seed
+    )
+    # Rows trained under the same physics (the baseline and every test-time-only row)
+    # share one training set and one fitted tracker: same seed, same parameters, same fit.
+    trained: dict[str, tuple] = {}
     with tempfile.TemporaryDirectory(prefix="brakedist-robust-") as tmp:
         tmp = Path(tmp)
         for i, row in enumerate(rows):
             toml = tmp / f"row{i}.toml"
             toml.write_text(row.toml)
             changed = load_params(toml)
-            base = {**sim, "sessions_per_surface": n_train_per_surface}
-            train_cfg = ProtocolConfig(seed=seed, car_seed=seed, **base)
-            test_cfg = ProtocolConfig(
-                **{**base, "sessions_per_surface": n_test_per_surface},
-                seed=seed + 500,
-                car_seed=seed,
-            )
-            train_params = load_params() if row.test_only else changed
-            dtr = load_dataset(
-                simulate_dataset(tmp / f"tr{i}", train_cfg, train_params, progress=False)
-            )
+            train_key = "" if row.test_only else row.toml
+            if train_key not in trained:
+                train_params = load_params() if row.test_only else changed
+                dtr = load_dataset(
+                    simulate_dataset(tmp / f"tr{i}", train_cfg, train_params, progress=False)
+                )
+                ttr = build_windows(dtr, range(dtr.n_sessions), LENGTH)
+                trained[train_key] = (dtr, ttr, fit_ordertrack(dtr, ttr), tmp / f"tr{i}")
+            dtr, ttr, tracker, _ = trained[train_key]
             dte = load_dataset(simulate_dataset(tmp / f"te{i}", test_cfg, changed, progress=False))
-            ttr = build_windows(dtr, range(dtr.n_sessions), LENGTH)
             tte = build_windows(dte, range(dte.n_sessions), LENGTH)
-            tracker = fit_ordertrack(dtr, ttr)
             det = tracker.predict_details(gather(dte, tte))
             y = labels_for(dte, tte).astype(float)
             refs = references_on(dtr, ttr, dte, tte)
@@ -234,12 +252,15 @@ def robustness(
                 "speed_rmse_mph": speed_rmse_mph(dte, tte, det["speed_mps"]),
                 "surface_accuracy": float(np.mean(det["surface"] == dte.surfaces[tte.session])),
                 "fallback_fraction": float(np.mean(det["fallback"])),
+                "ood_fraction": float(np.mean(det["ood"])),
             }
             out.append(rec)
             console.log(
                 f"robustness {row.name:22s} ordertrack {mae['ordertrack']:.2f} ft, "
                 f"nominal {mae['nominal_speed']:.2f}, oracle {mae['oracle']:.2f}"
             )
-            for d in (tmp / f"tr{i}", tmp / f"te{i}"):  # keep the disk use to one row
-                shutil.rmtree(d, ignore_errors=True)
+            # Keep the disk use small: only the shared training set outlives its row.
+            shutil.rmtree(tmp / f"te{i}", ignore_errors=True)
+            if train_key:
+                shutil.rmtree(trained.pop(train_key)[3], ignore_errors=True)
     return out

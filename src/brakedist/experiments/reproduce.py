@@ -50,8 +50,9 @@ ORDERTRACK_NOTE = (
 )
 FRESH_NOTE = (
     "every session-protocol fold model scored on fresh sessions of the same car (another "
-    "seed, same car seed) that no training, selection or tuning touched; 95 % intervals "
-    "are a bootstrap over fresh sessions"
+    "seed, same car seed) that no training, selection or tuning touched, on windows "
+    "that do not overlap (hop L: overlapping windows add cost, not sessions); 95 % "
+    "intervals are a bootstrap over fresh sessions"
 )
 REFERENCE_NOTE = {
     "mean": "training mean label",
@@ -93,6 +94,8 @@ class Profile:
             (0: no fresh-set evaluation).
         robust_rows: names of the robustness rows (``fresh.ROBUSTNESS``) to run.
         robust_sessions: training and test sessions per surface of each robustness row.
+        fresh_peer_folds: how many session folds' MiniRocket models are scored on the fresh
+            set (None: every fold); its transform costs ~50 ms a window on one core.
     """
 
     name: str
@@ -108,9 +111,17 @@ class Profile:
     fresh_sessions_per_surface: int = 50
     robust_rows: tuple[str, ...] = tuple(r.name for r in ROBUSTNESS)
     robust_sessions: tuple[int, int] = (12, 12)
+    fresh_peer_folds: int | None = None
 
 
 def _profiles() -> dict[str, Profile]:
+    # The default profile's time goes to the paper's CNNs, the fresh set and the
+    # robustness table; its ensemble is one seed of each of ours (three seeds tripled
+    # their training: 628 s of the last three-seed default run's session rows).
+    ours_one = (
+        ModelPlan("specnet", "ours", "default"),
+        ModelPlan("physnet", "ours", "default"),
+    )
     ours = (
         ModelPlan("specnet", "ours", "default", ensemble_seeds=(1, 2)),
         ModelPlan("physnet", "ours", "default", ensemble_seeds=(1, 2)),
@@ -150,10 +161,11 @@ def _profiles() -> dict[str, Profile]:
                 ModelPlan("linear", "baseline", "default", {"epochs": 20}),
                 ModelPlan("resnet1d", "paper", "default", {"epochs": 8}, 400),
                 ModelPlan("resnet2d", "paper", "default", {"epochs": 4}, 200),
-                *ours,
+                *ours_one,
             ),
             note="CPU budget (~20 min on 2 cores): the paper's CNNs get a few epochs on a "
             "subset of windows, so their rows are under-trained; ours train fully",
+            fresh_peer_folds=2,
         ),
         "paper": Profile(
             name="paper",
@@ -256,7 +268,7 @@ def _fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, co
         console.log(f"simulating {2 * cfg.sessions_per_surface} fresh sessions into {fresh_dir}")
         simulate_dataset(fresh_dir, cfg, load_params(), progress=progress, force=True)
     fds = load_dataset(fresh_dir)
-    ft = build_windows(fds, range(fds.n_sessions), LENGTH)
+    ft = build_windows(fds, range(fds.n_sessions), LENGTH, hop=LENGTH)
     xf = gather(fds, ft)
     y = labels_for(fds, ft).astype(float)
     from brakedist.models.registry import model_info
@@ -289,7 +301,9 @@ def _fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, co
         add("ordertrack", "ours", det["distance_ft"])
         macs["ordertrack"] = trackers[fold].macs_per_window(LENGTH)["total"]
         speed.append(speed_rmse_mph(fds, ft, det["speed_mps"]))
-        if fold in peers:
+        if fold in peers and (
+            prof.fresh_peer_folds is None or len(errs.get("minirocket", ())) < prof.fresh_peer_folds
+        ):
             add("minirocket", "peer", _peer_predict(peers[fold], xf))
         members = []
         for plan in prof.models:
@@ -310,7 +324,12 @@ def _fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, co
     oracle = np.mean(errs["oracle"], axis=0) if "oracle" in errs else None
     rows = []
     for name, e in errs.items():
-        row = {"model": name, "kind": kinds[name], "macs_per_window": macs.get(name)}
+        row = {
+            "model": name,
+            "kind": kinds[name],
+            "macs_per_window": macs.get(name),
+            "n_fold_models": len(e),
+        }
         row.update(bootstrap(np.stack(e), oracle, ft.session, seed=seed))
         if name == "ordertrack" and speed[0] is not None:
             row["speed_rmse_mph"] = float(np.mean(speed))
@@ -753,8 +772,8 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
         "data set is where choices were made; this one only reports.",
         "",
         "| model | kind | MAE (ft) [95 % CI] | ratio to oracle [95 % CI] | speed RMSE (mph) | "
-        "mult-adds a window |",
-        "|---|---|---|---|---|---|",
+        "mult-adds a window | fold models |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in sorted(fresh["rows"], key=lambda r: r["mae_ft"]):
         sp = f"{r['speed_rmse_mph']:.2f}" if r.get("speed_rmse_mph") is not None else ""
@@ -762,7 +781,8 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
         lines.append(
             f"| {r['model']} | {r['kind']} | {_ci(r['mae_ft'], r['mae_ci'])} | "
             f"{_ci(r['ratio_to_oracle'], r['ratio_ci'])} | {sp} | "
-            f"{'' if m is None else (f'{m / 1e6:.1f} M' if m >= 1e5 else f'{m / 1e3:.1f} k')} |"
+            f"{'' if m is None else (f'{m / 1e6:.1f} M' if m >= 1e5 else f'{m / 1e3:.1f} k')} | "
+            f"{r.get('n_fold_models', '')} |"
         )
     lines += [
         "",
@@ -778,6 +798,12 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
     lines.append(
         "- the nominal speed itself is uniform within +-2 mph of the truth (RMSE 1.15 mph)"
     )
+    n_folds = len(fresh["folds"])
+    if any(r.get("n_fold_models", n_folds) < n_folds for r in fresh["rows"]):
+        lines.append(
+            f"- a row scored by fewer than the {n_folds} fold models is the mean of the first "
+            "ones (MiniRocket's transform is the costliest step of the fresh evaluation)"
+        )
     lines.append(
         "- mult-adds: products as the registry counts them for the CNNs (no FFT); "
         "`ordertrack`'s figure includes its FFTs (n log2 n per axis)"

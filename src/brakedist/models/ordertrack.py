@@ -35,7 +35,6 @@ Nothing here uses torch; the fitted state is a handful of arrays (saved with
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -44,8 +43,9 @@ from scipy.ndimage import uniform_filter1d
 from scipy.stats import trim_mean
 
 from brakedist.errors import InputError
+from brakedist.io import atomic_write
+from brakedist.units import MPH
 
-MPH = 0.44704  # m/s per mph (exact)
 N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
 
 
@@ -68,6 +68,10 @@ class OrderTrackConfig:
             session can lock onto a far peak and drag the template with it.
         pool_search: the surfaces' templates are aligned to one speed scale within +- this
             relative shift.
+        ood_quantile: a window whose template match is weaker than this quantile of the
+            training windows' out-of-session matches, or whose fine speed sits at the edge
+            of its search, is flagged ``ood`` and takes the coarse speed: the rolling tones
+            are not the ones learned (another tyre), so the fine speed is not trusted.
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -81,6 +85,7 @@ class OrderTrackConfig:
     logistic_c: float = 0.1
     train_search_mph: float = 3.0
     pool_search: float = 0.04
+    ood_quantile: float = 0.05
 
 
 def _spectra(x: np.ndarray, fs: float, cfg: OrderTrackConfig, lo: float, hi: float):
@@ -324,12 +329,13 @@ class OrderTracker:
         y_sess = np.array([y[inv == i][0] for i in range(ids.size)])
         v_coarse = np.exp(cvp)
         v_fine = np.empty(len(y))
+        oos_score = np.empty(len(y))
         for j in range(len(self.surfaces)):
             n_s = len(own[j])
             for i, z_i in own[j].items():
                 m = inv == i
                 t_loo = (n_s * templates[j] - z_i) / max(n_s - 1, 1)
-                k, _ = _match(
+                k, oos_score[m] = _match(
                     S[m] - fixed[j],
                     t_loo,
                     *kr,
@@ -385,6 +391,9 @@ class OrderTracker:
             "surface_offset": offset,
             "use_coarse": np.array(use_coarse, bool),
             "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
+            "score_floor": np.array(
+                [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in self.surfaces]
+            ),
         }
         return self
 
@@ -395,15 +404,25 @@ class OrderTracker:
             X: (N, 3, L) windows in g.
 
         Returns:
-            ``distance_ft``, ``speed_mps``, ``surface``, ``coarse_speed_mps``, ``score``, and
-            ``fallback`` (True where the surface's fine speed lost to the coarse one at fit
-            time, so the coarse speed is used: the rolling tones did not carry).
+            ``distance_ft``, ``speed_mps``, ``surface``, ``coarse_speed_mps``, ``score``,
+            ``ood`` (True where the template match is weaker than the training windows'
+            ``ood_quantile`` or the fine speed sits at its search's edge: tones unlike the
+            learned ones) and ``fallback`` (True where the coarse speed is used: the
+            surface's fine speed lost to it at fit time, or the window is ``ood``).
         """
         if self.state is None:
             raise InputError("ordertrack: predict before fit")
         st, cfg = self.state, self.config
         lo, hi = st["grid"][:2]
-        keys = ("distance_ft", "speed_mps", "surface", "coarse_speed_mps", "score", "fallback")
+        keys = (
+            "distance_ft",
+            "speed_mps",
+            "surface",
+            "coarse_speed_mps",
+            "score",
+            "ood",
+            "fallback",
+        )
         out = {k: [] for k in keys}
         for s in range(0, len(X), 512):  # bounded memory for any number of windows
             S, feats = _spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
@@ -426,7 +445,9 @@ class OrderTracker:
                     half,
                 )
             v = cfg.v_ref_mps * np.exp(k * cfg.du + st["surface_offset"][pick])
-            fallback = st["use_coarse"][pick]
+            edge = np.abs(k - (center - st["surface_offset"][pick] / cfg.du)) > 0.98 * half
+            ood = (score < st["score_floor"][pick]) | edge
+            fallback = st["use_coarse"][pick] | ood
             v = np.where(fallback, np.exp(lc), v)
             a, b = st["dist_coef"][pick].T
             out["distance_ft"].append(a * v + b * v * v)
@@ -434,6 +455,7 @@ class OrderTracker:
             out["surface"].append(np.asarray(self.surfaces)[pick])
             out["coarse_speed_mps"].append(np.exp(lc))
             out["fallback"].append(fallback)
+            out["ood"].append(ood)
             out["score"].append(score)
         return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
 
@@ -480,17 +502,12 @@ class OrderTracker:
             "sample_rate": self.sample_rate,
             "config": asdict(self.config),
             "surfaces": self.surfaces,
-            "format": "brakedist-ordertrack-1",
+            "format": "brakedist-ordertrack-2",
         }
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        try:  # a temporary sibling, then a rename: no reader sees half a model
-            with open(tmp, "wb") as fh:
-                np.savez(fh, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **self.state)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        blob = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+        atomic_write(path, lambda fh: np.savez(fh, meta=blob, **self.state))
 
     @classmethod
     def load(cls, path: str | Path) -> OrderTracker:
@@ -512,7 +529,7 @@ class OrderTracker:
             )
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
-        if meta.get("format") != "brakedist-ordertrack-1":
+        if meta.get("format") != "brakedist-ordertrack-2":
             raise InputError("not an ordertrack model (unknown format)", file=path)
         tracker = cls(meta["sample_rate"], cfg)
         tracker.surfaces = list(meta["surfaces"])
