@@ -20,8 +20,8 @@ What the stream may do, and what comes out:
 - a header other than ``time_s,ax_g,ay_g,az_g``: refused (InputError).
 
 ``latency_ms`` runs from reading the row that completes the hop to the line's
-serialisation: the hop's parsing, the guards, the model (conservative: in a car, parsing
-is spread over the hop as the rows come).
+serialisation: the last chunk's parsing, the guards, the model; ``cpu_ms`` is this
+thread's CPU time over the same span (the difference is time spent waiting for a core).
 """
 
 from __future__ import annotations
@@ -153,17 +153,19 @@ class Streamer:
             return self.n_ring - self.filled
         return max(1, self.n_hop - self.since)
 
-    def feed(self, lines: list[bytes], t_arrival: float | None = None) -> list[dict]:
+    def feed(self, lines: list[bytes], t_arrival=None) -> list[dict]:
         """Take rows; return the lines due (gaps, steps and hops, in order).
 
         Args:
             lines: raw CSV lines, in order.
-            t_arrival: ``time.perf_counter()`` when the last of them was read.
+            t_arrival: ``(time.perf_counter(), time.thread_time())`` when the last of them
+                was read (default: now).
 
         Returns:
             The output records (``latency_ms`` filled by :meth:`emit`'s caller).
         """
-        t_arrival = time.perf_counter() if t_arrival is None else t_arrival
+        if t_arrival is None:
+            t_arrival = (time.perf_counter(), time.thread_time())
         first = self.rows_seen + 1
         rows, bad = parse_rows(lines, first)
         self.rows_seen += len(lines)
@@ -182,7 +184,7 @@ class Streamer:
             self._pending, self._pending_bad = [], []
         return self._push(rows, first, bad, t_arrival)
 
-    def _push(self, rows: np.ndarray, first: int, bad: list[int], t_arrival: float) -> list[dict]:
+    def _push(self, rows: np.ndarray, first: int, bad: list[int], t_arrival: tuple) -> list[dict]:
         """Append rows, splitting at clock breaks (one flagged line each, then a refill)."""
         period = 1.0 / self.rate
         t = rows[:, 0].copy()
@@ -209,7 +211,7 @@ class Streamer:
                 out += self._append(rows[a:b], t[a:b], first + a, bad, t_arrival)
         return out
 
-    def _append(self, rows, times, first: int, bad: list[int], t_arrival: float) -> list[dict]:
+    def _append(self, rows, times, first: int, bad: list[int], t_arrival: tuple) -> list[dict]:
         """Write continuous rows into the ring; a prediction each time a hop completes."""
         out = []
         a = 0
@@ -247,7 +249,7 @@ class Streamer:
             w = r[pad : pad + self.L].astype(np.float32)
         return np.ascontiguousarray(w.T[None])
 
-    def _predict(self, row: int, t_arrival: float) -> dict:
+    def _predict(self, row: int, t_arrival: tuple) -> dict:
         x = self._window()
         t_end = float(self.tbuf[(self.pos - 1) % self.n_ring])
         t_start = float(self.tbuf[self.pos % self.n_ring])
@@ -339,12 +341,13 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
     batch: list[bytes] = []
     need = streamer.need()
 
-    def flush(b: list[bytes], t_arr: float) -> None:
+    def flush(b: list[bytes], t_arr: tuple[float, float]) -> None:
         nonlocal n_out, n_flag
         for rec in streamer.feed(b, t_arr):
-            t0 = rec.pop("_t_arrival")
+            t0, c0 = rec.pop("_t_arrival")
             # Taken as the line is serialised: a line cannot carry its own write time.
             rec["latency_ms"] = round((time.perf_counter() - t0) * 1e3, 3)
+            rec["cpu_ms"] = round((time.thread_time() - c0) * 1e3, 3)  # without waits
             out.write(json.dumps(rec, allow_nan=False) + "\n")
             out.flush()
             n_out += 1
@@ -357,9 +360,9 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
         # Rows are parsed in chunks as they come, so a hop's output waits only for its
         # last chunk's parsing, not the whole hop's.
         if len(batch) >= need or len(batch) >= CHUNK_ROWS:
-            flush(batch, time.perf_counter())
+            flush(batch, (time.perf_counter(), time.thread_time()))
             batch = []
             need = streamer.need()
     if batch:
-        flush(batch, time.perf_counter())
+        flush(batch, (time.perf_counter(), time.thread_time()))
     return {"rows": streamer.rows_seen, "lines": n_out, "flagged_lines": n_flag}
