@@ -56,12 +56,8 @@ FS = 25_000.0
 
 
 def sgemm_gflops(repeats: int) -> float:
-    """One-thread fp32 matrix product, best of ``repeats``."""
-    torch.set_num_threads(1)
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    a @ b
-    best = min(_timed(lambda: a @ b) for _ in range(repeats))
-    return 2 * 2048**3 / best / 1e9
+    """One-thread fp32 matrix product (2048^3), best of ``repeats``."""
+    return max(_sgemm_once() for _ in range(repeats + 1))
 
 
 def _timed(fn) -> float:
@@ -80,12 +76,38 @@ def _latency(fn, reps: int) -> dict:
     }
 
 
+_A, _B = torch.randn(2048, 2048), torch.randn(2048, 2048)
+
+
+def _sgemm_once() -> float:
+    """One-thread fp32 sgemm GFLOP/s of one 2048^3 product (threads restored after)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return 2 * 2048**3 / _timed(lambda: _A @ _B) / 1e9
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _throughput(fn, n: int, macs: int, reps: int) -> dict:
-    best = min(_timed(fn) for _ in range(reps))
-    return {"windows_per_s": n / best, "gflops": 2 * macs * n / best / 1e9, "seconds": best}
+    """Best of ``reps`` passes, each right after a one-thread sgemm: the load of a shared
+    machine changes by 2x within minutes, so the ratio is taken side by side."""
+    fn_s, sg = [], []
+    for _ in range(reps):
+        sg.append(_sgemm_once())
+        fn_s.append(_timed(fn))
+    best = min(fn_s)
+    gflops = 2 * macs * n / best / 1e9
+    return {
+        "windows_per_s": n / best,
+        "gflops": gflops,
+        "seconds": best,
+        "sgemm_1thread_gflops_beside": max(sg),
+        "fraction_of_sgemm_1thread": gflops / max(sg),
+    }
 
 
-def bench_model(name: str, quick: bool, sgemm: float) -> dict:
+def bench_model(name: str, quick: bool) -> dict:
     info = model_info(name)
     L, macs = info.default_length, info.macs
     torch.manual_seed(0)
@@ -99,7 +121,7 @@ def bench_model(name: str, quick: bool, sgemm: float) -> dict:
     f32_1d = onnx_bytes(m, L, conv2d=False)
     i8 = quantize_int8(f32, x[:32])
     reps_lat = (3 if big else 10) if quick else (5 if big else 30)
-    reps_thr = 1 if (quick or big) else 3
+    reps_thr = 2 if (quick or big) else 3
     out = {"macs": macs, "length": L, "throughput_batch": n, "ort_chunk": ORT_CHUNK, "rows": []}
     xt, xt1 = torch.from_numpy(x), torch.from_numpy(x1)
     for threads in (1, 2):
@@ -132,10 +154,6 @@ def bench_model(name: str, quick: bool, sgemm: float) -> dict:
                 "batch_n_chunked": _throughput(chunked, n, macs, reps_thr),
             }
             out["rows"].append(row)
-    for row in out["rows"]:
-        for k in ("batch_n", "batch_n_chunked"):
-            if k in row:
-                row[k]["fraction_of_sgemm_1thread"] = row[k]["gflops"] / sgemm
     return out
 
 
@@ -245,6 +263,22 @@ def bench_runs(runs: list[Path], tmp: Path, reps: int) -> list[dict]:
     return rows
 
 
+def bench_ordertrack(path: Path, quick: bool) -> dict:
+    """The NumPy/SciPy ordertrack model (no export): latency and throughput, its MACs."""
+    from brakedist.deploy.runtime import OrderTrackPredictor
+
+    p = OrderTrackPredictor(path)
+    L = p.contract["window_length"]
+    x = np.random.default_rng(0).normal(0, 0.1, (256, 3, L)).astype(np.float32)
+    macs = p.tracker.macs_per_window(L)
+    return {
+        "model_file": str(path),
+        "macs": macs,
+        "batch1": _latency(lambda: p.predict(x[:1]), 10 if quick else 30),
+        "batch_n": _throughput(lambda: p.predict(x), 256, macs["total"], 1 if quick else 3),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="a smoke run (fewer repeats)")
@@ -255,6 +289,12 @@ def main() -> None:
         type=Path,
         default=[],
         help="trained run folders: int8 MAE, import-to-first-prediction",
+    )
+    ap.add_argument(
+        "--ordertrack",
+        type=Path,
+        default=None,
+        help="a fitted ordertrack model.npz: its MACs and latency beside the CNNs'",
     )
     ap.add_argument("--out", type=Path, default=HERE / "results" / "inference.json")
     args = ap.parse_args()
@@ -269,15 +309,17 @@ def main() -> None:
     }
     for name in names:
         print(f"== {name}", flush=True)
-        res["models"][name] = bench_model(name, args.quick, sgemm)
+        res["models"][name] = bench_model(name, args.quick)
     res["sgemm_1thread_gflops_after"] = sgemm_gflops(3 if args.quick else 5)
+    if args.ordertrack is not None:
+        res["ordertrack"] = bench_ordertrack(args.ordertrack, args.quick)
     with tempfile.TemporaryDirectory(prefix="bench-inf-") as tmp:
         tmp = Path(tmp)
         model = _write_model(tmp, "resnet1d")
         res["predict_memory_onnx_resnet1d"] = predict_memory(
             model, tmp, [2, 8] if args.quick else [2, 8, 32]
         )
-        res["runs"] = bench_runs(args.runs, tmp, 1 if args.quick else 3)
+        res["runs"] = bench_runs(args.runs, tmp, 1 if args.quick else 2)
     res["seconds"] = time.perf_counter() - t0
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_json(args.out, res)

@@ -166,3 +166,30 @@ def test_export_bad_arguments_exit_2(run, tmp_path):
     assert res.exit_code == 2 and ".onnx" in res.output
     res = runner.invoke(app, ["export", str(tmp_path / "nowhere")])
     assert res.exit_code == 2 and "Traceback" not in res.output
+
+
+@pytest.mark.slow
+def test_inference_benchmark_smoke(tmp_path):
+    """benchmarks/bench_inference.py --quick on one model writes the figures it promises."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "inference.json"
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_inference.py"
+    subprocess.run(
+        [sys.executable, str(script), "--quick", "--models", "linear", "--out", str(out)],
+        check=True,
+        capture_output=True,
+        timeout=600,
+    )
+    res = json.loads(out.read_text())
+    assert res["sgemm_1thread_gflops"] > 0
+    rows = res["models"]["linear"]["rows"]
+    assert {(r["engine"], r["threads"]) for r in rows} == {
+        (e, t) for e in ("torch", "ort_fp32", "ort_fp32_conv1d", "ort_int8") for t in (1, 2)
+    }
+    for r in rows:
+        assert r["batch1"]["p99_ms"] >= r["batch1"]["p50_ms"] > 0
+        assert r["batch_n"]["fraction_of_sgemm_1thread"] > 0
+    mem = res["predict_memory_onnx_resnet1d"]
+    assert [m["rc"] for m in mem] == [0, 0] and mem[1]["csv_mb"] > mem[0]["csv_mb"]

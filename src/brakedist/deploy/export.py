@@ -154,7 +154,7 @@ class _Windows:
 
 
 def quantize_int8(model: bytes, calibration: np.ndarray) -> bytes:
-    """Static int8 quantisation (QDQ, per-channel int8 weights, uint8 activations).
+    """Static int8 quantisation of the products (QDQ, per-channel int8 weights, uint8 acts).
 
     Args:
         model: the float model.
@@ -182,6 +182,10 @@ def quantize_int8(model: bytes, calibration: np.ndarray) -> bytes:
                 activation_type=QuantType.QUInt8,
                 weight_type=QuantType.QInt8,
                 per_channel=True,
+                # Only the products: quantising physnet's and specnet's normalisation and
+                # spectral stages shifted every prediction by 1.5-2.4 ft; with products only,
+                # by <= 0.05 ft (quick runs, 52 test windows).
+                op_types_to_quantize=["Conv", "Gemm", "MatMul"],
             )
         finally:
             logging.disable(logging.NOTSET)
@@ -372,8 +376,8 @@ def export_run(
         mae32, mae8 = float(np.abs(p32 - yt).mean()), float(np.abs(p8 - yt).mean())
         t32, t8 = _seconds(model, xt[:256]), _seconds(q, xt[:256])
         side["quantization"] = {
-            "method": "onnxruntime quantize_static, QDQ, per-channel int8 weights, "
-            "uint8 activations, MinMax",
+            "method": "onnxruntime quantize_static, QDQ, Conv/Gemm/MatMul only, per-channel "
+            "int8 weights, uint8 activations, MinMax",
             "calibration_windows": len(data["calibration"]),
             "test_windows": len(xt),
             "mae_ft_float": mae32,
