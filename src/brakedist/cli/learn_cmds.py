@@ -100,6 +100,19 @@ def train(
     preset: str = typer.Option("default", help=f"Training preset {_choices(PRESET_CHOICES)}."),
     epochs: int | None = typer.Option(None, help="Override the preset's epochs."),
     seed: int = typer.Option(0, help="Seed of the split and the training."),
+    precision: str = typer.Option(
+        "auto",
+        help="(auto | 32 | bf16) 32: fp32; bf16: bf16 autocast (Lightning's "
+        "bf16-mixed); auto: per model and device, as measured (README 'Training speed').",
+    ),
+    devices: int = typer.Option(
+        1, help="Data-parallel processes (GPUs, or CPU processes); the batch stays global."
+    ),
+    strategy: str = typer.Option(
+        "auto",
+        help="(auto | ddp | ddp_spawn) with --devices > 1: ddp (Lightning launches, or "
+        "torchrun/SLURM did), ddp_spawn (spawned from this process).",
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.ckpt."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
     out: Path = typer.Option(..., "--out", help="Run folder to write."),
@@ -119,10 +132,21 @@ def train(
         preset=preset,
         seed=seed,
         k=folds,
-        overrides={} if epochs is None else {"epochs": epochs},
+        overrides={
+            **({} if epochs is None else {"epochs": epochs}),
+            # Only what differs from the defaults: a run.json stays as before otherwise.
+            **({} if precision == "auto" else {"precision": precision}),
+            **({} if devices == 1 else {"devices": devices}),
+            **({} if strategy == "auto" else {"strategy": strategy}),
+        },
     )
     spec.resolved_length()  # unknown model -> exit 2 before any loading
-    _show_metrics(train_run(spec, out, resume=resume, progress=not quiet), as_json)
+    metrics = train_run(spec, out, resume=resume, progress=not quiet)
+    import os
+
+    # Under DDP launched per process (ddp, torchrun, SLURM) every rank gets here: one prints.
+    if int(os.environ.get("RANK", os.environ.get("SLURM_PROCID", "0"))) == 0:
+        _show_metrics(metrics, as_json)
 
 
 @command("evaluate")
@@ -261,7 +285,8 @@ def reproduce_cmd(
     fresh sessions of the same car and the robustness table."""
     from dataclasses import replace
 
-    from brakedist.experiments.reproduce import PROFILES, get_profile, reproduce
+    from brakedist.experiments.profiles import PROFILES, get_profile
+    from brakedist.experiments.reproduce import reproduce
 
     prof = get_profile(profile)
     if fresh_sessions is not None:
@@ -271,7 +296,7 @@ def reproduce_cmd(
     res = reproduce(data, out, profile, seed=seed, progress=not quiet, fresh_seed=fresh_seed)
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())
-    h = res.get("headline", {})
+    h = res.headline
     if "ratio_to_oracle" in h:
         typer.echo(
             f"best of ours (session protocol): {h['best_model']} "

@@ -9,6 +9,7 @@ import math
 import os
 import sys
 import time
+import types
 import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, redirect_stdout
@@ -19,6 +20,7 @@ from typing import Any
 import lightning.pytorch as pl
 import numpy as np
 import torch
+import torch.nn.functional as F
 from lightning.pytorch.callbacks import (
     Callback,
     EarlyStopping,
@@ -314,6 +316,26 @@ def trainer_kwargs(cfg: TrainConfig, model_name: str) -> dict[str, Any]:
     return kw
 
 
+def _fp32_linear(self: torch.nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    with torch.autocast(x.device.type, enabled=False):
+        return F.linear(x.float(), self.weight, self.bias)
+
+
+def _fp32_head(model: torch.nn.Module) -> None:
+    """Run the model's output layer (``fc`` or ``head``) in fp32 under bf16 autocast.
+
+    The head's bias holds the label mean (~30 ft), where bf16 steps by 0.125 ft: in bf16
+    every prediction, hence the loss and the validation MAE, would be rounded to that grid.
+    Patched on this instance only, for training (the saved weights and a loaded model are
+    unchanged; inference runs in fp32).
+    """
+    head = getattr(model, "fc", None)
+    if not isinstance(head, torch.nn.Linear):
+        head = getattr(model, "head", None)
+    if isinstance(head, torch.nn.Linear):
+        head.forward = types.MethodType(_fp32_linear, head)
+
+
 def read_curves(path: Path) -> list[dict[str, float]]:
     """The rows of a curves.csv as dicts of floats (``epoch`` as int).
 
@@ -435,6 +457,12 @@ def fit(
         # Start every model at the mean predictor: the output bias is the label mean.
         init_bias=float(np.mean(train[1], dtype=np.float64)),
     )
+    if cfg.precision == "bf16":
+        _fp32_head(module.model)
+    if module.input_form == "2d":
+        # Channels-last convolution weights: 1.45x faster in bf16 on this CPU (oneDNN's
+        # blocked kernels), measured by benchmarks/bench_train.py; values are unchanged.
+        module = module.to(memory_format=torch.channels_last)
 
     # Held once, indexed a batch at a time: no per-epoch re-read, no per-window collate.
     train_ds, val_ds = _Windows(train), _Windows(val)
