@@ -120,9 +120,11 @@ class Streamer:
         self._pending: list[np.ndarray] = []  # rows before the rate is known (< RATE_ROWS)
         self._pending_bad: list[int] = []
         self.rows_seen = 0
-        # One prediction before the first row: the first hop's latency is then the model's,
-        # not the import and graph build of a lazily loaded predictor.
-        predictor.predict(np.zeros((1, 3, self.L), dtype=np.float32))
+        # One prediction and one pass of the guards before the first row: the first hop's
+        # latency is then the model's, not a lazy predictor's build or scipy's import.
+        z = np.zeros((1, 3, self.L), dtype=np.float32)
+        predictor.predict(z)
+        guards.window_flags(z, np.zeros(1), self.calibration, self.fs)
 
     def _setup(self, rate: float) -> None:
         """Size the ring for the input's rate (resampled when close, refused when far)."""
