@@ -47,6 +47,7 @@ from brakedist.deploy.runtime import (
     SIDECAR_FORMAT,
     ort_session,
 )
+from brakedist.errors import InputError
 from brakedist.io import write_json
 from brakedist.models.registry import model_info, model_names
 from brakedist.train.module import BrakeRegressor
@@ -312,7 +313,10 @@ def main() -> None:
         res["models"][name] = bench_model(name, args.quick)
     res["sgemm_1thread_gflops_after"] = sgemm_gflops(3 if args.quick else 5)
     if args.ordertrack is not None:
-        res["ordertrack"] = bench_ordertrack(args.ordertrack, args.quick)
+        try:
+            res["ordertrack"] = bench_ordertrack(args.ordertrack, args.quick)
+        except InputError as err:  # e.g. a model.npz of an older format
+            res["ordertrack"] = {"error": str(err)}
     with tempfile.TemporaryDirectory(prefix="bench-inf-") as tmp:
         tmp = Path(tmp)
         model = _write_model(tmp, "resnet1d")
