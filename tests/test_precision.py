@@ -81,11 +81,14 @@ def test_trainer_settings():
         assert kw["deterministic"] is True
     kw = trainer_kwargs(TrainConfig(precision="32", devices=2, strategy="ddp_spawn"), "linear")
     assert kw["precision"] == "32-true" and kw["devices"] == 2 and kw["strategy"] == "ddp_spawn"
+    kw = trainer_kwargs(TrainConfig(devices=4, nodes=2, batch_size=64, strategy="ddp"), "linear")
+    assert kw["num_nodes"] == 2 and kw["devices"] == 4 and kw["strategy"] == "ddp"
 
 
 @pytest.mark.parametrize(
     "kw",
-    [{"precision": "16"}, {"strategy": "fsdp"}, {"devices": 0}, {"devices": 3, "batch_size": 64}],
+    [{"precision": "16"}, {"strategy": "fsdp"}, {"devices": 0}, {"devices": 3, "batch_size": 64},
+     {"nodes": 0}, {"devices": 2, "nodes": 3, "batch_size": 64}],
 )
 def test_bad_settings_are_input_errors(kw):
     with pytest.raises(InputError):

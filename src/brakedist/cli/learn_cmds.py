@@ -108,6 +108,9 @@ def train(
     devices: int = typer.Option(
         1, help="Data-parallel processes (GPUs, or CPU processes); the batch stays global."
     ),
+    nodes: int = typer.Option(
+        1, help="Machines, --devices processes each (torchrun or SLURM starts them)."
+    ),
     strategy: str = typer.Option(
         "auto",
         help="(auto | ddp | ddp_spawn) with --devices > 1: ddp (Lightning launches, or "
@@ -137,6 +140,7 @@ def train(
             # Only what differs from the defaults: a run.json stays as before otherwise.
             **({} if precision == "auto" else {"precision": precision}),
             **({} if devices == 1 else {"devices": devices}),
+            **({} if nodes == 1 else {"nodes": nodes}),
             **({} if strategy == "auto" else {"strategy": strategy}),
         },
     )

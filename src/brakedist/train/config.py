@@ -37,6 +37,8 @@ class TrainConfig:
         devices: processes (one per GPU, or CPU processes) training data-parallel; the
             batch size is the global batch (each process takes ``batch_size / devices``), so
             the optimisation does not depend on the number of devices.
+        nodes: machines, ``devices`` processes each (Lightning's ``num_nodes``; launched by
+            torchrun or SLURM).
         strategy: ``"auto"`` (Lightning's: ``ddp`` for several devices), ``"ddp"`` (one
             process per device, launched by Lightning, torchrun or SLURM) or ``"ddp_spawn"``
             (processes spawned from this one: notebooks, tests).
@@ -56,6 +58,7 @@ class TrainConfig:
     num_workers: int = 0
     precision: str = "auto"
     devices: int = 1
+    nodes: int = 1
     strategy: str = "auto"
 
     def __post_init__(self) -> None:
@@ -71,12 +74,12 @@ class TrainConfig:
             raise InputError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.strategy not in STRATEGIES:
             raise InputError(f"strategy must be one of {STRATEGIES}, got {self.strategy!r}")
-        if self.devices < 1:
-            raise InputError(f"devices must be at least 1, got {self.devices}")
-        if self.batch_size % self.devices:
+        if self.devices < 1 or self.nodes < 1:
+            raise InputError(f"devices and nodes must be >= 1, got {self.devices}, {self.nodes}")
+        if self.batch_size % (self.devices * self.nodes):
             raise InputError(
-                f"batch_size {self.batch_size} must be a multiple of devices {self.devices} "
-                "(it is the global batch, split evenly)"
+                f"batch_size {self.batch_size} must be a multiple of devices x nodes "
+                f"{self.devices * self.nodes} (it is the global batch, split evenly)"
             )
         if self.patience < 0 or self.grad_clip < 0 or self.num_workers < 0:
             raise InputError("patience, grad_clip and num_workers must be >= 0")

@@ -306,13 +306,15 @@ def trainer_kwargs(cfg: TrainConfig, model_name: str) -> dict[str, Any]:
     kw: dict[str, Any] = {
         "accelerator": "auto",
         "devices": cfg.devices,
+        "num_nodes": cfg.nodes,
         "precision": "bf16-mixed" if prec == "bf16" else "32-true",
         "deterministic": "warn" if cuda else True,
         "use_distributed_sampler": False,
     }
-    if cfg.devices > 1 or cfg.strategy != "auto":
+    world = cfg.devices * cfg.nodes
+    if world > 1 or cfg.strategy != "auto":
         kw["strategy"] = cfg.strategy
-        kw["sync_batchnorm"] = cuda and cfg.devices > 1
+        kw["sync_batchnorm"] = cuda and world > 1
     return kw
 
 
@@ -466,7 +468,8 @@ def fit(
 
     # Held once, indexed a batch at a time: no per-epoch re-read, no per-window collate.
     train_ds, val_ds = _Windows(train), _Windows(val)
-    per_rank = cfg.batch_size // cfg.devices
+    world = cfg.devices * cfg.nodes
+    per_rank = cfg.batch_size // world
     train_dl = DataLoader(
         train_ds,
         batch_size=None,  # the sampler yields whole batches
@@ -513,8 +516,8 @@ def fit(
         "default_root_dir": out,
     }
 
-    if cfg.devices > 1 and len(val_ds) < cfg.devices:
-        raise InputError(f"{len(val_ds)} validation windows cannot feed {cfg.devices} devices")
+    if world > 1 and len(val_ds) < world:
+        raise InputError(f"{len(val_ds)} validation windows cannot feed {world} processes")
     if cfg.strategy == "ddp_spawn":
         # Spawned processes receive the module's tensors through shared memory; the default
         # file-descriptor passing fails in some containers ("unable to resize file").
