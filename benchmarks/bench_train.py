@@ -110,8 +110,17 @@ def main() -> None:
     ap.add_argument("--models", default=None, help="comma-separated subset")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--steps", type=int, default=None)
-    ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "train.json")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="default results/train.json "
+        "(train_quick.json with --quick, so a smoke run keeps the real figures)",
+    )
     args = ap.parse_args()
+    if args.out is None:
+        name = "train_quick.json" if args.quick else "train.json"
+        args.out = Path(__file__).parent / "results" / name
     from brakedist.models.registry import list_models
     from brakedist.train.fit import resolve_precision
 

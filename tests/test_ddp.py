@@ -31,12 +31,23 @@ def _fit(tmp_path, devices: int) -> list[dict]:
     # 90 windows, global batch 16: a short last batch (10) is split 5/5.
     # 37 validation windows over batches of 256: one process sees all, the other none.
     cfg = TrainConfig.from_preset(
-        "quick", epochs=3, batch_size=16, lr=1e-2, devices=devices,
+        "quick",
+        epochs=3,
+        batch_size=16,
+        lr=1e-2,
+        devices=devices,
         strategy="ddp_spawn" if devices > 1 else "auto",
     )
     res = fit(
-        "linear", _data(90, 0), _data(37, 1), cfg, tmp_path / f"d{devices}",
-        length=L, sample_rate=25_000.0, norm_mean=[0, 0, 0], norm_std=[0.1, 0.1, 0.1],
+        "linear",
+        _data(90, 0),
+        _data(37, 1),
+        cfg,
+        tmp_path / f"d{devices}",
+        length=L,
+        sample_rate=25_000.0,
+        norm_mean=[0, 0, 0],
+        norm_std=[0.1, 0.1, 0.1],
         progress=False,
     )
     assert res.epochs_run == 3

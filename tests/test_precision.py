@@ -27,8 +27,15 @@ def _data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 def _fit(tmp_path, precision: str):
     cfg = TrainConfig.from_preset("quick", epochs=2, batch_size=16, lr=1e-2, precision=precision)
     res = fit(
-        "resnet1d", _data(64, 0), _data(32, 1), cfg, tmp_path / precision,
-        length=L, sample_rate=25_000.0, norm_mean=[0, 0, 0], norm_std=[0.1, 0.1, 0.1],
+        "resnet1d",
+        _data(64, 0),
+        _data(32, 1),
+        cfg,
+        tmp_path / precision,
+        length=L,
+        sample_rate=25_000.0,
+        norm_mean=[0, 0, 0],
+        norm_std=[0.1, 0.1, 0.1],
         progress=False,
     )
     return res, read_curves(res.curves_csv)
@@ -59,8 +66,9 @@ def test_output_layer_runs_in_fp32_under_autocast():
         _fp32_head(m.model)
         patched = m(x)
     assert plain.dtype == torch.bfloat16 and patched.dtype == torch.float32
-    assert set(m.state_dict()) == set(BrakeRegressor("resnet1d", L, 25_000.0, [0] * 3,
-                                                     [0.1] * 3).state_dict())
+    assert set(m.state_dict()) == set(
+        BrakeRegressor("resnet1d", L, 25_000.0, [0] * 3, [0.1] * 3).state_dict()
+    )
 
 
 def test_auto_precision_is_per_model_and_device():
@@ -87,8 +95,14 @@ def test_trainer_settings():
 
 @pytest.mark.parametrize(
     "kw",
-    [{"precision": "16"}, {"strategy": "fsdp"}, {"devices": 0}, {"devices": 3, "batch_size": 64},
-     {"nodes": 0}, {"devices": 2, "nodes": 3, "batch_size": 64}],
+    [
+        {"precision": "16"},
+        {"strategy": "fsdp"},
+        {"devices": 0},
+        {"devices": 3, "batch_size": 64},
+        {"nodes": 0},
+        {"devices": 2, "nodes": 3, "batch_size": 64},
+    ],
 )
 def test_bad_settings_are_input_errors(kw):
     with pytest.raises(InputError):

@@ -47,8 +47,12 @@ def test_three_shards_in_shuffled_order_equal_one_run(tmp_path, one_run):
 def test_shards_at_once_equal_one_run(tmp_path, one_run):
     out = tmp_path / "ds"
     with ThreadPoolExecutor(3) as pool:
-        list(pool.map(lambda i: simulate_dataset(out, CFG, progress=False, workers=1,
-                                                 shard=(i, 3)), range(3)))
+        list(
+            pool.map(
+                lambda i: simulate_dataset(out, CFG, progress=False, workers=1, shard=(i, 3)),
+                range(3),
+            )
+        )
     assert _tree(out) == one_run
 
 
