@@ -25,6 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from brakedist.runfolder import ReproductionFolder
+
 GOALS_S = {"quick": 120.0, "default": 1200.0}
 
 
@@ -45,7 +47,7 @@ def main() -> None:
         print(json.dumps(record, indent=2))
         return
     if args.existing:
-        results = json.loads((args.existing / "results.json").read_text())
+        results = json.loads(ReproductionFolder(args.existing).results_json.read_text())
         wall = results["timings"]["total_s"]
     else:
         from brakedist.experiments.reproduce import reproduce
@@ -53,6 +55,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             results = reproduce(args.data, Path(tmp) / "run", args.profile, progress=False)
+            results = results.to_dict()
             wall = time.perf_counter() - t0
     goal = GOALS_S.get(args.profile)
     record = {
@@ -82,7 +85,7 @@ def estimate(profile: str, data: Path | None) -> dict:
     """Extrapolate a profile's wall time from one timed epoch of each of its runs."""
     from brakedist.data import load_dataset
     from brakedist.data.contract import sweep_lengths
-    from brakedist.experiments.reproduce import get_profile
+    from brakedist.experiments.profiles import get_profile
     from brakedist.experiments.runs import RunSpec, train_run
     from brakedist.sim import ProtocolConfig, simulate_dataset
 

@@ -61,10 +61,11 @@ def main() -> None:
     )
     args = ap.parse_args()
 
+    from brakedist.experiments import profiles as P
     from brakedist.experiments import reproduce as R
 
-    base = R.get_profile("default")
-    R.PROFILES["fresh"] = replace(
+    base = P.get_profile("default")
+    P.PROFILES["fresh"] = replace(
         base,
         name="fresh",
         sweep_lengths=(6288,),
@@ -83,7 +84,7 @@ def main() -> None:
             )
             res = R.reproduce(
                 data, Path(tmp) / "run", "fresh", seed=seed, progress=False, report=False
-            )
+            ).to_dict()
             unseen = _unseen_speeds(seed, Path(tmp))
         fresh = {
             r["model"]: {

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 import brakedist
 from brakedist.cli import app, learn_cmds
-from brakedist.experiments.reproduce import PROFILES
+from brakedist.experiments.profiles import PROFILES
 from brakedist.models.registry import model_names
 from brakedist.train.config import presets
 

@@ -185,19 +185,20 @@ def test_car_seed_keeps_the_car_and_changes_the_sessions():
 
 
 def test_fresh_set_takes_another_seed_and_the_same_car(tmp_path):
-    from brakedist.experiments.reproduce import _fresh_config, get_profile
+    from brakedist.experiments.fresh import fresh_config
+    from brakedist.experiments.profiles import get_profile
 
     prof = get_profile("quick")
     data = tmp_path / "d"
     data.mkdir()
     protocol = {"sessions_per_surface": 5, "seed": 3, "car_seed": None, "speeds_mph": [15.0]}
     (data / "simulation.json").write_text(json.dumps({"protocol": protocol}))
-    cfg = _fresh_config(data, prof, 3, None)
+    cfg = fresh_config(data, prof, 3, None)
     assert cfg.seed == 1003 and cfg.car_seed == 3
     assert cfg.sessions_per_surface == prof.fresh_sessions_per_surface
     with pytest.raises(InputError, match="must differ"):
-        _fresh_config(data, prof, 3, 3)
-    assert _fresh_config(tmp_path, prof, 3, None) is None  # not simulated here: no fresh set
+        fresh_config(data, prof, 3, 3)
+    assert fresh_config(tmp_path, prof, 3, None) is None  # not simulated here: no fresh set
 
 
 def test_bootstrap_interval_brackets_the_estimate_and_resamples_sessions():

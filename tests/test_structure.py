@@ -19,9 +19,8 @@ MAX_LINES = 400
 
 #: Files over MAX_LINES not split yet (path under src/brakedist -> owner).
 NOT_YET_SPLIT = {
-    "experiments/reproduce.py": "lead: profiles and results",
     "experiments/runs.py": "lead (RunFolder)",
-    "models/ordertrack.py": "lead",
+    "models/ordertrack.py": "lead (434 lines after logspec moved out)",
     "train/fit.py": "C",
     "report/figures.py": "B adds a figure",
     "deploy/conformal.py": "B",
@@ -51,11 +50,6 @@ UNEXPLAINED_OK = {
     "deploy/runtime.py": "A",
     "deploy/stream.py": "B",
     "evaluate.py": "B",
-    "experiments/fresh.py": "lead",
-    "experiments/reproduce.py": "lead",
-    "experiments/runs.py": "lead",
-    "experiments/sweep.py": "lead",
-    "models/ordertrack.py": "lead",
     "report/figures.py": "B",
     "sim/__init__.py": "C (sim writer)",
     "train/checkpoint.py": "C",

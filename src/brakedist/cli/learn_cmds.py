@@ -289,7 +289,8 @@ def reproduce_cmd(
     fresh sessions of the same car and the robustness table."""
     from dataclasses import replace
 
-    from brakedist.experiments.reproduce import PROFILES, get_profile, reproduce
+    from brakedist.experiments.profiles import PROFILES, get_profile
+    from brakedist.experiments.reproduce import reproduce
 
     prof = get_profile(profile)
     if fresh_sessions is not None:
@@ -299,7 +300,7 @@ def reproduce_cmd(
     res = reproduce(data, out, profile, seed=seed, progress=not quiet, fresh_seed=fresh_seed)
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())
-    h = res.get("headline", {})
+    h = res.headline
     if "ratio_to_oracle" in h:
         typer.echo(
             f"best of ours (session protocol): {h['best_model']} "

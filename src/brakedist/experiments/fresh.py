@@ -8,19 +8,28 @@ over fresh sessions (windows of one session are correlated, so sessions are resa
 
 from __future__ import annotations
 
-import shutil
-import tempfile
-from dataclasses import dataclass
+import json
+from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from brakedist.data.dataset import Dataset
+from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
-from brakedist.experiments.runs import references_on
-from brakedist.models.ordertrack import MPH, OrderTracker
+from brakedist.errors import InputError
+from brakedist.experiments.peer import peer_predict
+from brakedist.experiments.results import FRESH_NOTE
+from brakedist.experiments.runs import RunSpec, references_on, split_for
+from brakedist.models.ordertrack import OrderTracker
+from brakedist.models.registry import model_info
+from brakedist.runfolder import ReproductionFolder
+from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+from brakedist.train.checkpoint import load_checkpoint, predict
+from brakedist.units import MPH
 
-LENGTH = 6288  # the paper's window length, which every fresh row uses
+LENGTH = PAPER_LENGTH  # every fresh row uses the paper's window length
 
 
 def fit_ordertrack(ds: Dataset, table: WindowTable) -> OrderTracker:
@@ -98,169 +107,146 @@ def bootstrap(
     return out
 
 
-@dataclass(frozen=True)
-class RobustRow:
-    """One robustness row: physics changed through ``--params`` TOML text.
+def union_tables(a, b):
+    """Two window tables of one length as one (training plus validation windows)."""
 
-    Args:
-        name: short label.
-        toml: the parameter overrides.
-        test_only: the change applies to the test sessions only (training sees the default).
-        note: what it stands for.
-    """
-
-    name: str
-    toml: str
-    test_only: bool
-    note: str
-
-
-def _modes_toml(axes_scale: tuple[float, float, float]) -> str:
-    from brakedist.sim.params import SimParams
-
-    rows = []
-    for m in SimParams().vehicle.modes:
-        ax = ", ".join(f"{a * s:g}" for a, s in zip(m.axes, axes_scale, strict=True))
-        rows.append(
-            f"{{freq_hz = {m.freq_hz}, zeta = {m.zeta}, mass_kg = {m.mass_kg}, axes = [{ax}]}}"
-        )
-    return "[vehicle]\nmodes = [" + ", ".join(rows) + "]\n"
-
-
-ROBUSTNESS: tuple[RobustRow, ...] = (
-    RobustRow("baseline", "", False, "default physics (the reference for the rows below)"),
-    RobustRow(
-        "asphalt tread x0.1",
-        "[road.asphalt]\ntread_gain = 0.1\n",
-        False,
-        "asphalt tread tone weakened 10x",
-    ),
-    RobustRow(
-        "asphalt tread absent",
-        "[road.asphalt]\ntread_gain = 0.0\n",
-        False,
-        "no tread tone on asphalt",
-    ),
-    RobustRow("noise x3", "[sensor]\nnoise_g = 0.0015\n", False, "sensor noise x3"),
-    RobustRow("noise x10", "[sensor]\nnoise_g = 0.005\n", False, "sensor noise x10"),
-    RobustRow(
-        "wind noise",
-        "[vehicle]\naero_g_at_30mps = 0.05\n",
-        False,
-        "broadband aero buffeting of the glass growing as v^2: 0.05 g rms at 30 m/s, "
-        "4.4 mg at 20 mph (9x the sensor's noise)",
-    ),
-    RobustRow(
-        "asphalt texture n^-2",
-        "[road.asphalt]\nmacro_slope = 2.0\nmacro_min_m = 0.0025\nmacro_max_m = 0.1\n",
-        False,
-        "asphalt macrotexture falling as n^-2 over 10-400 cycle/m (a laser profile's "
-        "shape) instead of flat over 20-2000, same rms",
-    ),
-    RobustRow("tyre 60 pitches", "[tire]\npitches = 60\n", True, "another tyre at test time"),
-    RobustRow("tyre 75 pitches", "[tire]\npitches = 75\n", True, "another tyre at test time"),
-    RobustRow(
-        "tyre radius 0.34 m",
-        "[tire]\nrolling_radius_m = 0.34\n",
-        True,
-        "a larger tyre at test time",
-    ),
-    RobustRow(
-        "sensor moved",
-        _modes_toml((1.6, 0.5, 0.7)),
-        True,
-        "other modal participations at the mount, at test time",
-    ),
-)
-
-
-def robustness(
-    rows: tuple[RobustRow, ...],
-    sim: dict,
-    n_train_per_surface: int,
-    n_test_per_surface: int,
-    seed: int,
-    progress: bool = False,
-) -> list[dict]:
-    """Train and test the order tracker under each perturbation, beside its references.
-
-    Each row simulates a training set (``seed``, car ``seed``) and a test set of the same car
-    (seed ``seed + 500``), under the row's physics (the test set only, for ``test_only``).
-
-    Args:
-        rows: the perturbations.
-        sim: ProtocolConfig fields of the profile's data set.
-        n_train_per_surface: training sessions per surface.
-        n_test_per_surface: test sessions per surface.
-        seed: seed of the training set and the car.
-        progress: a log line per row.
-
-    Returns:
-        One dict per row: name, note, test_only, MAE of ordertrack / nominal / oracle, the
-        ratios, the speed RMSE, the surface accuracy and the fraction of windows on which the
-        tracker fell back to its coarse speed.
-    """
-    from rich.console import Console
-
-    from brakedist.data.dataset import load_dataset
-    from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
-
-    console = Console(stderr=True, quiet=not progress)
-    out = []
-    base = {**sim, "sessions_per_surface": n_train_per_surface}
-    train_cfg = ProtocolConfig(seed=seed, car_seed=seed, **base)
-    test_cfg = ProtocolConfig(
-        **{**base, "sessions_per_surface": n_test_per_surface}, seed=seed + 500, car_seed=seed
+    return WindowTable(
+        np.concatenate([a.session, b.session]), np.concatenate([a.start, b.start]), a.length
     )
-    # Rows trained under the same physics (the baseline and every test-time-only row)
-    # share one training set and one fitted tracker: same seed, same parameters, same fit.
-    trained: dict[str, tuple] = {}
-    with tempfile.TemporaryDirectory(prefix="brakedist-robust-") as tmp:
-        tmp = Path(tmp)
-        for i, row in enumerate(rows):
-            toml = tmp / f"row{i}.toml"
-            toml.write_text(row.toml)
-            changed = load_params(toml)
-            train_key = "" if row.test_only else row.toml
-            if train_key not in trained:
-                train_params = load_params() if row.test_only else changed
-                dtr = load_dataset(
-                    simulate_dataset(tmp / f"tr{i}", train_cfg, train_params, progress=False)
-                )
-                ttr = build_windows(dtr, range(dtr.n_sessions), LENGTH)
-                trained[train_key] = (dtr, ttr, fit_ordertrack(dtr, ttr), tmp / f"tr{i}")
-            dtr, ttr, tracker, _ = trained[train_key]
-            dte = load_dataset(simulate_dataset(tmp / f"te{i}", test_cfg, changed, progress=False))
-            tte = build_windows(dte, range(dte.n_sessions), LENGTH)
-            det = tracker.predict_details(gather(dte, tte))
-            y = labels_for(dte, tte).astype(float)
-            refs = references_on(dtr, ttr, dte, tte)
-            mae = {
-                "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
-                "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
-                "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
-            }
-            rec = {
-                "name": row.name,
-                "note": row.note,
-                "test_only": row.test_only,
-                "n_train_sessions": dtr.n_sessions,
-                "n_test_sessions": dte.n_sessions,
-                "mae_ft": mae,
-                "ratio_to_oracle": mae["ordertrack"] / mae["oracle"],
-                "ratio_to_nominal": mae["ordertrack"] / mae["nominal_speed"],
-                "speed_rmse_mph": speed_rmse_mph(dte, tte, det["speed_mps"]),
-                "surface_accuracy": float(np.mean(det["surface"] == dte.surfaces[tte.session])),
-                "fallback_fraction": float(np.mean(det["fallback"])),
-                "ood_fraction": float(np.mean(det["ood"])),
-            }
-            out.append(rec)
-            console.log(
-                f"robustness {row.name:22s} ordertrack {mae['ordertrack']:.2f} ft, "
-                f"nominal {mae['nominal_speed']:.2f}, oracle {mae['oracle']:.2f}"
-            )
-            # Keep the disk use small: only the shared training set outlives its row.
-            shutil.rmtree(tmp / f"te{i}", ignore_errors=True)
-            if train_key:
-                shutil.rmtree(trained.pop(train_key)[3], ignore_errors=True)
-    return out
+
+
+def fresh_config(data: Path, prof: Any, seed: int, fresh_seed: int | None):
+    """The protocol of a fresh set of the data set's car, or None (not simulated by us).
+
+    Args:
+        data: the data set (its simulation.json names the car).
+        prof: the reproduction's ``profiles.Profile`` (its fresh-set size).
+        seed: the data set's seed.
+        fresh_seed: the fresh set's seed (None: ``seed + 1000``).
+    """
+    recipe = Path(data) / "simulation.json"
+    try:
+        saved = json.loads(recipe.read_text())["protocol"]
+    except (OSError, ValueError, KeyError):
+        return None
+    car = saved.get("car_seed")
+    car = saved.get("seed", seed) if car is None else car
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+    fields.update(
+        seed=seed + 1000 if fresh_seed is None else fresh_seed,
+        car_seed=car,
+        sessions_per_surface=prof.fresh_sessions_per_surface,
+    )
+    if fields["seed"] == saved.get("seed"):
+        raise InputError("--fresh-seed must differ from the data set's seed")
+    return ProtocolConfig(**fields)
+
+
+def fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress):
+    """Score every session-protocol fold model on a large fresh set of the same car.
+
+    ``prof`` is the reproduction's ``profiles.Profile``; ``trackers`` and ``peers`` map a
+    session fold to its fitted order tracker and MiniRocket.
+    """
+    cfg = fresh_config(data, prof, seed, fresh_seed)
+    if cfg is None:
+        console.log("fresh-set evaluation skipped: the data set was not simulated here")
+        return None
+    fresh_dir = ReproductionFolder(out).fresh_data
+    if not simulated_with(fresh_dir, cfg):
+        console.log(f"simulating {2 * cfg.sessions_per_surface} fresh sessions into {fresh_dir}")
+        simulate_dataset(fresh_dir, cfg, load_params(), progress=progress, force=True)
+    fds = load_dataset(fresh_dir)
+    ft = build_windows(fds, range(fds.n_sessions), LENGTH, hop=LENGTH)
+    xf = gather(fds, ft)
+    y = labels_for(fds, ft).astype(float)
+
+    errs: dict[str, list[np.ndarray]] = {}
+    kinds: dict[str, str] = {}
+    macs: dict[str, int] = {}
+    speed = []
+
+    def add(name, kind, pred):
+        errs.setdefault(name, []).append(np.abs(np.asarray(pred, float) - y))
+        kinds[name] = kind
+
+    for fold in prof.session_folds:
+        split = split_for(
+            ds,
+            RunSpec(
+                dataset=data,
+                model="linear",
+                protocol="session",
+                fold=fold,
+                length=LENGTH,
+                seed=seed,
+                k=prof.k,
+            ),
+        )
+        for name, pred in references_on(ds, union_tables(split.train, split.val), fds, ft).items():
+            add(name, "reference", pred)
+        det = trackers[fold].predict_details(xf)
+        add("ordertrack", "ours", det["distance_ft"])
+        macs["ordertrack"] = trackers[fold].macs_per_window(LENGTH)["total"]
+        speed.append(speed_rmse_mph(fds, ft, det["speed_mps"]))
+        if fold in peers and (
+            prof.fresh_peer_folds is None or len(errs.get("minirocket", ())) < prof.fresh_peer_folds
+        ):
+            add("minirocket", "peer", peer_predict(peers[fold], xf))
+        members = []
+        for plan in prof.models:
+            fold_dir = ReproductionFolder(out).run(plan.name, "session", fold)
+            module, meta = load_checkpoint(fold_dir.best_ckpt)
+            if int(meta.get("length", 0)) != LENGTH:
+                continue  # resnet2d reads 10,000-sample windows: not these windows
+            pred = predict(module, xf)
+            add(plan.name, plan.kind, pred)
+            macs[plan.name] = model_info(plan.name).macs
+            if plan.kind == "ours":
+                members.append(pred)
+                for extra in plan.ensemble_seeds:
+                    m, _ = load_checkpoint(fold_dir.seed_member(extra).best_ckpt)
+                    members.append(predict(m, xf))
+        if members:
+            add("ours_ensemble", "ours", np.mean(members, axis=0))
+    oracle = np.mean(errs["oracle"], axis=0) if "oracle" in errs else None
+    rows = []
+    for name, e in errs.items():
+        row = {
+            "model": name,
+            "kind": kinds[name],
+            "macs_per_window": macs.get(name),
+            "n_fold_models": len(e),
+        }
+        row.update(bootstrap(np.stack(e), oracle, ft.session, seed=seed))
+        if name == "ordertrack" and speed[0] is not None:
+            row["speed_rmse_mph"] = float(np.mean(speed))
+        rows.append(row)
+        console.log(
+            f"fresh   {name:13s} MAE {row['mae_ft']:.2f} ft "
+            f"[{row['mae_ci'][0]:.2f}, {row['mae_ci'][1]:.2f}]"
+        )
+    return {
+        "data": str(fresh_dir),
+        "seed": cfg.seed,
+        "car_seed": cfg.car_seed,
+        "n_sessions": fds.n_sessions,
+        "n_windows": len(ft),
+        "length": LENGTH,
+        "folds": list(prof.session_folds),
+        "note": FRESH_NOTE,
+        "rows": rows,
+    }
+
+
+def simulated_with(data: Path, cfg) -> bool:
+    """Whether ``data`` holds a complete data set simulated with exactly this protocol."""
+
+    recipe = data / "simulation.json"
+    if not (data / "data_entry.csv").is_file() or not recipe.is_file():
+        return False
+    try:
+        saved = json.loads(recipe.read_text())["protocol"]
+    except (ValueError, KeyError):
+        return False
+    return saved == json.loads(json.dumps(asdict(cfg), default=list))

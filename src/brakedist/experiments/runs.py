@@ -29,6 +29,7 @@ from brakedist.data.windows import Normalizer, WindowTable, build_windows, gathe
 from brakedist.errors import InputError, excerpt
 from brakedist.evaluate import metrics
 from brakedist.io import check_writable, ensure_dir, write_json, write_text_atomic
+from brakedist.runfolder import RunFolder
 
 #: The lock file a process writing a run folder holds (``flock``: freed if it dies).
 LOCK_NAME = ".brakedist.lock"
@@ -59,7 +60,7 @@ def own_folder(out: str | Path, *, keep_on_failure: bool = False) -> Iterator[Pa
     ensure_dir(out)
     check_writable(out)
     before = {p.name for p in out.iterdir()}
-    meta = out / "run.json"
+    meta = RunFolder(out).run_json
     old_meta = meta.read_bytes() if meta.is_file() else None
     lock = FileLock(out / LOCK_NAME)
     try:
@@ -93,7 +94,7 @@ def _undo(out: Path, created: bool, before: set[str], old_meta: bytes | None) ->
             else:
                 p.unlink(missing_ok=True)
     if old_meta is not None:
-        (out / "run.json").write_bytes(old_meta)
+        RunFolder(out).run_json.write_bytes(old_meta)
 
 
 @dataclass(frozen=True)
@@ -129,7 +130,7 @@ class RunSpec:
 
     def resolved_length(self) -> int:
         """The window length, from the spec or the model's default."""
-        from brakedist.models.registry import default_length
+        from brakedist.models.registry import default_length  # torch: only when asked
 
         return int(default_length(self.model) if self.length is None else self.length)
 
@@ -259,7 +260,7 @@ def train_run(
             that another process holds. On any failure the folder is left as it was found
             (created folders removed); with ``resume`` it is kept, checkpoints and all.
     """
-    from brakedist.models.registry import check_length
+    from brakedist.models.registry import check_length  # torch loads after the spec checks
 
     length = spec.resolved_length()
     check_length(spec.model, length, **spec.model_kwargs)  # exit 2 before any loading
@@ -274,6 +275,7 @@ def _train_run(
     spec: RunSpec, out: Path, length: int, ds: Dataset | None, resume: bool, progress: bool
 ) -> dict:
     """train_run's body, inside the run folder's lock."""
+    # Lightning loads only when a model trains (runs also serves the reference rows).
     from brakedist.train.checkpoint import load_checkpoint, predict
     from brakedist.train.config import TrainConfig
     from brakedist.train.fit import fit
@@ -290,7 +292,8 @@ def _train_run(
     # The spec's seed fixes the split and, unless overrides name another, the training.
     cfg = TrainConfig.from_preset(spec.preset, **{"seed": spec.seed, **spec.overrides})
     write_json(
-        out / "run.json", {"spec": asdict(spec), "length": length, "train_config": cfg.to_dict()}
+        RunFolder(out).run_json,
+        {"spec": asdict(spec), "length": length, "train_config": cfg.to_dict()},
     )
     result = fit(
         spec.model,
@@ -321,8 +324,8 @@ def _train_run(
         n_train_windows=len(train_table),
         data=str(spec.dataset),
     )
-    write_json(out / "metrics.json", m)
-    write_predictions(out / "predictions.csv", ds, split.test, pred)
+    write_json(RunFolder(out).metrics_json, m)
+    write_predictions(RunFolder(out).predictions_csv, ds, split.test, pred)
     return m
 
 
@@ -334,7 +337,7 @@ def load_run(run: str | Path) -> tuple[RunSpec, Path]:
     """
     run = Path(run)
     folder = run.parent if run.is_file() else run
-    meta = folder / "run.json"
+    meta = RunFolder(folder).run_json
     if not meta.is_file():
         raise InputError("not a run folder (no run.json)", file=folder)
     try:
@@ -343,7 +346,7 @@ def load_run(run: str | Path) -> tuple[RunSpec, Path]:
             raise TypeError("dataset and model must be strings")
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise InputError(f"unreadable run.json ({excerpt(str(err), 100)})", file=meta) from None
-    ckpt = run if run.is_file() else folder / "best.ckpt"
+    ckpt = run if run.is_file() else RunFolder(folder).best_ckpt
     if not ckpt.is_file():
         raise InputError("no best.ckpt: train the run first", file=folder)
     return spec, ckpt
@@ -386,7 +389,7 @@ def evaluate_run(
     elif data is None:
         dest = folder
     else:  # never overwrite the run's own test results with another data set's
-        dest = folder / "external" / Path(data).name.removesuffix(".zip")
+        dest = RunFolder(folder).external(Path(data).name.removesuffix(".zip")).path
     # The output folder first: a bad --out fails before the model and the data load.
     with own_folder(dest) as dest:
         from brakedist.train.checkpoint import load_checkpoint  # Lightning: only now
@@ -397,7 +400,7 @@ def evaluate_run(
 
 def _evaluate(spec: RunSpec, module, meta: dict, data, dest: Path, progress: bool) -> dict:
     """evaluate_run's body, inside the output folder's lock."""
-    from brakedist.train.checkpoint import predict
+    from brakedist.train.checkpoint import predict  # Lightning: only now
 
     contract = meta.get("contract", {})
     length = spec.resolved_length()
@@ -425,6 +428,6 @@ def _evaluate(spec: RunSpec, module, meta: dict, data, dest: Path, progress: boo
         length=length,
         data=str(Path(data).resolve()) if data else spec.dataset,
     )
-    write_json(dest / "metrics.json", m)
-    write_predictions(dest / "predictions.csv", ds, table, pred)
+    write_json(RunFolder(dest).metrics_json, m)
+    write_predictions(RunFolder(dest).predictions_csv, ds, table, pred)
     return m

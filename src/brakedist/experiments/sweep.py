@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.contract import sweep_lengths
+from brakedist.data.contract import PAPER_LENGTH, sweep_lengths
 from brakedist.data.dataset import Dataset
 from brakedist.errors import InputError
 from brakedist.experiments.runs import RunSpec, train_run
-from brakedist.io import write_json, write_text_atomic
+from brakedist.io import atomic_write, write_json, write_text_atomic
+from brakedist.runfolder import sweep_run
 
 
 def run_sweep(
@@ -42,7 +43,7 @@ def run_sweep(
         seed: seed of splits and training.
         progress: a progress bar over the runs.
     """
-    from rich.progress import Progress
+    from rich.progress import Progress  # rich's progress loads only when a sweep runs
 
     out = Path(out)
     lengths = list(lengths or sweep_lengths())
@@ -62,7 +63,7 @@ def run_sweep(
                     overrides=dict(overrides or {}),
                 )
                 try:
-                    m = train_run(spec, out / "runs" / f"{protocol}_L{L}", ds=ds, progress=False)
+                    m = train_run(spec, sweep_run(out, protocol, L).path, ds=ds, progress=False)
                     rows.append(
                         {
                             "protocol": protocol,
@@ -92,7 +93,7 @@ def run_sweep(
         "rows": rows,
         "chosen_length": chosen.get("paper"),
         "chosen_by_protocol": chosen,
-        "paper_chosen_length": 6288,
+        "paper_chosen_length": PAPER_LENGTH,
     }
     lines = ["protocol,length,val_mae_ft,test_mae_ft,n_windows"]
     lines += [
@@ -113,9 +114,8 @@ def plot_sweep(result: dict, path: Path) -> None:
         result: what :func:`run_sweep` returns.
         path: PNG to write (atomically).
     """
+    # matplotlib loads only when the figure is drawn, not with the sweep's module.
     from brakedist.report.figures import sweep_figure, to_png
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(to_png(sweep_figure(result)))
-    tmp.replace(path)
+    atomic_write(path, to_png(sweep_figure(result)))

@@ -39,14 +39,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
 from scipy.stats import trim_mean
 
+from brakedist.data.contract import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.io import atomic_write
+from brakedist.models.logspec import best_shift, shift, spectra, template
 from brakedist.units import MPH
-
-N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
 
 
 @dataclass(frozen=True)
@@ -86,110 +85,6 @@ class OrderTrackConfig:
     train_search_mph: float = 3.0
     pool_search: float = 0.04
     ood_quantile: float = 0.05
-
-
-def _spectra(x: np.ndarray, fs: float, cfg: OrderTrackConfig, lo: float, hi: float):
-    """Whitened log spectra on the log grid and band levels of windows.
-
-    Args:
-        x: (N, 3, L) windows in g.
-        fs: sample rate, Hz.
-        cfg: settings.
-        lo: lowest grid frequency, Hz.
-        hi: highest grid frequency, Hz.
-
-    Returns:
-        ``(S, feats)``: (N, 3, U) float32 whitened log power, (N, 3 * N_BANDS) band levels.
-    """
-    n = x.shape[0]
-    nfft = max(cfg.n_fft, 1 << int(np.ceil(np.log2(x.shape[-1]))))
-    u = np.arange(np.log(lo), np.log(hi), cfg.du)
-    f = np.arange(nfft // 2 + 1) * fs / nfft
-    pos = np.interp(np.exp(u), f, np.arange(f.size))
-    i0 = np.minimum(np.floor(pos).astype(int), f.size - 2)
-    a = (pos - i0).astype(np.float32)
-    edges = np.searchsorted(f, np.geomspace(10.0, min(10_000.0, 0.45 * fs), N_BANDS + 1))
-    width = np.maximum(edges[1:] - edges[:-1], 1)
-    hann = np.hanning(x.shape[-1]).astype(np.float32)
-    S = np.empty((n, 3, u.size), np.float32)
-    feats = np.empty((n, 3, N_BANDS), np.float32)
-    for s in range(0, n, 64):  # 64 windows at a time: ~25 MB of spectrum
-        xx = np.asarray(x[s : s + 64], np.float32)
-        xx = (xx - xx.mean(-1, keepdims=True)) * hann
-        p = np.abs(np.fft.rfft(xx, n=nfft, axis=-1)) ** 2
-        cs = np.concatenate([np.zeros(p.shape[:-1] + (1,)), np.cumsum(p, -1)], -1)
-        feats[s : s + 64] = np.log((cs[..., edges[1:]] - cs[..., edges[:-1]]) / width + 1e-14)
-        lp = np.log(p + 1e-14).astype(np.float32)
-        S[s : s + 64] = lp[..., i0] * (1 - a) + lp[..., i0 + 1] * a
-    k = max(1, int(cfg.smooth / cfg.du))
-    S -= uniform_filter1d(S, 2 * k + 1, axis=-1, mode="nearest")
-    S /= S.std(-1, keepdims=True) + 1e-9
-    return S, feats.reshape(n, -1)
-
-
-def _shift(S: np.ndarray, bins: np.ndarray) -> np.ndarray:
-    """``S(u + bins)`` per row, linearly interpolated; NaN where it leaves the grid.
-
-    Args:
-        S: (N, C, U).
-        bins: (N,) fractional shifts.
-    """
-    n, c, u = S.shape
-    idx = np.arange(u)[None, :] + bins[:, None]
-    i0 = np.floor(idx).astype(int)
-    a = (idx - i0).astype(np.float32)[:, None, :]
-    inside = ((i0 >= 0) & (i0 + 1 < u))[:, None, :]
-    i0 = np.clip(i0, 0, u - 2)[:, None, :].repeat(c, 1)
-    out = np.take_along_axis(S, i0, 2) * (1 - a) + np.take_along_axis(S, i0 + 1, 2) * a
-    return np.where(inside, out, np.nan)
-
-
-def _template(S: np.ndarray, bins: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Weighted mean of the rows moved to the reference speed (0 where few rows reach)."""
-    z = _shift(S, bins)
-    ok = ~np.isnan(z)
-    num = (np.where(ok, z, 0.0) * w[:, None, None]).sum(0)
-    den = (ok * w[:, None, None]).sum(0)
-    t = num / np.maximum(den, 1e-12)
-    t[den < 0.3 * w.sum()] = 0.0
-    return t.astype(np.float32)
-
-
-def _match(S, T, kmin, kmax, band, center=None, halfwidth=None):
-    """The shift ``k`` (bins, sub-bin) maximising ``sum_band S(u) T(u - k)`` for each row.
-
-    Args:
-        S: (N, C, U) whitened spectra.
-        T: (C, U) template in reference coordinates.
-        kmin: lowest shift, bins.
-        kmax: highest shift, bins.
-        band: (b0, b1) grid indices of the correlated band.
-        center: (N,) centre of the allowed shifts, bins (None: all).
-        halfwidth: allowed distance from ``center``, bins (a number or (N,)).
-
-    Returns:
-        ``(k, peak)``: (N,) shifts and (N,) peak correlations.
-    """
-    n, _, u = S.shape
-    b0, b1 = band
-    ks = np.arange(kmin, kmax + 1)
-    sb = S[:, :, b0:b1]
-    scores = np.full((n, ks.size), -1e6, np.float32)
-    for j, k in enumerate(ks):
-        if b0 - k >= 0 and b1 - k <= u:
-            scores[:, j] = np.einsum("ncu,cu->n", sb, T[:, b0 - k : b1 - k]) / (b1 - b0)
-    if center is not None:
-        # Finite penalty, not -inf, so the parabola below stays defined at the edge.
-        half = np.broadcast_to(np.asarray(halfwidth, float), center.shape)[:, None]
-        scores = np.where(np.abs(ks[None, :] - center[:, None]) > half, scores - 1e3, scores)
-    j = np.clip(np.argmax(scores, 1), 1, ks.size - 2)
-    r = np.arange(n)
-    y0, y1, y2 = scores[r, j - 1], scores[r, j], scores[r, j + 1]
-    den = y0 - 2 * y1 + y2
-    off = np.clip(
-        np.where(np.abs(den) > 1e-12, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0), -0.5, 0.5
-    )
-    return ks[j] + off, y1
 
 
 class OrderTracker:
@@ -238,6 +133,8 @@ class OrderTracker:
         Raises:
             InputError: fewer than two sessions of a surface, or one surface only.
         """
+        # scikit-learn fits only: a saved tracker predicts with NumPy and SciPy alone (the
+        # torch-free runtime serves model.npz without it).
         from sklearn.linear_model import LogisticRegression, RidgeCV
         from sklearn.model_selection import GroupKFold, cross_val_predict
         from sklearn.pipeline import make_pipeline
@@ -255,7 +152,7 @@ class OrderTracker:
         v_lo = cfg.speed_range[0] * vnom.min()
         v_hi = cfg.speed_range[1] * vnom.max()
         lo, hi = self._grid(v_lo, v_hi)
-        S, feats = _spectra(X, self.sample_rate, cfg, lo, hi)
+        S, feats = spectra(X, self.sample_rate, cfg, lo, hi)
         u = np.arange(np.log(lo), np.log(hi), cfg.du)
         b = (
             int(np.searchsorted(u, np.log(cfg.band_hz[0]))),
@@ -277,11 +174,11 @@ class OrderTracker:
             gauge = 0.0  # bins between the nominal and the estimated speed scale
             for _ in range(cfg.n_iter):
                 bins = self._bins(v_sess[im])
-                T = _template(sm - F, bins, w[m])
-                back = _shift(np.broadcast_to(T, sm.shape).copy(), -bins)
+                T = template(sm - F, bins, w[m])
+                back = shift(np.broadcast_to(T, sm.shape).copy(), -bins)
                 F = ((sm - np.nan_to_num(back)) * w[m][:, None, None]).sum(0) / w[m].sum()
                 half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
-                k, _ = _match(sm - F, T, *kr, b, nom_bins + gauge, half)
+                k, _ = best_shift(sm - F, T, *kr, b, nom_bins + gauge, half)
                 vk = cfg.v_ref_mps * np.exp(k * cfg.du)
                 est = np.array([np.median(vk[im == i]) for i in members])
                 # The shifts fix speeds up to a common factor; pin it so that the mean log
@@ -294,7 +191,7 @@ class OrderTracker:
             fixed.append(F)
             # Each session's own contribution to the template, kept to judge the tracker
             # out of session below (a template without the session it is tested on).
-            z = np.nan_to_num(_shift(sm - F, self._bins(v_sess[im])))
+            z = np.nan_to_num(shift(sm - F, self._bins(v_sess[im])))
             own.append({i: z[im == i].mean(0) for i in members})
         # One tyre rolls on every surface, so one speed scale serves them all: measure how
         # far each surface's template sits from the first's (its gauge error relative to
@@ -306,7 +203,7 @@ class OrderTracker:
             half = int(np.ceil(np.log1p(cfg.pool_search) / cfg.du))
             inner = (half + 1, templates[0].shape[1] - half - 1)
             for j in range(1, len(self.surfaces)):
-                k, _ = _match(templates[0][None], templates[j], -half, half, inner)
+                k, _ = best_shift(templates[0][None], templates[j], -half, half, inner)
                 offset[j] = -k[0] * cfg.du
             common = np.log(v_sess) + offset[s_inv]
             offset += trim_mean(np.log(v_nominal) - common, 0.2)
@@ -335,7 +232,7 @@ class OrderTracker:
             for i, z_i in own[j].items():
                 m = inv == i
                 t_loo = (n_s * templates[j] - z_i) / max(n_s - 1, 1)
-                k, oos_score[m] = _match(
+                k, oos_score[m] = best_shift(
                     S[m] - fixed[j],
                     t_loo,
                     *kr,
@@ -425,7 +322,7 @@ class OrderTracker:
         )
         out = {k: [] for k in keys}
         for s in range(0, len(X), 512):  # bounded memory for any number of windows
-            S, feats = _spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
+            S, feats = spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
             pick = np.argmax(feats @ st["surf_coef"].T + st["surf_intercept"], 1)
             lc = feats @ st["speed_coef"] + st["speed_intercept"][0]
             center = (lc - np.log(cfg.v_ref_mps)) / cfg.du
@@ -436,7 +333,7 @@ class OrderTracker:
                 m = pick == j
                 # The coarse speed is on the common scale; the template of surface j
                 # sits ``surface_offset[j]`` from it.
-                k[m], score[m] = _match(
+                k[m], score[m] = best_shift(
                     S[m] - st["fixed"][j],
                     st["templates"][j],
                     *st["shift_range"],
@@ -459,7 +356,7 @@ class OrderTracker:
             out["score"].append(score)
         return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
 
-    def macs_per_window(self, length: int = 6288) -> dict[str, int]:
+    def macs_per_window(self, length: int = PAPER_LENGTH) -> dict[str, int]:
         """Multiply-adds for one window, counted as the registry counts the CNNs' (products).
 
         Args:

@@ -9,7 +9,6 @@ result into the page.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +19,8 @@ import numpy as np
 from brakedist.data.contract import PAPER_LENGTH, speed_class
 from brakedist.data.dataset import load_dataset
 from brakedist.errors import InputError
+from brakedist.experiments.schema import Results
+from brakedist.runfolder import ReproductionFolder
 from brakedist.sim.params import SimParams
 from brakedist.units import MPH
 
@@ -59,20 +60,15 @@ def read_results(run_dir: str | Path) -> dict:
     Args:
         run_dir: the run folder.
     """
-    path = Path(run_dir) / "results.json"
+    path = ReproductionFolder(run_dir).results_json
     if not Path(run_dir).is_dir():
         raise InputError("not a run folder (no such directory)", run_dir)
     if not path.is_file():
         raise InputError(
             "not a run folder: no results.json (run `brakedist reproduce` first)", run_dir
         )
-    try:
-        results = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise InputError(f"unreadable results.json ({err})", path) from None
-    if not isinstance(results, dict) or not isinstance(results.get("rows"), list):
-        raise InputError("results.json has no 'rows' list", path)
-    return results
+    # Read through the one schema (every field checked), then used in its plain form.
+    return Results.load(path).to_dict()
 
 
 def _read_csv(path: Path) -> dict[str, list[str]]:
@@ -83,11 +79,6 @@ def _read_csv(path: Path) -> dict[str, list[str]]:
             for k in cols:
                 cols[k].append(row[k])
     return cols
-
-
-def _folds(protocol_dir: Path) -> list[Path]:
-    folds = [p for p in protocol_dir.glob("fold*") if p.is_dir() and p.name[4:].isdigit()]
-    return sorted(folds, key=lambda p: int(p.name[4:]))
 
 
 def _speed_class(mph: str) -> str:
@@ -109,29 +100,27 @@ def read_runs(run_dir: Path) -> tuple[dict, dict]:
     """
     curves: dict[str, dict] = {}
     preds: dict[str, dict] = {}
-    runs = run_dir / "runs"
-    if not runs.is_dir():
-        return curves, preds
-    for model_dir in sorted(p for p in runs.iterdir() if p.is_dir()):
-        for proto_dir in sorted(p for p in model_dir.iterdir() if p.is_dir()):
-            folds = _folds(proto_dir)
+    rf = ReproductionFolder(run_dir)
+    for model in rf.models():
+        for protocol in rf.protocols(model):
+            folds = rf.folds(model, protocol)
             if not folds:
                 continue
-            c = folds[0] / "curves.csv"
+            c = folds[0].curves_csv
             if c.is_file():
                 t = _read_csv(c)
                 if t.get("epoch"):
-                    curves.setdefault(model_dir.name, {})[proto_dir.name] = {
+                    curves.setdefault(model, {})[protocol] = {
                         "epoch": [int(float(x)) for x in t["epoch"]],
                         "train_l1": [float(x) for x in t["train_l1"]],
                         "val_l1": [float(x) for x in t["val_l1"]],
                     }
             parts = [
-                _read_csv(f / "predictions.csv") for f in folds if (f / "predictions.csv").is_file()
+                _read_csv(f.predictions_csv) for f in folds if f.predictions_csv.is_file()
             ]
             parts = [p for p in parts if p.get("label_ft")]
             if parts:
-                preds.setdefault(model_dir.name, {})[proto_dir.name] = {
+                preds.setdefault(model, {})[protocol] = {
                     "label_ft": np.array([float(x) for p in parts for x in p["label_ft"]]),
                     "prediction_ft": np.array(
                         [float(x) for p in parts for x in p["prediction_ft"]]
@@ -144,7 +133,7 @@ def read_runs(run_dir: Path) -> tuple[dict, dict]:
                 }
                 if all("hi90_ft" in p for p in parts):  # `evaluate` with a calibration
                     for c in ("lo90_ft", "hi90_ft"):
-                        preds[model_dir.name][proto_dir.name][c] = np.array(
+                        preds[model][protocol][c] = np.array(
                             [float(x) if x else np.nan for p in parts for x in p[c]]
                         )
     return curves, preds

@@ -29,6 +29,7 @@ from brakedist.report.tables import (
     robustness_table,
 )
 from brakedist.report.templates import CSS, PAGE
+from brakedist.runfolder import ReproductionFolder
 
 
 def _environment() -> jinja2.Environment:
@@ -149,6 +150,6 @@ def write_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     t0 = time.time()
     data = collect(run_dir)
     figs = render_figures(data)
-    path = Path(out) if out is not None else Path(run_dir) / "report.html"
+    path = Path(out) if out is not None else ReproductionFolder(run_dir).report_html
     write_text_atomic(path, render(data, figs, seconds=time.time() - t0))
     return path

@@ -151,7 +151,9 @@ def robustness_table(results: dict) -> str:
             f"<td>{m['nominal_speed']:.2f}</td><td>{m['oracle']:.2f}</td>"
             f"<td>{r['ratio_to_oracle']:.2f}</td><td>{r['ratio_to_nominal']:.2f}</td>"
             f"<td>{'–' if sp is None else f'{sp:.2f}'}</td>"
-            f"<td>{r.get('fallback_fraction', 0):.0%}</td></tr>"
+            f"<td>{r.get('fallback_fraction', 0):.0%}</td>"
+            f"<td>{'–' if r.get('ood_fraction') is None else format(r['ood_fraction'], '.0%')}"
+            "</td></tr>"
         )
     n = rows[0]
     return (
@@ -159,11 +161,13 @@ def robustness_table(results: dict) -> str:
         f"{_e(n['n_test_sessions'])} test sessions under changed physics (test-only rows train "
         "on the default). Where a cue is gone the tracker must not fall below the nominal-speed "
         "table: a ratio to the table above 1 is a failure, shown as it is. ‘fell back’: the "
-        "share of windows on the coarse band-level speed, flagged.</p>"
+        "share of windows on the coarse band-level speed, flagged; ‘ood’: those flagged because "
+        "their tones are unlike the learned ones (another tyre, say).</p>"
         '<div class="tablewrap"><table id="robustness-table"><thead><tr>'
         '<th class="l">perturbation</th><th>test only</th><th>ordertrack (ft)</th>'
         "<th>nominal table (ft)</th><th>oracle (ft)</th><th>ratio to oracle</th>"
-        "<th>ratio to table</th><th>speed RMSE (mph)</th><th>fell back</th></tr></thead>"
+        "<th>ratio to table</th><th>speed RMSE (mph)</th><th>fell back</th><th>ood</th>"
+        "</tr></thead>"
         f"<tbody>{''.join(body)}</tbody></table></div>"
     )
 

@@ -1,0 +1,119 @@
+"""Log-frequency spectra and template matching for :mod:`brakedist.models.ordertrack`.
+
+On a log-frequency axis a speed change is a shift: these helpers compute whitened log
+spectra with band levels, shift them by (fractional) bins, average them into a template and
+find the shift that best matches a template, with a parabolic sub-bin peak.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+
+N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
+
+
+def spectra(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float):
+    """Whitened log spectra on the log grid and band levels of windows.
+
+    Args:
+        x: (N, 3, L) windows in g.
+        fs: sample rate, Hz.
+        cfg: the tracker's settings (an ``OrderTrackConfig``: ``du``, ``n_fft``, ``smooth``).
+        lo: lowest grid frequency, Hz.
+        hi: highest grid frequency, Hz.
+
+    Returns:
+        ``(S, feats)``: (N, 3, U) float32 whitened log power, (N, 3 * N_BANDS) band levels.
+    """
+    n = x.shape[0]
+    nfft = max(cfg.n_fft, 1 << int(np.ceil(np.log2(x.shape[-1]))))
+    u = np.arange(np.log(lo), np.log(hi), cfg.du)
+    f = np.arange(nfft // 2 + 1) * fs / nfft
+    pos = np.interp(np.exp(u), f, np.arange(f.size))
+    i0 = np.minimum(np.floor(pos).astype(int), f.size - 2)
+    a = (pos - i0).astype(np.float32)
+    edges = np.searchsorted(f, np.geomspace(10.0, min(10_000.0, 0.45 * fs), N_BANDS + 1))
+    width = np.maximum(edges[1:] - edges[:-1], 1)
+    hann = np.hanning(x.shape[-1]).astype(np.float32)
+    S = np.empty((n, 3, u.size), np.float32)
+    feats = np.empty((n, 3, N_BANDS), np.float32)
+    for s in range(0, n, 64):  # 64 windows at a time: ~25 MB of spectrum
+        xx = np.asarray(x[s : s + 64], np.float32)
+        xx = (xx - xx.mean(-1, keepdims=True)) * hann
+        p = np.abs(np.fft.rfft(xx, n=nfft, axis=-1)) ** 2
+        cs = np.concatenate([np.zeros(p.shape[:-1] + (1,)), np.cumsum(p, -1)], -1)
+        feats[s : s + 64] = np.log((cs[..., edges[1:]] - cs[..., edges[:-1]]) / width + 1e-14)
+        lp = np.log(p + 1e-14).astype(np.float32)
+        S[s : s + 64] = lp[..., i0] * (1 - a) + lp[..., i0 + 1] * a
+    k = max(1, int(cfg.smooth / cfg.du))
+    S -= uniform_filter1d(S, 2 * k + 1, axis=-1, mode="nearest")
+    S /= S.std(-1, keepdims=True) + 1e-9
+    return S, feats.reshape(n, -1)
+
+
+def shift(S: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    """``S(u + bins)`` per row, linearly interpolated; NaN where it leaves the grid.
+
+    Args:
+        S: (N, C, U).
+        bins: (N,) fractional shifts.
+    """
+    n, c, u = S.shape
+    idx = np.arange(u)[None, :] + bins[:, None]
+    i0 = np.floor(idx).astype(int)
+    a = (idx - i0).astype(np.float32)[:, None, :]
+    inside = ((i0 >= 0) & (i0 + 1 < u))[:, None, :]
+    i0 = np.clip(i0, 0, u - 2)[:, None, :].repeat(c, 1)
+    out = np.take_along_axis(S, i0, 2) * (1 - a) + np.take_along_axis(S, i0 + 1, 2) * a
+    return np.where(inside, out, np.nan)
+
+
+def template(S: np.ndarray, bins: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted mean of the rows moved to the reference speed (0 where few rows reach)."""
+    z = shift(S, bins)
+    ok = ~np.isnan(z)
+    num = (np.where(ok, z, 0.0) * w[:, None, None]).sum(0)
+    den = (ok * w[:, None, None]).sum(0)
+    t = num / np.maximum(den, 1e-12)
+    t[den < 0.3 * w.sum()] = 0.0
+    return t.astype(np.float32)
+
+
+def best_shift(S, T, kmin, kmax, band, center=None, halfwidth=None):
+    """The shift ``k`` (bins, sub-bin) maximising ``sum_band S(u) T(u - k)`` for each row.
+
+    Args:
+        S: (N, C, U) whitened spectra.
+        T: (C, U) template in reference coordinates.
+        kmin: lowest shift, bins.
+        kmax: highest shift, bins.
+        band: (b0, b1) grid indices of the correlated band.
+        center: (N,) centre of the allowed shifts, bins (None: all).
+        halfwidth: allowed distance from ``center``, bins (a number or (N,)).
+
+    Returns:
+        ``(k, peak)``: (N,) shifts and (N,) peak correlations.
+    """
+    n, _, u = S.shape
+    b0, b1 = band
+    ks = np.arange(kmin, kmax + 1)
+    sb = S[:, :, b0:b1]
+    scores = np.full((n, ks.size), -1e6, np.float32)
+    for j, k in enumerate(ks):
+        if b0 - k >= 0 and b1 - k <= u:
+            scores[:, j] = np.einsum("ncu,cu->n", sb, T[:, b0 - k : b1 - k]) / (b1 - b0)
+    if center is not None:
+        # Finite penalty, not -inf, so the parabola below stays defined at the edge.
+        half = np.broadcast_to(np.asarray(halfwidth, float), center.shape)[:, None]
+        scores = np.where(np.abs(ks[None, :] - center[:, None]) > half, scores - 1e3, scores)
+    j = np.clip(np.argmax(scores, 1), 1, ks.size - 2)
+    r = np.arange(n)
+    y0, y1, y2 = scores[r, j - 1], scores[r, j], scores[r, j + 1]
+    den = y0 - 2 * y1 + y2
+    off = np.clip(
+        np.where(np.abs(den) > 1e-12, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0), -0.5, 0.5
+    )
+    return ks[j] + off, y1
