@@ -6,7 +6,8 @@ default set) and two or more fresh sets of the same car (``--sets``; e.g. ``brak
 simulate S2000 --seed 2000 --car-seed 0 --sessions-per-surface 50``). Every window of every
 set is predicted once; then for each ordered pair (calibrate on one set, measure on another)
 the half-widths are fitted on the first and coverage is measured on the second, per surface,
-each session weighted once. No set is ever both. ``--tyre`` adds a set simulated with
+each session weighted once; with three or more sets, also each set against the others
+pooled (twice the calibration sessions). No set is ever both. ``--tyre`` adds a set simulated with
 another tyre (``[tire] pitches = 60``) for the OOD guard's flag rate, beside a sine sweep.
 
 Run: ``nice .venv/bin/python benchmarks/check_intervals.py --run RUN --sets A B C
@@ -90,6 +91,26 @@ def main() -> None:
             "ood_threshold_db": ood["threshold_db"],
             "ood_flag_rate_fresh": float(np.mean(d > ood["threshold_db"])),
         })
+    # Leave one set out: calibrate on all the others pooled (more sessions per surface).
+    pooled = []
+    if len(sets) > 2:
+        for test_name in sets:
+            others = [n for n in sets if n != test_name]
+            c = {k: np.concatenate([sets[n][k] for n in others])
+                 for k in ("pred", "label", "surface")}
+            # Session ids are per set: offset them so two sets' sessions stay apart.
+            c["session"] = np.concatenate(
+                [sets[n]["session"] + 1_000_000 * j for j, n in enumerate(others)]
+            )
+            t = sets[test_name]
+            cal = fit_calibration(np.abs(c["pred"] - c["label"]), c["session"], c["surface"],
+                                  (float(labels.min()), float(labels.max())))
+            pooled.append({
+                "calibrated_on": others,
+                "measured_on": test_name,
+                "half_width_ft": cal.to_dict()["half_width_ft"],
+                "coverage": coverage(t["pred"], t["label"], t["session"], t["surface"], cal),
+            })
     summary = {}
     for s in sorted({k for p in pairs for k in p["coverage"]}):
         summary[s] = {}
@@ -105,6 +126,12 @@ def main() -> None:
                 "within_5_points_all_pairs": bool(all(abs(v - lv) <= 0.05 for v in cov)),
                 "mean_width_ft": float(np.mean(wid)),
             }
+            if pooled:
+                cov = [p["coverage"][s][k]["coverage"] for p in pooled if p["coverage"][s][k]]
+                summary[s][k]["pooled_coverage"] = [round(v, 4) for v in cov]
+                summary[s][k]["pooled_within_5_points"] = bool(
+                    all(abs(v - lv) <= 0.05 for v in cov)
+                )
     ood_cases = {}
     ref = guards.fit_reference(tr_spec, tr_sess, sets[next(iter(sets))]["spec"], fs, L)
     R = np.asarray(ref["reference_db"])
@@ -140,6 +167,7 @@ def main() -> None:
                   "share of covered windows",
         "summary_by_surface": summary,
         "pairs": pairs,
+        "pooled": pooled,
         "ood": {"threshold_db": ref["threshold_db"], "cases": ood_cases},
         "seconds": time.perf_counter() - t0,
         "note": "wall time on 2 shared cores: an upper bound",
