@@ -109,7 +109,7 @@ def _profiles() -> dict[str, Profile]:
             models=(
                 ModelPlan("linear", "baseline", "default", {"epochs": 20}),
                 ModelPlan("resnet1d", "paper", "default", {"epochs": 8}, 400),
-                ModelPlan("resnet2d", "paper", "default", {"epochs": 4}, 200),
+                ModelPlan("resnet2d", "paper", "default", {"epochs": 8}),
                 *ours_one,
             ),
             note="CPU budget (~20 min on 2 cores): the paper's CNNs get a few epochs on a "
