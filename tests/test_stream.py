@@ -210,3 +210,11 @@ def test_calibrate_evaluate_and_stream_commands_end_to_end(tiny_dataset, tmp_pat
                          <= set(x) for x in lines)
     r = runner.invoke(app, ["stream", str(run)], input=b"not,a,header\n1,2,3\n")
     assert r.exit_code == 2 and "header" in r.output
+    # predict takes the surface too: a calibrated one is accepted, another refused (the
+    # tiny calibration is too small for any level, so no width is compared here).
+    one = sorted((tiny_dataset / "brake_data_csv").glob("*.csv"))[0]
+    r = runner.invoke(app, ["predict", str(run), str(one), "--json", "--surface", "asphalt"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["windows"]
+    r = runner.invoke(app, ["predict", str(run), str(one), "--surface", "gravel"])
+    assert r.exit_code == 2 and "not calibrated" in r.output

@@ -13,7 +13,12 @@ from brakedist.deploy.runtime import load_predictor, predict_file
 
 
 def predict_session(
-    run: str | Path, csv: str | Path, *, start: int | None = None, stop: int | None = None
+    run: str | Path,
+    csv: str | Path,
+    *,
+    start: int | None = None,
+    stop: int | None = None,
+    surface: str | None = None,
 ) -> dict:
     """Predict each window (hop L/2) of ``[start, stop)`` of a session CSV.
 
@@ -24,6 +29,8 @@ def predict_session(
             ``.tdms``, ``.wav``; see :mod:`brakedist.data.formats`).
         start: first row (0-based; default 0).
         stop: one past the last row (default: the end).
+        surface: the test surface when the user knows it: its own conformal interval
+            (default: the wider of the surfaces' intervals).
 
     Returns:
         ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft"}],
@@ -36,4 +43,4 @@ def predict_session(
     """
     # The model file and the input are checked before the network is built: bad input
     # fails in about a second, without importing Lightning.
-    return predict_file(load_predictor(run), csv, start=start, stop=stop)
+    return predict_file(load_predictor(run), csv, start=start, stop=stop, surface=surface)

@@ -242,12 +242,18 @@ def predict_cmd(
     ),
     start: int | None = typer.Option(None, "--start", help="First row of the span (0-based)."),
     stop: int | None = typer.Option(None, "--stop", help="One past the last row of the span."),
+    surface: str | None = typer.Option(
+        None,
+        "--surface",
+        help="The test surface, if known: its own calibrated interval (default: the wider "
+        "of the surfaces' intervals).",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
     """Predict the braking distance for each window of a session CSV or recording."""
     from brakedist.predict import predict_session
 
-    res = predict_session(run, input_csv, start=start, stop=stop)
+    res = predict_session(run, input_csv, start=start, stop=stop, surface=surface)
     if as_json:
         typer.echo(json.dumps(res, indent=2))
         return
