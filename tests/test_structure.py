@@ -51,7 +51,6 @@ UNEXPLAINED_OK = {
     "deploy/stream.py": "B",
     "evaluate.py": "B",
     "report/figures.py": "B",
-    "sim/__init__.py": "C (sim writer)",
     "train/checkpoint.py": "C",
 }
 

@@ -7,22 +7,19 @@ truth.csv); see :mod:`brakedist.sim.protocol` for how one session is built and
 
 from __future__ import annotations
 
-import json
 import os
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict
 from pathlib import Path
 
-from brakedist.data.contract import SessionEntry, TruthRow
 from brakedist.data.writer import write_dataset
 from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
+from brakedist.sim.batch import index_rows, recipe_text, simulate_one
 from brakedist.sim.params import SimParams, load_params
 from brakedist.sim.protocol import (
     ProtocolConfig,
     SessionPlan,
     SimSession,
-    make_vehicle,
     plan_sessions,
     session_counts,
     simulate_session,
@@ -39,11 +36,6 @@ __all__ = [
     "simulate_dataset",
     "simulate_session",
 ]
-
-
-def _one(args: tuple[SessionPlan, ProtocolConfig, SimParams]) -> SimSession:
-    plan, cfg, params = args
-    return simulate_session(plan, cfg, params, make_vehicle(cfg, params))
 
 
 def simulate_dataset(
@@ -86,6 +78,7 @@ def simulate_dataset(
     if shard is not None:
         if zip or force:
             raise InputError("--shard writes a folder data set: no --zip or --force with it")
+        # The shard writer loads only for --shard (its locks and part files).
         from brakedist.sim.shard import simulate_shard
 
         return simulate_shard(out, cfg, params, shard, progress=progress, workers=workers)
@@ -102,15 +95,15 @@ def simulate_dataset(
         jobs = [(p, cfg, params) for p in plans]
         if workers > 1 and len(plans) > 1:
             with ProcessPoolExecutor(workers) as pool:
-                for s in pool.map(_one, jobs):
+                for s in pool.map(simulate_one, jobs):
                     sessions.append(s)
                     bar.advance(task)
         else:
             for job in jobs:
-                sessions.append(_one(job))
+                sessions.append(simulate_one(job))
                 bar.advance(task)
         bar.update(task, description="writing CSV files")
-        entries, truth = _rows(sessions)
+        entries, truth = index_rows(sessions)
 
         def signals():
             for s in sessions:
@@ -119,37 +112,5 @@ def simulate_dataset(
 
         path = write_dataset(out, entries, signals(), cfg.sample_rate, truth, zip=zip, force=force)
     # The recipe beside the data, so a data set says how it was made.
-    write_text_atomic(path / "simulation.json", _recipe_text(cfg, params))
+    write_text_atomic(path / "simulation.json", recipe_text(cfg, params))
     return path
-
-
-def _recipe_text(cfg: ProtocolConfig, params: SimParams) -> str:
-    recipe = {"protocol": asdict(cfg), "params": params.to_dict(), "generator": "brakedist"}
-    return json.dumps(recipe, indent=1, default=list)
-
-
-def _rows(sessions: list[SimSession]) -> tuple[list[SessionEntry], list[TruthRow]]:
-    """data_entry.csv and truth.csv rows of simulated sessions, in their order."""
-    entries = [
-        SessionEntry(
-            label_ft=s.label_ft,
-            file=s.plan.file,
-            valid_start=s.valid_start,
-            valid_stop=s.valid_stop,
-            speed_mph=s.plan.speed_mph,
-            surface=s.plan.surface,
-        )
-        for s in sessions
-    ]
-    truth = [
-        TruthRow(
-            file=s.plan.file,
-            surface=s.plan.surface,
-            speed_mps=round(s.speed_mps, 6),
-            mu=round(s.mu, 6),
-            true_distance_ft=round(s.true_distance_ft, 4),
-            expected_distance_ft=round(s.expected_distance_ft, 4),
-        )
-        for s in sessions
-    ]
-    return entries, truth

@@ -33,6 +33,7 @@ from brakedist.data.rows import entry_csv_text, truth_csv_text
 from brakedist.data.writer import write_session_csv
 from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
+from brakedist.sim.batch import index_rows, recipe_text, simulate_one
 from brakedist.sim.params import SimParams
 from brakedist.sim.protocol import ProtocolConfig, plan_sessions
 
@@ -76,16 +77,15 @@ def _locked(out: Path) -> Iterator[None]:
         finally:
             os.close(fd)  # releases the lock
         return
-    from filelock import FileLock
+    from filelock import FileLock  # only where the OS has no flock
 
     with FileLock(str(out.parent / f".{out.name}.lock")):
         yield
 
 
 def _plan_record(cfg: ProtocolConfig, params: SimParams, n: int) -> dict:
-    from brakedist.sim import _recipe_text
 
-    return {"recipe": _recipe_text(cfg, params), "shards": n, "sessions": len(plan_sessions(cfg))}
+    return {"recipe": recipe_text(cfg, params), "shards": n, "sessions": len(plan_sessions(cfg))}
 
 
 def _claim(out: Path, record: dict) -> None:
@@ -106,20 +106,18 @@ def _claim(out: Path, record: dict) -> None:
 
 
 def _simulated(jobs: list, workers: int, progress: bool, label: str):
-    from rich.progress import Progress
-
-    from brakedist.sim import _one
+    from rich.progress import Progress  # rich's bar loads only when a shard runs
 
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task(label, total=len(jobs))
         if workers > 1 and len(jobs) > 1:
             with ProcessPoolExecutor(workers) as pool:
-                for s in pool.map(_one, jobs):
+                for s in pool.map(simulate_one, jobs):
                     bar.advance(task)
                     yield s
         else:
             for job in jobs:
-                s = _one(job)
+                s = simulate_one(job)
                 bar.advance(task)
                 yield s
 
@@ -150,8 +148,6 @@ def simulate_shard(
         InputError: bad shard, a folder holding something else or another recipe's
             shards, or a folder already complete.
     """
-    from brakedist.sim import _rows
-
     i, n = shard
     if n < 1 or not 0 <= i < n:
         raise InputError(f"shard {i}/{n}: needs 0 <= i < n")
@@ -173,7 +169,7 @@ def simulate_shard(
     for s in _simulated(jobs, workers, progress, f"simulating shard {i}/{n}"):
         write_session_csv(sessions_dir / s.plan.file, s.signal_g, cfg.sample_rate)
         s.signal_g = None
-        e, t = _rows([s])
+        e, t = index_rows([s])
         entries += e
         truth += t
     part = {

@@ -1,0 +1,54 @@
+"""What the whole-set writer and the shard writer share: one session's job, the recipe and
+the index rows of simulated sessions (a module of its own, so the two import no loop)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+
+from brakedist.data.contract import SessionEntry, TruthRow
+from brakedist.sim.params import SimParams
+from brakedist.sim.protocol import (
+    ProtocolConfig,
+    SessionPlan,
+    SimSession,
+    make_vehicle,
+    simulate_session,
+)
+
+
+def simulate_one(args: tuple[SessionPlan, ProtocolConfig, SimParams]) -> SimSession:
+    plan, cfg, params = args
+    return simulate_session(plan, cfg, params, make_vehicle(cfg, params))
+
+
+def recipe_text(cfg: ProtocolConfig, params: SimParams) -> str:
+    recipe = {"protocol": asdict(cfg), "params": params.to_dict(), "generator": "brakedist"}
+    return json.dumps(recipe, indent=1, default=list)
+
+
+def index_rows(sessions: list[SimSession]) -> tuple[list[SessionEntry], list[TruthRow]]:
+    """data_entry.csv and truth.csv rows of simulated sessions, in their order."""
+    entries = [
+        SessionEntry(
+            label_ft=s.label_ft,
+            file=s.plan.file,
+            valid_start=s.valid_start,
+            valid_stop=s.valid_stop,
+            speed_mph=s.plan.speed_mph,
+            surface=s.plan.surface,
+        )
+        for s in sessions
+    ]
+    truth = [
+        TruthRow(
+            file=s.plan.file,
+            surface=s.plan.surface,
+            speed_mps=round(s.speed_mps, 6),
+            mu=round(s.mu, 6),
+            true_distance_ft=round(s.true_distance_ft, 4),
+            expected_distance_ft=round(s.expected_distance_ft, 4),
+        )
+        for s in sessions
+    ]
+    return entries, truth
