@@ -275,9 +275,8 @@ def reproduce_cmd(
     out: Path = typer.Option(Path("runs/reproduce"), "--out", help="Run folder."),
     profile: str = typer.Option(
         "default",
-        help=f"{_choices(PROFILE_CHOICES)} quick (tests, ~1 min), default (~20 min on 2 cores), "
-        "paper "
-        "(the paper's full settings; meant for a GPU).",
+        help=f"{_choices(PROFILE_CHOICES)} quick (tests, ~1 min), default (goal 25 min on "
+        "2 cores), paper (the paper's full settings; meant for a GPU).",
     ),
     seed: int = typer.Option(0, help="Seed of simulation, splits and training."),
     fresh_seed: int | None = typer.Option(

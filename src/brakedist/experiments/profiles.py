@@ -112,8 +112,8 @@ def _profiles() -> dict[str, Profile]:
                 ModelPlan("resnet2d", "paper", "default", {"epochs": 8}),
                 *ours_one,
             ),
-            note="CPU budget (~20 min on 2 cores): the paper's CNNs get a few epochs on a "
-            "subset of windows, so their rows are under-trained; ours train fully",
+            note="CPU budget (goal 25 min on 2 cores): resnet1d gets 8 epochs on 400 windows, "
+            "resnet2d 8 epochs on all windows (bf16 where the CPU has it); ours train fully",
             fresh_peer_folds=2,
         ),
         "paper": Profile(
