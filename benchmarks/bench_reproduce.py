@@ -27,7 +27,7 @@ from pathlib import Path
 
 from brakedist.runfolder import ReproductionFolder
 
-GOALS_S = {"quick": 120.0, "default": 1200.0}
+GOALS_S = {"quick": 120.0, "default": 1500.0}  # issue 7: the default profile in 25 min
 
 
 def main() -> None:
