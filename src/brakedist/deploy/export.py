@@ -30,7 +30,7 @@ from torch import nn
 from brakedist import __version__
 from brakedist.deploy.runtime import AXES, SIDECAR_FORMAT, _calibration_of, ort_session
 from brakedist.errors import InputError
-from brakedist.io import write_json
+from brakedist.io import atomic_write, write_json
 
 #: ONNX opset of the export (DFT for specnet's spectra needs >= 17).
 OPSET = 18
@@ -232,23 +232,6 @@ def data_sha256(ds, sessions) -> str:
     return h.hexdigest()
 
 
-def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        from brakedist.train.checkpoint import chmod_default
-
-        chmod_default(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _run_windows(spec, length: int, progress: bool) -> dict[str, Any] | None:
     """Training and test windows of a run, and its data hash; None without the data set."""
     from brakedist.data.dataset import load_dataset
@@ -392,6 +375,7 @@ def export_run(
             "timed_windows": min(256, len(xt)),
         }
         model = q
-    _write_bytes_atomic(out, model)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(out, model, fsync=True)
     write_json(out.with_suffix(".json"), side)
     return {**side, "model_file": str(out)}

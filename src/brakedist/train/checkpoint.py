@@ -7,7 +7,6 @@ weights-only unpickler), Lightning's resume included: a model file cannot run co
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,7 @@ import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from brakedist.errors import InputError, excerpt
+from brakedist.io import atomic_write
 from brakedist.modelfile import META_KEY, read_model_file
 
 __all__ = ["META_KEY", "AtomicCheckpointIO", "load_checkpoint", "predict", "read_checkpoint"]
@@ -24,17 +24,6 @@ __all__ = ["META_KEY", "AtomicCheckpointIO", "load_checkpoint", "predict", "read
 
 # The file Lightning's ddp_spawn launcher writes rank 0's final weights to (a state dict).
 _SPAWN_WEIGHTS = ".temp.ckpt"
-
-
-def chmod_default(path: str | os.PathLike) -> None:
-    """Give a ``mkstemp`` file (mode 0600) the mode a plain ``open`` would give it.
-
-    Args:
-        path: the file.
-    """
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
 
 
 def _plain(obj: Any) -> Any:
@@ -80,17 +69,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             k: _plain(v) if k in ("hyper_parameters", META_KEY) else v
             for k, v in checkpoint.items()
         }
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(checkpoint, f)
-                f.flush()
-                os.fsync(f.fileno())
-            chmod_default(tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write(path, lambda f: torch.save(checkpoint, f), fsync=True)
 
     def load_checkpoint(
         self, path: str | os.PathLike, map_location: Any = None, weights_only: Any = None
