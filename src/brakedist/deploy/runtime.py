@@ -24,6 +24,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from brakedist import __version__
+from brakedist.data.contract import PAPER_LENGTH
 from brakedist.deploy import guards
 from brakedist.deploy.conformal import annotate
 from brakedist.errors import InputError, excerpt
@@ -255,7 +256,7 @@ class OrderTrackPredictor:
         window_length: window the predictions are made on (the project's contract).
     """
 
-    def __init__(self, path: str | os.PathLike, window_length: int = 6288):
+    def __init__(self, path: str | os.PathLike, window_length: int = PAPER_LENGTH):
         from brakedist.models.ordertrack import OrderTracker
 
         path = Path(path)
