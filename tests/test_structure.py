@@ -21,7 +21,6 @@ MAX_LINES = 400
 NOT_YET_SPLIT = {
     "experiments/runs.py": "lead (RunFolder)",
     "models/ordertrack.py": "lead (434 lines after logspec moved out)",
-    "train/fit.py": "C",
     "report/figures.py": "B adds a figure",
     "deploy/conformal.py": "B",
 }

@@ -1,18 +1,17 @@
-"""fit(): train one registry model on in-memory windows, deterministically and resumably."""
+"""fit(): train one registry model on in-memory windows, deterministically and resumably.
+
+The pieces it assembles live beside it: :mod:`~brakedist.train.batches` (windows and
+samplers), :mod:`~brakedist.train.hardware` (devices and precision),
+:mod:`~brakedist.train.callbacks` (curves.csv, the progress bar) and
+:mod:`~brakedist.train.checkpoint` (atomic, weights-only checkpoints).
+"""
 
 from __future__ import annotations
 
-import csv
-import io
-import logging
 import math
 import os
-import sys
 import time
-import types
-import warnings
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager, redirect_stdout
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -20,27 +19,41 @@ from typing import Any
 import lightning.pytorch as pl
 import numpy as np
 import torch
-import torch.nn.functional as F
-from lightning.pytorch.callbacks import (
-    Callback,
-    EarlyStopping,
-    ModelCheckpoint,
-    ModelSummary,
-    TQDMProgressBar,
-)
-from torch.utils.data import DataLoader, Dataset, Sampler
+from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint, ModelSummary
+from torch.utils.data import DataLoader
 
 from brakedist.errors import InputError
-from brakedist.io import write_text_atomic
+from brakedist.train.batches import EpochSeededSampler, EvalBatches, WindowArrays
+from brakedist.train.callbacks import (
+    CURVE_FIELDS,
+    CurvesCallback,
+    StderrProgressBar,
+    quiet_lightning,
+    read_curves,
+    stderr_is_terminal,
+    write_csv_atomic,
+)
 from brakedist.train.checkpoint import AtomicCheckpointIO, read_checkpoint
 from brakedist.train.config import TrainConfig
+from brakedist.train.hardware import cpu_has_bf16, fp32_head, resolve_precision, trainer_kwargs
 from brakedist.train.module import BrakeRegressor
 
-CURVE_FIELDS = ("epoch", "train_l1", "val_l1", "lr")
+__all__ = [
+    "CURVE_FIELDS",
+    "EpochSeededSampler",
+    "FitResult",
+    "fit",
+    "read_curves",
+    "resolve_precision",
+    "trainer_kwargs",
+    "write_csv_atomic",
+]
 
-# bf16 autocast pays on a CPU with AMX / AVX512-BF16 only for some models (measured by
-# benchmarks/bench_train.py on this project's 2-core Xeon; see README "Training speed").
-_BF16_ON_CPU = frozenset({"resnet2d"})
+# The names these had when they lived here (tests import them from this module). fit()
+# reads _stderr_is_terminal from this module's namespace, so a test can patch it here.
+_stderr_is_terminal = stderr_is_terminal
+_fp32_head = fp32_head
+_cpu_has_bf16 = cpu_has_bf16
 
 
 @dataclass(frozen=True)
@@ -66,289 +79,6 @@ class FitResult:
     seconds: float
 
 
-def _rank_world() -> tuple[int, int]:
-    """This process's rank and the number of processes (0, 1 outside DDP)."""
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        return torch.distributed.get_rank(), torch.distributed.get_world_size()
-    return 0, 1
-
-
-class EpochSeededSampler(Sampler[list[int]]):
-    """Batches of a random permutation drawn from a generator seeded with ``seed + epoch``.
-
-    The order of epoch ``e`` depends only on ``(seed, e)``, never on the global RNG, so a
-    resumed run sees the same batches as an uninterrupted one. Lightning calls
-    ``set_epoch`` before each training epoch. It yields whole batches of indices (one
-    fancy-index gather per batch, no per-window fetch and collate).
-
-    Under DDP (read when iterated, so it works for spawned processes) process ``r`` of
-    ``w`` takes the windows of each global batch at positions ``r, r + w, ...``: the
-    processes' batches together are exactly the one-process batch, so with the gradients
-    averaged the optimisation is that of one process (up to float summation order, and
-    BatchNorm statistics, which are per process on CPU). Every process runs the same
-    number of steps (DDP needs it); a permutation tail that cannot be split evenly
-    (fewer than ``w`` windows) is dropped, and so is a last batch of one window per
-    process (BatchNorm cannot train on it).
-
-    Args:
-        n: dataset size.
-        seed: base seed.
-        batch_size: global batch size (a multiple of the number of processes).
-    """
-
-    def __init__(self, n: int, seed: int, batch_size: int = 1):
-        self.n, self.seed, self.epoch = int(n), int(seed), 0
-        self.batch_size = int(batch_size)
-
-    def set_epoch(self, epoch: int) -> None:
-        """Select the epoch whose permutation ``__iter__`` yields.
-
-        Args:
-            epoch: 0-based epoch.
-        """
-        self.epoch = int(epoch)
-
-    def _bounds(self) -> list[tuple[int, int]]:
-        _, w = _rank_world()
-        stop = self.n - self.n % w
-        out = [(a, min(a + self.batch_size, stop)) for a in range(0, stop, self.batch_size)]
-        if len(out) > 1 and out[-1][1] - out[-1][0] == w < self.batch_size:
-            out.pop()
-        return out
-
-    def __iter__(self) -> Iterator[list[int]]:
-        r, w = _rank_world()
-        g = torch.Generator().manual_seed(self.seed + self.epoch)
-        perm = torch.randperm(self.n, generator=g)
-        for a, b in self._bounds():
-            yield perm[a + r : b : w].tolist()
-
-    def __len__(self) -> int:
-        return len(self._bounds())
-
-
-class _EvalBatches(Sampler[list[int]]):
-    """Consecutive batches for evaluation; process ``r`` of ``w`` takes the ``r``-th slice.
-
-    No window is repeated or dropped (unlike ``DistributedSampler``, which pads), so the
-    metrics summed across processes are exactly those of one process. Every process gets
-    at least one batch when there are at least ``w`` windows (Lightning requires it).
-    """
-
-    def __init__(self, n: int, batch_size: int):
-        self.n, self.batch_size = int(n), int(batch_size)
-
-    def _mine(self) -> tuple[range, int]:
-        r, w = _rank_world()
-        lo, hi = r * self.n // w, (r + 1) * self.n // w
-        return range(lo, hi, self.batch_size), hi
-
-    def __iter__(self) -> Iterator[list[int]]:
-        starts, hi = self._mine()
-        for a in starts:
-            yield list(range(a, min(a + self.batch_size, hi)))
-
-    def __len__(self) -> int:
-        return len(self._mine()[0])
-
-
-class _Windows(Dataset):
-    """Windows and labels held once in memory; indexed by a whole batch of indices.
-
-    Held as numpy arrays (no copy when they already are contiguous float32, as ``gather``
-    returns them): ``ddp_spawn`` pickles them by value, where torch tensors would go
-    through shared memory that small ``/dev/shm`` mounts (containers) refuse.
-    """
-
-    def __init__(self, xy: tuple[np.ndarray, np.ndarray]):
-        self.x = np.ascontiguousarray(xy[0], dtype=np.float32)
-        self.y = np.ascontiguousarray(xy[1], dtype=np.float32)
-
-    def __len__(self) -> int:
-        return len(self.y)
-
-    def __getitem__(self, idx: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
-        return torch.from_numpy(self.x[idx]), torch.from_numpy(self.y[idx])
-
-
-def write_csv_atomic(path: Path, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
-    """Write ``rows`` as CSV atomically (see :func:`brakedist.io.write_text_atomic`).
-
-    Args:
-        path: destination.
-        rows: dicts keyed by ``fields``.
-        fields: column order.
-    """
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(fields), lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: r[k] for k in fields})
-    write_text_atomic(path, buf.getvalue())
-
-
-class _Curves(Callback):
-    """Appends one row per epoch to the module's history and rewrites curves.csv.
-
-    It is not a monitoring callback, so it runs before ModelCheckpoint's epoch-end save:
-    the checkpoint written for epoch ``e`` already holds row ``e``.
-    """
-
-    def __init__(self, path: Path):
-        self.path = path
-        self._lr = float("nan")
-
-    def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: BrakeRegressor) -> None:
-        # Read here: Lightning steps epoch-interval schedulers after the last batch, before
-        # the epoch-end hooks.
-        self._lr = float(trainer.optimizers[0].param_groups[0]["lr"])
-
-    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: BrakeRegressor) -> None:
-        lr = self._lr
-        row = {
-            "epoch": int(trainer.current_epoch),
-            "train_l1": pl_module.epoch_mae("train"),
-            "val_l1": pl_module.epoch_mae("val"),
-            "lr": lr,
-        }
-        # Drop any rows from a previous, longer run of the same epochs (re-run after resume).
-        pl_module.history = [r for r in pl_module.history if r["epoch"] < row["epoch"]] + [row]
-        if trainer.is_global_zero:
-            write_csv_atomic(self.path, pl_module.history, CURVE_FIELDS)
-
-
-class _StderrProgressBar(TQDMProgressBar):
-    """Lightning's tqdm bar, drawn on stderr.
-
-    Lightning's bar writes to stdout, so ``brakedist train ... | jq`` would read bar frames
-    mixed with the results; stdout carries results only. Each bar is built while stdout
-    points at stderr, which is where tqdm then keeps writing.
-    """
-
-    def init_sanity_tqdm(self):
-        with redirect_stdout(sys.stderr):
-            return super().init_sanity_tqdm()
-
-    def init_train_tqdm(self):
-        with redirect_stdout(sys.stderr):
-            return super().init_train_tqdm()
-
-    def init_validation_tqdm(self):
-        with redirect_stdout(sys.stderr):
-            return super().init_validation_tqdm()
-
-    def init_predict_tqdm(self):
-        with redirect_stdout(sys.stderr):
-            return super().init_predict_tqdm()
-
-    def init_test_tqdm(self):
-        with redirect_stdout(sys.stderr):
-            return super().init_test_tqdm()
-
-
-def _stderr_is_terminal() -> bool:
-    try:
-        return sys.stderr.isatty()
-    except (AttributeError, ValueError):  # replaced or closed stream
-        return False
-
-
-def resolve_precision(precision: str, model_name: str, device: str) -> str:
-    """The precision to train with: ``"32"`` or ``"bf16"``.
-
-    Args:
-        precision: ``"32"``, ``"bf16"`` or ``"auto"`` (per model and device, as measured).
-        model_name: registry name.
-        device: ``"cpu"`` or ``"cuda"``.
-
-    Returns:
-        ``"32"`` or ``"bf16"``.
-    """
-    if precision != "auto":
-        return precision
-    if device == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "32"
-    return "bf16" if model_name in _BF16_ON_CPU and _cpu_has_bf16() else "32"
-
-
-def _cpu_has_bf16() -> bool:
-    """Whether this CPU has native bf16 matrix units (AMX or AVX512-BF16)."""
-    cap = torch.backends.cpu.get_cpu_capability()
-    if cap in ("AVX512_BF16", "AMX"):  # not every torch build reports these
-        return True
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = f.read(65536)
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
-
-
-def trainer_kwargs(cfg: TrainConfig, model_name: str) -> dict[str, Any]:
-    """The Trainer's accelerator, devices, strategy, precision and determinism for ``cfg``.
-
-    ``accelerator="auto"``: a GPU where one is visible (CUDA path unverified on a GPU in
-    this project: see README), else the CPU. Deterministic kernels: required on CPU;
-    on CUDA ``warn`` (``torch.use_deterministic_algorithms(True, warn_only=True)``), as
-    some CUDA kernels have no deterministic version. Several devices: our own samplers
-    shard the data (``use_distributed_sampler=False``), and on GPUs BatchNorm statistics are
-    synchronised (``SyncBatchNorm``, CUDA only), so N devices train as one.
-
-    Args:
-        cfg: the training configuration.
-        model_name: registry name (the automatic precision depends on it).
-
-    Returns:
-        Keyword arguments for ``lightning.pytorch.Trainer``.
-    """
-    cuda = torch.cuda.is_available()
-    prec = resolve_precision(cfg.precision, model_name, "cuda" if cuda else "cpu")
-    kw: dict[str, Any] = {
-        "accelerator": "auto",
-        "devices": cfg.devices,
-        "num_nodes": cfg.nodes,
-        "precision": "bf16-mixed" if prec == "bf16" else "32-true",
-        "deterministic": "warn" if cuda else True,
-        "use_distributed_sampler": False,
-    }
-    world = cfg.devices * cfg.nodes
-    if world > 1 or cfg.strategy != "auto":
-        kw["strategy"] = cfg.strategy
-        kw["sync_batchnorm"] = cuda and world > 1
-    return kw
-
-
-def _fp32_linear(self: torch.nn.Linear, x: torch.Tensor) -> torch.Tensor:
-    with torch.autocast(x.device.type, enabled=False):
-        return F.linear(x.float(), self.weight, self.bias)
-
-
-def _fp32_head(model: torch.nn.Module) -> None:
-    """Run the model's output layer (``fc`` or ``head``) in fp32 under bf16 autocast.
-
-    The head's bias holds the label mean (~30 ft), where bf16 steps by 0.125 ft: in bf16
-    every prediction, hence the loss and the validation MAE, would be rounded to that grid.
-    Patched on this instance only, for training (the saved weights and a loaded model are
-    unchanged; inference runs in fp32).
-    """
-    head = getattr(model, "fc", None)
-    if not isinstance(head, torch.nn.Linear):
-        head = getattr(model, "head", None)
-    if isinstance(head, torch.nn.Linear):
-        head.forward = types.MethodType(_fp32_linear, head)
-
-
-def read_curves(path: Path) -> list[dict[str, float]]:
-    """The rows of a curves.csv as dicts of floats (``epoch`` as int).
-
-    Args:
-        path: curves.csv written by ``fit``.
-    """
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return [{k: int(v) if k == "epoch" else float(v) for k, v in r.items()} for r in rows]
-
-
 def _check_arrays(name: str, xy: tuple[np.ndarray, np.ndarray], length: int) -> None:
     x, y = xy
     if x.ndim != 3 or x.shape[1] != 3 or x.shape[2] != length:
@@ -359,25 +89,6 @@ def _check_arrays(name: str, xy: tuple[np.ndarray, np.ndarray], length: int) -> 
         raise InputError(f"{name} set is empty")
     if not (np.isfinite(y).all() and np.isfinite(x).all()):
         raise InputError(f"{name} set holds NaN or infinite values")
-
-
-@contextmanager
-def _quiet_lightning(quiet: bool) -> Iterator[None]:
-    """Silence Lightning's info lines ("GPU available", "max_epochs reached") when quiet."""
-    names = ("lightning.pytorch", "lightning.fabric")
-    old = [logging.getLogger(n).level for n in names]
-    if quiet:
-        for n in names:
-            logging.getLogger(n).setLevel(logging.WARNING)
-    try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", ".*does not have many workers.*")
-            warnings.filterwarnings("ignore", ".*exists and is not empty.*")
-            warnings.filterwarnings("ignore", ".*LeafSpec.*")  # torch 2.13 vs lightning 2.6
-            yield
-    finally:
-        for n, lvl in zip(names, old, strict=True):
-            logging.getLogger(n).setLevel(lvl)
 
 
 def fit(
@@ -460,14 +171,14 @@ def fit(
         init_bias=float(np.mean(train[1], dtype=np.float64)),
     )
     if cfg.precision == "bf16":
-        _fp32_head(module.model)
+        fp32_head(module.model)
     if module.input_form == "2d":
         # Channels-last convolution weights: 1.45x faster in bf16 on this CPU (oneDNN's
         # blocked kernels), measured by benchmarks/bench_train.py; values are unchanged.
         module = module.to(memory_format=torch.channels_last)
 
     # Held once, indexed a batch at a time: no per-epoch re-read, no per-window collate.
-    train_ds, val_ds = _Windows(train), _Windows(val)
+    train_ds, val_ds = WindowArrays(train), WindowArrays(val)
     world = cfg.devices * cfg.nodes
     per_rank = cfg.batch_size // world
     train_dl = DataLoader(
@@ -480,7 +191,7 @@ def fit(
         generator=torch.Generator().manual_seed(cfg.seed),
     )
     val_dl = DataLoader(
-        val_ds, batch_size=None, sampler=_EvalBatches(len(val_ds), max(per_rank, 256))
+        val_ds, batch_size=None, sampler=EvalBatches(len(val_ds), max(per_rank, 256))
     )
 
     ckpt_cb = ModelCheckpoint(
@@ -494,14 +205,14 @@ def fit(
         enable_version_counter=False,
         auto_insert_metric_name=False,
     )
-    cbs: list[Callback] = [_Curves(curves_path), ckpt_cb, *callbacks]
+    cbs: list[Callback] = [CurvesCallback(curves_path), ckpt_cb, *callbacks]
     if cfg.patience > 0:
         cbs.append(EarlyStopping(monitor="val_l1", mode="min", patience=cfg.patience))
     # A bar only on a terminal: piped or logged, its frames are noise. The summary is the
     # plain one, logged to stderr (the rich one Lightning picks prints to stdout).
     bar = progress and _stderr_is_terminal()
     if bar:
-        cbs.append(_StderrProgressBar())
+        cbs.append(StderrProgressBar())
     if progress:
         cbs.append(ModelSummary())
     common = {
@@ -522,7 +233,7 @@ def fit(
         # Spawned processes receive the module's tensors through shared memory; the default
         # file-descriptor passing fails in some containers ("unable to resize file").
         torch.multiprocessing.set_sharing_strategy("file_system")
-    with _quiet_lightning(not progress):
+    with quiet_lightning(not progress):
         trainer = pl.Trainer(**trainer_kwargs(cfg, model_name), **common)
         trainer.fit(module, train_dl, val_dl, ckpt_path=ckpt_path)
 
