@@ -10,7 +10,8 @@ For each model (random weights: speed does not depend on their values), on 1 and
   (2048 x 2048, torch) measured in the same run (before and after the models).
 
 Engines: ``torch``; ``ort_fp32`` (the export as ``brakedist export`` writes it: 1D
-convolutions as 2D ones); ``ort_fp32_conv1d`` (the plain export, for comparison);
+convolution stacks run as 2D ones, BatchNorm folded into the convolutions);
+``ort_fp32_conv1d`` (the plain 1D export, BatchNorm folded too, for comparison);
 ``ort_int8`` (static QDQ quantisation of ``ort_fp32``, calibrated on the same noise windows;
 its GFLOP/s count int8 multiply-adds, so its fraction of an fp32 sgemm is not a like-for-like
 efficiency).

@@ -76,6 +76,55 @@ def test_ort_matches_torch_on_real_windows(name, real_windows):
     assert abs(float(one[0]) - ref[0]) <= PARITY_FT
 
 
+#: BatchNorms left in the graph: specnet's and physnet's input norm (fed by the spectrum).
+_BN_LEFT = {
+    "linear": 0,
+    "resnet1d": 0,
+    "resnet1d_gap": 0,
+    "resnet2d": 0,
+    "specnet": 1,
+    "physnet": 1,
+}
+
+
+@pytest.mark.parametrize("name", ["resnet1d", "resnet1d_gap", "resnet2d", "specnet"])
+def test_batchnorm_is_folded_on_a_copy(name, real_windows):
+    from brakedist.deploy.onnx_graph import convs_as_2d, fold_batchnorm
+
+    L = model_info(name).default_length
+    m = _randomised(name, real_windows).train()  # the run's module, in whatever mode
+    before = {k: v.clone() for k, v in m.state_dict().items()}
+    ops = [n.op_type for n in onnx.load_from_string(onnx_bytes(m, L)).graph.node]
+    assert ops.count("BatchNormalization") == _BN_LEFT[name]
+    # The module itself is untouched: same mode, same weights and running statistics.
+    assert m.training and all(mod.training for mod in m.model.modules())
+    after = m.state_dict()
+    assert before.keys() == after.keys()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    # The folded copy computes the same function (on the normalised input).
+    m.eval()
+    x = torch.from_numpy(np.ascontiguousarray(real_windows[..., :L]))
+    x = (x - m.norm_mean[None, :, None]) / m.norm_std[None, :, None]
+    folded, n = fold_batchnorm(convs_as_2d(m.model))
+    assert (
+        n
+        == sum(isinstance(mod, torch.nn.modules.batchnorm._BatchNorm) for mod in m.model.modules())
+        - _BN_LEFT[name]
+    )
+    with torch.inference_mode():
+        ref, got = m.model(x), folded(x)
+    assert ref.std() > 0.01 and (got - ref).abs().max().item() <= PARITY_FT
+
+
+def test_a_1d_stack_runs_in_2d_with_one_reshape_each_way(real_windows):
+    # resnet1d's conv stack is one 2D block: no Squeeze/Unsqueeze between its layers.
+    m = _randomised("resnet1d", real_windows)
+    ops = [n.op_type for n in onnx.load_from_string(onnx_bytes(m, 6288)).graph.node]
+    assert ops.count("Conv") == 6 and ops.count("Unsqueeze") == 1
+    first, last = ops.index("Unsqueeze"), len(ops) - 1 - ops[::-1].index("MaxPool")
+    assert ops[first + 1 : last + 1].count("Squeeze") == 0
+
+
 def _train(ds: Path, out: Path, model: str = "linear") -> None:
     res = runner.invoke(
         app,

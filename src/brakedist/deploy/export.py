@@ -12,186 +12,26 @@ it writes is read by :mod:`brakedist.deploy.runtime` with onnxruntime alone.
 
 from __future__ import annotations
 
-import copy
 import hashlib
-import logging
 import os
-import tempfile
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-import torch.nn.functional as F
-from torch import nn
 
 from brakedist import __version__
+from brakedist.deploy.onnx_graph import INPUT_NAME, OPSET, OUTPUT_NAME, onnx_bytes
+from brakedist.deploy.quantize import quantize_int8
 from brakedist.deploy.runtime import AXES, SIDECAR_FORMAT, _calibration_of, ort_session
 from brakedist.errors import InputError
 from brakedist.io import atomic_write, write_json
 
-#: ONNX opset of the export (DFT for specnet's spectra needs >= 17).
-OPSET = 18
 #: Largest |ORT - torch| accepted at export, ft.
 PARITY_FT = 1e-3
 #: Training windows that calibrate the int8 activation ranges; test windows that score it.
 N_CALIBRATION = 128
 N_TEST = 512
-INPUT_NAME, OUTPUT_NAME = "x", "distance_ft"
-
-
-class _Conv1dAs2d(nn.Module):
-    """A ``Conv1d`` computed as a ``Conv2d`` on ``(B, C, 1, L)``: the same numbers.
-
-    ONNX Runtime's blocked-channel (NCHWc) convolutions, its fastest on x86, serve 2D
-    convolutions only: as 1D, resnet1d ran at ~35 % of a one-core sgemm; as 2D with the
-    runtime's small calls, ~60 % (benchmarks/bench_inference.py measures both).
-    """
-
-    def __init__(self, conv: nn.Conv1d):
-        super().__init__()
-        self.weight = nn.Parameter(conv.weight.detach()[:, :, None, :].clone())
-        self.bias = None if conv.bias is None else nn.Parameter(conv.bias.detach().clone())
-        self.stride, self.padding = (1, conv.stride[0]), (0, conv.padding[0])
-        self.dilation, self.groups = (1, conv.dilation[0]), conv.groups
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # x: (B, C, L) -> (B, C, 1, L) -> conv -> (B, C', L')
-        y = F.conv2d(
-            x.unsqueeze(2),
-            self.weight,
-            self.bias,
-            self.stride,
-            self.padding,
-            self.dilation,
-            self.groups,
-        )
-        return y.squeeze(2)
-
-
-def _convs_as_2d(model: nn.Module) -> nn.Module:
-    """A copy of ``model`` with each zero-padded ``Conv1d`` replaced by :class:`_Conv1dAs2d`."""
-    model = copy.deepcopy(model)
-
-    def swap(mod: nn.Module) -> None:
-        for name, child in mod.named_children():
-            if (
-                isinstance(child, nn.Conv1d)
-                and isinstance(child.padding, tuple)
-                and child.padding_mode == "zeros"
-            ):
-                setattr(mod, name, _Conv1dAs2d(child))
-            else:
-                swap(child)
-
-    swap(model)
-    return model
-
-
-class _Graph(nn.Module):
-    """The exported graph: per-channel normalisation, then the registry model."""
-
-    def __init__(self, module: nn.Module, conv2d: bool = True):
-        super().__init__()
-        self.model = _convs_as_2d(module.model) if conv2d else module.model
-        self.register_buffer("mean", module.norm_mean.detach().clone()[None, :, None])
-        self.register_buffer("std", module.norm_std.detach().clone()[None, :, None])
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # x: (B, 3, L) raw g -> (B,) ft
-        return self.model((x - self.mean) / self.std)
-
-
-def onnx_bytes(module: nn.Module, length: int, *, opset: int = OPSET, conv2d: bool = True) -> bytes:
-    """Export a ``BrakeRegressor`` (raw windows in, ft out) to ONNX, checked in full.
-
-    Args:
-        module: the trained module (``norm_mean``, ``norm_std`` and ``model``).
-        length: window length, samples (fixed in the graph).
-        opset: ONNX opset.
-        conv2d: export each 1D convolution as a 2D one (see :class:`_Conv1dAs2d`).
-
-    Returns:
-        The serialised model: one file, dynamic batch axis, no external data.
-    """
-    import onnx
-
-    graph = _Graph(module, conv2d).eval()
-    # Batch 2 in the example: a batch of 1 would let the exporter specialise the axis.
-    x = torch.zeros(2, 3, int(length))
-    batch = torch.export.Dim("batch", min=1, max=1 << 20)
-    logging.getLogger("torch.onnx").setLevel(logging.ERROR)  # "torchvision not installed"
-    with warnings.catch_warnings(), torch.inference_mode(False):
-        warnings.simplefilter("ignore")
-        prog = torch.onnx.export(
-            graph,
-            (x,),
-            dynamo=True,
-            opset_version=opset,
-            input_names=[INPUT_NAME],
-            output_names=[OUTPUT_NAME],
-            dynamic_shapes={"x": {0: batch}},
-            external_data=False,
-            optimize=True,
-            verbose=False,
-        )
-    proto = prog.model_proto
-    onnx.checker.check_model(proto, full_check=True)
-    return proto.SerializeToString()
-
-
-class _Windows:
-    """An ``onnxruntime.quantization.CalibrationDataReader`` over windows, 16 at a time."""
-
-    def __init__(self, x: np.ndarray):
-        self._batches = iter([x[i : i + 16] for i in range(0, len(x), 16)])
-
-    def get_next(self) -> dict[str, np.ndarray] | None:
-        b = next(self._batches, None)
-        return None if b is None else {INPUT_NAME: np.ascontiguousarray(b, np.float32)}
-
-
-def quantize_int8(model: bytes, calibration: np.ndarray) -> bytes:
-    """Static int8 quantisation of the products (QDQ, per-channel int8 weights, uint8 acts).
-
-    Args:
-        model: the float model.
-        calibration: ``(n, 3, L)`` training windows in g that set the activation ranges.
-
-    Returns:
-        The quantised model, checked.
-    """
-    import onnx
-    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
-    from onnxruntime.quantization.shape_inference import quant_pre_process
-
-    with tempfile.TemporaryDirectory(prefix="brakedist-int8-") as tmp:
-        f32, pre, q8 = (Path(tmp) / n for n in ("f32.onnx", "pre.onnx", "int8.onnx"))
-        f32.write_bytes(model)
-        quant_pre_process(str(f32), str(pre), skip_symbolic_shape=True)
-        # Its root-logger notes (per-channel axes of BN weights it leaves float) are noise.
-        logging.disable(logging.WARNING)
-        try:
-            quantize_static(
-                str(pre),
-                str(q8),
-                _Windows(calibration),
-                quant_format=QuantFormat.QDQ,
-                activation_type=QuantType.QUInt8,
-                weight_type=QuantType.QInt8,
-                per_channel=True,
-                # Only the products: quantising physnet's and specnet's normalisation and
-                # spectral stages shifted every prediction by 1.5-2.4 ft; with products only,
-                # by <= 0.05 ft (quick runs, 52 test windows).
-                op_types_to_quantize=["Conv", "Gemm", "MatMul"],
-            )
-        finally:
-            logging.disable(logging.NOTSET)
-        proto = onnx.load(str(q8))
-    onnx.checker.check_model(proto, full_check=True)
-    return proto.SerializeToString()
 
 
 def _run_ort(model: bytes, x: np.ndarray, threads: int | None = None) -> np.ndarray:
