@@ -21,7 +21,6 @@ MAX_LINES = 400
 NOT_YET_SPLIT = {
     "experiments/runs.py": "lead (RunFolder)",
     "models/ordertrack.py": "lead (434 lines after logspec moved out)",
-    "report/figures.py": "B adds a figure",
     "deploy/conformal.py": "B",
 }
 
@@ -49,7 +48,6 @@ UNEXPLAINED_OK = {
     "deploy/runtime.py": "A",
     "deploy/stream.py": "B",
     "evaluate.py": "B",
-    "report/figures.py": "B",
     "train/checkpoint.py": "C",
 }
 
