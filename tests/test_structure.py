@@ -21,19 +21,11 @@ MAX_LINES = 400
 NOT_YET_SPLIT = {
     "experiments/runs.py": "lead (RunFolder)",
     "models/ordertrack.py": "lead (434 lines after logspec moved out)",
-    "deploy/conformal.py": "B",
 }
 
 #: Import loops known today (sorted module names of the loop -> owner).
 KNOWN_CYCLES = {
     ("brakedist.train.checkpoint", "brakedist.train.module"): "C",
-    # evaluate -> deploy.conformal -> experiments.runs -> evaluate (and deploy.runtime).
-    (
-        "brakedist.deploy.conformal",
-        "brakedist.deploy.runtime",
-        "brakedist.evaluate",
-        "brakedist.experiments.runs",
-    ): "B",
 }
 
 #: Files whose imports inside functions are not all explained yet (path -> owner).
@@ -42,7 +34,6 @@ UNEXPLAINED_OK = {
     "cli/deploy_cmds.py": "A",
     "cli/learn_cmds.py": "C",
     "cli/stream_cmds.py": "B",
-    "deploy/conformal.py": "B",
     "deploy/export.py": "A",
     "deploy/guards.py": "B",
     "deploy/runtime.py": "A",

@@ -29,7 +29,7 @@ def calibrate_cmd(
 ) -> None:
     """Calibrate a run's intervals (split conformal by session, per surface) and input
     guards; writes RUN/calibration.json, which predict, stream, evaluate and export read."""
-    from brakedist.deploy.conformal import calibrate_run
+    from brakedist.deploy.conformal_run import calibrate_run
     from brakedist.experiments.runs import own_folder
     from brakedist.io import json_text, write_json
 

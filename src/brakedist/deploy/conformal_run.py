@@ -1,0 +1,122 @@
+"""Calibrating a trained run: its intervals and input guards, on sessions it never saw.
+
+The data-set and run side of :mod:`brakedist.deploy.conformal`, kept apart from it: the
+torch-free runtime and ``evaluate`` import the intervals (``conformal``), and this module
+imports the runtime and the run folder, so it sits above them all (no import loop).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from brakedist.data.dataset import load_dataset
+from brakedist.data.windows import build_windows, gather, labels_for
+from brakedist.deploy import guards
+from brakedist.deploy.conformal import WIDEN, WITHHOLD, Calibration, fit_calibration
+from brakedist.deploy.runtime import load_predictor
+from brakedist.errors import InputError
+from brakedist.experiments.runs import load_run, split_for
+
+
+def _fingerprints(ds, sessions) -> dict[bytes, int]:
+    """A digest of each session's first samples: the same recording under two names."""
+    return {
+        hashlib.sha256(np.ascontiguousarray(ds.signal(int(s))[:4096]).tobytes()).digest(): int(s)
+        for s in sessions
+    }
+
+
+def calibrate_run(
+    run, data, *, full_scale_g: float | None = None, progress: bool = False
+) -> Calibration:
+    """Calibrate a trained run's intervals and input guards on sessions it never saw.
+
+    ``data`` is a data set of the same car whose sessions the run neither trained nor
+    selected on: a fresh simulated set (``brakedist simulate --seed S --car-seed C`` with the
+    training set's car seed), or more recordings of the vehicle. If it is the run's own data
+    set, only the run's test sessions are used (they were neither trained nor selected on,
+    but then ``evaluate``'s coverage on them is no test). A session of ``data`` whose
+    samples equal a training session's is refused.
+
+    Args:
+        run: run folder (``brakedist train``'s).
+        data: the calibration data set.
+        full_scale_g: the sensor's range (default: the simulator's 500 g).
+        progress: progress bars while loading.
+
+    Returns:
+        The calibration (the caller writes ``to_dict()`` to ``RUN/calibration.json``).
+
+    Raises:
+        InputError: not a run; a data set that breaks the contract, has another sample
+            rate, or holds training sessions.
+    """
+    spec, _ = load_run(run)
+    pred = load_predictor(run)
+    L = int(pred.contract["window_length"])
+    fs = float(pred.contract["sample_rate"])
+    ds_tr = load_dataset(spec.dataset, progress=progress, min_window=L)
+    split = split_for(ds_tr, spec)
+    train_ids = split.sessions("train")
+    same = Path(data).resolve() == Path(spec.dataset).resolve()
+    ds_cal = ds_tr if same else load_dataset(data, progress=progress, min_window=L)
+    if abs(ds_cal.sample_rate - fs) > 1e-6 * fs:
+        raise InputError(
+            f"calibration data sampled at {ds_cal.sample_rate:g} Hz; the model's rate is {fs:g}",
+            file=data,
+        )
+    cal_ids = split.sessions("test") if same else np.arange(ds_cal.n_sessions)
+    if not same:
+        seen = _fingerprints(ds_tr, np.concatenate([train_ids, split.sessions("val")]))
+        for fp, s in _fingerprints(ds_cal, cal_ids).items():
+            if fp in seen:
+                raise InputError(
+                    f"session {ds_cal.entries[s].file} is also a training or validation "
+                    "session of the run: calibrate on sessions it never saw",
+                    file=data,
+                )
+    errs, sess, surf, cal_spec = [], [], [], []
+    for s in cal_ids.tolist():  # one session at a time: bounded memory
+        t = build_windows(ds_cal, [s], L)
+        if len(t) == 0:
+            continue
+        x = gather(ds_cal, t)
+        errs.append(np.abs(pred.predict(x) - labels_for(ds_cal, t)))
+        sess.append(np.full(len(t), s))
+        surf.append(np.full(len(t), ds_cal.entries[s].surface))
+        cal_spec.append(guards.log_spectrum(x, fs))
+    if not errs:
+        raise InputError("no calibration session is long enough for one window", file=data)
+    tr_spec, tr_sess = [], []
+    for s in train_ids.tolist():
+        t = build_windows(ds_tr, [s], L)
+        tr_spec.append(guards.log_spectrum(gather(ds_tr, t), fs))
+        tr_sess.append(np.full(len(t), s))
+    ood = guards.fit_reference(
+        np.concatenate(tr_spec), np.concatenate(tr_sess), np.concatenate(cal_spec), fs, L
+    )
+    labels = ds_tr.labels[train_ids]
+    meta = {
+        "model": pred.contract.get("model"),
+        "run": str(Path(run).resolve()),
+        "train_data": spec.dataset,
+        "calibration_data": str(Path(data).resolve()),
+        "calibration_sessions": "the run's test sessions" if same else "every session",
+        "n_windows": int(sum(e.size for e in errs)),
+        "score": "|prediction - label| per window; each session weighted once (pooled CDF)",
+        "withhold_flags": sorted(WITHHOLD),
+        "widen_flags": WIDEN,
+        "unknown_surface": "the widest of the calibrated surfaces",
+    }
+    return fit_calibration(
+        np.concatenate(errs),
+        np.concatenate(sess),
+        np.concatenate(surf),
+        (float(labels.min()), float(labels.max())),
+        ood=ood,
+        full_scale_g=guards.FULL_SCALE_G if full_scale_g is None else float(full_scale_g),
+        meta=meta,
+    )
