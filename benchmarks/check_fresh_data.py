@@ -26,7 +26,7 @@ import numpy as np
 def _unseen_speeds(seed: int, tmp: Path) -> dict:
     """Train on the seed's 15/20/25 mph set, score a 17/23 mph set of the same car."""
     from brakedist.data import build_windows, gather, load_dataset
-    from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph
+    from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
     from brakedist.experiments.runs import references_on
     from brakedist.sim import ProtocolConfig, simulate_dataset
 
@@ -49,6 +49,7 @@ def _unseen_speeds(seed: int, tmp: Path) -> dict:
         "oracle_mae_ft": round(oracle, 3),
         "ratio_to_oracle": round(mae / oracle, 3),
         "speed_rmse_mph": round(speed_rmse_mph(test, tte, det["speed_mps"]), 3),
+        **{k: round(v, 3) for k, v in speed_scale(test, tte, det["speed_mps"]).items()},
         "note": "the nominal-speed table has no 17 or 23 mph class, so it has no row here",
     }
 

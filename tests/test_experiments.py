@@ -258,6 +258,12 @@ def test_reproduce_quick_end_to_end(quick_reproduction):
     assert "resnet2d" not in fresh_models  # its windows are 10,000 samples, not these
     for r in fresh["rows"]:
         assert r["mae_ci"][0] <= r["mae_ft"] <= r["mae_ci"][1]
+    # The speed error split into the common scale (with the tracker's stated uncertainty)
+    # and the rest; the rest is no larger than the whole (up to the log-vs-linear fit).
+    (ot,) = [r for r in fresh["rows"] if r["model"] == "ordertrack"]
+    assert ot["speed_scale_se_pct"] > 0
+    assert 0 <= ot["speed_rmse_rescaled_mph"] <= 1.05 * ot["speed_rmse_mph"]
+    assert "common scale error of" in md
     assert [r["name"] for r in results["robustness"]] == ["baseline", "asphalt tread absent"]
     assert (out / "runs" / "ordertrack" / "session" / "fold0" / "model.npz").is_file()
     # No fresh session is a training session: none of their signals coincide.

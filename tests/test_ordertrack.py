@@ -107,6 +107,33 @@ def test_relative_speeds_are_exact_whatever_the_gauge(fitted):
         assert np.mean(dev < 0.003) >= 0.8, np.sort(dev)
 
 
+def test_stated_scale_error_is_the_nominal_columns_mean_error(fitted):
+    """The speed scale is pinned by the nominal column: its stated standard error is that
+    column's spread over the sessions / sqrt(n), and the scale really is off by about that."""
+    tracker, (_, _, g, _, vnom, vtrue), (X, _, _, _, _, vt_test) = fitted
+    ids = np.unique(g, return_index=True)[1]
+    dev = np.log(vnom[ids] / vtrue[ids])
+    expected = np.std(dev, ddof=1) / np.sqrt(ids.size)
+    assert tracker.scale_se == pytest.approx(expected, rel=0.25)
+    # The read speeds share one factor: the column's mean error (a trimmed mean of it,
+    # within one standard error; its sign flipped would miss here).
+    common = np.median(np.log(tracker.predict_details(X)["speed_mps"] / vt_test))
+    assert abs(common - dev.mean()) < tracker.scale_se, (common, dev.mean())
+
+
+def test_speed_scale_splits_a_common_factor_from_the_rest(monkeypatch):
+    """``speed_scale``: 3 % too fast everywhere is a +2.96 % scale error and nothing else."""
+    from brakedist.experiments import fresh
+
+    vt = np.array([6.0, 8.0, 9.0, 11.0])
+    monkeypatch.setattr(fresh, "true_speeds", lambda ds, table: vt)
+    out = fresh.speed_scale(None, None, vt * 1.03)
+    assert out["speed_scale_error_pct"] == pytest.approx(100 * np.log(1.03))
+    assert out["speed_rmse_rescaled_mph"] == pytest.approx(0.0, abs=1e-12)
+    noisy = vt * 1.03 + np.array([0.1, -0.1, 0.1, -0.1])
+    assert fresh.speed_scale(None, None, noisy)["speed_rmse_rescaled_mph"] > 0.1
+
+
 def test_falls_back_to_the_coarse_speed_where_the_tones_are_gone():
     """No rolling tone on asphalt: its fine speed loses out of session, the coarse one is
     used and flagged; concrete keeps its order tracking."""

@@ -64,6 +64,25 @@ def speed_rmse_mph(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> fl
     return float(np.sqrt(np.mean((np.asarray(speed_mps) - vt) ** 2)) / MPH)
 
 
+def speed_scale(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> dict | None:
+    """A speed estimate's common scale error and what is left after it, against truth.csv.
+
+    Returns:
+        ``speed_scale_error_pct``: 100 x the mean log ratio of estimate to truth (a common
+        factor, as the nominal column's mean error leaves it); ``speed_rmse_rescaled_mph``:
+        the RMSE once that factor is divided out. None without truth.
+    """
+    vt = true_speeds(ds, table)
+    if vt is None or len(vt) == 0:
+        return None
+    lr = np.log(np.asarray(speed_mps, float) / vt)
+    rescaled = np.asarray(speed_mps, float) * np.exp(-lr.mean())
+    return {
+        "speed_scale_error_pct": float(100 * lr.mean()),
+        "speed_rmse_rescaled_mph": float(np.sqrt(np.mean((rescaled - vt) ** 2)) / MPH),
+    }
+
+
 def bootstrap(
     abs_err: np.ndarray,
     oracle_err: np.ndarray | None,
@@ -165,6 +184,7 @@ def fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, con
     kinds: dict[str, str] = {}
     macs: dict[str, int] = {}
     speed = []
+    scale: list[dict] = []
 
     def add(name, kind, pred):
         errs.setdefault(name, []).append(np.abs(np.asarray(pred, float) - y))
@@ -189,6 +209,10 @@ def fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, con
         add("ordertrack", "ours", det["distance_ft"])
         macs["ordertrack"] = trackers[fold].macs_per_window(LENGTH)["total"]
         speed.append(speed_rmse_mph(fds, ft, det["speed_mps"]))
+        sc = speed_scale(fds, ft, det["speed_mps"]) or {}
+        if sc and trackers[fold].scale_se is not None:
+            sc["speed_scale_se_pct"] = 100 * trackers[fold].scale_se
+        scale.append(sc)
         if fold in peers and (
             prof.fresh_peer_folds is None or len(errs.get("minirocket", ())) < prof.fresh_peer_folds
         ):
@@ -221,6 +245,8 @@ def fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, con
         row.update(bootstrap(np.stack(e), oracle, ft.session, seed=seed))
         if name == "ordertrack" and speed[0] is not None:
             row["speed_rmse_mph"] = float(np.mean(speed))
+            for key in set.intersection(*(set(sc) for sc in scale)):
+                row[key] = float(np.mean([sc[key] for sc in scale]))
         rows.append(row)
         console.log(
             f"fresh   {name:13s} MAE {row['mae_ft']:.2f} ft "

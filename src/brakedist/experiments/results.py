@@ -189,6 +189,16 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
     for r in fresh["rows"]:
         if r.get("speed_rmse_mph") is not None:
             lines.append(f"- fresh sessions: {r['speed_rmse_mph']:.2f} mph")
+        if r.get("speed_scale_error_pct") is not None:
+            se = r.get("speed_scale_se_pct")
+            stated = "" if se is None else f" (the tracker's own standard error: {se:.1f} %)"
+            lines.append(
+                f"  - of which a common scale error of {r['speed_scale_error_pct']:+.1f} %"
+                f"{stated}; with that factor divided out, "
+                f"{r['speed_rmse_rescaled_mph']:.2f} mph. The scale is pinned by the mean "
+                "of the training sessions' nominal speeds, so it carries their mean error; "
+                "the distance fit is made on the same scale and absorbs it"
+            )
     lines.append(
         "- the nominal speed itself is uniform within +-2 mph of the truth (RMSE 1.15 mph)"
     )

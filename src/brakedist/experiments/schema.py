@@ -114,6 +114,9 @@ class FreshRow:
     macs_per_window: int | None = None
     n_fold_models: int | None = None
     speed_rmse_mph: float | None = None
+    speed_scale_error_pct: float | None = None
+    speed_rmse_rescaled_mph: float | None = None
+    speed_scale_se_pct: float | None = None
 
 
 @dataclass

@@ -208,6 +208,11 @@ class OrderTracker:
             common = np.log(v_sess) + offset[s_inv]
             offset += trim_mean(np.log(v_nominal) - common, 0.2)
             v_sess = v_sess * np.exp(offset[s_inv])
+        # The common scale is pinned by the nominal column, so its error is that column's
+        # mean error over the sessions: its standard error is stated (``scale_se``). The
+        # distance fit below absorbs it; only the speed read-out carries it.
+        dev = np.log(v_nominal) - np.log(v_sess)
+        scale_se = float(np.std(dev, ddof=1) / np.sqrt(dev.size)) if dev.size > 1 else np.nan
 
         clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
         clf.fit(feats, surfaces)
@@ -288,6 +293,7 @@ class OrderTracker:
             "surface_offset": offset,
             "use_coarse": np.array(use_coarse, bool),
             "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
+            "scale_se": np.array([scale_se]),
             "score_floor": np.array(
                 [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in self.surfaces]
             ),
@@ -355,6 +361,20 @@ class OrderTracker:
             out["ood"].append(ood)
             out["score"].append(score)
         return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+
+    @property
+    def scale_se(self) -> float | None:
+        """Standard error of the speed scale pinned by the nominal column, log units.
+
+        The shifts give speeds up to one common factor, set so that the mean log speed of the
+        training sessions equals their mean log nominal speed: its error is the nominal
+        column's mean error over the sessions, ``std / sqrt(n)`` of their log ratios. Every
+        speed this tracker reads carries it; the distances do not (their per-surface fit
+        was made on the same scale). None for an unfitted tracker or an older file.
+        """
+        if self.state is None or "scale_se" not in self.state:
+            return None
+        return float(self.state["scale_se"][0])
 
     def macs_per_window(self, length: int = PAPER_LENGTH) -> dict[str, int]:
         """Multiply-adds for one window, counted as the registry counts the CNNs' (products).
