@@ -19,7 +19,6 @@ MAX_LINES = 400
 
 #: Files over MAX_LINES not split yet (path under src/brakedist -> owner).
 NOT_YET_SPLIT = {
-    "experiments/runs.py": "lead (RunFolder)",
     "models/ordertrack.py": "lead (434 lines after logspec moved out)",
 }
 

@@ -4,97 +4,51 @@ A run folder holds ``run.json`` (the resolved spec: enough to rebuild the split)
 ``best.ckpt``/``last.ckpt`` and ``curves.csv`` from training, and ``metrics.json`` and
 ``predictions.csv`` from evaluation.
 
-A run owns its folder: a process writing it holds ``.brakedist.lock`` (a second one is
-refused with one line), a failed run removes what it wrote, and the data set in
-``run.json`` is an absolute, resolved path, so the run means the same from any folder.
+A run owns its folder (:func:`~brakedist.experiments.ownership.own_folder`: a lock, and a
+failed run removes what it wrote), and the data set in ``run.json`` is an absolute,
+resolved path, so the run means the same from any folder. Scores and the reference rows
+come from :mod:`~brakedist.experiments.scoring`.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from filelock import FileLock, Timeout
 
-from brakedist.data.contract import speed_class
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.splits import Split, make_split
 from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError, excerpt
-from brakedist.evaluate import metrics
-from brakedist.io import check_writable, ensure_dir, write_json, write_text_atomic
+from brakedist.experiments.ownership import LOCK_NAME, own_folder
+from brakedist.experiments.scoring import (
+    reference_predictions,
+    references_on,
+    score,
+    write_predictions,
+)
+from brakedist.io import write_json, write_text_atomic
 from brakedist.runfolder import RunFolder
 
-#: The lock file a process writing a run folder holds (``flock``: freed if it dies).
-LOCK_NAME = ".brakedist.lock"
-
-
-@contextmanager
-def own_folder(out: str | Path, *, keep_on_failure: bool = False) -> Iterator[Path]:
-    """Create (or reuse) an output folder, hold its lock, and undo a failed write.
-
-    On an exception the entries this call created are removed (the folder too, if this
-    call created it) and a ``run.json`` it replaced is put back, so a failed run leaves
-    nothing half written. An interrupt (Ctrl-C, a kill) keeps everything: a killed
-    ``train`` resumes from its last checkpoint.
-
-    Args:
-        out: the folder.
-        keep_on_failure: keep what was written even on an exception (``--resume``: the
-            checkpoints of earlier epochs are worth more than a tidy folder).
-
-    Yields:
-        The folder.
-
-    Raises:
-        InputError: the folder cannot be created or written, or another process holds it.
-    """
-    out = Path(out)
-    created = not out.exists()
-    ensure_dir(out)
-    check_writable(out)
-    before = {p.name for p in out.iterdir()}
-    meta = RunFolder(out).run_json
-    old_meta = meta.read_bytes() if meta.is_file() else None
-    lock = FileLock(out / LOCK_NAME)
-    try:
-        lock.acquire(timeout=0)
-    except Timeout:
-        raise InputError(
-            "another brakedist process is writing this folder; wait for it or use another --out",
-            out,
-        ) from None
-    except OSError as err:
-        raise InputError(f"cannot lock the folder ({err.strerror})", out) from None
-    try:
-        yield out
-    except Exception:
-        if not keep_on_failure:
-            _undo(out, created, before, old_meta)
-        raise
-    finally:
-        lock.release()
-
-
-def _undo(out: Path, created: bool, before: set[str], old_meta: bytes | None) -> None:
-    """Remove what a failed write added to ``out`` (all of it, if it created ``out``)."""
-    if created:
-        shutil.rmtree(out, ignore_errors=True)
-        return
-    for p in out.iterdir():
-        if p.name not in before and p.name != LOCK_NAME:
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                p.unlink(missing_ok=True)
-    if old_meta is not None:
-        RunFolder(out).run_json.write_bytes(old_meta)
+# Names other modules import from here: the folder lock and the scoring now live in
+# experiments.ownership and experiments.scoring (and write_text_atomic in brakedist.io).
+__all__ = [
+    "LOCK_NAME",
+    "RunSpec",
+    "evaluate_run",
+    "load_run",
+    "own_folder",
+    "reference_predictions",
+    "references_on",
+    "score",
+    "split_for",
+    "train_run",
+    "write_predictions",
+    "write_text_atomic",
+]
 
 
 @dataclass(frozen=True)
@@ -152,87 +106,6 @@ def split_for(ds: Dataset, spec: RunSpec) -> Split:
     return make_split(
         ds, spec.protocol, spec.resolved_length(), fold=spec.fold, k=spec.k, seed=spec.seed
     )
-
-
-def write_predictions(path: Path, ds: Dataset, table: WindowTable, pred: np.ndarray) -> None:
-    """predictions.csv: file, window start, label, prediction (and surface, speed).
-
-    Args:
-        path: destination.
-        ds: the data set the windows come from.
-        table: the windows.
-        pred: predictions, ft.
-    """
-    lines = ["file,window_start,label_ft,prediction_ft,surface,speed_mph"]
-    for s, st, p in zip(table.session.tolist(), table.start.tolist(), pred.tolist(), strict=True):
-        e = ds.entries[s]
-        lines.append(f"{e.file},{st},{e.label_ft:g},{p:.4f},{e.surface},{e.speed_mph:g}")
-    write_text_atomic(path, "\n".join(lines) + "\n")
-
-
-def score(ds: Dataset, table: WindowTable, pred: np.ndarray) -> dict:
-    """Metrics of predictions on a window table.
-
-    Args:
-        ds: the data set.
-        table: the windows.
-        pred: predictions, ft.
-    """
-    return metrics(
-        pred,
-        labels_for(ds, table),
-        table.session,
-        ds.surfaces[table.session],
-        ds.speeds_mph[table.session],
-    )
-
-
-def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
-    """The reference rows' predictions on the split's test windows.
-
-    - ``mean``: the training windows' mean label;
-    - ``nominal_speed`` and ``oracle``: see :func:`references_on`.
-
-    Args:
-        ds: the data set.
-        split: the split.
-    """
-    out = {"mean": np.full(len(split.test), labels_for(ds, split.train).astype(float).mean())}
-    out.update(references_on(ds, split.train, ds, split.test))
-    return out
-
-
-def references_on(
-    train_ds: Dataset, train: WindowTable, test_ds: Dataset, test: WindowTable
-) -> dict[str, np.ndarray]:
-    """The nominal-speed table (fitted on ``train``) and the oracle, on any set's windows.
-
-    - ``nominal_speed``: the training mean per (surface, nominal speed class), which is what
-      a look-up table keyed by the driver's target speed can do;
-    - ``oracle``: truth.csv's expected distance at the exact speed and surface (only for
-      simulated data): no model that sees only acceleration beats it on average.
-
-    Args:
-        train_ds: the data set of the training windows.
-        train: training windows.
-        test_ds: the data set scored.
-        test: its windows.
-    """
-    y = labels_for(train_ds, train).astype(float)
-
-    def keys(ds, table):
-        return np.array(
-            [f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in table.session]
-        )
-
-    k_tr = keys(train_ds, train)
-    lut = {k: y[k_tr == k].mean() for k in set(k_tr.tolist())}
-    out = {"nominal_speed": np.array([lut.get(k, y.mean()) for k in keys(test_ds, test)])}
-    if test_ds.truth:
-        out["oracle"] = np.array(
-            [test_ds.truth[test_ds.entries[s].file].expected_distance_ft for s in test.session]
-        )
-    return out
 
 
 def train_run(

@@ -1,0 +1,96 @@
+"""Scoring a run's test windows: the metrics, predictions.csv, and the reference rows
+(mean, nominal-speed table, oracle) every model is compared with."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from brakedist.data.contract import speed_class
+from brakedist.data.dataset import Dataset
+from brakedist.data.splits import Split
+from brakedist.data.windows import WindowTable, labels_for
+from brakedist.evaluate import metrics
+from brakedist.io import write_text_atomic
+
+
+def write_predictions(path: Path, ds: Dataset, table: WindowTable, pred: np.ndarray) -> None:
+    """predictions.csv: file, window start, label, prediction (and surface, speed).
+
+    Args:
+        path: destination.
+        ds: the data set the windows come from.
+        table: the windows.
+        pred: predictions, ft.
+    """
+    lines = ["file,window_start,label_ft,prediction_ft,surface,speed_mph"]
+    for s, st, p in zip(table.session.tolist(), table.start.tolist(), pred.tolist(), strict=True):
+        e = ds.entries[s]
+        lines.append(f"{e.file},{st},{e.label_ft:g},{p:.4f},{e.surface},{e.speed_mph:g}")
+    write_text_atomic(path, "\n".join(lines) + "\n")
+
+
+def score(ds: Dataset, table: WindowTable, pred: np.ndarray) -> dict:
+    """Metrics of predictions on a window table.
+
+    Args:
+        ds: the data set.
+        table: the windows.
+        pred: predictions, ft.
+    """
+    return metrics(
+        pred,
+        labels_for(ds, table),
+        table.session,
+        ds.surfaces[table.session],
+        ds.speeds_mph[table.session],
+    )
+
+
+def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
+    """The reference rows' predictions on the split's test windows.
+
+    - ``mean``: the training windows' mean label;
+    - ``nominal_speed`` and ``oracle``: see :func:`references_on`.
+
+    Args:
+        ds: the data set.
+        split: the split.
+    """
+    out = {"mean": np.full(len(split.test), labels_for(ds, split.train).astype(float).mean())}
+    out.update(references_on(ds, split.train, ds, split.test))
+    return out
+
+
+def references_on(
+    train_ds: Dataset, train: WindowTable, test_ds: Dataset, test: WindowTable
+) -> dict[str, np.ndarray]:
+    """The nominal-speed table (fitted on ``train``) and the oracle, on any set's windows.
+
+    - ``nominal_speed``: the training mean per (surface, nominal speed class), which is what
+      a look-up table keyed by the driver's target speed can do;
+    - ``oracle``: truth.csv's expected distance at the exact speed and surface (only for
+      simulated data): no model that sees only acceleration beats it on average.
+
+    Args:
+        train_ds: the data set of the training windows.
+        train: training windows.
+        test_ds: the data set scored.
+        test: its windows.
+    """
+    y = labels_for(train_ds, train).astype(float)
+
+    def keys(ds, table):
+        return np.array(
+            [f"{ds.surfaces[s]}/{speed_class(ds.speeds_mph[s])}" for s in table.session]
+        )
+
+    k_tr = keys(train_ds, train)
+    lut = {k: y[k_tr == k].mean() for k in set(k_tr.tolist())}
+    out = {"nominal_speed": np.array([lut.get(k, y.mean()) for k in keys(test_ds, test)])}
+    if test_ds.truth:
+        out["oracle"] = np.array(
+            [test_ds.truth[test_ds.entries[s].file].expected_distance_ft for s in test.session]
+        )
+    return out
