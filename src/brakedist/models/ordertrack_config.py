@@ -1,0 +1,46 @@
+"""The order tracker's settings (``ordertrack``), kept apart from the tracker itself."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from brakedist.units import MPH
+
+
+@dataclass(frozen=True)
+class OrderTrackConfig:
+    """Settings of the order tracker (chosen on the seed-0 data set and a seed-7 fresh set).
+
+    Args:
+        band_hz: band whose correlation decides the shift, Hz (at the window's speed).
+        du: log-frequency bin, natural-log units (0.001 = 0.1 % of frequency).
+        smooth: half-width of the whitening moving mean, log-frequency units.
+        n_iter: template/speed alternations.
+        nsig: the fine search spans +- this many coarse-speed sigmas.
+        v_ref_mps: reference speed of the template coordinates, m/s.
+        speed_range: searched speeds as factors of the lowest and highest nominal speed.
+        n_fft: FFT size (zero padding samples the peak finely).
+        logistic_c: inverse L2 strength of the surface classifier.
+        train_search_mph: while fitting, a session's speed is searched within +- this of
+            its nominal speed (the protocol's +-2 mph and a margin), so that no training
+            session can lock onto a far peak and drag the template with it.
+        pool_search: the surfaces' templates are aligned to one speed scale within +- this
+            relative shift.
+        ood_quantile: a window whose template match is weaker than this quantile of the
+            training windows' out-of-session matches, or whose fine speed sits at the edge
+            of its search, is flagged ``ood`` and takes the coarse speed: the rolling tones
+            are not the ones learned (another tyre), so the fine speed is not trusted.
+    """
+
+    band_hz: tuple[float, float] = (150.0, 3000.0)
+    du: float = 0.001
+    smooth: float = 0.08
+    n_iter: int = 6
+    nsig: float = 3.0
+    v_ref_mps: float = 20 * MPH
+    speed_range: tuple[float, float] = (0.75, 1.2)
+    n_fft: int = 1 << 15
+    logistic_c: float = 0.1
+    train_search_mph: float = 3.0
+    pool_search: float = 0.04
+    ood_quantile: float = 0.05

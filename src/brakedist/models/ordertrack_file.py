@@ -1,0 +1,58 @@
+"""The order tracker's file: ``numpy.savez`` arrays and its settings as JSON, never a pickle."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from brakedist.errors import InputError
+from brakedist.io import atomic_write
+from brakedist.models.ordertrack_config import OrderTrackConfig
+
+FORMAT = "brakedist-ordertrack-2"
+
+
+def save_tracker(tracker, path: str | Path) -> None:
+    """Write a fitted tracker's state as ``.npz`` with its settings as JSON inside.
+
+    Args:
+        tracker: a fitted ``OrderTracker``.
+        path: destination file (written atomically).
+    """
+    meta = {
+        "sample_rate": tracker.sample_rate,
+        "config": asdict(tracker.config),
+        "surfaces": tracker.surfaces,
+        "format": FORMAT,
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    atomic_write(path, lambda fh: np.savez(fh, meta=blob, **tracker.state))
+
+
+def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np.ndarray]]:
+    """Read what :func:`save_tracker` wrote (never unpickles).
+
+    Returns:
+        The metadata, the settings and the state arrays.
+
+    Raises:
+        InputError: not a readable ordertrack file.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(bytes(z["meta"]).decode())
+            state = {k: z[k] for k in z.files if k != "meta"}
+        cfg = meta["config"]
+        cfg = OrderTrackConfig(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
+        )
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
+    if meta.get("format") != FORMAT:
+        raise InputError("not an ordertrack model (unknown format)", file=path)
+    return meta, cfg, state
