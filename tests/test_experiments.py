@@ -265,6 +265,9 @@ def test_reproduce_quick_end_to_end(quick_reproduction):
     assert 0 <= ot["speed_rmse_rescaled_mph"] <= 1.05 * ot["speed_rmse_mph"]
     assert "common scale error of" in md
     assert [r["name"] for r in results["robustness"]] == ["baseline", "asphalt tread absent"]
+    # The fallback's own ceiling beside each row: every window on the coarse speed.
+    assert all(r["mae_ft"]["coarse_only"] > 0 for r in results["robustness"])
+    assert "coarse only (ft)" in md
     assert (out / "runs" / "ordertrack" / "session" / "fold0" / "model.npz").is_file()
     # No fresh session is a training session: none of their signals coincide.
     from brakedist.data import load_dataset

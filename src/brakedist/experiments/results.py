@@ -215,6 +215,10 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
     return lines + [""]
 
 
+def _ft(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def _robust_markdown(robust: list[dict]) -> list[str]:
     """The robustness table: the order tracker under changed physics."""
     lines = ["## Where it breaks", ""]
@@ -228,19 +232,21 @@ def _robust_markdown(robust: list[dict]) -> list[str]:
         "'fell back': the share of windows on the coarse band-level speed, flagged: their "
         "surface's fine speed lost to it on the training sessions, or the window is 'ood' "
         "(its template match is weaker than 95 % of the training windows' out of session, "
-        "or its fine speed sits at its search's edge: tones unlike the learned ones).",
+        "or its fine speed sits at its search's edge: tones unlike the learned ones). "
+        "'coarse only': every window on the coarse speed, the best the fallback can do.",
         "",
-        "| perturbation | test only | ordertrack (ft) | nominal table (ft) | oracle (ft) | "
-        "ratio to oracle | ratio to table | speed RMSE (mph) | surface accuracy | fell back | "
-        "ood |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| perturbation | test only | ordertrack (ft) | coarse only (ft) | nominal table (ft) | "
+        "oracle (ft) | ratio to oracle | ratio to table | speed RMSE (mph) | surface accuracy | "
+        "fell back | ood |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in robust:
         m = r["mae_ft"]
         sp = "-" if r["speed_rmse_mph"] is None else f"{r['speed_rmse_mph']:.2f}"
         lines.append(
             f"| {r['name']} | {'yes' if r['test_only'] else ''} | {m['ordertrack']:.2f} | "
-            f"{m['nominal_speed']:.2f} | {m['oracle']:.2f} | {r['ratio_to_oracle']:.2f} | "
+            f"{_ft(m.get('coarse_only'))} | {m['nominal_speed']:.2f} | {m['oracle']:.2f} | "
+            f"{r['ratio_to_oracle']:.2f} | "
             f"{r['ratio_to_nominal']:.2f} | {sp} | {r['surface_accuracy']:.2f} | "
             f"{r['fallback_fraction']:.0%} | "
             f"{'-' if r.get('ood_fraction') is None else format(r['ood_fraction'], '.0%')} |"

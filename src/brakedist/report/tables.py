@@ -148,6 +148,7 @@ def robustness_table(results: dict) -> str:
         body.append(
             f'<tr data-row="{_e(r["name"])}"><td class="l">{_e(r["name"])}</td>'
             f"<td>{'yes' if r['test_only'] else ''}</td><td>{m['ordertrack']:.2f}</td>"
+            f"<td>{'–' if m.get('coarse_only') is None else format(m['coarse_only'], '.2f')}</td>"
             f"<td>{m['nominal_speed']:.2f}</td><td>{m['oracle']:.2f}</td>"
             f"<td>{r['ratio_to_oracle']:.2f}</td><td>{r['ratio_to_nominal']:.2f}</td>"
             f"<td>{'–' if sp is None else f'{sp:.2f}'}</td>"
@@ -162,9 +163,11 @@ def robustness_table(results: dict) -> str:
         "on the default). Where a cue is gone the tracker must not fall below the nominal-speed "
         "table: a ratio to the table above 1 is a failure, shown as it is. ‘fell back’: the "
         "share of windows on the coarse band-level speed, flagged; ‘ood’: those flagged because "
-        "their tones are unlike the learned ones (another tyre, say).</p>"
+        "their tones are unlike the learned ones (another tyre, say); ‘coarse only’: every "
+        "window on the coarse speed, the best the fallback can do.</p>"
         '<div class="tablewrap"><table id="robustness-table"><thead><tr>'
         '<th class="l">perturbation</th><th>test only</th><th>ordertrack (ft)</th>'
+        "<th>coarse only (ft)</th>"
         "<th>nominal table (ft)</th><th>oracle (ft)</th><th>ratio to oracle</th>"
         "<th>ratio to table</th><th>speed RMSE (mph)</th><th>fell back</th><th>ood</th>"
         "</tr></thead>"
