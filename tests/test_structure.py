@@ -23,9 +23,7 @@ NOT_YET_SPLIT = {
 }
 
 #: Import loops known today (sorted module names of the loop -> owner).
-KNOWN_CYCLES = {
-    ("brakedist.train.checkpoint", "brakedist.train.module"): "C",
-}
+KNOWN_CYCLES: dict[tuple[str, ...], str] = {}
 
 #: Files whose imports inside functions are not all explained yet (path -> owner).
 UNEXPLAINED_OK = {
@@ -38,7 +36,6 @@ UNEXPLAINED_OK = {
     "deploy/runtime.py": "A",
     "deploy/stream.py": "B",
     "evaluate.py": "B",
-    "train/checkpoint.py": "C",
 }
 
 

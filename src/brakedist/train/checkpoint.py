@@ -18,6 +18,7 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from brakedist.errors import InputError, excerpt
 from brakedist.io import atomic_write
 from brakedist.modelfile import META_KEY, read_model_file
+from brakedist.train.module import BrakeRegressor
 
 __all__ = ["META_KEY", "AtomicCheckpointIO", "load_checkpoint", "predict", "read_checkpoint"]
 
@@ -126,8 +127,6 @@ def load_checkpoint(path: str | os.PathLike, ckpt: dict[str, Any] | None = None)
     Raises:
         InputError: the file is not a brakedist checkpoint.
     """
-    from brakedist.train.module import BrakeRegressor
-
     if ckpt is None:
         ckpt = read_checkpoint(path)
     meta = dict(ckpt[META_KEY])

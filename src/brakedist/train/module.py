@@ -10,8 +10,8 @@ import torch
 import torch.nn.functional as F
 from torchmetrics import MeanAbsoluteError
 
+from brakedist.modelfile import META_KEY
 from brakedist.models.registry import _entry, create_model
-from brakedist.train.checkpoint import META_KEY
 from brakedist.train.config import TrainConfig
 
 CHANNELS = ["ax_g", "ay_g", "az_g"]
