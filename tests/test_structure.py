@@ -29,7 +29,6 @@ KNOWN_CYCLES: dict[tuple[str, ...], str] = {}
 UNEXPLAINED_OK = {
     "cli/data_cmds.py": "C (simulate)",
     "cli/deploy_cmds.py": "A",
-    "cli/learn_cmds.py": "C",
     "cli/stream_cmds.py": "B",
     "deploy/export.py": "A",
     "deploy/guards.py": "B",

@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import json
+import os
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import typer
+from rich.console import Console
+from rich.table import Table
 
 from brakedist.cli.app import command
 from brakedist.errors import InputError
-from brakedist.io import json_text
+from brakedist.io import json_text, write_json
+
+# Each command imports what it runs inside its body: the owners load torch, Lightning or
+# the data layer, which `brakedist --help` and the other commands must not pay for.
 
 # The choices, for --help. Listed here because the owners are costly to import for a help
 # page (the model registry imports torch, the presets' package Lightning);
@@ -30,17 +37,12 @@ def models(
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
     """List the registered models: parameters, multiply-adds and input form."""
-    from dataclasses import asdict
-
-    from brakedist.models.registry import list_models
+    from brakedist.models.registry import list_models  # torch: only for this command
 
     infos = list_models()
     if as_json:
         typer.echo(json.dumps([asdict(i) for i in infos], indent=2))
         return
-    from rich.console import Console
-    from rich.table import Table
-
     table = Table(title="registered models")
     for col in ("name", "input", "length", "parameters", "mult-adds", "any length"):
         table.add_column(col, justify="left" if col in ("name", "input") else "right", no_wrap=True)
@@ -122,7 +124,7 @@ def train(
     as_json: bool = typer.Option(False, "--json", help="Print the test metrics as JSON."),
 ) -> None:
     """Train one model on one fold; writes the checkpoint, curves and test metrics."""
-    from brakedist.experiments import RunSpec, train_run
+    from brakedist.experiments import RunSpec, train_run  # the data layer, then torch
 
     if protocol not in ("paper", "session"):
         raise InputError(f"--protocol must be paper or session, got {protocol!r}")
@@ -146,8 +148,6 @@ def train(
     )
     spec.resolved_length()  # unknown model -> exit 2 before any loading
     metrics = train_run(spec, out, resume=resume, progress=not quiet)
-    import os
-
     # Under DDP launched per process (ddp, torchrun, SLURM) every rank gets here: one prints.
     if int(os.environ.get("RANK", os.environ.get("SLURM_PROCID", "0"))) == 0:
         _show_metrics(metrics, as_json)
@@ -172,15 +172,15 @@ def evaluate(
 ) -> None:
     """Score a trained run: metrics.json and predictions.csv (with RUN/calibration.json:
     interval columns lo80_ft, hi80_ft, ... and their coverage per surface)."""
-    from brakedist.experiments import evaluate_run
+    from brakedist.experiments import evaluate_run  # the data layer, then torch
 
     m = evaluate_run(run, data, out, progress=not quiet)
     folder = run if run.is_dir() else run.parent
     if (folder / "calibration.json").is_file():
+        # Only with a calibration (the interval columns).
         from brakedist.deploy.conformal import Calibration
         from brakedist.evaluate import add_intervals
-        from brakedist.experiments.runs import own_folder
-        from brakedist.io import write_json
+        from brakedist.experiments.ownership import own_folder
 
         cal = Calibration.from_dict(json.loads((folder / "calibration.json").read_text()))
         # Where evaluate_run wrote (its rule, repeated: it does not return the folder).
@@ -209,6 +209,7 @@ def sweep(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """The paper's length sweep: the linear baseline at 21 lengths, both protocols."""
+    # The data layer (pyarrow) and the training side (torch).
     from brakedist.data.dataset import load_dataset
     from brakedist.experiments.sweep import run_sweep
 
@@ -251,7 +252,7 @@ def predict_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
     """Predict the braking distance for each window of a session CSV or recording."""
-    from brakedist.predict import predict_session
+    from brakedist.predict import predict_session  # the runtime: torch or ONNX Runtime
 
     res = predict_session(run, input_csv, start=start, stop=stop, surface=surface)
     if as_json:
@@ -292,8 +293,7 @@ def reproduce_cmd(
 ) -> None:
     """Reproduce the paper and beat it honestly: sweep, references, models, both protocols,
     fresh sessions of the same car and the robustness table."""
-    from dataclasses import replace
-
+    # Everything the reproduction runs (data, torch, the peers).
     from brakedist.experiments.profiles import PROFILES, get_profile
     from brakedist.experiments.reproduce import reproduce
 
