@@ -36,8 +36,8 @@ SIDECAR_FORMAT = "brakedist-onnx-1"
 #: Windows cut from a file at a time (bounds the copy of a long file's windows).
 BATCH = 256
 #: Windows per ONNX Runtime call. Small calls keep a window's activations in cache: resnet1d
-#: (exported with 2D convolutions) ran at ~60 % of a one-core sgemm in calls of 4 windows,
-#: ~30 % in calls of 64 (benchmarks/bench_inference.py measures both).
+#: (exported with its conv stacks in 2D, BN folded) ran at 74 % of a one-core sgemm in calls
+#: of 4 windows, 50 % as one call of 256 (benchmarks/bench_inference.py measures both).
 ORT_CHUNK = 4
 
 
