@@ -25,6 +25,7 @@ MODEL_CHOICES = ("linear", "physnet", "resnet1d", "resnet1d_gap", "resnet2d", "s
 PROTOCOL_CHOICES = ("paper", "session")
 PRESET_CHOICES = ("default", "paper", "quick")
 PROFILE_CHOICES = ("quick", "default", "paper")
+LOGGER_CHOICES = ("csv", "tensorboard", "mlflow")
 
 
 def _choices(values: tuple[str, ...]) -> str:
@@ -119,12 +120,21 @@ def train(
         "torchrun/SLURM did), ddp_spawn (spawned from this process).",
     ),
     resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.ckpt."),
+    logger: str | None = typer.Option(
+        None,
+        "--logger",
+        help=f"{_choices(LOGGER_CHOICES)} Lightning's logger, writing under the run folder: "
+        "RUN/logs (csv), RUN/tensorboard, or an MLflow file store RUN/mlruns "
+        "(default: none, curves.csv only). tensorboard and mlflow are optional packages.",
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
     out: Path = typer.Option(..., "--out", help="Run folder to write."),
     as_json: bool = typer.Option(False, "--json", help="Print the test metrics as JSON."),
 ) -> None:
     """Train one model on one fold; writes the checkpoint, curves and test metrics."""
-    from brakedist.experiments import RunSpec, train_run  # the data layer, then torch
+    # The data layer, then torch and Lightning.
+    from brakedist.experiments import RunSpec, train_run
+    from brakedist.train.loggers import check_logger
 
     if protocol not in ("paper", "session"):
         raise InputError(f"--protocol must be paper or session, got {protocol!r}")
@@ -147,7 +157,8 @@ def train(
         },
     )
     spec.resolved_length()  # unknown model -> exit 2 before any loading
-    metrics = train_run(spec, out, resume=resume, progress=not quiet)
+    check_logger(logger)  # an unknown or missing logger too
+    metrics = train_run(spec, out, resume=resume, progress=not quiet, logger=logger)
     # Under DDP launched per process (ddp, torchrun, SLURM) every rank gets here: one prints.
     if int(os.environ.get("RANK", os.environ.get("SLURM_PROCID", "0"))) == 0:
         _show_metrics(metrics, as_json)

@@ -115,6 +115,7 @@ def train_run(
     ds: Dataset | None = None,
     resume: bool = False,
     progress: bool = True,
+    logger: str | None = None,
 ) -> dict:
     """Train one model on one fold and score its test windows.
 
@@ -124,28 +125,40 @@ def train_run(
         ds: the loaded data set (loaded from ``spec.dataset`` when None).
         resume: continue an interrupted run from out/last.ckpt.
         progress: progress bars.
+        logger: a Lightning logger for the training (``csv``, ``tensorboard``,
+            ``mlflow``; :mod:`brakedist.train.loggers`), or None.
 
     Returns:
         The test metrics (also written to out/metrics.json).
 
     Raises:
-        InputError: a bad spec or data set; an output folder that cannot be written or
-            that another process holds. On any failure the folder is left as it was found
-            (created folders removed); with ``resume`` it is kept, checkpoints and all.
+        InputError: a bad spec or data set; a logger that is unknown or not installed; an
+            output folder that cannot be written or that another process holds. On any
+            failure the folder is left as it was found (created folders removed); with
+            ``resume`` it is kept, checkpoints and all.
     """
-    from brakedist.models.registry import check_length  # torch loads after the spec checks
+    # torch and Lightning load after the spec checks.
+    from brakedist.models.registry import check_length
+    from brakedist.train.loggers import check_logger
 
     length = spec.resolved_length()
     check_length(spec.model, length, **spec.model_kwargs)  # exit 2 before any loading
+    check_logger(logger)  # a missing package too: exit 2 before the folder is made
     # The data set as an absolute, resolved path: run.json must mean the same from any
     # working directory (a relative "./d" would name another data set elsewhere).
     spec = replace(spec, dataset=str(Path(spec.dataset).resolve()))
     with own_folder(out, keep_on_failure=resume) as folder:
-        return _train_run(spec, folder, length, ds, resume, progress)
+        return _train_run(spec, folder, length, ds, resume, progress, logger)
 
 
 def _train_run(
-    spec: RunSpec, out: Path, length: int, ds: Dataset | None, resume: bool, progress: bool
+    spec: RunSpec,
+    out: Path,
+    length: int,
+    ds: Dataset | None,
+    resume: bool,
+    progress: bool,
+    logger: str | None,
 ) -> dict:
     """train_run's body, inside the run folder's lock."""
     # Lightning loads only when a model trains (runs also serves the reference rows).
@@ -181,6 +194,7 @@ def _train_run(
         model_kwargs=spec.model_kwargs,
         resume=resume,
         progress=progress,
+        logger=logger,
     )
     module, _ = load_checkpoint(result.best_checkpoint)
     pred = predict(module, gather(ds, split.test))

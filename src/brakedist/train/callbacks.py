@@ -129,6 +129,8 @@ def quiet_lightning(quiet: bool) -> Iterator[None]:
             warnings.filterwarnings("ignore", ".*does not have many workers.*")
             warnings.filterwarnings("ignore", ".*exists and is not empty.*")
             warnings.filterwarnings("ignore", ".*LeafSpec.*")  # torch 2.13 vs lightning 2.6
+            # With --logger: the metrics are logged per epoch, so no step interval applies.
+            warnings.filterwarnings("ignore", ".*smaller than the logging interval.*")
             yield
     finally:
         for n, lvl in zip(names, old, strict=True):

@@ -19,7 +19,13 @@ from typing import Any
 import lightning.pytorch as pl
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint, ModelSummary
+from lightning.pytorch.callbacks import (
+    Callback,
+    EarlyStopping,
+    LearningRateMonitor,
+    ModelCheckpoint,
+    ModelSummary,
+)
 from torch.utils.data import DataLoader
 
 from brakedist.errors import InputError
@@ -36,6 +42,7 @@ from brakedist.train.callbacks import (
 from brakedist.train.checkpoint import AtomicCheckpointIO, read_checkpoint
 from brakedist.train.config import TrainConfig
 from brakedist.train.hardware import cpu_has_bf16, fp32_head, resolve_precision, trainer_kwargs
+from brakedist.train.loggers import check_logger, make_logger
 from brakedist.train.module import BrakeRegressor
 
 __all__ = [
@@ -106,6 +113,7 @@ def fit(
     resume: bool = False,
     progress: bool = True,
     callbacks: Sequence[Callback] = (),
+    logger: str | None = None,
 ) -> FitResult:
     """Train ``model_name`` on raw windows and keep the best model on validation MAE.
 
@@ -129,15 +137,19 @@ def fit(
         progress: show Lightning's info lines and model summary (on stderr), and a
             progress bar when stderr is a terminal (on stderr: stdout is for results).
         callbacks: extra Lightning callbacks (tests use one to simulate an interruption).
+        logger: a Lightning logger writing under ``out_dir`` (``csv``, ``tensorboard``,
+            ``mlflow``: see :mod:`brakedist.train.loggers`), or None (curves.csv only).
 
     Returns:
         A ``FitResult``.
 
     Raises:
-        InputError: bad arrays, unknown model, or ``resume`` without a last checkpoint.
+        InputError: bad arrays, unknown model, ``resume`` without a last checkpoint, or a
+            logger that is unknown or not installed.
     """
     t0 = time.perf_counter()
     out = Path(out_dir)
+    check_logger(logger)
     _check_arrays("training", train, length)
     _check_arrays("validation", val, length)
     best_path, last_path, curves_path = out / "best.ckpt", out / "last.ckpt", out / "curves.csv"
@@ -215,9 +227,11 @@ def fit(
         cbs.append(StderrProgressBar())
     if progress:
         cbs.append(ModelSummary())
+    if logger is not None:
+        cbs.append(LearningRateMonitor(logging_interval="epoch"))
     common = {
         "max_epochs": cfg.epochs,
-        "logger": False,
+        "logger": make_logger(logger, out),
         "callbacks": cbs,
         "plugins": [AtomicCheckpointIO()],
         "enable_progress_bar": bar,
