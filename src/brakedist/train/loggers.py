@@ -6,7 +6,10 @@
   ``RUN/tensorboard/version_N`` (needs ``tensorboard``, or ``tensorboardX``);
 - ``mlflow``: :class:`~lightning.pytorch.loggers.MLFlowLogger` on a file store,
   ``file:RUN/mlruns``, experiment ``brakedist``, the run named after its folder (needs
-  ``mlflow``).
+  ``mlflow``); ``MLFLOW_TRACKING_URI``, where set, names another store (a server, a
+  database) instead. MLflow 3 keeps the file store in maintenance mode and refuses it
+  unless ``MLFLOW_ALLOW_FILE_STORE=true``: that is set for this process when the file
+  store is used (a value the user set is kept).
 
 Each run logs ``train_l1`` and ``val_l1`` (ft) per epoch, the learning rate, and the
 module's hyperparameters. ``version_N`` counts up: a ``--resume`` logs into a new version.
@@ -16,6 +19,7 @@ Without a logger (the default) fit() writes only its own ``curves.csv``, as befo
 from __future__ import annotations
 
 import importlib
+import os
 from pathlib import Path
 
 from lightning.pytorch.loggers import CSVLogger, Logger, MLFlowLogger, TensorBoardLogger
@@ -78,8 +82,7 @@ def make_logger(kind: str | None, run_dir: Path) -> Logger | bool:
         return CSVLogger(save_dir=run_dir, name="logs")
     if kind == "tensorboard":
         return TensorBoardLogger(save_dir=run_dir, name="tensorboard", default_hp_metric=False)
-    return MLFlowLogger(
-        experiment_name="brakedist",
-        run_name=run_dir.name,
-        tracking_uri=f"file:{run_dir / 'mlruns'}",
-    )
+    uri = os.environ.get("MLFLOW_TRACKING_URI") or f"file:{run_dir / 'mlruns'}"
+    if uri.startswith("file:"):
+        os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
+    return MLFlowLogger(experiment_name="brakedist", run_name=run_dir.name, tracking_uri=uri)
