@@ -224,6 +224,13 @@ def import_cmd(
     ),
     force: bool = typer.Option(False, "--force", help="Replace an existing data set."),
     quiet: bool = typer.Option(False, "--quiet", help="No per-session lines on stderr."),
+    speed_channel: str | None = typer.Option(
+        None,
+        "--speed-channel",
+        help="MDF4 speed channel (km/h, m/s or mph) whose median over the valid span becomes "
+        "data_entry.csv's measured_speed_mph; default: the first channel named vehicle_speed, "
+        "veh_speed, v_vehicle, speed, speed_kmh or wheel_speed (any case), if any.",
+    ),
 ) -> None:
     """Convert recordings (MDF4, TDMS, WAV, CSV with a column map) to the paper's layout."""
     # Per command, as the others: `brakedist --help` must not load the data layer.
@@ -240,5 +247,6 @@ def import_cmd(
         sample_rate=sample_rate,
         force=force,
         progress=None if quiet else tell,
+        speed_channel=speed_channel,
     )
     typer.echo(str(path))

@@ -3,6 +3,7 @@
 ```
 DATASET/
   data_entry.csv           label_ft,file,valid_start,valid_stop,speed_mph[,surface]
+                           [,measured_speed_mph]
   brake_data_csv/          or brake_data_csv.zip holding the same files
     <session>.csv          time_s,ax_g,ay_g,az_g
   truth.csv                simulator only
@@ -39,7 +40,9 @@ SURFACES = ("asphalt", "concrete")
 CHANNELS = ("ax_g", "ay_g", "az_g")
 SESSION_HEADER = ("time_s", *CHANNELS)
 ENTRY_COLUMNS = ("label_ft", "file", "valid_start", "valid_stop", "speed_mph")
-ENTRY_OPTIONAL = ("surface",)
+#: Optional columns, by header only: ``measured_speed_mph`` is a recording's speed channel
+#: (median over the valid span, written by ``brakedist import``); empty where none.
+ENTRY_OPTIONAL = ("surface", "measured_speed_mph")
 TRUTH_COLUMNS = ("file", "surface", "speed_mps", "mu", "true_distance_ft", "expected_distance_ft")
 SESSIONS_DIR = "brake_data_csv"
 
@@ -187,6 +190,8 @@ class SessionEntry:
         valid_stop: one past its last row.
         speed_mph: nominal target speed.
         surface: ``asphalt``, ``concrete`` or ``unknown``.
+        measured_speed_mph: the recording's measured speed (its speed channel's median over
+            the valid span), or None where the recording carries none.
     """
 
     label_ft: float
@@ -195,6 +200,7 @@ class SessionEntry:
     valid_stop: int
     speed_mph: float
     surface: str
+    measured_speed_mph: float | None = None
 
 
 @dataclass(frozen=True)

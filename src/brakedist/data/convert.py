@@ -5,7 +5,9 @@ this package reads (MDF4, TDMS, WAV, the contract's CSV, or a CSV with a column 
 session is read, converted to g, resampled to the target rate with
 ``scipy.signal.resample_poly`` where its rate differs, and written as a session CSV; its
 valid span is moved to the same times at the new rate (start rounded up, stop down, so the
-span never grows past what was marked valid). ``truth.csv`` travels along.
+span never grows past what was marked valid). ``truth.csv`` travels along. An MDF4
+recording's speed channel (:mod:`brakedist.data.speed`) becomes the session's
+``measured_speed_mph``: its median over the valid span.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from brakedist.data import formats
+from brakedist.data import formats, speed
 from brakedist.data.contract import (
     PAPER_SAMPLE_RATE,
     SESSIONS_DIR,
@@ -79,6 +81,7 @@ def import_dataset(
     sample_rate: float = PAPER_SAMPLE_RATE,
     force: bool = False,
     progress: Callable[[str], None] | None = None,
+    speed_channel: str | None = None,
 ) -> Path:
     """Convert a data set of recordings to the paper's CSV layout at ``sample_rate``.
 
@@ -90,6 +93,10 @@ def import_dataset(
         sample_rate: the rate every session is resampled to, Hz.
         force: replace an existing data set at ``out``.
         progress: called with each session's file name as it is converted.
+        speed_channel: the MDF4 speed channel (``--speed-channel``); None: the first of
+            :data:`brakedist.data.speed.SPEED_NAMES` found, if any. Its median over the
+            valid span is written as ``measured_speed_mph``; sessions without one (and
+            TDMS, WAV, CSV files) keep the source's value, empty if none.
 
     Returns:
         The written data set folder.
@@ -97,8 +104,9 @@ def import_dataset(
     Raises:
         InputError: a source that is not a data set folder, a session that cannot be read
             (missing channel, unit that is not an acceleration, unknown rate), a rate that
-            cannot be resampled, two sessions that would share a CSV name, or a valid span
-            that vanishes at the new rate.
+            cannot be resampled, two sessions that would share a CSV name, a valid span
+            that vanishes at the new rate, or a speed channel that is named but absent, is
+            in no speed unit, or does not cover the valid span.
     """
     root = Path(src)
     if not (root / "data_entry.csv").is_file() or not (root / SESSIONS_DIR).is_dir():
@@ -115,7 +123,7 @@ def import_dataset(
     sessions = (root / SESSIONS_DIR).resolve()
     entry_display = str(root / "data_entry.csv")
 
-    def read(i: int, e: SessionEntry) -> tuple[np.ndarray, float]:
+    def read_bytes(i: int, e: SessionEntry) -> tuple[bytes, str]:
         check_member_name(e.file, entry_display, i + 1)
         path = (sessions / e.file).resolve()
         # The layout's rule: a session must resolve inside its data set (never named).
@@ -126,14 +134,27 @@ def import_dataset(
         if not path.is_file():
             raise InputError(f"{excerpt(e.file)} is missing", entry_display, i + 1)
         display = str(root / SESSIONS_DIR / e.file)
-        data = read_file_capped(path, max_session_bytes(), display, "session file")
-        return read_any(data, display, cmap, unit)
+        return read_file_capped(path, max_session_bytes(), display, "session file"), display
+
+    def read(i: int, e: SessionEntry) -> tuple[np.ndarray, float]:
+        return read_any(*read_bytes(i, e), cmap, unit)
+
+    axis = (cmap or formats.ChannelMap()).axes[0]
 
     # Pass 1: every file's rate and length, so data_entry.csv (written first) holds the
     # moved spans; only one session is in memory at a time, in either pass.
-    new_entries, names = [], {}
+    new_entries, names, n_mdf = [], {}, 0
     for i, e in enumerate(entries):
-        sig, fs = read(i, e)
+        data, display = read_bytes(i, e)
+        sig, fs = read_any(data, display, cmap, unit)
+        measured = e.measured_speed_mph
+        if formats.RECORDING_SUFFIXES.get(PurePosixPath(e.file.lower()).suffix) == "mdf":
+            n_mdf += 1
+            got = speed.measured_speed_mph(
+                data, display, e.valid_start, e.valid_stop, axis=axis, channel=speed_channel
+            )
+            measured = measured if got is None else got
+        del data
         up, down = resample_ratio(fs, sample_rate, e.file)
         n_new = -(-sig.shape[0] * up // down)  # resample_poly's length: ceil(n up / down)
         start = -(-e.valid_start * up // down)
@@ -148,8 +169,12 @@ def import_dataset(
                 i + 1,
             )
         names[name] = e.file
-        new_entries.append(replace(e, file=name, valid_start=start, valid_stop=stop))
+        new_entries.append(
+            replace(e, file=name, valid_start=start, valid_stop=stop, measured_speed_mph=measured)
+        )
         del sig
+    if speed_channel is not None and not n_mdf:
+        raise InputError("--speed-channel: no session is an MDF4 recording (.mf4, .mdf)", root)
     by_new = {ne.file: (i, e) for i, (ne, e) in enumerate(zip(new_entries, entries, strict=True))}
 
     def signal(name: str) -> np.ndarray:

@@ -92,6 +92,13 @@ class Dataset:
         return np.array([e.speed_mph for e in self.entries], dtype=np.float64)
 
     @property
+    def measured_speeds_mph(self) -> np.ndarray:
+        """Measured speed of each session in mph (a recording's speed channel), float64;
+        NaN where data_entry.csv holds none."""
+        m = [e.measured_speed_mph for e in self.entries]
+        return np.array([np.nan if v is None else v for v in m], dtype=np.float64)
+
+    @property
     def files(self) -> list[str]:
         """Session CSV names."""
         return [e.file for e in self.entries]

@@ -96,6 +96,16 @@ def _csv_rows(text: str, display: str) -> list[list[str]]:
     return rows
 
 
+def _measured(text: str, file: str, row: int) -> float | None:
+    """The optional ``measured_speed_mph`` cell: empty -> None, else a positive number."""
+    if not text.strip():
+        return None
+    v = _float(text, "measured_speed_mph", file, row)
+    if v <= 0:
+        raise InputError(f"measured_speed_mph {v:g} is not positive", file, row)
+    return v
+
+
 # ---- data_entry.csv -----------------------------------------------------------------
 
 
@@ -193,7 +203,8 @@ def parse_data_entry(text: str, display: str, report: Reporter) -> list[tuple[in
                 )
             seen[name] = row
             surface = norm_surface(rec.get("surface", ""))
-            entries.append((row, SessionEntry(label, name, start, stop, speed, surface)))
+            measured = _measured(rec.get("measured_speed_mph", ""), display, row)
+            entries.append((row, SessionEntry(label, name, start, stop, speed, surface, measured)))
         except InputError as err:
             report(err)
     if not data:
@@ -205,7 +216,8 @@ def read_data_entry(path: str | Path) -> list[SessionEntry]:
     """Read ``data_entry.csv``.
 
     Columns are found by header name (``label_ft,file,valid_start,valid_stop,speed_mph``
-    and optionally ``surface``); a file without a header row is read in the paper's order.
+    and optionally ``surface`` and ``measured_speed_mph``, which may be empty); a file
+    without a header row is read in the paper's order.
 
     Args:
         path: the CSV file.
@@ -264,11 +276,16 @@ def read_truth(path: str | Path) -> dict[str, TruthRow]:
 def entry_csv_text(entries: Sequence[SessionEntry]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow([*ENTRY_COLUMNS, "surface"])
+    # The measured speed only where some session has one: today's data sets are unchanged.
+    measured = any(e.measured_speed_mph is not None for e in entries)
+    w.writerow([*ENTRY_COLUMNS, "surface", *(["measured_speed_mph"] if measured else [])])
     for e in entries:
-        w.writerow(
-            [f"{e.label_ft:g}", e.file, e.valid_start, e.valid_stop, f"{e.speed_mph:g}", e.surface]
-        )
+        cells = [f"{e.label_ft:g}", e.file, e.valid_start, e.valid_stop, f"{e.speed_mph:g}"]
+        cells.append(e.surface)
+        if measured:
+            m = e.measured_speed_mph
+            cells.append("" if m is None else f"{m:.6g}")
+        w.writerow(cells)
     return buf.getvalue()
 
 

@@ -27,6 +27,8 @@ FRESH_NOTE = (
 REFERENCE_NOTE = {
     "mean": "training mean label",
     "nominal_speed": "training mean per surface and nominal speed",
+    "measured_speed": "per-surface a v + b v^2 on the recording's measured speed: what a speed "
+    "sensor alone gives",
     "oracle": "expected distance at the exact speed and surface (truth.csv): the floor",
 }
 

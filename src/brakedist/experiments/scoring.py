@@ -1,5 +1,5 @@
 """Scoring a run's test windows: the metrics, predictions.csv, and the reference rows
-(mean, nominal-speed table, oracle) every model is compared with."""
+(mean, nominal-speed table, measured-speed fit, oracle) every model is compared with."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from brakedist.data.splits import Split
 from brakedist.data.windows import WindowTable, labels_for
 from brakedist.evaluate import metrics
 from brakedist.io import write_text_atomic
+from brakedist.units import MPH
 
 
 def write_predictions(path: Path, ds: Dataset, table: WindowTable, pred: np.ndarray) -> None:
@@ -52,7 +53,7 @@ def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
     """The reference rows' predictions on the split's test windows.
 
     - ``mean``: the training windows' mean label;
-    - ``nominal_speed`` and ``oracle``: see :func:`references_on`.
+    - ``nominal_speed``, ``measured_speed`` and ``oracle``: see :func:`references_on`.
 
     Args:
         ds: the data set.
@@ -66,10 +67,15 @@ def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
 def references_on(
     train_ds: Dataset, train: WindowTable, test_ds: Dataset, test: WindowTable
 ) -> dict[str, np.ndarray]:
-    """The nominal-speed table (fitted on ``train``) and the oracle, on any set's windows.
+    """The nominal-speed table and the measured-speed fit (both fitted on ``train``) and the
+    oracle, on any set's windows.
 
     - ``nominal_speed``: the training mean per (surface, nominal speed class), which is what
       a look-up table keyed by the driver's target speed can do;
+    - ``measured_speed`` (only where every training and test session has a
+      ``measured_speed_mph``, a recording's speed channel): per surface, least squares
+      ``d = a v + b v^2`` on the training sessions' measured speeds (m/s), applied to the
+      test sessions' measured speeds; what a speed sensor alone gives;
     - ``oracle``: truth.csv's expected distance at the exact speed and surface (only for
       simulated data): no model that sees only acceleration beats it on average.
 
@@ -89,8 +95,41 @@ def references_on(
     k_tr = keys(train_ds, train)
     lut = {k: y[k_tr == k].mean() for k in set(k_tr.tolist())}
     out = {"nominal_speed": np.array([lut.get(k, y.mean()) for k in keys(test_ds, test)])}
+    measured = _measured_speed_fit(train_ds, train, test_ds, test)
+    if measured is not None:
+        out["measured_speed"] = measured
     if test_ds.truth:
         out["oracle"] = np.array(
             [test_ds.truth[test_ds.entries[s].file].expected_distance_ft for s in test.session]
         )
+    return out
+
+
+def _measured_speed_fit(
+    train_ds: Dataset, train: WindowTable, test_ds: Dataset, test: WindowTable
+) -> np.ndarray | None:
+    """Per-surface least squares ``d = a v + b v^2`` on measured speeds; None if any is missing.
+
+    One equation per training session (its label at its measured speed); a surface with
+    fewer than two training sessions uses the fit over all of them.
+    """
+    tr = np.unique(train.session)
+    v_tr = train_ds.measured_speeds_mph[tr] * MPH
+    v_te = test_ds.measured_speeds_mph[test.session] * MPH
+    if tr.size < 2 or not (np.isfinite(v_tr).all() and np.isfinite(v_te).all()):
+        return None
+    d_tr = train_ds.labels[tr]
+    s_tr, s_te = train_ds.surfaces[tr], test_ds.surfaces[test.session]
+
+    def fit(mask: np.ndarray) -> np.ndarray:
+        a = np.stack([v_tr[mask], v_tr[mask] ** 2], axis=1)
+        return np.linalg.lstsq(a, d_tr[mask], rcond=None)[0]
+
+    pooled = fit(np.ones(tr.size, dtype=bool))
+    out = np.empty(len(test), dtype=np.float64)
+    for surface in set(s_te.tolist()):
+        on = s_tr == surface
+        a, b = fit(on) if on.sum() >= 2 else pooled
+        sel = s_te == surface
+        out[sel] = a * v_te[sel] + b * v_te[sel] ** 2
     return out
