@@ -18,9 +18,7 @@ PKG = SRC / "brakedist"
 MAX_LINES = 400
 
 #: Files over MAX_LINES not split yet (path under src/brakedist -> owner).
-NOT_YET_SPLIT = {
-    "models/ordertrack.py": "lead (434 lines after logspec moved out)",
-}
+NOT_YET_SPLIT: dict[str, str] = {}
 
 #: Import loops known today (sorted module names of the loop -> owner).
 KNOWN_CYCLES: dict[tuple[str, ...], str] = {}
