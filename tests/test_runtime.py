@@ -146,6 +146,46 @@ def test_ordertrack_npz_loads_as_a_predictor(tmp_path):
     assert load_predictor(tmp_path).contract["model"] == "ordertrack"
 
 
+def test_ordertrack_says_when_its_tones_are_not_the_learned_ones(tmp_path):
+    """The tracker's own ``ood``/``fallback`` reach the deployed prediction as flags, and
+    ``ood_tones`` withholds the interval: the speed is not read, so no width is promised."""
+    from brakedist.deploy.conformal import Calibration, annotate
+    from brakedist.deploy.runtime import predict_with_flags
+    from brakedist.models.ordertrack import OrderTracker
+    from test_ordertrack import FS, _car, _sessions
+
+    rng = np.random.default_rng(0)
+    amps = _car(rng)
+    X, y, g, s, vnom, _ = _sessions(rng, amps, 6, windows=2)
+    tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
+    tracker.save(tmp_path / "model.npz")
+    pred = load_predictor(tmp_path / "model.npz")
+    L = pred.contract["window_length"]
+    # The car's own windows, then windows of sensor noise alone (no tones).
+    x = np.concatenate([X[:4, :, :L], rng.normal(0, 5e-4, (4, 3, L)).astype(np.float32)])
+    det = tracker.predict_details(x)
+    out, flags = predict_with_flags(pred, x)
+    np.testing.assert_array_equal(out, det["distance_ft"])
+    assert [("ood_tones" in f) for f in flags] == det["ood"].tolist()
+    assert [("fallback" in f) for f in flags] == det["fallback"].tolist()
+    # Noise alone matches the template worse than the car's windows; some fall under the
+    # floor (the floor is a 5 % quantile of real matches, so not all of them do).
+    assert any("ood_tones" in f for f in flags[4:]) and not any("ood_tones" in f for f in flags[:4])
+    cal = Calibration(
+        {"asphalt": {"80": 1.0, "90": 2.0, "95": 3.0}, "concrete": {"80": 1.0, "90": 2.0,
+                                                                    "95": 3.0}},
+        {"asphalt": 30, "concrete": 30},
+        (0.0, 1000.0),
+    ).to_dict()
+    notes = annotate(x, out, cal, FS, model_flags=flags)
+    for note, f in zip(notes, flags, strict=True):
+        assert set(f) <= set(note["flags"])
+        assert (note["interval_ft"] is None) == ("ood_tones" in note["flags"] or any(
+            w in note["flags"] for w in ("nonfinite", "clipped", "flat", "ood_spectrum")
+        ))
+    assert any(n["interval_ft"] is not None for n in notes[:4])
+
+
 def _venv_python(venv: Path) -> Path:
     return venv / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
 

@@ -212,7 +212,16 @@ def fit_calibration(
 #: Flags under which no interval is given: the window is not like the calibration
 #: sessions (or not a measurement at all), so no width has a guarantee.
 WITHHOLD = frozenset(
-    {"nonfinite", "clipped", "flat", "ood_spectrum", "gap", "clock_step", "malformed"}
+    {
+        "nonfinite",
+        "clipped",
+        "flat",
+        "ood_spectrum",
+        "ood_tones",
+        "gap",
+        "clock_step",
+        "malformed",
+    }
 )
 #: Flags that widen the interval by this factor on the half-width (an assumption, not
 #: calibrated: resampling and extrapolating past the trained labels add error of unknown
@@ -256,6 +265,7 @@ def annotate(
     *,
     resampled: bool = False,
     surface: str | None = None,
+    model_flags: Sequence[Sequence[str]] | None = None,
 ) -> list[dict]:
     """``{"flags", "interval_ft"}`` for each window: what ``predict --json`` adds per window.
 
@@ -267,9 +277,13 @@ def annotate(
         fs: the model's sample rate, Hz.
         resampled: the windows were resampled to ``fs``.
         surface: the surface if known (None: the widest calibrated interval).
+        model_flags: the model's own flags per window (``ordertrack``'s ``ood_tones``,
+            ``fallback``), merged with the signal's.
     """
     cal = Calibration.from_dict(calibration) if calibration else None
     flags = guards.window_flags(x, pred_ft, calibration, fs, resampled=resampled)
+    if model_flags is not None:
+        flags = [sorted(set(f) | set(m)) for f, m in zip(flags, model_flags, strict=True)]
     out = []
     for p, f in zip(np.asarray(pred_ft, float).tolist(), flags, strict=True):
         out.append({"flags": f, "interval_ft": interval(p if np.isfinite(p) else None, f, cal,

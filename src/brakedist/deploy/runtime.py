@@ -282,8 +282,40 @@ class OrderTrackPredictor:
         Returns:
             ``(n,)`` float64.
         """
+        return self.predict_flagged(x)[0]
+
+    def predict_flagged(self, x: np.ndarray) -> tuple[np.ndarray, list[list[str]]]:
+        """Distances (ft) and the tracker's own flags for each window.
+
+        ``ood_tones``: the window's rolling tones are unlike the learned ones (a weak
+        template match, or a fine speed at its search's edge: another tyre, say), so the
+        speed is the coarse one and no interval is given; ``fallback``: the coarse speed is
+        used (for an ``ood_tones`` window, or on a surface whose tones were too weak to
+        track in training).
+
+        Args:
+            x: ``(n, 3, L)`` windows in g.
+        """
         x = _check_windows(x, self.contract["window_length"])
-        return np.asarray(self.tracker.predict(x), dtype=np.float64)
+        det = self.tracker.predict_details(x)
+        flags = [
+            [f for f, on in (("fallback", fb), ("ood_tones", od)) if on]
+            for fb, od in zip(det["fallback"].tolist(), det["ood"].tolist(), strict=True)
+        ]
+        return np.asarray(det["distance_ft"], dtype=np.float64), flags
+
+
+def predict_with_flags(pred: Predictor, x: np.ndarray) -> tuple[np.ndarray, list[list[str]]]:
+    """Predictions and the model's own flags per window (none for a network).
+
+    Args:
+        pred: a loaded model.
+        x: ``(n, 3, L)`` windows in g.
+    """
+    flagged = getattr(pred, "predict_flagged", None)
+    if flagged is not None:
+        return flagged(x)
+    return np.asarray(pred.predict(x), dtype=np.float64), [[] for _ in range(len(x))]
 
 
 def load_predictor(path: str | os.PathLike, *, threads: int | None = None) -> Predictor:
@@ -379,9 +411,9 @@ def predict_file(
     # A batch at a time: never all windows copied at once (a long file has thousands).
     for i in range(0, len(rel), BATCH):
         x = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
-        out[i : i + BATCH] = pred.predict(x)
+        out[i : i + BATCH], own = predict_with_flags(pred, x)
         notes += annotate(x, out[i : i + BATCH], pred.calibration, fs, resampled=resampled,
-                          surface=surface)
+                          surface=surface, model_flags=own)
     # Starts are rows of the file (at its own rate, when it was resampled).
     file_rows = np.round(rel * (rate / fs)).astype(np.int64) if resampled else rel
     return {

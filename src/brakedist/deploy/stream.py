@@ -37,6 +37,7 @@ import numpy as np
 
 from brakedist.deploy import guards
 from brakedist.deploy.conformal import Calibration, interval
+from brakedist.deploy.runtime import predict_with_flags
 from brakedist.errors import InputError
 
 HEADER = b"time_s,ax_g,ay_g,az_g"
@@ -255,12 +256,13 @@ class Streamer:
         x = self._window()
         t_end = float(self.tbuf[(self.pos - 1) % self.n_ring])
         t_start = float(self.tbuf[self.pos % self.n_ring])
-        pred = np.array([np.nan])
+        pred, own = np.array([np.nan]), [[]]
         if np.isfinite(x).all():
-            pred = np.asarray(self.pred.predict(x), dtype=np.float64)
+            pred, own = predict_with_flags(self.pred, x)
         flags = guards.window_flags(
             x, pred, self.calibration, self.fs, resampled=self.ratio is not None
         )[0]
+        flags = sorted(set(flags) | set(own[0]))
         # Malformed rows still inside the window (older ones have rolled out).
         self.bad_rows = [r for r in self.bad_rows if r > row - self.n_ring]
         extra = {}
