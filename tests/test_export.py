@@ -208,6 +208,52 @@ def test_int8_is_quantised_and_measured(run, tmp_path):
     assert q["speedup"] > 0 and np.isfinite(q["mean_abs_diff_ft"])
 
 
+def _dequantized_weights(proto) -> dict[str, bool]:
+    """Product node name -> whether its weight comes through a DequantizeLinear."""
+    made_by = {o: n.op_type for n in proto.graph.node for o in n.output}
+    return {
+        n.name: made_by.get(n.input[1]) == "DequantizeLinear"
+        for n in proto.graph.node
+        if n.op_type in ("Conv", "Gemm", "MatMul")
+    }
+
+
+def test_int8_calibration_methods_and_float_ends(real_windows, capsys):
+    from brakedist.deploy.quantize import end_products, quantize_int8
+
+    m = _randomised("resnet1d", real_windows)
+    f32 = onnx_bytes(m, 6288)
+    x = np.concatenate([real_windows[..., :6288], real_windows[..., -6288:]])
+    ref = ort_session(f32, 1).run(None, {"x": x})[0]
+    q = {}
+    for method in ("minmax", "percentile", "entropy"):
+        q[method] = onnx.load_from_string(quantize_int8(f32, x, method=method))
+        got = ort_session(q[method].SerializeToString(), 1).run(None, {"x": x})[0]
+        assert np.isfinite(got).all() and 0 < np.abs(got - ref).max() < 0.1 * np.ptp(ref)
+        assert all(_dequantized_weights(q[method]).values())  # every product in int8
+    assert capsys.readouterr().out == ""  # stdout stays `export --json`'s
+    # Different ranges: the quantisation scales differ between methods.
+    scales = {
+        k: np.concatenate(
+            [
+                onnx.numpy_helper.to_array(t).ravel()
+                for t in p.graph.initializer
+                if "scale" in t.name
+            ]
+        )
+        for k, p in q.items()
+    }
+    assert len(scales["minmax"]) == len(scales["percentile"]) > 0
+    assert not np.array_equal(scales["minmax"], scales["percentile"])
+    ends = onnx.load_from_string(quantize_int8(f32, x, keep_ends_float=True))
+    first, last = end_products(onnx.load_from_string(f32))
+    deq = _dequantized_weights(ends)
+    assert [k for k, v in deq.items() if not v] == [first, last]
+    assert sum(deq.values()) == len(deq) - 2
+    with pytest.raises(ValueError, match="unknown calibration"):
+        quantize_int8(f32, x, method="kl")
+
+
 def test_export_bad_arguments_exit_2(run, tmp_path):
     res = runner.invoke(app, ["export", str(run), "--format", "tflite"])
     assert res.exit_code == 2 and "only onnx" in res.output

@@ -22,7 +22,7 @@ import numpy as np
 
 from brakedist import __version__
 from brakedist.deploy.onnx_graph import INPUT_NAME, OPSET, OUTPUT_NAME, onnx_bytes
-from brakedist.deploy.quantize import quantize_int8
+from brakedist.deploy.quantize import METHOD, PERCENTILE, quantize_int8
 from brakedist.deploy.runtime import AXES, SIDECAR_FORMAT, _calibration_of, ort_session
 from brakedist.errors import InputError
 from brakedist.io import atomic_write, write_json
@@ -200,7 +200,9 @@ def export_run(
         t32, t8 = _seconds(model, xt[:256]), _seconds(q, xt[:256])
         side["quantization"] = {
             "method": "onnxruntime quantize_static, QDQ, Conv/Gemm/MatMul only, per-channel "
-            "int8 weights, uint8 activations, MinMax",
+            f"int8 weights, uint8 activations, {METHOD} calibration ({PERCENTILE}th)",
+            "calibration_method": METHOD,
+            "calibration_percentile": PERCENTILE,
             "calibration_windows": len(data["calibration"]),
             "test_windows": len(xt),
             "mae_ft_float": mae32,
