@@ -300,6 +300,11 @@ def reproduce_cmd(
         None,
         help="Fresh sessions per surface (default: the profile's; 50 in default); 0 skips.",
     ),
+    devices: int = typer.Option(
+        1,
+        help="Data-parallel processes for every training (GPUs, or CPU processes), as "
+        "`train --devices`; the batch stays global.",
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Reproduce the paper and beat it honestly: sweep, references, models, both protocols,
@@ -313,7 +318,9 @@ def reproduce_cmd(
         if fresh_sessions < 0:
             raise InputError("--fresh-sessions must not be negative")
         PROFILES[profile] = replace(prof, fresh_sessions_per_surface=fresh_sessions)
-    res = reproduce(data, out, profile, seed=seed, progress=not quiet, fresh_seed=fresh_seed)
+    res = reproduce(
+        data, out, profile, seed=seed, progress=not quiet, fresh_seed=fresh_seed, devices=devices
+    )
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())
     h = res.headline

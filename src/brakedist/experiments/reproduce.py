@@ -21,6 +21,7 @@ import brakedist
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import WindowTable, gather
+from brakedist.errors import InputError
 from brakedist.experiments.fresh import (
     LENGTH,
     fit_ordertrack,
@@ -110,6 +111,7 @@ def reproduce(
     progress: bool = True,
     report: bool = True,
     fresh_seed: int | None = None,
+    devices: int = 1,
 ) -> Results:
     """Run everything and write RUN/results.json, RUN/results.md (and RUN/report.html).
 
@@ -122,7 +124,17 @@ def reproduce(
             data set's.
         progress: progress bars and one line per finished row.
         report: write report.html at the end (when the report module is available).
+        devices: data-parallel processes for every training it runs (the sweep's and the
+            models'), as ``brakedist train --devices``: the batch stays global.
+
+    Raises:
+        InputError: ``devices`` below 1 (before anything is simulated or trained).
     """
+    if devices < 1:
+        raise InputError(f"--devices must be >= 1, got {devices}")
+    # As `train --devices`: only a value other than 1 goes into the runs' overrides, so a
+    # run.json is as before otherwise.
+    scale = {} if devices == 1 else {"devices": int(devices)}
     console = Console(stderr=True, quiet=not progress)
     prof = get_profile(profile)
     out = Path(out)
@@ -147,7 +159,7 @@ def reproduce(
         ReproductionFolder(out).sweep,
         lengths=prof.sweep_lengths,
         preset=prof.sweep_preset,
-        overrides=prof.sweep_overrides,
+        overrides={**prof.sweep_overrides, **scale},
         seed=seed,
         progress=progress,
     )
@@ -226,7 +238,7 @@ def reproduce(
                     seed=seed,
                     k=prof.k,
                     max_train_windows=plan.max_train_windows,
-                    overrides=dict(plan.overrides),
+                    overrides={**plan.overrides, **scale},
                 )
                 fold_dir = ReproductionFolder(out).run(plan.name, protocol, fold)
                 fold_metrics.append(train_run(spec, fold_dir.path, ds=ds, progress=False))

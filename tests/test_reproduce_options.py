@@ -1,0 +1,105 @@
+"""brakedist reproduce --devices: the option reaches every training, as train --devices does."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from brakedist.cli import app
+
+runner = CliRunner()
+
+
+class _Stop(Exception):
+    """Raised by the stand-in trainer: nothing is trained."""
+
+
+class _Tracker:
+    """A stand-in for the fitted order tracker (its fit is not this test's)."""
+
+    def predict_details(self, x):
+        return {"distance_ft": np.zeros(len(x)), "speed_mps": np.zeros(len(x))}
+
+    def save(self, path):
+        pass
+
+    def macs_per_window(self, length):
+        return {"total": 0}
+
+
+def _stand_ins(monkeypatch) -> dict:
+    """The reproduction's trainers and fits replaced; returns what the trainers were given."""
+    import brakedist.experiments.reproduce as rp
+
+    seen: dict = {}
+
+    def sweep(ds, data, out, *, overrides, **kw):
+        seen["sweep"] = dict(overrides)
+        return {"chosen_length": 6288}
+
+    def train(spec, out, **kw):
+        seen["train"] = spec
+        raise _Stop
+
+    monkeypatch.setattr(rp, "run_sweep", sweep)
+    monkeypatch.setattr(rp, "train_run", train)
+    monkeypatch.setattr(rp, "fit_peer", lambda *a, **k: None)
+    monkeypatch.setattr(rp, "fit_ordertrack", lambda *a, **k: _Tracker())
+    return seen
+
+
+@pytest.mark.parametrize("devices", [1, 2])
+def test_reproduce_passes_devices_to_the_trainer(tiny_dataset, tmp_path, monkeypatch, devices):
+    from brakedist.experiments.profiles import get_profile
+    from brakedist.experiments.reproduce import reproduce
+
+    seen = _stand_ins(monkeypatch)
+    with pytest.raises(_Stop):
+        reproduce(
+            tiny_dataset, tmp_path / "r", "quick", devices=devices, progress=False, report=False
+        )
+    prof = get_profile("quick")
+    spec = seen["train"]
+    assert spec.model == prof.models[0].name  # the first model row's first fold
+    if devices == 1:  # as train: the default leaves the runs' overrides as they were
+        assert seen["sweep"] == prof.sweep_overrides
+        assert spec.overrides == prof.models[0].overrides
+    else:
+        assert seen["sweep"] == {**prof.sweep_overrides, "devices": devices}
+        assert spec.overrides == {**prof.models[0].overrides, "devices": devices}
+    # The trainer's own config takes it as `train --devices` sets it.
+    from brakedist.train.config import TrainConfig
+
+    cfg = TrainConfig.from_preset(spec.preset, **spec.overrides)
+    assert cfg.devices == devices
+
+
+def test_reproduce_cli_devices_reaches_reproduce(tmp_path, monkeypatch):
+    import brakedist.experiments.reproduce as rp
+
+    got = {}
+
+    def fake(data, out, profile, **kw):
+        got.update(kw, profile=profile)
+        return SimpleNamespace(headline={})
+
+    monkeypatch.setattr(rp, "reproduce", fake)
+    res = runner.invoke(
+        app,
+        ["reproduce", "--profile", "quick", "--devices", "2", "--quiet", "--out", str(tmp_path)],
+    )
+    assert res.exit_code == 0, res.output
+    assert got["devices"] == 2 and got["profile"] == "quick"
+    res = runner.invoke(app, ["reproduce", "--profile", "quick", "--quiet", "--out", str(tmp_path)])
+    assert res.exit_code == 0 and got["devices"] == 1
+
+
+def test_reproduce_refuses_devices_below_one(tmp_path):
+    res = runner.invoke(
+        app, ["reproduce", "--profile", "quick", "--devices", "0", "--out", str(tmp_path / "r")]
+    )
+    assert res.exit_code == 2 and "--devices" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "r").exists()  # refused before anything was simulated
