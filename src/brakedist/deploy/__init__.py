@@ -1,6 +1,8 @@
 """From a trained run to something a car can run.
 
-- :mod:`~brakedist.deploy.export`: ``brakedist export`` (ONNX, int8), needs torch.
+- :mod:`~brakedist.deploy.export`: ``brakedist export`` (ONNX, int8), needs torch; the
+  graph it writes is built by :mod:`~brakedist.deploy.onnx_graph` (1D stacks as 2D,
+  BatchNorm folded) and quantised by :mod:`~brakedist.deploy.quantize`.
 - :mod:`~brakedist.deploy.runtime`: :func:`load_predictor` and :func:`predict_file`; an
   exported model needs only numpy and onnxruntime (the ``runtime`` extra).
 
