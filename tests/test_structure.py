@@ -25,14 +25,7 @@ KNOWN_CYCLES: dict[tuple[str, ...], str] = {}
 
 #: Files whose imports inside functions are not all explained yet (path -> owner).
 UNEXPLAINED_OK = {
-    "cli/data_cmds.py": "C (simulate)",
-    "cli/deploy_cmds.py": "A",
-    "cli/stream_cmds.py": "B",
     "deploy/export.py": "A",
-    "deploy/guards.py": "B",
-    "deploy/runtime.py": "A",
-    "deploy/stream.py": "B",
-    "evaluate.py": "B",
 }
 
 

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import csv
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
 from brakedist.data.contract import speed_class
+from brakedist.deploy.conformal import LEVELS, coverage, interval_columns, level_key
+from brakedist.io import write_text_atomic
 
 
 def _errors(pred: np.ndarray, label: np.ndarray) -> dict[str, float]:
@@ -107,12 +111,6 @@ def add_intervals(folder, cal, *, same_as_calibration: bool = False) -> dict:
         ``{"by_surface": coverage, "surface_unknown": coverage with the widest interval,
         "note"}`` (see :func:`brakedist.deploy.conformal.coverage`).
     """
-    import csv
-    from pathlib import Path
-
-    from brakedist.deploy.conformal import LEVELS, coverage, interval_columns, level_key
-    from brakedist.io import write_text_atomic
-
     path = Path(folder) / "predictions.csv"
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))

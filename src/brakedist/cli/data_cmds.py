@@ -8,6 +8,7 @@ import typer
 
 from brakedist.cli.app import command
 from brakedist.data.contract import PAPER_LENGTH
+from brakedist.errors import InputError
 from brakedist.io import json_text
 
 # ---- validate -----------------------------------------------------------------------
@@ -94,7 +95,6 @@ def validate(
 
 
 def _float_list(text: str, what: str) -> tuple[float, ...]:
-    from brakedist.errors import InputError
 
     try:
         values = tuple(float(v) for v in text.split(",") if v.strip())
@@ -151,10 +151,11 @@ def simulate(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar or summary."),
 ) -> None:
     """Simulate braking sessions from physics, in the paper's file layout."""
+    # The simulator (SciPy) loads only when this command runs: --help stays fast.
     from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+    from brakedist.sim.shard import merge_shards, parse_shard
 
     if merge:
-        from brakedist.sim.shard import merge_shards
 
         merge_shards(out)
         if not quiet:
@@ -162,8 +163,6 @@ def simulate(
         return
     shard_ = None
     if shard is not None:
-        from brakedist.sim.shard import parse_shard
-
         shard_ = parse_shard(shard)
 
     cfg = ProtocolConfig(
@@ -188,6 +187,7 @@ def simulate(
 
 def _validated_summary(path: Path) -> None:
     """Validate a data set we wrote and print its summary."""
+    # The data layer (pyarrow) loads only when a data set is checked.
     from brakedist.data import validate_dataset
 
     summary, problems = validate_dataset(path)

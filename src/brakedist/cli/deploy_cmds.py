@@ -34,6 +34,7 @@ def export_cmd(
     """
     if fmt != "onnx":
         raise InputError(f"--format {fmt!r}: only onnx is supported")
+    # torch and onnx load only for this command (the runtime extra has neither).
     from brakedist.deploy.export import export_run
 
     side = export_run(run, out, int8=int8, progress=not quiet)

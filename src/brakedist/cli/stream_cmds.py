@@ -29,6 +29,7 @@ def calibrate_cmd(
 ) -> None:
     """Calibrate a run's intervals (split conformal by session, per surface) and input
     guards; writes RUN/calibration.json, which predict, stream, evaluate and export read."""
+    # The run's model (torch) loads only when calibrating: --help stays fast.
     from brakedist.deploy.conformal_run import calibrate_run
     from brakedist.experiments.runs import own_folder
     from brakedist.io import json_text, write_json
@@ -71,6 +72,7 @@ def stream_cmd(
     """Predict as rows come: session-CSV rows (header, then time_s,ax_g,ay_g,az_g) in, one
     JSON line per hop (half a window) out: time_s, estimate_ft, interval_ft, flags,
     latency_ms. Gaps, clock steps, NaN and malformed rows give flagged lines, never a stop."""
+    # ONNX Runtime or torch loads only when a stream starts: --help stays fast.
     from brakedist.deploy.runtime import load_predictor
     from brakedist.deploy.stream import Streamer, follow_lines, run_stream
 

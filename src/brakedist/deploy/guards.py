@@ -95,6 +95,7 @@ def resample(sig: np.ndarray, rate: float, model_rate: float) -> tuple[np.ndarra
     Raises:
         InputError: see :func:`rate_ratio`.
     """
+    # scipy.signal (~0.3 s to import) only for input at another rate.
     from scipy.signal import resample_poly
 
     r = rate_ratio(rate, model_rate)
@@ -187,6 +188,7 @@ def log_spectrum(x: np.ndarray, fs: float) -> np.ndarray:
     Returns:
         (n, B) float32, B bands of :func:`band_edges`.
     """
+    # scipy.signal only where the spectral guard is calibrated and checked.
     from scipy.signal import welch
 
     _, p = welch(np.asarray(x, np.float32), fs=fs, nperseg=WELCH_SEGMENT, axis=-1)

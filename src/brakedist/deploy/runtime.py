@@ -25,16 +25,28 @@ import numpy as np
 
 from brakedist import __version__
 from brakedist.data.contract import PAPER_LENGTH
-from brakedist.deploy import guards
-from brakedist.deploy.conformal import annotate
+
+# predict_file and predict_with_flags live in deploy.files; this module is their documented
+# place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
+from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
 from brakedist.errors import InputError, excerpt
+
+__all__ = [
+    "BATCH",
+    "OnnxPredictor",
+    "OrderTrackPredictor",
+    "Predictor",
+    "TorchPredictor",
+    "load_predictor",
+    "ort_session",
+    "predict_file",
+    "predict_with_flags",
+]
 
 #: Axes of a window, in the order the models read them.
 AXES = ["ax_g", "ay_g", "az_g"]
 #: Sidecar format tag (bumped when a reader could misread an older file).
 SIDECAR_FORMAT = "brakedist-onnx-1"
-#: Windows cut from a file at a time (bounds the copy of a long file's windows).
-BATCH = 256
 #: Windows per ONNX Runtime call. Small calls keep a window's activations in cache: resnet1d
 #: (exported with its conv stacks in 2D, BN folded) ran at 74 % of a one-core sgemm in calls
 #: of 4 windows, 50 % as one call of 256 (benchmarks/bench_inference.py measures both).
@@ -113,6 +125,7 @@ def ort_session(path: str | os.PathLike | bytes, threads: int | None = None):
         ``onnxruntime.InferenceSession``.
     """
     try:
+        # The runtime extra's: missing, it is one line below, not an import error.
         import onnxruntime as ort
     except ModuleNotFoundError:
         raise InputError("onnxruntime is not installed: pip install 'brakedist[runtime]'") from None
@@ -203,6 +216,7 @@ class TorchPredictor:
         if path.is_file() and path.suffix == ".ckpt" and not (path.parent / "run.json").is_file():
             ckpt_path = path
         else:
+            # torch loads only for a run folder or .ckpt: an .onnx needs none.
             from brakedist.experiments.runs import load_run
 
             _, ckpt_path = load_run(path)
@@ -227,6 +241,7 @@ class TorchPredictor:
     def module(self):
         """The ``BrakeRegressor`` in eval mode (built on first use)."""
         if self._module is None:
+            # torch loads only when a torch model is served.
             from brakedist.train.checkpoint import load_checkpoint
 
             self._module, _ = load_checkpoint(self.ckpt_path, self._ckpt)
@@ -242,6 +257,7 @@ class TorchPredictor:
         Returns:
             ``(n,)`` float64.
         """
+        # torch loads only when a torch model is served.
         from brakedist.train.checkpoint import predict
 
         x = _check_windows(x, self.contract["window_length"])
@@ -257,6 +273,7 @@ class OrderTrackPredictor:
     """
 
     def __init__(self, path: str | os.PathLike, window_length: int = PAPER_LENGTH):
+        # SciPy (the tracker's spectra) loads only when an ordertrack file is served.
         from brakedist.models.ordertrack import OrderTracker
 
         path = Path(path)
@@ -305,19 +322,6 @@ class OrderTrackPredictor:
         return np.asarray(det["distance_ft"], dtype=np.float64), flags
 
 
-def predict_with_flags(pred: Predictor, x: np.ndarray) -> tuple[np.ndarray, list[list[str]]]:
-    """Predictions and the model's own flags per window (none for a network).
-
-    Args:
-        pred: a loaded model.
-        x: ``(n, 3, L)`` windows in g.
-    """
-    flagged = getattr(pred, "predict_flagged", None)
-    if flagged is not None:
-        return flagged(x)
-    return np.asarray(pred.predict(x), dtype=np.float64), [[] for _ in range(len(x))]
-
-
 def load_predictor(path: str | os.PathLike, *, threads: int | None = None) -> Predictor:
     """Load any brakedist model file for prediction.
 
@@ -350,79 +354,3 @@ def load_predictor(path: str | os.PathLike, *, threads: int | None = None) -> Pr
         ) from None
     return TorchPredictor(path)
 
-
-def predict_file(
-    pred: Predictor,
-    path: str | os.PathLike,
-    *,
-    start: int | None = None,
-    stop: int | None = None,
-    surface: str | None = None,
-) -> dict:
-    """Predict each window (hop L/2) of ``[start, stop)`` of a session file.
-
-    Args:
-        pred: a loaded model (:func:`load_predictor`).
-        path: session CSV in the contract's format, or a recording (``.mf4``, ``.mdf``,
-            ``.tdms``, ``.wav``; see :mod:`brakedist.data.formats`).
-        start: first row (0-based; default 0).
-        stop: one past the last row (default: the end).
-        surface: the road surface if known, for the interval (None: the wider of the
-            calibrated surfaces').
-
-    Returns:
-        ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft",
-        "flags", "interval_ft"}], "median_ft"}``: the same for every kind of model file.
-        ``flags`` and ``interval_ft`` (``{"80": [lo, hi], ...}``, None when withheld or
-        uncalibrated) come from :func:`brakedist.deploy.conformal.annotate`.
-
-    Raises:
-        InputError: a session file that breaks the contract, a span outside the file or
-            shorter than one window, a sample rate far from the model's (a close one is
-            resampled and flagged), a NaN.
-    """
-    from brakedist.data.contract import window_starts
-    from brakedist.data.session import read_session
-
-    L = int(pred.contract["window_length"])
-    fs = float(pred.contract["sample_rate"])
-    sig, rate = read_session(Path(path), str(path))
-    n = sig.shape[0]
-    a = 0 if start is None else int(start)
-    b = n if stop is None else int(stop)
-    if not 0 <= a < b <= n:
-        raise InputError(f"span [{a}, {b}) is not inside the file's {n} rows", file=path)
-    span = sig[a:b]
-    if not np.isfinite(span).all():
-        row = int(np.flatnonzero(~np.isfinite(span).all(axis=1))[0]) + a + 1
-        raise InputError("NaN or infinite sample", file=path, row=row)
-    try:  # a close rate (25.6 kS/s) is resampled and flagged; a far one refused
-        span, resampled = guards.resample(span, rate, fs)
-    except InputError as err:
-        raise InputError(err.message, file=path) from None
-    rel = window_starts(span.shape[0], L)
-    if rel.size == 0:
-        raise InputError(
-            f"span of {b - a} rows is shorter than one window of {L} samples", file=path
-        )
-    view = np.lib.stride_tricks.sliding_window_view(span, L, axis=0)  # (n-L+1, 3, L)
-    out = np.empty(len(rel), dtype=np.float64)
-    notes: list[dict] = []
-    # A batch at a time: never all windows copied at once (a long file has thousands).
-    for i in range(0, len(rel), BATCH):
-        x = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
-        out[i : i + BATCH], own = predict_with_flags(pred, x)
-        notes += annotate(x, out[i : i + BATCH], pred.calibration, fs, resampled=resampled,
-                          surface=surface, model_flags=own)
-    # Starts are rows of the file (at its own rate, when it was resampled).
-    file_rows = np.round(rel * (rate / fs)).astype(np.int64) if resampled else rel
-    return {
-        "file": str(path),
-        "window_length": L,
-        "sample_rate": fs,
-        "windows": [
-            {"start": int(s + a), "prediction_ft": float(p), **note}
-            for s, p, note in zip(file_rows, out, notes, strict=True)
-        ],
-        "median_ft": float(np.median(out)),
-    }

@@ -244,6 +244,7 @@ class Streamer:
         """The ring's contents oldest first, at the model's rate: (1, 3, L) float32."""
         w = np.roll(self.buf, -self.pos, axis=0)  # (n_ring, 3)
         if self.ratio is not None:
+            # scipy.signal only for a stream at another rate.
             from scipy.signal import resample_poly
 
             up, down = self.ratio

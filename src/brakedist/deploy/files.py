@@ -1,0 +1,112 @@
+"""Predicting a whole session file, and the model's own flags, for any loaded predictor.
+
+``load_predictor`` (in :mod:`brakedist.deploy.runtime`) loads a model; this module runs it
+over a file's windows, a batch at a time, and attaches the flags and intervals.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from brakedist.data.contract import window_starts
+from brakedist.deploy import guards
+from brakedist.deploy.conformal import annotate
+from brakedist.errors import InputError
+
+#: Windows cut from a file at a time (bounds the copy of a long file's windows) and the
+#: torch predictor's batch.
+BATCH = 256
+
+
+def predict_with_flags(pred: Any, x: np.ndarray) -> tuple[np.ndarray, list[list[str]]]:
+    """Predictions and the model's own flags per window (none for a network).
+
+    Args:
+        pred: a loaded model.
+        x: ``(n, 3, L)`` windows in g.
+    """
+    flagged = getattr(pred, "predict_flagged", None)
+    if flagged is not None:
+        return flagged(x)
+    return np.asarray(pred.predict(x), dtype=np.float64), [[] for _ in range(len(x))]
+
+
+def predict_file(
+    pred: Any,
+    path: str | os.PathLike,
+    *,
+    start: int | None = None,
+    stop: int | None = None,
+    surface: str | None = None,
+) -> dict:
+    """Predict each window (hop L/2) of ``[start, stop)`` of a session file.
+
+    Args:
+        pred: a loaded model (:func:`load_predictor`).
+        path: session CSV in the contract's format, or a recording (``.mf4``, ``.mdf``,
+            ``.tdms``, ``.wav``; see :mod:`brakedist.data.formats`).
+        start: first row (0-based; default 0).
+        stop: one past the last row (default: the end).
+        surface: the road surface if known, for the interval (None: the wider of the
+            calibrated surfaces').
+
+    Returns:
+        ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft",
+        "flags", "interval_ft"}], "median_ft"}``: the same for every kind of model file.
+        ``flags`` and ``interval_ft`` (``{"80": [lo, hi], ...}``, None when withheld or
+        uncalibrated) come from :func:`brakedist.deploy.conformal.annotate`.
+
+    Raises:
+        InputError: a session file that breaks the contract, a span outside the file or
+            shorter than one window, a sample rate far from the model's (a close one is
+            resampled and flagged), a NaN.
+    """
+    # The session reader (pyarrow) loads only when a file is predicted.
+    from brakedist.data.session import read_session
+
+    L = int(pred.contract["window_length"])
+    fs = float(pred.contract["sample_rate"])
+    sig, rate = read_session(Path(path), str(path))
+    n = sig.shape[0]
+    a = 0 if start is None else int(start)
+    b = n if stop is None else int(stop)
+    if not 0 <= a < b <= n:
+        raise InputError(f"span [{a}, {b}) is not inside the file's {n} rows", file=path)
+    span = sig[a:b]
+    if not np.isfinite(span).all():
+        row = int(np.flatnonzero(~np.isfinite(span).all(axis=1))[0]) + a + 1
+        raise InputError("NaN or infinite sample", file=path, row=row)
+    try:  # a close rate (25.6 kS/s) is resampled and flagged; a far one refused
+        span, resampled = guards.resample(span, rate, fs)
+    except InputError as err:
+        raise InputError(err.message, file=path) from None
+    rel = window_starts(span.shape[0], L)
+    if rel.size == 0:
+        raise InputError(
+            f"span of {b - a} rows is shorter than one window of {L} samples", file=path
+        )
+    view = np.lib.stride_tricks.sliding_window_view(span, L, axis=0)  # (n-L+1, 3, L)
+    out = np.empty(len(rel), dtype=np.float64)
+    notes: list[dict] = []
+    # A batch at a time: never all windows copied at once (a long file has thousands).
+    for i in range(0, len(rel), BATCH):
+        x = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
+        out[i : i + BATCH], own = predict_with_flags(pred, x)
+        notes += annotate(x, out[i : i + BATCH], pred.calibration, fs, resampled=resampled,
+                          surface=surface, model_flags=own)
+    # Starts are rows of the file (at its own rate, when it was resampled).
+    file_rows = np.round(rel * (rate / fs)).astype(np.int64) if resampled else rel
+    return {
+        "file": str(path),
+        "window_length": L,
+        "sample_rate": fs,
+        "windows": [
+            {"start": int(s + a), "prediction_ft": float(p), **note}
+            for s, p, note in zip(file_rows, out, notes, strict=True)
+        ],
+        "median_ft": float(np.median(out)),
+    }
