@@ -24,9 +24,7 @@ NOT_YET_SPLIT: dict[str, str] = {}
 KNOWN_CYCLES: dict[tuple[str, ...], str] = {}
 
 #: Files whose imports inside functions are not all explained yet (path -> owner).
-UNEXPLAINED_OK = {
-    "deploy/export.py": "A",
-}
+UNEXPLAINED_OK: dict[str, str] = {}
 
 
 def _files() -> list[Path]:

@@ -21,10 +21,19 @@ from typing import Any
 import numpy as np
 
 from brakedist import __version__
+from brakedist.data.dataset import load_dataset
+from brakedist.data.windows import gather, labels_for
 from brakedist.deploy.onnx_graph import INPUT_NAME, OPSET, OUTPUT_NAME, onnx_bytes
 from brakedist.deploy.quantize import METHOD, PERCENTILE, quantize_int8
-from brakedist.deploy.runtime import AXES, SIDECAR_FORMAT, _calibration_of, ort_session
+from brakedist.deploy.runtime import (
+    AXES,
+    SIDECAR_FORMAT,
+    TorchPredictor,
+    _calibration_of,
+    ort_session,
+)
 from brakedist.errors import InputError
+from brakedist.experiments.runs import load_run, split_for
 from brakedist.io import atomic_write, write_json
 
 #: Largest |ORT - torch| accepted at export, ft.
@@ -74,10 +83,6 @@ def data_sha256(ds, sessions) -> str:
 
 def _run_windows(spec, length: int, progress: bool) -> dict[str, Any] | None:
     """Training and test windows of a run, and its data hash; None without the data set."""
-    from brakedist.data.dataset import load_dataset
-    from brakedist.data.windows import gather, labels_for
-    from brakedist.experiments.runs import split_for
-
     if spec is None or not Path(spec.dataset).exists():
         return None
     ds = load_dataset(spec.dataset, progress=progress, min_window=length)
@@ -124,9 +129,6 @@ def export_run(
             ``out`` not ending in ``.onnx``.
         RuntimeError: the exported graph disagrees with torch by more than 1e-3 ft.
     """
-    from brakedist.deploy.runtime import TorchPredictor
-    from brakedist.experiments.runs import load_run
-
     run = Path(run)
     tp = TorchPredictor(run)
     module = tp.module
