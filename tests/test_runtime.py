@@ -129,7 +129,8 @@ def test_bad_model_files_are_one_line(exported, tmp_path):
         pred.predict(np.zeros((2, 3, 100), np.float32))
 
 
-def test_ordertrack_npz_loads_as_a_predictor(tmp_path):
+def _saved_tracker(folder: Path):
+    """A tracker fitted on synthetic sessions, saved as folder/model.npz, and its windows."""
     from brakedist.models.ordertrack import OrderTracker
     from test_ordertrack import FS, _car, _sessions
 
@@ -137,7 +138,12 @@ def test_ordertrack_npz_loads_as_a_predictor(tmp_path):
     amps = _car(rng)
     X, y, g, s, vnom, _ = _sessions(rng, amps, 6, windows=2)
     tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
-    tracker.save(tmp_path / "model.npz")
+    tracker.save(folder / "model.npz")
+    return tracker, X, rng
+
+
+def test_ordertrack_npz_loads_as_a_predictor(tmp_path):
+    tracker, X, _ = _saved_tracker(tmp_path)
     pred = load_predictor(tmp_path / "model.npz")
     assert pred.contract["model"] == "ordertrack"
     L = pred.contract["window_length"]
@@ -151,14 +157,9 @@ def test_ordertrack_says_when_its_tones_are_not_the_learned_ones(tmp_path):
     ``ood_tones`` withholds the interval: the speed is not read, so no width is promised."""
     from brakedist.deploy.conformal import Calibration, annotate
     from brakedist.deploy.runtime import predict_with_flags
-    from brakedist.models.ordertrack import OrderTracker
-    from test_ordertrack import FS, _car, _sessions
+    from test_ordertrack import FS
 
-    rng = np.random.default_rng(0)
-    amps = _car(rng)
-    X, y, g, s, vnom, _ = _sessions(rng, amps, 6, windows=2)
-    tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
-    tracker.save(tmp_path / "model.npz")
+    tracker, X, rng = _saved_tracker(tmp_path)
     pred = load_predictor(tmp_path / "model.npz")
     L = pred.contract["window_length"]
     # The car's own windows, then windows of sensor noise alone (no tones).
