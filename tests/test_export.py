@@ -288,39 +288,3 @@ def test_inference_benchmark_smoke(tmp_path):
         assert r["batch_n"]["fraction_of_sgemm_1thread"] > 0
     mem = res["predict_memory_onnx_resnet1d"]
     assert [m["rc"] for m in mem] == [0, 0] and mem[1]["csv_mb"] > mem[0]["csv_mb"]
-
-
-def test_export_retries_only_cpythons_spurious_ast_error_and_restores_gc():
-    """CPython 3.11's "AST constructor recursion depth mismatch" (gh-106905) gets one more
-    try; any other error, or that one twice, propagates; the collector is left as found."""
-    import gc
-
-    from brakedist.deploy.onnx_graph import AST_DEPTH_BUG, _export_retrying
-
-    calls = []
-
-    def flaky():
-        calls.append(gc.isenabled())
-        if len(calls) == 1:
-            raise RuntimeError("wrapped") from SystemError(f"{AST_DEPTH_BUG} (before=36, after=32)")
-        return "model"
-
-    assert gc.isenabled()
-    assert _export_retrying(flaky) == "model"
-    assert calls == [False, False] and gc.isenabled()  # paused while exporting, then back
-
-    def always():
-        raise SystemError(f"{AST_DEPTH_BUG} (before=1, after=2)")
-
-    with pytest.raises(SystemError):
-        _export_retrying(always)
-
-    seen = []
-
-    def other():
-        seen.append(1)
-        raise ValueError("not the AST bug")
-
-    with pytest.raises(ValueError):
-        _export_retrying(other)
-    assert seen == [1] and gc.isenabled()

@@ -21,7 +21,6 @@ one-core sgemm beside it): 35 % as plain 1D, ~48 % with a Squeeze around each co
 from __future__ import annotations
 
 import copy
-import gc
 import logging
 import warnings
 
@@ -208,39 +207,6 @@ class _Graph(nn.Module):
         return self.model((x - self.mean) / self.std)
 
 
-#: CPython 3.11's spurious AST error (gh-106905): the AST constructor's depth counter is
-#: shared, so a conversion disturbed part-way (a finalizer run by the garbage collector that
-#: parses source, say) ends with a count that does not balance and raises this.
-AST_DEPTH_BUG = "AST constructor recursion depth mismatch"
-
-
-def _is_ast_depth_bug(err: BaseException | None) -> bool:
-    while err is not None:
-        if isinstance(err, SystemError) and AST_DEPTH_BUG in str(err):
-            return True
-        err = err.__cause__ or err.__context__
-    return False
-
-
-def _export_retrying(export):
-    """Run ``export()`` with the garbage collector paused, and once more on CPython 3.11's
-    spurious AST depth error only (the exporter parses source on its way; the error broke
-    one export in this project's CI dry runs, Python 3.11.7)."""
-    enabled = gc.isenabled()
-    for attempt in range(2):
-        gc.collect()
-        gc.disable()
-        try:
-            return export()
-        except Exception as err:
-            if attempt or not _is_ast_depth_bug(err):
-                raise
-        finally:
-            if enabled:
-                gc.enable()
-    raise AssertionError("unreachable")
-
-
 def onnx_bytes(
     module: nn.Module,
     length: int,
@@ -271,19 +237,17 @@ def onnx_bytes(
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)  # "torchvision not installed"
     with warnings.catch_warnings(), torch.inference_mode(False):
         warnings.simplefilter("ignore")
-        prog = _export_retrying(
-            lambda: torch.onnx.export(
-                graph,
-                (x,),
-                dynamo=True,
-                opset_version=opset,
-                input_names=[INPUT_NAME],
-                output_names=[OUTPUT_NAME],
-                dynamic_shapes={"x": {0: batch}},
-                external_data=False,
-                optimize=True,
-                verbose=False,
-            )
+        prog = torch.onnx.export(
+            graph,
+            (x,),
+            dynamo=True,
+            opset_version=opset,
+            input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME],
+            dynamic_shapes={"x": {0: batch}},
+            external_data=False,
+            optimize=True,
+            verbose=False,
         )
     proto = prog.model_proto
     onnx.checker.check_model(proto, full_check=True)
