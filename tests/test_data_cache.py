@@ -123,3 +123,28 @@ def test_default_dir_follows_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
     assert cache_mod.default_cache_dir() == tmp_path / "c"
     monkeypatch.delenv("BRAKEDIST_CACHE")
     assert cache_mod.default_cache_dir() == Path.home() / ".cache" / "brakedist"
+
+
+def test_npy_headers_are_read_under_one_lock(tmp_path, monkeypatch):
+    """Sessions load on a thread pool, and ``np.load`` parses each ``.npy`` header with
+    ``ast.literal_eval``: on CPython 3.11 two threads parsing at once can raise
+    "AST constructor recursion depth mismatch" (gh-106905), so every cache read holds the
+    cache's header lock while it opens the file."""
+    from brakedist.data import cache
+
+    held = []
+    real = np.load
+
+    def spy(*args, **kwargs):
+        held.append(cache._NPY_HEADER_LOCK.locked())
+        return real(*args, **kwargs)
+
+    store = cache.SessionCache(tmp_path)
+    key = "0" * 40
+    monkeypatch.setattr(cache.np, "load", spy)
+    a = np.arange(12, dtype=np.float32).reshape(4, 3)
+    np.testing.assert_array_equal(store.put(key, a, 25_000.0), a)
+    got, fs = store.get(key)
+    np.testing.assert_array_equal(got, a)
+    assert fs == 25_000.0
+    assert held == [True, True]

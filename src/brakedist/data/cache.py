@@ -29,6 +29,7 @@ import hashlib
 import json
 import math
 import os
+import threading
 import time
 import warnings
 import zipfile
@@ -39,6 +40,18 @@ import numpy as np
 
 from brakedist.errors import BrakedistWarning
 from brakedist.io import atomic_write
+
+#: ``np.load`` parses an ``.npy`` header with ``ast.literal_eval``, and CPython 3.11's AST
+#: constructor keeps one shared depth counter: two threads parsing at once can end it
+#: unbalanced and raise "SystemError: AST constructor recursion depth mismatch" (CPython
+#: gh-106905). Sessions load on a thread pool, so header reads take this lock; they are
+#: a few hundred bytes each (the arrays themselves are memory-mapped, outside it).
+_NPY_HEADER_LOCK = threading.Lock()
+
+
+def _open_npy(path: Path) -> np.ndarray:
+    with _NPY_HEADER_LOCK:
+        return np.load(path, mmap_mode="r", allow_pickle=False)
 
 #: Bump when the stored layout or the parser's semantics change: old entries then miss.
 CACHE_VERSION = 1
@@ -258,7 +271,7 @@ class SessionCache:
         arr = None
         if _valid_sidecar(meta):
             try:
-                arr = np.load(npy, mmap_mode="r", allow_pickle=False)
+                arr = _open_npy(npy)
             except (OSError, ValueError, EOFError):
                 arr = None
         if arr is None or list(arr.shape) != meta["shape"] or arr.dtype != np.float32:
@@ -300,7 +313,7 @@ class SessionCache:
         except OSError:
             self.writable = False
             return array
-        return np.load(npy, mmap_mode="r", allow_pickle=False)
+        return _open_npy(npy)
 
     def entries(self) -> list[str]:
         """Keys of all complete entries (for tests and housekeeping).
