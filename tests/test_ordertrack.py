@@ -270,3 +270,7 @@ def test_another_tyre_is_flagged_and_takes_the_coarse_speed(fitted):
     np.testing.assert_allclose(
         det["speed_mps"][det["ood"]], det["coarse_speed_mps"][det["ood"]], rtol=1e-12
     )
+    # A window that falls back is predicted at its coarse distance.
+    np.testing.assert_allclose(
+        det["distance_ft"][det["fallback"]], det["coarse_distance_ft"][det["fallback"]], rtol=1e-9
+    )

@@ -152,13 +152,10 @@ def robustness(
             det = tracker.predict_details(gather(dte, tte))
             y = labels_for(dte, tte).astype(float)
             refs = references_on(dtr, ttr, dte, tte)
-            # What the fallback alone would give: every window on the coarse speed.
-            idx = np.array([tracker.surfaces.index(sf) for sf in det["surface"]], int)
-            a, b = tracker.state["dist_coef"][idx].T if len(idx) else (np.zeros(0),) * 2
-            coarse_ft = a * det["coarse_speed_mps"] + b * det["coarse_speed_mps"] ** 2
             mae = {
                 "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
-                "coarse_only": float(np.mean(np.abs(coarse_ft - y))),
+                # What the fallback alone would give: every window on the coarse speed.
+                "coarse_only": float(np.mean(np.abs(det["coarse_distance_ft"] - y))),
                 "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
                 "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
             }

@@ -273,7 +273,8 @@ class OrderTracker:
             ``ood`` (True where the template match is weaker than the training windows'
             ``ood_quantile`` or the fine speed sits at its search's edge: tones unlike the
             learned ones) and ``fallback`` (True where the coarse speed is used: the
-            surface's fine speed lost to it at fit time, or the window is ``ood``).
+            surface's fine speed lost to it at fit time, or the window is ``ood``);
+            ``coarse_distance_ft``: the distance at the coarse speed (what falling back gives).
         """
         if self.state is None:
             raise InputError("ordertrack: predict before fit")
@@ -287,6 +288,7 @@ class OrderTracker:
             "score",
             "ood",
             "fallback",
+            "coarse_distance_ft",
         )
         out = {k: [] for k in keys}
         for s in range(0, len(X), 512):  # bounded memory for any number of windows
@@ -316,6 +318,7 @@ class OrderTracker:
             v = np.where(fallback, np.exp(lc), v)
             a, b = st["dist_coef"][pick].T
             out["distance_ft"].append(a * v + b * v * v)
+            out["coarse_distance_ft"].append(a * np.exp(lc) + b * np.exp(2 * lc))
             out["speed_mps"].append(v)
             out["surface"].append(np.asarray(self.surfaces)[pick])
             out["coarse_speed_mps"].append(np.exp(lc))
