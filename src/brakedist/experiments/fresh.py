@@ -161,11 +161,15 @@ def fresh_config(data: Path, prof: Any, seed: int, fresh_seed: int | None):
     return ProtocolConfig(**fields)
 
 
-def fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress):
+def fresh_evaluation(
+    ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress, keep=None
+):
     """Score every session-protocol fold model on a large fresh set of the same car.
 
     ``prof`` is the reproduction's ``profiles.Profile``; ``trackers`` and ``peers`` map a
-    session fold to its fitted order tracker and MiniRocket.
+    session fold to its fitted order tracker and MiniRocket. ``keep``, a dict, receives
+    the fresh windows' ``label``, ``session``, ``surface``, ``file`` and every model's
+    predictions ``pred[name][fold]`` (the intervals stage measures coverage on them).
     """
     cfg = fresh_config(data, prof, seed, fresh_seed)
     if cfg is None:
@@ -179,6 +183,9 @@ def fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, con
     ft = build_windows(fds, range(fds.n_sessions), LENGTH, hop=LENGTH)
     xf = gather(fds, ft)
     y = labels_for(fds, ft).astype(float)
+    if keep is not None:
+        keep.update(label=y, session=ft.session, surface=fds.surfaces[ft.session], pred={})
+        keep["file"] = np.array([fds.entries[s].file for s in ft.session.tolist()])
 
     errs: dict[str, list[np.ndarray]] = {}
     kinds: dict[str, str] = {}
@@ -189,6 +196,8 @@ def fresh_evaluation(ds, data, out, prof, seed, fresh_seed, trackers, peers, con
     def add(name, kind, pred):
         errs.setdefault(name, []).append(np.abs(np.asarray(pred, float) - y))
         kinds[name] = kind
+        if keep is not None:  # ``fold``: the loop's current fold
+            keep["pred"].setdefault(name, {})[fold] = np.asarray(pred, float)
 
     for fold in prof.session_folds:
         split = split_for(
