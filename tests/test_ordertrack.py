@@ -274,3 +274,23 @@ def test_another_tyre_is_flagged_and_takes_the_coarse_speed(fitted):
     np.testing.assert_allclose(
         det["distance_ft"][det["fallback"]], det["coarse_distance_ft"][det["fallback"]], rtol=1e-9
     )
+
+
+def test_out_of_session_speeds_are_honest_and_feed_the_speed_fusion(fitted):
+    """The tracker keeps what it reads off each training window from outside its session:
+    one speed per window, as close to the truth as its test-set reading (not the in-sample
+    fit), and a speed channel with 3 % per-session noise takes a small weight beside it."""
+    from brakedist.models.speedfusion import SpeedFusion
+
+    tracker, (X, y, g, s, vnom, vtrue), _ = fitted
+    oos = tracker.out_of_session_speed_mps
+    assert oos.shape == (len(X),)
+    err = np.abs(oos - vtrue) / MPH
+    assert np.median(err) < 0.5, np.median(err)
+    assert np.median(err) > 0, "out-of-session speeds equal to the truth would be a leak"
+    rng = np.random.default_rng(9)
+    sess = np.unique(g)
+    noise = dict(zip(sess.tolist(), np.exp(0.03 * rng.standard_normal(sess.size)), strict=True))
+    measured = vtrue * np.array([noise[i] for i in g.tolist()])
+    f = SpeedFusion().fit(oos, measured, y, g, s)
+    assert all(w >= 0.7 for w in f.weight.values()), f.weight

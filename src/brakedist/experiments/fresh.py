@@ -24,6 +24,7 @@ from brakedist.experiments.results import FRESH_NOTE
 from brakedist.experiments.runs import RunSpec, references_on, split_for
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.registry import model_info
+from brakedist.models.speedfusion import SpeedFusion
 from brakedist.runfolder import ReproductionFolder
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 from brakedist.train.checkpoint import load_checkpoint, predict
@@ -47,6 +48,37 @@ def fit_ordertrack(ds: Dataset, table: WindowTable) -> OrderTracker:
         ds.surfaces[s],
         ds.speeds_mph[s] * MPH,
     )
+
+
+def fit_speed_fusion(ds: Dataset, table: WindowTable, tracker: OrderTracker) -> SpeedFusion | None:
+    """``ordertrack+speed`` on the tracker's training windows, or None without a speed channel.
+
+    Args:
+        ds: the data set (every session needs data_entry.csv's ``measured_speed_mph``).
+        table: the windows the tracker was fitted on, in the same order.
+        tracker: the fitted tracker (its ``out_of_session_speed_mps``).
+    """
+    vm = ds.measured_speeds_mph[table.session]
+    vt = getattr(tracker, "out_of_session_speed_mps", None)
+    if not np.isfinite(vm).all() or vt is None or len(vt) != len(table):
+        return None
+    s = table.session
+    return SpeedFusion().fit(vt, vm * MPH, labels_for(ds, table), s, ds.surfaces[s])
+
+
+def fusion_predict(fusion: SpeedFusion, ds: Dataset, table: WindowTable, det: dict):
+    """``ordertrack+speed``'s distances on a set's windows (None without its speed channel).
+
+    Args:
+        fusion: the fitted fusion.
+        ds: the data set of the windows.
+        table: its windows.
+        det: the tracker's ``predict_details`` on those windows.
+    """
+    vm = ds.measured_speeds_mph[table.session]
+    if not np.isfinite(vm).all():
+        return None
+    return fusion.predict(det["speed_mps"], vm * MPH, det["surface"], det["ood"])["distance_ft"]
 
 
 def true_speeds(ds: Dataset, table: WindowTable) -> np.ndarray | None:
@@ -212,10 +244,15 @@ def fresh_evaluation(
                 k=prof.k,
             ),
         )
-        for name, pred in references_on(ds, union_tables(split.train, split.val), fds, ft).items():
+        train = union_tables(split.train, split.val)
+        for name, pred in references_on(ds, train, fds, ft).items():
             add(name, "reference", pred)
         det = trackers[fold].predict_details(xf)
         add("ordertrack", "ours", det["distance_ft"])
+        fusion = fit_speed_fusion(ds, train, trackers[fold])
+        fused = None if fusion is None else fusion_predict(fusion, fds, ft, det)
+        if fused is not None:
+            add("ordertrack+speed", "fusion", fused)
         macs["ordertrack"] = trackers[fold].macs_per_window(LENGTH)["total"]
         speed.append(speed_rmse_mph(fds, ft, det["speed_mps"]))
         sc = speed_scale(fds, ft, det["speed_mps"]) or {}

@@ -230,6 +230,9 @@ class OrderTracker:
             use_coarse.append(pick == "coarse")
             oos[surface] = {k: float(v[0]) for k, v in fits.items()}
         self.out_of_session_mae_ft = oos
+        # What the tracker reads off each training window from outside its session (the speed
+        # it would give there): an honest input for a fusion with a measured speed.
+        self.out_of_session_speed_mps = np.where(np.array(use_coarse)[s_inv[inv]], v_coarse, v_fine)
 
         sc, lr = clf[0], clf[1]
         order = [list(lr.classes_).index(s) for s in self.surfaces]
@@ -280,16 +283,8 @@ class OrderTracker:
             raise InputError("ordertrack: predict before fit")
         st, cfg = self.state, self.config
         lo, hi = st["grid"][:2]
-        keys = (
-            "distance_ft",
-            "speed_mps",
-            "surface",
-            "coarse_speed_mps",
-            "score",
-            "ood",
-            "fallback",
-            "coarse_distance_ft",
-        )
+        keys = ("distance_ft", "speed_mps", "surface", "coarse_speed_mps", "score", "ood",
+                "fallback", "coarse_distance_ft")
         out = {k: [] for k in keys}
         for s in range(0, len(X), 512):  # bounded memory for any number of windows
             S, feats = spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
