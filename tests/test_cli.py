@@ -52,4 +52,29 @@ def test_train_and_evaluate_json_keep_stdout_clean(
     assert "Epoch 1" in r.stderr  # the bar drew, on stderr (the summary is logged, to stderr)
     r = runner.invoke(app, ["evaluate", str(run), "--json", "--quiet"])
     assert r.exit_code == 0, r.output
-    assert json.loads(r.stdout)["mae_ft"] == pytest.approx(m["mae_ft"], rel=1e-6)
+    got = json.loads(r.stdout)
+    assert got["mae_ft"] == pytest.approx(m["mae_ft"], rel=1e-6)
+    # The reference rows beside the model, fitted on the run's own training windows.
+    from brakedist.data.dataset import load_dataset
+    from brakedist.data.windows import build_windows, labels_for
+    from brakedist.experiments.runs import load_run, split_for
+
+    spec, _ = load_run(run)
+    ds = load_dataset(spec.dataset, progress=False)
+    split = split_for(ds, spec)
+    y_tr = labels_for(ds, split.train).astype(float)
+    y_te = labels_for(ds, split.test).astype(float)
+    refs = got["references"]
+    assert {"mean", "nominal_speed"} <= set(refs) and "measured_speed" not in refs
+    assert refs["mean"]["mae_ft"] == pytest.approx(abs(y_te - y_tr.mean()).mean(), rel=1e-9)
+    r = runner.invoke(app, ["evaluate", str(run), "--quiet"])
+    assert r.exit_code == 0 and "references (window MAE): mean " in r.stdout, r.output
+    # Another data set: the references are still fitted on the run's training windows.
+    r = runner.invoke(app, ["evaluate", str(run), "--data", str(tiny_dataset), "--json",
+                            "--quiet", "--out", str(tmp_path / "ext")])
+    assert r.exit_code == 0, r.output
+    ext = json.loads(r.stdout)["references"]
+    every = build_windows(ds, range(ds.n_sessions), 2000)
+    y_all = labels_for(ds, every).astype(float)
+    assert ext["mean"]["mae_ft"] == pytest.approx(abs(y_all - y_tr.mean()).mean(), rel=1e-9)
+    assert "nominal_speed" in ext

@@ -74,6 +74,12 @@ def _print_metrics(m: dict) -> None:
         f"p95 {m['p95_abs_err_ft']:.2f} ft over {m['n_windows']} windows; "
         f"per session MAE {per['mae_ft']:.2f} ft over {m['n_sessions']} sessions"
     )
+    refs = m.get("references") or {}
+    if refs:
+        typer.echo(
+            "references (window MAE): "
+            + ", ".join(f"{k} {r['mae_ft']:.2f} ft" for k, r in refs.items())
+        )
 
 
 def _show_metrics(m: dict, as_json: bool) -> None:

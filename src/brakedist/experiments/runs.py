@@ -315,6 +315,24 @@ def _evaluate(spec: RunSpec, module, meta: dict, data, dest: Path, progress: boo
         length=length,
         data=str(Path(data).resolve()) if data else spec.dataset,
     )
+    refs = _references(spec, ds, table, data, progress)
+    if refs:
+        m["references"] = {name: score(ds, table, p) for name, p in refs.items()}
     write_json(RunFolder(dest).metrics_json, m)
     write_predictions(RunFolder(dest).predictions_csv, ds, table, pred)
     return m
+
+
+def _references(spec: RunSpec, ds: Dataset, table: WindowTable, data, progress: bool) -> dict:
+    """The reference rows on the scored windows, fitted on the run's own training windows:
+    the training mean, the nominal-speed table, the measured-speed fit (with a speed
+    channel) and the oracle (with truth.csv). Empty where the run's data set is gone."""
+    if data is None:
+        return reference_predictions(ds, split_for(ds, spec))
+    try:
+        train_ds = load_dataset(spec.dataset, progress=progress)
+    except (InputError, OSError):
+        return {}  # the run's own data set moved: no training labels to fit them on
+    train = split_for(train_ds, spec).train
+    y = labels_for(train_ds, train).astype(float)
+    return {"mean": np.full(len(table), y.mean()), **references_on(train_ds, train, ds, table)}
