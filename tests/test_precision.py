@@ -79,6 +79,7 @@ def test_auto_precision_is_per_model_and_device():
     from brakedist.train.fit import _cpu_has_bf16
 
     assert resolve_precision("auto", "resnet2d", "cpu") == ("bf16" if _cpu_has_bf16() else "32")
+    assert resolve_precision("auto", "resnet1d", "cpu") == ("bf16" if _cpu_has_bf16() else "32")
 
 
 def test_trainer_settings():

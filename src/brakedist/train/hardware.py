@@ -10,9 +10,11 @@ import torch.nn.functional as F
 
 from brakedist.train.config import TrainConfig
 
-# bf16 autocast pays on a CPU with AMX / AVX512-BF16 only for some models (measured by
-# benchmarks/bench_train.py on this project's 2-core Xeon; see README "Training speed").
-_BF16_ON_CPU = frozenset({"resnet2d"})
+# bf16 autocast pays on a CPU with AMX / AVX512-BF16 for the convolution-heavy nets, where
+# its accuracy was measured too (benchmarks/bench_train.py on quiet cores of this project's
+# 2-core Xeon: resnet2d 7.2x, resnet1d 1.7x; the small nets gain ~1.1x; README "Training
+# speed"). Measured on shared cores, resnet1d had looked no faster in bf16.
+_BF16_ON_CPU = frozenset({"resnet2d", "resnet1d"})
 
 
 def resolve_precision(precision: str, model_name: str, device: str) -> str:
