@@ -148,3 +148,18 @@ def test_predict_file_resamples_a_close_rate_and_annotates_each_window(tmp_path)
     lo, hi = w[0]["interval_ft"]["90"]
     half = cal["half_width_ft"]["asphalt"]["90"] * 1.5  # resampled: widened
     assert hi - lo == pytest.approx(2 * half, abs=2e-3)
+
+
+def test_welch_equals_scipys():
+    """The guard's NumPy Welch is scipy.signal.welch with the same segment (what the
+    calibration references were computed with before), for window lengths that do and do
+    not fit a whole number of half-overlapping segments."""
+    from scipy.signal import welch
+
+    rng = np.random.default_rng(3)
+    for length in (1024, 6288, 10_000):
+        x = (rng.normal(0, 0.01, (2, 3, length)) + 0.003).astype(np.float32)
+        _, want = welch(x, fs=FS, nperseg=guards.WELCH_SEGMENT, axis=-1)
+        got = guards._welch(x, FS)
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=2e-5, atol=0)

@@ -188,12 +188,31 @@ def log_spectrum(x: np.ndarray, fs: float) -> np.ndarray:
     Returns:
         (n, B) float32, B bands of :func:`band_edges`.
     """
-    # scipy.signal only where the spectral guard is calibrated and checked.
-    from scipy.signal import welch
-
-    _, p = welch(np.asarray(x, np.float32), fs=fs, nperseg=WELCH_SEGMENT, axis=-1)
-    p = p.sum(axis=1).astype(np.float32)  # (n, F)
+    p = _welch(np.asarray(x, np.float32), float(fs)).sum(axis=1)  # (n, F)
     return (10 * np.log10(p @ _band_matrix(float(fs)) + 1e-20)).astype(np.float32)
+
+
+def _welch(x: np.ndarray, fs: float) -> np.ndarray:
+    """Welch's power spectral density along the last axis, as ``scipy.signal.welch`` gives
+    it with ``nperseg=WELCH_SEGMENT`` and its defaults (periodic Hann, half overlap, each
+    segment's mean removed, one-sided density, mean of the segments); written with NumPy
+    because the stream calls it once a hop, where SciPy's checks cost 4x the arithmetic
+    (tests/test_guards.py compares the two)."""
+    n, step = WELCH_SEGMENT, WELCH_SEGMENT // 2
+    k = (x.shape[-1] - n) // step + 1
+    view = np.lib.stride_tricks.sliding_window_view(x, n, axis=-1)
+    frames = view[..., : (k - 1) * step + 1 : step, :]
+    frames = frames - frames.mean(axis=-1, keepdims=True)
+    w = _hann(n)
+    p = np.abs(np.fft.rfft(frames * w, axis=-1)) ** 2 / np.float32(fs * (w * w).sum())
+    p[..., 1:-1] *= 2  # one-sided: every bin but DC and Nyquist (n is even) twice
+    return p.mean(axis=-2)
+
+
+@lru_cache(maxsize=4)
+def _hann(n: int) -> np.ndarray:
+    """The periodic Hann window (``scipy.signal.get_window("hann", n)``), float32."""
+    return (0.5 - 0.5 * np.cos(2 * np.pi * np.arange(n) / n)).astype(np.float32)
 
 
 def ood_distance(spec: np.ndarray, reference: np.ndarray) -> np.ndarray:
