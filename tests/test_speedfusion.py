@@ -111,3 +111,14 @@ def test_bad_inputs_are_one_clear_error():
         f.predict(vt[:1], vm[:1], np.array(["gravel"]))
     with pytest.raises(InputError, match="before fit"):
         SpeedFusion().predict(vt, vm, s)
+
+
+def test_predict_refuses_a_speed_for_a_model_that_reads_the_window_only(monkeypatch, tmp_path):
+    import brakedist.predict as P
+
+    class WindowOnly:  # what an ONNX or torch predictor looks like to predict_session
+        contract = {"window_length": 8, "sample_rate": 25_000.0}
+
+    monkeypatch.setattr(P, "load_predictor", lambda run: WindowOnly())
+    with pytest.raises(InputError, match="--speed-mph needs an ordertrack"):
+        P.predict_session(tmp_path / "model.onnx", tmp_path / "s.csv", speed_mph=30.0)

@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from brakedist.deploy.runtime import load_predictor, predict_file
+from brakedist.errors import InputError
+from brakedist.units import MPH
 
 
 def predict_session(
@@ -19,6 +21,7 @@ def predict_session(
     start: int | None = None,
     stop: int | None = None,
     surface: str | None = None,
+    speed_mph: float | None = None,
 ) -> dict:
     """Predict each window (hop L/2) of ``[start, stop)`` of a session CSV.
 
@@ -31,6 +34,8 @@ def predict_session(
         stop: one past the last row (default: the end).
         surface: the test surface when the user knows it: its own conformal interval
             (default: the wider of the surfaces' intervals).
+        speed_mph: a measured speed of the session (a CAN or wheel speed), mph: an
+            ordertrack model fitted with a speed channel then predicts as ordertrack+speed.
 
     Returns:
         ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft"}],
@@ -43,4 +48,13 @@ def predict_session(
     """
     # The model file and the input are checked before the network is built: bad input
     # fails in about a second, without importing Lightning.
-    return predict_file(load_predictor(run), csv, start=start, stop=stop, surface=surface)
+    pred = load_predictor(run)
+    if speed_mph is not None:
+        use = getattr(pred, "use_measured_speed", None)
+        if use is None:
+            raise InputError(
+                "--speed-mph needs an ordertrack model.npz fitted with a speed channel; "
+                "this model reads the window only", file=run
+            )
+        use(float(speed_mph) * MPH)
+    return predict_file(pred, csv, start=start, stop=stop, surface=surface)

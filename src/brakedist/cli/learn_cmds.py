@@ -266,12 +266,21 @@ def predict_cmd(
         help="The test surface, if known: its own calibrated interval (default: the wider "
         "of the surfaces' intervals).",
     ),
+    speed_mph: float | None = typer.Option(
+        None,
+        "--speed-mph",
+        help="The session's measured speed (CAN or wheel speed), mph: an ordertrack model.npz "
+        "fitted on a data set with a speed channel then fuses it with the window's "
+        "(ordertrack+speed).",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
     """Predict the braking distance for each window of a session CSV or recording."""
     from brakedist.predict import predict_session  # the runtime: torch or ONNX Runtime
 
-    res = predict_session(run, input_csv, start=start, stop=stop, surface=surface)
+    res = predict_session(
+        run, input_csv, start=start, stop=stop, surface=surface, speed_mph=speed_mph
+    )
     if as_json:
         typer.echo(json.dumps(res, indent=2))
         return

@@ -289,6 +289,24 @@ class OrderTrackPredictor:
             "version": __version__,
         }
         self.calibration = _calibration_of(path.parent)
+        self.measured_speed_mps: float | None = None
+
+    def use_measured_speed(self, speed_mps: float) -> None:
+        """Predict as ``ordertrack+speed``: fuse each window's speed with this measured one.
+
+        Raises:
+            InputError: a speed that is not finite and positive, or a file fitted without a
+                speed channel (no fusion in it).
+        """
+        if self.tracker.speed_fusion is None:
+            raise InputError(
+                "this ordertrack model was fitted without a speed channel: it takes no "
+                "measured speed (fit it on a data set with measured_speed_mph)"
+            )
+        if not (np.isfinite(speed_mps) and speed_mps > 0):
+            raise InputError(f"measured speed {speed_mps!r} m/s is not finite and positive")
+        self.measured_speed_mps = float(speed_mps)
+        self.contract["model"] = "ordertrack+speed"
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Distances (ft) of raw windows.
@@ -319,7 +337,11 @@ class OrderTrackPredictor:
             [f for f, on in (("fallback", fb), ("ood_tones", od)) if on]
             for fb, od in zip(det["fallback"].tolist(), det["ood"].tolist(), strict=True)
         ]
-        return np.asarray(det["distance_ft"], dtype=np.float64), flags
+        if self.measured_speed_mps is None:
+            return np.asarray(det["distance_ft"], dtype=np.float64), flags
+        vm = np.full(len(x), self.measured_speed_mps)
+        fused = self.tracker.speed_fusion.predict(det["speed_mps"], vm, det["surface"], det["ood"])
+        return np.asarray(fused["distance_ft"], dtype=np.float64), flags
 
 
 def load_predictor(path: str | os.PathLike, *, threads: int | None = None) -> Predictor:

@@ -34,20 +34,23 @@ LENGTH = PAPER_LENGTH  # every fresh row uses the paper's window length
 
 
 def fit_ordertrack(ds: Dataset, table: WindowTable) -> OrderTracker:
-    """Fit the order tracker on windows, with data_entry.csv's columns only (never truth).
+    """Fit the order tracker on windows, with data_entry.csv's columns only (never truth);
+    where every session has a measured speed, its ``speed_fusion`` (ordertrack+speed) too.
 
     Args:
         ds: the data set.
         table: training windows.
     """
     s = table.session
-    return OrderTracker(ds.sample_rate).fit(
+    tracker = OrderTracker(ds.sample_rate).fit(
         gather(ds, table),
         labels_for(ds, table),
         s,
         ds.surfaces[s],
         ds.speeds_mph[s] * MPH,
     )
+    tracker.speed_fusion = fit_speed_fusion(ds, table, tracker)
+    return tracker
 
 
 def fit_speed_fusion(ds: Dataset, table: WindowTable, tracker: OrderTracker) -> SpeedFusion | None:
@@ -249,7 +252,7 @@ def fresh_evaluation(
             add(name, "reference", pred)
         det = trackers[fold].predict_details(xf)
         add("ordertrack", "ours", det["distance_ft"])
-        fusion = fit_speed_fusion(ds, train, trackers[fold])
+        fusion = trackers[fold].speed_fusion
         fused = None if fusion is None else fusion_predict(fusion, fds, ft, det)
         if fused is not None:
             add("ordertrack+speed", "fusion", fused)

@@ -44,6 +44,7 @@ from brakedist.errors import InputError
 from brakedist.models.logspec import best_shift, shift, spectra, template
 from brakedist.models.ordertrack_config import OrderTrackConfig
 from brakedist.models.ordertrack_file import read_tracker, save_tracker
+from brakedist.models.speedfusion import SpeedFusion
 from brakedist.units import MPH
 
 __all__ = ["MPH", "OrderTrackConfig", "OrderTracker"]
@@ -62,6 +63,7 @@ class OrderTracker:
         self.config = config or OrderTrackConfig()
         self.state: dict[str, np.ndarray] | None = None
         self.surfaces: list[str] = []
+        self.speed_fusion: SpeedFusion | None = None  # ordertrack+speed, where fitted
 
     # -- geometry of the grid ----------------------------------------------------------
     def _grid(self, v_lo: float, v_hi: float) -> tuple[float, float]:
@@ -391,4 +393,6 @@ class OrderTracker:
         tracker = cls(meta["sample_rate"], cfg)
         tracker.surfaces = list(meta["surfaces"])
         tracker.state = state
+        if "speed_fusion" in meta:
+            tracker.speed_fusion = SpeedFusion.from_dict(meta["speed_fusion"])
         return tracker

@@ -28,6 +28,9 @@ def save_tracker(tracker, path: str | Path) -> None:
         "surfaces": tracker.surfaces,
         "format": FORMAT,
     }
+    fusion = getattr(tracker, "speed_fusion", None)
+    if fusion is not None:  # ordertrack+speed: the blend with a measured speed, as JSON
+        meta["speed_fusion"] = fusion.to_dict()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = np.frombuffer(json.dumps(meta).encode(), np.uint8)
