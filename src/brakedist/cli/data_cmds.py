@@ -133,8 +133,16 @@ def simulate(
         None,
         "--params",
         help="TOML file overriding physics parameters "
-        "(tables vehicle, tire, powertrain, brakes, sensor, road.<surface>; "
+        "(tables vehicle, tire, powertrain, brakes, sensor, speedometer, road.<surface>; "
         "see docs/simulator.md).",
+    ),
+    speed_channel: bool = typer.Option(
+        False,
+        "--speed-channel",
+        help="Also record a CAN wheel-based vehicle speed (ECU rolling-radius error per car "
+        "and session, 1/256 km/h steps, 50 Hz; table speedometer in --params): its median over "
+        "the valid span becomes data_entry.csv's measured_speed_mph. Off: the same bytes "
+        "as without it; on: the session CSVs and truth.csv are unchanged.",
     ),
     zip_: bool = typer.Option(False, "--zip", help="Store sessions in brake_data_csv.zip."),
     force: bool = typer.Option(False, "--force", help="Replace an existing data set."),
@@ -173,6 +181,7 @@ def simulate(
         sample_rate=sample_rate,
         seed=seed,
         car_seed=car_seed,
+        speed_channel=speed_channel,
     )
     path = simulate_dataset(
         out, cfg, load_params(params), zip=zip_, force=force, progress=not quiet, shard=shard_

@@ -24,6 +24,7 @@ from brakedist.sim.protocol import (
     session_counts,
     simulate_session,
 )
+from brakedist.sim.speedometer import check_params
 
 __all__ = [
     "ProtocolConfig",
@@ -74,6 +75,8 @@ def simulate_dataset(
     cfg.check()
     for s in cfg.surfaces:
         params.surface(s)
+    if cfg.speed_channel:
+        check_params(params.speedometer)
     out = Path(out)
     if shard is not None:
         if zip or force:

@@ -37,6 +37,7 @@ def index_rows(sessions: list[SimSession]) -> tuple[list[SessionEntry], list[Tru
             valid_stop=s.valid_stop,
             speed_mph=s.plan.speed_mph,
             surface=s.plan.surface,
+            measured_speed_mph=s.measured_speed_mph,
         )
         for s in sessions
     ]

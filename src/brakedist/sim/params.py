@@ -4,7 +4,7 @@ Sources are named in brackets; ``L`` marks a stated assumption of ours (a value 
 literature brackets but does not pin for this car). Every parameter can be overridden
 from a TOML file (``brakedist simulate --params FILE``) whose tables mirror the
 dataclasses below: ``[vehicle]``, ``[tire]``, ``[powertrain]``, ``[brakes]``,
-``[sensor]``, ``[road.asphalt]``, ``[road.concrete]``.
+``[sensor]``, ``[speedometer]``, ``[road.asphalt]``, ``[road.concrete]``.
 """
 
 from __future__ import annotations
@@ -227,6 +227,34 @@ class SensorParams:
 
 
 @dataclass(frozen=True)
+class SpeedometerParams:
+    """The CAN wheel-based vehicle speed (``simulate --speed-channel``; :mod:`speedometer`).
+
+    The brake ECU turns the ABS wheel-speed sensors' rotation rate into a speed with the
+    rolling radius it is *configured* with, so the channel reads
+    ``v_true * r_ecu / r_actual``, quantised and sent at a fixed message rate.
+    """
+
+    # Tread worn off the test car's tyres since new, drawn once per car (uniform). New
+    # passenger tread is about 8 mm (10/32 in, L: 8-9 mm for touring all-season tyres);
+    # the legal minimum is 1.6 mm [EU Directive 89/459/EEC; 2/32 in in most US states].
+    tread_wear_m: tuple[float, float] = (0.0, 6.4e-3)
+    # L: the rolling radius loses the whole worn depth (an upper bound: a radial tyre's
+    # effective radius follows its belt), and the ECU is set for the tyre new, so
+    # r_ecu = rolling_radius_m + wear: the channel reads 0 to +2.0 % high on 0.323 m.
+    # Per session, the dynamic rolling radius moves with inflation pressure, tyre
+    # temperature and load: L, 0.2 % rms (a 35 % pressure loss moves a radial tyre's wheel
+    # speed by under 1 % [mechatronicsguy, via Hackaday 2022]; a test day's spread of
+    # pressure and temperature is a fraction of that).
+    session_radius_sigma: float = 0.002
+    # SAE J1939-71 SPN 84 (wheel-based vehicle speed, PGN 65265 CCVS1): 1/256 km/h per bit.
+    resolution_mps: float = 1.0 / 256.0 / 3.6
+    # L: 20 ms (50 Hz), as passenger-car brake-ECU speed frames (10-20 ms); J1939's CCVS1
+    # goes at 100 ms. The frames' phase against the DAQ clock is drawn per session.
+    message_period_s: float = 0.02
+
+
+@dataclass(frozen=True)
 class SimParams:
     """All physics of one simulated vehicle on its test surfaces."""
 
@@ -235,6 +263,7 @@ class SimParams:
     powertrain: PowertrainParams = field(default_factory=PowertrainParams)
     brakes: BrakeParams = field(default_factory=BrakeParams)
     sensor: SensorParams = field(default_factory=SensorParams)
+    speedometer: SpeedometerParams = field(default_factory=SpeedometerParams)
     road: dict[str, SurfaceParams] = field(
         default_factory=lambda: {"asphalt": _asphalt(), "concrete": _concrete()}
     )
@@ -309,7 +338,7 @@ def load_params(path: str | Path | None = None) -> SimParams:
                 base = road.get(surf, _asphalt())
                 road[surf] = _override(base, stable, f"road.{surf}", source)
             groups["road"] = road
-        elif key in {"vehicle", "tire", "powertrain", "brakes", "sensor"}:
+        elif key in {"vehicle", "tire", "powertrain", "brakes", "sensor", "speedometer"}:
             groups[key] = _override(getattr(params, key), table, key, source)
         else:
             raise InputError(f"unknown parameter table [{key}]", file=source)

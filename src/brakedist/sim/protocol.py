@@ -10,14 +10,18 @@ A session is built in this order (each step a mechanism of its own module):
    tyre's excitation (:mod:`tire`), a function of the wheel's rolled distance;
 4. four quarter cars, the rigid-body windshield interpolation, the structure-borne
    modal path, body pitch under braking (:mod:`vehicle`) and the engine (:mod:`powertrain`);
-5. the sensor chain (:mod:`sensor`).
+5. the sensor chain (:mod:`sensor`);
+6. with ``speed_channel``, the CAN wheel-based vehicle speed over the valid span
+   (:mod:`speedometer`), from the speed history before the brake light only.
 
 Three independent random streams per session: ``conditions`` (everything the car
 and road do before the brake), ``trial`` (the stop's lag, rise, friction, ABS and the
 reading of the marker) and ``noise`` (the sensor). The brake light's time is planned
 from the conditions alone, so the trial stream cannot move or change anything before
 the brake; a test regenerates a session with another trial stream and checks that every
-sample before the brake light is bit-identical.
+sample before the brake light is bit-identical. The speed channel draws from streams of
+its own (``[seed, 3, index, 3]`` per session, ``[car_seed, 4]`` per car), so switching it
+on changes no other byte.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from brakedist.errors import InputError
-from brakedist.sim import brakes, powertrain, road, sensor, tire, vehicle
+from brakedist.sim import brakes, powertrain, road, sensor, speedometer, tire, vehicle
 from brakedist.sim.params import SimParams
 from brakedist.units import FT, MPH, G
 
@@ -51,9 +55,12 @@ class ProtocolConfig:
         standstill_s: planned time at rest after the stop, s (L).
         speed_wander: relative rms of the driver's speed wander at "constant" speed (L).
         seed: the data set's seed; same seed, same bytes.
-        car_seed: the seed of what is drawn once per car (the tyre's pitch sequence);
-            None means ``seed``. ``seed=7, car_seed=0`` gives fresh sessions of the
+        car_seed: the seed of what is drawn once per car (the tyre's pitch sequence, its
+            tread wear); None means ``seed``. ``seed=7, car_seed=0`` gives fresh sessions of the
             default data set's car; another car seed is another car (DESIGN section 4).
+        speed_channel: record a CAN wheel-based vehicle speed per session, written as
+            data_entry.csv's ``measured_speed_mph`` (:mod:`speedometer`); off by default,
+            and every other byte is the same either way.
     """
 
     sessions_per_surface: int = 25
@@ -68,6 +75,7 @@ class ProtocolConfig:
     speed_wander: float = 0.002
     seed: int = 0
     car_seed: int | None = None
+    speed_channel: bool = False
 
     def check(self) -> None:
         """Raise InputError for a protocol that cannot be recorded."""
@@ -109,6 +117,7 @@ class SimSession:
     expected_distance_ft: float
     label_ft: float
     extras: dict = field(default_factory=dict)
+    measured_speed_mph: float | None = None  # the CAN speed's valid-span median (if recorded)
 
 
 def session_counts(n_per_surface: int, speeds_mph: tuple[float, ...]) -> list[int]:
@@ -152,9 +161,10 @@ def plan_sessions(cfg: ProtocolConfig) -> list[SessionPlan]:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """What stays the same across sessions: the car's tyre design."""
+    """What stays the same across sessions: the car's tyre design and its tread wear."""
 
     pitch_seq: np.ndarray
+    tread_wear_m: float = 0.0  # worn off since new; read only by the speed channel
 
 
 def make_vehicle(cfg: ProtocolConfig, params: SimParams) -> Vehicle:
@@ -166,7 +176,10 @@ def make_vehicle(cfg: ProtocolConfig, params: SimParams) -> Vehicle:
     """
     car_seed = cfg.seed if cfg.car_seed is None else cfg.car_seed
     rng = np.random.default_rng(np.random.SeedSequence([car_seed, 2]))
-    return Vehicle(tire.pitch_sequence(rng, params.tire.pitches, params.tire.pitch_ratios))
+    pitch_seq = tire.pitch_sequence(rng, params.tire.pitches, params.tire.pitch_ratios)
+    # The tread wear from a stream of its own: the pitch sequence keeps its draws.
+    wear_rng = np.random.default_rng(np.random.SeedSequence([car_seed, 4]))
+    return Vehicle(pitch_seq, speedometer.car_tread_wear(wear_rng, params.speedometer))
 
 
 def session_seeds(cfg: ProtocolConfig, index: int) -> tuple[np.random.SeedSequence, ...]:
@@ -177,6 +190,16 @@ def session_seeds(cfg: ProtocolConfig, index: int) -> tuple[np.random.SeedSequen
         index: session index, 0-based.
     """
     return tuple(np.random.SeedSequence([cfg.seed, 3, index, k]) for k in range(3))
+
+
+def speedometer_seed(cfg: ProtocolConfig, index: int) -> np.random.SeedSequence:
+    """Session ``index``'s speed-channel stream, apart from the three of :func:`session_seeds`.
+
+    Args:
+        cfg: the protocol (for the seed).
+        index: session index, 0-based.
+    """
+    return np.random.SeedSequence([cfg.seed, 3, index, 3])
 
 
 def _ou_wander(rng: np.random.Generator, n: int, fs: float, rms: float, tau_s: float = 2.0):
@@ -363,6 +386,27 @@ def simulate_session(
     rec = sensor.measure(phys, params.sensor, fs, np.random.default_rng(noise_ss))
 
     expected_m = brakes.expected_distance(v_b, surf.mu_mean, params.brakes)
+    extras = {
+        "gear": gear_pre,
+        "joints_m": joints_at,
+        "lag_s": trial.lag_s,
+        "rise_s": trial.rise_s,
+    }
+    measured = None
+    if cfg.speed_channel:
+        # 6. The CAN speed, from the speed before the brake light (v_pre) and its own stream.
+        measured, ratio = speedometer.session_speed(
+            v_pre,
+            fs,
+            valid_start,
+            valid_stop,
+            tp.rolling_radius_m,
+            car.tread_wear_m,
+            params.speedometer,
+            np.random.default_rng(speedometer_seed(cfg, plan.index)),
+        )
+        extras["speedometer_ratio"] = ratio
+        extras["valid_speed_mps"] = float(np.median(v_pre[valid_start:valid_stop]))
     return SimSession(
         plan=plan,
         signal_g=rec,
@@ -375,10 +419,6 @@ def simulate_session(
         true_distance_ft=dist_m / FT,
         expected_distance_ft=expected_m / FT,
         label_ft=brakes.read_marker(dist_m, trial.reading_error_ft),
-        extras={
-            "gear": gear_pre,
-            "joints_m": joints_at,
-            "lag_s": trial.lag_s,
-            "rise_s": trial.rise_s,
-        },
+        extras=extras,
+        measured_speed_mph=measured,
     )
