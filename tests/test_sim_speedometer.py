@@ -81,7 +81,9 @@ def test_a_ramps_median_is_its_mid_span_speed(phase_s):
 
 def test_session_radius_change_has_the_stated_spread_and_its_own_draws():
     fs, v = 1000.0, np.full(3000, 9.0)
-    p = _params(resolution_mps=0.0).speedometer
+    # Off by default (params.py says why); the mechanism itself at a stated 0.2 %.
+    assert SP.session_radius_sigma == 0.0
+    p = _params(resolution_mps=0.0, session_radius_sigma=0.002).speedometer
     ratios = np.array(
         [
             session_speed(v, fs, 500, 2500, R_TYRE, 0.0, p, np.random.default_rng(i))[1]
@@ -89,7 +91,7 @@ def test_session_radius_change_has_the_stated_spread_and_its_own_draws():
         ]
     )
     # ratio = 1 / (1 + e), e ~ N(0, 0.002): std of 1/ratio - 1 is 0.002 (+-15 % at n = 400)
-    assert np.std(1 / ratios - 1) == pytest.approx(SP.session_radius_sigma, rel=0.15)
+    assert np.std(1 / ratios - 1) == pytest.approx(0.002, rel=0.15)
     a = session_speed(v, fs, 500, 2500, R_TYRE, 0.0, p, np.random.default_rng(1))
     assert a == session_speed(v, fs, 500, 2500, R_TYRE, 0.0, p, np.random.default_rng(1))
 

@@ -243,10 +243,13 @@ class SpeedometerParams:
     # effective radius follows its belt), and the ECU is set for the tyre new, so
     # r_ecu = rolling_radius_m + wear: the channel reads 0 to +2.0 % high on 0.323 m.
     # Per session, the dynamic rolling radius moves with inflation pressure, tyre
-    # temperature and load: L, 0.2 % rms (a 35 % pressure loss moves a radial tyre's wheel
-    # speed by under 1 % [mechatronicsguy, via Hackaday 2022]; a test day's spread of
-    # pressure and temperature is a fraction of that).
-    session_radius_sigma: float = 0.002
+    # temperature and load (about 0.2 % rms is plausible: a 35 % pressure loss moves a
+    # radial tyre's wheel speed by under 1 % [mechatronicsguy, via Hackaday 2022]). Default
+    # 0, because such a change moves the tread-pitch and wheel-order tones by the same
+    # factor (they ride on the wheel's rotation, as the channel does), and the simulated
+    # tyre keeps one radius: an error on the channel alone would be one the accelerometer
+    # is spared, which would flatter it. Set it only to study the channel by itself.
+    session_radius_sigma: float = 0.0
     # SAE J1939-71 SPN 84 (wheel-based vehicle speed, PGN 65265 CCVS1): 1/256 km/h per bit.
     resolution_mps: float = 1.0 / 256.0 / 3.6
     # L: 20 ms (50 Hz), as passenger-car brake-ECU speed frames (10-20 ms); J1939's CCVS1
