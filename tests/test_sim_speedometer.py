@@ -271,3 +271,22 @@ def test_speedometer_parameters_come_from_the_params_file(tmp_path):
 def test_help_lists_the_option():
     r = CliRunner().invoke(app, ["simulate", "--help"])
     assert r.exit_code == 0 and "--speed-channel" in r.output
+
+
+def test_a_recipe_from_before_the_field_counts_as_the_default(tmp_path):
+    """A data set simulated before ``speed_channel`` existed is the same protocol with the
+    option off, so reproduce does not simulate it again; with it on, it is not."""
+    import json
+    from dataclasses import asdict, replace
+
+    from brakedist.experiments.fresh import simulated_with
+    from brakedist.sim import ProtocolConfig
+
+    cfg = ProtocolConfig(sessions_per_surface=2, seed=5)
+    proto = json.loads(json.dumps(asdict(cfg), default=list))
+    del proto["speed_channel"]
+    (tmp_path / "data_entry.csv").write_text("label_ft,file,valid_start,valid_stop,speed_mph\n")
+    (tmp_path / "simulation.json").write_text(json.dumps({"protocol": proto}))
+    assert simulated_with(tmp_path, cfg)
+    assert not simulated_with(tmp_path, replace(cfg, speed_channel=True))
+    assert not simulated_with(tmp_path, replace(cfg, seed=6))

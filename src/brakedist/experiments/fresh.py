@@ -315,7 +315,11 @@ def fresh_evaluation(
 
 
 def simulated_with(data: Path, cfg) -> bool:
-    """Whether ``data`` holds a complete data set simulated with exactly this protocol."""
+    """Whether ``data`` holds a complete data set simulated with exactly this protocol.
+
+    A field the saved recipe lacks (written before the field existed) counts as its
+    default: every new protocol field defaults to what the simulator did before it.
+    """
 
     recipe = data / "simulation.json"
     if not (data / "data_entry.csv").is_file() or not recipe.is_file():
@@ -324,4 +328,7 @@ def simulated_with(data: Path, cfg) -> bool:
         saved = json.loads(recipe.read_text())["protocol"]
     except (ValueError, KeyError):
         return False
-    return saved == json.loads(json.dumps(asdict(cfg), default=list))
+    if not isinstance(saved, dict):
+        return False
+    defaults = json.loads(json.dumps(asdict(ProtocolConfig()), default=list))
+    return {**defaults, **saved} == json.loads(json.dumps(asdict(cfg), default=list))
