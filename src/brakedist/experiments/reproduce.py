@@ -30,6 +30,7 @@ from brakedist.experiments.fresh import (
     speed_rmse_mph,
     union_tables,
 )
+from brakedist.experiments.intervals import interval_stage, read_oof
 from brakedist.experiments.peer import fit_peer, peer_predict
 from brakedist.experiments.profiles import ModelPlan, get_profile
 from brakedist.experiments.results import (
@@ -57,10 +58,13 @@ from brakedist.runfolder import ReproductionFolder
 from brakedist.sim import ProtocolConfig, simulate_dataset
 
 
-def _ensemble(ds: Dataset, out: Path, protocol: str, folds, plans: list[ModelPlan]) -> list[dict]:
+def _ensemble(
+    ds: Dataset, out: Path, protocol: str, folds, plans: list[ModelPlan], oof: dict | None = None
+) -> list[dict]:
     """Average our models' window predictions (same split, same windows) and score them.
 
     Members: each plan's run with the profile's seed plus its ``ensemble_seeds`` runs.
+    ``oof``, a dict, receives each fold's ``(sessions, mean predictions)``.
     """
     if not plans:
         return []
@@ -86,6 +90,8 @@ def _ensemble(ds: Dataset, out: Path, protocol: str, folds, plans: list[ModelPla
             0,
         )
         scored.append(score(ds, table, np.mean(preds, axis=0)))
+        if oof is not None:
+            oof[fold] = (table.session, np.mean(preds, axis=0))
     return scored
 
 
@@ -170,6 +176,14 @@ def reproduce(
     trackers: dict[int, object] = {}  # session fold -> fitted order tracker
     peers: dict[int, object] = {}  # session fold -> fitted MiniRocket
     speed_rmse: dict[str, list[float]] = {}
+    # Session protocol, model -> fold -> (test sessions, predictions): the out-of-fold
+    # predictions the intervals are calibrated on.
+    oof: dict[str, dict[int, tuple]] = {}
+
+    def keep_oof(protocol, name, fold, got):
+        if protocol == "session" and got is not None:
+            oof.setdefault(name, {})[fold] = got
+
     for protocol, folds in (("paper", prof.paper_folds), ("session", prof.session_folds)):
         refs: dict[str, list[dict]] = {}
         peer: list[dict] = []
@@ -190,9 +204,12 @@ def reproduce(
             )
             for name, pred in reference_predictions(ds, split).items():
                 refs.setdefault(name, []).append(score(ds, split.test, pred))
+                keep_oof(protocol, name, fold, (split.test.session, pred))
             model = fit_peer(ds, split, seed)
             if model is not None:
-                peer.append(score(ds, split.test, peer_predict(model, gather(ds, split.test))))
+                pp = peer_predict(model, gather(ds, split.test))
+                peer.append(score(ds, split.test, pp))
+                keep_oof(protocol, "minirocket", fold, (split.test.session, pp))
                 if protocol == "session":
                     peers[fold] = model
             # The order tracker: no hyperparameter is chosen on validation windows, so it
@@ -202,6 +219,7 @@ def reproduce(
             det = tracker.predict_details(gather(ds, split.test))
             tracker.save(ReproductionFolder(out).run("ordertrack", protocol, fold).ordertrack_npz)
             track.append(score(ds, split.test, det["distance_ft"]))
+            keep_oof(protocol, "ordertrack", fold, (split.test.session, det["distance_ft"]))
             rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
             if rm is not None:
                 speed_rmse.setdefault(protocol, []).append(rm)
@@ -242,6 +260,7 @@ def reproduce(
                 )
                 fold_dir = ReproductionFolder(out).run(plan.name, protocol, fold)
                 fold_metrics.append(train_run(spec, fold_dir.path, ds=ds, progress=False))
+                keep_oof(protocol, plan.name, fold, read_oof(ds, fold_dir.predictions_csv))
                 for extra in plan.ensemble_seeds:
                     member = replace(spec, overrides={**spec.overrides, "seed": extra})
                     train_run(member, fold_dir.seed_member(extra).path, ds=ds, progress=False)
@@ -263,7 +282,11 @@ def reproduce(
                 f"+- {row['mae_ft_std']:.2f} ft ({row['seconds']:.0f} s)"
             )
 
-        ens = _ensemble(ds, out, protocol, folds, [p for p in prof.models if p.kind == "ours"])
+        ours = [p for p in prof.models if p.kind == "ours"]
+        ens_oof: dict[int, tuple] = {}
+        ens = _ensemble(ds, out, protocol, folds, ours, ens_oof)
+        if ens and protocol == "session":
+            oof["ours_ensemble"] = ens_oof
         if ens:
             rows.append(
                 model_row(
@@ -275,13 +298,20 @@ def reproduce(
                 )
             )
 
-    fresh = None
+    fresh = intervals = None
     if prof.fresh_sessions_per_surface and prof.session_folds:
         t = time.time()
+        keep: dict = {}
         fresh = fresh_evaluation(
-            ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress
+            ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress, keep
         )
         timings["fresh_s"] = time.time() - t
+        # Calibrated on the out-of-fold predictions, measured on the fresh sessions.
+        t = time.time()
+        kinds = {r["model"]: r["kind"] for r in rows if r["protocol"] == "session"}
+        best = headline_of(rows).get("best_model")
+        intervals = interval_stage(ds, oof, keep, kinds, prof.session_folds, out, best)
+        timings["intervals_s"] = time.time() - t
     robust = []
     if prof.robust_rows:
         t = time.time()
@@ -310,6 +340,7 @@ def reproduce(
         "rows": rows,
         "fresh": fresh,
         "robustness": robust,
+        "intervals": intervals,
     }
     results["headline"] = headline_of(rows, fresh)
     typed = Results.from_dict(plain(results))  # the one schema checks what is written

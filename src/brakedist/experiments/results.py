@@ -6,6 +6,7 @@ import numpy as np
 
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.evaluate import summarize_folds
+from brakedist.experiments.intervals import intervals_markdown
 
 PAPER_FT = {"resnet1d": 3.79, "resnet2d": 3.19}
 PAPER_NOTE = {"linear": "about 1 ft worse than the CNNs"}
@@ -144,6 +145,7 @@ def results_markdown(results: dict) -> str:
             f"{h['oracle_session_mae_ft']:.2f} ft."
         )
     lines += _fresh_markdown(results.get("fresh"), results["rows"])
+    lines += intervals_markdown(results.get("intervals"))
     lines += _robust_markdown(results.get("robustness") or [])
     t = results["timings"]
     lines += ["", f"Total time {t['total_s'] / 60:.1f} min.", ""]

@@ -153,6 +153,47 @@ class RobustResult:
 
 
 @dataclass
+class IntervalRow:
+    """One model, surface and level: calibrated out of fold, measured on fresh sessions.
+
+    Coverages are shares (0-1), each fresh session weighted once; None where the level is
+    withheld (too few calibration sessions) or not measured (CV+ needs every fold model).
+    """
+
+    model: str
+    kind: str
+    surface: str
+    level: str  # "80" | "90" | "95"
+    n_calibration_sessions: int
+    n_fresh_sessions: int
+    n_fold_models: int
+    half_width_ft: float | None = None
+    expected_coverage: float | None = None
+    expected_sd: float | None = None
+    coverage: float | None = None
+    coverage_min: float | None = None
+    coverage_max: float | None = None
+    upper_coverage: float | None = None
+    mean_width_ft: float | None = None
+    cvplus_coverage: float | None = None
+    cvplus_upper_coverage: float | None = None
+    cvplus_mean_width_ft: float | None = None
+
+
+@dataclass
+class Intervals:
+    """The intervals stage (``experiments.intervals``): its rows and the figure's file."""
+
+    note: str
+    levels: list[str]
+    folds: list[int]
+    n_fresh_sessions: int
+    figure_model: str
+    csv: str  # relative to the reproduction folder
+    rows: list[IntervalRow]
+
+
+@dataclass
 class Results:
     """Everything a reproduction measured (``RUN/results.json``)."""
 
@@ -170,6 +211,7 @@ class Results:
     rows: list[ModelRow]
     fresh: Fresh | None = None
     robustness: list[RobustResult] = field(default_factory=list)
+    intervals: Intervals | None = None
     headline: dict[str, Any] = field(default_factory=dict)
     schema: str = SCHEMA
 

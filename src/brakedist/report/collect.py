@@ -40,6 +40,8 @@ class RunData:
         windows: raw windows for the data section (see ``figures.raw_windows_figure``).
         oracle: ``{"label_ft", "expected_ft", "surface"}`` when truth.csv exists.
         data_note: why the data section is missing, if it is.
+        intervals: the fresh windows of the intervals stage's figure model, one fold
+            model's (see :func:`read_intervals`); empty without that stage.
     """
 
     run_dir: Path
@@ -49,6 +51,7 @@ class RunData:
     windows: list = field(default_factory=list)
     oracle: dict | None = None
     data_note: str = ""
+    intervals: dict = field(default_factory=dict)
 
 
 # ---- reading a run ------------------------------------------------------------------
@@ -137,6 +140,34 @@ def read_runs(run_dir: Path) -> tuple[dict, dict]:
                             [float(x) if x else np.nan for p in parts for x in p[c]]
                         )
     return curves, preds
+
+
+def read_intervals(results: dict, run_dir: Path) -> dict:
+    """The intervals stage's per-window file, first fold model only (for the figure).
+
+    Args:
+        results: results.json (its ``intervals`` section names the file).
+        run_dir: the run folder.
+
+    Returns:
+        ``{"model", "fold", "label_ft", "prediction_ft", "lo90_ft", "hi90_ft", "file",
+        "surface"}`` (arrays), or ``{}`` when the section or its file is missing.
+    """
+    sec = results.get("intervals") or {}
+    path = Path(run_dir) / str(sec.get("csv") or "")
+    if not sec.get("csv") or not path.is_file():
+        return {}
+    t = _read_csv(path)
+    if not t.get("fold") or "hi90_ft" not in t:
+        return {}
+    first = t["fold"][0]
+    k = [i for i, f in enumerate(t["fold"]) if f == first]
+    out: dict = {"model": t["model"][0], "fold": int(first)}
+    for c in ("label_ft", "prediction_ft", "lo90_ft", "hi90_ft"):
+        out[c] = np.array([float(t[c][i]) if t[c][i] else np.nan for i in k])
+    for c in ("file", "surface"):
+        out[c] = np.array([t[c][i] for i in k])
+    return out
 
 
 def tones_hz(speed_mps: float, surface: str) -> dict[str, float]:
@@ -235,7 +266,9 @@ def collect(run_dir: str | Path) -> RunData:
     results = read_results(run_dir)
     curves, preds = read_runs(run_dir)
     windows, oracle, note = read_data(results, run_dir)
-    return RunData(run_dir, results, curves, preds, windows, oracle, note)
+    return RunData(
+        run_dir, results, curves, preds, windows, oracle, note, read_intervals(results, run_dir)
+    )
 
 
 # ---- choosing what to plot ----------------------------------------------------------

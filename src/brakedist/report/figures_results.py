@@ -264,8 +264,9 @@ def intervals_figure(
     session: Sequence[str],
     surfaces: Sequence[str],
     level: str = "90",
+    what: str = "test session",
 ) -> Figure:
-    """Calibrated intervals per test session, sorted by label, one panel per surface.
+    """Calibrated intervals per session, sorted by label, one panel per surface.
 
     Each session shows its windows' median prediction with the median interval, and its
     measured distance; a planner reads the upper end (braking distance is a one-sided risk).
@@ -278,6 +279,7 @@ def intervals_figure(
         session: session (file) per window.
         surfaces: surface per window.
         level: the level shown, for the title.
+        what: what a session is, for the x label ("test session", "fresh session").
 
     Returns:
         One panel per surface.
@@ -317,7 +319,7 @@ def intervals_figure(
             f"({len(rows)} sessions)",
             fontsize=10,
         )
-        ax.set_xlabel("test session, sorted by measured distance")
+        ax.set_xlabel(f"{what}, sorted by measured distance")
         ax.set_ylabel("braking distance (ft)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="upper left")

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import jinja2
+import numpy as np
 from markupsafe import Markup
 
 from brakedist.data.contract import PAPER_LENGTH
@@ -22,6 +23,7 @@ from brakedist.report.collect import RAW_WINDOW, RunData, collect, error_models,
 from brakedist.report.tables import (
     dataset_table,
     fresh_table,
+    intervals_table,
     json_details,
     kv_table,
     paper_comparison,
@@ -72,6 +74,7 @@ def render(data: RunData, figures: dict[str, bytes | None], seconds: float = 0.0
         "results": results_table(res),
         "fresh": fresh_table(res),
         "robustness": robustness_table(res),
+        "intervals": intervals_table(res),
         "dataset": dataset_table(res.get("dataset") or {}),
         "dataset_json": json_details("full data set summary (JSON)", res.get("dataset") or {}),
         "run": kv_table(run_pairs, "run-summary"),
@@ -119,12 +122,16 @@ def render_figures(data: RunData) -> dict[str, bytes | None]:
     out["error_by_group"] = png(F.error_by_group_figure(sel)) if sel else None
     out["raw_windows"] = png(F.raw_windows_figure(data.windows)) if data.windows else None
     out["spectra"] = png(F.spectra_figure(data.windows)) if data.windows else None
-    # The first model whose session folds carry calibrated intervals (`evaluate` wrote them).
+    # The intervals stage's fresh sessions; else the first model whose session folds carry
+    # calibrated intervals (`evaluate` wrote them).
     ivl = [d["session"] for d in data.predictions.values() if "hi90_ft" in d.get("session", {})]
-    if ivl:
-        d = ivl[0]
+    d, what = (data.intervals, "fresh session") if data.intervals else (
+        (ivl[0], "test session") if ivl else (None, "")
+    )
+    if d is not None and np.isfinite(d["hi90_ft"]).any():  # all withheld: nothing to draw
         out["intervals"] = png(F.intervals_figure(
-            d["label_ft"], d["prediction_ft"], d["lo90_ft"], d["hi90_ft"], d["file"], d["surface"]
+            d["label_ft"], d["prediction_ft"], d["lo90_ft"], d["hi90_ft"], d["file"], d["surface"],
+            what=what,
         ))
     if data.oracle is not None:
         o = data.oracle

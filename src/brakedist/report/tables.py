@@ -258,3 +258,58 @@ def dataset_table(summary: dict) -> str:
 def json_details(title: str, obj: Any) -> str:
     text = json.dumps(obj, indent=2, default=str)
     return f"<details><summary>{_e(title)}</summary><pre>{_e(text)}</pre></details>"
+
+
+def _pct(v: Any) -> str:
+    return "–" if not _finite(v) else f"{100 * v:.1f}"
+
+
+def intervals_table(results: dict) -> str:
+    """Calibrated intervals on the fresh sessions: coverage beside what sampling allows.
+
+    Args:
+        results: results.json.
+    """
+    sec = results.get("intervals")
+    if not sec or not sec.get("rows"):
+        return '<p class="muted" id="intervals-missing">No intervals stage in this run.</p>'
+    body = []
+    for r in sec["rows"]:
+        nominal = int(r["level"]) / 100
+        ok = _finite(r.get("coverage")) and abs(r["coverage"] - nominal) <= 0.05
+        exp = r.get("expected_coverage")
+        exp_cell = "–" if not _finite(exp) else f"{_pct(exp)} ± {100 * r['expected_sd']:.1f}"
+        cov = (
+            "–"
+            if not _finite(r.get("coverage"))
+            else f'{_pct(r["coverage"])} <span class="muted">[{_pct(r["coverage_min"])}, '
+            f'{_pct(r["coverage_max"])}]</span>'
+        )
+        q, w = r.get("half_width_ft"), r.get("mean_width_ft")
+        body.append(
+            f'<tr class="kind-{_e(r["kind"])}{" best" if ok else ""}" '
+            f'data-interval-model="{_e(r["model"])}" data-surface="{_e(r["surface"])}" '
+            f'data-level="{_e(r["level"])}">'
+            f'<td class="l model">{_e(r["model"])}</td><td class="l">{_e(r["surface"])}</td>'
+            f"<td>{_e(r['level'])} %</td>"
+            f"<td>{_e(r['n_calibration_sessions'])} / {_e(r['n_fresh_sessions'])}</td>"
+            f"<td>{'–' if not _finite(q) else f'{q:.2f}'}</td><td>{cov}</td><td>{exp_cell}</td>"
+            f"<td>{_pct(r.get('upper_coverage'))}</td><td>{_pct(r.get('cvplus_coverage'))}</td>"
+            f"<td>{'–' if not _finite(w) else f'{w:.2f}'}</td></tr>"
+        )
+    return (
+        f"<p>{_e(sec['note'][0].upper() + sec['note'][1:])}. Fresh sessions: "
+        f"{_e(sec['n_fresh_sessions'])}; fold models: {_e(len(sec['folds']))}. ‘expected’: "
+        "the mean and standard deviation of realised coverage from sampling alone "
+        "(calibration sessions Beta, fresh sessions binomial, one outcome per session), so a "
+        "coverage within about one such deviation of nominal is what a correct calibration "
+        "gives; shaded: within ±5 points of nominal. ‘upper bound covers’: the share of "
+        "windows whose measured distance is at most the upper bound, <b>the bound a planner "
+        "uses</b>. ‘–’: withheld (too few calibration sessions for the level).</p>"
+        '<div class="tablewrap"><table id="intervals-table"><thead><tr>'
+        '<th class="l">model</th><th class="l">surface</th><th>level</th>'
+        "<th>calibration / fresh sessions</th><th>half-width (ft)</th>"
+        "<th>coverage % [min, max over fold models]</th><th>expected %</th>"
+        "<th>upper bound covers %</th><th>CV+ coverage %</th><th>mean width (ft)</th>"
+        f"</tr></thead><tbody>{''.join(body)}</tbody></table></div>"
+    )

@@ -70,7 +70,7 @@ PAGE = """\
 “Emergency-braking Distance Prediction using Deep Learning”.</p>
 <nav><a href="#results">Results</a><a href="#sweep">Length sweep</a>\
 <a href="#curves">Learning curves</a><a href="#predictions">Predicted vs measured</a>\
-<a href="#errors">Errors by group</a><a href="#data">Data</a>\
+<a href="#intervals">Intervals</a><a href="#errors">Errors by group</a><a href="#data">Data</a>\
 <a href="#provenance">Provenance</a></nav>
 {%- if res.get("profile_note") %}
 <div class="banner">{{ res.profile_note }}.</div>
@@ -110,8 +110,18 @@ comparable with its figures.</p>
 <h2 id="predictions">Predicted against measured distance</h2>
 {{ figure("pred_vs_measured", "Every test window of every fold, coloured by surface; on the "
   "black identity line a prediction is exact. Labels are whole feet, hence the columns.") }}
-{%- if figures.get("intervals") %}
 <h2 id="intervals">Calibrated intervals</h2>
+<p><b>A planner uses the upper bound.</b> Braking distance is a one-sided risk: what \
+matters is how often the measured distance is at most the interval's upper end, the \
+‘upper bound covers’ column.</p>
+{{ tables.intervals }}
+{%- if data.intervals and figures.get("intervals") %}
+{{ figure("intervals", "90 %% intervals of %s's fold-%d model on each fresh session (no "
+  "calibration saw them), half-widths calibrated per surface on the session folds' "
+  "out-of-fold predictions: bar = median interval of its windows, dot = median prediction, "
+  "cross = measured. A planner uses the upper bound." % (data.intervals.model,
+  data.intervals.fold)) }}
+{%- elif figures.get("intervals") %}
 {{ figure("intervals", "90 % split-conformal intervals (calibrated on held-out sessions, per "
   "surface) of each test session: bar = median interval of its windows, dot = median "
   "prediction, cross = measured. A planner uses the upper bound.") }}
