@@ -25,6 +25,18 @@ def _mix(*ints: int) -> int:
     return h & 0x7FFFFFFFFFFFFFFF
 
 
+def _reseed(seed: int) -> None:
+    """``torch.manual_seed`` for the generators a training step draws from, without its
+    cost where CUDA is not initialised: there ``torch.manual_seed`` also queues a lazy seed
+    for CUDA, XPU and MTIA, each with a formatted stack trace, which under Lightning's deep
+    stack took 3.5 ms a step (cProfile of a linear run: a third of its wall time). The CPU
+    generator gets the same seed, so CPU runs are bit-identical to before; on a GPU (CUDA
+    initialised by then) every GPU is seeded as ``torch.manual_seed`` does."""
+    torch.default_generator.manual_seed(seed)
+    if torch.cuda.is_initialized():
+        torch.cuda.manual_seed_all(seed)
+
+
 class BrakeRegressor(pl.LightningModule):
     """A registry model plus its input normalisation, trained with L1 loss.
 
@@ -140,13 +152,13 @@ class BrakeRegressor(pl.LightningModule):
     def on_train_epoch_start(self) -> None:
         # Dropout's randomness is a function of (seed, epoch) only, so a resumed run draws
         # the same masks as an uninterrupted one (Lightning does not restore the global RNG).
-        torch.manual_seed(self.cfg.seed + self.current_epoch)
+        _reseed(self.cfg.seed + self.current_epoch)
         self.train_mae.reset()
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
         # Reseed per batch too: creating a DataLoader iterator draws from the global RNG,
         # and Lightning creates it at different points in a fresh and a resumed run.
-        torch.manual_seed(_mix(self.cfg.seed, self.current_epoch, batch_idx))
+        _reseed(_mix(self.cfg.seed, self.current_epoch, batch_idx))
 
     def on_train_epoch_end(self) -> None:
         # Already summed over processes; sync_dist averages identical values (no change).
