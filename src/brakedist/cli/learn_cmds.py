@@ -323,7 +323,8 @@ def reproduce_cmd(
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Reproduce the paper and beat it honestly: sweep, references, models, both protocols,
-    fresh sessions of the same car and the robustness table."""
+    fresh sessions of the same car (with intervals calibrated on the session folds'
+    out-of-fold predictions and measured on them) and the robustness table."""
     # Everything the reproduction runs (data, torch, the peers).
     from brakedist.experiments.profiles import PROFILES, get_profile
     from brakedist.experiments.reproduce import reproduce
