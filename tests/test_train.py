@@ -207,3 +207,16 @@ def test_fit_other_models(data, tmp_path, model):
     assert res.epochs_run == 1 and np.isfinite(res.best_val_mae)
     # Output bias at the label mean: no model starts far from the mean predictor.
     assert res.best_val_mae < 15.0
+
+
+def test_reseed_draws_as_torch_manual_seed_does():
+    """The per-batch reseed (CPU generator only, while CUDA is not initialised) gives the
+    draws torch.manual_seed gives, dropout's included."""
+    from brakedist.train.module import _reseed
+
+    torch.manual_seed(123)
+    a = (torch.rand(7), torch.nn.functional.dropout(torch.ones(64), 0.5))
+    torch.manual_seed(999)
+    _reseed(123)
+    b = (torch.rand(7), torch.nn.functional.dropout(torch.ones(64), 0.5))
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
