@@ -122,3 +122,30 @@ def test_predict_refuses_a_speed_for_a_model_that_reads_the_window_only(monkeypa
     monkeypatch.setattr(P, "load_predictor", lambda run: WindowOnly())
     with pytest.raises(InputError, match="--speed-mph needs an ordertrack"):
         P.predict_session(tmp_path / "model.onnx", tmp_path / "s.csv", speed_mph=30.0)
+
+
+def _fresh(models):
+    rows = [
+        {"model": m, "kind": k, "mae_ft": v, "mae_ci": [v - 0.1, v + 0.1],
+         "ratio_to_oracle": v / 1.2, "ratio_ci": [0.9, 1.1]}
+        for m, k, v in models
+    ]
+    return {"rows": rows, "n_sessions": 100, "n_windows": 400, "seed": 1001, "car_seed": 1,
+            "note": "fresh", "data": "/x", "length": 6288}
+
+
+def test_the_results_say_what_the_accelerometer_adds_over_a_speed_sensor():
+    from brakedist.experiments.results import speed_sensor_sentence
+    from brakedist.report.tables import fresh_table
+
+    plain = _fresh([("ordertrack", "ours", 1.3), ("nominal_speed", "reference", 2.0)])
+    assert speed_sensor_sentence(plain) is None and speed_sensor_sentence(None) is None
+    assert 'id="speed-sensor"' not in fresh_table({"fresh": plain})
+    both = _fresh([("ordertrack", "ours", 1.30), ("measured_speed", "reference", 1.25),
+                   ("ordertrack+speed", "fusion", 1.21)])
+    text = speed_sensor_sentence(both)
+    assert "1.25 ft [1.15, 1.35]" in text and "1.21 ft" in text and "1.30 ft" in text
+    assert "0.04 ft better" in text
+    worse = _fresh([("measured_speed", "reference", 1.20), ("ordertrack+speed", "fusion", 1.26)])
+    assert "0.06 ft worse" in speed_sensor_sentence(worse)
+    assert 'id="speed-sensor"' in fresh_table({"fresh": both})

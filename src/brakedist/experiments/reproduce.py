@@ -26,6 +26,7 @@ from brakedist.experiments.fresh import (
     LENGTH,
     fit_ordertrack,
     fresh_evaluation,
+    fusion_predict,
     simulated_with,
     speed_rmse_mph,
     union_tables,
@@ -34,6 +35,7 @@ from brakedist.experiments.intervals import interval_stage, read_oof
 from brakedist.experiments.peer import fit_peer, peer_predict
 from brakedist.experiments.profiles import ModelPlan, get_profile
 from brakedist.experiments.results import (
+    FUSION_NOTE,
     LEAK_SENTENCE,
     ORDERTRACK_NOTE,
     PAPER_FT,
@@ -188,6 +190,7 @@ def reproduce(
         refs: dict[str, list[dict]] = {}
         peer: list[dict] = []
         track: list[dict] = []
+        fused: list[dict] = []  # ordertrack+speed, where the data set has a speed channel
         t_track = 0.0
         for fold in folds:
             split = split_for(
@@ -220,6 +223,11 @@ def reproduce(
             tracker.save(ReproductionFolder(out).run("ordertrack", protocol, fold).ordertrack_npz)
             track.append(score(ds, split.test, det["distance_ft"]))
             keep_oof(protocol, "ordertrack", fold, (split.test.session, det["distance_ft"]))
+            if tracker.speed_fusion is not None:
+                fp = fusion_predict(tracker.speed_fusion, ds, split.test, det)
+                if fp is not None:
+                    fused.append(score(ds, split.test, fp))
+                    keep_oof(protocol, "ordertrack+speed", fold, (split.test.session, fp))
             rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
             if rm is not None:
                 speed_rmse.setdefault(protocol, []).append(rm)
@@ -243,6 +251,8 @@ def reproduce(
             f"{protocol:7s} ordertrack    MAE {row['mae_ft_mean']:.2f} "
             f"+- {row['mae_ft_std']:.2f} ft ({t_track:.0f} s)"
         )
+        if len(fused) == len(folds):
+            rows.append(model_row("ordertrack+speed", "fusion", protocol, fused, FUSION_NOTE))
         for plan in prof.models:
             t = time.time()
             fold_metrics = []

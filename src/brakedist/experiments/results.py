@@ -19,6 +19,11 @@ ORDERTRACK_NOTE = (
     "speed by log-frequency order tracking, surface by band levels, d = a v + b v^2 per "
     "surface; fitted on training and validation sessions (no choice made on them)"
 )
+FUSION_NOTE = (
+    "ordertrack's speed blended in log space with the recording's measured speed (weight "
+    "per surface picked on the tracker's out-of-session training speeds), then "
+    "d = a v + b v^2 per surface: a model with the speed channel as a second input"
+)
 FRESH_NOTE = (
     "every session-protocol fold model scored on fresh sessions of the same car (another "
     "seed, same car seed) that no training, selection or tuning touched, on windows "
@@ -158,6 +163,36 @@ def _ci(v, ci) -> str:
     return f"{v:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
 
 
+def speed_sensor_sentence(fresh: dict | None) -> str | None:
+    """What the accelerometer adds over a measured speed, on the fresh sessions; None
+    unless the set has a speed channel (``measured_speed`` and ``ordertrack+speed`` rows).
+
+    Args:
+        fresh: results.json's ``fresh`` section.
+    """
+    rows = {r["model"]: r for r in (fresh or {}).get("rows", [])}
+    if not {"measured_speed", "ordertrack+speed"} <= set(rows):
+        return None
+
+    def ft(name: str) -> str:
+        r = rows[name]
+        lo, hi = r["mae_ci"]
+        return f"{r['mae_ft']:.2f} ft [{lo:.2f}, {hi:.2f}]"
+
+    alone = f"; the accelerometer alone (`ordertrack`): {ft('ordertrack')}" if (
+        "ordertrack" in rows
+    ) else ""
+    gain = rows["measured_speed"]["mae_ft"] - rows["ordertrack+speed"]["mae_ft"]
+    return (
+        "What the accelerometer adds over a measured speed: a speed sensor alone "
+        f"(`measured_speed`, the surface given): {ft('measured_speed')}; the tracker fused "
+        f"with it (`ordertrack+speed`, the surface read off the window): "
+        f"{ft('ordertrack+speed')}{alone}. The fusion is {abs(gain):.2f} ft "
+        f"{'better' if gain > 0 else 'worse'} than the sensor alone (95 % intervals over "
+        "sessions, not of the difference)."
+    )
+
+
 def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
     """The fresh-sessions table and the speed estimate's error."""
     lines = ["", "## Fresh sessions of the same car", ""]
@@ -182,6 +217,9 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
             f"{'' if m is None else (f'{m / 1e6:.1f} M' if m >= 1e5 else f'{m / 1e3:.1f} k')} | "
             f"{r.get('n_fold_models', '')} |"
         )
+    sensor = speed_sensor_sentence(fresh)
+    if sensor:
+        lines += ["", sensor]
     lines += [
         "",
         "Speed estimate of `ordertrack` against truth.csv (RMSE over windows, mean over folds):",

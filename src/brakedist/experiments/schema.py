@@ -79,7 +79,7 @@ class ModelRow:
     """One model (or reference) on one protocol: fold mean and spread of its test errors."""
 
     model: str
-    kind: str  # reference | baseline | paper | ours | peer
+    kind: str  # reference | baseline | paper | ours | peer | fusion (a speed channel as input)
     protocol: str  # paper | session
     note: str
     n_folds: int

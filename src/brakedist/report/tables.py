@@ -11,6 +11,7 @@ import html
 import json
 from typing import Any
 
+from brakedist.experiments.results import speed_sensor_sentence
 from brakedist.report.collect import best_ours
 from brakedist.report.collect import is_number as _finite
 
@@ -107,6 +108,7 @@ def fresh_table(results: dict) -> str:
     fresh = results.get("fresh")
     if not fresh:
         return '<p class="muted" id="fresh-missing">No fresh-set evaluation in this run.</p>'
+    sensor = speed_sensor_sentence(fresh)
     body = []
     for r in sorted(fresh["rows"], key=lambda r: r["mae_ft"]):
         m = r.get("macs_per_window")
@@ -129,6 +131,7 @@ def fresh_table(results: dict) -> str:
         "<th>ratio to oracle [95 % CI]</th><th>speed RMSE (mph)</th>"
         "<th>mult-adds a window</th></tr></thead>"
         f"<tbody>{''.join(body)}</tbody></table></div>"
+        + (f'<p id="speed-sensor">{_e(sensor)}</p>' if sensor else "")
     )
 
 
