@@ -20,6 +20,8 @@ class _Stop(Exception):
 class _Tracker:
     """A stand-in for the fitted order tracker (its fit is not this test's)."""
 
+    speed_fusion = None  # fitted without a speed channel
+
     def predict_details(self, x):
         return {"distance_ft": np.zeros(len(x)), "speed_mps": np.zeros(len(x))}
 
@@ -103,3 +105,37 @@ def test_reproduce_refuses_devices_below_one(tmp_path):
     )
     assert res.exit_code == 2 and "--devices" in res.output and "Traceback" not in res.output
     assert not (tmp_path / "r").exists()  # refused before anything was simulated
+
+
+def test_reproduce_speed_channel_simulates_the_default_set_with_it(tmp_path, monkeypatch):
+    """--speed-channel reaches reproduce, which simulates the default set with the channel
+    (the fresh set inherits it from simulation.json); with --data it is refused."""
+    import brakedist.experiments.reproduce as rp
+    from brakedist.errors import InputError
+
+    seen = {}
+
+    def simulate(data, cfg, **kw):
+        seen["cfg"] = cfg
+        raise _Stop
+
+    monkeypatch.setattr(rp, "simulate_dataset", simulate)
+    with pytest.raises(_Stop):
+        rp.reproduce(None, tmp_path / "r", "quick", progress=False, speed_channel=True)
+    assert seen["cfg"].speed_channel is True
+    with pytest.raises(_Stop):
+        rp.reproduce(None, tmp_path / "r2", "quick", progress=False)
+    assert seen["cfg"].speed_channel is False
+    with pytest.raises(InputError, match="brings its own"):
+        rp.reproduce(tmp_path, tmp_path / "r3", "quick", progress=False, speed_channel=True)
+
+    got = {}
+
+    def fake(data, out, profile, **kw):
+        got.update(kw)
+        return SimpleNamespace(headline={})
+
+    monkeypatch.setattr(rp, "reproduce", fake)
+    args = ["reproduce", "--profile", "quick", "--quiet", "--out", str(tmp_path / "c")]
+    assert runner.invoke(app, [*args, "--speed-channel"]).exit_code == 0
+    assert got["speed_channel"] is True

@@ -320,6 +320,12 @@ def reproduce_cmd(
         help="Data-parallel processes for every training (GPUs, or CPU processes), as "
         "`train --devices`; the batch stays global.",
     ),
+    speed_channel: bool = typer.Option(
+        False,
+        "--speed-channel",
+        help="Simulate the default set with a CAN speed channel: the tables and the report "
+        "gain measured_speed (a speed sensor alone) and ordertrack+speed (fused with it).",
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Reproduce the paper and beat it honestly: sweep, references, models, both protocols,
@@ -335,7 +341,14 @@ def reproduce_cmd(
             raise InputError("--fresh-sessions must not be negative")
         PROFILES[profile] = replace(prof, fresh_sessions_per_surface=fresh_sessions)
     res = reproduce(
-        data, out, profile, seed=seed, progress=not quiet, fresh_seed=fresh_seed, devices=devices
+        data,
+        out,
+        profile,
+        seed=seed,
+        progress=not quiet,
+        fresh_seed=fresh_seed,
+        devices=devices,
+        speed_channel=speed_channel,
     )
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())

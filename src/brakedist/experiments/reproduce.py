@@ -120,6 +120,7 @@ def reproduce(
     report: bool = True,
     fresh_seed: int | None = None,
     devices: int = 1,
+    speed_channel: bool = False,
 ) -> Results:
     """Run everything and write RUN/results.json, RUN/results.md (and RUN/report.html).
 
@@ -134,12 +135,20 @@ def reproduce(
         report: write report.html at the end (when the report module is available).
         devices: data-parallel processes for every training it runs (the sweep's and the
             models'), as ``brakedist train --devices``: the batch stays global.
+        speed_channel: simulate the default set (and so its fresh set) with a CAN speed
+            channel (``simulate --speed-channel``): the tables gain ``measured_speed`` and
+            ``ordertrack+speed``. Only where ``data`` is None.
 
     Raises:
         InputError: ``devices`` below 1 (before anything is simulated or trained).
     """
     if devices < 1:
         raise InputError(f"--devices must be >= 1, got {devices}")
+    if speed_channel and data is not None:
+        raise InputError(
+            "--speed-channel simulates the default set with a speed channel; a given data "
+            "set brings its own (data_entry.csv's measured_speed_mph)"
+        )
     # As `train --devices`: only a value other than 1 goes into the runs' overrides, so a
     # run.json is as before otherwise.
     scale = {} if devices == 1 else {"devices": int(devices)}
@@ -150,7 +159,7 @@ def reproduce(
     timings: dict[str, float] = {}
     if data is None:
         data = ReproductionFolder(out).data
-        cfg = ProtocolConfig(seed=seed, **prof.sim)
+        cfg = ProtocolConfig(seed=seed, **{**prof.sim, "speed_channel": speed_channel})
         if not simulated_with(data, cfg):  # absent, or from another seed or profile
             console.log(f"simulating the default data set into {data}")
             simulate_dataset(data, cfg, progress=progress, force=True)
