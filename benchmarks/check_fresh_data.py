@@ -8,8 +8,10 @@ the oracle and aeon's MiniRocket; and one set at speeds never trained on (17 and
 car seed N). No CNN rows: they are the default profile's business. Writes
 benchmarks/results/fresh_data_check.json.
 
-Run: ``.venv/bin/python benchmarks/check_fresh_data.py [--seeds 1 2]`` (~6 min a seed on
-2 cores).
+Run: ``.venv/bin/python benchmarks/check_fresh_data.py [--seeds 1 2] [--speed-channel]``
+(~6 min a seed on 2 cores). ``--speed-channel``: the sets carry a CAN speed channel, so the
+fresh rows gain ``measured_speed`` (a speed sensor alone) and ``ordertrack+speed`` (the
+tracker fused with it); written to ``fresh_data_check_speed.json``.
 """
 
 from __future__ import annotations
@@ -58,9 +60,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="data set seeds")
     ap.add_argument(
-        "--out", type=Path, default=Path(__file__).parent / "results" / "fresh_data_check.json"
+        "--speed-channel",
+        action="store_true",
+        help="simulate the sets with a CAN speed channel (simulate --speed-channel): the "
+        "fresh rows gain measured_speed and ordertrack+speed",
     )
+    ap.add_argument("--out", type=Path, default=None, help="JSON to write (default: "
+                    "results/fresh_data_check.json, or fresh_data_check_speed.json)")
     args = ap.parse_args()
+    if args.out is None:
+        name = "fresh_data_check_speed.json" if args.speed_channel else "fresh_data_check.json"
+        args.out = Path(__file__).parent / "results" / name
 
     from brakedist.experiments import profiles as P
     from brakedist.experiments import reproduce as R
@@ -80,9 +90,8 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             from brakedist.sim import ProtocolConfig, simulate_dataset
 
-            data = simulate_dataset(
-                Path(tmp) / "data", ProtocolConfig(seed=seed, car_seed=seed), progress=False
-            )
+            cfg = ProtocolConfig(seed=seed, car_seed=seed, speed_channel=args.speed_channel)
+            data = simulate_dataset(Path(tmp) / "data", cfg, progress=False)
             res = R.reproduce(
                 data, Path(tmp) / "run", "fresh", seed=seed, progress=False, report=False
             ).to_dict()
@@ -100,6 +109,7 @@ def main() -> None:
             {
                 "seed": seed,
                 "car_seed": seed,
+                "speed_channel": args.speed_channel,
                 "fresh_seed": res["fresh"]["seed"],
                 "fresh_sessions": res["fresh"]["n_sessions"],
                 "fresh": fresh,
