@@ -7,10 +7,13 @@ writes benchmarks/results/reproduce_<profile>.json with the stage timings that
 CPU, it is meant for a GPU). ``--existing RUN`` reads the timings of a run already made
 instead of running again (same measurement, recorded by the run itself).
 
-``--estimate`` (for the ``paper`` profile, whose full run takes hours on a CPU) times ONE
-epoch of every run the profile makes, on fold 0 with all training windows at the
-profile's preset, and multiplies by the epochs and folds it would run; the JSON says
-it is an estimate. Simulation and loading are measured, not estimated.
+``--estimate`` (for the ``paper`` profile, whose full run takes hours on a CPU) times every
+run the profile makes with 1 and with 2 epochs, on fold 0 with all training windows at the
+profile's preset: the difference is one epoch's cost, the rest (building the model, the
+first batches' warm-up, the test evaluation, the files) is paid once a run, so a run of E
+epochs is estimated as ``fixed + E x epoch``, times the folds it would run (timing one
+epoch and multiplying by E, as this script did before, charged the fixed part E times).
+The JSON says it is an estimate. Simulation and loading are measured, not estimated.
 
 Run: ``.venv/bin/python benchmarks/bench_reproduce.py --profile default``
 """
@@ -99,7 +102,7 @@ def estimate(profile: str, data: Path | None) -> dict:
         ds = load_dataset(data)
         t_load = time.perf_counter() - t0
 
-        def one_epoch(model, protocol, length, preset, overrides, max_windows):
+        def timed(model, protocol, length, preset, overrides, max_windows, epochs):
             spec = RunSpec(
                 str(data),
                 model,
@@ -107,12 +110,19 @@ def estimate(profile: str, data: Path | None) -> dict:
                 0,
                 length,
                 preset,
-                overrides={**overrides, "epochs": 1},
+                overrides={**overrides, "epochs": epochs, "patience": epochs + 1},
                 max_train_windows=max_windows,
             )
             t = time.perf_counter()
-            train_run(spec, Path(tmp) / f"{model}_{protocol}_{length}", ds=ds, progress=False)
+            out = Path(tmp) / f"{model}_{protocol}_{length}_{epochs}"
+            train_run(spec, out, ds=ds, progress=False)
             return time.perf_counter() - t
+
+        def one_epoch(*args) -> tuple[float, float]:
+            """(per-epoch cost, once-a-run cost), s, from runs of 1 and 2 epochs."""
+            t1, t2 = timed(*args, 1), timed(*args, 2)
+            per = max(t2 - t1, 0.0)
+            return per, max(t1 - per, 0.0)
 
         from brakedist.train.config import TrainConfig
 
@@ -121,35 +131,41 @@ def estimate(profile: str, data: Path | None) -> dict:
         lengths = list(prof.sweep_lengths or sweep_lengths())
         for protocol in ("paper", "session"):
             for L in lengths:
-                s = one_epoch("linear", protocol, L, prof.sweep_preset, prof.sweep_overrides, None)
+                s, once = one_epoch(
+                    "linear", protocol, L, prof.sweep_preset, prof.sweep_overrides, None
+                )
                 rows.append(
                     {
                         "run": f"sweep linear L={L} {protocol}",
                         "epoch_s": round(s, 2),
+                        "once_s": round(once, 2),
                         "epochs": sweep_epochs,
                         "runs": 1,
                     }
                 )
-                total += s * sweep_epochs
+                total += once + s * sweep_epochs
         for plan in prof.models:
             epochs = TrainConfig.from_preset(plan.preset, **plan.overrides).epochs
             for protocol, folds in (("paper", prof.paper_folds), ("session", prof.session_folds)):
-                s = one_epoch(
+                s, once = one_epoch(
                     plan.name, protocol, None, plan.preset, plan.overrides, plan.max_train_windows
                 )
+                runs = len(folds) * (1 + len(plan.ensemble_seeds))
                 rows.append(
                     {
                         "run": f"{plan.name} {protocol}",
                         "epoch_s": round(s, 2),
+                        "once_s": round(once, 2),
                         "epochs": epochs,
-                        "runs": len(folds) * (1 + len(plan.ensemble_seeds)),
+                        "runs": runs,
                     }
                 )
-                total += s * epochs * len(folds) * (1 + len(plan.ensemble_seeds))
+                total += (once + s * epochs) * runs
     return {
-        "what": f"ESTIMATE of brakedist reproduce --profile {profile}: one timed epoch per run "
-        "(fold 0, the profile's preset and window budget) times its epochs and folds; "
-        "early stopping would only shorten it",
+        "what": f"ESTIMATE of brakedist reproduce --profile {profile}: each run timed with 1 "
+        "and 2 epochs (fold 0, the profile's preset and window budget); once-a-run cost + "
+        "epochs x the per-epoch difference, times its folds; early stopping would only "
+        "shorten it",
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "profile": profile,
         "simulate_s": round(t_sim, 2),
