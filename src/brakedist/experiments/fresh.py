@@ -62,26 +62,29 @@ def fit_speed_fusion(ds: Dataset, table: WindowTable, tracker: OrderTracker) -> 
         tracker: the fitted tracker (its ``out_of_session_speed_mps``).
     """
     vm = ds.measured_speeds_mph[table.session]
-    vt = getattr(tracker, "out_of_session_speed_mps", None)
+    vt = tracker.out_of_session_speed_mps
     if not np.isfinite(vm).all() or vt is None or len(vt) != len(table):
         return None
     s = table.session
     return SpeedFusion().fit(vt, vm * MPH, labels_for(ds, table), s, ds.surfaces[s])
 
 
-def fusion_predict(fusion: SpeedFusion, ds: Dataset, table: WindowTable, det: dict):
-    """``ordertrack+speed``'s distances on a set's windows (None without its speed channel).
+def fusion_predict(tracker: OrderTracker, ds: Dataset, table: WindowTable, det: dict):
+    """``ordertrack+speed``'s distances on a set's windows; None where the tracker has no
+    fusion (fitted without a speed channel) or the set has no speed channel.
 
     Args:
-        fusion: the fitted fusion.
+        tracker: the fitted tracker (its ``speed_fusion``).
         ds: the data set of the windows.
         table: its windows.
         det: the tracker's ``predict_details`` on those windows.
     """
     vm = ds.measured_speeds_mph[table.session]
-    if not np.isfinite(vm).all():
+    if tracker.speed_fusion is None or not np.isfinite(vm).all():
         return None
-    return fusion.predict(det["speed_mps"], vm * MPH, det["surface"], det["ood"])["distance_ft"]
+    return tracker.speed_fusion.predict(
+        det["speed_mps"], vm * MPH, det["surface"], det["ood"]
+    )["distance_ft"]
 
 
 def true_speeds(ds: Dataset, table: WindowTable) -> np.ndarray | None:
@@ -252,8 +255,7 @@ def fresh_evaluation(
             add(name, "reference", pred)
         det = trackers[fold].predict_details(xf)
         add("ordertrack", "ours", det["distance_ft"])
-        fusion = trackers[fold].speed_fusion
-        fused = None if fusion is None else fusion_predict(fusion, fds, ft, det)
+        fused = fusion_predict(trackers[fold], fds, ft, det)
         if fused is not None:
             add("ordertrack+speed", "fusion", fused)
         macs["ordertrack"] = trackers[fold].macs_per_window(LENGTH)["total"]

@@ -232,11 +232,10 @@ def reproduce(
             tracker.save(ReproductionFolder(out).run("ordertrack", protocol, fold).ordertrack_npz)
             track.append(score(ds, split.test, det["distance_ft"]))
             keep_oof(protocol, "ordertrack", fold, (split.test.session, det["distance_ft"]))
-            if tracker.speed_fusion is not None:
-                fp = fusion_predict(tracker.speed_fusion, ds, split.test, det)
-                if fp is not None:
-                    fused.append(score(ds, split.test, fp))
-                    keep_oof(protocol, "ordertrack+speed", fold, (split.test.session, fp))
+            fp = fusion_predict(tracker, ds, split.test, det)
+            if fp is not None:
+                fused.append(score(ds, split.test, fp))
+                keep_oof(protocol, "ordertrack+speed", fold, (split.test.session, fp))
             rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
             if rm is not None:
                 speed_rmse.setdefault(protocol, []).append(rm)

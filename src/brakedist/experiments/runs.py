@@ -27,6 +27,7 @@ from brakedist.experiments.ownership import LOCK_NAME, own_folder
 from brakedist.experiments.scoring import (
     reference_predictions,
     references_on,
+    references_with_mean,
     score,
     write_predictions,
 )
@@ -333,6 +334,4 @@ def _references(spec: RunSpec, ds: Dataset, table: WindowTable, data, progress: 
         train_ds = load_dataset(spec.dataset, progress=progress)
     except (InputError, OSError):
         return {}  # the run's own data set moved: no training labels to fit them on
-    train = split_for(train_ds, spec).train
-    y = labels_for(train_ds, train).astype(float)
-    return {"mean": np.full(len(table), y.mean()), **references_on(train_ds, train, ds, table)}
+    return references_with_mean(train_ds, split_for(train_ds, spec).train, ds, table)

@@ -59,9 +59,22 @@ def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
         ds: the data set.
         split: the split.
     """
-    out = {"mean": np.full(len(split.test), labels_for(ds, split.train).astype(float).mean())}
-    out.update(references_on(ds, split.train, ds, split.test))
-    return out
+    return references_with_mean(ds, split.train, ds, split.test)
+
+
+def references_with_mean(
+    train_ds: Dataset, train: WindowTable, test_ds: Dataset, test: WindowTable
+) -> dict[str, np.ndarray]:
+    """``mean`` (the training windows' mean label) and :func:`references_on`, on any set.
+
+    Args:
+        train_ds: the data set of the training windows.
+        train: training windows.
+        test_ds: the data set scored.
+        test: its windows.
+    """
+    y = labels_for(train_ds, train).astype(float)
+    return {"mean": np.full(len(test), y.mean()), **references_on(train_ds, train, test_ds, test)}
 
 
 def references_on(

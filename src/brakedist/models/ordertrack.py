@@ -64,6 +64,7 @@ class OrderTracker:
         self.state: dict[str, np.ndarray] | None = None
         self.surfaces: list[str] = []
         self.speed_fusion: SpeedFusion | None = None  # ordertrack+speed, where fitted
+        self.out_of_session_speed_mps: np.ndarray | None = None  # set by fit
 
     # -- geometry of the grid ----------------------------------------------------------
     def _grid(self, v_lo: float, v_hi: float) -> tuple[float, float]:
