@@ -326,6 +326,13 @@ def reproduce_cmd(
         help="Simulate the default set with a CAN speed channel: the tables and the report "
         "gain measured_speed (a speed sensor alone) and ordertrack+speed (fused with it).",
     ),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="Reuse the training runs already in --out with the same spec, settings and "
+        "data, and continue interrupted ones from their last checkpoint; the rest is "
+        "computed again.",
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Reproduce the paper and beat it honestly: sweep, references, models, both protocols,
@@ -349,6 +356,7 @@ def reproduce_cmd(
         fresh_seed=fresh_seed,
         devices=devices,
         speed_channel=speed_channel,
+        resume=resume,
     )
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())

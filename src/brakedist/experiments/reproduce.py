@@ -121,6 +121,7 @@ def reproduce(
     fresh_seed: int | None = None,
     devices: int = 1,
     speed_channel: bool = False,
+    resume: bool = False,
 ) -> Results:
     """Run everything and write RUN/results.json, RUN/results.md (and RUN/report.html).
 
@@ -138,6 +139,12 @@ def reproduce(
         speed_channel: simulate the default set (and so its fresh set) with a CAN speed
             channel (``simulate --speed-channel``): the tables gain ``measured_speed`` and
             ``ordertrack+speed``. Only where ``data`` is None.
+        resume: reuse every training run already in ``out`` with the same spec,
+            settings and data digest, and continue interrupted ones from their last
+            checkpoint (a long profile survives a stop); the reference rows, the tracker,
+            the fresh and robustness stages are computed again. ``timings`` gains
+            ``train_s`` (every run's own training seconds, reused ones included) and
+            ``reused_runs``.
 
     Raises:
         InputError: ``devices`` below 1 (before anything is simulated or trained).
@@ -179,8 +186,17 @@ def reproduce(
         overrides={**prof.sweep_overrides, **scale},
         seed=seed,
         progress=progress,
+        resume=resume,
     )
     timings["sweep_s"] = time.time() - t
+    train_s, reused = float(sweep.get("train_s", 0.0)), int(sweep.get("reused", 0))
+
+    def trained(m: dict) -> dict:
+        nonlocal train_s, reused
+        train_s += float(m.get("train_seconds", 0.0))
+        reused += bool(m.pop("reused", False))
+        return m
+
     console.log(f"sweep: chosen length {sweep['chosen_length']} (paper: {PAPER_LENGTH})")
 
     rows = []
@@ -277,11 +293,21 @@ def reproduce(
                     overrides={**plan.overrides, **scale},
                 )
                 fold_dir = ReproductionFolder(out).run(plan.name, protocol, fold)
-                fold_metrics.append(train_run(spec, fold_dir.path, ds=ds, progress=False))
+                fold_metrics.append(
+                    trained(train_run(spec, fold_dir.path, ds=ds, progress=False, reuse=resume))
+                )
                 keep_oof(protocol, plan.name, fold, read_oof(ds, fold_dir.predictions_csv))
                 for extra in plan.ensemble_seeds:
                     member = replace(spec, overrides={**spec.overrides, "seed": extra})
-                    train_run(member, fold_dir.seed_member(extra).path, ds=ds, progress=False)
+                    trained(
+                        train_run(
+                            member,
+                            fold_dir.seed_member(extra).path,
+                            ds=ds,
+                            progress=False,
+                            reuse=resume,
+                        )
+                    )
             note = (
                 f"preset {plan.preset}"
                 + (f", {plan.overrides}" if plan.overrides else "")
@@ -337,6 +363,8 @@ def reproduce(
         robust = robustness(chosen, prof.sim, *prof.robust_sessions, seed=seed, progress=progress)
         timings["robustness_s"] = time.time() - t
 
+    timings["train_s"] = train_s
+    timings["reused_runs"] = float(reused)
     timings["total_s"] = time.time() - t0
     results = {
         "profile": prof.name,

@@ -77,7 +77,8 @@ def headline_of(rows: list[dict], fresh: dict | None = None) -> dict:
     out = {"best_model": best["model"], "best_session_mae_ft": best["mae_ft_mean"]}
     if "oracle" in sess:
         out["oracle_session_mae_ft"] = sess["oracle"]["mae_ft_mean"]
-        out["ratio_to_oracle"] = best["mae_ft_mean"] / sess["oracle"]["mae_ft_mean"]
+        if sess["oracle"]["mae_ft_mean"] > 0:  # an exact truth.csv leaves no ratio to take
+            out["ratio_to_oracle"] = best["mae_ft_mean"] / sess["oracle"]["mae_ft_mean"]
     if fresh:
         by = {r["model"]: r for r in fresh["rows"]}
         own = [r for r in fresh["rows"] if r["kind"] == "ours"]

@@ -115,6 +115,7 @@ def train_run(
     *,
     ds: Dataset | None = None,
     resume: bool = False,
+    reuse: bool = False,
     progress: bool = True,
     logger: str | None = None,
 ) -> dict:
@@ -125,6 +126,11 @@ def train_run(
         out: run folder.
         ds: the loaded data set (loaded from ``spec.dataset`` when None).
         resume: continue an interrupted run from out/last.ckpt.
+        reuse: where ``out`` already holds this run (:func:`same_run`: the same spec,
+            length, training settings and data digest), return its metrics.json without
+            training; where it holds this run interrupted (a last.ckpt but no metrics),
+            continue it from last.ckpt. Anything else is trained anew. ``reproduce
+            --resume`` uses it.
         progress: progress bars.
         logger: a Lightning logger for the training (``csv``, ``tensorboard``,
             ``mlflow``; :mod:`brakedist.train.loggers`), or None.
@@ -148,8 +154,41 @@ def train_run(
     # The data set as an absolute, resolved path: run.json must mean the same from any
     # working directory (a relative "./d" would name another data set elsewhere).
     spec = replace(spec, dataset=str(Path(spec.dataset).resolve()))
-    with own_folder(out, keep_on_failure=resume) as folder:
-        return _train_run(spec, folder, length, ds, resume, progress, logger)
+    with own_folder(out, keep_on_failure=resume or reuse) as folder:
+        return _train_run(spec, folder, length, ds, resume, reuse, progress, logger)
+
+
+def _run_meta(spec: RunSpec, length: int, cfg: Any, ds: Dataset) -> dict:
+    """What run.json holds: the spec, length, settings and the data set's digest."""
+    return {
+        "spec": asdict(spec),
+        "length": length,
+        "train_config": cfg.to_dict(),
+        "data_digest": ds.digest(),
+    }
+
+
+def same_run(out: str | Path, meta: dict) -> str | None:
+    """Whether ``out`` already holds the run ``meta`` describes, and how far it got.
+
+    Args:
+        out: a run folder.
+        meta: the run.json the run would write (:func:`_run_meta`).
+
+    Returns:
+        ``"done"`` (run.json equal to ``meta``, with best.ckpt, metrics.json and
+        predictions.csv), ``"interrupted"`` (equal run.json and a last.ckpt, no metrics),
+        or None (anything else: absent, another spec, settings or data, unreadable).
+    """
+    f = RunFolder(out)
+    try:
+        if json.loads(f.run_json.read_text()) != json.loads(json.dumps(meta)):
+            return None
+    except (OSError, ValueError):
+        return None
+    if f.best_ckpt.is_file() and f.metrics_json.is_file() and f.predictions_csv.is_file():
+        return "done"
+    return "interrupted" if f.last_ckpt.is_file() else None
 
 
 def _train_run(
@@ -158,6 +197,7 @@ def _train_run(
     length: int,
     ds: Dataset | None,
     resume: bool,
+    reuse: bool,
     progress: bool,
     logger: str | None,
 ) -> dict:
@@ -178,10 +218,15 @@ def _train_run(
     norm = Normalizer.fit(ds, split.sessions("train").tolist())
     # The spec's seed fixes the split and, unless overrides name another, the training.
     cfg = TrainConfig.from_preset(spec.preset, **{"seed": spec.seed, **spec.overrides})
-    write_json(
-        RunFolder(out).run_json,
-        {"spec": asdict(spec), "length": length, "train_config": cfg.to_dict()},
-    )
+    meta = _run_meta(spec, length, cfg, ds)
+    state = same_run(out, meta) if reuse else None
+    if state == "done":
+        try:
+            return {**json.loads(RunFolder(out).metrics_json.read_text()), "reused": True}
+        except (OSError, ValueError):
+            state = None  # unreadable metrics: train it again
+    resume = resume or state == "interrupted"
+    write_json(RunFolder(out).run_json, meta)
     result = fit(
         spec.model,
         (gather(ds, train_table), labels_for(ds, train_table)),
@@ -212,8 +257,9 @@ def _train_run(
         n_train_windows=len(train_table),
         data=str(spec.dataset),
     )
-    write_json(RunFolder(out).metrics_json, m)
+    # metrics.json last: its presence marks a finished run (same_run).
     write_predictions(RunFolder(out).predictions_csv, ds, split.test, pred)
+    write_json(RunFolder(out).metrics_json, m)
     return m
 
 

@@ -26,6 +26,7 @@ def run_sweep(
     overrides: dict | None = None,
     seed: int = 0,
     progress: bool = True,
+    resume: bool = False,
 ) -> dict:
     """Train the linear baseline at each length and pick the length of lowest validation MAE.
 
@@ -42,12 +43,20 @@ def run_sweep(
         overrides: TrainConfig overrides (e.g. fewer epochs).
         seed: seed of splits and training.
         progress: a progress bar over the runs.
+        resume: reuse the runs already in ``out`` with the same spec, settings and data,
+            and continue interrupted ones (``train_run(reuse=True)``).
+
+    Returns:
+        The sweep's rows, chosen lengths, and ``train_s`` (the training seconds of its
+        runs, as each run measured them, reused ones included) and ``reused`` (how many
+        runs were reused).
     """
     from rich.progress import Progress  # rich's progress loads only when a sweep runs
 
     out = Path(out)
     lengths = list(lengths or sweep_lengths())
     rows = []
+    train_s, reused = 0.0, 0
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("length sweep (linear)", total=len(lengths) * len(protocols))
         for protocol in protocols:
@@ -63,7 +72,15 @@ def run_sweep(
                     overrides=dict(overrides or {}),
                 )
                 try:
-                    m = train_run(spec, sweep_run(out, protocol, L).path, ds=ds, progress=False)
+                    m = train_run(
+                        spec,
+                        sweep_run(out, protocol, L).path,
+                        ds=ds,
+                        progress=False,
+                        reuse=resume,
+                    )
+                    train_s += float(m.get("train_seconds", 0.0))
+                    reused += bool(m.get("reused"))
                     rows.append(
                         {
                             "protocol": protocol,
@@ -94,6 +111,8 @@ def run_sweep(
         "chosen_length": chosen.get("paper"),
         "chosen_by_protocol": chosen,
         "paper_chosen_length": PAPER_LENGTH,
+        "train_s": train_s,
+        "reused": reused,
     }
     lines = ["protocol,length,val_mae_ft,test_mae_ft,n_windows"]
     lines += [
