@@ -26,7 +26,8 @@ from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.registry import model_info
 from brakedist.models.speedfusion import SpeedFusion
 from brakedist.runfolder import ReproductionFolder
-from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+from brakedist.sim import ProtocolConfig, simulate_dataset
+from brakedist.sim.params import SimParams, params_from_tables
 from brakedist.train.checkpoint import load_checkpoint, predict
 from brakedist.units import MPH
 
@@ -199,6 +200,28 @@ def fresh_config(data: Path, prof: Any, seed: int, fresh_seed: int | None):
     return ProtocolConfig(**fields)
 
 
+def fresh_params(data: Path) -> SimParams:
+    """The physics the data set was simulated with (its simulation.json ``params``).
+
+    A fresh set of the same car must have the same physics as well as the same car seed:
+    a set simulated with ``--params`` gets fresh sessions from those parameters, not from
+    the defaults. Tables or fields a recipe lacks (written before they existed) are the
+    defaults.
+
+    Args:
+        data: the data set folder.
+
+    Raises:
+        InputError: a ``params`` table that is not a valid parameter set.
+    """
+    recipe = Path(data) / "simulation.json"
+    try:
+        saved = json.loads(recipe.read_text()).get("params", {})
+    except (OSError, ValueError, AttributeError):
+        return SimParams()
+    return params_from_tables(saved, str(recipe))
+
+
 def fresh_evaluation(
     ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress, keep=None
 ):
@@ -214,9 +237,10 @@ def fresh_evaluation(
         console.log("fresh-set evaluation skipped: the data set was not simulated here")
         return None
     fresh_dir = ReproductionFolder(out).fresh_data
-    if not simulated_with(fresh_dir, cfg):
+    params = fresh_params(data)
+    if not simulated_with(fresh_dir, cfg, params):
         console.log(f"simulating {2 * cfg.sessions_per_surface} fresh sessions into {fresh_dir}")
-        simulate_dataset(fresh_dir, cfg, load_params(), progress=progress, force=True)
+        simulate_dataset(fresh_dir, cfg, params, progress=progress, force=True)
     fds = load_dataset(fresh_dir)
     ft = build_windows(fds, range(fds.n_sessions), LENGTH, hop=LENGTH)
     xf = gather(fds, ft)
@@ -316,11 +340,13 @@ def fresh_evaluation(
     }
 
 
-def simulated_with(data: Path, cfg) -> bool:
-    """Whether ``data`` holds a complete data set simulated with exactly this protocol.
+def simulated_with(data: Path, cfg, params: SimParams | None = None) -> bool:
+    """Whether ``data`` holds a complete data set simulated with exactly this protocol and
+    these physics parameters (None: the defaults).
 
     A field the saved recipe lacks (written before the field existed) counts as its
-    default: every new protocol field defaults to what the simulator did before it.
+    default: every new protocol or parameter field defaults to what the simulator did
+    before it.
     """
 
     recipe = data / "simulation.json"
@@ -333,4 +359,9 @@ def simulated_with(data: Path, cfg) -> bool:
     if not isinstance(saved, dict):
         return False
     defaults = json.loads(json.dumps(asdict(ProtocolConfig()), default=list))
-    return {**defaults, **saved} == json.loads(json.dumps(asdict(cfg), default=list))
+    if {**defaults, **saved} != json.loads(json.dumps(asdict(cfg), default=list)):
+        return False
+    try:
+        return fresh_params(data) == (params or SimParams())
+    except InputError:
+        return False

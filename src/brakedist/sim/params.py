@@ -333,6 +333,23 @@ def load_params(path: str | Path | None = None) -> SimParams:
         raise InputError("parameter file not found", file=source) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise InputError(f"not valid TOML ({err})", file=source) from None
+    return params_from_tables(data, source)
+
+
+def params_from_tables(data: dict[str, Any], source: str) -> SimParams:
+    """Defaults, overridden by tables as a ``--params`` TOML file or a data set's
+    ``simulation.json`` ``params`` (:meth:`SimParams.to_dict`) holds them.
+
+    Args:
+        data: table name -> {field: value} (``road`` -> surface -> {field: value}).
+        source: where the tables came from (named in errors).
+
+    Raises:
+        InputError: an unknown table or field, or a value of the wrong type.
+    """
+    params = SimParams()
+    if not isinstance(data, dict):
+        raise InputError("parameters must be a table of tables", file=source)
     groups = {}
     for key, table in data.items():
         if key == "road":
