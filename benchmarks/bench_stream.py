@@ -73,18 +73,35 @@ def _rss_mb(pid: int) -> float | None:
 
 
 def measure(
-    model: str, session_csv: str, span: tuple[int, int], seconds: float,
-    sample_every_s: float = 5.0, paced: bool = False,
+    model: str,
+    session_csv: str,
+    span: tuple[int, int],
+    seconds: float,
+    sample_every_s: float = 5.0,
+    paced: bool = False,
 ) -> dict:
     """Stream ``seconds`` of rows through ``brakedist stream model``; latency and RSS."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     gen = subprocess.Popen(
-        [sys.executable, "-c", GEN, session_csv, str(seconds), str(span[0]), str(span[1]),
-         "1" if paced else "0"],
+        [
+            sys.executable,
+            "-c",
+            GEN,
+            session_csv,
+            str(seconds),
+            str(span[0]),
+            str(span[1]),
+            "1" if paced else "0",
+        ],
         stdout=subprocess.PIPE,
     )
-    st = subprocess.Popen([str(BIN), "stream", model], stdin=gen.stdout,
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    st = subprocess.Popen(
+        [str(BIN), "stream", model],
+        stdin=gen.stdout,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
     gen.stdout.close()
     t0 = time.perf_counter()
     lat, cpu, flags, rss, kinds = [], [], 0, [], {}
@@ -144,14 +161,31 @@ def _quick_model(tmp: Path) -> tuple[list[str], Path]:
     """Train a small specnet run and export it: ([model.onnx, RUN], its data set)."""
     data = tmp / "data"
     run = tmp / "run"
-    subprocess.run([str(BIN), "simulate", str(data), "--sessions-per-surface", "3", "--quiet"],
-                   check=True)
-    subprocess.run([str(BIN), "train", str(data), "--model", "specnet", "--preset", "quick",
-                    "--quiet", "--out", str(run)], check=True, stdout=subprocess.DEVNULL)
-    subprocess.run([str(BIN), "calibrate", str(run), "--data", str(data), "--quiet"],
-                   check=True, stdout=subprocess.DEVNULL)
-    subprocess.run([str(BIN), "export", str(run), "--quiet"], check=True,
-                   stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [str(BIN), "simulate", str(data), "--sessions-per-surface", "3", "--quiet"], check=True
+    )
+    subprocess.run(
+        [
+            str(BIN),
+            "train",
+            str(data),
+            "--model",
+            "specnet",
+            "--preset",
+            "quick",
+            "--quiet",
+            "--out",
+            str(run),
+        ],
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
+    subprocess.run(
+        [str(BIN), "calibrate", str(run), "--data", str(data), "--quiet"],
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
+    subprocess.run([str(BIN), "export", str(run), "--quiet"], check=True, stdout=subprocess.DEVNULL)
     return [str(run / "model.onnx"), str(run)], data
 
 
@@ -167,12 +201,24 @@ def _span(data: Path, csv_name: str) -> tuple[int, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", nargs="*", default=None, help="model files (MODEL.onnx, RUN)")
-    ap.add_argument("--data", default=None, help="data set whose first session is looped "
-                    "(its valid span; default: simulated)")
-    ap.add_argument("--seconds", type=float, nargs="+", default=[3600.0],
-                    help="stream length, s (one for all models, or one per model)")
-    ap.add_argument("--paced-seconds", type=float, default=120.0,
-                    help="length of the second run per model, rows at the sensor's pace")
+    ap.add_argument(
+        "--data",
+        default=None,
+        help="data set whose first session is looped (its valid span; default: simulated)",
+    )
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        nargs="+",
+        default=[3600.0],
+        help="stream length, s (one for all models, or one per model)",
+    )
+    ap.add_argument(
+        "--paced-seconds",
+        type=float,
+        default=120.0,
+        help="length of the second run per model, rows at the sensor's pace",
+    )
     ap.add_argument("--out", default=str(OUT))
     a = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-stream-") as tmp:
@@ -192,24 +238,26 @@ def main() -> None:
             ap.error("--seconds: one value, or one per model")
         for m, sec in zip(models, secs, strict=True):
             for paced in (False, True):
-                r = measure(m, str(session), span, a.paced_seconds if paced else sec,
-                            paced=paced)
+                r = measure(m, str(session), span, a.paced_seconds if paced else sec, paced=paced)
                 r["looped_span_rows"] = list(span)
                 r["p99_fraction_of_hop"] = r["latency_ms"]["p99"] / hop_ms
                 runs.append(r)
                 lt = r["latency_ms"]
-                print(f"{m} ({'paced' if paced else 'flood'}): p50 {lt['p50']:.2f} ms, "
-                      f"p99 {lt['p99']:.2f} ms ({r['p99_fraction_of_hop']:.1%} of the "
-                      f"{hop_ms:.2f} ms hop), CPU p99 {r['cpu_ms']['p99']:.2f} ms, RSS "
-                      f"{r['rss_mb_settled_first']} -> {r['rss_mb_last']} MB over "
-                      f"{r['stream_seconds_reached']:.0f} s of stream in "
-                      f"{r['wall_seconds']:.0f} s", flush=True)
+                print(
+                    f"{m} ({'paced' if paced else 'flood'}): p50 {lt['p50']:.2f} ms, "
+                    f"p99 {lt['p99']:.2f} ms ({r['p99_fraction_of_hop']:.1%} of the "
+                    f"{hop_ms:.2f} ms hop), CPU p99 {r['cpu_ms']['p99']:.2f} ms, RSS "
+                    f"{r['rss_mb_settled_first']} -> {r['rss_mb_last']} MB over "
+                    f"{r['stream_seconds_reached']:.0f} s of stream in "
+                    f"{r['wall_seconds']:.0f} s",
+                    flush=True,
+                )
     res = {
         "hop_ms": hop_ms,
         "goal": "p99 latency < 10 % of the hop; RSS flat over a one-hour stream",
         "runs": runs,
         "note": "2 shared CPU cores, OMP_NUM_THREADS=1 for the stream; the generator and the "
-                "stream share the cores, so latencies are upper bounds",
+        "stream share the cores, so latencies are upper bounds",
     }
     from brakedist.io import write_json
 

@@ -65,8 +65,13 @@ def main() -> None:
         help="simulate the sets with a CAN speed channel (simulate --speed-channel): the "
         "fresh rows gain measured_speed and ordertrack+speed",
     )
-    ap.add_argument("--out", type=Path, default=None, help="JSON to write (default: "
-                    "results/fresh_data_check.json, or fresh_data_check_speed.json)")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="JSON to write (default: "
+        "results/fresh_data_check.json, or fresh_data_check_speed.json)",
+    )
     args = ap.parse_args()
     if args.out is None:
         name = "fresh_data_check_speed.json" if args.speed_channel else "fresh_data_check.json"

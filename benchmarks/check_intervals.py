@@ -45,8 +45,10 @@ def _score_set(pred, path: str, L: int, fs: float) -> dict:
         s.append(np.full(len(t), i))
         surf.append(np.full(len(t), ds.entries[i].surface))
         spec.append(guards.log_spectrum(x, fs))
-    return {k: np.concatenate(v) for k, v in
-            dict(pred=p, label=y, session=s, surface=surf, spec=spec).items()}
+    return {
+        k: np.concatenate(v)
+        for k, v in dict(pred=p, label=y, session=s, surface=surf, spec=spec).items()
+    }
 
 
 def main() -> None:
@@ -76,41 +78,54 @@ def main() -> None:
         c, t = sets[cal_name], sets[test_name]
         ood = guards.fit_reference(tr_spec, tr_sess, c["spec"], fs, L)
         cal = fit_calibration(
-            np.abs(c["pred"] - c["label"]), c["session"], c["surface"],
-            (float(labels.min()), float(labels.max())), ood=ood,
+            np.abs(c["pred"] - c["label"]),
+            c["session"],
+            c["surface"],
+            (float(labels.min()), float(labels.max())),
+            ood=ood,
         )
         d = guards.ood_distance(t["spec"], np.asarray(ood["reference_db"]))
-        pairs.append({
-            "calibrated_on": cal_name,
-            "measured_on": test_name,
-            "half_width_ft": cal.to_dict()["half_width_ft"],
-            "coverage": coverage(t["pred"], t["label"], t["session"], t["surface"], cal),
-            "coverage_surface_unknown": coverage(
-                t["pred"], t["label"], t["session"], t["surface"], cal, surface_known=False
-            ),
-            "ood_threshold_db": ood["threshold_db"],
-            "ood_flag_rate_fresh": float(np.mean(d > ood["threshold_db"])),
-        })
+        pairs.append(
+            {
+                "calibrated_on": cal_name,
+                "measured_on": test_name,
+                "half_width_ft": cal.to_dict()["half_width_ft"],
+                "coverage": coverage(t["pred"], t["label"], t["session"], t["surface"], cal),
+                "coverage_surface_unknown": coverage(
+                    t["pred"], t["label"], t["session"], t["surface"], cal, surface_known=False
+                ),
+                "ood_threshold_db": ood["threshold_db"],
+                "ood_flag_rate_fresh": float(np.mean(d > ood["threshold_db"])),
+            }
+        )
     # Leave one set out: calibrate on all the others pooled (more sessions per surface).
     pooled = []
     if len(sets) > 2:
         for test_name in sets:
             others = [n for n in sets if n != test_name]
-            c = {k: np.concatenate([sets[n][k] for n in others])
-                 for k in ("pred", "label", "surface")}
+            c = {
+                k: np.concatenate([sets[n][k] for n in others])
+                for k in ("pred", "label", "surface")
+            }
             # Session ids are per set: offset them so two sets' sessions stay apart.
             c["session"] = np.concatenate(
                 [sets[n]["session"] + 1_000_000 * j for j, n in enumerate(others)]
             )
             t = sets[test_name]
-            cal = fit_calibration(np.abs(c["pred"] - c["label"]), c["session"], c["surface"],
-                                  (float(labels.min()), float(labels.max())))
-            pooled.append({
-                "calibrated_on": others,
-                "measured_on": test_name,
-                "half_width_ft": cal.to_dict()["half_width_ft"],
-                "coverage": coverage(t["pred"], t["label"], t["session"], t["surface"], cal),
-            })
+            cal = fit_calibration(
+                np.abs(c["pred"] - c["label"]),
+                c["session"],
+                c["surface"],
+                (float(labels.min()), float(labels.max())),
+            )
+            pooled.append(
+                {
+                    "calibrated_on": others,
+                    "measured_on": test_name,
+                    "half_width_ft": cal.to_dict()["half_width_ft"],
+                    "coverage": coverage(t["pred"], t["label"], t["session"], t["surface"], cal),
+                }
+            )
     summary = {}
     for s in sorted({k for p in pairs for k in p["coverage"]}):
         summary[s] = {}
@@ -137,8 +152,10 @@ def main() -> None:
     R = np.asarray(ref["reference_db"])
     for name, s in sets.items():
         d = guards.ood_distance(s["spec"], R)
-        ood_cases[f"fresh {name}"] = {"flag_rate": float(np.mean(d > ref["threshold_db"])),
-                                      "distance_p50_db": float(np.median(d))}
+        ood_cases[f"fresh {name}"] = {
+            "flag_rate": float(np.mean(d > ref["threshold_db"])),
+            "distance_p50_db": float(np.median(d)),
+        }
     if a.tyre:
         ty = _score_set(pred, a.tyre, L, fs)
         d = guards.ood_distance(ty["spec"], R)
@@ -159,12 +176,17 @@ def main() -> None:
     res = {
         "run": str(Path(a.run).resolve()),
         "model": pred.contract.get("model"),
-        "sets": {k: {"sessions": int(np.unique(v["session"]).size), "windows": int(v["pred"].size),
-                     "mae_ft": float(np.mean(np.abs(v["pred"] - v["label"])))}
-                 for k, v in sets.items()},
+        "sets": {
+            k: {
+                "sessions": int(np.unique(v["session"]).size),
+                "windows": int(v["pred"].size),
+                "mae_ft": float(np.mean(np.abs(v["pred"] - v["label"]))),
+            }
+            for k, v in sets.items()
+        },
         "method": "split conformal on |error| per window, each session weighted once "
-                  "(pooled CDF), Mondrian by surface; coverage = mean over sessions of the "
-                  "share of covered windows",
+        "(pooled CDF), Mondrian by surface; coverage = mean over sessions of the "
+        "share of covered windows",
         "summary_by_surface": summary,
         "pairs": pairs,
         "pooled": pooled,
@@ -174,9 +196,14 @@ def main() -> None:
     }
     write_json(a.out, res)
     for s, d in summary.items():
-        print(s, {k: f"{v['coverage_mean']:.3f} [{v['coverage_min']:.3f}, "
-                     f"{v['coverage_max']:.3f}] width {v['mean_width_ft']:.2f}"
-                  for k, v in d.items()})
+        print(
+            s,
+            {
+                k: f"{v['coverage_mean']:.3f} [{v['coverage_min']:.3f}, "
+                f"{v['coverage_max']:.3f}] width {v['mean_width_ft']:.2f}"
+                for k, v in d.items()
+            },
+        )
     print({k: round(v["flag_rate"], 3) for k, v in ood_cases.items()})
 
 

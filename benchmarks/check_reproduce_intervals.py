@@ -94,8 +94,13 @@ def main() -> None:
     trackers = {}
     for fold in folds:
         spec = RunSpec(
-            dataset=data, model="linear", protocol="session", fold=fold, length=PAPER_LENGTH,
-            seed=seed, k=prof.k,
+            dataset=data,
+            model="linear",
+            protocol="session",
+            fold=fold,
+            length=PAPER_LENGTH,
+            seed=seed,
+            k=prof.k,
         )
         split = split_for(ds, spec)
         for name, pred in reference_predictions(ds, split).items():

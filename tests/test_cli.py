@@ -70,8 +70,19 @@ def test_train_and_evaluate_json_keep_stdout_clean(
     r = runner.invoke(app, ["evaluate", str(run), "--quiet"])
     assert r.exit_code == 0 and "references (window MAE): mean " in r.stdout, r.output
     # Another data set: the references are still fitted on the run's training windows.
-    r = runner.invoke(app, ["evaluate", str(run), "--data", str(tiny_dataset), "--json",
-                            "--quiet", "--out", str(tmp_path / "ext")])
+    r = runner.invoke(
+        app,
+        [
+            "evaluate",
+            str(run),
+            "--data",
+            str(tiny_dataset),
+            "--json",
+            "--quiet",
+            "--out",
+            str(tmp_path / "ext"),
+        ],
+    )
     assert r.exit_code == 0, r.output
     ext = json.loads(r.stdout)["references"]
     every = build_windows(ds, range(ds.n_sessions), 2000)

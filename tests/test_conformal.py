@@ -56,9 +56,7 @@ def _sessions(rng, n, sigma_session, sigma_window, surface):
 
 def test_coverage_on_new_sessions_is_nominal_per_surface():
     rng = np.random.default_rng(0)
-    parts = [
-        _sessions(rng, 300, 1.0, 0.5, "asphalt"), _sessions(rng, 300, 2.0, 0.3, "concrete")
-    ]
+    parts = [_sessions(rng, 300, 1.0, 0.5, "asphalt"), _sessions(rng, 300, 2.0, 0.3, "concrete")]
     cal = fit_calibration(
         np.concatenate([np.abs(p - y) for p, y, _, _ in parts]),
         np.concatenate([s + 1000 * i for i, (_, _, s, _) in enumerate(parts)]),
@@ -79,8 +77,10 @@ def test_coverage_on_new_sessions_is_nominal_per_surface():
 
 def test_interval_rules_withhold_and_widen():
     cal = Calibration(
-        {"asphalt": {"80": 1.0, "90": 2.0, "95": 3.0}, "concrete": {"80": 2.0, "90": 4.0,
-                                                                    "95": 5.0}},
+        {
+            "asphalt": {"80": 1.0, "90": 2.0, "95": 3.0},
+            "concrete": {"80": 2.0, "90": 4.0, "95": 5.0},
+        },
         {"asphalt": 30, "concrete": 30},
         (10.0, 40.0),
     )

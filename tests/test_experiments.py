@@ -143,8 +143,17 @@ def test_evaluate_on_another_data_set_keeps_the_runs_own_results(trained):
 
 
 def test_train_rejects_a_length_the_model_cannot_take(tiny_dataset, tmp_path):
-    res = cli("train", tiny_dataset, "--model", "resnet1d_gap", "--length", 8, "--quiet",
-              "--out", tmp_path / "r")
+    res = cli(
+        "train",
+        tiny_dataset,
+        "--model",
+        "resnet1d_gap",
+        "--length",
+        8,
+        "--quiet",
+        "--out",
+        tmp_path / "r",
+    )
     assert_one_line_error(res, "cannot take windows of 8")
 
 

@@ -81,7 +81,7 @@ def test_spectral_guard_flags_a_sine_sweep_not_more_of_the_same():
     assert guards.window_flags(same, np.full(10, 20.0), cal, FS) == [[]] * 10
     t = np.arange(L) / FS
     sweep = 0.02 * np.sin(2 * np.pi * (100 * t + 0.5 * 4900 / t[-1] * t**2))
-    x = (np.tile(sweep, (1, 3, 1)) + 1e-3 * np.random.default_rng(1).standard_normal((1, 3, L)))
+    x = np.tile(sweep, (1, 3, 1)) + 1e-3 * np.random.default_rng(1).standard_normal((1, 3, L))
     assert guards.window_flags(x.astype(np.float32), np.array([20.0]), cal, FS) == [
         ["ood_spectrum"]
     ]
@@ -134,12 +134,17 @@ def test_predict_file_resamples_a_close_rate_and_annotates_each_window(tmp_path)
     t = np.arange(n) / rate
     x = (0.01 * np.random.default_rng(0).standard_normal((n, 3))).astype(np.float32)
     path = tmp_path / "s.csv"
-    path.write_text("time_s,ax_g,ay_g,az_g\n" + "".join(
-        f"{ti:.9f},{a:.7g},{b:.7g},{c:.7g}\n" for ti, (a, b, c) in zip(t, x, strict=True)
-    ))
+    path.write_text(
+        "time_s,ax_g,ay_g,az_g\n"
+        + "".join(f"{ti:.9f},{a:.7g},{b:.7g},{c:.7g}\n" for ti, (a, b, c) in zip(t, x, strict=True))
+    )
     ses = np.repeat(np.arange(40), 3)
-    cal = fit_calibration(np.abs(np.random.default_rng(1).standard_normal(ses.size)), ses,
-                          np.where(ses < 20, "asphalt", "concrete"), (0.0, 100.0)).to_dict()
+    cal = fit_calibration(
+        np.abs(np.random.default_rng(1).standard_normal(ses.size)),
+        ses,
+        np.where(ses < 20, "asphalt", "concrete"),
+        (0.0, 100.0),
+    ).to_dict()
     res = predict_file(_StandIn(cal), path, surface="asphalt")
     w = res["windows"]
     assert len(w) == (int(0.9 * FS) - L) // (L // 2) + 1

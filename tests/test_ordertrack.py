@@ -308,20 +308,23 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
     tracker.save(plain)
     with pytest.raises(InputError, match="without a speed channel"):
         load_predictor(plain).use_measured_speed(9.0)
-    tracker.speed_fusion = SpeedFusion().fit(tracker.out_of_session_speed_mps, vtrue * 1.01,
-                                             y, g, s)
+    tracker.speed_fusion = SpeedFusion().fit(
+        tracker.out_of_session_speed_mps, vtrue * 1.01, y, g, s
+    )
     try:
         tracker.save(tmp_path / "fused.npz")
     finally:
         tracker.speed_fusion = None
     pred = load_predictor(tmp_path / "fused.npz")
     assert pred.tracker.speed_fusion.weight == pytest.approx(
-        SpeedFusion.from_dict(pred.tracker.speed_fusion.to_dict()).weight)
+        SpeedFusion.from_dict(pred.tracker.speed_fusion.to_dict()).weight
+    )
     before = pred.predict(Xt[:4])
     pred.use_measured_speed(9.0)
     det = pred.tracker.predict_details(Xt[:4])
-    want = pred.tracker.speed_fusion.predict(det["speed_mps"], np.full(4, 9.0), det["surface"],
-                                             det["ood"])["distance_ft"]
+    want = pred.tracker.speed_fusion.predict(
+        det["speed_mps"], np.full(4, 9.0), det["surface"], det["ood"]
+    )["distance_ft"]
     np.testing.assert_allclose(pred.predict(Xt[:4]), want, rtol=1e-12)
     assert not np.allclose(pred.predict(Xt[:4]), before)
     with pytest.raises(InputError, match="not finite"):

@@ -110,16 +110,16 @@ def test_cv_plus_is_the_order_statistic_over_fold_models():
     session = np.array([0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8])
     fold = session // 3
     surface = np.array(["a"] * err.size)
-    lo, hi = cv_plus(np.array([[10.0], [20.0], [30.0]]), np.array(["a"]), err, fold, session,
-                     surface, 0.8)
+    lo, hi = cv_plus(
+        np.array([[10.0], [20.0], [30.0]]), np.array(["a"]), err, fold, session, surface, 0.8
+    )
     assert (lo[0], hi[0]) == (8.0, 38.0)
     # Equal fold predictions: CV+ is the prediction +- the split-conformal half-width.
     lo, hi = cv_plus(np.full((3, 1), 20.0), np.array(["a"]), err, fold, session, surface, 0.8)
     q = session_quantile(err, session, 0.8)
     assert q == 8.0 and (lo[0], hi[0]) == (20.0 - q, 20.0 + q)
     # Too few sessions for the level (95 % needs 19): withheld; an uncalibrated surface too.
-    lo, hi = cv_plus(np.full((3, 2), 20.0), np.array(["a", "b"]), err, fold, session, surface,
-                     0.95)
+    lo, hi = cv_plus(np.full((3, 2), 20.0), np.array(["a", "b"]), err, fold, session, surface, 0.95)
     assert np.isnan(lo).all() and np.isnan(hi).all()
 
 
@@ -139,9 +139,19 @@ def test_expected_spread_matches_split_conformal_by_simulation():
 def _results(section: dict | None) -> dict:
     """A minimal results.json around an intervals section."""
     return {
-        "profile": "quick", "profile_note": "stand-in", "data": "/nonexistent", "dataset": {},
-        "seed": 0, "config": {}, "versions": {}, "timings": {"total_s": 1.0}, "paper": {},
-        "leak": "leak", "sweep": {}, "rows": [], "intervals": section,
+        "profile": "quick",
+        "profile_note": "stand-in",
+        "data": "/nonexistent",
+        "dataset": {},
+        "seed": 0,
+        "config": {},
+        "versions": {},
+        "timings": {"total_s": 1.0},
+        "paper": {},
+        "leak": "leak",
+        "sweep": {},
+        "rows": [],
+        "intervals": section,
     }
 
 

@@ -173,17 +173,20 @@ def test_ordertrack_says_when_its_tones_are_not_the_learned_ones(tmp_path):
     # floor (the floor is a 5 % quantile of real matches, so not all of them do).
     assert any("ood_tones" in f for f in flags[4:]) and not any("ood_tones" in f for f in flags[:4])
     cal = Calibration(
-        {"asphalt": {"80": 1.0, "90": 2.0, "95": 3.0}, "concrete": {"80": 1.0, "90": 2.0,
-                                                                    "95": 3.0}},
+        {
+            "asphalt": {"80": 1.0, "90": 2.0, "95": 3.0},
+            "concrete": {"80": 1.0, "90": 2.0, "95": 3.0},
+        },
         {"asphalt": 30, "concrete": 30},
         (0.0, 1000.0),
     ).to_dict()
     notes = annotate(x, out, cal, FS, model_flags=flags)
     for note, f in zip(notes, flags, strict=True):
         assert set(f) <= set(note["flags"])
-        assert (note["interval_ft"] is None) == ("ood_tones" in note["flags"] or any(
-            w in note["flags"] for w in ("nonfinite", "clipped", "flat", "ood_spectrum")
-        ))
+        assert (note["interval_ft"] is None) == (
+            "ood_tones" in note["flags"]
+            or any(w in note["flags"] for w in ("nonfinite", "clipped", "flat", "ood_spectrum"))
+        )
     assert any(n["interval_ft"] is not None for n in notes[:4])
 
 

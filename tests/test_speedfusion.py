@@ -91,8 +91,9 @@ def test_state_round_trips_and_malformed_states_are_refused():
     f = SpeedFusion().fit(vt, vm, y, g, s)
     assert set(f.train_mae_ft["asphalt"]) == {f"{w:g}" for w in WEIGHTS}
     g2 = SpeedFusion.from_dict(f.to_dict())
-    np.testing.assert_array_equal(g2.predict(vt, vm, s)["distance_ft"],
-                                  f.predict(vt, vm, s)["distance_ft"])
+    np.testing.assert_array_equal(
+        g2.predict(vt, vm, s)["distance_ft"], f.predict(vt, vm, s)["distance_ft"]
+    )
     with pytest.raises(InputError):
         SpeedFusion.from_dict({"weight": {"asphalt": 2.0}, "dist_coef": {"asphalt": [1, 2]}})
     with pytest.raises(InputError):
@@ -126,12 +127,26 @@ def test_predict_refuses_a_speed_for_a_model_that_reads_the_window_only(monkeypa
 
 def _fresh(models):
     rows = [
-        {"model": m, "kind": k, "mae_ft": v, "mae_ci": [v - 0.1, v + 0.1],
-         "ratio_to_oracle": v / 1.2, "ratio_ci": [0.9, 1.1]}
+        {
+            "model": m,
+            "kind": k,
+            "mae_ft": v,
+            "mae_ci": [v - 0.1, v + 0.1],
+            "ratio_to_oracle": v / 1.2,
+            "ratio_ci": [0.9, 1.1],
+        }
         for m, k, v in models
     ]
-    return {"rows": rows, "n_sessions": 100, "n_windows": 400, "seed": 1001, "car_seed": 1,
-            "note": "fresh", "data": "/x", "length": 6288}
+    return {
+        "rows": rows,
+        "n_sessions": 100,
+        "n_windows": 400,
+        "seed": 1001,
+        "car_seed": 1,
+        "note": "fresh",
+        "data": "/x",
+        "length": 6288,
+    }
 
 
 def test_the_results_say_what_the_accelerometer_adds_over_a_speed_sensor():
@@ -141,8 +156,13 @@ def test_the_results_say_what_the_accelerometer_adds_over_a_speed_sensor():
     plain = _fresh([("ordertrack", "ours", 1.3), ("nominal_speed", "reference", 2.0)])
     assert speed_sensor_sentence(plain) is None and speed_sensor_sentence(None) is None
     assert 'id="speed-sensor"' not in fresh_table({"fresh": plain})
-    both = _fresh([("ordertrack", "ours", 1.30), ("measured_speed", "reference", 1.25),
-                   ("ordertrack+speed", "fusion", 1.21)])
+    both = _fresh(
+        [
+            ("ordertrack", "ours", 1.30),
+            ("measured_speed", "reference", 1.25),
+            ("ordertrack+speed", "fusion", 1.21),
+        ]
+    )
     text = speed_sensor_sentence(both)
     assert "1.25 ft [1.15, 1.35]" in text and "1.21 ft" in text and "1.30 ft" in text
     assert "0.04 ft better" in text

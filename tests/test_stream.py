@@ -38,8 +38,7 @@ def _signal(n, seed=0):
 def _csv_lines(sig, fs=FS, t0=0.0):
     t = t0 + np.arange(len(sig)) / fs
     rows = [
-        f"{ti:.9f},{a:.9g},{b:.9g},{c:.9g}\n".encode()
-        for ti, (a, b, c) in zip(t, sig, strict=True)
+        f"{ti:.9f},{a:.9g},{b:.9g},{c:.9g}\n".encode() for ti, (a, b, c) in zip(t, sig, strict=True)
     ]
     return [b"time_s,ax_g,ay_g,az_g\n", *rows]
 
@@ -190,8 +189,9 @@ def test_calibrate_evaluate_and_stream_commands_end_to_end(tiny_dataset, tmp_pat
     args = ["train", str(tiny_dataset), "--model", "linear", "--preset", "quick"]
     r = runner.invoke(app, [*args, "--length", "2000", "--out", str(run), "--quiet"])
     assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["calibrate", str(run), "--data", str(tiny_dataset), "--json",
-                            "--quiet"])
+    r = runner.invoke(
+        app, ["calibrate", str(run), "--data", str(tiny_dataset), "--json", "--quiet"]
+    )
     assert r.exit_code == 0, r.output
     cal = json.loads(r.stdout)
     assert cal["meta"]["calibration_sessions"] == "the run's test sessions"
@@ -206,8 +206,9 @@ def test_calibrate_evaluate_and_stream_commands_end_to_end(tiny_dataset, tmp_pat
     r = runner.invoke(app, ["stream", str(run)], input=csv)
     assert r.exit_code == 0, r.output
     lines = [json.loads(s) for s in r.stdout.splitlines()]
-    assert lines and all({"time_s", "estimate_ft", "interval_ft", "flags", "latency_ms"}
-                         <= set(x) for x in lines)
+    assert lines and all(
+        {"time_s", "estimate_ft", "interval_ft", "flags", "latency_ms"} <= set(x) for x in lines
+    )
     r = runner.invoke(app, ["stream", str(run)], input=b"not,a,header\n1,2,3\n")
     assert r.exit_code == 2 and "header" in r.output
     # predict takes the surface too: a calibrated one is accepted, another refused (the

@@ -54,7 +54,8 @@ def predict_session(
         if use is None:
             raise InputError(
                 "--speed-mph needs an ordertrack model.npz fitted with a speed channel; "
-                "this model reads the window only", file=run
+                "this model reads the window only",
+                file=run,
             )
         use(float(speed_mph) * MPH)
     return predict_file(pred, csv, start=start, stop=stop, surface=surface)

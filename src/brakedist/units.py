@@ -14,4 +14,3 @@ G = 9.80665
 FT = 0.3048
 #: One mile per hour, m/s (exact: 1609.344 m / 3600 s). Nominal speeds are in mph.
 MPH = 0.44704
-

@@ -164,7 +164,6 @@ def simulate(
     from brakedist.sim.shard import merge_shards, parse_shard
 
     if merge:
-
         merge_shards(out)
         if not quiet:
             _validated_summary(out)

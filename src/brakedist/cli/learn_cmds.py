@@ -201,8 +201,12 @@ def evaluate(
 
         cal = Calibration.from_dict(json.loads((folder / "calibration.json").read_text()))
         # Where evaluate_run wrote (its rule, repeated: it does not return the folder).
-        dest = Path(out) if out else folder if data is None else (
-            folder / "external" / Path(data).name.removesuffix(".zip")
+        dest = (
+            Path(out)
+            if out
+            else folder
+            if data is None
+            else (folder / "external" / Path(data).name.removesuffix(".zip"))
         )
         used = cal.meta.get("calibration_data")
         same = (data is None and cal.meta.get("calibration_sessions") != "every session") or (

@@ -53,6 +53,7 @@ def _open_npy(path: Path) -> np.ndarray:
     with _NPY_HEADER_LOCK:
         return np.load(path, mmap_mode="r", allow_pickle=False)
 
+
 #: Bump when the stored layout or the parser's semantics change: old entries then miss.
 CACHE_VERSION = 1
 

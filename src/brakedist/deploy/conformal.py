@@ -286,8 +286,9 @@ def annotate(
         flags = [sorted(set(f) | set(m)) for f, m in zip(flags, model_flags, strict=True)]
     out = []
     for p, f in zip(np.asarray(pred_ft, float).tolist(), flags, strict=True):
-        out.append({"flags": f, "interval_ft": interval(p if np.isfinite(p) else None, f, cal,
-                                                        surface)})
+        out.append(
+            {"flags": f, "interval_ft": interval(p if np.isfinite(p) else None, f, cal, surface)}
+        )
     return out
 
 

@@ -96,8 +96,15 @@ def predict_file(
     for i in range(0, len(rel), BATCH):
         x = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
         out[i : i + BATCH], own = predict_with_flags(pred, x)
-        notes += annotate(x, out[i : i + BATCH], pred.calibration, fs, resampled=resampled,
-                          surface=surface, model_flags=own)
+        notes += annotate(
+            x,
+            out[i : i + BATCH],
+            pred.calibration,
+            fs,
+            resampled=resampled,
+            surface=surface,
+            model_flags=own,
+        )
     # Starts are rows of the file (at its own rate, when it was resampled).
     file_rows = np.round(rel * (rate / fs)).astype(np.int64) if resampled else rel
     return {

@@ -233,7 +233,10 @@ def ood_distance(spec: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 
 def fit_reference(
-    train_spectra: np.ndarray, train_session: np.ndarray, calib_spectra: np.ndarray, fs: float,
+    train_spectra: np.ndarray,
+    train_session: np.ndarray,
+    calib_spectra: np.ndarray,
+    fs: float,
     length: int,
 ) -> dict:
     """The compact spectral reference stored in the calibration JSON.

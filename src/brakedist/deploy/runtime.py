@@ -375,4 +375,3 @@ def load_predictor(path: str | os.PathLike, *, threads: int | None = None) -> Pr
             file=path,
         ) from None
     return TorchPredictor(path)
-

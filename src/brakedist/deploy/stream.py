@@ -102,8 +102,14 @@ class Streamer:
         name: the stream's name in error lines.
     """
 
-    def __init__(self, predictor, *, surface: str | None = None, hop: int | None = None,
-                 name: str = "<stdin>"):
+    def __init__(
+        self,
+        predictor,
+        *,
+        surface: str | None = None,
+        hop: int | None = None,
+        name: str = "<stdin>",
+    ):
         self.pred = predictor
         self.L = int(predictor.contract["window_length"])
         self.fs = float(predictor.contract["sample_rate"])
@@ -204,10 +210,17 @@ class Streamer:
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             if a in breaks:
                 flag = "gap" if dt[a] > 0 else "clock_step"
-                out.append(self._record(
-                    t[a], None, None, [flag], row=first + a, t_arrival=t_arrival,
-                    extra={"step_s": round(float(dt[a]), 9)},
-                ))
+                out.append(
+                    self._record(
+                        t[a],
+                        None,
+                        None,
+                        [flag],
+                        row=first + a,
+                        t_arrival=t_arrival,
+                        extra={"step_s": round(float(dt[a]), 9)},
+                    )
+                )
                 self.filled = self.since = 0  # no window spans the break
                 self.bad_rows = []
             if b > a:
@@ -220,8 +233,9 @@ class Streamer:
         a = 0
         while a < len(rows):
             full = self.filled >= self.n_ring
-            take = min(len(rows) - a, (self.n_hop - self.since) if full else
-                       (self.n_ring - self.filled))
+            take = min(
+                len(rows) - a, (self.n_hop - self.since) if full else (self.n_ring - self.filled)
+            )
             idx = (self.pos + np.arange(take)) % self.n_ring
             self.buf[idx] = rows[a : a + take, 1:]
             self.tbuf[idx] = times[a : a + take]
@@ -271,20 +285,32 @@ class Streamer:
             flags = sorted(set(flags) | {"malformed"})
             extra["malformed_rows"] = self.bad_rows[:10]
         p = float(pred[0]) if np.isfinite(pred[0]) else None
-        return self._record(t_end, p, interval(p, flags, self.cal, self.surface), flags,
-                            row=row, t_arrival=t_arrival, extra={"start_time_s": t_start, **extra})
+        return self._record(
+            t_end,
+            p,
+            interval(p, flags, self.cal, self.surface),
+            flags,
+            row=row,
+            t_arrival=t_arrival,
+            extra={"start_time_s": t_start, **extra},
+        )
 
     def _record(self, t, est, ivl, flags, *, row, t_arrival, extra=None) -> dict:
-        rec = {"time_s": round(float(t), 9), "row": int(row),
-               "estimate_ft": None if est is None else round(est, 3),
-               "interval_ft": ivl, "flags": flags}
+        rec = {
+            "time_s": round(float(t), 9),
+            "row": int(row),
+            "estimate_ft": None if est is None else round(est, 3),
+            "interval_ft": ivl,
+            "flags": flags,
+        }
         rec.update(extra or {})
         rec["_t_arrival"] = t_arrival
         return rec
 
 
-def follow_lines(path, *, poll_s: float = 0.05, idle_timeout_s: float | None = None
-                 ) -> Iterator[bytes]:
+def follow_lines(
+    path, *, poll_s: float = 0.05, idle_timeout_s: float | None = None
+) -> Iterator[bytes]:
     """Lines of a file that grows (``tail -f``), complete lines only.
 
     Args:
@@ -335,12 +361,14 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
     it = iter(lines)
     head = next(it, None)
     if head is None:
-        raise InputError("empty stream: expected the header time_s,ax_g,ay_g,az_g",
-                         file=streamer.name)
+        raise InputError(
+            "empty stream: expected the header time_s,ax_g,ay_g,az_g", file=streamer.name
+        )
     if head.strip().lstrip(b"\xef\xbb\xbf").replace(b" ", b"") != HEADER:
         raise InputError(
             f"first line must be the header {HEADER.decode()}, got {head[:60]!r}",
-            file=streamer.name, row=0,
+            file=streamer.name,
+            row=0,
         )
     n_out = n_flag = 0
     batch: list[bytes] = []

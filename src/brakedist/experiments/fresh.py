@@ -83,9 +83,9 @@ def fusion_predict(tracker: OrderTracker, ds: Dataset, table: WindowTable, det: 
     vm = ds.measured_speeds_mph[table.session]
     if tracker.speed_fusion is None or not np.isfinite(vm).all():
         return None
-    return tracker.speed_fusion.predict(
-        det["speed_mps"], vm * MPH, det["surface"], det["ood"]
-    )["distance_ft"]
+    return tracker.speed_fusion.predict(det["speed_mps"], vm * MPH, det["surface"], det["ood"])[
+        "distance_ft"
+    ]
 
 
 def true_speeds(ds: Dataset, table: WindowTable) -> np.ndarray | None:

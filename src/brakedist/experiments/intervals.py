@@ -220,9 +220,13 @@ def interval_stage(
                 q = cal.half_width_ft[s][k]
                 m = fsurf == s
                 row = {
-                    "model": name, "kind": kind, "surface": s, "level": k,
+                    "model": name,
+                    "kind": kind,
+                    "surface": s,
+                    "level": k,
                     "n_calibration_sessions": cal.n_sessions[s],
-                    "n_fresh_sessions": n_fresh.get(s, 0), "n_fold_models": len(deployed),
+                    "n_fresh_sessions": n_fresh.get(s, 0),
+                    "n_fold_models": len(deployed),
                     "half_width_ft": float(q) if np.isfinite(q) else None,
                 }
                 exp = expected_spread(cal.n_sessions[s], n_fresh.get(s, 0), lv)
@@ -234,7 +238,8 @@ def interval_stage(
                     ]
                     cov = [g["coverage"] for g in got]
                     row.update(
-                        coverage=float(np.mean(cov)), coverage_min=min(cov),
+                        coverage=float(np.mean(cov)),
+                        coverage_min=min(cov),
                         coverage_max=max(cov),
                         upper_coverage=float(np.mean([g["upper_coverage"] for g in got])),
                         mean_width_ft=float(np.mean([g["mean_width_ft"] for g in got])),
@@ -301,11 +306,13 @@ def intervals_markdown(section: dict | None) -> list[str]:
     ]
     for r in section["rows"]:
         exp = (
-            "-" if r.get("expected_coverage") is None
+            "-"
+            if r.get("expected_coverage") is None
             else f"{_pct(r['expected_coverage'])} ± {100 * r['expected_sd']:.1f}"
         )
         cov = (
-            "-" if r.get("coverage") is None
+            "-"
+            if r.get("coverage") is None
             else f"{_pct(r['coverage'])} [{_pct(r['coverage_min'])}, {_pct(r['coverage_max'])}]"
         )
         w = r.get("mean_width_ft")

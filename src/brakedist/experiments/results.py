@@ -180,9 +180,11 @@ def speed_sensor_sentence(fresh: dict | None) -> str | None:
         lo, hi = r["mae_ci"]
         return f"{r['mae_ft']:.2f} ft [{lo:.2f}, {hi:.2f}]"
 
-    alone = f"; the accelerometer alone (`ordertrack`): {ft('ordertrack')}" if (
-        "ordertrack" in rows
-    ) else ""
+    alone = (
+        f"; the accelerometer alone (`ordertrack`): {ft('ordertrack')}"
+        if ("ordertrack" in rows)
+        else ""
+    )
     gain = rows["measured_speed"]["mae_ft"] - rows["ordertrack+speed"]["mae_ft"]
     return (
         "What the accelerometer adds over a measured speed: a speed sensor alone "

@@ -27,6 +27,7 @@ _KINDS = {int: (int,), float: (int, float), str: (str,), bool: (bool,), dict: (d
 
 def plain(obj: Any) -> Any:
     """``obj`` as JSON would give it back: numpy scalars as numbers, tuples as lists."""
+
     def default(o: Any) -> Any:
         return o.tolist() if hasattr(o, "tolist") else str(o)
 

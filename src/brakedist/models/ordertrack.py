@@ -286,8 +286,16 @@ class OrderTracker:
             raise InputError("ordertrack: predict before fit")
         st, cfg = self.state, self.config
         lo, hi = st["grid"][:2]
-        keys = ("distance_ft", "speed_mps", "surface", "coarse_speed_mps", "score", "ood",
-                "fallback", "coarse_distance_ft")
+        keys = (
+            "distance_ft",
+            "speed_mps",
+            "surface",
+            "coarse_speed_mps",
+            "score",
+            "ood",
+            "fallback",
+            "coarse_distance_ft",
+        )
         out = {k: [] for k in keys}
         for s in range(0, len(X), 512):  # bounded memory for any number of windows
             S, feats = spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)

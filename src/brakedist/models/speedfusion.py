@@ -72,8 +72,9 @@ class SpeedFusion:
             InputError: a speed that is not finite and positive, or a surface with fewer
                 than two sessions.
         """
-        vt, vm, y, groups, surfaces = _arrays(tracker_speed_mps, measured_speed_mps, y,
-                                              groups, surfaces)
+        vt, vm, y, groups, surfaces = _arrays(
+            tracker_speed_mps, measured_speed_mps, y, groups, surfaces
+        )
         for surface in sorted(set(surfaces.tolist())):
             m = surfaces == surface
             ids, inv = np.unique(groups[m], return_inverse=True)

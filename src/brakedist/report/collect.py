@@ -118,9 +118,7 @@ def read_runs(run_dir: Path) -> tuple[dict, dict]:
                         "train_l1": [float(x) for x in t["train_l1"]],
                         "val_l1": [float(x) for x in t["val_l1"]],
                     }
-            parts = [
-                _read_csv(f.predictions_csv) for f in folds if f.predictions_csv.is_file()
-            ]
+            parts = [_read_csv(f.predictions_csv) for f in folds if f.predictions_csv.is_file()]
             parts = [p for p in parts if p.get("label_ft")]
             if parts:
                 preds.setdefault(model, {})[protocol] = {

@@ -125,14 +125,23 @@ def render_figures(data: RunData) -> dict[str, bytes | None]:
     # The intervals stage's fresh sessions; else the first model whose session folds carry
     # calibrated intervals (`evaluate` wrote them).
     ivl = [d["session"] for d in data.predictions.values() if "hi90_ft" in d.get("session", {})]
-    d, what = (data.intervals, "fresh session") if data.intervals else (
-        (ivl[0], "test session") if ivl else (None, "")
+    d, what = (
+        (data.intervals, "fresh session")
+        if data.intervals
+        else ((ivl[0], "test session") if ivl else (None, ""))
     )
     if d is not None and np.isfinite(d["hi90_ft"]).any():  # all withheld: nothing to draw
-        out["intervals"] = png(F.intervals_figure(
-            d["label_ft"], d["prediction_ft"], d["lo90_ft"], d["hi90_ft"], d["file"], d["surface"],
-            what=what,
-        ))
+        out["intervals"] = png(
+            F.intervals_figure(
+                d["label_ft"],
+                d["prediction_ft"],
+                d["lo90_ft"],
+                d["hi90_ft"],
+                d["file"],
+                d["surface"],
+                what=what,
+            )
+        )
     if data.oracle is not None:
         o = data.oracle
         out["label_vs_oracle"] = png(

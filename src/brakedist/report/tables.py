@@ -286,7 +286,7 @@ def intervals_table(results: dict) -> str:
             "–"
             if not _finite(r.get("coverage"))
             else f'{_pct(r["coverage"])} <span class="muted">[{_pct(r["coverage_min"])}, '
-            f'{_pct(r["coverage_max"])}]</span>'
+            f"{_pct(r['coverage_max'])}]</span>"
         )
         q, w = r.get("half_width_ft"), r.get("mean_width_ft")
         body.append(
