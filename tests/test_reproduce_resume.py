@@ -9,13 +9,13 @@ import shutil
 from dataclasses import replace
 from pathlib import Path
 
-import lightning.pytorch as pl
 import numpy as np
 import pytest
 
 from brakedist.data.dataset import load_dataset
 from brakedist.experiments.runs import RunSpec, same_run, train_run
 from brakedist.runfolder import RunFolder
+from test_train import _Interrupt  # a crash at the start of an epoch
 
 
 def _spec(ds: Path, **over) -> RunSpec:
@@ -74,17 +74,6 @@ def test_another_spec_or_another_data_set_is_trained_anew(tiny_dataset, tmp_path
     assert "reused" not in fourth
 
 
-class _Crash(pl.Callback):
-    """A crash at the start of epoch ``at``, after epoch at-1 was checkpointed."""
-
-    def __init__(self, at: int):
-        self.at = at
-
-    def on_train_epoch_start(self, trainer, pl_module):
-        if trainer.current_epoch == self.at:
-            raise RuntimeError("simulated interruption")
-
-
 def test_an_interrupted_run_continues_to_the_uninterrupted_result(
     tiny_dataset, tmp_path, monkeypatch
 ):
@@ -95,7 +84,7 @@ def test_an_interrupted_run_continues_to_the_uninterrupted_result(
     real_fit = fit_mod.fit
     out = tmp_path / "b"
     monkeypatch.setattr(
-        fit_mod, "fit", lambda *a, **k: real_fit(*a, **{**k, "callbacks": [_Crash(1)]})
+        fit_mod, "fit", lambda *a, **k: real_fit(*a, **{**k, "callbacks": [_Interrupt(1)]})
     )
     with pytest.raises(RuntimeError, match="simulated"):
         train_run(_spec(tiny_dataset), out, ds=ds, progress=False, reuse=True)
