@@ -195,6 +195,11 @@ def test_calibration_reads_data_entry_columns_only(tiny_dataset):
     without = fit_ordertrack(ds, table)
     for k, v in with_truth.state.items():
         np.testing.assert_array_equal(v, without.state[k], err_msg=k)
+    # Settings reach the tracker (the many-cars check fits the plain fallback rule so).
+    from brakedist.models.ordertrack_config import OrderTrackConfig
+
+    assert fit_ordertrack(ds, table, OrderTrackConfig(fallback_z=0.0)).config.fallback_z == 0.0
+    assert with_truth.config.fallback_z == OrderTrackConfig().fallback_z == 2.0
 
 
 def test_car_seed_keeps_the_car_and_changes_the_sessions():

@@ -23,6 +23,7 @@ from brakedist.experiments.peer import peer_predict
 from brakedist.experiments.results import FRESH_NOTE
 from brakedist.experiments.runs import RunSpec, references_on, split_for
 from brakedist.models.ordertrack import OrderTracker
+from brakedist.models.ordertrack_config import OrderTrackConfig
 from brakedist.models.registry import model_info
 from brakedist.models.speedfusion import SpeedFusion
 from brakedist.runfolder import ReproductionFolder
@@ -34,16 +35,19 @@ from brakedist.units import MPH
 LENGTH = PAPER_LENGTH  # every fresh row uses the paper's window length
 
 
-def fit_ordertrack(ds: Dataset, table: WindowTable) -> OrderTracker:
+def fit_ordertrack(
+    ds: Dataset, table: WindowTable, config: OrderTrackConfig | None = None
+) -> OrderTracker:
     """Fit the order tracker on windows, with data_entry.csv's columns only (never truth);
     where every session has a measured speed, its ``speed_fusion`` (ordertrack+speed) too.
 
     Args:
         ds: the data set.
         table: training windows.
+        config: the tracker's settings (None: the defaults, as chosen on the tuning seeds).
     """
     s = table.session
-    tracker = OrderTracker(ds.sample_rate).fit(
+    tracker = OrderTracker(ds.sample_rate, config).fit(
         gather(ds, table),
         labels_for(ds, table),
         s,

@@ -24,9 +24,9 @@ that do not move (body and glazing modes, the tyre-cavity line). The model:
    estimated speeds (``a``: lag plus half the rise; ``b = 1 / (2 mu g)``).
 7. **Fallback**: per surface, the fine speed (a template without the session, searched
    around an out-of-session coarse speed) and the coarse speed alone are each judged by the
-   distance error they give on the training sessions; where the coarse one wins (the
-   rolling tones are too weak to track), that surface uses it, and its predictions carry a
-   ``fallback`` flag.
+   distance error they give on the training sessions; where the coarse one wins by over
+   ``fallback_z`` paired standard errors (tones too weak to track: ``speedsource``), that
+   surface uses it, and its predictions carry a ``fallback`` flag.
 
 Nothing here uses torch; the fitted state is a handful of arrays (saved with
 ``numpy.savez`` without pickle, and JSON), and prediction needs NumPy and SciPy only.
@@ -45,6 +45,7 @@ from brakedist.models.logspec import best_shift, shift, spectra, template
 from brakedist.models.ordertrack_config import OrderTrackConfig
 from brakedist.models.ordertrack_file import read_tracker, save_tracker
 from brakedist.models.speedfusion import SpeedFusion
+from brakedist.models.speedsource import choose_speed
 from brakedist.units import MPH
 
 __all__ = ["MPH", "OrderTrackConfig", "OrderTracker"]
@@ -212,26 +213,18 @@ class OrderTracker:
                 )
                 v_fine[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
         coef, use_coarse, oos = [], [], {}
+        v_coarse_sess = np.array([v_coarse[inv == i].mean() for i in range(ids.size)])
         for surface in self.surfaces:
             m = surfaces == surface
-            ids_j = np.unique(inv[m])
-            fits = {}
-            for name, v_win, v_ses in (
-                ("fine", v_fine, v_sess),
-                (
-                    "coarse",
-                    v_coarse,
-                    np.array([v_coarse[inv == i].mean() for i in range(ids.size)]),
-                ),
-            ):
-                v = v_ses[ids_j]
-                c = np.linalg.lstsq(np.stack([v, v * v], 1), y_sess[ids_j], rcond=None)[0]
-                err = np.mean(np.abs(c[0] * v_win[m] + c[1] * v_win[m] ** 2 - y[m]))
-                fits[name] = (err, c)
-            pick = "coarse" if fits["coarse"][0] < fits["fine"][0] else "fine"
-            coef.append(fits[pick][1])
+            pick, c, oos[surface] = choose_speed(
+                {"fine": (v_fine[m], v_sess), "coarse": (v_coarse[m], v_coarse_sess)},
+                y[m],
+                inv[m],
+                y_sess,
+                cfg.fallback_z,
+            )
+            coef.append(c)
             use_coarse.append(pick == "coarse")
-            oos[surface] = {k: float(v[0]) for k, v in fits.items()}
         self.out_of_session_mae_ft = oos
         # What the tracker reads off each training window from outside its session (the speed
         # it would give there): an honest input for a fusion with a measured speed.

@@ -30,6 +30,10 @@ class OrderTrackConfig:
             training windows' out-of-session matches, or whose fine speed sits at the edge
             of its search, is flagged ``ood`` and takes the coarse speed: the rolling tones
             are not the ones learned (another tyre), so the fine speed is not trusted.
+        fallback_z: a surface falls back to the coarse speed only where the coarse speed's
+            out-of-session distance error beats the fine one's by more than this many
+            standard errors of their paired per-session difference
+            (:mod:`brakedist.models.speedsource`); 0: the plain lower-error rule (before).
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -44,3 +48,4 @@ class OrderTrackConfig:
     train_search_mph: float = 3.0
     pool_search: float = 0.04
     ood_quantile: float = 0.05
+    fallback_z: float = 2.0

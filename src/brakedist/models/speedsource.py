@@ -1,0 +1,72 @@
+"""Which speed a surface of the order tracker trusts: the fine (order-tracked) one or the
+coarse (band-level) one, judged out of session on the training sessions.
+
+Both candidates are scored by the distance error they give on the training sessions, each
+session predicted from outside itself. Those errors are dominated by the labels' trial
+scatter (+-1.5 ft), so on ~20 sessions a surface two good speeds tie within noise, and a
+plain "lower mean error wins" hands a surface to the coarse speed by chance although the
+fine one reads the tones far better (on the default set's fold 0, concrete: 1.36 against
+1.42 ft out of session, while on fresh sessions the coarse speed erred by 0.73 mph and the
+fine one by 0.05-0.2). So the coarse speed takes a surface only where it wins by more than
+``z`` standard errors of the paired per-session difference: where the tones are gone
+(a quiet tread), the fine search locks onto noise and loses by far more than that.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def distance_fit(v: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least squares ``d = a v + b v^2`` (no intercept), m/s -> ft.
+
+    Args:
+        v: session speeds, m/s.
+        y: their distances, ft.
+
+    Returns:
+        ``[a, b]``.
+    """
+    v = np.asarray(v, float)
+    return np.linalg.lstsq(np.stack([v, v * v], 1), np.asarray(y, float), rcond=None)[0]
+
+
+def choose_speed(
+    candidates: dict[str, tuple[np.ndarray, np.ndarray]],
+    y: np.ndarray,
+    session: np.ndarray,
+    y_session: np.ndarray,
+    z: float,
+) -> tuple[str, np.ndarray, dict[str, float]]:
+    """Pick ``fine`` or ``coarse`` for one surface.
+
+    Args:
+        candidates: name -> (each window's out-of-session speed, m/s; each session's speed
+            the distance fit is made on, m/s, one per entry of ``y_session``), for
+            ``fine`` and ``coarse``.
+        y: each window's distance, ft.
+        session: each window's index into ``y_session``.
+        y_session: each session's distance, ft.
+        z: the coarse speed must win by more than this many standard errors of the paired
+            per-session difference; 0 (or less): whichever has the lower MAE over windows,
+            the rule before the margin.
+
+    Returns:
+        The name picked, its ``[a, b]`` and each candidate's out-of-session MAE (ft, over
+        windows).
+    """
+    session = np.asarray(session)
+    ids = np.unique(session)
+    coef, mae, per_session = {}, {}, {}
+    for name, (v_win, v_ses) in candidates.items():
+        c = distance_fit(np.asarray(v_ses)[ids], np.asarray(y_session)[ids])
+        err = np.abs(c[0] * v_win + c[1] * v_win**2 - y)
+        coef[name], mae[name] = c, float(np.mean(err))
+        per_session[name] = np.array([err[session == i].mean() for i in ids])
+    if z <= 0:  # the plain rule (the tracker's before the margin): lower window MAE wins
+        pick = "coarse" if mae["coarse"] < mae["fine"] else "fine"
+    else:
+        d = per_session["coarse"] - per_session["fine"]
+        se = float(np.std(d, ddof=1) / np.sqrt(d.size)) if d.size > 1 else np.inf
+        pick = "coarse" if d.mean() < -z * se else "fine"
+    return pick, coef[pick], mae
