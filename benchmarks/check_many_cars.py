@@ -1,0 +1,205 @@
+"""The order tracker on many cars no choice was made on: how often each issue-7 goal holds.
+
+``ordertrack``'s settings were chosen on car seeds 0, 3 and 7 (README "Which data is
+which"); ``check_fresh_data.py`` reports on car 1. This script draws more cars (car seeds
+11 to 20 by default, never used before this script) and, for each: simulates the default
+protocol's 50 sessions (seed N, car seed N), fits one tracker on all of them (as a user
+deploying it would; ``reproduce``'s fresh table averages five fold trackers of 40
+sessions instead), once with the shipped settings and once with the plain fallback rule
+(``fallback_z = 0``, the rule before the paired margin), and scores 100 fresh sessions of
+the same car (seed N + 1000), on windows that do not overlap, beside the nominal-speed
+table and the oracle fitted on the same training windows.
+
+Per car it records the MAE and its ratios, the speed RMSE against truth.csv, that RMSE's
+split into a common scale error and the rest (``speed_scale``), the tracker's own stated
+standard error of the scale (``scale_se``), and the training sessions' nominal column's
+mean log error against truth.csv: the scale is pinned by that column's mean, so the two
+should agree car by car. The summary says on how many cars each goal holds.
+
+Run: ``.venv/bin/python benchmarks/check_many_cars.py [--cars 11 12 ...]
+[--train-per-surface 25] [--out JSON]`` (~2 min a car on 2 quiet cores). Writes
+benchmarks/results/many_cars.json after every car; a rerun keeps the cars already there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
+    """Train on car ``car``'s default set (or a smaller one), score its 100 fresh sessions."""
+    from brakedist.data import build_windows, gather, load_dataset
+    from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
+    from brakedist.experiments.runs import references_on
+    from brakedist.models.ordertrack_config import OrderTrackConfig
+    from brakedist.sim import ProtocolConfig, simulate_dataset
+    from brakedist.units import MPH
+
+    t0 = time.time()
+    train = load_dataset(
+        simulate_dataset(
+            tmp / "train",
+            ProtocolConfig(seed=car, car_seed=car, sessions_per_surface=train_per_surface),
+            progress=False,
+        ),
+        progress=False,
+    )
+    cfg = ProtocolConfig(seed=car + 1000, car_seed=car, sessions_per_surface=50)
+    fresh = load_dataset(simulate_dataset(tmp / "fresh", cfg, progress=False), progress=False)
+    ttr = build_windows(train, range(train.n_sessions), 6288)
+    tte = build_windows(fresh, range(fresh.n_sessions), 6288, hop=6288)
+    tracker = fit_ordertrack(train, ttr)
+    xf = gather(fresh, tte)
+    det = tracker.predict_details(xf)
+    y = fresh.labels[tte.session].astype(float)
+    refs = references_on(train, ttr, fresh, tte)
+    mae = {
+        "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
+        "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
+        "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
+    }
+    # The same tracker with the plain fallback rule (fallback_z = 0: the lower training
+    # MAE wins), side by side: what the paired margin changed on this car.
+    plain = fit_ordertrack(train, ttr, OrderTrackConfig(fallback_z=0.0))
+    det0 = plain.predict_details(xf)
+    plain_rule = {
+        "use_coarse": dict(zip(plain.surfaces, plain.state["use_coarse"].tolist(), strict=True)),
+        "mae_ft": round(float(np.mean(np.abs(det0["distance_ft"] - y))), 3),
+        "speed_rmse_mph": round(speed_rmse_mph(fresh, tte, det0["speed_mps"]), 3),
+    }
+    # The training sessions' nominal column against their true speeds: its mean log error
+    # is what pins the tracker's common scale.
+    v_true = np.array([train.truth[e.file].speed_mps for e in train.entries])
+    v_nom = np.array([e.speed_mph for e in train.entries]) * MPH
+    nominal_mean_err = float(100 * np.mean(np.log(v_nom / v_true)))
+    split = speed_scale(fresh, tte, det["speed_mps"])
+    se = tracker.scale_se
+    return {
+        "car_seed": car,
+        "fresh_seed": car + 1000,
+        "train_sessions": train.n_sessions,
+        "fresh_sessions": fresh.n_sessions,
+        "fresh_windows": len(tte),
+        "mae_ft": {k: round(v, 3) for k, v in mae.items()},
+        "ratio_to_oracle": round(mae["ordertrack"] / mae["oracle"], 3),
+        "ratio_to_nominal_table": round(mae["ordertrack"] / mae["nominal_speed"], 3),
+        "speed_rmse_mph": round(speed_rmse_mph(fresh, tte, det["speed_mps"]), 3),
+        "speed_scale_error_pct": round(split["speed_scale_error_pct"], 3),
+        "speed_rmse_rescaled_mph": round(split["speed_rmse_rescaled_mph"], 3),
+        "stated_scale_se_pct": round(100 * se, 3) if se is not None else None,
+        "nominal_column_mean_error_pct": round(nominal_mean_err, 3),
+        "fallback_share": round(float(np.mean(det["fallback"])), 3),
+        "use_coarse": dict(
+            zip(tracker.surfaces, tracker.state["use_coarse"].tolist(), strict=True)
+        ),
+        "plain_fallback_rule": plain_rule,
+        "seconds": round(time.time() - t0, 1),
+    }
+
+
+def summary(cars: list[dict]) -> dict:
+    """How many cars meet each goal, and whether the scale error is the nominal column's."""
+    rmse = np.array([c["speed_rmse_mph"] for c in cars])
+    ratio = np.array([c["ratio_to_oracle"] for c in cars])
+    table = np.array([c["ratio_to_nominal_table"] for c in cars])
+    scale = np.array([c["speed_scale_error_pct"] for c in cars])
+    nominal = np.array([c["nominal_column_mean_error_pct"] for c in cars])
+    se = np.array([c["stated_scale_se_pct"] for c in cars], float)
+    rest = np.array([c["speed_rmse_rescaled_mph"] for c in cars])
+    out = {
+        "cars": len(cars),
+        "ratio_to_oracle": {"mean": float(ratio.mean()), "max": float(ratio.max())},
+        "cars_at_most_1.15x_oracle": int(np.sum(ratio <= 1.15)),
+        "cars_at_least_25pct_below_table": int(np.sum(table <= 0.75)),
+        "speed_rmse_mph": {"mean": float(rmse.mean()), "max": float(rmse.max())},
+        "cars_speed_rmse_at_most_0.3": int(np.sum(rmse <= 0.3)),
+        "speed_rmse_rescaled_mph": {"mean": float(rest.mean()), "max": float(rest.max())},
+        # Both as 100 x a mean log ratio (estimate / truth; nominal / truth): a column that
+        # reads x % high pins the tracker's scale x % high, so the two should agree.
+        "scale_error_vs_nominal_column": {
+            "correlation": float(np.corrcoef(scale, nominal)[0, 1]) if len(cars) > 2 else None,
+            "mean_abs_difference_pct": float(np.mean(np.abs(scale - nominal))),
+        },
+        "plain_fallback_rule": {
+            "cars_decided_otherwise": int(
+                sum(c["use_coarse"] != c["plain_fallback_rule"]["use_coarse"] for c in cars)
+            ),
+            "mae_ft_mean": float(np.mean([c["plain_fallback_rule"]["mae_ft"] for c in cars])),
+            "shipped_mae_ft_mean": float(np.mean([c["mae_ft"]["ordertrack"] for c in cars])),
+            "speed_rmse_mph_mean": float(
+                np.mean([c["plain_fallback_rule"]["speed_rmse_mph"] for c in cars])
+            ),
+        },
+        "scale_error_in_stated_se": {
+            "rms_z": float(np.sqrt(np.mean((scale / se) ** 2))),
+            "max_abs_z": float(np.max(np.abs(scale / se))),
+        },
+    }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cars", type=int, nargs="+", default=list(range(11, 21)), help="car seeds")
+    ap.add_argument(
+        "--train-per-surface",
+        type=int,
+        default=25,
+        help="training sessions per surface (25: the default set; reproduce's fold trackers "
+        "see 20, its robustness rows 12)",
+    )
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=Path(__file__).parent / "results" / "many_cars.json",
+        help="JSON to write",
+    )
+    args = ap.parse_args()
+    record = {
+        "what": __doc__.split("\n")[0],
+        "train_sessions_per_surface": args.train_per_surface,
+        "cars": [],
+    }
+    # Resumable: cars already in --out (same training size) are kept, not run again; the
+    # file is rewritten after every car, so a stopped run loses one car at most.
+    try:
+        old = json.loads(args.out.read_text())
+        if old.get("train_sessions_per_surface") == args.train_per_surface:
+            record["cars"] = [c for c in old["cars"] if c["car_seed"] in args.cars]
+            record["notes"] = old.get("notes", [])  # how the kept cars were obtained
+    except (OSError, ValueError, KeyError):
+        pass
+    done = {c["car_seed"] for c in record["cars"]}
+    for car in args.cars:
+        if car in done:
+            continue
+        # Each car in a temporary folder of its own, with a private session cache: these
+        # throw-away sets (~2.5 GB a car) must neither fill the disk nor the user's cache.
+        with tempfile.TemporaryDirectory() as tmp:
+            os.environ["BRAKEDIST_CACHE"] = str(Path(tmp) / "cache")
+            record["cars"].append(one_car(car, Path(tmp) / "work", args.train_per_surface))
+        print(json.dumps(record["cars"][-1]), flush=True)
+        record["cars"].sort(key=lambda c: args.cars.index(c["car_seed"]))
+        record["summary"] = summary(record["cars"])
+        record["total_s"] = round(sum(c["seconds"] for c in record["cars"]), 1)
+        write_json_atomic(args.out, record)
+    print(json.dumps(record.get("summary"), indent=1))
+
+
+def write_json_atomic(path: Path, obj: dict) -> None:
+    """Write ``obj`` as JSON through a temporary file and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+if __name__ == "__main__":
+    main()
