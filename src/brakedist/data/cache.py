@@ -33,6 +33,7 @@ import threading
 import time
 import warnings
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +82,26 @@ def key_for_bytes(data: bytes | memoryview) -> str:
     """
     h = hashlib.sha256(f"brakedist-cache-v{CACHE_VERSION}\n".encode())
     h.update(data)
+    return h.hexdigest()[:40]
+
+
+def digest_of(sample_rate: float, entries: Sequence[Any], signals: Sequence[np.ndarray]) -> str:
+    """Digest of a loaded data set: its sample rate, every entry and every session's samples.
+
+    Args:
+        sample_rate: Hz.
+        entries: data_entry.csv rows (their ``repr`` is hashed: every field, exactly).
+        signals: the sessions' arrays, in entry order.
+
+    Returns:
+        A 40-digit hex string.
+    """
+    h = hashlib.sha256(b"brakedist-dataset-v1\n")
+    h.update(f"{sample_rate!r}\n".encode())
+    for e, sig in zip(entries, signals, strict=True):
+        h.update(repr(e).encode())
+        h.update(f"{sig.shape}".encode())
+        h.update(memoryview(np.ascontiguousarray(sig)).cast("B"))
     return h.hexdigest()[:40]
 
 

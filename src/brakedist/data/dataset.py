@@ -6,7 +6,6 @@ either returns a whole, consistent data set or raises (or reports) every problem
 
 from __future__ import annotations
 
-import hashlib
 import os
 import zipfile
 from collections import Counter
@@ -129,22 +128,10 @@ class Dataset:
         return self._signals[i][e.valid_start : e.valid_stop]
 
     def digest(self) -> str:
-        """A content digest of the loaded data: every session's samples, labels and spans.
-
-        Two loads of the same files give the same digest; a re-simulated or edited data
-        set at the same path gives another. Computed once per load (~0.1 s per 100 MB).
-
-        Returns:
-            A 40-digit hex string.
-        """
+        """A content digest of the loaded samples, entries and rate (computed once): another
+        for a re-simulated or edited set at the same path (``reproduce --resume``)."""
         if self._digest is None:
-            h = hashlib.sha256(b"brakedist-dataset-v1\n")
-            h.update(f"{self.sample_rate!r}\n".encode())
-            for e, sig in zip(self.entries, self._signals, strict=True):
-                h.update(repr(e).encode())
-                h.update(f"{sig.shape}".encode())
-                h.update(memoryview(np.ascontiguousarray(sig)).cast("B"))
-            self._digest = h.hexdigest()[:40]
+            self._digest = cache.digest_of(self.sample_rate, self.entries, self._signals)
         return self._digest
 
     def summary(self, lengths: Sequence[int] = SUMMARY_LENGTHS) -> dict:

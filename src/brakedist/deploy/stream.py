@@ -390,8 +390,7 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
         if not ln.strip():
             continue
         batch.append(ln)
-        # Rows are parsed in chunks as they come, so a hop's output waits only for its
-        # last chunk's parsing, not the whole hop's.
+        # Parsed in chunks as they come: a hop's output waits only for its last chunk.
         if len(batch) >= need or len(batch) >= CHUNK_ROWS:
             flush(batch, (time.perf_counter(), time.thread_time()))
             batch = []

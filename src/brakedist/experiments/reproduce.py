@@ -191,8 +191,10 @@ def reproduce(
     timings["sweep_s"] = time.time() - t
     train_s, reused = float(sweep.get("train_s", 0.0)), int(sweep.get("reused", 0))
 
-    def trained(m: dict) -> dict:
+    def trained(spec: RunSpec, path: Path) -> dict:
+        """``train_run`` (reusing a finished run under --resume), its seconds counted."""
         nonlocal train_s, reused
+        m = train_run(spec, path, ds=ds, progress=False, reuse=resume)
         train_s += float(m.get("train_seconds", 0.0))
         reused += bool(m.pop("reused", False))
         return m
@@ -293,21 +295,11 @@ def reproduce(
                     overrides={**plan.overrides, **scale},
                 )
                 fold_dir = ReproductionFolder(out).run(plan.name, protocol, fold)
-                fold_metrics.append(
-                    trained(train_run(spec, fold_dir.path, ds=ds, progress=False, reuse=resume))
-                )
+                fold_metrics.append(trained(spec, fold_dir.path))
                 keep_oof(protocol, plan.name, fold, read_oof(ds, fold_dir.predictions_csv))
                 for extra in plan.ensemble_seeds:
                     member = replace(spec, overrides={**spec.overrides, "seed": extra})
-                    trained(
-                        train_run(
-                            member,
-                            fold_dir.seed_member(extra).path,
-                            ds=ds,
-                            progress=False,
-                            reuse=resume,
-                        )
-                    )
+                    trained(member, fold_dir.seed_member(extra).path)
             note = (
                 f"preset {plan.preset}"
                 + (f", {plan.overrides}" if plan.overrides else "")
