@@ -162,6 +162,8 @@ def main() -> None:
         help="JSON to write",
     )
     args = ap.parse_args()
+    from brakedist.io import write_json
+
     record = {
         "what": __doc__.split("\n")[0],
         "train_sessions_per_surface": args.train_per_surface,
@@ -189,16 +191,8 @@ def main() -> None:
         record["cars"].sort(key=lambda c: args.cars.index(c["car_seed"]))
         record["summary"] = summary(record["cars"])
         record["total_s"] = round(sum(c["seconds"] for c in record["cars"]), 1)
-        write_json_atomic(args.out, record)
+        write_json(args.out, record)  # atomic
     print(json.dumps(record.get("summary"), indent=1))
-
-
-def write_json_atomic(path: Path, obj: dict) -> None:
-    """Write ``obj`` as JSON through a temporary file and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

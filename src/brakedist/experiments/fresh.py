@@ -357,15 +357,17 @@ def simulated_with(data: Path, cfg, params: SimParams | None = None) -> bool:
     if not (data / "data_entry.csv").is_file() or not recipe.is_file():
         return False
     try:
-        saved = json.loads(recipe.read_text())["protocol"]
-    except (ValueError, KeyError):
+        whole = json.loads(recipe.read_text())
+        saved = whole["protocol"]
+        tables = whole.get("params", {})
+    except (ValueError, KeyError, AttributeError):
         return False
     if not isinstance(saved, dict):
         return False
     defaults = json.loads(json.dumps(asdict(ProtocolConfig()), default=list))
     if {**defaults, **saved} != json.loads(json.dumps(asdict(cfg), default=list)):
         return False
-    try:
-        return fresh_params(data) == (params or SimParams())
+    try:  # parsed as fresh_params does, from the recipe already read
+        return params_from_tables(tables, str(recipe)) == (params or SimParams())
     except InputError:
         return False

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from brakedist.errors import InputError
+from brakedist.models.speedsource import distance_fit
 
 #: The weights tried for the tracker's speed (0: measured speed alone, 1: tracker alone).
 WEIGHTS = tuple(np.round(np.linspace(0.0, 1.0, 11), 2).tolist())
@@ -86,7 +87,7 @@ class SpeedFusion:
             for w in WEIGHTS:
                 lv = w * np.log(vt[m]) + (1 - w) * np.log(vm[m])
                 v_sess = np.exp(np.bincount(inv, weights=lv) / np.bincount(inv))
-                a, b = np.linalg.lstsq(np.stack([v_sess, v_sess**2], 1), y_sess, rcond=None)[0]
+                a, b = distance_fit(v_sess, y_sess)
                 v = np.exp(lv)
                 maes[f"{w:g}"] = mae = float(np.mean(np.abs(a * v + b * v * v - y[m])))
                 if best is None or mae < best[0]:
