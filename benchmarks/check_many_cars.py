@@ -1,13 +1,14 @@
 """The order tracker on many cars no choice was made on: how often each issue-7 goal holds.
 
-``ordertrack``'s settings were chosen on car seeds 0, 3 and 7 (README "Which data is
-which"); ``check_fresh_data.py`` reports on car 1. This script draws more cars (car seeds
-11 to 20 by default, never used before this script) and, for each: simulates the default
+``ordertrack``'s settings were chosen on car seeds 0 and 3 and, from stop 17, 8 and 30-32
+(README "Which data is which"); ``check_fresh_data.py`` reports on car 1. This script
+draws more cars (car seeds 11 to 25 by default, no setting chosen on them) and, for each:
+simulates the default
 protocol's 50 sessions (seed N, car seed N), fits one tracker on all of them (as a user
 deploying it would; ``reproduce``'s fresh table averages five fold trackers of 40
-sessions instead), once with the shipped settings and once with the plain fallback rule
-(``fallback_z = 0``, the rule before the paired margin), and scores 100 fresh sessions of
-the same car (seed N + 1000), on windows that do not overlap, beside the nominal-speed
+sessions instead), once with the shipped settings and once with the settings before
+stop 17 (``BEFORE``: no second search, a distance fit per surface), and scores 100 fresh
+sessions of the same car (seed N + 1000), on windows that do not overlap, beside the nominal-speed
 table and the oracle fitted on the same training windows.
 
 Per car it records the MAE and its ratios, the speed RMSE against truth.csv, that RMSE's
@@ -17,8 +18,9 @@ mean log error against truth.csv: the scale is pinned by that column's mean, so 
 should agree car by car. The summary says on how many cars each goal holds.
 
 Run: ``.venv/bin/python benchmarks/check_many_cars.py [--cars 11 12 ...]
-[--train-per-surface 25] [--out JSON]`` (~2 min a car on 2 quiet cores). Writes
-benchmarks/results/many_cars.json after every car; a rerun keeps the cars already there.
+[--train-per-surface 25] [--out JSON]`` (~2.5 min a car on 2 quiet cores). Writes
+benchmarks/results/many_cars.json after every car; a rerun keeps the cars already there
+that were made with the same training size and tracker settings.
 """
 
 from __future__ import annotations
@@ -28,9 +30,15 @@ import json
 import os
 import tempfile
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+
+from brakedist.models.ordertrack_config import OrderTrackConfig
+
+# The tracker before stop 17: no second search, ``a`` and ``b`` fitted per surface.
+BEFORE = OrderTrackConfig(research_nsig=0.0, shared_lag=False)
 
 
 def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
@@ -38,7 +46,6 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
     from brakedist.experiments.runs import references_on
-    from brakedist.models.ordertrack_config import OrderTrackConfig
     from brakedist.sim import ProtocolConfig, simulate_dataset
     from brakedist.units import MPH
 
@@ -65,13 +72,16 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
         "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
     }
-    # The same tracker with the plain fallback rule (fallback_z = 0: the lower training
-    # MAE wins), side by side: what the paired margin changed on this car.
-    plain = fit_ordertrack(train, ttr, OrderTrackConfig(fallback_z=0.0))
-    det0 = plain.predict_details(xf)
-    plain_rule = {
-        "use_coarse": dict(zip(plain.surfaces, plain.state["use_coarse"].tolist(), strict=True)),
+    # The same tracker with the settings before stop 17, side by side: what the second
+    # search and the shared lag changed on this car.
+    before = fit_ordertrack(train, ttr, BEFORE)
+    det0 = before.predict_details(xf)
+    before_rec = {
+        "use_coarse": dict(zip(before.surfaces, before.state["use_coarse"].tolist(), strict=True)),
         "mae_ft": round(float(np.mean(np.abs(det0["distance_ft"] - y))), 3),
+        "ratio_to_oracle": round(
+            float(np.mean(np.abs(det0["distance_ft"] - y))) / mae["oracle"], 3
+        ),
         "speed_rmse_mph": round(speed_rmse_mph(fresh, tte, det0["speed_mps"]), 3),
     }
     # The training sessions' nominal column against their true speeds: its mean log error
@@ -99,7 +109,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "use_coarse": dict(
             zip(tracker.surfaces, tracker.state["use_coarse"].tolist(), strict=True)
         ),
-        "plain_fallback_rule": plain_rule,
+        "before_stop_17": before_rec,
         "seconds": round(time.time() - t0, 1),
     }
 
@@ -127,14 +137,21 @@ def summary(cars: list[dict]) -> dict:
             "correlation": float(np.corrcoef(scale, nominal)[0, 1]) if len(cars) > 2 else None,
             "mean_abs_difference_pct": float(np.mean(np.abs(scale - nominal))),
         },
-        "plain_fallback_rule": {
-            "cars_decided_otherwise": int(
-                sum(c["use_coarse"] != c["plain_fallback_rule"]["use_coarse"] for c in cars)
+        "before_stop_17": {
+            "ratio_to_oracle_mean": float(
+                np.mean([c["before_stop_17"]["ratio_to_oracle"] for c in cars])
             ),
-            "mae_ft_mean": float(np.mean([c["plain_fallback_rule"]["mae_ft"] for c in cars])),
-            "shipped_mae_ft_mean": float(np.mean([c["mae_ft"]["ordertrack"] for c in cars])),
+            "cars_at_most_1.15x_oracle": int(
+                sum(c["before_stop_17"]["ratio_to_oracle"] <= 1.15 for c in cars)
+            ),
             "speed_rmse_mph_mean": float(
-                np.mean([c["plain_fallback_rule"]["speed_rmse_mph"] for c in cars])
+                np.mean([c["before_stop_17"]["speed_rmse_mph"] for c in cars])
+            ),
+            "cars_speed_rmse_at_most_0.3": int(
+                sum(c["before_stop_17"]["speed_rmse_mph"] <= 0.3 for c in cars)
+            ),
+            "cars_better_now": int(
+                sum(c["mae_ft"]["ordertrack"] < c["before_stop_17"]["mae_ft"] for c in cars)
             ),
         },
         "scale_error_in_stated_se": {
@@ -147,7 +164,7 @@ def summary(cars: list[dict]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--cars", type=int, nargs="+", default=list(range(11, 21)), help="car seeds")
+    ap.add_argument("--cars", type=int, nargs="+", default=list(range(11, 26)), help="car seeds")
     ap.add_argument(
         "--train-per-surface",
         type=int,
@@ -167,13 +184,16 @@ def main() -> None:
     record = {
         "what": __doc__.split("\n")[0],
         "train_sessions_per_surface": args.train_per_surface,
+        # A rerun keeps the cars already there only if they were made with these settings.
+        "tracker_config": json.loads(json.dumps(asdict(OrderTrackConfig()))),
         "cars": [],
     }
     # Resumable: cars already in --out (same training size) are kept, not run again; the
     # file is rewritten after every car, so a stopped run loses one car at most.
     try:
         old = json.loads(args.out.read_text())
-        if old.get("train_sessions_per_surface") == args.train_per_surface:
+        same = old.get("tracker_config") == record["tracker_config"]
+        if old.get("train_sessions_per_surface") == args.train_per_surface and same:
             record["cars"] = [c for c in old["cars"] if c["car_seed"] in args.cars]
             record["notes"] = old.get("notes", [])  # how the kept cars were obtained
     except (OSError, ValueError, KeyError):

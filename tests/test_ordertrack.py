@@ -334,3 +334,44 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
     assert not np.allclose(pred.predict(Xt[:4]), before)
     with pytest.raises(InputError, match="not finite"):
         pred.use_measured_speed(float("nan"))
+
+
+def test_a_coarse_speed_far_off_is_overruled_by_a_wider_search(fitted):
+    """Where the coarse speed errs by more than the search's +-3 sigma (it does at the ends
+    of the trained speed range), the first search misses the true shift and its match is
+    weak. The second, +-6 sigma search finds it matching as the training windows do, and
+    the window keeps its fine speed; without the second search it falls back to the wrong
+    coarse speed."""
+    import copy
+    import dataclasses
+
+    tracker, _, (X, *_rest) = fitted
+    right = tracker.predict_details(X)["speed_mps"]  # with an unbiased coarse speed
+    off = copy.deepcopy(tracker)
+    # Every coarse speed read 3.5 sigma too fast: the true shift sits outside +-3 sigma.
+    off.state["speed_intercept"] = off.state["speed_intercept"] + 3.5 * off.state["speed_sigma"]
+    det = off.predict_details(X)
+    same = np.abs(np.log(det["speed_mps"] / right)) < 0.002
+    assert det["ood"].mean() <= 0.15 and same.mean() >= 0.75, (det["ood"].mean(), same.mean())
+    off.config = dataclasses.replace(off.config, research_nsig=0.0)
+    before = off.predict_details(X)
+    same = np.abs(np.log(before["speed_mps"] / right)) < 0.002
+    assert before["ood"].mean() >= 0.6 and same.mean() <= 0.3, (before["ood"].mean(), same.mean())
+
+
+def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_path):
+    import json as _json
+
+    tracker, _, (X, *_rest) = fitted
+    path = tmp_path / "old.npz"
+    tracker.save(path)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = _json.loads(bytes(arrays["meta"]).decode())
+    for key in ("research_nsig", "research_accept", "shared_lag"):
+        del meta["config"][key]  # as written before these settings existed
+    arrays["meta"] = np.frombuffer(_json.dumps(meta).encode(), np.uint8)
+    np.savez(path, **arrays)
+    old = OrderTracker.load(path)
+    assert old.config.research_nsig == 0.0
+    assert tracker.config.research_nsig > 0.0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from brakedist.models.speedsource import choose_speed, distance_fit
+from brakedist.models.speedsource import choose_speed, distance_fit, distance_fit_shared
 
 A, B = 0.7, 0.06  # d = a v + b v^2, ft with v in m/s
 
@@ -70,3 +70,34 @@ def test_the_returned_maes_are_over_windows_whatever_the_rule(z):
     c = distance_fit(v, y_sess)
     expect = np.mean(np.abs(c[0] * fine + c[1] * fine**2 - y_sess[session]))
     assert mae["fine"] == pytest.approx(expect)
+
+
+def test_shared_fit_recovers_one_a_and_a_b_per_surface_from_exact_data():
+    v = np.tile(np.linspace(6, 12, 6), 2)
+    group = np.repeat([0, 1], 6)
+    b = np.array([B, 0.8 * B])
+    coef = distance_fit_shared(v, A * v + b[group] * v * v, group, 2)
+    np.testing.assert_allclose(coef, [[A, B], [A, 0.8 * B]], rtol=1e-10)
+
+
+def test_one_lag_for_all_surfaces_predicts_better_where_the_lag_is_shared():
+    """The physics the fit assumes (the brake lag does not depend on the road): with one
+    ``a`` for all surfaces, trial scatter costs less on new speeds than with four
+    parameters, averaged over 200 draws of 20 noisy sessions a surface."""
+    grid = np.linspace(5.5, 12.5, 15)
+    b = np.array([B, 0.9 * B])
+    err = {"shared": [], "per_surface": []}
+    for seed in range(200):
+        rng = np.random.default_rng(seed)
+        v = rng.uniform(5.8, 12.2, 40)
+        group = np.repeat([0, 1], 20)
+        y = A * v + b[group] * v * v + rng.normal(0, 1.5, 40)
+        shared = distance_fit_shared(v, y, group, 2)
+        for g in (0, 1):
+            truth = A * grid + b[g] * grid**2
+            per = distance_fit(v[group == g], y[group == g])
+            for name, c in (("shared", shared[g]), ("per_surface", per)):
+                err[name].append(np.mean((c[0] * grid + c[1] * grid**2 - truth) ** 2))
+    assert np.mean(err["shared"]) < 0.8 * np.mean(err["per_surface"]), {
+        k: np.mean(e) for k, e in err.items()
+    }

@@ -19,9 +19,11 @@ that do not move (body and glazing modes, the tyre-cavity line). The model:
 4. **Coarse speed** from a ridge regression of the log speed on the same band levels; its
    out-of-session spread ``sigma`` (grouped 5-fold) bounds the search of step 5, so the fine
    estimate cannot land on a far, wrong peak (engine orders and fixed modes make them).
-5. **Fine speed**: the best shift within +-``nsig`` sigma of the coarse speed.
-6. **Distance**: per surface ``d = a v + b v^2`` fitted on the training sessions'
-   estimated speeds (``a``: lag plus half the rise; ``b = 1 / (2 mu g)``).
+5. **Fine speed**: the best shift within +-``nsig`` sigma of the coarse speed; where that
+   match is weak, a second search within +-``research_nsig`` sigma (``ordertrack_match``).
+6. **Distance**: ``d = a v + b v^2`` fitted on the training sessions' estimated speeds,
+   ``b = 1 / (2 mu g)`` per surface and ``a`` (the brake lag plus half the rise, which do
+   not depend on the road) one for all (``shared_lag``).
 7. **Fallback**: per surface, the fine speed (a template without the session, searched
    around an out-of-session coarse speed) and the coarse speed alone are each judged by the
    distance error they give on the training sessions; where the coarse one wins by over
@@ -44,8 +46,9 @@ from brakedist.errors import InputError
 from brakedist.models.logspec import best_shift, shift, spectra, template
 from brakedist.models.ordertrack_config import OrderTrackConfig
 from brakedist.models.ordertrack_file import read_tracker, save_tracker
+from brakedist.models.ordertrack_match import match_speed
 from brakedist.models.speedfusion import SpeedFusion
-from brakedist.models.speedsource import choose_speed
+from brakedist.models.speedsource import choose_speed, distance_fit_shared
 from brakedist.units import MPH
 
 __all__ = ["MPH", "OrderTrackConfig", "OrderTracker"]
@@ -225,6 +228,11 @@ class OrderTracker:
             )
             coef.append(c)
             use_coarse.append(pick == "coarse")
+        if cfg.shared_lag and len(self.surfaces) > 1:
+            # One brake lag for all surfaces (speedsource.distance_fit_shared), on the speed
+            # each surface was just given.
+            v_pick = np.where(np.array(use_coarse)[s_inv], v_coarse_sess, v_sess)
+            coef = list(distance_fit_shared(v_pick, y_sess, s_inv, len(self.surfaces)))
         self.out_of_session_mae_ft = oos
         # What the tracker reads off each training window from outside its session (the speed
         # it would give there): an honest input for a fusion with a measured speed.
@@ -294,25 +302,7 @@ class OrderTracker:
             S, feats = spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
             pick = np.argmax(feats @ st["surf_coef"].T + st["surf_intercept"], 1)
             lc = feats @ st["speed_coef"] + st["speed_intercept"][0]
-            center = (lc - np.log(cfg.v_ref_mps)) / cfg.du
-            half = cfg.nsig * st["speed_sigma"][0] / cfg.du
-            k = np.empty(len(S))
-            score = np.empty(len(S))
-            for j in np.unique(pick):
-                m = pick == j
-                # The coarse speed is on the common scale; the template of surface j
-                # sits ``surface_offset[j]`` from it.
-                k[m], score[m] = best_shift(
-                    S[m] - st["fixed"][j],
-                    st["templates"][j],
-                    *st["shift_range"],
-                    tuple(st["band_bins"]),
-                    center[m] - st["surface_offset"][j] / cfg.du,
-                    half,
-                )
-            v = cfg.v_ref_mps * np.exp(k * cfg.du + st["surface_offset"][pick])
-            edge = np.abs(k - (center - st["surface_offset"][pick] / cfg.du)) > 0.98 * half
-            ood = (score < st["score_floor"][pick]) | edge
+            v, score, ood = match_speed(S, st, cfg, pick, lc)
             fallback = st["use_coarse"][pick] | ood
             v = np.where(fallback, np.exp(lc), v)
             a, b = st["dist_coef"][pick].T

@@ -34,6 +34,14 @@ class OrderTrackConfig:
             out-of-session distance error beats the fine one's by more than this many
             standard errors of their paired per-session difference
             (:mod:`brakedist.models.speedsource`); 0: the plain lower-error rule (before).
+        research_nsig: a window whose match within ``nsig`` sigmas is weaker than the floor
+            (or at the edge) is searched again within +- this many sigmas
+            (:mod:`brakedist.models.ordertrack_match`); 0: no second search (before).
+        research_accept: the second search's match is taken where it reaches this many
+            times the floor.
+        shared_lag: the distance fit's ``v`` term (brake lag plus half the rise) is one
+            for all surfaces, only ``b = 1 / (2 mu g)`` per surface; False: ``a`` and ``b``
+            per surface (before).
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -49,3 +57,6 @@ class OrderTrackConfig:
     pool_search: float = 0.04
     ood_quantile: float = 0.05
     fallback_z: float = 2.0
+    research_nsig: float = 6.0
+    research_accept: float = 1.2
+    shared_lag: bool = True

@@ -50,7 +50,8 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(bytes(z["meta"]).decode())
             state = {k: z[k] for k in z.files if k != "meta"}
-        cfg = meta["config"]
+        # A file from before the second search predicts as it did when it was written.
+        cfg = {"research_nsig": 0.0, **meta["config"]}
         cfg = OrderTrackConfig(
             **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
         )

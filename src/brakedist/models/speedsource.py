@@ -31,6 +31,30 @@ def distance_fit(v: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(np.stack([v, v * v], 1), np.asarray(y, float), rcond=None)[0]
 
 
+def distance_fit_shared(v: np.ndarray, y: np.ndarray, group: np.ndarray, n_groups: int):
+    """Least squares ``d = a v + b_g v^2``: one ``a`` for all surfaces, ``b`` per surface.
+
+    The ``v`` term is the distance covered before the full deceleration (the brake lag plus
+    half the rise, ``a`` in s, times the speed): the brake system's delay, which does not
+    depend on the road. Only ``b = 1 / (2 mu g)`` does. Fitting one ``a`` on every surface's
+    sessions spends three parameters where a fit per surface spends four, on the same
+    labels (their trial scatter, +-1.5 ft, is what the fit has to average out).
+
+    Args:
+        v: session speeds, m/s.
+        y: their distances, ft.
+        group: each session's surface index, 0 .. n_groups - 1 (each needs a session).
+        n_groups: number of surfaces.
+
+    Returns:
+        (n_groups, 2): ``[a, b_g]`` per surface, the same ``a`` in every row.
+    """
+    v, group = np.asarray(v, float), np.asarray(group)
+    cols = [v] + [np.where(group == g, v * v, 0.0) for g in range(n_groups)]
+    c = np.linalg.lstsq(np.stack(cols, 1), np.asarray(y, float), rcond=None)[0]
+    return np.stack([np.full(n_groups, c[0]), c[1:]], 1)
+
+
 def choose_speed(
     candidates: dict[str, tuple[np.ndarray, np.ndarray]],
     y: np.ndarray,
