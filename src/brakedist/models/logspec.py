@@ -82,6 +82,53 @@ def template(S: np.ndarray, bins: np.ndarray, w: np.ndarray) -> np.ndarray:
     return t.astype(np.float32)
 
 
+def shift_scores(S, T, kmin, kmax, band):
+    """``sum_band S(u) T(u - k)`` / band width for each row and each shift ``kmin..kmax``.
+
+    Args:
+        S: (N, C, U) whitened spectra.
+        T: (C, U) template in reference coordinates.
+        kmin: lowest shift, bins.
+        kmax: highest shift, bins.
+        band: (b0, b1) grid indices of the correlated band.
+
+    Returns:
+        (N, kmax - kmin + 1) float32 scores; -1e6 where the template leaves the grid.
+    """
+    n, _, u = S.shape
+    b0, b1 = band
+    ks = np.arange(kmin, kmax + 1)
+    sb = S[:, :, b0:b1]
+    scores = np.full((n, ks.size), -1e6, np.float32)
+    for j, k in enumerate(ks):
+        if b0 - k >= 0 and b1 - k <= u:
+            scores[:, j] = np.einsum("ncu,cu->n", sb, T[:, b0 - k : b1 - k]) / (b1 - b0)
+    return scores
+
+
+def peak_of(scores, kmin, center=None, halfwidth=None):
+    """The best shift (sub-bin, by a parabola through the peak) of each row of
+    :func:`shift_scores`, within ``halfwidth`` bins of ``center`` where given.
+
+    Returns:
+        ``(k, peak)``: (N,) shifts and (N,) peak correlations.
+    """
+    n, nk = scores.shape
+    ks = np.arange(kmin, kmin + nk)
+    if center is not None:
+        # Finite penalty, not -inf, so the parabola below stays defined at the edge.
+        half = np.broadcast_to(np.asarray(halfwidth, float), center.shape)[:, None]
+        scores = np.where(np.abs(ks[None, :] - center[:, None]) > half, scores - 1e3, scores)
+    j = np.clip(np.argmax(scores, 1), 1, nk - 2)
+    r = np.arange(n)
+    y0, y1, y2 = scores[r, j - 1], scores[r, j], scores[r, j + 1]
+    den = y0 - 2 * y1 + y2
+    off = np.clip(
+        np.where(np.abs(den) > 1e-12, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0), -0.5, 0.5
+    )
+    return ks[j] + off, y1
+
+
 def best_shift(S, T, kmin, kmax, band, center=None, halfwidth=None):
     """The shift ``k`` (bins, sub-bin) maximising ``sum_band S(u) T(u - k)`` for each row.
 
@@ -97,23 +144,4 @@ def best_shift(S, T, kmin, kmax, band, center=None, halfwidth=None):
     Returns:
         ``(k, peak)``: (N,) shifts and (N,) peak correlations.
     """
-    n, _, u = S.shape
-    b0, b1 = band
-    ks = np.arange(kmin, kmax + 1)
-    sb = S[:, :, b0:b1]
-    scores = np.full((n, ks.size), -1e6, np.float32)
-    for j, k in enumerate(ks):
-        if b0 - k >= 0 and b1 - k <= u:
-            scores[:, j] = np.einsum("ncu,cu->n", sb, T[:, b0 - k : b1 - k]) / (b1 - b0)
-    if center is not None:
-        # Finite penalty, not -inf, so the parabola below stays defined at the edge.
-        half = np.broadcast_to(np.asarray(halfwidth, float), center.shape)[:, None]
-        scores = np.where(np.abs(ks[None, :] - center[:, None]) > half, scores - 1e3, scores)
-    j = np.clip(np.argmax(scores, 1), 1, ks.size - 2)
-    r = np.arange(n)
-    y0, y1, y2 = scores[r, j - 1], scores[r, j], scores[r, j + 1]
-    den = y0 - 2 * y1 + y2
-    off = np.clip(
-        np.where(np.abs(den) > 1e-12, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0), -0.5, 0.5
-    )
-    return ks[j] + off, y1
+    return peak_of(shift_scores(S, T, kmin, kmax, band), kmin, center, halfwidth)

@@ -5,23 +5,25 @@ from __future__ import annotations
 
 import numpy as np
 
-from brakedist.models.logspec import best_shift
+from brakedist.models.logspec import peak_of, shift_scores
 
 
-def _search(S, st, pick, center, half):
-    """Best shift (bins) and its score for each window, within ``half`` bins of ``center``."""
-    k = np.empty(len(S))
-    score = np.empty(len(S))
+def _scores(S, st, pick):
+    """Every shift's score of each window against its surface's template (computed once:
+    both searches below take their peaks from it)."""
+    n_k = int(st["shift_range"][1] - st["shift_range"][0] + 1)
+    scores = np.empty((len(S), n_k), np.float32)
     for j in np.unique(pick):
         m = pick == j
-        k[m], score[m] = best_shift(
-            S[m] - st["fixed"][j],
-            st["templates"][j],
-            *st["shift_range"],
-            tuple(st["band_bins"]),
-            center[m],
-            half,
+        scores[m] = shift_scores(
+            S[m] - st["fixed"][j], st["templates"][j], *st["shift_range"], tuple(st["band_bins"])
         )
+    return scores
+
+
+def _search(scores, st, center, half):
+    """Best shift (bins) and its score within ``half`` bins of ``center``, and the edge flag."""
+    k, score = peak_of(scores, int(st["shift_range"][0]), center, half)
     return k, score, np.abs(k - center) > 0.98 * half
 
 
@@ -54,12 +56,13 @@ def match_speed(S, st: dict, cfg, pick: np.ndarray, lc: np.ndarray):
     # ``surface_offset[j]`` from it.
     center = (lc - np.log(cfg.v_ref_mps) - st["surface_offset"][pick]) / cfg.du
     sigma_bins = st["speed_sigma"][0] / cfg.du
-    k, score, edge = _search(S, st, pick, center, cfg.nsig * sigma_bins)
+    scores = _scores(S, st, pick)
+    k, score, edge = _search(scores, st, center, cfg.nsig * sigma_bins)
     floor = st["score_floor"][pick]
     weak = (score < floor) | edge
     if cfg.research_nsig > cfg.nsig and weak.any():
         w = np.flatnonzero(weak)
-        k2, s2, edge2 = _search(S[w], st, pick[w], center[w], cfg.research_nsig * sigma_bins)
+        k2, s2, edge2 = _search(scores[w], st, center[w], cfg.research_nsig * sigma_bins)
         take = (s2 >= cfg.research_accept * floor[w]) & ~edge2
         k[w[take]], score[w[take]] = k2[take], s2[take]
         weak[w[take]] = False
