@@ -226,3 +226,28 @@ def test_predict_in_a_venv_without_torch(exported, tmp_path):
         assert bad.returncode == 2, bad.stderr
         lines = [ln for ln in bad.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and "brakedist[train]" in lines[0], bad.stderr
+
+
+def test_predict_prints_how_many_windows_each_flag_marks(tmp_path):
+    """The CLI's summary line counts the windows each flag marks (the tracker's own and the
+    signal guards'), so a recording it should not be trusted on says so without --json."""
+    from test_ordertrack import FS
+
+    tracker, X, _ = _saved_tracker(tmp_path)
+    # Three of the car's windows end to end, the last one's samples held flat.
+    sig = np.concatenate([X[0], X[1], np.repeat(X[2][:, :1], X.shape[2], 1)], 1).T
+    lines = ["time_s,ax_g,ay_g,az_g"] + [
+        f"{i / FS:.6f},{a:.6g},{b:.6g},{c:.6g}" for i, (a, b, c) in enumerate(sig.tolist())
+    ]
+    csv = tmp_path / "s.csv"
+    csv.write_text("\n".join(lines) + "\n")
+    res = runner.invoke(app, ["predict", str(tmp_path / "model.npz"), str(csv)])
+    assert res.exit_code == 0, res.output
+    summary = [ln for ln in res.output.splitlines() if ln.startswith("# median")][0]
+    counts: dict[str, int] = {}
+    for w in _predict_json(tmp_path / "model.npz", csv)["windows"]:
+        for f in w["flags"]:
+            counts[f] = counts.get(f, 0) + 1
+    assert counts, "no window flagged: the test shows nothing"
+    for f, n in counts.items():
+        assert f"{f} {n}" in summary, (summary, counts)

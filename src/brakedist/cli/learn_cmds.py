@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import Counter
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -291,9 +292,11 @@ def predict_cmd(
     typer.echo("window_start,prediction_ft")
     for w in res["windows"]:
         typer.echo(f"{w['start']},{w['prediction_ft']:.2f}")
+    counts = Counter(f for w in res["windows"] for f in w.get("flags") or [])
+    flagged = "; flagged: " + ", ".join(f"{f} {n}" for f, n in sorted(counts.items()))
     typer.echo(
         f"# median {res['median_ft']:.2f} ft over {len(res['windows'])} windows "
-        f"of {res['window_length']} samples",
+        f"of {res['window_length']} samples" + (flagged if counts else ""),
         err=True,
     )
 
