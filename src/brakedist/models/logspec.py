@@ -110,6 +110,12 @@ def peak_of(scores, kmin, center=None, halfwidth=None):
     """The best shift (sub-bin, by a parabola through the peak) of each row of
     :func:`shift_scores`, within ``halfwidth`` bins of ``center`` where given.
 
+    Args:
+        scores: (N, K) scores of the shifts ``kmin .. kmin + K - 1``.
+        kmin: lowest shift, bins.
+        center: (N,) centre of the allowed shifts, bins (None: all).
+        halfwidth: allowed distance from ``center``, bins (a number or (N,)).
+
     Returns:
         ``(k, peak)``: (N,) shifts and (N,) peak correlations.
     """
@@ -130,16 +136,8 @@ def peak_of(scores, kmin, center=None, halfwidth=None):
 
 
 def best_shift(S, T, kmin, kmax, band, center=None, halfwidth=None):
-    """The shift ``k`` (bins, sub-bin) maximising ``sum_band S(u) T(u - k)`` for each row.
-
-    Args:
-        S: (N, C, U) whitened spectra.
-        T: (C, U) template in reference coordinates.
-        kmin: lowest shift, bins.
-        kmax: highest shift, bins.
-        band: (b0, b1) grid indices of the correlated band.
-        center: (N,) centre of the allowed shifts, bins (None: all).
-        halfwidth: allowed distance from ``center``, bins (a number or (N,)).
+    """The shift ``k`` (bins, sub-bin) maximising ``sum_band S(u) T(u - k)`` for each row:
+    :func:`peak_of` of :func:`shift_scores` (the arguments are theirs).
 
     Returns:
         ``(k, peak)``: (N,) shifts and (N,) peak correlations.
