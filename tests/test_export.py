@@ -14,7 +14,7 @@ ort = pytest.importorskip("onnxruntime")
 torch = pytest.importorskip("torch")
 
 from brakedist.cli import app  # noqa: E402
-from brakedist.deploy.export import PARITY_FT, onnx_bytes  # noqa: E402
+from brakedist.deploy.export import PARITY_FT, onnx_bytes, parity_excess  # noqa: E402
 from brakedist.deploy.runtime import ort_session  # noqa: E402
 from brakedist.models.registry import model_info, model_names  # noqa: E402
 from brakedist.train.module import BrakeRegressor  # noqa: E402
@@ -71,9 +71,9 @@ def test_ort_matches_torch_on_real_windows(name, real_windows):
     assert ref.std() > 0.01, "the model must not be constant for the check to mean anything"
     got = sess.run(None, {"x": x})[0].astype(np.float64)
     assert got.shape == (len(x),)
-    assert np.abs(got - ref).max() <= PARITY_FT
+    assert parity_excess(got, ref) <= 0, np.abs(got - ref).max()
     one = sess.run(None, {"x": x[:1]})[0]  # batch 1 through the same graph
-    assert abs(float(one[0]) - ref[0]) <= PARITY_FT
+    assert parity_excess(one[:1], ref[:1]) <= 0
 
 
 #: BatchNorms left in the graph: specnet's and physnet's input norm (fed by the spectrum).
@@ -288,3 +288,11 @@ def test_inference_benchmark_smoke(tmp_path):
         assert r["batch_n"]["fraction_of_sgemm_1thread"] > 0
     mem = res["predict_memory_onnx_resnet1d"]
     assert [m["rc"] for m in mem] == [0, 0] and mem[1]["csv_mb"] > mem[0]["csv_mb"]
+
+
+def test_parity_allows_fp32_rounding_that_grows_with_the_output_and_nothing_more():
+    ref = np.array([20.0, 143.0])
+    assert parity_excess(ref + 1e-3, ref) <= 0  # the absolute part
+    assert parity_excess(ref + [0.0, 2.4e-3], ref) <= 0  # 1e-3 + 1e-5 x 143 = 2.43e-3
+    assert parity_excess(ref + [0.0, 2.5e-3], ref) > 0
+    assert parity_excess(ref + [1.3e-3, 0.0], ref) > 0  # 20 ft: 1.2e-3 allowed

@@ -36,8 +36,20 @@ from brakedist.errors import InputError
 from brakedist.experiments.runs import load_run, split_for
 from brakedist.io import atomic_write, write_json
 
-#: Largest |ORT - torch| accepted at export, ft.
+#: Largest |ORT - torch| accepted at export: PARITY_FT plus PARITY_REL of the prediction.
+#: Two fp32 runtimes sum in other orders (and other CPUs pick other kernels: AVX2 against
+#: AVX-512), so the difference grows with the output; 1e-5 of it is about 80 fp32 ulps.
 PARITY_FT = 1e-3
+PARITY_REL = 1e-5
+
+
+def parity_excess(got: np.ndarray, ref: np.ndarray) -> float:
+    """Largest ``|got - ref| - (PARITY_FT + PARITY_REL |ref|)``, ft: <= 0 is parity."""
+    ref = np.asarray(ref, np.float64)
+    tol = PARITY_FT + PARITY_REL * np.abs(ref)
+    return float(np.max(np.abs(np.asarray(got, np.float64) - ref) - tol))
+
+
 #: Training windows that calibrate the int8 activation ranges; test windows that score it.
 N_CALIBRATION = 128
 N_TEST = 512
@@ -158,9 +170,13 @@ def export_run(
         xp = m[None, :, None] + s[None, :, None] * g.standard_normal((16, 3, length))
         xp = xp.astype(np.float32)
     ref = tp.predict(xp)
-    parity = float(np.abs(_run_ort(model, xp) - ref).max())
-    if not parity <= PARITY_FT:
-        raise RuntimeError(f"exported graph differs from torch by {parity:.3g} ft (> {PARITY_FT})")
+    got = _run_ort(model, xp)
+    parity = float(np.abs(got - ref).max())
+    if not parity_excess(got, ref) <= 0:
+        raise RuntimeError(
+            f"exported graph differs from torch by {parity:.3g} ft "
+            f"(> {PARITY_FT} ft + {PARITY_REL:g} of the prediction)"
+        )
 
     side: dict[str, Any] = {
         "format": SIDECAR_FORMAT,
