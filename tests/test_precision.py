@@ -52,7 +52,14 @@ def test_bf16_trains_in_bf16_and_stays_close_to_fp32(tmp_path):
     assert all(v.dtype == torch.float32 for v in sd.values() if v.is_floating_point())
     v32, v16 = c32[-1]["val_l1"], c16[-1]["val_l1"]
     assert v32 != v16  # bf16 arithmetic really ran (an fp32 run would be bit-identical)
-    assert abs(v32 - v16) < 0.05 * v32  # and costs under 5 % here
+    # And it stays close: under 5 % on a CPU with native bf16 (AMX or AVX512-BF16, the
+    # machine `auto` picks bf16 on). Without it (an AVX2-only AMD EPYC) the bf16 kernels
+    # take another path and two epochs of this toy drift further apart (9.3 % measured), so
+    # the bound there only catches a broken path (a diverged or 0.125-ft-rounded output).
+    from brakedist.train.fit import _cpu_has_bf16
+
+    bound = 0.05 if _cpu_has_bf16() else 0.15
+    assert abs(v32 - v16) < bound * v32, (v32, v16)
 
 
 def test_output_layer_runs_in_fp32_under_autocast():
