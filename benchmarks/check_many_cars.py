@@ -3,13 +3,12 @@
 ``ordertrack``'s settings were chosen on car seeds 0 and 3 and, from stop 17, 8 and 30-32
 (README "Which data is which"); ``check_fresh_data.py`` reports on car 1. This script
 draws more cars (car seeds 11 to 25 by default, no setting chosen on them) and, for each:
-simulates the default
-protocol's 50 sessions (seed N, car seed N), fits one tracker on all of them (as a user
-deploying it would; ``reproduce``'s fresh table averages five fold trackers of 40
-sessions instead), once with the shipped settings and once with the settings before
+simulates the default protocol's 50 sessions (seed N, car seed N), fits one tracker on all
+of them (as a user deploying it would; ``reproduce``'s fresh table averages five fold
+trackers of 40 sessions instead), once with the shipped settings and once with the settings before
 stop 17 (``BEFORE``: no second search, a distance fit per surface), and scores 100 fresh
-sessions of the same car (seed N + 1000), on windows that do not overlap, beside the nominal-speed
-table and the oracle fitted on the same training windows.
+sessions of the same car (seed N + 1000), on windows that do not overlap, beside the
+nominal-speed table and the oracle fitted on the same training windows.
 
 Per car it records the MAE and its ratios, the speed RMSE against truth.csv, that RMSE's
 split into a common scale error and the rest (``speed_scale``), the tracker's own stated
@@ -76,12 +75,11 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     # search and the shared lag changed on this car.
     before = fit_ordertrack(train, ttr, BEFORE)
     det0 = before.predict_details(xf)
+    mae0 = float(np.mean(np.abs(det0["distance_ft"] - y)))
     before_rec = {
         "use_coarse": dict(zip(before.surfaces, before.state["use_coarse"].tolist(), strict=True)),
-        "mae_ft": round(float(np.mean(np.abs(det0["distance_ft"] - y))), 3),
-        "ratio_to_oracle": round(
-            float(np.mean(np.abs(det0["distance_ft"] - y))) / mae["oracle"], 3
-        ),
+        "mae_ft": round(mae0, 3),
+        "ratio_to_oracle": round(mae0 / mae["oracle"], 3),
         "speed_rmse_mph": round(speed_rmse_mph(fresh, tte, det0["speed_mps"]), 3),
     }
     # The training sessions' nominal column against their true speeds: its mean log error

@@ -323,8 +323,8 @@ class OrderTracker:
         The shifts give speeds up to one common factor, set so that the mean log speed of the
         training sessions equals their mean log nominal speed: its error is the nominal
         column's mean error over the sessions, ``std / sqrt(n)`` of their log ratios. Every
-        speed this tracker reads carries it; the distances do not (their per-surface fit
-        was made on the same scale). None for an unfitted tracker or an older file.
+        speed this tracker reads carries it; the distances do not (their fit was made on
+        the same scale). None for an unfitted tracker or an older file.
         """
         if self.state is None or "scale_se" not in self.state:
             return None
