@@ -6,7 +6,8 @@ draws more cars (car seeds 11 to 25 by default, no setting chosen on them) and, 
 simulates the default protocol's 50 sessions (seed N, car seed N), fits one tracker on all
 of them (as a user deploying it would; ``reproduce``'s fresh table averages five fold
 trackers of 40 sessions instead), once with the shipped settings and once with the settings before
-stop 17 (``BEFORE``: no second search, a distance fit per surface), and scores 100 fresh
+(``BEFORE``: stop 17's tracker, whose distance fit is made on the alternation's last pinned
+speeds rather than on the speeds its templates read), and scores 100 fresh
 sessions of the same car (seed N + 1000), on windows that do not overlap, beside the
 nominal-speed table and the oracle fitted on the same training windows.
 
@@ -36,8 +37,10 @@ import numpy as np
 
 from brakedist.models.ordertrack_config import OrderTrackConfig
 
-# The tracker before stop 17: no second search, ``a`` and ``b`` fitted per surface.
-BEFORE = OrderTrackConfig(research_nsig=0.0, shared_lag=False)
+# The tracker before stop 18: the distance fit on the template/speed alternation's last
+# pinned speeds, not on the speeds the final templates read (``read_fit``).
+BEFORE = OrderTrackConfig(read_fit=False)
+BEFORE_WHAT = "stop 17's tracker (read_fit=False)"
 
 
 def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
@@ -71,8 +74,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
         "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
     }
-    # The same tracker with the settings before stop 17, side by side: what the second
-    # search and the shared lag changed on this car.
+    # The same tracker with the settings before, side by side: what the change made.
     before = fit_ordertrack(train, ttr, BEFORE)
     det0 = before.predict_details(xf)
     mae0 = float(np.mean(np.abs(det0["distance_ft"] - y)))
@@ -107,7 +109,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "use_coarse": dict(
             zip(tracker.surfaces, tracker.state["use_coarse"].tolist(), strict=True)
         ),
-        "before_stop_17": before_rec,
+        "before": before_rec,
         "seconds": round(time.time() - t0, 1),
     }
 
@@ -135,21 +137,18 @@ def summary(cars: list[dict]) -> dict:
             "correlation": float(np.corrcoef(scale, nominal)[0, 1]) if len(cars) > 2 else None,
             "mean_abs_difference_pct": float(np.mean(np.abs(scale - nominal))),
         },
-        "before_stop_17": {
-            "ratio_to_oracle_mean": float(
-                np.mean([c["before_stop_17"]["ratio_to_oracle"] for c in cars])
-            ),
+        "before": {
+            "what": BEFORE_WHAT,
+            "ratio_to_oracle_mean": float(np.mean([c["before"]["ratio_to_oracle"] for c in cars])),
             "cars_at_most_1.15x_oracle": int(
-                sum(c["before_stop_17"]["ratio_to_oracle"] <= 1.15 for c in cars)
+                sum(c["before"]["ratio_to_oracle"] <= 1.15 for c in cars)
             ),
-            "speed_rmse_mph_mean": float(
-                np.mean([c["before_stop_17"]["speed_rmse_mph"] for c in cars])
-            ),
+            "speed_rmse_mph_mean": float(np.mean([c["before"]["speed_rmse_mph"] for c in cars])),
             "cars_speed_rmse_at_most_0.3": int(
-                sum(c["before_stop_17"]["speed_rmse_mph"] <= 0.3 for c in cars)
+                sum(c["before"]["speed_rmse_mph"] <= 0.3 for c in cars)
             ),
             "cars_better_now": int(
-                sum(c["mae_ft"]["ordertrack"] < c["before_stop_17"]["mae_ft"] for c in cars)
+                sum(c["mae_ft"]["ordertrack"] < c["before"]["mae_ft"] for c in cars)
             ),
         },
         "scale_error_in_stated_se": {

@@ -368,10 +368,13 @@ def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_pat
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     meta = _json.loads(bytes(arrays["meta"]).decode())
-    for key in ("research_nsig", "research_accept", "shared_lag"):
+    for key in ("research_nsig", "research_accept", "shared_lag", "read_fit"):
         del meta["config"][key]  # as written before these settings existed
     arrays["meta"] = np.frombuffer(_json.dumps(meta).encode(), np.uint8)
     np.savez(path, **arrays)
     old = OrderTracker.load(path)
     assert old.config.research_nsig == 0.0
     assert tracker.config.research_nsig > 0.0
+    # and it says how it was fitted: per-surface lag, on the alternation's speeds
+    assert (old.config.shared_lag, old.config.read_fit) == (False, False)
+    assert tracker.config.shared_lag and tracker.config.read_fit

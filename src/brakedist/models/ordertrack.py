@@ -23,7 +23,8 @@ that do not move (body and glazing modes, the tyre-cavity line). The model:
    match is weak, a second search within +-``research_nsig`` sigma (``ordertrack_match``).
 6. **Distance**: ``d = a v + b v^2`` fitted on the training sessions' estimated speeds,
    ``b = 1 / (2 mu g)`` per surface and ``a`` (the brake lag plus half the rise, which do
-   not depend on the road) one for all (``shared_lag``).
+   not depend on the road) one for all (``shared_lag``); the speeds are the training
+   windows read back by the final templates, as prediction reads (``read_fit``).
 7. **Fallback**: per surface, the fine speed (a template without the session, searched
    around an out-of-session coarse speed) and the coarse speed alone are each judged by the
    distance error they give on the training sessions; where the coarse one wins by over
@@ -46,7 +47,7 @@ from brakedist.errors import InputError
 from brakedist.models.logspec import best_shift, shift, spectra, template
 from brakedist.models.ordertrack_config import OrderTrackConfig
 from brakedist.models.ordertrack_file import read_tracker, save_tracker
-from brakedist.models.ordertrack_match import match_speed
+from brakedist.models.ordertrack_match import match_speed, read_back
 from brakedist.models.speedfusion import SpeedFusion
 from brakedist.models.speedsource import choose_speed, distance_fit_shared
 from brakedist.units import MPH
@@ -177,6 +178,12 @@ class OrderTracker:
             common = np.log(v_sess) + offset[s_inv]
             offset += trim_mean(np.log(v_nominal) - common, 0.2)
             v_sess = v_sess * np.exp(offset[s_inv])
+        if cfg.read_fit:  # fit on the speeds prediction reads (ordertrack_match.read_back)
+            tpl = (np.stack(fixed), np.stack(templates))
+            vr = read_back(S, *tpl, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
+            est = np.array([np.median(vr[inv == i]) for i in range(ids.size)])
+            g = trim_mean(np.log(v_nominal) - np.log(est), 0.2)  # the common scale, pinned
+            offset, v_sess = offset + g, est * np.exp(g)
         # The common scale is pinned by the nominal column, so its error is that column's
         # mean error over the sessions: its standard error is stated (``scale_se``). The
         # distance fit below absorbs it; only the speed read-out carries it.

@@ -42,6 +42,10 @@ class OrderTrackConfig:
         shared_lag: the distance fit's ``v`` term (brake lag plus half the rise) is one
             for all surfaces, only ``b = 1 / (2 mu g)`` per surface; False: ``a`` and ``b``
             per surface (before).
+        read_fit: the distance fit (and the common scale's pin) is made on the training
+            windows' speeds as the final templates read them
+            (:func:`brakedist.models.ordertrack_match.read_back`), not on the
+            template/speed alternation's last pinned speeds; False: the latter (before).
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -60,3 +64,4 @@ class OrderTrackConfig:
     research_nsig: float = 6.0
     research_accept: float = 1.2
     shared_lag: bool = True
+    read_fit: bool = True

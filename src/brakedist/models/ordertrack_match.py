@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from brakedist.models.logspec import peak_of, shift_scores
+from brakedist.models.logspec import best_shift, peak_of, shift_scores
+from brakedist.units import MPH
 
 
 def _scores(S, st, pick):
@@ -68,3 +69,36 @@ def match_speed(S, st: dict, cfg, pick: np.ndarray, lc: np.ndarray):
         weak[w[take]] = False
     v = cfg.v_ref_mps * np.exp(k * cfg.du + st["surface_offset"][pick])
     return v, score, weak
+
+
+def read_back(S, fixed, templates, offset, s_win, v_win, kr, band, cfg):
+    """Each training window's speed as the finished templates read it, m/s.
+
+    The template/speed alternation pins each surface's speeds on the nominal column, then
+    rebuilds the template at them; on some cars the rebuilt template reads its own windows
+    a few per cent off the speeds it was built at, and the alternation does not settle (car
+    22 of ``check_many_cars.py``, asphalt: its last three corrections +1.7, +4.4, +2.1 %).
+    The distance fit must be made on the speeds that prediction gives, or that gap becomes a
+    distance bias (``d`` grows as ``v^2``: 2 % of speed is 4 % of the braking part). So the
+    windows are read once more against the final templates, searched as the alternation
+    does (+- ``train_search_mph`` around the session's speed), each with its surface's offset.
+
+    Args:
+        S: (N, 3, U) whitened log-frequency spectra of the training windows.
+        fixed: (n_surfaces, 3, U) each surface's fixed part.
+        templates: (n_surfaces, 3, U') each surface's speed-scaled template.
+        offset: (n_surfaces,) log offset of each surface's template from the common scale.
+        s_win: (N,) surface index of each window.
+        v_win: (N,) its session's current speed, m/s (the centre of the search).
+        kr: (lowest, highest) shift searched, bins.
+        band: the correlation band, bins.
+        cfg: the :class:`OrderTrackConfig`.
+    """
+    v = np.empty(len(S))
+    for j in np.unique(s_win):
+        m = s_win == j
+        center = (np.log(v_win[m] / cfg.v_ref_mps) - offset[j]) / cfg.du
+        half = np.log1p(cfg.train_search_mph * MPH / v_win[m]) / cfg.du
+        k, _ = best_shift(S[m] - fixed[j], templates[j], *kr, band, center, half)
+        v[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
+    return v
