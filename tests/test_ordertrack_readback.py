@@ -22,9 +22,10 @@ def train():
 
 def _fit_and_read(monkeypatch, train, cfg, last_pin_error=0.0):
     """Fit, capturing the session speeds the distance fit is made on; then read the training
-    windows back through prediction. ``last_pin_error``: added to the first surface's last
-    pin of the template/speed alternation, as on the car where that alternation does not
-    settle (the template stays where it was built, the speeds move)."""
+    windows back through prediction; the asphalt sessions' median log gap between the two.
+    ``last_pin_error``: added to the first surface's last pin of the template/speed
+    alternation, as on the car where that alternation does not settle (the template stays
+    where it was built, the speeds move)."""
     X, y, g, s, vnom, _ = train
     seen, calls = {}, {"n": 0}
     real_pin, real_fit = ot.trim_mean, ot.distance_fit_shared
@@ -44,9 +45,8 @@ def _fit_and_read(monkeypatch, train, cfg, last_pin_error=0.0):
     det = tracker.predict_details(X)
     ids = np.unique(g)
     read = np.array([np.median(det["speed_mps"][g == i]) for i in ids])
-    surface = np.array([s[g == i][0] for i in ids])
-    gap = {sf: float(np.median(np.log(read / seen["v"])[surface == sf])) for sf in ("asphalt",)}
-    return tracker, gap["asphalt"]
+    asphalt = np.array([s[g == i][0] == "asphalt" for i in ids])
+    return float(np.median(np.log(read / seen["v"])[asphalt]))
 
 
 def test_fit_speeds_are_the_read_speeds_where_the_alternation_does_not_settle(monkeypatch, train):
@@ -54,12 +54,12 @@ def test_fit_speeds_are_the_read_speeds_where_the_alternation_does_not_settle(mo
     off = dataclasses.replace(on, read_fit=False)
     # Without the read-back, a 2 % last pin on asphalt leaves the fit 2 % off what is read
     # (shared out with concrete by the pooled pin): the check below can fail.
-    _, gap_off = _fit_and_read(monkeypatch, train, off, last_pin_error=0.02)
+    gap_off = _fit_and_read(monkeypatch, train, off, last_pin_error=0.02)
     assert abs(gap_off) > 0.008
-    _, gap_on = _fit_and_read(monkeypatch, train, on, last_pin_error=0.02)
+    gap_on = _fit_and_read(monkeypatch, train, on, last_pin_error=0.02)
     assert abs(gap_on) < 0.002
     # And with nothing injected the two agree as closely.
-    _, gap_plain = _fit_and_read(monkeypatch, train, on)
+    gap_plain = _fit_and_read(monkeypatch, train, on)
     assert abs(gap_plain) < 0.002
 
 

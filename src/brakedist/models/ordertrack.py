@@ -179,8 +179,7 @@ class OrderTracker:
             offset += trim_mean(np.log(v_nominal) - common, 0.2)
             v_sess = v_sess * np.exp(offset[s_inv])
         if cfg.read_fit:  # fit on the speeds prediction reads (ordertrack_match.read_back)
-            tpl = (np.stack(fixed), np.stack(templates))
-            vr = read_back(S, *tpl, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
+            vr = read_back(S, fixed, templates, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
             est = np.array([np.median(vr[inv == i]) for i in range(ids.size)])
             g = trim_mean(np.log(v_nominal) - np.log(est), 0.2)  # the common scale, pinned
             offset, v_sess = offset + g, est * np.exp(g)

@@ -85,8 +85,8 @@ def read_back(S, fixed, templates, offset, s_win, v_win, kr, band, cfg):
 
     Args:
         S: (N, 3, U) whitened log-frequency spectra of the training windows.
-        fixed: (n_surfaces, 3, U) each surface's fixed part.
-        templates: (n_surfaces, 3, U') each surface's speed-scaled template.
+        fixed: each surface's fixed part, (3, U).
+        templates: each surface's speed-scaled template, (3, U').
         offset: (n_surfaces,) log offset of each surface's template from the common scale.
         s_win: (N,) surface index of each window.
         v_win: (N,) its session's current speed, m/s (the centre of the search).
