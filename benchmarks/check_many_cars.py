@@ -6,8 +6,8 @@ draws more cars (car seeds 11 to 25 by default, no setting chosen on them) and, 
 simulates the default protocol's 50 sessions (seed N, car seed N), fits one tracker on all
 of them (as a user deploying it would; ``reproduce``'s fresh table averages five fold
 trackers of 40 sessions instead), once with the shipped settings and once with the settings before
-(``BEFORE``: stop 17's tracker, whose distance fit is made on the alternation's last pinned
-speeds rather than on the speeds its templates read), and scores 100 fresh
+(``BEFORE``: stop 18's tracker, whose coarse speed is a ridge regression on band levels and
+whose weak matches fall back to it even where the surfaces' templates agree), and scores 100 fresh
 sessions of the same car (seed N + 1000), on windows that do not overlap, beside the
 nominal-speed table and the oracle fitted on the same training windows.
 
@@ -37,10 +37,10 @@ import numpy as np
 
 from brakedist.models.ordertrack_config import OrderTrackConfig
 
-# The tracker before stop 18: the distance fit on the template/speed alternation's last
-# pinned speeds, not on the speeds the final templates read (``read_fit``).
-BEFORE = OrderTrackConfig(read_fit=False)
-BEFORE_WHAT = "stop 17's tracker (read_fit=False)"
+# The tracker before stop 19: the coarse speed from a ridge regression (not the nearest
+# training windows, ``coarse_k``) and no agreement of the surfaces' templates (``agree_tol``).
+BEFORE = OrderTrackConfig(agree_tol=0.0, coarse_k=0)
+BEFORE_WHAT = "stop 18's tracker (agree_tol=0, coarse_k=0)"
 
 
 def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:

@@ -336,6 +336,13 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
         pred.use_measured_speed(float("nan"))
 
 
+def _bias_coarse(tracker, dlog):
+    """Make every coarse log speed read ``dlog`` too high (either estimator)."""
+    tracker.state["speed_intercept"] = tracker.state["speed_intercept"] + dlog
+    if "coarse_logv" in tracker.state:
+        tracker.state["coarse_logv"] = tracker.state["coarse_logv"] + dlog
+
+
 def test_a_coarse_speed_far_off_is_overruled_by_a_wider_search(fitted):
     """Where the coarse speed errs by more than the search's +-3 sigma (it does at the ends
     of the trained speed range), the first search misses the true shift and its match is
@@ -349,14 +356,14 @@ def test_a_coarse_speed_far_off_is_overruled_by_a_wider_search(fitted):
     right = tracker.predict_details(X)["speed_mps"]  # with an unbiased coarse speed
     off = copy.deepcopy(tracker)
     # Every coarse speed read 3.5 sigma too fast: the true shift sits outside +-3 sigma.
-    off.state["speed_intercept"] = off.state["speed_intercept"] + 3.5 * off.state["speed_sigma"]
+    _bias_coarse(off, 3.5 * off.state["speed_sigma"][0])
     det = off.predict_details(X)
     same = np.abs(np.log(det["speed_mps"] / right)) < 0.002
     assert det["ood"].mean() <= 0.15 and same.mean() >= 0.75, (det["ood"].mean(), same.mean())
     off.config = dataclasses.replace(off.config, research_nsig=0.0)
     before = off.predict_details(X)
     same = np.abs(np.log(before["speed_mps"] / right)) < 0.002
-    assert before["ood"].mean() >= 0.6 and same.mean() <= 0.3, (before["ood"].mean(), same.mean())
+    assert before["ood"].mean() >= 0.6 and same.mean() <= 0.4, (before["ood"].mean(), same.mean())
 
 
 def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_path):
@@ -368,7 +375,8 @@ def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_pat
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     meta = _json.loads(bytes(arrays["meta"]).decode())
-    for key in ("research_nsig", "research_accept", "shared_lag", "read_fit"):
+    keys = ("research_nsig", "research_accept", "shared_lag", "read_fit", "agree_tol", "coarse_k")
+    for key in keys:
         del meta["config"][key]  # as written before these settings existed
     arrays["meta"] = np.frombuffer(_json.dumps(meta).encode(), np.uint8)
     np.savez(path, **arrays)
@@ -378,3 +386,6 @@ def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_pat
     # and it says how it was fitted: per-surface lag, on the alternation's speeds
     assert (old.config.shared_lag, old.config.read_fit) == (False, False)
     assert tracker.config.shared_lag and tracker.config.read_fit
+    assert old.config.agree_tol == 0.0 < tracker.config.agree_tol
+    assert old.config.coarse_k == 0 < tracker.config.coarse_k  # the ridge's coarse speed
+    assert np.isfinite(old.predict_details(X[:4])["coarse_speed_mps"]).all()

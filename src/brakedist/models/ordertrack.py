@@ -16,9 +16,10 @@ that do not move (body and glazing modes, the tyre-cavity line). The model:
    median over its windows; the common scale (which the shifts cannot see) is pinned by
    making the mean log speed equal the mean log nominal speed. truth.csv is never read.
 3. **Surface** from a logistic regression on 48 log-spaced band levels per axis.
-4. **Coarse speed** from a ridge regression of the log speed on the same band levels; its
-   out-of-session spread ``sigma`` (grouped 5-fold) bounds the search of step 5, so the fine
-   estimate cannot land on a far, wrong peak (engine orders and fixed modes make them).
+4. **Coarse speed** from the same band levels: the nearest training windows' speeds
+   (``coarse_speed``); its out-of-session spread ``sigma`` (grouped 5-fold) bounds the
+   search of step 5, so the fine estimate cannot land on a far, wrong peak (engine orders
+   and fixed modes make them).
 5. **Fine speed**: the best shift within +-``nsig`` sigma of the coarse speed; where that
    match is weak, a second search within +-``research_nsig`` sigma (``ordertrack_match``).
 6. **Distance**: ``d = a v + b v^2`` fitted on the training sessions' estimated speeds,
@@ -44,6 +45,7 @@ from scipy.stats import trim_mean
 
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.errors import InputError
+from brakedist.models.coarse_speed import coarse_log_speed, fit_coarse
 from brakedist.models.logspec import best_shift, shift, spectra, template
 from brakedist.models.ordertrack_config import OrderTrackConfig
 from brakedist.models.ordertrack_file import read_tracker, save_tracker
@@ -105,8 +107,7 @@ class OrderTracker:
         """
         # scikit-learn fits only: a saved tracker predicts with NumPy and SciPy alone (the
         # torch-free runtime serves model.npz without it).
-        from sklearn.linear_model import LogisticRegression, RidgeCV
-        from sklearn.model_selection import GroupKFold, cross_val_predict
+        from sklearn.linear_model import LogisticRegression
         from sklearn.pipeline import make_pipeline
         from sklearn.preprocessing import StandardScaler
 
@@ -191,12 +192,10 @@ class OrderTracker:
 
         clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
         clf.fit(feats, surfaces)
-        lv = np.log(v_sess[inv])
-        ridge = make_pipeline(StandardScaler(), RidgeCV(alphas=np.logspace(-2, 4, 13)))
-        n_splits = min(5, ids.size)
-        cvp = cross_val_predict(ridge, feats, lv, groups=groups, cv=GroupKFold(n_splits))
-        sigma = float(np.sqrt(np.mean((cvp - lv) ** 2)))
-        ridge.fit(feats, lv)
+        sc = clf[0]
+        cvp, sigma, coarse = fit_coarse(
+            feats, np.log(v_sess[inv]), groups, cfg, sc.mean_, sc.scale_
+        )
 
         # Which speed to trust, per surface, judged out of session on the training data:
         # the fine speed from a template without the session, searched around the coarse
@@ -244,13 +243,12 @@ class OrderTracker:
         # it would give there): an honest input for a fusion with a measured speed.
         self.out_of_session_speed_mps = np.where(np.array(use_coarse)[s_inv[inv]], v_coarse, v_fine)
 
-        sc, lr = clf[0], clf[1]
+        lr = clf[1]
         order = [list(lr.classes_).index(s) for s in self.surfaces]
         lr_coef = lr.coef_ if lr.coef_.shape[0] > 1 else np.vstack([-lr.coef_, lr.coef_]) / 2
         lr_int = (
             lr.intercept_ if lr.intercept_.size > 1 else np.r_[-lr.intercept_, lr.intercept_] / 2
         )
-        rs, rr = ridge[0], ridge[1]
         self.state = {
             "grid": np.array([lo, hi, v_lo, v_hi], float),
             "band_bins": np.array(b, np.int64),
@@ -261,8 +259,7 @@ class OrderTracker:
             "feat_scale": sc.scale_.astype(float),
             "surf_coef": (lr_coef[order] / sc.scale_).astype(float),
             "surf_intercept": (lr_int[order] - lr_coef[order] @ (sc.mean_ / sc.scale_)),
-            "speed_coef": (rr.coef_ / rs.scale_).astype(float),
-            "speed_intercept": np.array([rr.intercept_ - rr.coef_ @ (rs.mean_ / rs.scale_)]),
+            **coarse,
             "speed_sigma": np.array([sigma]),
             "dist_coef": np.stack(coef),
             "surface_offset": offset,
@@ -307,7 +304,7 @@ class OrderTracker:
         for s in range(0, len(X), 512):  # bounded memory for any number of windows
             S, feats = spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
             pick = np.argmax(feats @ st["surf_coef"].T + st["surf_intercept"], 1)
-            lc = feats @ st["speed_coef"] + st["speed_intercept"][0]
+            lc = coarse_log_speed(st, feats, cfg)
             v, score, ood = match_speed(S, st, cfg, pick, lc)
             fallback = st["use_coarse"][pick] | ood
             v = np.where(fallback, np.exp(lc), v)
@@ -351,11 +348,13 @@ class OrderTracker:
             raise InputError("ordertrack: not fitted")
         st = self.state
         n_shift = int(st["shift_range"][1] - st["shift_range"][0] + 1)
+        # nearest neighbours: a distance to every training window; ridge: one product each
+        coarse_size = st["coarse_feats"].size if self.config.coarse_k > 0 else st["speed_coef"].size
         band = int(st["band_bins"][1] - st["band_bins"][0])
         nfft = max(self.config.n_fft, 1 << int(np.ceil(np.log2(length))))
         out = {
             "correlation": 3 * n_shift * band,
-            "regressions": int(st["surf_coef"].size + st["speed_coef"].size),
+            "regressions": int(st["surf_coef"].size + coarse_size),
             "fft": int(3 * nfft * np.log2(nfft)),
         }
         out["total"] = sum(out.values())

@@ -46,6 +46,15 @@ class OrderTrackConfig:
             windows' speeds as the final templates read them
             (:func:`brakedist.models.ordertrack_match.read_back`), not on the
             template/speed alternation's last pinned speeds; False: the latter (before).
+        agree_tol: a window still weak after the second search takes its peak all the
+            same where every surface's template puts its peak within this log spread
+            (0.005 = 0.5 %) (:func:`brakedist.models.ordertrack_match.match_speed`); 0: off
+            (before; also with one surface or no second search).
+        agree_min: ... and each of those matches reaches this many times its surface's
+            floor.
+        coarse_k: the coarse speed is the distance-weighted mean of this many nearest
+            training windows' speeds in band levels (:mod:`brakedist.models.coarse_speed`);
+            0: a ridge regression on them (before).
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -65,3 +74,6 @@ class OrderTrackConfig:
     research_accept: float = 1.2
     shared_lag: bool = True
     read_fit: bool = True
+    agree_tol: float = 0.005
+    agree_min: float = 0.8
+    coarse_k: int = 10

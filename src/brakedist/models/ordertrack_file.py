@@ -50,9 +50,17 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(bytes(z["meta"]).decode())
             state = {k: z[k] for k in z.files if k != "meta"}
-        # A file from before the second search predicts as it did when it was written; one
-        # from before the shared lag or the read-back fit says how it was fitted.
-        cfg = {"research_nsig": 0.0, "shared_lag": False, "read_fit": False, **meta["config"]}
+        # A file from before the second search (or the templates' agreement) predicts as it
+        # did when it was written; one from before the shared lag or the read-back fit says
+        # how it was fitted.
+        cfg = {
+            "research_nsig": 0.0,
+            "shared_lag": False,
+            "read_fit": False,
+            "agree_tol": 0.0,
+            "coarse_k": 0,
+            **meta["config"],
+        }
         cfg = OrderTrackConfig(
             **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
         )

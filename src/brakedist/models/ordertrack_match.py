@@ -40,7 +40,10 @@ def match_speed(S, st: dict, cfg, pick: np.ndarray, lc: np.ndarray):
        ``+- research_nsig`` sigmas and taken where it matches at least ``research_accept``
        times the floor (a wider search offers chance peaks more room, so the bar is higher)
        and is not at that search's edge (0: no second search).
-    3. Windows left weak are ``ood``: their tones are not the learned ones (another tyre, or
+    3. A weak peak is taken all the same where every surface's template, searched as in 2,
+       puts its peak at the same speed (within ``agree_tol``) and each matches at least
+       ``agree_min`` times its floor (:func:`_agree`).
+    4. Windows left weak are ``ood``: their tones are not the learned ones (another tyre, or
        too quiet to track), and the tracker falls back to the coarse speed there.
 
     Args:
@@ -65,10 +68,57 @@ def match_speed(S, st: dict, cfg, pick: np.ndarray, lc: np.ndarray):
         w = np.flatnonzero(weak)
         k2, s2, edge2 = _search(scores[w], st, center[w], cfg.research_nsig * sigma_bins)
         take = (s2 >= cfg.research_accept * floor[w]) & ~edge2
+        if cfg.agree_tol > 0 and len(st["templates"]) > 1:
+            take |= _agree(S[w], st, cfg, pick[w], lc[w], k2, s2 / floor[w], edge2)
         k[w[take]], score[w[take]] = k2[take], s2[take]
         weak[w[take]] = False
     v = cfg.v_ref_mps * np.exp(k * cfg.du + st["surface_offset"][pick])
     return v, score, weak
+
+
+def _agree(S, st, cfg, pick, lc, k_pick, ratio_pick, edge_pick):
+    """Where the surfaces' templates agree on a weak window's speed (step 3 of
+    :func:`match_speed`).
+
+    The templates of the surfaces are built from different sessions, but the tyre that
+    rolls on them is the same, so its tones sit at one speed in all of them; a chance peak
+    (an engine order, a fixed mode, noise) has no reason to. Below the trained speeds (car
+    37 of ``check_many_cars.py``: fresh sessions at 13.0-13.4 mph, trained from 14.0) the
+    match is weaker than the floor, the band-level coarse speed errs by up to +25 % and the
+    surface classifier on a fifth to a third of them, yet the templates agree on the right
+    speed (within 3 % on 94 % of the weak windows where they agree, fresh sets of 11 cars).
+    A tyre with another pitch count also matches both templates at one (wrong) speed, but
+    more weakly: the ``agree_min`` bar on the weaker of the matches keeps most of those out.
+
+    Args:
+        S: (M, 3, U) spectra of the weak windows.
+        st: the fitted tracker's state.
+        cfg: its :class:`OrderTrackConfig`.
+        pick: (M,) surface index of each window.
+        lc: (M,) its coarse log speed, m/s.
+        k_pick: (M,) the picked surface's peak (the second search's), bins.
+        ratio_pick: (M,) that peak's score over the picked surface's floor.
+        edge_pick: (M,) that peak sits at the search's edge.
+
+    Returns:
+        (M,) True where the peak is taken.
+    """
+    du, half = cfg.du, cfg.research_nsig * st["speed_sigma"][0] / cfg.du
+    u = k_pick * du + st["surface_offset"][pick]  # log speed / v_ref on the common scale
+    lo, hi, ok = u.copy(), u.copy(), ~edge_pick & (ratio_pick >= cfg.agree_min)
+    for j in range(len(st["templates"])):
+        other = pick != j
+        if not (other & ok).any():
+            continue
+        sj = np.full(len(S), -np.inf)
+        kj, edge = np.zeros(len(S)), np.ones(len(S), bool)
+        m = np.flatnonzero(other & ok)
+        center = (lc[m] - np.log(cfg.v_ref_mps) - st["surface_offset"][j]) / du
+        kj[m], sj[m], edge[m] = _search(_scores(S[m], st, np.full(m.size, j)), st, center, half)
+        uj = kj * du + st["surface_offset"][j]
+        ok &= ~other | (~edge & (sj >= cfg.agree_min * st["score_floor"][j]))
+        lo, hi = np.where(other, np.minimum(lo, uj), lo), np.where(other, np.maximum(hi, uj), hi)
+    return ok & (hi - lo < cfg.agree_tol)
 
 
 def read_back(S, fixed, templates, offset, s_win, v_win, kr, band, cfg):

@@ -1,0 +1,102 @@
+"""The order tracker's coarse speed: a window's log speed from its band levels, no search.
+
+The coarse speed centres the fine search (``ordertrack_match``), and it is what a window
+falls back to where the template match is not trusted. Two estimators:
+
+- **nearest neighbours** (``OrderTrackConfig.coarse_k > 0``, the default): the
+  distance-weighted mean log speed of the ``coarse_k`` training windows nearest in
+  standardised band levels. It cannot leave the trained speeds, which is what a fallback
+  needs at their edges: below them the ridge below extrapolated the band levels of another
+  gear or a surface it did not recognise (car 37 of ``check_many_cars.py``, fresh sessions
+  at 13.0-13.4 mph against training from 14.0: +16 % median error on those windows;
+  neighbours: +8 %), and over all fresh windows it reads 25-35 % closer on three cars.
+- **ridge regression** of the log speed on the band levels (``coarse_k = 0``; before, and
+  how files written before read).
+
+Either way its out-of-session spread ``sigma`` (grouped 5-fold: each session predicted
+from models without it) sets the width of the fine search.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def knn_log_speed(Z: np.ndarray, lv: np.ndarray, Q: np.ndarray, k: int) -> np.ndarray:
+    """Distance-weighted mean of ``lv`` over the ``k`` rows of ``Z`` nearest each query.
+
+    Args:
+        Z: (N, F) standardised training features.
+        lv: (N,) their log speeds.
+        Q: (M, F) standardised query features.
+        k: neighbours (at most N are used).
+
+    Returns:
+        (M,) log speeds.
+    """
+    Z, Q = np.asarray(Z, np.float64), np.asarray(Q, np.float64)
+    k = max(1, min(int(k), len(Z)))
+    zz = (Z * Z).sum(1)
+    out = np.empty(len(Q))
+    for s in range(0, len(Q), 256):  # bounded memory: 256 x N distances at a time
+        q = Q[s : s + 256]
+        d2 = np.maximum((q * q).sum(1)[:, None] + zz[None, :] - 2.0 * q @ Z.T, 0.0)
+        idx = np.argpartition(d2, k - 1, axis=1)[:, :k]
+        w = 1.0 / np.maximum(np.sqrt(np.take_along_axis(d2, idx, 1)), 1e-9)
+        out[s : s + 256] = (w * lv[idx]).sum(1) / w.sum(1)
+    return out
+
+
+def fit_coarse(feats, lv, groups, cfg, mean, scale):
+    """Fit the coarse speed on training windows.
+
+    Args:
+        feats: (N, F) band levels of the training windows.
+        lv: (N,) each window's session log speed (the tracker's estimate), m/s.
+        groups: (N,) session ids (the out-of-session folds keep a session together).
+        cfg: the tracker's ``OrderTrackConfig``.
+        mean: (F,) feature means.
+        scale: (F,) their standard deviations.
+
+    Returns:
+        ``(cvp, sigma, state)``: out-of-session log speeds of the training windows, their
+        RMS error, and the arrays prediction needs (:func:`coarse_log_speed`).
+    """
+    from sklearn.linear_model import RidgeCV
+    from sklearn.model_selection import GroupKFold, cross_val_predict
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    folds = GroupKFold(min(5, np.unique(groups).size))
+    ridge = make_pipeline(StandardScaler(), RidgeCV(alphas=np.logspace(-2, 4, 13)))
+    if cfg.coarse_k > 0:
+        Z = (feats - mean) / scale
+        cvp = np.empty(len(lv))
+        for tr, te in folds.split(Z, lv, groups):
+            cvp[te] = knn_log_speed(Z[tr], lv[tr], Z[te], cfg.coarse_k)
+    else:
+        cvp = cross_val_predict(ridge, feats, lv, groups=groups, cv=folds)
+    ridge.fit(feats, lv)  # kept either way: the state's linear coarse speed
+    rs, rr = ridge[0], ridge[1]
+    state = {
+        "speed_coef": (rr.coef_ / rs.scale_).astype(float),
+        "speed_intercept": np.array([rr.intercept_ - rr.coef_ @ (rs.mean_ / rs.scale_)]),
+    }
+    if cfg.coarse_k > 0:
+        state["coarse_feats"] = Z.astype(np.float32)
+        state["coarse_logv"] = np.asarray(lv, float)
+    return cvp, float(np.sqrt(np.mean((cvp - lv) ** 2))), state
+
+
+def coarse_log_speed(st: dict, feats: np.ndarray, cfg) -> np.ndarray:
+    """The coarse log speed (m/s) of windows from their band levels.
+
+    Args:
+        st: the fitted tracker's state.
+        feats: (N, F) band levels.
+        cfg: its ``OrderTrackConfig``.
+    """
+    if cfg.coarse_k > 0:
+        Q = (feats - st["feat_mean"]) / st["feat_scale"]
+        return knn_log_speed(st["coarse_feats"], st["coarse_logv"], Q, cfg.coarse_k)
+    return feats @ st["speed_coef"] + st["speed_intercept"][0]
