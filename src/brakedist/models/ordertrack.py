@@ -199,7 +199,7 @@ class OrderTracker:
 
         # Which speed to trust, per surface, judged out of session on the training data:
         # the fine speed from a template without the session, searched around the coarse
-        # speed that a ridge without the session gives (as at prediction), against that
+        # speed that a coarse model without the session gives (as at prediction), against that
         # coarse speed alone. Where the rolling tones are gone (a quiet tread), the fine
         # search locks onto noise and the coarse speed wins: the tracker falls back.
         y_sess = np.array([y[inv == i][0] for i in range(ids.size)])
@@ -342,7 +342,9 @@ class OrderTracker:
         Returns:
             ``correlation`` (the template match over every shift, 3 axes), ``regressions``
             (surface and coarse speed), ``fft`` (``n log2 n`` per axis for the real FFT,
-            which the CNN counts leave out) and ``total``.
+            which the CNN counts leave out) and ``total``; ``agree_extra``, not in the
+            total: what a window still weak after the second search (3-9 % of a fresh set's
+            windows) costs on top, matched against every other surface's template.
         """
         if self.state is None:
             raise InputError("ordertrack: not fitted")
@@ -358,6 +360,7 @@ class OrderTracker:
             "fft": int(3 * nfft * np.log2(nfft)),
         }
         out["total"] = sum(out.values())
+        out["agree_extra"] = out["correlation"] * (len(st["templates"]) - 1)
         return out
 
     def predict(self, X: np.ndarray) -> np.ndarray:
