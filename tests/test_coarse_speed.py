@@ -16,7 +16,7 @@ def test_knn_is_the_weighted_mean_of_the_nearest_rows():
     rng = np.random.default_rng(1)
     Z, lv, Q = rng.normal(size=(200, 6)), rng.normal(size=200), rng.normal(size=(30, 6))
     got = knn_log_speed(Z, lv, Q, 7)
-    for q, g in zip(Q, got):  # a plain sort, row by row
+    for q, g in zip(Q, got, strict=True):  # a plain sort, row by row
         d = np.linalg.norm(Z - q, axis=1)
         i = np.argsort(d)[:7]
         assert np.isclose(g, np.sum(lv[i] / d[i]) / np.sum(1 / d[i]), rtol=1e-9)

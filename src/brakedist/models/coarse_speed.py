@@ -62,6 +62,8 @@ def fit_coarse(feats, lv, groups, cfg, mean, scale):
         ``(cvp, sigma, state)``: out-of-session log speeds of the training windows, their
         RMS error, and the arrays prediction needs (:func:`coarse_log_speed`).
     """
+    # scikit-learn fits only: prediction (coarse_log_speed) needs NumPy alone, so the
+    # torch-free runtime serves a tracker without it.
     from sklearn.linear_model import RidgeCV
     from sklearn.model_selection import GroupKFold, cross_val_predict
     from sklearn.pipeline import make_pipeline
