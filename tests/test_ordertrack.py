@@ -389,3 +389,29 @@ def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_pat
     assert old.config.agree_tol == 0.0 < tracker.config.agree_tol
     assert old.config.coarse_k == 0 < tracker.config.coarse_k  # the ridge's coarse speed
     assert np.isfinite(old.predict_details(X[:4])["coarse_speed_mps"]).all()
+
+
+@pytest.mark.parametrize("drop", ["coarse_feats", "templates"])
+def test_a_file_missing_state_arrays_is_one_clear_error(fitted, tmp_path, drop):
+    """A tracker file without an array prediction reads fails at load with the array's name
+    (an InputError: one line and exit 2 from the CLI), not with a KeyError later."""
+    tracker, _, _ = fitted
+    path = tmp_path / "cut.npz"
+    tracker.save(path)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if k != drop}
+    np.savez(path, **arrays)
+    with pytest.raises(InputError, match=drop):
+        OrderTracker.load(path)
+
+
+def test_a_file_whose_neighbours_do_not_fit_its_features_is_refused(fitted, tmp_path):
+    tracker, _, _ = fitted
+    path = tmp_path / "bad.npz"
+    tracker.save(path)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["coarse_feats"] = arrays["coarse_feats"][:, :-1]
+    np.savez(path, **arrays)
+    with pytest.raises(InputError, match="coarse_feats"):
+        OrderTracker.load(path)

@@ -68,4 +68,31 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
         raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
     if meta.get("format") != FORMAT:
         raise InputError("not an ordertrack model (unknown format)", file=path)
+    _check_state(state, cfg, path)
     return meta, cfg, state
+
+
+# What prediction reads from the state; the coarse speed's arrays depend on its estimator.
+_STATE_KEYS = (
+    "grid", "band_bins", "shift_range", "templates", "fixed", "feat_mean", "feat_scale",
+    "surf_coef", "surf_intercept", "speed_sigma", "dist_coef", "surface_offset",
+    "use_coarse", "score_floor",
+)  # fmt: skip
+
+
+def _check_state(state: dict, cfg: OrderTrackConfig, path) -> None:
+    """One line, not a KeyError at the first prediction, for a file missing what it needs."""
+    need = _STATE_KEYS + (
+        ("coarse_feats", "coarse_logv") if cfg.coarse_k > 0 else ("speed_coef", "speed_intercept")
+    )
+    missing = [k for k in need if k not in state]
+    if missing:
+        raise InputError(f"ordertrack model lacks {', '.join(missing)}", file=path)
+    if cfg.coarse_k > 0:
+        Z, lv, mean = state["coarse_feats"], state["coarse_logv"], state["feat_mean"]
+        if Z.ndim != 2 or Z.shape != (lv.size, mean.size) or lv.size == 0:
+            raise InputError(
+                f"ordertrack model: coarse_feats {Z.shape} does not match "
+                f"{lv.size} coarse_logv and {mean.size} features",
+                file=path,
+            )
