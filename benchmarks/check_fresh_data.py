@@ -51,7 +51,10 @@ def _unseen_speeds(seed: int, tmp: Path) -> dict:
         "oracle_mae_ft": round(oracle, 3),
         "ratio_to_oracle": round(mae / oracle, 3),
         "speed_rmse_mph": round(speed_rmse_mph(test, tte, det["speed_mps"]), 3),
-        **{k: round(v, 3) for k, v in speed_scale(test, tte, det["speed_mps"]).items()},
+        **{
+            k: round(v, 3)
+            for k, v in speed_scale(test, tte, det["speed_mps"], ~det["fallback"]).items()
+        },
         "note": "the nominal-speed table has no 17 or 23 mph class, so it has no row here",
     }
 

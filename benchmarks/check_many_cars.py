@@ -89,7 +89,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     v_true = np.array([train.truth[e.file].speed_mps for e in train.entries])
     v_nom = np.array([e.speed_mph for e in train.entries]) * MPH
     nominal_mean_err = float(100 * np.mean(np.log(v_nom / v_true)))
-    split = speed_scale(fresh, tte, det["speed_mps"])
+    split = speed_scale(fresh, tte, det["speed_mps"], ~det["fallback"])
     se = tracker.scale_se
     return {
         "car_seed": car,

@@ -134,6 +134,23 @@ def test_speed_scale_splits_a_common_factor_from_the_rest(monkeypatch):
     assert fresh.speed_scale(None, None, noisy)["speed_rmse_rescaled_mph"] > 0.1
 
 
+def test_speed_scale_is_fitted_on_the_fine_speeds_only(monkeypatch):
+    """A window on the coarse speed (``fallback``) does not carry the pinned scale: one wild
+    coarse speed must not move the common factor, but its error stays in the RMSE."""
+    from brakedist.experiments import fresh
+
+    vt = np.array([6.0, 8.0, 9.0, 11.0, 7.0])
+    monkeypatch.setattr(fresh, "true_speeds", lambda ds, table: vt)
+    est = vt * 1.02
+    est[4] = vt[4] * 1.8  # a wild coarse speed
+    trusted = np.array([True, True, True, True, False])
+    out = fresh.speed_scale(None, None, est, trusted)
+    assert out["speed_scale_error_pct"] == pytest.approx(100 * np.log(1.02))
+    assert out["speed_rmse_rescaled_mph"] > 1.0  # the wild window, rescaled, is still off
+    assert fresh.speed_scale(None, None, est)["speed_scale_error_pct"] > 10
+    assert fresh.speed_scale(None, None, est, np.zeros(5, bool)) is None
+
+
 def test_falls_back_to_the_coarse_speed_where_the_tones_are_gone():
     """No rolling tone on asphalt: its fine speed loses out of session, the coarse one is
     used and flagged; concrete keeps its order tracking."""

@@ -107,21 +107,36 @@ def speed_rmse_mph(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> fl
     return float(np.sqrt(np.mean((np.asarray(speed_mps) - vt) ** 2)) / MPH)
 
 
-def speed_scale(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> dict | None:
+def speed_scale(
+    ds: Dataset, table: WindowTable, speed_mps: np.ndarray, trusted: np.ndarray | None = None
+) -> dict | None:
     """A speed estimate's common scale error and what is left after it, against truth.csv.
 
+    Args:
+        ds: the data set of the windows.
+        table: its windows.
+        speed_mps: (N,) the estimate, m/s.
+        trusted: (N,) True where the estimate is the tracker's fine speed (not its
+            ``fallback``): the common factor is the one the nominal column pinned, and a
+            window on the coarse speed does not carry it; None: every window.
+
     Returns:
-        ``speed_scale_error_pct``: 100 x the mean log ratio of estimate to truth (a common
-        factor, as the nominal column's mean error leaves it); ``speed_rmse_rescaled_mph``:
-        the RMSE once that factor is divided out. None without truth.
+        ``speed_scale_error_pct``: 100 x the mean log ratio of estimate to truth over the
+        trusted windows (a common factor, as the nominal column's mean error leaves it);
+        ``speed_rmse_rescaled_mph``: the RMSE over every window once that factor is divided
+        out. None without truth (or with no trusted window).
     """
     vt = true_speeds(ds, table)
     if vt is None or len(vt) == 0:
         return None
     lr = np.log(np.asarray(speed_mps, float) / vt)
-    rescaled = np.asarray(speed_mps, float) * np.exp(-lr.mean())
+    keep = np.ones(len(lr), bool) if trusted is None else np.asarray(trusted, bool)
+    if not keep.any():
+        return None
+    common = lr[keep].mean()
+    rescaled = np.asarray(speed_mps, float) * np.exp(-common)
     return {
-        "speed_scale_error_pct": float(100 * lr.mean()),
+        "speed_scale_error_pct": float(100 * common),
         "speed_rmse_rescaled_mph": float(np.sqrt(np.mean((rescaled - vt) ** 2)) / MPH),
     }
 
@@ -288,7 +303,7 @@ def fresh_evaluation(
             add("ordertrack+speed", "fusion", fused)
         macs["ordertrack"] = trackers[fold].macs_per_window(LENGTH)["total"]
         speed.append(speed_rmse_mph(fds, ft, det["speed_mps"]))
-        sc = speed_scale(fds, ft, det["speed_mps"]) or {}
+        sc = speed_scale(fds, ft, det["speed_mps"], ~det["fallback"]) or {}
         if sc and trackers[fold].scale_se is not None:
             sc["speed_scale_se_pct"] = 100 * trackers[fold].scale_se
         scale.append(sc)

@@ -238,7 +238,8 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
             se = r.get("speed_scale_se_pct")
             stated = "" if se is None else f" (the tracker's own standard error: {se:.1f} %)"
             lines.append(
-                f"  - of which a common scale error of {r['speed_scale_error_pct']:+.1f} %"
+                f"  - of which a common scale error of {r['speed_scale_error_pct']:+.1f} % "
+                "(over the windows on the fine speed)"
                 f"{stated}; with that factor divided out, "
                 f"{r['speed_rmse_rescaled_mph']:.2f} mph. The scale is pinned by the mean "
                 "of the training sessions' nominal speeds, so it carries their mean error; "
