@@ -432,3 +432,86 @@ def test_a_file_whose_neighbours_do_not_fit_its_features_is_refused(fitted, tmp_
     np.savez(path, **arrays)
     with pytest.raises(InputError, match="coarse_feats"):
         OrderTracker.load(path)
+
+
+def _crafted(tracker, path, config=None, meta=None, **arrays):
+    """The fixture's tracker file with settings, metadata or arrays replaced."""
+    tracker.save(path)
+    with np.load(path) as z:
+        a = {k: z[k] for k in z.files}
+    m = json.loads(bytes(a["meta"]).decode())
+    m["config"].update(config or {})
+    m.update(meta or {})
+    a.update(arrays)
+    a["meta"] = np.frombuffer(json.dumps(m).encode(), np.uint8)
+    np.savez(path, **a)
+    return path
+
+
+HOSTILE = {
+    # settings that would make prediction allocate terabytes or loop for ever
+    "n_fft": ({"config": {"n_fft": 2**40}}, "n_fft"),
+    "du": ({"config": {"du": 1e-12}}, "du"),
+    "grid": ({"grid": np.array([1e-300, 1e300, 5.0, 13.0])}, "grid"),
+    "sample_rate": ({"meta": {"sample_rate": -1.0}}, "sample_rate"),
+    "surfaces": ({"meta": {"surfaces": ["asphalt"] * 100}}, "surfaces"),
+    "nan": ({"dist_coef": np.full((2, 2), np.nan)}, "not finite"),
+    "shape": ({"templates": np.zeros((2, 3), np.float32)}, "templates"),
+    "shifts": ({"shift_range": np.array([0, 10**12])}, "shift_range"),
+    "meta-list": ({}, "not an ordertrack model"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE))
+def test_a_crafted_tracker_file_is_one_clear_error_at_load(fitted, tmp_path, case):
+    """Values no fit writes, which would crash prediction or make it allocate without
+    bound, are refused at load, in one line naming what is wrong."""
+    tracker, _, _ = fitted
+    change, needle = HOSTILE[case]
+    kw = dict(change)
+    if case == "meta-list":
+        path = _crafted(tracker, tmp_path / "m.npz")
+        with np.load(path) as z:
+            a = {k: z[k] for k in z.files}
+        a["meta"] = np.frombuffer(b"[1, 2]", np.uint8)
+        np.savez(path, **a)
+    else:
+        path = _crafted(
+            tracker, tmp_path / "m.npz", kw.pop("config", None), kw.pop("meta", None), **kw
+        )
+    with pytest.raises(InputError, match=needle):
+        OrderTracker.load(path)
+
+
+def test_a_tracker_file_that_inflates_past_the_cap_is_refused_unread(fitted, tmp_path, monkeypatch):
+    """A compressed member is measured before it is read (a zip bomb never inflates)."""
+    from brakedist.models import ordertrack_file
+
+    tracker, _, _ = fitted
+    path = tmp_path / "bomb.npz"
+    tracker.save(path)
+    with np.load(path) as z:
+        a = {k: z[k] for k in z.files}
+    a["padding"] = np.zeros(4 << 20, np.uint8)  # 4 MiB of zeros: a few kB compressed
+    np.savez_compressed(path, **a)
+    assert path.stat().st_size < 2 << 20
+    monkeypatch.setattr(ordertrack_file, "MAX_BYTES", 3 << 20)
+    with pytest.raises(InputError, match="inflates"):
+        OrderTracker.load(path)
+    monkeypatch.setattr(ordertrack_file, "MAX_BYTES", 64 << 20)
+    assert OrderTracker.load(path).surfaces == tracker.surfaces  # the check can pass
+
+
+def test_predict_with_a_crafted_tracker_file_exits_2_in_one_line(fitted, tmp_path):
+    """From the command line: exit status 2, one line, bounded memory (an n_fft of 2**40
+    would otherwise ask for terabytes at the first window)."""
+    from test_hostile import RSS_VALIDATE_MB, assert_refused, run_cli
+
+    tracker, _, _ = fitted
+    model = _crafted(tracker, tmp_path / "evil.npz", {"n_fft": 2**40})
+    csv = tmp_path / "rec.csv"
+    t = np.arange(L + 10) / FS
+    csv.write_text("time_s,ax_g,ay_g,az_g\n" + "".join(f"{x:.9f},0,0,0\n" for x in t))
+    env = {"BRAKEDIST_CACHE": str(tmp_path / "cache"), "MPLCONFIGDIR": str(tmp_path / "mpl")}
+    o = run_cli("predict", model, csv, env=env)
+    assert_refused(o, "evil.npz", "n_fft", rss_mb=RSS_VALIDATE_MB)

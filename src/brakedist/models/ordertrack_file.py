@@ -48,6 +48,14 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
     """
     try:
         with np.load(path, allow_pickle=False) as z:
+            # what the members inflate to, before any is read (a compressed bomb)
+            size = sum(i.file_size for i in z.zip.infolist())
+            if size > MAX_BYTES:
+                raise InputError(
+                    f"ordertrack model inflates to {size / 2**20:.0f} MiB "
+                    f"(at most {MAX_BYTES >> 20} MiB)",
+                    file=path,
+                )
             meta = json.loads(bytes(z["meta"]).decode())
             state = {k: z[k] for k in z.files if k != "meta"}
         # A file from before the second search (or the templates' agreement) predicts as it
@@ -64,12 +72,40 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
         cfg = OrderTrackConfig(
             **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
         )
-    except (OSError, ValueError, KeyError, TypeError) as err:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
         raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
-    if meta.get("format") != FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise InputError("not an ordertrack model (unknown format)", file=path)
+    _check_settings(meta, cfg, path)
     _check_state(state, cfg, path)
+    _check_shapes(state, cfg, len(meta["surfaces"]), path)
     return meta, cfg, state
+
+
+# A fitted tracker's file is about 1 MB; these bounds are far above any real one and far
+# below what a crafted value would make prediction allocate (an n_fft of 2**40, a grid
+# of a billion bins).
+MAX_BYTES = 256 << 20
+
+
+def _check_settings(meta: dict, cfg: OrderTrackConfig, path) -> None:
+    """Refuse settings that would make prediction allocate without bound or divide by 0."""
+    sr, surfaces = meta.get("sample_rate"), meta.get("surfaces")
+    checks = (
+        (isinstance(sr, int | float) and 1e3 <= sr <= 1e6, f"sample_rate {sr!r}"),
+        (
+            isinstance(surfaces, list) and 1 <= len(surfaces) <= 16
+            and all(isinstance(s, str) for s in surfaces),
+            "surfaces",
+        ),
+        (isinstance(cfg.n_fft, int) and 2**8 <= cfg.n_fft <= 2**20, f"n_fft {cfg.n_fft!r}"),
+        (1e-4 <= cfg.du <= 0.05, f"du {cfg.du!r}"),
+        (0 < cfg.smooth <= 1, f"smooth {cfg.smooth!r}"),
+        (0 <= cfg.coarse_k <= 1000, f"coarse_k {cfg.coarse_k!r}"),
+    )  # fmt: skip
+    for ok, what in checks:
+        if not ok:
+            raise InputError(f"ordertrack model: {what} is out of range", file=path)
 
 
 # What prediction reads from the state; the coarse speed's arrays depend on its estimator.
@@ -96,3 +132,38 @@ def _check_state(state: dict, cfg: OrderTrackConfig, path) -> None:
                 f"{lv.size} coarse_logv and {mean.size} features",
                 file=path,
             )
+
+
+def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None:
+    """Shapes that fit one another and finite values: one line, not an IndexError (or a
+    giant allocation) at the first prediction."""
+
+    def bad(what: str):
+        return InputError(f"ordertrack model: {what}", file=path)
+
+    for k in _STATE_KEYS:
+        a = state[k]
+        if a.dtype.kind not in "biuf" or (a.dtype.kind == "f" and not np.isfinite(a).all()):
+            raise bad(f"{k} is not finite numbers")
+    grid = state["grid"]
+    if grid.shape != (4,) or not 0 < grid[0] < grid[1]:
+        raise bad(f"grid {grid.tolist()} is not 0 < lo < hi")
+    n_u = (np.log(grid[1]) - np.log(grid[0])) / cfg.du
+    if not n_u <= 200_000:
+        raise bad(f"a grid of {n_u:.3g} bins (lo {grid[0]:.3g}, hi {grid[1]:.3g} Hz)")
+    n_u = np.arange(np.log(grid[0]), np.log(grid[1]), cfg.du).size  # as spectra() makes it
+    f = state["feat_mean"].size
+    want = {
+        "band_bins": (2,), "shift_range": (2,), "fixed": (n_surf, 3, n_u),
+        "feat_scale": (f,), "surf_coef": (n_surf, f), "surf_intercept": (n_surf,),
+        "dist_coef": (n_surf, 2), "surface_offset": (n_surf,), "use_coarse": (n_surf,),
+        "score_floor": (n_surf,), "speed_sigma": (1,),
+    }  # fmt: skip
+    for k, shape in want.items():
+        if state[k].shape != shape:
+            raise bad(f"{k} has shape {state[k].shape}, not {shape}")
+    tpl, (b0, b1), (k0, k1) = state["templates"], state["band_bins"], state["shift_range"]
+    if tpl.ndim != 3 or tpl.shape[:2] != (n_surf, 3) or not 0 <= b0 < b1 <= n_u:
+        raise bad(f"templates {tpl.shape} or band_bins {[int(b0), int(b1)]} do not fit the grid")
+    if not (k0 <= k1 and k1 - k0 <= 100_000):
+        raise bad(f"shift_range {[int(k0), int(k1)]}")
