@@ -505,7 +505,7 @@ def test_a_tracker_file_that_inflates_past_the_cap_is_refused_unread(fitted, tmp
 def test_predict_with_a_crafted_tracker_file_exits_2_in_one_line(fitted, tmp_path):
     """From the command line: exit status 2, one line, bounded memory (an n_fft of 2**40
     would otherwise ask for terabytes at the first window)."""
-    from test_hostile import RSS_VALIDATE_MB, assert_refused, run_cli
+    from test_hostile import RSS_TORCH_MB, assert_refused, run_cli
 
     tracker, _, _ = fitted
     model = _crafted(tracker, tmp_path / "evil.npz", {"n_fft": 2**40})
@@ -514,4 +514,4 @@ def test_predict_with_a_crafted_tracker_file_exits_2_in_one_line(fitted, tmp_pat
     csv.write_text("time_s,ax_g,ay_g,az_g\n" + "".join(f"{x:.9f},0,0,0\n" for x in t))
     env = {"BRAKEDIST_CACHE": str(tmp_path / "cache"), "MPLCONFIGDIR": str(tmp_path / "mpl")}
     o = run_cli("predict", model, csv, env=env)
-    assert_refused(o, "evil.npz", "n_fft", rss_mb=RSS_VALIDATE_MB)
+    assert_refused(o, "evil.npz", "n_fft", rss_mb=RSS_TORCH_MB)  # predict, as the others
