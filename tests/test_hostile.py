@@ -499,7 +499,8 @@ def _repeat_predict(trained, tmp_path, env, n: int) -> None:
 
 
 def test_predict_on_a_too_short_file_exits_2_every_time(trained, tmp_path, env):
-    _repeat_predict(trained, tmp_path, env, 20)
+    # 6 here keeps the default run under its time goal; the slow pass repeats it 100 times
+    _repeat_predict(trained, tmp_path, env, 6)
 
 
 @pytest.mark.slow
