@@ -119,6 +119,7 @@ def test_same_run_reads_only_a_matching_run_json(tiny_dataset, tmp_path):
     assert same_run(tmp_path / "absent", meta) is None
 
 
+@pytest.mark.slow  # 55 s of two quick reproductions: CI runs it in the slow pass
 def test_reproduce_resume_reuses_every_training_run(tiny_dataset, tmp_path, monkeypatch):
     from brakedist.experiments.reproduce import reproduce
 
