@@ -456,6 +456,7 @@ HOSTILE = {
     "sample_rate": ({"meta": {"sample_rate": -1.0}}, "sample_rate"),
     "surfaces": ({"meta": {"surfaces": ["asphalt"] * 100}}, "surfaces"),
     "nan": ({"dist_coef": np.full((2, 2), np.nan)}, "not finite"),
+    "nan-coarse": ({"speed_intercept": np.array([np.nan])}, "speed_intercept is not finite"),
     "shape": ({"templates": np.zeros((2, 3), np.float32)}, "templates"),
     "shifts": ({"shift_range": np.array([0, 10**12])}, "shift_range"),
     "meta-list": ({}, "not an ordertrack model"),

@@ -141,7 +141,8 @@ def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None
     def bad(what: str):
         return InputError(f"ordertrack model: {what}", file=path)
 
-    for k in _STATE_KEYS:
+    coarse = ("coarse_feats", "coarse_logv", "speed_coef", "speed_intercept")
+    for k in _STATE_KEYS + tuple(c for c in coarse if c in state):
         a = state[k]
         if a.dtype.kind not in "biuf" or (a.dtype.kind == "f" and not np.isfinite(a).all()):
             raise bad(f"{k} is not finite numbers")
