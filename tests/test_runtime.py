@@ -152,6 +152,54 @@ def test_ordertrack_npz_loads_as_a_predictor(tmp_path):
     assert load_predictor(tmp_path).contract["model"] == "ordertrack"
 
 
+def _tracker_csv(tmp_path: Path) -> Path:
+    """model.npz in tmp_path and a session CSV of four of its car's windows end to end."""
+    from test_ordertrack import FS
+
+    _, X, _ = _saved_tracker(tmp_path)
+    sig = np.concatenate(list(X[:4]), 1).T
+    lines = ["time_s,ax_g,ay_g,az_g"] + [
+        f"{i / FS:.6f},{a:.6g},{b:.6g},{c:.6g}" for i, (a, b, c) in enumerate(sig.tolist())
+    ]
+    csv = tmp_path / "s.csv"
+    csv.write_text("\n".join(lines) + "\n")
+    return csv
+
+
+# Run in a child: torch and Lightning cannot be imported there, as in `brakedist[runtime]`.
+NO_TORCH = (
+    "import sys\n"
+    "class Block:\n"
+    "    def find_spec(self, name, path=None, target=None):\n"
+    "        if name.split('.')[0] in ('torch', 'lightning'):\n"
+    "            raise ModuleNotFoundError(f'No module named {name!r}')\n"
+    "sys.meta_path.insert(0, Block())\n"
+)
+
+
+def test_an_ordertrack_file_predicts_where_torch_cannot_be_imported(tmp_path):
+    """The tracker's modules load without torch (the models package imports its networks
+    only when the registry is asked for one), so the runtime extra serves model.npz."""
+    csv = _tracker_csv(tmp_path)
+    code = NO_TORCH + (
+        "import json\n"
+        "from brakedist.deploy.runtime import load_predictor, predict_file\n"
+        f"r = predict_file(load_predictor({str(tmp_path / 'model.npz')!r}), {str(csv)!r})\n"
+        "assert 'torch' not in sys.modules\n"
+        "print(json.dumps(r))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    _assert_same(json.loads(out.stdout), _predict_json(tmp_path / "model.npz", csv))
+    # The blocker does block: a run folder's network needs torch, and says so.
+    bad = subprocess.run(
+        [sys.executable, "-c", NO_TORCH + "import brakedist.models.linear\n"],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode != 0 and "No module named 'torch'" in bad.stderr
+
+
 def test_ordertrack_says_when_its_tones_are_not_the_learned_ones(tmp_path):
     """The tracker's own ``ood``/``fallback`` reach the deployed prediction as flags, and
     ``ood_tones`` withholds the interval: the speed is not read, so no width is promised."""
@@ -221,6 +269,16 @@ def test_predict_in_a_venv_without_torch(exported, tmp_path):
     )
     assert got.returncode == 0, got.stderr
     _assert_same(json.loads(got.stdout), _predict_json(run, csv))
+    # An ordertrack model.npz is served there too (NumPy and SciPy only).
+    tracker_csv = _tracker_csv(tmp_path)
+    got = subprocess.run(
+        [str(exe), "predict", str(tmp_path / "model.npz"), str(tracker_csv), "--json"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert got.returncode == 0, got.stderr
+    _assert_same(json.loads(got.stdout), _predict_json(tmp_path / "model.npz", tracker_csv))
     for args in (["predict", str(run), str(csv)], ["models"]):
         bad = subprocess.run([str(exe), *args], capture_output=True, text=True, env=env)
         assert bad.returncode == 2, bad.stderr

@@ -194,15 +194,19 @@ def test_imports_inside_functions_say_why():
 
 
 def test_the_model_registry_imports_no_model():
-    # As in timm: the models register themselves; the package's __init__ imports them.
+    # As in timm: the models register themselves; the package lists them (MODEL_MODULES)
+    # and imports them when the registry is first asked, not when the package loads, so
+    # the order tracker's modules load without torch (tests/test_runtime.py).
+    from brakedist.models import MODEL_MODULES
+
     g = _graph()
     models = {
         m for m in g if m.startswith("brakedist.models.") and m != "brakedist.models.registry"
     }
     assert not g["brakedist.models.registry"] & models
-    assert {"brakedist.models.linear", "brakedist.models.resnet", "brakedist.models.ours"} <= g[
-        "brakedist.models"
-    ]
+    assert not g["brakedist.models"] & models
+    registering = {p.stem for p in (PKG / "models").glob("*.py") if "@register(" in p.read_text()}
+    assert registering == set(MODEL_MODULES) == {"linear", "ours", "resnet"}
 
 
 def test_the_contract_loads_no_pyarrow_and_the_models_package_fills_the_registry():

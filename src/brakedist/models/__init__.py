@@ -1,24 +1,22 @@
 """Models for braking distance, built by name through the registry.
 
 Every model takes ``(B, 3, L)`` float32 normalised windows and returns ``(B,)`` distances in ft.
-The registry knows no model; importing this package imports every model module (as timm's
-``models/__init__`` does), whose ``@register`` decorators fill it.
+The registry knows no model: the model modules (``MODEL_MODULES``) register their factories
+when imported, and the registry has them imported (:func:`load_models`) the first time it is
+asked for a model. The package itself imports nothing heavy, so the order tracker's modules
+(``ordertrack``, ``coarse_speed``, ``vehicle_check``, ...: NumPy and SciPy only) load
+without torch: the torch-free runtime serves an ordertrack ``model.npz``. The registry's
+names (``create_model``, ``model_names``, ...) resolve here on first use.
 """
 
-# The model modules, imported for their registrations (each registers its factories).
-from brakedist.models import linear, ours, resnet  # noqa: F401
-from brakedist.models.registry import (
-    ModelInfo,
-    count_macs,
-    count_params,
-    create_model,
-    list_models,
-    model_info,
-    model_names,
-    register,
-)
+from __future__ import annotations
 
-__all__ = [
+import importlib
+
+#: The modules whose ``@register`` decorators fill the registry (each needs torch).
+MODEL_MODULES = ("linear", "ours", "resnet")
+
+_REGISTRY_API = (
     "ModelInfo",
     "count_macs",
     "count_params",
@@ -27,4 +25,21 @@ __all__ = [
     "model_info",
     "model_names",
     "register",
-]
+)
+
+
+def load_models() -> None:
+    """Import every model module (once; Python caches them), filling the registry."""
+    for name in MODEL_MODULES:
+        importlib.import_module(f"{__name__}.{name}")
+
+
+def __getattr__(name: str):
+    if name in _REGISTRY_API:
+        registry = importlib.import_module(f"{__name__}.registry")
+        load_models()
+        return getattr(registry, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["MODEL_MODULES", "load_models", *_REGISTRY_API]

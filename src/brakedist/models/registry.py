@@ -6,8 +6,9 @@ normalised (channels ax, ay, az), and returning ``(B,)`` float32 braking distanc
 serve every model.
 
 The registry knows no model: each model module registers its factories when imported, and
-the package (``brakedist.models``, whose ``__init__`` imports every model module, as timm's
-does) is imported before any of its modules, so the registry is full whenever it is used.
+the registry has the package import them (``brakedist.models.load_models``) the first time
+a model is looked up, so it is full whenever it is used, while the package's other modules
+(the order tracker's) load without torch.
 Every factory is called as ``factory(length, sample_rate, **kw)``.
 """
 
@@ -100,7 +101,16 @@ def register(
     return deco
 
 
+def _fill() -> None:
+    # The package knows its model modules, the registry none: imported at first use, as a
+    # static import here would be circular (each model module imports ``register``).
+    from brakedist.models import load_models
+
+    load_models()
+
+
 def _entry(name: str) -> _Entry:
+    _fill()
     if name not in _REGISTRY:
         known = ", ".join(sorted(_REGISTRY))
         raise InputError(f"unknown model {name!r}; known models: {known}")
@@ -138,6 +148,7 @@ def create_model(
 
 def model_names() -> list[str]:
     """Names of all registered models, sorted."""
+    _fill()
     return sorted(_REGISTRY)
 
 
