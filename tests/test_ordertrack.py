@@ -460,6 +460,10 @@ HOSTILE = {
     "shape": ({"templates": np.zeros((2, 3), np.float32)}, "templates"),
     "shifts": ({"shift_range": np.array([0, 10**12])}, "shift_range"),
     "meta-list": ({}, "not an ordertrack model"),
+    # a string where a number goes made a comparison raise TypeError (a crash, not a line)
+    "du-string": ({"config": {"du": "0.001"}}, "du"),
+    "vehicle-share": ({"config": {"vehicle_ood_share": float("nan")}}, "vehicle_ood_share"),
+    "vehicle-windows": ({"config": {"vehicle_min_windows": 0}}, "vehicle_min_windows"),
 }
 
 

@@ -1,4 +1,4 @@
-"""Deployment commands: export."""
+"""Deployment commands: export, check-vehicle."""
 
 from __future__ import annotations
 
@@ -52,4 +52,47 @@ def export_cmd(
     typer.echo(msg, err=True)
 
 
-__all__ = ["export_cmd"]
+@command("check-vehicle")
+def check_vehicle_cmd(
+    model: Path = typer.Argument(..., help="An ordertrack model.npz (or its folder)."),
+    data: Path = typer.Argument(
+        ...,
+        help="Sessions of the vehicle as it is now, in the paper's layout (data_entry.csv "
+        "and brake_data_csv/; its distances are not read).",
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the verdict as JSON."),
+) -> None:
+    """Does an ordertrack model still fit this vehicle (after a tyre change, say)?
+
+    The share of the sessions' windows whose rolling tones are unlike the learned ones
+    (ood): at or above the model's threshold (25 %) over at least 100 windows, the model
+    no longer fits and should be refitted; in an evaluation its windows then all fall
+    back to the coarse speed. Drive both surfaces: a tyre change shows on concrete, rarely
+    on asphalt alone.
+    """
+    # SciPy and the data layer load only for this command (the CLI starts in a blink).
+    from brakedist.data.dataset import load_dataset
+    from brakedist.models.ordertrack import OrderTracker
+    from brakedist.models.vehicle_check import check_dataset
+
+    path = model / "model.npz" if model.is_dir() else model
+    if path.suffix != ".npz":
+        raise InputError("check-vehicle needs an ordertrack model.npz", file=model)
+    verdict = check_dataset(OrderTracker.load(path), load_dataset(data))
+    if as_json:
+        typer.echo(json_text(verdict))
+        return
+    by = ", ".join(f"{s} {v:.0%}" for s, v in verdict["by_surface"].items())
+    head = (
+        f"{verdict['ood_share']:.0%} of {verdict['windows']} windows "
+        f"({verdict['sessions']} sessions; {by}) ood, threshold {verdict['threshold']:.0%}: "
+    )
+    if verdict["refit"] is None:
+        typer.echo(head + f"too few windows to judge (need {verdict['min_windows']})")
+    elif verdict["refit"]:
+        typer.echo(head + "the model no longer fits this vehicle (another tyre?): refit it")
+    else:
+        typer.echo(head + "the model fits this vehicle")
+
+
+__all__ = ["check_vehicle_cmd", "export_cmd"]

@@ -26,6 +26,7 @@ from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack_config import OrderTrackConfig
 from brakedist.models.registry import model_info
 from brakedist.models.speedfusion import SpeedFusion
+from brakedist.models.vehicle_check import apply_vehicle_check
 from brakedist.runfolder import ReproductionFolder
 from brakedist.sim import ProtocolConfig, simulate_dataset
 from brakedist.sim.params import SimParams, params_from_tables
@@ -273,6 +274,7 @@ def fresh_evaluation(
     macs: dict[str, int] = {}
     speed = []
     scale: list[dict] = []
+    vehicle: list[dict] = []
 
     def add(name, kind, pred):
         errs.setdefault(name, []).append(np.abs(np.asarray(pred, float) - y))
@@ -296,7 +298,11 @@ def fresh_evaluation(
         train = union_tables(split.train, split.val)
         for name, pred in references_on(ds, train, fds, ft).items():
             add(name, "reference", pred)
-        det = trackers[fold].predict_details(xf)
+        # The fresh set is one vehicle's windows: the vehicle check judges them all.
+        det, verdict = apply_vehicle_check(
+            trackers[fold].predict_details(xf), trackers[fold].config
+        )
+        vehicle.append(verdict)
         add("ordertrack", "ours", det["distance_ft"])
         fused = fusion_predict(trackers[fold], fds, ft, det)
         if fused is not None:
@@ -341,6 +347,8 @@ def fresh_evaluation(
             row["speed_rmse_mph"] = float(np.mean(speed))
             for key in set.intersection(*(set(sc) for sc in scale)):
                 row[key] = float(np.mean([sc[key] for sc in scale]))
+            row["vehicle_ood_share"] = float(np.mean([v["ood_share"] for v in vehicle]))
+            row["vehicle_refits"] = sum(bool(v["refit"]) for v in vehicle)
         rows.append(row)
         console.log(
             f"fresh   {name:13s} MAE {row['mae_ft']:.2f} ft "

@@ -245,6 +245,13 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
                 "of the training sessions' nominal speeds, so it carries their mean error; "
                 "the distance fit is made on the same scale and absorbs it"
             )
+        if r.get("vehicle_ood_share") is not None:
+            refits = r.get("vehicle_refits") or 0
+            lines.append(
+                f"  - vehicle check: {r['vehicle_ood_share']:.0%} of the fresh windows ood "
+                f"(mean over folds); {refits} of the {r.get('n_fold_models', '')} fold trackers "
+                "judged out of fit for this vehicle (its windows then all on the coarse speed)"
+            )
     lines.append(
         "- the nominal speed itself is uniform within +-2 mph of the truth (RMSE 1.15 mph)"
     )
@@ -265,6 +272,18 @@ def _ft(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f}"
 
 
+def vehicle_verdict(check: dict | None) -> str:
+    """A robustness row's vehicle check in a word: refit, fits, or '-' (none, too few)."""
+    if not check or check.get("refit") is None:
+        return "-"
+    return "refit" if check["refit"] else "fits"
+
+
+def _share(row: dict, key: str) -> str:
+    check = row.get("vehicle_check") or {}
+    return "-" if check.get(key) is None else f"{check[key]:.0%}"
+
+
 def _robust_markdown(robust: list[dict]) -> list[str]:
     """The robustness table: the order tracker under changed physics."""
     lines = ["## Where it breaks", ""]
@@ -279,22 +298,28 @@ def _robust_markdown(robust: list[dict]) -> list[str]:
         "surface's fine speed lost to it on the training sessions, or the window is 'ood' "
         "(its template match is weaker than 95 % of the training windows' out of session, "
         "or its fine speed sits at its search's edge: tones unlike the learned ones). "
-        "'coarse only': every window on the coarse speed, the best the fallback can do.",
+        "'coarse only': every window on the coarse speed, the best the fallback can do. "
+        "'vehicle check': the test set is one vehicle's windows; where at least "
+        f"{_share(n, 'threshold')} of them are ood, the tracker no longer fits the vehicle "
+        "('refit': another tyre) and every window falls back to the coarse speed; "
+        "'ordertrack' is with it, 'per window' without it.",
         "",
-        "| perturbation | test only | ordertrack (ft) | coarse only (ft) | nominal table (ft) | "
-        "oracle (ft) | ratio to oracle | ratio to table | speed RMSE (mph) | surface accuracy | "
-        "fell back | ood |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| perturbation | test only | ordertrack (ft) | per window (ft) | coarse only (ft) | "
+        "nominal table (ft) | oracle (ft) | ratio to oracle | ratio to table | "
+        "speed RMSE (mph) | surface accuracy | fell back | ood | vehicle check |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in robust:
         m = r["mae_ft"]
         sp = "-" if r["speed_rmse_mph"] is None else f"{r['speed_rmse_mph']:.2f}"
         lines.append(
             f"| {r['name']} | {'yes' if r['test_only'] else ''} | {m['ordertrack']:.2f} | "
+            f"{_ft(m.get('per_window'))} | "
             f"{_ft(m.get('coarse_only'))} | {m['nominal_speed']:.2f} | {m['oracle']:.2f} | "
             f"{r['ratio_to_oracle']:.2f} | "
             f"{r['ratio_to_nominal']:.2f} | {sp} | {r['surface_accuracy']:.2f} | "
             f"{r['fallback_fraction']:.0%} | "
-            f"{'-' if r.get('ood_fraction') is None else format(r['ood_fraction'], '.0%')} |"
+            f"{'-' if r.get('ood_fraction') is None else format(r['ood_fraction'], '.0%')} | "
+            f"{vehicle_verdict(r.get('vehicle_check'))} |"
         )
     return lines + [""]

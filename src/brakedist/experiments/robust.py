@@ -15,6 +15,7 @@ from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
 from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph
 from brakedist.experiments.runs import references_on
+from brakedist.models.vehicle_check import apply_vehicle_check
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 from brakedist.sim.params import SimParams
 
@@ -149,11 +150,15 @@ def robustness(
             dtr, ttr, tracker, _ = trained[train_key]
             dte = load_dataset(simulate_dataset(tmp / f"te{i}", test_cfg, changed, progress=False))
             tte = build_windows(dte, range(dte.n_sessions), LENGTH)
-            det = tracker.predict_details(gather(dte, tte))
+            raw = tracker.predict_details(gather(dte, tte))
+            # The test set is one vehicle's windows: the vehicle check sees all of them.
+            det, verdict = apply_vehicle_check(raw, tracker.config)
             y = labels_for(dte, tte).astype(float)
             refs = references_on(dtr, ttr, dte, tte)
             mae = {
                 "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
+                # Without the vehicle check: each window judged alone.
+                "per_window": float(np.mean(np.abs(raw["distance_ft"] - y))),
                 # What the fallback alone would give: every window on the coarse speed.
                 "coarse_only": float(np.mean(np.abs(det["coarse_distance_ft"] - y))),
                 "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
@@ -172,11 +177,13 @@ def robustness(
                 "surface_accuracy": float(np.mean(det["surface"] == dte.surfaces[tte.session])),
                 "fallback_fraction": float(np.mean(det["fallback"])),
                 "ood_fraction": float(np.mean(det["ood"])),
+                "vehicle_check": verdict,
             }
             out.append(rec)
             console.log(
                 f"robustness {row.name:22s} ordertrack {mae['ordertrack']:.2f} ft, "
                 f"nominal {mae['nominal_speed']:.2f}, oracle {mae['oracle']:.2f}"
+                + (" (vehicle check: refit)" if verdict["refit"] else "")
             )
             # Keep the disk use small: only the shared training set outlives its row.
             shutil.rmtree(tmp / f"te{i}", ignore_errors=True)

@@ -118,6 +118,8 @@ class FreshRow:
     speed_scale_error_pct: float | None = None
     speed_rmse_rescaled_mph: float | None = None
     speed_scale_se_pct: float | None = None
+    vehicle_ood_share: float | None = None  # ordertrack: the vehicle check's mean share
+    vehicle_refits: int | None = None  # ... and the fold trackers it judged out of fit
 
 
 @dataclass
@@ -151,6 +153,7 @@ class RobustResult:
     fallback_fraction: float
     speed_rmse_mph: float | None = None
     ood_fraction: float | None = None
+    vehicle_check: dict | None = None
 
 
 @dataclass

@@ -55,6 +55,11 @@ class OrderTrackConfig:
         coarse_k: the coarse speed is the distance-weighted mean of this many nearest
             training windows' speeds in band levels (:mod:`brakedist.models.coarse_speed`);
             0: a ridge regression on them (before).
+        vehicle_ood_share: the vehicle check (:mod:`brakedist.models.vehicle_check`):
+            where at least this share of a vehicle's windows is ``ood``, the tracker no
+            longer fits the vehicle (another tyre) and every window falls back to the
+            coarse speed.
+        vehicle_min_windows: ... over at least this many windows (fewer: no verdict).
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -77,3 +82,5 @@ class OrderTrackConfig:
     agree_tol: float = 0.005
     agree_min: float = 0.8
     coarse_k: int = 10
+    vehicle_ood_share: float = 0.25
+    vehicle_min_windows: int = 100

@@ -99,13 +99,26 @@ def _check_settings(meta: dict, cfg: OrderTrackConfig, path) -> None:
             "surfaces",
         ),
         (isinstance(cfg.n_fft, int) and 2**8 <= cfg.n_fft <= 2**20, f"n_fft {cfg.n_fft!r}"),
-        (1e-4 <= cfg.du <= 0.05, f"du {cfg.du!r}"),
-        (0 < cfg.smooth <= 1, f"smooth {cfg.smooth!r}"),
-        (0 <= cfg.coarse_k <= 1000, f"coarse_k {cfg.coarse_k!r}"),
+        (_num(cfg.du) and 1e-4 <= cfg.du <= 0.05, f"du {cfg.du!r}"),
+        (_num(cfg.smooth) and 0 < cfg.smooth <= 1, f"smooth {cfg.smooth!r}"),
+        (_num(cfg.coarse_k) and 0 <= cfg.coarse_k <= 1000, f"coarse_k {cfg.coarse_k!r}"),
+        (
+            _num(cfg.vehicle_ood_share) and 0 < cfg.vehicle_ood_share <= 1,
+            f"vehicle_ood_share {cfg.vehicle_ood_share!r}",
+        ),
+        (
+            isinstance(cfg.vehicle_min_windows, int) and 1 <= cfg.vehicle_min_windows <= 10**9,
+            f"vehicle_min_windows {cfg.vehicle_min_windows!r}",
+        ),
     )  # fmt: skip
     for ok, what in checks:
         if not ok:
             raise InputError(f"ordertrack model: {what} is out of range", file=path)
+
+
+def _num(x) -> bool:
+    """A real number (a string or a list in a crafted file would make a comparison raise)."""
+    return isinstance(x, int | float) and not isinstance(x, bool)
 
 
 # What prediction reads from the state; the coarse speed's arrays depend on its estimator.

@@ -11,7 +11,7 @@ import html
 import json
 from typing import Any
 
-from brakedist.experiments.results import speed_sensor_sentence
+from brakedist.experiments.results import speed_sensor_sentence, vehicle_verdict
 from brakedist.report.collect import best_ours
 from brakedist.report.collect import is_number as _finite
 
@@ -151,13 +151,14 @@ def robustness_table(results: dict) -> str:
         body.append(
             f'<tr data-row="{_e(r["name"])}"><td class="l">{_e(r["name"])}</td>'
             f"<td>{'yes' if r['test_only'] else ''}</td><td>{m['ordertrack']:.2f}</td>"
+            f"<td>{'–' if m.get('per_window') is None else format(m['per_window'], '.2f')}</td>"
             f"<td>{'–' if m.get('coarse_only') is None else format(m['coarse_only'], '.2f')}</td>"
             f"<td>{m['nominal_speed']:.2f}</td><td>{m['oracle']:.2f}</td>"
             f"<td>{r['ratio_to_oracle']:.2f}</td><td>{r['ratio_to_nominal']:.2f}</td>"
             f"<td>{'–' if sp is None else f'{sp:.2f}'}</td>"
             f"<td>{r.get('fallback_fraction', 0):.0%}</td>"
             f"<td>{'–' if r.get('ood_fraction') is None else format(r['ood_fraction'], '.0%')}"
-            "</td></tr>"
+            f"</td><td>{vehicle_verdict(r.get('vehicle_check'))}</td></tr>"
         )
     n = rows[0]
     return (
@@ -167,13 +168,16 @@ def robustness_table(results: dict) -> str:
         "table: a ratio to the table above 1 is a failure, shown as it is. ‘fell back’: the "
         "share of windows on the coarse band-level speed, flagged; ‘ood’: those flagged because "
         "their tones are unlike the learned ones (another tyre, say); ‘coarse only’: every "
-        "window on the coarse speed, the best the fallback can do.</p>"
+        "window on the coarse speed, the best the fallback can do; ‘vehicle check’: where "
+        "enough of the vehicle's windows are ood, the tracker no longer fits it (‘refit’: "
+        "another tyre) and every window falls back; ‘ordertrack’ is with the check, ‘per "
+        "window’ without it.</p>"
         '<div class="tablewrap"><table id="robustness-table"><thead><tr>'
         '<th class="l">perturbation</th><th>test only</th><th>ordertrack (ft)</th>'
-        "<th>coarse only (ft)</th>"
+        "<th>per window (ft)</th><th>coarse only (ft)</th>"
         "<th>nominal table (ft)</th><th>oracle (ft)</th><th>ratio to oracle</th>"
         "<th>ratio to table</th><th>speed RMSE (mph)</th><th>fell back</th><th>ood</th>"
-        "</tr></thead>"
+        "<th>vehicle check</th></tr></thead>"
         f"<tbody>{''.join(body)}</tbody></table></div>"
     )
 
