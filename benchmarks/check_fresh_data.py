@@ -30,6 +30,7 @@ def _unseen_speeds(seed: int, tmp: Path) -> dict:
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
     from brakedist.experiments.runs import references_on
+    from brakedist.models.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset
 
     train = load_dataset(
@@ -39,7 +40,9 @@ def _unseen_speeds(seed: int, tmp: Path) -> dict:
     test = load_dataset(simulate_dataset(tmp / "u_test", cfg, progress=False))
     ttr = build_windows(train, range(train.n_sessions), 6288)
     tte = build_windows(test, range(test.n_sessions), 6288)
-    det = fit_ordertrack(train, ttr).predict_details(gather(test, tte))
+    tracker = fit_ordertrack(train, ttr)
+    # Speeds between the trained classes must not look like another vehicle.
+    det, verdict = apply_vehicle_check(tracker.predict_details(gather(test, tte)), tracker.config)
     y = test.labels[tte.session]
     refs = references_on(train, ttr, test, tte)
     mae = float(np.mean(np.abs(det["distance_ft"] - y)))
@@ -53,8 +56,9 @@ def _unseen_speeds(seed: int, tmp: Path) -> dict:
         "speed_rmse_mph": round(speed_rmse_mph(test, tte, det["speed_mps"]), 3),
         **{
             k: round(v, 3)
-            for k, v in speed_scale(test, tte, det["speed_mps"], ~det["fallback"]).items()
+            for k, v in (speed_scale(test, tte, det["speed_mps"], ~det["fallback"]) or {}).items()
         },
+        "vehicle_check": verdict,
         "note": "the nominal-speed table has no 17 or 23 mph class, so it has no row here",
     }
 

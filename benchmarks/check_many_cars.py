@@ -48,6 +48,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
     from brakedist.experiments.runs import references_on
+    from brakedist.models.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset
     from brakedist.units import MPH
 
@@ -66,7 +67,9 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     tte = build_windows(fresh, range(fresh.n_sessions), 6288, hop=6288)
     tracker = fit_ordertrack(train, ttr)
     xf = gather(fresh, tte)
-    det = tracker.predict_details(xf)
+    # The fresh set is one vehicle's windows: the vehicle check judges them all (on a
+    # clean car it should not fire; where it does, every window is on the coarse speed).
+    det, verdict = apply_vehicle_check(tracker.predict_details(xf), tracker.config)
     y = fresh.labels[tte.session].astype(float)
     refs = references_on(train, ttr, fresh, tte)
     mae = {
@@ -89,7 +92,11 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     v_true = np.array([train.truth[e.file].speed_mps for e in train.entries])
     v_nom = np.array([e.speed_mph for e in train.entries]) * MPH
     nominal_mean_err = float(100 * np.mean(np.log(v_nom / v_true)))
-    split = speed_scale(fresh, tte, det["speed_mps"], ~det["fallback"])
+    # None where every window is on the coarse speed (the vehicle check fired): NaN.
+    split = speed_scale(fresh, tte, det["speed_mps"], ~det["fallback"]) or {
+        "speed_scale_error_pct": float("nan"),
+        "speed_rmse_rescaled_mph": float("nan"),
+    }
     se = tracker.scale_se
     return {
         "car_seed": car,
@@ -106,6 +113,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "stated_scale_se_pct": round(100 * se, 3) if se is not None else None,
         "nominal_column_mean_error_pct": round(nominal_mean_err, 3),
         "fallback_share": round(float(np.mean(det["fallback"])), 3),
+        "vehicle_check": verdict,
         "use_coarse": dict(
             zip(tracker.surfaces, tracker.state["use_coarse"].tolist(), strict=True)
         ),

@@ -17,6 +17,10 @@ windows are flagged and nothing in the window tells the two apart. On concrete t
 own lines (tining, joints: fixed in road distance) disagree with the moved tyre tones:
 most windows are flagged and fall back, and the unflagged ones read the right speed.
 
+Per tyre it also records the vehicle check (:mod:`brakedist.models.vehicle_check`) over both
+surfaces' windows, one vehicle's, and the MAE with it applied beside the table's: where the
+check says refit, every window falls back to the coarse speed.
+
 Run: ``.venv/bin/python benchmarks/check_tyre_change.py [--cars 0 3 8] [--out JSON]``
 (about 3 min a car on 2 cores; writes benchmarks/results/tyre_change.json).
 """
@@ -45,6 +49,7 @@ def one_car(car: int, tmp: Path, per_surface: int = 15) -> dict:
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.experiments.fresh import fit_ordertrack, true_speeds
     from brakedist.experiments.runs import references_on
+    from brakedist.models.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 
     train = load_dataset(
@@ -71,6 +76,13 @@ def one_car(car: int, tmp: Path, per_surface: int = 15) -> dict:
         refs = references_on(train, ttr, test, tte)
         lr = np.log(det["speed_mps"] / true_speeds(test, tte))
         surf = test.surfaces[tte.session]
+        checked, verdict = apply_vehicle_check(det, tracker.config)
+        verdict["mae_ft"] = {
+            "checked": round(float(np.mean(np.abs(checked["distance_ft"] - y))), 3),
+            "per_window": round(float(np.mean(np.abs(det["distance_ft"] - y))), 3),
+            "nominal_speed": round(float(np.mean(np.abs(refs["nominal_speed"] - y))), 3),
+            "oracle": round(float(np.mean(np.abs(refs["oracle"] - y))), 3),
+        }
         rows = {}
         for sf in np.unique(surf):
             m = surf == sf
@@ -92,7 +104,11 @@ def one_car(car: int, tmp: Path, per_surface: int = 15) -> dict:
                     "oracle": round(float(np.mean(np.abs(refs["oracle"][m] - y[m]))), 3),
                 },
             }
-        out[tyre] = {"tones_moved_pct": round(100 * moved, 2), "surfaces": rows}
+        out[tyre] = {
+            "tones_moved_pct": round(100 * moved, 2),
+            "surfaces": rows,
+            "vehicle_check": verdict,
+        }
     return {"car_seed": car, "train_sessions": train.n_sessions, "tyres": out}
 
 
@@ -121,8 +137,16 @@ def main() -> None:
                 ),
                 flush=True,
             )
+            v = rec["vehicle_check"]
+            print(
+                f"    vehicle check: ood {v['ood_share']:.2f} over {v['windows']} windows, "
+                f"refit {v['refit']}; MAE checked {v['mae_ft']['checked']:.2f} / per window "
+                f"{v['mae_ft']['per_window']:.2f} vs table {v['mae_ft']['nominal_speed']:.2f}",
+                flush=True,
+            )
     rec = {
-        "what": "per surface: ood share, the unflagged windows' speed error, MAE; "
+        "what": "per surface: ood share, the unflagged windows' speed error, MAE; per tyre: "
+        "the vehicle check over both surfaces and the MAE with it; "
         "trained on the tyre of 67 pitches and 0.323 m, tested on others",
         "command": "benchmarks/check_tyre_change.py --cars "
         + " ".join(map(str, args.cars))
