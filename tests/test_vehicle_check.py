@@ -81,6 +81,28 @@ def test_check_vehicle_reads_a_data_set_with_the_model_of_a_reproduction(quick_r
     assert text.exit_code == 0 and "windows" in text.output and "threshold 25%" in text.output
 
 
+def test_readme_tracker_example_runs(quick_reproduction, tmp_path, monkeypatch, capsys):
+    """The README's order-tracker example, exactly as shown, on a reproduction's tracker
+    (RUN) and its fresh sessions' windows (X)."""
+    import re
+    from pathlib import Path
+
+    from brakedist.data import build_windows, gather, load_dataset
+
+    out, code, _ = quick_reproduction
+    assert code == 0
+    readme = Path(__file__).resolve().parents[1] / "README.md"
+    section = readme.read_text().split("## Python API", 1)[1].split("\n## ", 1)[0]
+    block = re.findall(r"```python\n(.*?)```", section, flags=re.S)[1]
+    (tmp_path / "RUN").symlink_to(out)
+    monkeypatch.chdir(tmp_path)
+    ds = load_dataset(out / "fresh_data")
+    X = gather(ds, build_windows(ds, range(ds.n_sessions), 6288, hop=6288))
+    exec(compile(block, str(readme), "exec"), {"__name__": "__readme__", "X": X})
+    share, refit = capsys.readouterr().out.split()
+    assert 0 <= float(share) <= 1 and refit in ("True", "False", "None")
+
+
 def test_check_vehicle_refuses_a_model_that_is_not_a_tracker(tmp_path, tiny_dataset):
     bad = tmp_path / "model.onnx"
     bad.write_bytes(b"x")
