@@ -108,6 +108,8 @@ def test_check_vehicle_refuses_a_model_that_is_not_a_tracker(tmp_path, tiny_data
     bad.write_bytes(b"x")
     res = CliRunner().invoke(app, ["check-vehicle", str(bad), str(tiny_dataset)])
     assert res.exit_code == 2 and "ordertrack model.npz" in res.output
+    res = CliRunner().invoke(app, ["check-vehicle", str(tmp_path / "gone.npz"), str(tiny_dataset)])
+    assert res.exit_code == 2 and "no such model file" in res.output
 
 
 @pytest.mark.slow

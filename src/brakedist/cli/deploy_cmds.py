@@ -58,7 +58,8 @@ def check_vehicle_cmd(
     data: Path = typer.Argument(
         ...,
         help="Sessions of the vehicle as it is now, in the paper's layout (data_entry.csv "
-        "and brake_data_csv/; its distances are not read).",
+        "and brake_data_csv/; its distances are not read; `brakedist import` converts "
+        "recordings).",
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the verdict as JSON."),
 ) -> None:

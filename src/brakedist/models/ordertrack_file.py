@@ -46,6 +46,8 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
     Raises:
         InputError: not a readable ordertrack file.
     """
+    if not Path(path).is_file():
+        raise InputError("no such model file", file=path)
     try:
         with np.load(path, allow_pickle=False) as z:
             # what the members inflate to, before any is read (a compressed bomb)
