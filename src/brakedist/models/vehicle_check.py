@@ -11,17 +11,20 @@ window cannot:
 
 - tuning cars 0, 3, 8 (``benchmarks/results/tyre_change.json``, both surfaces pooled): 41-54 %
   after a tyre change (60 or 75 pitches, radius 0.34 m), 4-5 % on the trained tyre;
-- fresh sets of clean cars (``check_many_cars.py``, cars 11-48): every window flagged or on a
-  fallback surface at most 15 % (car 37, whose fresh sessions sit below its trained speeds).
+- fresh sets of clean cars (``check_many_cars.py``, cars 11-48): windows flagged or on a
+  fallback surface at most 15 % in every stored run (car 37, whose fresh sessions sit below
+  its trained speeds: 14 %).
 
 Where the share over at least ``vehicle_min_windows`` windows reaches ``vehicle_ood_share``
 (0.25, between the two), the tracker is out of calibration for the vehicle: every window
-falls back to the coarse speed (band levels, which do not hinge on where the tones sit; on
-the tuning cars below the nominal-speed table after every tyre change) and is flagged
+falls back to the coarse speed (48 band levels an axis, which see where the tones sit only
+coarsely; on the tuning cars below the nominal-speed table after every tyre change) and is flagged
 ``vehicle``; the remedy is a refit on sessions of the vehicle as it now is.
 
-It cannot see a change on a vehicle driven only on asphalt (5-30 % flagged there after a
-tyre change), nor judge fewer windows than ``vehicle_min_windows``.
+Checked on cars no choice was made on (49-51, ``tyre_change_new_cars.json``): all nine tyre
+changes caught (47-67 %), none of the trained tyres (3-11 %). It cannot see a change on a
+vehicle driven only on asphalt (5-42 % flagged there after a tyre change, up to 21 % on a
+trained tyre), nor judge fewer windows than ``vehicle_min_windows``.
 """
 
 from __future__ import annotations
