@@ -118,9 +118,11 @@ def robustness(
         progress: a log line per row.
 
     Returns:
-        One dict per row: name, note, test_only, MAE of ordertrack / nominal / oracle, the
-        ratios, the speed RMSE, the surface accuracy and the fraction of windows on which the
-        tracker fell back to its coarse speed.
+        One dict per row: name, note, test_only, MAE of ordertrack (with the vehicle check
+        over the row's test set, :mod:`brakedist.models.vehicle_check`) / per window
+        (without it) / coarse only / nominal / oracle, the ratios, the speed RMSE, the
+        surface accuracy, the fraction of windows on which the tracker fell back to its
+        coarse speed, and the vehicle check's verdict.
     """
 
     console = Console(stderr=True, quiet=not progress)
