@@ -279,17 +279,14 @@ def vehicle_verdict(check: dict | None) -> str:
     return "refit" if check["refit"] else "fits"
 
 
-def _share(row: dict, key: str) -> str:
-    check = row.get("vehicle_check") or {}
-    return "-" if check.get(key) is None else f"{check[key]:.0%}"
-
-
 def _robust_markdown(robust: list[dict]) -> list[str]:
     """The robustness table: the order tracker under changed physics."""
     lines = ["## Where it breaks", ""]
     if not robust:
         return lines + ["Not run in this profile.", ""]
     n = robust[0]
+    vc = n.get("vehicle_check") or {}
+    threshold = "a threshold" if vc.get("threshold") is None else f"{vc['threshold']:.0%}"
     lines += [
         f"`ordertrack` trained on {n['n_train_sessions']} and tested on "
         f"{n['n_test_sessions']} simulated sessions per row (small sets: read the ratios, not "
@@ -300,7 +297,7 @@ def _robust_markdown(robust: list[dict]) -> list[str]:
         "or its fine speed sits at its search's edge: tones unlike the learned ones). "
         "'coarse only': every window on the coarse speed, the best the fallback can do. "
         "'vehicle check': the test set is one vehicle's windows; where at least "
-        f"{_share(n, 'threshold')} of them are ood, the tracker no longer fits the vehicle "
+        f"{threshold} of them are ood, the tracker no longer fits the vehicle "
         "('refit': another tyre) and every window falls back to the coarse speed; "
         "'ordertrack' is with it, 'per window' without it.",
         "",
