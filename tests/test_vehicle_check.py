@@ -103,6 +103,20 @@ def test_readme_tracker_example_runs(quick_reproduction, tmp_path, monkeypatch, 
     assert 0 <= float(share) <= 1 and refit in ("True", "False", "None")
 
 
+def test_a_data_set_at_another_sample_rate_is_one_clear_error(quick_reproduction, tiny_dataset):
+    from brakedist.data import load_dataset
+    from brakedist.errors import InputError
+    from brakedist.models.ordertrack import OrderTracker
+    from brakedist.models.vehicle_check import check_dataset
+
+    out, code, _ = quick_reproduction
+    assert code == 0
+    tracker = OrderTracker.load(next((out / "runs" / "ordertrack").glob("*/fold*/model.npz")))
+    tracker.sample_rate = 2 * tracker.sample_rate  # as if fitted on a 50 kS/s recorder
+    with pytest.raises(InputError, match="sampled at"):
+        check_dataset(tracker, load_dataset(tiny_dataset))
+
+
 def test_check_vehicle_refuses_a_model_that_is_not_a_tracker(tmp_path, tiny_dataset):
     bad = tmp_path / "model.onnx"
     bad.write_bytes(b"x")
