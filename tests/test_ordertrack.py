@@ -408,6 +408,22 @@ def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_pat
     assert np.isfinite(old.predict_details(X[:4])["coarse_speed_mps"]).all()
 
 
+def test_a_file_from_before_the_rolling_floor_streams_on_the_longitudinal_test(fitted, tmp_path):
+    from brakedist.deploy.runtime import OrderTrackPredictor
+
+    tracker, _, (X, *_rest) = fitted
+    assert tracker.state["rolling_floor_g"][0] > 0
+    path = _crafted(tracker, tmp_path / "old.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if k != "rolling_floor_g"}
+    np.savez(path, **arrays)
+    pred = OrderTrackPredictor(path, window_length=X.shape[-1])
+    pred.watch_vehicle(X.shape[-1] // 2)
+    assert pred.monitor.rolling_floor_g is None
+    pred.predict_flagged(X[:5])
+    assert pred.monitor.verdict()["hops"] == 5  # zero-mean windows: steady by ax alone
+
+
 @pytest.mark.parametrize("drop", ["coarse_feats", "templates"])
 def test_a_file_missing_state_arrays_is_one_clear_error(fitted, tmp_path, drop):
     """A tracker file without an array prediction reads fails at load with the array's name
@@ -464,6 +480,8 @@ HOSTILE = {
     "du-string": ({"config": {"du": "0.001"}}, "du"),
     "vehicle-share": ({"config": {"vehicle_ood_share": float("nan")}}, "vehicle_ood_share"),
     "vehicle-windows": ({"config": {"vehicle_min_windows": 0}}, "vehicle_min_windows"),
+    "rolling-nan": ({"rolling_floor_g": np.array([np.nan])}, "rolling_floor_g"),
+    "rolling-shape": ({"rolling_floor_g": np.zeros(10**6)}, "rolling_floor_g"),
 }
 
 

@@ -52,6 +52,7 @@ from brakedist.models.ordertrack_file import read_tracker, save_tracker
 from brakedist.models.ordertrack_match import match_speed, read_back
 from brakedist.models.speedfusion import SpeedFusion
 from brakedist.models.speedsource import choose_speed, distance_fit_shared
+from brakedist.models.vehicle_check import ROLLING_FRACTION, rolling_level
 from brakedist.units import MPH
 
 __all__ = ["MPH", "OrderTrackConfig", "OrderTracker"]
@@ -266,6 +267,8 @@ class OrderTracker:
             "use_coarse": np.array(use_coarse, bool),
             "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
             "scale_se": np.array([scale_se]),
+            # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
+            "rolling_floor_g": np.array([ROLLING_FRACTION * np.median(rolling_level(X))]),
             "score_floor": np.array(
                 [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in self.surfaces]
             ),
@@ -372,11 +375,7 @@ class OrderTracker:
         return self.predict_details(X)["distance_ft"]
 
     def save(self, path: str | Path) -> None:
-        """Write the fitted state as ``.npz`` (no pickle) with its settings as JSON inside.
-
-        Args:
-            path: destination file.
-        """
+        """Write the fitted state to ``path`` as ``.npz`` (no pickle), its settings as JSON."""
         save_tracker(self, path)
 
     @classmethod

@@ -183,3 +183,8 @@ def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None
         raise bad(f"templates {tpl.shape} or band_bins {[int(b0), int(b1)]} do not fit the grid")
     if not (k0 <= k1 and k1 - k0 <= 100_000):
         raise bad(f"shift_range {[int(k0), int(k1)]}")
+    rf = state.get("rolling_floor_g")  # absent in a file from before the stream's check
+    if rf is not None and not (
+        rf.shape == (1,) and rf.dtype.kind == "f" and np.isfinite(rf).all() and rf[0] >= 0
+    ):
+        raise bad(f"rolling_floor_g (shape {rf.shape}) is not one finite level >= 0")

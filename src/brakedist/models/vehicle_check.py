@@ -25,9 +25,24 @@ Checked on cars no choice was made on (49-51, ``tyre_change_new_cars.json``): al
 changes caught (47-67 %), none of the trained tyres (3-11 %). It cannot see a change on a
 vehicle driven only on asphalt (5-42 % flagged there after a tyre change, up to 21 % on a
 trained tyre), nor judge fewer windows than ``vehicle_min_windows``.
+
+On a stream (:class:`VehicleMonitor`, which ``brakedist stream`` runs for a tracker) the
+windows are not the data set's constant-speed spans but every hop of a drive: braking,
+the stop, standing. Those are often ``ood`` on any tyre (28 % of a trained tyre's hops over
+whole simulated sessions, car 0), so only *steady* hops count: the window's mean
+longitudinal specific force (``ax``: deceleration and grade, seen through the sensor's AC
+coupling) within :data:`STEADY_AX_G`, and its lateral and vertical vibration (what the
+rolling road and tyre shake the body with) at least :data:`ROLLING_FRACTION` of the
+training windows' median (standing, only the engine's idle does). Set on whole-session
+streams of the tuning cars 0 and 3: steady hops 6 % ``ood`` on the trained tyre against
+43-54 % after each tyre change, near the constant-speed spans' own figures. Checked on cars
+49-51 (``benchmarks/check_stream_vehicle.py``): refit after all 9 tyre changes, never on the
+trained tyres.
 """
 
 from __future__ import annotations
+
+from collections import deque
 
 import numpy as np
 
@@ -35,7 +50,47 @@ from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.windows import build_windows, gather
 from brakedist.errors import InputError
 
-__all__ = ["apply_vehicle_check", "check_dataset", "vehicle_check"]
+__all__ = [
+    "VehicleMonitor",
+    "apply_vehicle_check",
+    "check_dataset",
+    "rolling_level",
+    "steady_windows",
+    "vehicle_check",
+]
+
+#: A steady window's largest mean longitudinal specific force, g (0.2 m/s^2): the brake
+#: shows at 0.2-0.5 g in the simulated windows' means as it comes on; a cruise reads below
+#: 0.01 g. An assumption set from those figures; ``ax`` is longitudinal (the contract's).
+STEADY_AX_G = 0.02
+#: A steady window's smallest lateral-and-vertical vibration, as a fraction of the median
+#: of the tracker's training windows' (a car standing with its engine idling: under 0.3).
+ROLLING_FRACTION = 0.5
+
+
+def rolling_level(X: np.ndarray) -> np.ndarray:
+    """Each window's lateral-and-vertical vibration, g rms: ``hypot(std ay, std az)``.
+
+    Args:
+        X: (N, 3, L) windows in g.
+    """
+    X = np.asarray(X)
+    return np.hypot(X[:, 1].std(-1), X[:, 2].std(-1))
+
+
+def steady_windows(X: np.ndarray, rolling_floor_g: float | None) -> np.ndarray:
+    """(N,) True where a window is of steady driving: neither braking nor standing.
+
+    Args:
+        X: (N, 3, L) windows in g.
+        rolling_floor_g: the tracker's ``rolling_floor_g`` (None for a file from before it:
+            then only the longitudinal test applies).
+    """
+    X = np.asarray(X)
+    steady = np.abs(X[:, 0].mean(-1)) <= STEADY_AX_G
+    if rolling_floor_g is not None:
+        steady &= rolling_level(X) >= rolling_floor_g
+    return steady
 
 
 def vehicle_check(ood: np.ndarray, cfg) -> dict:
@@ -117,3 +172,56 @@ def check_dataset(tracker, ds) -> dict:
     verdict["sessions"] = int(ds.n_sessions)
     verdict["by_surface"] = {str(s): float(det["ood"][surf == s].mean()) for s in np.unique(surf)}
     return verdict
+
+
+class VehicleMonitor:
+    """The vehicle check on a stream: the ``ood`` share of the last steady hops.
+
+    Hops overlap (a stream predicts every ``hop`` samples on windows of ``L``), so the
+    check runs over the hops of the same span of driving as ``vehicle_min_windows``
+    windows that do not overlap: ``ceil(vehicle_min_windows * L / hop)`` of them, the most
+    recent (a tyre changed mid-stream is seen once that many steady hops have passed on it).
+
+    Args:
+        cfg: the tracker's ``OrderTrackConfig``.
+        rolling_floor_g: the tracker's ``state.get("rolling_floor_g")`` (a level or its
+            one-element array; None, in a file from before it: the longitudinal test only).
+        window_length: ``L``, samples.
+        hop: samples between the stream's predictions.
+    """
+
+    def __init__(self, cfg, rolling_floor_g: float | None, window_length: int, hop: int):
+        self.cfg = cfg
+        floor = None if rolling_floor_g is None else np.asarray(rolling_floor_g, float)
+        self.rolling_floor_g = None if floor is None else float(floor.reshape(-1)[0])
+        self.hops = int(np.ceil(cfg.vehicle_min_windows * window_length / max(1, hop)))
+        self._ood: deque[bool] = deque(maxlen=self.hops)
+
+    def update(self, X: np.ndarray, ood: np.ndarray) -> np.ndarray:
+        """Count windows in stream order; per window, True where the check says refit.
+
+        Args:
+            X: (N, 3, L) the windows, oldest first.
+            ood: (N,) the tracker's ``ood`` flags of them.
+        """
+        steady = steady_windows(X, self.rolling_floor_g)
+        refit = np.zeros(len(steady), bool)
+        for i, (s, o) in enumerate(
+            zip(steady.tolist(), np.asarray(ood, bool).tolist(), strict=True)
+        ):
+            if s:
+                self._ood.append(o)
+            refit[i] = bool(self.verdict()["refit"])
+        return refit
+
+    def verdict(self) -> dict:
+        """``{"hops", "ood_share", "refit"}`` over the steady hops counted so far (``refit``
+        None until there are enough)."""
+        n = len(self._ood)
+        share = sum(self._ood) / n if n else None
+        full = n >= self.hops
+        return {
+            "hops": n,
+            "ood_share": None if share is None else round(share, 4),
+            "refit": bool(share >= self.cfg.vehicle_ood_share) if full else None,
+        }
