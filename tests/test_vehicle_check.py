@@ -143,7 +143,124 @@ def test_another_tyre_is_caught_on_simulated_sessions_and_the_same_one_is_not(tm
 
     tr = sim("train", 0, 8)
     tracker = fit_ordertrack(tr, build_windows(tr, range(tr.n_sessions), 6288))
-    same = check_dataset(tracker, sim("same", 900, 6))
-    other = check_dataset(tracker, sim("p75", 900, 6, "[tire]\npitches = 75\n"))
+    same_ds, other_ds = sim("same", 900, 6), sim("p75", 900, 6, "[tire]\npitches = 75\n")
+    same, other = check_dataset(tracker, same_ds), check_dataset(tracker, other_ds)
     assert same["refit"] is False and other["refit"] is True
     assert other["by_surface"]["concrete"] > 2 * same["by_surface"]["concrete"]
+
+    # The same on a stream of whole sessions (run-up, brake, standstill), as `brakedist
+    # stream model.npz` reads them: only the steady hops count.
+    import io
+
+    from brakedist.data.contract import SESSIONS_DIR
+    from brakedist.deploy.runtime import load_predictor
+    from brakedist.deploy.stream import Streamer, run_stream
+
+    tracker.save(tmp_path / "model.npz")
+    for ds, refit in ((same_ds, False), (other_ds, True)):
+        lines = [b"time_s,ax_g,ay_g,az_g\n"]
+        for e in ds.entries:
+            lines += (ds.root / SESSIONS_DIR / e.file).read_bytes().splitlines(True)[1:]
+        buf = io.StringIO()
+        run_stream(Streamer(load_predictor(tmp_path / "model.npz")), lines, buf)
+        last = json.loads(buf.getvalue().splitlines()[-1])["vehicle"]
+        assert last["hops"] == 200 and last["refit"] is refit, last
+
+
+# ---- on a stream: steady hops only, over the span of vehicle_min_windows windows ----------
+
+L = 6288
+
+
+def _windows(n, ax_mean=0.0, vib=0.01, seed=0):
+    """``n`` windows: noise of ``vib`` g rms on each axis, ``ax_mean`` g on the first."""
+    x = vib * np.random.default_rng(seed).standard_normal((n, 3, L)).astype(np.float32)
+    x[:, 0] += ax_mean
+    return x
+
+
+def test_a_steady_window_is_neither_braking_nor_standing():
+    from brakedist.models.vehicle_check import STEADY_AX_G, rolling_level, steady_windows
+
+    cruise, braking, standing = _windows(4), _windows(4, ax_mean=-0.3), _windows(4, vib=0.001)
+    floor = 0.5 * float(np.median(rolling_level(cruise)))
+    assert steady_windows(cruise, floor).all()
+    assert not steady_windows(braking, floor).any()
+    assert not steady_windows(standing, floor).any()
+    # A file from before the rolling floor: the longitudinal test alone.
+    assert steady_windows(standing, None).all() and not steady_windows(braking, None).any()
+    edge = _windows(2, ax_mean=STEADY_AX_G * 0.9)
+    assert steady_windows(edge, floor).all()
+
+
+def test_the_monitor_judges_the_last_steady_hops_and_follows_a_change():
+    from brakedist.models.vehicle_check import VehicleMonitor
+
+    mon = VehicleMonitor(CFG, 0.005, L, L // 2)
+    assert mon.hops == 2 * CFG.vehicle_min_windows  # hops overlap by half
+    steady, braking = _windows(1), _windows(1, ax_mean=-0.4)
+    # Braking hops flagged ood do not count, whatever their number.
+    for _ in range(300):
+        assert not mon.update(braking, [True])[0]
+    assert mon.verdict() == {"hops": 0, "ood_share": None, "refit": None}
+    # Steady hops: no verdict before `hops` of them, then the share against the threshold.
+    x = np.repeat(steady, 50, 0)
+    for k in range(mon.hops // 50):
+        refit = mon.update(x, np.arange(50) % 2 == 0)  # half ood
+        last = k == mon.hops // 50 - 1  # the verdict comes with the last window of the span
+        assert refit.tolist() == [False] * 49 + [last] and mon.verdict()["hops"] == 50 * (k + 1)
+    assert mon.verdict()["refit"] is True and mon.verdict()["ood_share"] == 0.5
+    # The vehicle fits again (the old tyre back on): once enough clean hops have rolled in.
+    refit = mon.update(np.repeat(steady, mon.hops, 0), np.zeros(mon.hops, bool))
+    assert refit[0] and not refit[-1] and mon.verdict()["refit"] is False
+
+
+def test_a_watched_tracker_falls_back_whole_flags_vehicle_and_streams_the_verdict(
+    quick_reproduction, monkeypatch
+):
+    """The plumbing, with the tracker's ood flags forced: under watch_vehicle a refit moves
+    every window to the coarse distance, flagged; each stream line carries the verdict."""
+    import io
+
+    from brakedist.data import build_windows, gather, load_dataset
+    from brakedist.deploy.runtime import load_predictor
+    from brakedist.deploy.stream import Streamer, run_stream
+    from brakedist.models.vehicle_check import steady_windows
+
+    out, code, _ = quick_reproduction
+    assert code == 0
+    model = next((out / "runs" / "ordertrack" / "session").glob("fold*/model.npz"))
+    ds = load_dataset(out / "fresh_data")
+    X = gather(ds, build_windows(ds, range(ds.n_sessions), L))
+    pred = load_predictor(model)
+    assert pred.tracker.state["rolling_floor_g"][0] > 0
+    real = pred.tracker.predict_details
+    monkeypatch.setattr(
+        pred.tracker, "predict_details", lambda x: {**real(x), "ood": np.ones(len(x), bool)}
+    )
+    pred.watch_vehicle(L // 2)
+    pred.monitor.hops = 8  # a short span, so that the test needs few windows
+    est, flags = pred.predict_flagged(X[:12])
+    steady = steady_windows(X[:12], pred.tracker.state["rolling_floor_g"][0])
+    want = np.cumsum(steady) >= 8
+    assert steady.sum() >= 8  # the same car's constant-speed spans are steady
+    assert ["vehicle" in f for f in flags] == want.tolist()
+    np.testing.assert_allclose(est[want], real(X[:12])["coarse_distance_ft"][want])
+    assert all("ood_tones" in f for f in flags)
+    assert all("fallback" in f for f, w in zip(flags, want, strict=True) if w)
+
+    # A stream of one session's constant-speed span: each line carries the verdict so far.
+    sig = np.asarray(ds.valid(0))
+    t = np.arange(len(sig)) / ds.sample_rate
+    lines = [b"time_s,ax_g,ay_g,az_g\n"] + [
+        b"%.9f,%.9g,%.9g,%.9g\n" % (ti, *row) for ti, row in zip(t, sig.tolist(), strict=True)
+    ]
+    for check in (True, False):
+        buf = io.StringIO()
+        run_stream(Streamer(load_predictor(model), vehicle_check=check), lines, buf)
+        recs = [json.loads(s) for s in buf.getvalue().splitlines()]
+        assert recs and all(("vehicle" in r) == check for r in recs)
+        if check:
+            hops = [r["vehicle"]["hops"] for r in recs]
+            assert hops == sorted(hops) and 0 < hops[-1] <= len(recs)
+            assert all(r["vehicle"]["refit"] is None for r in recs)  # too few hops to say

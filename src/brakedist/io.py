@@ -1,4 +1,5 @@
-"""Atomic file writes (a temporary sibling, then a rename) and output folders checked once."""
+"""Atomic file writes (a temporary sibling, then a rename), output folders checked once, and
+the lines of a file that grows (``stream --follow``)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -192,3 +194,38 @@ def check_writable(path: str | Path) -> None:
         raise InputError(f"cannot write into this folder ({err.strerror})", path) from None
     os.close(fd)
     os.unlink(probe)
+
+
+def follow_lines(
+    path, *, poll_s: float = 0.05, idle_timeout_s: float | None = None
+) -> Iterator[bytes]:
+    """Lines of a file that grows (``tail -f``), complete lines only.
+
+    Args:
+        path: the file.
+        poll_s: wait between looks when no new line has come.
+        idle_timeout_s: stop after this long without a new line (None: never).
+    """
+    try:
+        fh = open(path, "rb")  # noqa: SIM115 - held for the generator's life
+    except OSError as err:
+        raise InputError(f"cannot read ({err.strerror})", file=path) from None
+    with fh:
+        part = b""
+        idle = 0.0
+        while True:
+            ln = fh.readline()
+            if not ln:
+                if idle_timeout_s is not None and idle >= idle_timeout_s:
+                    if part:
+                        yield part
+                    return
+                time.sleep(poll_s)
+                idle += poll_s
+                continue
+            idle = 0.0
+            if not ln.endswith(b"\n"):  # the writer is mid-line: wait for the rest
+                part += ln
+                continue
+            yield part + ln
+            part = b""

@@ -54,7 +54,9 @@ def calibrate_cmd(
 @command("stream")
 def stream_cmd(
     model: Path = typer.Argument(
-        ..., help="MODEL.onnx (ONNX Runtime, no torch), a run folder or .ckpt (torch)."
+        ...,
+        help="MODEL.onnx (ONNX Runtime, no torch), an ordertrack model.npz (NumPy/SciPy), "
+        "a run folder or .ckpt (torch).",
     ),
     follow: Path | None = typer.Option(
         None, "--follow", help="Read this file as it grows (like tail -f) instead of stdin."
@@ -68,19 +70,27 @@ def stream_cmd(
         help="The road surface if known (asphalt, concrete); otherwise the interval is the "
         "wider of the calibrated surfaces'.",
     ),
+    vehicle_check: bool = typer.Option(
+        True,
+        "--vehicle-check/--no-vehicle-check",
+        help="An ordertrack model.npz: judge over the stream's steady hops whether the tracker "
+        "still fits the vehicle (another tyre); once it says refit, every estimate is the "
+        "coarse one, flagged `vehicle`. Each line carries the verdict.",
+    ),
 ) -> None:
     """Predict as rows come: session-CSV rows (header, then time_s,ax_g,ay_g,az_g) in, one
     JSON line per hop (half a window) out: time_s, estimate_ft, interval_ft, flags,
     latency_ms. Gaps, clock steps, NaN and malformed rows give flagged lines, never a stop."""
     # ONNX Runtime or torch loads only when a stream starts: --help stays fast.
     from brakedist.deploy.runtime import load_predictor
-    from brakedist.deploy.stream import Streamer, follow_lines, run_stream
+    from brakedist.deploy.stream import Streamer, run_stream
+    from brakedist.io import follow_lines
 
     # One intra-op thread: a hop is one window (batch 1), and ONNX Runtime's thread pool
     # spinning on a shared core costs more than it gains (measured in bench_stream.py).
     pred = load_predictor(model, threads=1)
     name = str(follow) if follow is not None else "<stdin>"
-    streamer = Streamer(pred, surface=surface, name=name)
+    streamer = Streamer(pred, surface=surface, name=name, vehicle_check=vehicle_check)
     lines = (
         follow_lines(follow, idle_timeout_s=idle_timeout)
         if follow is not None

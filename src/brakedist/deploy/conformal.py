@@ -218,6 +218,7 @@ WITHHOLD = frozenset(
         "flat",
         "ood_spectrum",
         "ood_tones",
+        "vehicle",
         "gap",
         "clock_step",
         "malformed",

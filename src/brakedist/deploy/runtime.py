@@ -290,6 +290,18 @@ class OrderTrackPredictor:
         }
         self.calibration = _calibration_of(path.parent)
         self.measured_speed_mps: float | None = None
+        self.monitor = None  # the vehicle check over a stream (watch_vehicle)
+
+    def watch_vehicle(self, hop: int) -> None:
+        """Run the vehicle check (``VehicleMonitor``) over the windows predicted from now on,
+        taken as a stream with ``hop`` samples between windows: where it says refit, a window
+        gets the coarse distance and the flags ``vehicle`` and ``fallback``."""
+        from brakedist.models.vehicle_check import VehicleMonitor  # with the tracker's modules
+
+        floor = self.tracker.state.get("rolling_floor_g")  # None in an older file
+        self.monitor = VehicleMonitor(
+            self.tracker.config, floor, self.contract["window_length"], hop
+        )
 
     def use_measured_speed(self, speed_mps: float) -> None:
         """Predict as ``ordertrack+speed``: fuse each window's speed with this measured one.
@@ -326,21 +338,30 @@ class OrderTrackPredictor:
         template match, or a fine speed at its search's edge: another tyre, say), so the
         speed is the coarse one and no interval is given; ``fallback``: the coarse speed is
         used (for an ``ood_tones`` window, or on a surface whose tones were too weak to
-        track in training).
+        track in training); ``vehicle`` (only under :meth:`watch_vehicle`): the vehicle
+        check says refit, so the coarse speed is used.
 
         Args:
             x: ``(n, 3, L)`` windows in g.
         """
         x = _check_windows(x, self.contract["window_length"])
         det = self.tracker.predict_details(x)
+        moved = (
+            np.zeros(len(x), bool) if self.monitor is None else self.monitor.update(x, det["ood"])
+        )
+        for k, c in (("distance_ft", "coarse_distance_ft"), ("speed_mps", "coarse_speed_mps")):
+            det[k] = np.where(moved, det[c], det[k])
+        on = np.stack([det["fallback"] | moved, det["ood"], moved], 1).tolist()
         flags = [
-            [f for f, on in (("fallback", fb), ("ood_tones", od)) if on]
-            for fb, od in zip(det["fallback"].tolist(), det["ood"].tolist(), strict=True)
+            [f for f, o in zip(("fallback", "ood_tones", "vehicle"), r, strict=True) if o]
+            for r in on
         ]
         if self.measured_speed_mps is None:
             return np.asarray(det["distance_ft"], dtype=np.float64), flags
         vm = np.full(len(x), self.measured_speed_mps)
-        fused = self.tracker.speed_fusion.predict(det["speed_mps"], vm, det["surface"], det["ood"])
+        fused = self.tracker.speed_fusion.predict(
+            det["speed_mps"], vm, det["surface"], det["ood"] | moved
+        )
         return np.asarray(fused["distance_ft"], dtype=np.float64), flags
 
 

@@ -19,6 +19,10 @@ What the stream may do, and what comes out:
   (:func:`brakedist.deploy.guards.rate_ratio`), refused (InputError, exit 2) when far;
 - a header other than ``time_s,ax_g,ay_g,az_g``: refused (InputError).
 
+An ``ordertrack`` model also runs the vehicle check over the stream (``watch_vehicle``): each
+line carries ``"vehicle": {"hops", "ood_share", "refit"}``, and once it says refit every
+estimate is the coarse one, flagged ``vehicle`` and without an interval.
+
 ``latency_ms`` runs from reading the row that completes the hop to the line's
 serialisation: the last chunk's parsing, the guards, the model; ``cpu_ms`` is this
 thread's CPU time over the same span (the difference is time spent waiting for a core).
@@ -30,7 +34,7 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from typing import IO
 
 import numpy as np
@@ -100,6 +104,7 @@ class Streamer:
         surface: the road surface if known (else the widest calibrated interval).
         hop: samples between outputs (default ``L // 2``).
         name: the stream's name in error lines.
+        vehicle_check: run an ``ordertrack`` model's vehicle check over the stream.
     """
 
     def __init__(
@@ -109,6 +114,7 @@ class Streamer:
         surface: str | None = None,
         hop: int | None = None,
         name: str = "<stdin>",
+        vehicle_check: bool = True,
     ):
         self.pred = predictor
         self.L = int(predictor.contract["window_length"])
@@ -132,6 +138,9 @@ class Streamer:
         z = np.zeros((1, 3, self.L), dtype=np.float32)
         predictor.predict(z)
         guards.window_flags(z, np.zeros(1), self.calibration, self.fs)
+        if vehicle_check and hasattr(predictor, "watch_vehicle"):  # after the warm-up window
+            predictor.watch_vehicle(self.hop)
+        self.monitor = getattr(predictor, "monitor", None)
 
     def _setup(self, rate: float) -> None:
         """Size the ring for the input's rate (resampled when close, refused when far)."""
@@ -280,7 +289,7 @@ class Streamer:
         flags = sorted(set(flags) | set(own[0]))
         # Malformed rows still inside the window (older ones have rolled out).
         self.bad_rows = [r for r in self.bad_rows if r > row - self.n_ring]
-        extra = {}
+        extra = {} if self.monitor is None else {"vehicle": self.monitor.verdict()}
         if self.bad_rows:
             flags = sorted(set(flags) | {"malformed"})
             extra["malformed_rows"] = self.bad_rows[:10]
@@ -306,41 +315,6 @@ class Streamer:
         rec.update(extra or {})
         rec["_t_arrival"] = t_arrival
         return rec
-
-
-def follow_lines(
-    path, *, poll_s: float = 0.05, idle_timeout_s: float | None = None
-) -> Iterator[bytes]:
-    """Lines of a file that grows (``tail -f``), complete lines only.
-
-    Args:
-        path: the file.
-        poll_s: wait between looks when no new line has come.
-        idle_timeout_s: stop after this long without a new line (None: never).
-    """
-    try:
-        fh = open(path, "rb")  # noqa: SIM115 - held for the generator's life
-    except OSError as err:
-        raise InputError(f"cannot read ({err.strerror})", file=path) from None
-    with fh:
-        part = b""
-        idle = 0.0
-        while True:
-            ln = fh.readline()
-            if not ln:
-                if idle_timeout_s is not None and idle >= idle_timeout_s:
-                    if part:
-                        yield part
-                    return
-                time.sleep(poll_s)
-                idle += poll_s
-                continue
-            idle = 0.0
-            if not ln.endswith(b"\n"):  # the writer is mid-line: wait for the rest
-                part += ln
-                continue
-            yield part + ln
-            part = b""
 
 
 def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict:
