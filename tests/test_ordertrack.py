@@ -151,6 +151,26 @@ def test_speed_scale_is_fitted_on_the_fine_speeds_only(monkeypatch):
     assert fresh.speed_scale(None, None, est, np.zeros(5, bool)) is None
 
 
+def test_the_fft_shift_scores_equal_the_direct_sum_at_every_shift():
+    """Every shift's correlation by FFT equals the shift-by-shift sum, including shifts where
+    the template leaves the grid (-1e6) and more rows than one FFT chunk."""
+    from brakedist.models.logspec import best_shift, shift_scores
+
+    rng = np.random.default_rng(3)
+    S = rng.standard_normal((70, 3, 900)).astype(np.float32)
+    T = rng.standard_normal((3, 900)).astype(np.float32)
+    band = (300, 700)
+    fft = shift_scores(S, T, -260, 320, band)
+    direct = shift_scores(S, T, -260, 320, band, method="direct")
+    assert (fft == -1e6).sum() == (direct == -1e6).sum() > 0  # k > 300 or k < -200 leave it
+    np.testing.assert_allclose(fft, direct, rtol=1e-4, atol=1e-5)
+    # A row that is the template moved by 17 bins peaks at 17 either way.
+    moved = np.roll(T, 17, axis=-1)[None]
+    assert best_shift(moved, T, -40, 40, band)[0][0] == pytest.approx(17, abs=0.01)
+    with pytest.raises(ValueError, match="method"):
+        shift_scores(S, T, 0, 1, band, method="loop")
+
+
 def test_falls_back_to_the_coarse_speed_where_the_tones_are_gone():
     """No rolling tone on asphalt: its fine speed loses out of session, the coarse one is
     used and flagged; concrete keeps its order tracking."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.fft import irfft, next_fast_len, rfft
 from scipy.ndimage import uniform_filter1d
 
 N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
@@ -82,8 +83,13 @@ def template(S: np.ndarray, bins: np.ndarray, w: np.ndarray) -> np.ndarray:
     return t.astype(np.float32)
 
 
-def shift_scores(S, T, kmin, kmax, band):
+def shift_scores(S, T, kmin, kmax, band, method: str = "fft"):
     """``sum_band S(u) T(u - k)`` / band width for each row and each shift ``kmin..kmax``.
+
+    For every shift at once this is a cross-correlation of the template with each row's
+    band: ``method="fft"`` computes it as one (float64) FFT product per row, summed over the
+    axes before the inverse transform; ``"direct"`` sums each shift's products in turn (the
+    reference: one einsum a shift, about 1,000 shifts a window, 3-10x slower).
 
     Args:
         S: (N, C, U) whitened spectra.
@@ -91,6 +97,7 @@ def shift_scores(S, T, kmin, kmax, band):
         kmin: lowest shift, bins.
         kmax: highest shift, bins.
         band: (b0, b1) grid indices of the correlated band.
+        method: ``"fft"`` or ``"direct"``.
 
     Returns:
         (N, kmax - kmin + 1) float32 scores; -1e6 where the template leaves the grid.
@@ -98,11 +105,25 @@ def shift_scores(S, T, kmin, kmax, band):
     n, _, u = S.shape
     b0, b1 = band
     ks = np.arange(kmin, kmax + 1)
-    sb = S[:, :, b0:b1]
+    start = b0 - ks  # where in T the band's first bin lands at each shift
+    ok = (start >= 0) & (start + (b1 - b0) <= u)
     scores = np.full((n, ks.size), -1e6, np.float32)
-    for j, k in enumerate(ks):
-        if b0 - k >= 0 and b1 - k <= u:
-            scores[:, j] = np.einsum("ncu,cu->n", sb, T[:, b0 - k : b1 - k]) / (b1 - b0)
+    if method == "direct":
+        sb = S[:, :, b0:b1]
+        for j in np.flatnonzero(ok):
+            t = T[:, start[j] : start[j] + b1 - b0]
+            scores[:, j] = np.einsum("ncu,cu->n", sb, t) / (b1 - b0)
+        return scores
+    if method != "fft":
+        raise ValueError(f"method must be 'fft' or 'direct', got {method!r}")
+    if not ok.any():
+        return scores
+    nfft = next_fast_len(u, real=True)  # no wrap: every read of T ends before bin u
+    Tf = rfft(np.asarray(T, np.float64), nfft, axis=-1)
+    for s in range(0, n, 64):  # bounded memory: 64 rows of 3 spectra at a time
+        Sf = rfft(np.asarray(S[s : s + 64, :, b0:b1], np.float64), nfft, axis=-1)
+        corr = irfft((Sf.conj() * Tf).sum(1), nfft, axis=-1)
+        scores[s : s + 64, ok] = corr[:, start[ok]] / (b1 - b0)
     return scores
 
 

@@ -41,6 +41,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.fft import next_fast_len
 from scipy.stats import trim_mean
 
 from brakedist.data.contract import PAPER_LENGTH
@@ -343,11 +344,13 @@ class OrderTracker:
             length: window length, samples.
 
         Returns:
-            ``correlation`` (the template match over every shift, 3 axes), ``regressions``
-            (surface and coarse speed), ``fft`` (``n log2 n`` per axis for the real FFT,
-            which the CNN counts leave out) and ``total``; ``agree_extra``, not in the
-            total: what a window still weak after the second search (3-9 % of a fresh set's
-            windows) costs on top, matched against every other surface's template.
+            ``correlation`` (the template match over every shift, 3 axes, by FFT as
+            ``shift_scores`` does it: 3 forward, 1 inverse, ``n log2 n`` each, and the complex
+            products), ``regressions`` (surface and coarse speed), ``fft`` (``n log2 n`` per
+            axis for the spectrum, which the CNN counts leave out) and ``total``; not in the
+            total: ``agree_extra``, what a window still weak after the second search (3-9 %
+            of a fresh set's windows) costs on top, matched against every other surface's
+            template, and ``shift_by_shift``, the correlation summed shift by shift.
         """
         if self.state is None:
             raise InputError("ordertrack: not fitted")
@@ -357,21 +360,20 @@ class OrderTracker:
         coarse_size = st["coarse_feats"].size if self.config.coarse_k > 0 else st["speed_coef"].size
         band = int(st["band_bins"][1] - st["band_bins"][0])
         nfft = max(self.config.n_fft, 1 << int(np.ceil(np.log2(length))))
+        n_u = np.arange(np.log(st["grid"][0]), np.log(st["grid"][1]), self.config.du).size
+        nc = next_fast_len(n_u, real=True)
         out = {
-            "correlation": 3 * n_shift * band,
+            "correlation": int(4 * nc * np.log2(nc) + 3 * 4 * (nc // 2 + 1)),
             "regressions": int(st["surf_coef"].size + coarse_size),
             "fft": int(3 * nfft * np.log2(nfft)),
         }
         out["total"] = sum(out.values())
         out["agree_extra"] = out["correlation"] * (len(st["templates"]) - 1)
+        out["shift_by_shift"] = 3 * n_shift * band
         return out
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Braking distance of each window, ft.
-
-        Args:
-            X: (N, 3, L) windows in g.
-        """
+        """Braking distance (ft) of each of (N, 3, L) windows in g."""
         return self.predict_details(X)["distance_ft"]
 
     def save(self, path: str | Path) -> None:
