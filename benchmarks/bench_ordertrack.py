@@ -93,10 +93,10 @@ def main() -> None:
         "measured side by side",
     }
     print(json.dumps({"speedup_fft": rec["speedup_fft"], "same_result": rec["same_result"]}))
+    from brakedist.io import write_json
+
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = args.out.with_suffix(".tmp")
-    tmp_out.write_text(json.dumps(rec, indent=1))
-    os.replace(tmp_out, args.out)
+    write_json(args.out, rec)  # atomic
 
 
 if __name__ == "__main__":

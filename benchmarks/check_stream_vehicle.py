@@ -23,12 +23,11 @@ from __future__ import annotations
 import argparse
 import io
 import json
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
-from check_tyre_change import TYRES
+from check_tyre_change import train_set, tyre_sets
 
 PER_SURFACE = 8
 
@@ -73,31 +72,17 @@ def score(recs: list[dict], spans, L: int) -> dict:
 
 
 def one_car(car: int, tmp: Path, per_surface: int) -> dict:
-    from brakedist.data import build_windows, load_dataset
+    from brakedist.data import build_windows
     from brakedist.experiments.fresh import fit_ordertrack
     from brakedist.models.vehicle_check import check_dataset
-    from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 
-    train = load_dataset(
-        simulate_dataset(tmp / "train", ProtocolConfig(seed=car, car_seed=car), progress=False),
-        progress=False,
-    )
+    train = train_set(car, tmp)
     tracker = fit_ordertrack(train, build_windows(train, range(train.n_sessions), 6288))
     model = tmp / "model.npz"
     tracker.save(model)
     L = 6288
     out = {}
-    for i, (tyre, (toml, _moved)) in enumerate(TYRES.items()):
-        (tmp / f"t{i}.toml").write_text(toml)
-        cfg = ProtocolConfig(
-            seed=car + (1000 if not toml else 2000), car_seed=car, sessions_per_surface=per_surface
-        )
-        test = load_dataset(
-            simulate_dataset(
-                tmp / f"test{i}", cfg, load_params(tmp / f"t{i}.toml"), progress=False
-            ),
-            progress=False,
-        )
+    for tyre, _moved, test in tyre_sets(car, tmp, per_surface):
         order = np.random.default_rng(car).permutation(test.n_sessions)
         lines, spans = drive(test, order)
         recs = stream_once(model, lines, check=True)
@@ -151,10 +136,10 @@ def main() -> None:
         + f" --per-surface {args.per_surface}",
         "cars": cars,
     }
+    from brakedist.io import write_json
+
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(rec, indent=1))
-    os.replace(tmp, args.out)
+    write_json(args.out, rec)  # atomic
 
 
 if __name__ == "__main__":

@@ -44,32 +44,50 @@ TYRES = {
 }
 
 
-def one_car(car: int, tmp: Path, per_surface: int = 15) -> dict:
-    """Fit on car ``car``'s default set; per tyre and surface, where the error sits."""
-    from brakedist.data import build_windows, gather, load_dataset
-    from brakedist.experiments.fresh import fit_ordertrack, true_speeds
-    from brakedist.experiments.runs import references_on
-    from brakedist.models.vehicle_check import apply_vehicle_check
-    from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+def train_set(car: int, tmp: Path):
+    """Car ``car``'s default set (seed N, car seed N, 50 sessions), simulated under ``tmp``."""
+    from brakedist.data import load_dataset
+    from brakedist.sim import ProtocolConfig, simulate_dataset
 
-    train = load_dataset(
+    return load_dataset(
         simulate_dataset(tmp / "train", ProtocolConfig(seed=car, car_seed=car), progress=False),
         progress=False,
     )
-    ttr = build_windows(train, range(train.n_sessions), 6288)
-    tracker = fit_ordertrack(train, ttr)
-    out = {}
+
+
+def tyre_sets(car: int, tmp: Path, per_surface: int):
+    """Per tyre of :data:`TYRES`: ``(name, tones moved, fresh sessions of the car on it)``
+    (seed N + 1000 on the trained tyre, N + 2000 on the others)."""
+    from brakedist.data import load_dataset
+    from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+
     for i, (tyre, (toml, moved)) in enumerate(TYRES.items()):
         (tmp / f"t{i}.toml").write_text(toml)
         cfg = ProtocolConfig(
             seed=car + (1000 if not toml else 2000), car_seed=car, sessions_per_surface=per_surface
         )
-        test = load_dataset(
-            simulate_dataset(
-                tmp / f"test{i}", cfg, load_params(tmp / f"t{i}.toml"), progress=False
+        params = load_params(tmp / f"t{i}.toml")
+        yield (
+            tyre,
+            moved,
+            load_dataset(
+                simulate_dataset(tmp / f"test{i}", cfg, params, progress=False), progress=False
             ),
-            progress=False,
         )
+
+
+def one_car(car: int, tmp: Path, per_surface: int = 15) -> dict:
+    """Fit on car ``car``'s default set; per tyre and surface, where the error sits."""
+    from brakedist.data import build_windows, gather
+    from brakedist.experiments.fresh import fit_ordertrack, true_speeds
+    from brakedist.experiments.runs import references_on
+    from brakedist.models.vehicle_check import apply_vehicle_check
+
+    train = train_set(car, tmp)
+    ttr = build_windows(train, range(train.n_sessions), 6288)
+    tracker = fit_ordertrack(train, ttr)
+    out = {}
+    for tyre, moved, test in tyre_sets(car, tmp, per_surface):
         tte = build_windows(test, range(test.n_sessions), 6288, hop=6288)
         det = tracker.predict_details(gather(test, tte))
         y = test.labels[tte.session].astype(float)
