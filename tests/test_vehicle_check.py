@@ -255,9 +255,10 @@ def test_a_watched_tracker_falls_back_whole_flags_vehicle_and_streams_the_verdic
     lines = [b"time_s,ax_g,ay_g,az_g\n"] + [
         b"%.9f,%.9g,%.9g,%.9g\n" % (ti, *row) for ti, row in zip(t, sig.tolist(), strict=True)
     ]
+    spred = load_predictor(model)  # one predictor for both: the second stream is unwatched
     for check in (True, False):
         buf = io.StringIO()
-        run_stream(Streamer(load_predictor(model), vehicle_check=check), lines, buf)
+        run_stream(Streamer(spred, vehicle_check=check), lines, buf)
         recs = [json.loads(s) for s in buf.getvalue().splitlines()]
         assert recs and all(("vehicle" in r) == check for r in recs)
         if check:

@@ -138,8 +138,11 @@ class Streamer:
         z = np.zeros((1, 3, self.L), dtype=np.float32)
         predictor.predict(z)
         guards.window_flags(z, np.zeros(1), self.calibration, self.fs)
-        if vehicle_check and hasattr(predictor, "watch_vehicle"):  # after the warm-up window
-            predictor.watch_vehicle(self.hop)
+        if hasattr(predictor, "watch_vehicle"):  # a tracker; after the warm-up window
+            if vehicle_check:
+                predictor.watch_vehicle(self.hop)  # a fresh count for this stream
+            else:
+                predictor.monitor = None  # not one a caller started before
         self.monitor = getattr(predictor, "monitor", None)
 
     def _setup(self, rate: float) -> None:
