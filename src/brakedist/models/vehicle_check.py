@@ -64,7 +64,7 @@ __all__ = [
 #: 0.01 g. An assumption set from those figures; ``ax`` is longitudinal (the contract's).
 STEADY_AX_G = 0.02
 #: A steady window's smallest lateral-and-vertical vibration, as a fraction of the median
-#: of the tracker's training windows' (a car standing with its engine idling: under 0.3).
+#: of the tracker's training windows' (standing after a simulated stop: 0.25-0.35 of its cruise).
 ROLLING_FRACTION = 0.5
 
 
