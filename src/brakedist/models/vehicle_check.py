@@ -196,6 +196,7 @@ class VehicleMonitor:
         self.rolling_floor_g = None if floor is None else float(floor.reshape(-1)[0])
         self.hops = int(np.ceil(cfg.vehicle_min_windows * window_length / max(1, hop)))
         self._ood: deque[bool] = deque(maxlen=self.hops)
+        self._n_ood = 0  # ood hops in the deque: a running count, not a sum per hop
 
     def update(self, X: np.ndarray, ood: np.ndarray) -> np.ndarray:
         """Count windows in stream order; per window, True where the check says refit.
@@ -210,7 +211,10 @@ class VehicleMonitor:
             zip(steady.tolist(), np.asarray(ood, bool).tolist(), strict=True)
         ):
             if s:
+                if len(self._ood) == self._ood.maxlen:
+                    self._n_ood -= self._ood[0]  # the oldest, which append drops
                 self._ood.append(o)
+                self._n_ood += o
             refit[i] = bool(self.verdict()["refit"])
         return refit
 
@@ -218,7 +222,7 @@ class VehicleMonitor:
         """``{"hops", "ood_share", "refit"}`` over the steady hops counted so far (``refit``
         None until there are enough)."""
         n = len(self._ood)
-        share = sum(self._ood) / n if n else None
+        share = self._n_ood / n if n else None
         full = n >= self.hops
         return {
             "hops": n,
