@@ -107,18 +107,19 @@ def test_relative_speeds_are_exact_whatever_the_gauge(fitted):
         assert np.mean(dev < 0.003) >= 0.8, np.sort(dev)
 
 
-def test_stated_scale_error_is_the_nominal_columns_mean_error(fitted):
-    """The speed scale is pinned by the nominal column: its stated standard error is that
-    column's spread over the sessions / sqrt(n), and the scale really is off by about that."""
+def test_scale_is_pinned_by_the_nominal_columns_flat_band(fitted):
+    """The speed scale is pinned by the nominal column: this fixture's drivers spread evenly
+    over +-2 mph, so the fitted error shape is flat, the stated standard error is well under
+    the column mean's (``std / sqrt(n)``), and the read speeds really are on the true scale
+    within it."""
     tracker, (_, _, g, _, vnom, vtrue), (X, _, _, _, _, vt_test) = fitted
     ids = np.unique(g, return_index=True)[1]
     dev = np.log(vnom[ids] / vtrue[ids])
-    expected = np.std(dev, ddof=1) / np.sqrt(ids.size)
-    assert tracker.scale_se == pytest.approx(expected, rel=0.25)
-    # The read speeds share one factor: the column's mean error (a trimmed mean of it,
-    # within one standard error; its sign flipped would miss here).
+    mean_se = np.std(dev, ddof=1) / np.sqrt(ids.size)
+    assert tracker.scale_fit["beta"] >= 8, tracker.scale_fit
+    assert tracker.scale_se < 0.7 * mean_se, (tracker.scale_se, mean_se)
     common = np.median(np.log(tracker.predict_details(X)["speed_mps"] / vt_test))
-    assert abs(common - dev.mean()) < tracker.scale_se, (common, dev.mean())
+    assert abs(common) < 3 * tracker.scale_se, (common, tracker.scale_se)
 
 
 def test_speed_scale_splits_a_common_factor_from_the_rest(monkeypatch):

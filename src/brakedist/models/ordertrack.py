@@ -14,7 +14,7 @@ that do not move (body and glazing modes, the tyre-cavity line). The model:
    the mean of what is left in absolute frequency; each window's speed is the shift that
    best correlates it with the template (parabolic sub-bin peak); a session's speed is the
    median over its windows; the common scale (which the shifts cannot see) is pinned by
-   making the mean log speed equal the mean log nominal speed. truth.csv is never read.
+   the nominal column (``nominal_scale``: its errors' location). truth.csv is never read.
 3. **Surface** from a logistic regression on 48 log-spaced band levels per axis.
 4. **Coarse speed** from the same band levels: the nearest training windows' speeds
    (``coarse_speed``); its out-of-session spread ``sigma`` (grouped 5-fold) bounds the
@@ -48,6 +48,7 @@ from brakedist.data.contract import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.models.coarse_speed import coarse_log_speed, fit_coarse
 from brakedist.models.logspec import best_shift, shift, spectra, template
+from brakedist.models.nominal_scale import pin_scale
 from brakedist.models.ordertrack_config import OrderTrackConfig
 from brakedist.models.ordertrack_file import read_tracker, save_tracker
 from brakedist.models.ordertrack_match import match_speed, read_back
@@ -74,6 +75,7 @@ class OrderTracker:
         self.surfaces: list[str] = []
         self.speed_fusion: SpeedFusion | None = None  # ordertrack+speed, where fitted
         self.out_of_session_speed_mps: np.ndarray | None = None  # set by fit
+        self.scale_fit: dict | None = None  # nominal_scale.pin_scale's result, set by fit
 
     # -- geometry of the grid ----------------------------------------------------------
     def _grid(self, v_lo: float, v_hi: float) -> tuple[float, float]:
@@ -183,14 +185,12 @@ class OrderTracker:
             v_sess = v_sess * np.exp(offset[s_inv])
         if cfg.read_fit:  # fit on the speeds prediction reads (ordertrack_match.read_back)
             vr = read_back(S, fixed, templates, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
-            est = np.array([np.median(vr[inv == i]) for i in range(ids.size)])
-            g = trim_mean(np.log(v_nominal) - np.log(est), 0.2)  # the common scale, pinned
-            offset, v_sess = offset + g, est * np.exp(g)
-        # The common scale is pinned by the nominal column, so its error is that column's
-        # mean error over the sessions: its standard error is stated (``scale_se``). The
+            v_sess = np.array([np.median(vr[inv == i]) for i in range(ids.size)])
+        # The common scale, pinned on the speeds prediction reads by the nominal column's
+        # error location (nominal_scale), its standard error stated (``scale_se``). The
         # distance fit below absorbs it; only the speed read-out carries it.
-        dev = np.log(v_nominal) - np.log(v_sess)
-        scale_se = float(np.std(dev, ddof=1) / np.sqrt(dev.size)) if dev.size > 1 else np.nan
+        self.scale_fit = sf = pin_scale(v_nominal, v_sess)
+        offset, v_sess = offset + sf["log_factor"], v_sess * np.exp(sf["log_factor"])
 
         clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
         clf.fit(feats, surfaces)
@@ -267,7 +267,7 @@ class OrderTracker:
             "surface_offset": offset,
             "use_coarse": np.array(use_coarse, bool),
             "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
-            "scale_se": np.array([scale_se]),
+            "scale_se": np.array([sf["se"]]),
             # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
             "rolling_floor_g": np.array([ROLLING_FRACTION * np.median(rolling_level(X))]),
             "score_floor": np.array(
@@ -327,11 +327,11 @@ class OrderTracker:
     def scale_se(self) -> float | None:
         """Standard error of the speed scale pinned by the nominal column, log units.
 
-        The shifts give speeds up to one common factor, set so that the mean log speed of the
-        training sessions equals their mean log nominal speed: its error is the nominal
-        column's mean error over the sessions, ``std / sqrt(n)`` of their log ratios. Every
-        speed this tracker reads carries it; the distances do not (their fit was made on
-        the same scale). None for an unfitted tracker or an older file.
+        The shifts give speeds up to one common factor, set by the training sessions' nominal
+        column (:func:`~brakedist.models.nominal_scale.pin_scale`: the location of the
+        column's errors, their shape fitted), its error the bootstrap standard error of that
+        location. Every speed this tracker reads carries it; the distances do not (their fit
+        was made on the same scale). None for an unfitted tracker or an older file.
         """
         if self.state is None or "scale_se" not in self.state:
             return None
