@@ -13,9 +13,12 @@ nominal-speed table and the oracle fitted on the same training windows.
 
 Per car it records the MAE and its ratios, the speed RMSE against truth.csv, that RMSE's
 split into a common scale error and the rest (``speed_scale``), the tracker's own stated
-standard error of the scale (``scale_se``), and the training sessions' nominal column's
-mean log error against truth.csv: the scale is pinned by that column's mean, so the two
-should agree car by car. The summary says on how many cars each goal holds.
+standard error of the scale (``scale_se``), the training sessions' nominal column's
+mean log error against truth.csv (what a scale pinned by that column's mean would be off
+by), and the speed figures the tracker would give with its scale pinned as before stop 23
+(``trimmed_mean_pin``: the column's 20 %-trimmed mean instead of ``nominal_scale``'s
+fitted-shape location; the same fit, its fine speeds rescaled by the two pins' ratio).
+The summary says on how many cars each goal holds.
 
 Run: ``.venv/bin/python benchmarks/check_many_cars.py [--cars 11 12 ...]
 [--train-per-surface 25] [--out JSON]`` (~2.5 min a car on 2 quiet cores). Writes
@@ -98,6 +101,11 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "speed_rmse_rescaled_mph": float("nan"),
     }
     se = tracker.scale_se
+    # The same tracker's speeds with the scale pinned as before (the trimmed mean): the
+    # fine speeds carry the pin's factor, the coarse ones were fitted on it (kept as is).
+    sf = tracker.scale_fit
+    back = np.where(det["fallback"], 1.0, np.exp(sf["trimmed_log_factor"] - sf["log_factor"]))
+    split0 = speed_scale(fresh, tte, det["speed_mps"] * back, ~det["fallback"]) or split
     return {
         "car_seed": car,
         "fresh_seed": car + 1000,
@@ -112,6 +120,11 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "speed_rmse_rescaled_mph": round(split["speed_rmse_rescaled_mph"], 3),
         "stated_scale_se_pct": round(100 * se, 3) if se is not None else None,
         "nominal_column_mean_error_pct": round(nominal_mean_err, 3),
+        "scale_pin": {"beta": sf["beta"], "left_out": sf["left_out"]},
+        "trimmed_mean_pin": {
+            "speed_rmse_mph": round(speed_rmse_mph(fresh, tte, det["speed_mps"] * back), 3),
+            "speed_scale_error_pct": round(split0["speed_scale_error_pct"], 3),
+        },
         "fallback_share": round(float(np.mean(det["fallback"])), 3),
         "vehicle_check": verdict,
         "use_coarse": dict(
@@ -131,6 +144,9 @@ def summary(cars: list[dict]) -> dict:
     nominal = np.array([c["nominal_column_mean_error_pct"] for c in cars])
     se = np.array([c["stated_scale_se_pct"] for c in cars], float)
     rest = np.array([c["speed_rmse_rescaled_mph"] for c in cars])
+    old_pin = [c.get("trimmed_mean_pin", {}) for c in cars]  # absent in older records
+    rmse0 = np.array([p.get("speed_rmse_mph", np.nan) for p in old_pin], float)
+    scale0 = np.array([p.get("speed_scale_error_pct", np.nan) for p in old_pin], float)
     out = {
         "cars": len(cars),
         "ratio_to_oracle": {"mean": float(ratio.mean()), "max": float(ratio.max())},
@@ -159,6 +175,12 @@ def summary(cars: list[dict]) -> dict:
                 sum(c["mae_ft"]["ordertrack"] < c["before"]["mae_ft"] for c in cars)
             ),
         },
+        "trimmed_mean_pin": {
+            "speed_rmse_mph_mean": float(np.mean(rmse0)),
+            "cars_speed_rmse_at_most_0.3": int(np.sum(rmse0 <= 0.3)),
+            "scale_error_rms_pct": float(np.sqrt(np.mean(scale0**2))),
+        },
+        "scale_error_rms_pct": float(np.sqrt(np.mean(scale**2))),
         "scale_error_in_stated_se": {
             "rms_z": float(np.sqrt(np.mean((scale / se) ** 2))),
             "max_abs_z": float(np.max(np.abs(scale / se))),
