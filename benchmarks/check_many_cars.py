@@ -46,6 +46,23 @@ BEFORE = OrderTrackConfig(agree_tol=0.0, coarse_k=0)
 BEFORE_WHAT = "stop 18's tracker (agree_tol=0, coarse_k=0)"
 
 
+def true_speed_fit(train, fresh, tte, surfaces: list[str]) -> float:
+    """MAE of the tracker's distance fit (``d = a v + b_surface v^2``, one lag) made on the
+    training sessions' exact speeds and applied at the fresh windows' exact speeds: what a
+    perfect speed reading gives with the distance fitted on these sessions' labels (their
+    trial scatter included); the oracle knows the car's physics instead (truth.csv)."""
+    from brakedist.experiments.fresh import true_speeds
+    from brakedist.models.speedsource import distance_fit_shared
+
+    idx = {s: i for i, s in enumerate(surfaces)}
+    v = np.array([train.truth[e.file].speed_mps for e in train.entries])
+    g = np.array([idx[s] for s in train.surfaces])
+    coef = distance_fit_shared(v, train.labels.astype(float), g, len(surfaces))
+    vt, gt = true_speeds(fresh, tte), np.array([idx[s] for s in fresh.surfaces[tte.session]])
+    pred = coef[gt, 0] * vt + coef[gt, 1] * vt**2
+    return float(np.mean(np.abs(pred - fresh.labels[tte.session])))
+
+
 def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     """Train on car ``car``'s default set (or a smaller one), score its 100 fresh sessions."""
     from brakedist.data import build_windows, gather, load_dataset
@@ -79,6 +96,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
         "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
         "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
+        "true_speed_fit": true_speed_fit(train, fresh, tte, tracker.surfaces),
     }
     # The same tracker with the settings before, side by side: what the change made.
     before = fit_ordertrack(train, ttr, BEFORE)
@@ -115,6 +133,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "mae_ft": {k: round(v, 3) for k, v in mae.items()},
         "ratio_to_oracle": round(mae["ordertrack"] / mae["oracle"], 3),
         "ratio_to_nominal_table": round(mae["ordertrack"] / mae["nominal_speed"], 3),
+        "true_speed_fit_to_oracle": round(mae["true_speed_fit"] / mae["oracle"], 3),
         "speed_rmse_mph": round(speed_rmse_mph(fresh, tte, det["speed_mps"]), 3),
         "speed_scale_error_pct": round(split["speed_scale_error_pct"], 3),
         "speed_rmse_rescaled_mph": round(split["speed_rmse_rescaled_mph"], 3),
@@ -151,6 +170,10 @@ def summary(cars: list[dict]) -> dict:
         "cars": len(cars),
         "ratio_to_oracle": {"mean": float(ratio.mean()), "max": float(ratio.max())},
         "cars_at_most_1.15x_oracle": int(np.sum(ratio <= 1.15)),
+        # exact speeds, distance fitted on the same training sessions (absent before stop 23)
+        "true_speed_fit_to_oracle_mean": float(
+            np.mean([c.get("true_speed_fit_to_oracle", np.nan) for c in cars])
+        ),
         "cars_at_least_25pct_below_table": int(np.sum(table <= 0.75)),
         "speed_rmse_mph": {"mean": float(rmse.mean()), "max": float(rmse.max())},
         "cars_speed_rmse_at_most_0.3": int(np.sum(rmse <= 0.3)),
