@@ -123,7 +123,7 @@ def speed_scale(
 
     Returns:
         ``speed_scale_error_pct``: 100 x the mean log ratio of estimate to truth over the
-        trusted windows (a common factor, as the nominal column's mean error leaves it);
+        trusted windows (a common factor, as the nominal column's pin leaves it);
         ``speed_rmse_rescaled_mph``: the RMSE over every window once that factor is divided
         out. None without truth (or with no trusted window).
     """

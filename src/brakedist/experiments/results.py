@@ -241,8 +241,9 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
                 f"  - of which a common scale error of {r['speed_scale_error_pct']:+.1f} % "
                 "(over the windows on the fine speed)"
                 f"{stated}; with that factor divided out, "
-                f"{r['speed_rmse_rescaled_mph']:.2f} mph. The scale is pinned by the mean "
-                "of the training sessions' nominal speeds, so it carries their mean error; "
+                f"{r['speed_rmse_rescaled_mph']:.2f} mph. The scale is pinned by the training "
+                "sessions' nominal speeds (the location of their errors, whose shape is "
+                "fitted: `nominal_scale`), so it carries that location's error; "
                 "the distance fit is made on the same scale and absorbs it"
             )
         if r.get("vehicle_ood_share") is not None:
