@@ -44,6 +44,12 @@ SEARCH = 0.1
 #: Residuals beyond this many half-widths of the band from the median are left out (a flat
 #: band's sessions lie within 1; a normal error's within 2 for all but 0.14 %).
 STRAY = 2.0
+#: Draws x sessions the bootstrap spends at most (below 20 draws: 20).
+BOOT_SESSIONS = 20_000
+#: Grid points x sessions x draws held at once in the bootstrap (~16 MB a float64 array).
+CHUNK = 2_000_000
+#: Points of each of the two grids the factor is searched on (coarse, then fine).
+GRID = 81
 #: Parametric bootstrap draws for the standard error (fixed seed: a fit is deterministic).
 N_BOOT = 100
 
@@ -64,8 +70,8 @@ def _best(vn: np.ndarray, est: np.ndarray, g0: np.ndarray, beta: float):
     a coarse grid then a fine one (-sum |r|^beta is concave in the factor, so one peak)."""
     rows = np.arange(vn.shape[0])[:, None]
     g, ll = g0[:, None], None
-    # coarse: steps of 2.5e-3; fine: +-1.25 coarse steps in steps of 6e-5 (0.006 %)
-    for half, n in ((SEARCH, 81), (1.25 * 2 * SEARCH / 80, 81)):
+    # coarse: steps of 2.5e-3; fine: +-1.25 coarse steps in steps of 7.8e-5 (0.008 %)
+    for half, n in ((SEARCH, GRID), (1.25 * 2 * SEARCH / (GRID - 1), GRID)):
         grid = g + np.linspace(-half, half, n)[None, :]  # (R, G)
         r = vn[:, None, :] - np.exp(grid)[:, :, None] * est[None, None, :]
         ll = _loglik(r, beta)
@@ -91,7 +97,9 @@ def pin_scale(v_nominal: np.ndarray, est: np.ndarray, n_boot: int = N_BOOT) -> d
     Args:
         v_nominal: (N,) each session's nominal speed, m/s (data_entry.csv's column).
         est: (N,) the tracker's speed of the same sessions, up to one common factor, m/s.
-        n_boot: bootstrap draws for the standard error (0: none, ``se`` is NaN).
+        n_boot: bootstrap draws for the standard error (0: none, ``se`` is NaN); fewer
+            with many sessions (``BOOT_SESSIONS // n``, at least 20), where each costs more
+            and the error is small anyway.
 
     Returns:
         ``log_factor``: multiply ``est`` by ``exp(log_factor)``; ``se``: its standard error
@@ -120,11 +128,19 @@ def pin_scale(v_nominal: np.ndarray, est: np.ndarray, n_boot: int = N_BOOT) -> d
     vn, est = vn[keep], est[keep]
     g, beta, alpha = _fit(vn[None, :], est, np.array([g0]))
     se = np.nan
+    n_boot = min(n_boot, max(20, BOOT_SESSIONS // vn.size)) if n_boot > 0 else 0
     if n_boot > 0:
         rng = np.random.default_rng(0)
         r = gennorm.rvs(beta[0], scale=alpha[0], size=(n_boot, vn.size), random_state=rng)
-        g_b, _, _ = _fit(np.exp(g[0]) * est[None, :] + r, est, np.full(n_boot, g[0]))
-        se = float(np.std(g_b, ddof=1))
+        vb = np.exp(g[0]) * est[None, :] + r
+        step = max(1, CHUNK // (GRID * vn.size))  # draws a pass: (draws, grid, sessions) bounded
+        g_b = np.concatenate(
+            [
+                _fit(vb[i : i + step], est, np.full(len(vb[i : i + step]), g[0]))[0]
+                for i in range(0, n_boot, step)
+            ]
+        )
+        se = float(np.std(g_b, ddof=1)) if n_boot > 1 else np.nan
     return {
         "log_factor": float(g[0]),
         "se": se,
