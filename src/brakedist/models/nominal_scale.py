@@ -17,7 +17,11 @@ estimate. No contract says which, so the shape is fitted: ``r`` is taken as a ge
 normal (shape ``beta``: 1 Laplace, 2 normal, towards a flat band as ``beta`` grows), ``s``
 is its maximum-likelihood location and ``beta`` the grid value (``BETAS``) of the highest
 profile likelihood. Its standard error comes from a parametric bootstrap of the fitted
-error (the shape chosen again in every draw, so the choice's own noise is in it).
+error (the shape chosen again in every draw, so the choice's own noise is in it). It takes
+the session speeds as exact up to the factor: the tracker's own session-speed noise blurs
+the band's edges, which 50 residuals cannot show (a band blurred by a normal, fitted to
+them, takes the blur to 0), so the stated error is low where that noise is large (0.38 %
+against 0.63 % at 1 % noise; 0.33 % against 0.37 % without: ``check_scale_pin.py``).
 
 A session whose tracked speed is wrong (a wrong peak) would widen the fitted error and pull
 ``beta`` towards the median, which pins a flat band worse than the mean does; so sessions
@@ -38,8 +42,8 @@ from scipy.stats import gennorm, trim_mean
 BETAS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0)
 #: Below this many sessions the shape is not fitted (trimmed mean of the log ratios).
 MIN_SESSIONS = 10
-#: The factor is searched within exp(+-SEARCH) of the trimmed mean's (a 10 % scale error
-#: is 5x what a +-2 mph band allows at 15 mph with one session).
+#: The factor is searched within exp(+-SEARCH) of the trimmed mean's (10 %: that mean's own
+#: error is ~1 % with 50 sessions, ~3 % with 10).
 SEARCH = 0.1
 #: Residuals beyond this many half-widths of the band from the median are left out (a flat
 #: band's sessions lie within 1; a normal error's within 2 for all but 0.14 %).
