@@ -27,19 +27,15 @@ import numpy as np
 def draws(n_seeds: int, per_surface: int):
     """(nominal, exact) speeds in m/s of the default protocol's sessions, per car seed."""
     from brakedist.sim.plan import ProtocolConfig, plan_sessions
-    from brakedist.sim.protocol import session_seeds
+    from brakedist.sim.protocol import draw_set_speed_mps, session_seeds
     from brakedist.units import MPH
 
     for seed in range(n_seeds):
         cfg = ProtocolConfig(seed=seed, car_seed=seed, sessions_per_surface=per_surface)
         plans = plan_sessions(cfg)
-        tol = cfg.speed_tolerance_mph
-        # protocol.simulate_session's first draw of the conditions stream: the exact speed
-        u = [
-            np.random.default_rng(session_seeds(cfg, p.index)[0]).uniform(-tol, tol) for p in plans
-        ]
-        vn = np.array([p.speed_mph for p in plans])
-        yield vn * MPH, (vn + np.array(u)) * MPH
+        rcs = [np.random.default_rng(session_seeds(cfg, p.index)[0]) for p in plans]
+        vt = [draw_set_speed_mps(p, cfg, rc) for p, rc in zip(plans, rcs, strict=True)]
+        yield np.array([p.speed_mph for p in plans]) * MPH, np.array(vt)
 
 
 def main() -> None:

@@ -108,6 +108,20 @@ def speedometer_seed(cfg: ProtocolConfig, index: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([cfg.seed, 3, index, 3])
 
 
+def draw_set_speed_mps(plan, cfg: ProtocolConfig, rc: np.random.Generator) -> float:
+    """The session's exact set speed, m/s: its nominal speed plus a uniform draw within the
+    protocol's tolerance. The first draw of the conditions stream (``session_seeds``' first),
+    so it can be drawn without simulating anything else (``benchmarks/check_scale_pin.py``).
+
+    Args:
+        plan: the schedule row.
+        cfg: the protocol.
+        rc: the session's conditions stream, before any other draw.
+    """
+    tol = cfg.speed_tolerance_mph
+    return (plan.speed_mph + rc.uniform(-tol, tol)) * MPH
+
+
 def _ou_wander(rng: np.random.Generator, n: int, fs: float, rms: float, tau_s: float = 2.0):
     """Slow zero-mean speed wander (Ornstein-Uhlenbeck at 100 Hz, interpolated), relative."""
     m = max(2, int(n / fs * 100) + 2)
@@ -152,8 +166,7 @@ def simulate_session(
     veh, tp = params.vehicle, params.tire
 
     # 1. The plan, from the conditions stream only.
-    tol = cfg.speed_tolerance_mph
-    v_set = (plan.speed_mph + rc.uniform(-tol, tol)) * MPH
+    v_set = draw_set_speed_mps(plan, cfg, rc)
     if exact_speed_mps is not None:
         v_set = float(exact_speed_mps)
     duration = rc.uniform(*cfg.duration_s)
