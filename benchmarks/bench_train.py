@@ -145,8 +145,8 @@ def main() -> None:
         variants = [("32", False, False), ("bf16", False, False)]
         if name == "resnet2d":
             variants += [("32", True, False), ("bf16", True, False)]
-            if args.compile:
-                variants += [("bf16", True, True)]
+            if args.compile:  # fp32 too: on a CPU without bf16 fp32 is what trains
+                variants += [("32", True, True), ("bf16", True, True)]
         steps_, warm = {}, {}
         for v in variants:
             steps_[v], warm[v] = make_step(name, v[0], args.batch, v[1], v[2])
