@@ -33,6 +33,16 @@ from brakedist.runfolder import ReproductionFolder
 GOALS_S = {"quick": 120.0, "default": 1500.0}  # issue 7: the default profile in 25 min
 
 
+def _cpu_capability() -> str | None:
+    """torch's CPU kernel level (AVX2, AVX512, ...): whether bf16 can be fast here."""
+    try:
+        import torch
+
+        return torch.backends.cpu.get_cpu_capability()
+    except (ImportError, AttributeError):
+        return None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--profile", default="quick", choices=("quick", "default", "paper"))
@@ -63,9 +73,11 @@ def main() -> None:
     goal = GOALS_S.get(args.profile)
     record = {
         "what": f"brakedist reproduce --profile {args.profile}, wall time by stage",
+        # where this script runs (with --existing: read it as the run's only if it ran here)
         "machine": {
             "cpus": os.cpu_count(),
             "python": platform.python_version(),
+            "cpu_capability": _cpu_capability(),
             **{k: results["versions"][k] for k in ("torch", "lightning", "numpy")},
         },
         "profile": args.profile,
