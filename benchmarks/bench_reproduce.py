@@ -33,16 +33,6 @@ from brakedist.runfolder import ReproductionFolder
 GOALS_S = {"quick": 120.0, "default": 1500.0}  # issue 7: the default profile in 25 min
 
 
-def _cpu_capability() -> str | None:
-    """torch's CPU kernel level (AVX2, AVX512, ...): whether bf16 can be fast here."""
-    try:
-        import torch
-
-        return torch.backends.cpu.get_cpu_capability()
-    except (ImportError, AttributeError):
-        return None
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--profile", default="quick", choices=("quick", "default", "paper"))
@@ -70,6 +60,10 @@ def main() -> None:
             results = reproduce(args.data, Path(tmp) / "run", args.profile, progress=False)
             results = results.to_dict()
             wall = time.perf_counter() - t0
+    import torch  # the machine record below (reproduce has loaded it already)
+
+    from brakedist.train.hardware import cpu_has_bf16
+
     goal = GOALS_S.get(args.profile)
     record = {
         "what": f"brakedist reproduce --profile {args.profile}, wall time by stage",
@@ -77,7 +71,9 @@ def main() -> None:
         "machine": {
             "cpus": os.cpu_count(),
             "python": platform.python_version(),
-            "cpu_capability": _cpu_capability(),
+            # torch's kernel level and whether --precision auto can take bf16 here
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cpu_has_bf16": cpu_has_bf16(),
             **{k: results["versions"][k] for k in ("torch", "lightning", "numpy")},
         },
         "profile": args.profile,

@@ -138,12 +138,8 @@ def pin_scale(v_nominal: np.ndarray, est: np.ndarray, n_boot: int = N_BOOT) -> d
         r = gennorm.rvs(beta[0], scale=alpha[0], size=(n_boot, vn.size), random_state=rng)
         vb = np.exp(g[0]) * est[None, :] + r
         step = max(1, CHUNK // (GRID * vn.size))  # draws a pass: (draws, grid, sessions) bounded
-        g_b = np.concatenate(
-            [
-                _fit(vb[i : i + step], est, np.full(len(vb[i : i + step]), g[0]))[0]
-                for i in range(0, n_boot, step)
-            ]
-        )
+        chunks = [vb[i : i + step] for i in range(0, n_boot, step)]
+        g_b = np.concatenate([_fit(c, est, np.full(len(c), g[0]))[0] for c in chunks])
         se = float(np.std(g_b, ddof=1)) if n_boot > 1 else np.nan
     return {
         "log_factor": float(g[0]),
