@@ -32,8 +32,8 @@ def main() -> None:
         "--out", type=Path, default=Path(__file__).parent / "results" / "ordertrack.json"
     )
     args = ap.parse_args()
-    import brakedist.models.logspec as logspec
-    import brakedist.models.ordertrack_match as match
+    import brakedist.models.ordertrack.logspec as logspec
+    import brakedist.models.ordertrack.match as match
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.experiments.fresh import fit_ordertrack
     from brakedist.sim import ProtocolConfig, simulate_dataset

@@ -30,7 +30,7 @@ def _unseen_speeds(seed: int, tmp: Path) -> dict:
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
     from brakedist.experiments.runs import references_on
-    from brakedist.models.vehicle_check import apply_vehicle_check
+    from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset
 
     train = load_dataset(

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.models.ordertrack_config import OrderTrackConfig
+from brakedist.models.ordertrack.config import OrderTrackConfig
 
 # The tracker before stop 19: the coarse speed from a ridge regression (not the nearest
 # training windows, ``coarse_k``) and no agreement of the surfaces' templates (``agree_tol``).
@@ -52,7 +52,7 @@ def true_speed_fit(train, fresh, tte, surfaces: list[str]) -> float:
     perfect speed reading gives with the distance fitted on these sessions' labels (their
     trial scatter included); the oracle knows the car's physics instead (truth.csv)."""
     from brakedist.experiments.fresh import true_speeds
-    from brakedist.models.speedsource import distance_fit_shared
+    from brakedist.models.ordertrack.speedsource import distance_fit_shared
 
     idx = {s: i for i, s in enumerate(surfaces)}
     v = np.array([train.truth[e.file].speed_mps for e in train.entries])
@@ -68,7 +68,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
     from brakedist.experiments.runs import references_on
-    from brakedist.models.vehicle_check import apply_vehicle_check
+    from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset
     from brakedist.units import MPH
 

@@ -1,7 +1,7 @@
 """How well the nominal column pins the order tracker's speed scale, over many drawn data sets.
 
 The tracker reads every session's speed up to one common factor, pinned by data_entry.csv's
-``speed_mph`` column (``brakedist.models.nominal_scale``). This script draws the default
+``speed_mph`` column (``brakedist.models.ordertrack.scale``). This script draws the default
 protocol's sessions for car seeds 0..N-1 exactly as ``simulate`` does (the session plan and
 each session's exact speed: nominal + its conditions stream's uniform draw, +-2 mph) without
 simulating any signal, hands the pin the exact speeds (optionally with a per-session
@@ -40,7 +40,7 @@ def draws(n_seeds: int, per_surface: int):
 
 def main() -> None:
     from brakedist.io import write_json
-    from brakedist.models.nominal_scale import pin_scale
+    from brakedist.models.ordertrack.scale import pin_scale
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=200, help="car seeds 0..N-1 drawn")

@@ -17,7 +17,8 @@ windows are flagged and nothing in the window tells the two apart. On concrete t
 own lines (tining, joints: fixed in road distance) disagree with the moved tyre tones:
 most windows are flagged and fall back, and the unflagged ones read the right speed.
 
-Per tyre it also records the vehicle check (:mod:`brakedist.models.vehicle_check`) over both
+Per tyre it also records the vehicle check
+(:mod:`brakedist.models.ordertrack.vehicle_check`) over both
 surfaces' windows, one vehicle's, and the MAE with it applied beside the table's: where the
 check says refit, every window falls back to the coarse speed.
 
@@ -81,7 +82,7 @@ def one_car(car: int, tmp: Path, per_surface: int = 15) -> dict:
     from brakedist.data import build_windows, gather
     from brakedist.experiments.fresh import fit_ordertrack, true_speeds
     from brakedist.experiments.runs import references_on
-    from brakedist.models.vehicle_check import apply_vehicle_check
+    from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 
     train = train_set(car, tmp)
     ttr = build_windows(train, range(train.n_sessions), 6288)

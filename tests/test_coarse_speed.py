@@ -8,7 +8,7 @@ import dataclasses
 
 import numpy as np
 
-from brakedist.models.coarse_speed import knn_log_speed
+from brakedist.models.ordertrack.coarse import knn_log_speed
 from test_ordertrack import _bias_coarse, fitted  # noqa: F401  (the module's fixture)
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import trim_mean
 
-from brakedist.models.nominal_scale import MIN_SESSIONS, pin_scale
+from brakedist.models.ordertrack.scale import MIN_SESSIONS, pin_scale
 from brakedist.units import MPH
 
 NOMINAL = np.repeat([15.0, 20.0, 25.0], 17)[:50] * MPH

@@ -155,7 +155,7 @@ def test_speed_scale_is_fitted_on_the_fine_speeds_only(monkeypatch):
 def test_the_fft_shift_scores_equal_the_direct_sum_at_every_shift():
     """Every shift's correlation by FFT equals the shift-by-shift sum, including shifts where
     the template leaves the grid (-1e6) and more rows than one FFT chunk."""
-    from brakedist.models.logspec import best_shift, shift_scores
+    from brakedist.models.ordertrack.logspec import best_shift, shift_scores
 
     rng = np.random.default_rng(3)
     S = rng.standard_normal((70, 3, 900)).astype(np.float32)
@@ -234,7 +234,7 @@ def test_calibration_reads_data_entry_columns_only(tiny_dataset):
     for k, v in with_truth.state.items():
         np.testing.assert_array_equal(v, without.state[k], err_msg=k)
     # Settings reach the tracker (the many-cars check fits the plain fallback rule so).
-    from brakedist.models.ordertrack_config import OrderTrackConfig
+    from brakedist.models.ordertrack.config import OrderTrackConfig
 
     assert fit_ordertrack(ds, table, OrderTrackConfig(fallback_z=0.0)).config.fallback_z == 0.0
     assert with_truth.config.fallback_z == OrderTrackConfig().fallback_z == 2.0
@@ -323,7 +323,7 @@ def test_out_of_session_speeds_are_honest_and_feed_the_speed_fusion(fitted):
     """The tracker keeps what it reads off each training window from outside its session:
     one speed per window, as close to the truth as its test-set reading (not the in-sample
     fit), and a speed channel with 3 % per-session noise takes a small weight beside it."""
-    from brakedist.models.speedfusion import SpeedFusion
+    from brakedist.models.ordertrack.fusion import SpeedFusion
 
     tracker, (X, y, g, s, vnom, vtrue), _ = fitted
     oos = tracker.out_of_session_speed_mps
@@ -344,7 +344,7 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
     fuses a given measured speed with each window's, exactly as the in-memory fusion does,
     and a file fitted without a speed channel refuses one in one line."""
     from brakedist.deploy.runtime import load_predictor
-    from brakedist.models.speedfusion import SpeedFusion
+    from brakedist.models.ordertrack.fusion import SpeedFusion
 
     tracker, (X, y, g, s, _, vtrue), (Xt, *_r) = fitted
     plain = tmp_path / "plain.npz"
@@ -529,7 +529,7 @@ def test_a_crafted_tracker_file_is_one_clear_error_at_load(fitted, tmp_path, cas
 
 def test_a_tracker_file_that_inflates_past_the_cap_is_refused_unread(fitted, tmp_path, monkeypatch):
     """A compressed member is measured before it is read (a zip bomb never inflates)."""
-    from brakedist.models import ordertrack_file
+    from brakedist.models.ordertrack import file as ordertrack_file
 
     tracker, _, _ = fitted
     path = tmp_path / "bomb.npz"

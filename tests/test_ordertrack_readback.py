@@ -8,9 +8,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-import brakedist.models.ordertrack as ot
+import brakedist.models.ordertrack.tracker as ot
 from brakedist.models.ordertrack import OrderTracker
-from brakedist.models.ordertrack_config import OrderTrackConfig
+from brakedist.models.ordertrack.config import OrderTrackConfig
 from test_ordertrack import FS, _car, _sessions
 
 
@@ -67,7 +67,7 @@ def test_read_back_reads_the_spectra_not_the_search_centre(train):
     X, y, g, s, vnom, v_true = train
     tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
     st, cfg = tracker.state, tracker.config
-    from brakedist.models.logspec import spectra
+    from brakedist.models.ordertrack.logspec import spectra
 
     lo, hi = st["grid"][:2]
     S, _ = spectra(X, FS, cfg, lo, hi)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from brakedist.errors import InputError
-from brakedist.models.speedfusion import WEIGHTS, SpeedFusion
+from brakedist.models.ordertrack.fusion import WEIGHTS, SpeedFusion
 
 MU = {"asphalt": 0.8, "concrete": 0.86}
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from brakedist.models.speedsource import choose_speed, distance_fit, distance_fit_shared
+from brakedist.models.ordertrack.speedsource import choose_speed, distance_fit, distance_fit_shared
 
 A, B = 0.7, 0.06  # d = a v + b v^2, ft with v in m/s
 

@@ -9,8 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from brakedist.cli import app
-from brakedist.models.ordertrack_config import OrderTrackConfig
-from brakedist.models.vehicle_check import apply_vehicle_check, vehicle_check
+from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check, vehicle_check
 
 CFG = OrderTrackConfig()  # threshold 25 % over at least 100 windows
 
@@ -107,7 +107,7 @@ def test_a_data_set_at_another_sample_rate_is_one_clear_error(quick_reproduction
     from brakedist.data import load_dataset
     from brakedist.errors import InputError
     from brakedist.models.ordertrack import OrderTracker
-    from brakedist.models.vehicle_check import check_dataset
+    from brakedist.models.ordertrack.vehicle_check import check_dataset
 
     out, code, _ = quick_reproduction
     assert code == 0
@@ -132,7 +132,7 @@ def test_another_tyre_is_caught_on_simulated_sessions_and_the_same_one_is_not(tm
     tyre fits, 75 pitches (tones +11 %) does not; concrete shows it most."""
     from brakedist.data import build_windows, load_dataset
     from brakedist.experiments.fresh import fit_ordertrack
-    from brakedist.models.vehicle_check import check_dataset
+    from brakedist.models.ordertrack.vehicle_check import check_dataset
     from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 
     def sim(name, seed, n, toml=""):
@@ -180,7 +180,7 @@ def _windows(n, ax_mean=0.0, vib=0.01, seed=0):
 
 
 def test_a_steady_window_is_neither_braking_nor_standing():
-    from brakedist.models.vehicle_check import STEADY_AX_G, rolling_level, steady_windows
+    from brakedist.models.ordertrack.vehicle_check import STEADY_AX_G, rolling_level, steady_windows
 
     cruise, braking, standing = _windows(4), _windows(4, ax_mean=-0.3), _windows(4, vib=0.001)
     floor = 0.5 * float(np.median(rolling_level(cruise)))
@@ -194,7 +194,7 @@ def test_a_steady_window_is_neither_braking_nor_standing():
 
 
 def test_the_monitor_judges_the_last_steady_hops_and_follows_a_change():
-    from brakedist.models.vehicle_check import VehicleMonitor
+    from brakedist.models.ordertrack.vehicle_check import VehicleMonitor
 
     mon = VehicleMonitor(CFG, 0.005, L, L // 2)
     assert mon.hops == 2 * CFG.vehicle_min_windows  # hops overlap by half
@@ -225,7 +225,7 @@ def test_a_watched_tracker_falls_back_whole_flags_vehicle_and_streams_the_verdic
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.deploy.runtime import load_predictor
     from brakedist.deploy.stream import Streamer, run_stream
-    from brakedist.models.vehicle_check import steady_windows
+    from brakedist.models.ordertrack.vehicle_check import steady_windows
 
     out, code, _ = quick_reproduction
     assert code == 0

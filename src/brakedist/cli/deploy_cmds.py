@@ -74,7 +74,7 @@ def check_vehicle_cmd(
     # SciPy and the data layer load only for this command (the CLI starts in a blink).
     from brakedist.data.dataset import load_dataset
     from brakedist.models.ordertrack import OrderTracker
-    from brakedist.models.vehicle_check import check_dataset
+    from brakedist.models.ordertrack.vehicle_check import check_dataset
 
     path = model / "model.npz" if model.is_dir() else model
     if path.suffix != ".npz":

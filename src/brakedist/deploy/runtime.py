@@ -296,7 +296,7 @@ class OrderTrackPredictor:
         """Run the vehicle check (``VehicleMonitor``) over the windows predicted from now on,
         taken as a stream with ``hop`` samples between windows: where it says refit, a window
         gets the coarse distance and the flags ``vehicle`` and ``fallback``."""
-        from brakedist.models.vehicle_check import VehicleMonitor  # with the tracker's modules
+        from brakedist.models.ordertrack.vehicle_check import VehicleMonitor  # with the tracker
 
         floor = self.tracker.state.get("rolling_floor_g")  # None in an older file
         self.monitor = VehicleMonitor(

@@ -23,10 +23,10 @@ from brakedist.experiments.peer import peer_predict
 from brakedist.experiments.results import FRESH_NOTE
 from brakedist.experiments.runs import RunSpec, references_on, split_for
 from brakedist.models.ordertrack import OrderTracker
-from brakedist.models.ordertrack_config import OrderTrackConfig
+from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.models.ordertrack.fusion import SpeedFusion
+from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.models.registry import model_info
-from brakedist.models.speedfusion import SpeedFusion
-from brakedist.models.vehicle_check import apply_vehicle_check
 from brakedist.runfolder import ReproductionFolder
 from brakedist.sim import ProtocolConfig, simulate_dataset
 from brakedist.sim.params import SimParams, params_from_tables

@@ -15,7 +15,7 @@ from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
 from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph
 from brakedist.experiments.runs import references_on
-from brakedist.models.vehicle_check import apply_vehicle_check
+from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 from brakedist.sim.params import SimParams
 
@@ -119,7 +119,7 @@ def robustness(
 
     Returns:
         One dict per row: name, note, test_only, MAE of ordertrack (with the vehicle check
-        over the row's test set, :mod:`brakedist.models.vehicle_check`) / per window
+        over the row's test set, :mod:`brakedist.models.ordertrack.vehicle_check`) / per window
         (without it) / coarse only / nominal / oracle, the ratios, the speed RMSE, the
         surface accuracy, the fraction of windows on which the tracker fell back to its
         coarse speed, and the vehicle check's verdict.

@@ -33,10 +33,10 @@ class OrderTrackConfig:
         fallback_z: a surface falls back to the coarse speed only where the coarse speed's
             out-of-session distance error beats the fine one's by more than this many
             standard errors of their paired per-session difference
-            (:mod:`brakedist.models.speedsource`); 0: the plain lower-error rule (before).
+            (:mod:`brakedist.models.ordertrack.speedsource`); 0: the plain lower-error rule.
         research_nsig: a window whose match within ``nsig`` sigmas is weaker than the floor
             (or at the edge) is searched again within +- this many sigmas
-            (:mod:`brakedist.models.ordertrack_match`); 0: no second search (before).
+            (:mod:`brakedist.models.ordertrack.match`); 0: no second search (before).
         research_accept: the second search's match is taken where it reaches this many
             times the floor.
         shared_lag: the distance fit's ``v`` term (brake lag plus half the rise) is one
@@ -44,18 +44,18 @@ class OrderTrackConfig:
             per surface (before).
         read_fit: the distance fit (and the common scale's pin) is made on the training
             windows' speeds as the final templates read them
-            (:func:`brakedist.models.ordertrack_match.read_back`), not on the
+            (:func:`brakedist.models.ordertrack.match.read_back`), not on the
             template/speed alternation's last pinned speeds; False: the latter (before).
         agree_tol: a window still weak after the second search takes its peak all the
             same where every surface's template puts its peak within this log spread
-            (0.005 = 0.5 %) (:func:`brakedist.models.ordertrack_match.match_speed`); 0: off
+            (0.005 = 0.5 %) (:func:`brakedist.models.ordertrack.match.match_speed`); 0: off
             (before; also with one surface or no second search).
         agree_min: ... and each of those matches reaches this many times its surface's
             floor.
         coarse_k: the coarse speed is the distance-weighted mean of this many nearest
-            training windows' speeds in band levels (:mod:`brakedist.models.coarse_speed`);
+            training windows' speeds in band levels (:mod:`brakedist.models.ordertrack.coarse`);
             0: a ridge regression on them (before).
-        vehicle_ood_share: the vehicle check (:mod:`brakedist.models.vehicle_check`):
+        vehicle_ood_share: the vehicle check (:mod:`brakedist.models.ordertrack.vehicle_check`):
             where at least this share of a vehicle's windows is ``ood``, the tracker no
             longer fits the vehicle (another tyre) and every window falls back to the
             coarse speed.

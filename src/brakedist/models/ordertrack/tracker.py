@@ -46,15 +46,15 @@ from scipy.stats import trim_mean
 
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.errors import InputError
-from brakedist.models.coarse_speed import coarse_log_speed, fit_coarse
-from brakedist.models.logspec import best_shift, shift, spectra, template
-from brakedist.models.nominal_scale import pin_scale
-from brakedist.models.ordertrack_config import OrderTrackConfig
-from brakedist.models.ordertrack_file import read_tracker, save_tracker
-from brakedist.models.ordertrack_match import match_speed, read_back
-from brakedist.models.speedfusion import SpeedFusion
-from brakedist.models.speedsource import choose_speed, distance_fit_shared
-from brakedist.models.vehicle_check import ROLLING_FRACTION, rolling_level
+from brakedist.models.ordertrack.coarse import coarse_log_speed, fit_coarse
+from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.models.ordertrack.file import read_tracker, save_tracker
+from brakedist.models.ordertrack.fusion import SpeedFusion
+from brakedist.models.ordertrack.logspec import best_shift, shift, spectra, template
+from brakedist.models.ordertrack.match import match_speed, read_back
+from brakedist.models.ordertrack.scale import pin_scale
+from brakedist.models.ordertrack.speedsource import choose_speed, distance_fit_shared
+from brakedist.models.ordertrack.vehicle_check import ROLLING_FRACTION, rolling_level
 from brakedist.units import MPH
 
 __all__ = ["MPH", "OrderTrackConfig", "OrderTracker"]
@@ -328,7 +328,7 @@ class OrderTracker:
         """Standard error of the speed scale pinned by the nominal column, log units.
 
         The shifts give speeds up to one common factor, set by the training sessions' nominal
-        column (:func:`~brakedist.models.nominal_scale.pin_scale`: the location of the
+        column (:func:`~brakedist.models.ordertrack.scale.pin_scale`: the location of the
         column's errors, their shape fitted), its error the bootstrap standard error of that
         location. Every speed this tracker reads carries it; the distances do not (their fit
         was made on the same scale). None for an unfitted tracker or an older file.

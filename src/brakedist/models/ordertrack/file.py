@@ -10,7 +10,7 @@ import numpy as np
 
 from brakedist.errors import InputError
 from brakedist.io import atomic_write
-from brakedist.models.ordertrack_config import OrderTrackConfig
+from brakedist.models.ordertrack.config import OrderTrackConfig
 
 FORMAT = "brakedist-ordertrack-2"
 

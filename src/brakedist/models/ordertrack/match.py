@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from brakedist.models.logspec import best_shift, peak_of, shift_scores
+from brakedist.models.ordertrack.logspec import best_shift, peak_of, shift_scores
 from brakedist.units import MPH
 
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from brakedist.errors import InputError
-from brakedist.models.speedsource import distance_fit
+from brakedist.models.ordertrack.speedsource import distance_fit
 
 #: The weights tried for the tracker's speed (0: measured speed alone, 1: tracker alone).
 WEIGHTS = tuple(np.round(np.linspace(0.0, 1.0, 11), 2).tolist())
