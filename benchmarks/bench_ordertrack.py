@@ -35,7 +35,7 @@ def main() -> None:
     import brakedist.models.ordertrack.logspec as logspec
     import brakedist.models.ordertrack.match as match
     from brakedist.data import build_windows, gather, load_dataset
-    from brakedist.experiments.fresh import fit_ordertrack
+    from brakedist.models.contract import fit_windows
     from brakedist.sim import ProtocolConfig, simulate_dataset
 
     fft = logspec.shift_scores
@@ -58,7 +58,7 @@ def main() -> None:
             for name, f in (("direct", direct), ("fft", fft)):
                 logspec.shift_scores = match.shift_scores = f  # best_shift reads logspec's
                 t = time.perf_counter()
-                tracker = fit_ordertrack(ds, table)
+                tracker = fit_windows("ordertrack", ds, table)
                 times[name]["fit_s"].append(time.perf_counter() - t)
                 t = time.perf_counter()
                 det[name] = tracker.predict_details(X)

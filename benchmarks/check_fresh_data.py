@@ -28,8 +28,9 @@ import numpy as np
 def _unseen_speeds(seed: int, tmp: Path) -> dict:
     """Train on the seed's 15/20/25 mph set, score a 17/23 mph set of the same car."""
     from brakedist.data import build_windows, gather, load_dataset
-    from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
+    from brakedist.experiments.fresh import speed_rmse_mph, speed_scale
     from brakedist.experiments.runs import references_on
+    from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset
 
@@ -40,7 +41,7 @@ def _unseen_speeds(seed: int, tmp: Path) -> dict:
     test = load_dataset(simulate_dataset(tmp / "u_test", cfg, progress=False))
     ttr = build_windows(train, range(train.n_sessions), 6288)
     tte = build_windows(test, range(test.n_sessions), 6288)
-    tracker = fit_ordertrack(train, ttr)
+    tracker = fit_windows("ordertrack", train, ttr)
     # Speeds between the trained classes must not look like another vehicle.
     det, verdict = apply_vehicle_check(tracker.predict_details(gather(test, tte)), tracker.config)
     y = test.labels[tte.session]

@@ -66,8 +66,9 @@ def true_speed_fit(train, fresh, tte, surfaces: list[str]) -> float:
 def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     """Train on car ``car``'s default set (or a smaller one), score its 100 fresh sessions."""
     from brakedist.data import build_windows, gather, load_dataset
-    from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph, speed_scale
+    from brakedist.experiments.fresh import speed_rmse_mph, speed_scale
     from brakedist.experiments.runs import references_on
+    from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset
     from brakedist.units import MPH
@@ -85,7 +86,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     fresh = load_dataset(simulate_dataset(tmp / "fresh", cfg, progress=False), progress=False)
     ttr = build_windows(train, range(train.n_sessions), 6288)
     tte = build_windows(fresh, range(fresh.n_sessions), 6288, hop=6288)
-    tracker = fit_ordertrack(train, ttr)
+    tracker = fit_windows("ordertrack", train, ttr)
     xf = gather(fresh, tte)
     # The fresh set is one vehicle's windows: the vehicle check judges them all (on a
     # clean car it should not fire; where it does, every window is on the coarse speed).
@@ -99,7 +100,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         "true_speed_fit": true_speed_fit(train, fresh, tte, tracker.surfaces),
     }
     # The same tracker with the settings before, side by side: what the change made.
-    before = fit_ordertrack(train, ttr, BEFORE)
+    before = fit_windows("ordertrack", train, ttr, config=BEFORE)
     det0 = before.predict_details(xf)
     mae0 = float(np.mean(np.abs(det0["distance_ft"] - y)))
     before_rec = {

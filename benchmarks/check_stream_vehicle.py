@@ -73,11 +73,11 @@ def score(recs: list[dict], spans, L: int) -> dict:
 
 def one_car(car: int, tmp: Path, per_surface: int) -> dict:
     from brakedist.data import build_windows
-    from brakedist.experiments.fresh import fit_ordertrack
+    from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import check_dataset
 
     train = train_set(car, tmp)
-    tracker = fit_ordertrack(train, build_windows(train, range(train.n_sessions), 6288))
+    tracker = fit_windows("ordertrack", train, build_windows(train, range(train.n_sessions), 6288))
     model = tmp / "model.npz"
     tracker.save(model)
     L = 6288

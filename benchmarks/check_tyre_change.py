@@ -80,13 +80,14 @@ def tyre_sets(car: int, tmp: Path, per_surface: int):
 def one_car(car: int, tmp: Path, per_surface: int = 15) -> dict:
     """Fit on car ``car``'s default set; per tyre and surface, where the error sits."""
     from brakedist.data import build_windows, gather
-    from brakedist.experiments.fresh import fit_ordertrack, true_speeds
+    from brakedist.experiments.fresh import true_speeds
     from brakedist.experiments.runs import references_on
+    from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 
     train = train_set(car, tmp)
     ttr = build_windows(train, range(train.n_sessions), 6288)
-    tracker = fit_ordertrack(train, ttr)
+    tracker = fit_windows("ordertrack", train, ttr)
     out = {}
     for tyre, moved, test in tyre_sets(car, tmp, per_surface):
         tte = build_windows(test, range(test.n_sessions), 6288, hop=6288)

@@ -6,7 +6,14 @@ import pytest
 import torch
 
 from brakedist.errors import InputError
-from brakedist.models import count_params, create_model, list_models, model_info, model_names
+from brakedist.models import (
+    count_params,
+    create_model,
+    list_models,
+    model_info,
+    model_kind,
+    model_names,
+)
 
 # Parameter counts at each model's default length. A new model must be added here.
 PINNED_PARAMS = {
@@ -18,7 +25,9 @@ PINNED_PARAMS = {
     "physnet": 45_853,
 }
 
-NAMES = model_names()
+#: The networks: the tracker kind fits on metadata and has no gradients (its own tests below).
+NAMES = [n for n in model_names() if model_kind(n) == "network"]
+TRACKERS = [n for n in model_names() if model_kind(n) == "tracker"]
 
 
 def _batch(length: int, b: int = 2, seed: int = 0) -> torch.Tensor:
@@ -76,17 +85,28 @@ def test_paper_resnet1d_figures():
 
 def test_list_models_fields():
     infos = {i.name: i for i in list_models()}
-    assert set(infos) == set(NAMES) >= {"linear", "resnet1d", "resnet2d", "specnet", "physnet"}
+    assert set(NAMES) >= {"linear", "resnet1d", "resnet2d", "specnet", "physnet"}
+    assert set(infos) == set(NAMES) | set(TRACKERS)
+    assert set(TRACKERS) == {"ordertrack", "ordertrack+speed"}
     assert infos["resnet2d"].input_form == "2d" and infos["resnet2d"].default_length == 10_000
-    for i in infos.values():
+    for name in TRACKERS:  # served torch-free; their size depends on the fit
+        i = infos[name]
+        assert i.kind == "tracker" and i.torch_free and i.n_params is None and i.description
+        assert {"groups", "surface", "speed_mph"} <= set(i.needs)
+    assert "measured_speed_mph" in infos["ordertrack+speed"].needs
+    assert "measured_speed_mph" not in infos["ordertrack"].needs
+    for i in (infos[n] for n in NAMES):
+        assert i.kind == "network" and not i.torch_free and not i.needs
         assert i.macs > 0 and i.description
         if i.name not in ("linear", "resnet1d", "resnet2d"):
             assert i.n_params < 200_000 and i.length_agnostic
 
 
 def test_registry_errors():
-    with pytest.raises(InputError, match="known models: .*resnet1d"):
+    with pytest.raises(InputError, match="known models: .*ordertrack.*resnet1d"):
         create_model("no_such_model")
+    with pytest.raises(InputError, match="at least 512"):
+        create_model("ordertrack", length=100)
     with pytest.raises(InputError, match="10000"):
         create_model("resnet2d", length=6288)
     with pytest.raises(InputError):

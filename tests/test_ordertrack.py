@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from brakedist.errors import InputError
+from brakedist.models.contract import WindowMeta
 from brakedist.models.ordertrack import MPH, OrderTracker
 
 FS = 25_000.0
@@ -77,7 +78,11 @@ def fitted():
     train = _sessions(rng, amps, 18)
     test = _sessions(rng, amps, 9, windows=2)
     X, y, g, s, vnom, _ = train
-    return OrderTracker(FS).fit(X, y, g, s, vnom), train, test
+    return (
+        OrderTracker(FS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH)),
+        train,
+        test,
+    )
 
 
 def test_reads_the_exact_speed_from_a_speed_scaled_comb(fitted):
@@ -178,7 +183,7 @@ def test_falls_back_to_the_coarse_speed_where_the_tones_are_gone():
     rng = np.random.default_rng(2)
     amps = _car(rng)
     X, y, g, s, vnom, _ = _sessions(rng, amps, 12, windows=3, quiet_asphalt=True)
-    tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
+    tracker = OrderTracker(FS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH))
     assert tracker.state["use_coarse"].tolist() == [True, False]  # asphalt, concrete
     Xt, yt, _, st, _, vt = _sessions(rng, amps, 6, windows=2, quiet_asphalt=True)
     det = tracker.predict_details(Xt)
@@ -214,29 +219,36 @@ def test_one_session_per_surface_is_refused():
         OrderTracker(FS).fit(
             X,
             np.ones(4),
-            np.array([0, 0, 1, 1]),
-            np.array(["asphalt"] * 2 + ["concrete"] * 2),
-            np.full(4, 9.0),
+            WindowMeta(
+                groups=np.array([0, 0, 1, 1]),
+                surface=np.array(["asphalt"] * 2 + ["concrete"] * 2),
+                speed_mph=np.full(4, 20.0),
+            ),
         )
 
 
 def test_calibration_reads_data_entry_columns_only(tiny_dataset):
     """The fitted state is the same with truth.csv loaded or not: truth never enters."""
     from brakedist.data import build_windows, load_dataset
-    from brakedist.experiments.fresh import fit_ordertrack
+    from brakedist.models.contract import fit_windows
 
     ds = load_dataset(tiny_dataset)
     table = build_windows(ds, range(ds.n_sessions), L)
-    with_truth = fit_ordertrack(ds, table)
+    with_truth = fit_windows("ordertrack", ds, table)
     assert ds.truth
     ds.truth = None
-    without = fit_ordertrack(ds, table)
+    without = fit_windows("ordertrack", ds, table)
     for k, v in with_truth.state.items():
         np.testing.assert_array_equal(v, without.state[k], err_msg=k)
     # Settings reach the tracker (the many-cars check fits the plain fallback rule so).
     from brakedist.models.ordertrack.config import OrderTrackConfig
 
-    assert fit_ordertrack(ds, table, OrderTrackConfig(fallback_z=0.0)).config.fallback_z == 0.0
+    assert (
+        fit_windows(
+            "ordertrack", ds, table, config=OrderTrackConfig(fallback_z=0.0)
+        ).config.fallback_z
+        == 0.0
+    )
     assert with_truth.config.fallback_z == OrderTrackConfig().fallback_z == 2.0
 
 
@@ -404,7 +416,7 @@ def test_a_coarse_speed_far_off_is_overruled_by_a_wider_search(fitted):
     assert before["ood"].mean() >= 0.6 and same.mean() <= 0.4, (before["ood"].mean(), same.mean())
 
 
-def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_path):
+def test_a_version_2_file_from_before_the_second_search_predicts_as_before(fitted, tmp_path):
     import json as _json
 
     tracker, _, (X, *_rest) = fitted
@@ -416,6 +428,9 @@ def test_a_file_from_before_the_second_search_predicts_as_before(fitted, tmp_pat
     keys = ("research_nsig", "research_accept", "shared_lag", "read_fit", "agree_tol", "coarse_k")
     for key in keys:
         del meta["config"][key]  # as written before these settings existed
+    # in format version 2, as every file was then (the version named in the format)
+    meta["format"] = "brakedist-ordertrack-2"
+    del meta["version"], meta["model"]
     arrays["meta"] = np.frombuffer(_json.dumps(meta).encode(), np.uint8)
     np.savez(path, **arrays)
     old = OrderTracker.load(path)
@@ -559,3 +574,35 @@ def test_predict_with_a_crafted_tracker_file_exits_2_in_one_line(fitted, tmp_pat
     env = {"BRAKEDIST_CACHE": str(tmp_path / "cache"), "MPLCONFIGDIR": str(tmp_path / "mpl")}
     o = run_cli("predict", model, csv, env=env)
     assert_refused(o, "evil.npz", "n_fft", rss_mb=RSS_TORCH_MB)  # predict, as the others
+
+
+def test_a_version_2_file_migrates_on_load_and_predicts_as_written(tmp_path):
+    """tests/data/ordertrack_v2.npz was written by brakedist 0.1.0 before the model contract
+    (format ``brakedist-ordertrack-2``), with the windows and distances it predicted then."""
+    from pathlib import Path
+
+    from brakedist.models.ordertrack import file as ordertrack_file
+
+    data = Path(__file__).parent / "data"
+    old = OrderTracker.load(data / "ordertrack_v2.npz")
+    check = np.load(data / "ordertrack_v2_check.npz")
+    np.testing.assert_allclose(old.predict(check["X"]), check["distance_ft"], rtol=1e-9)
+    assert old.name == "ordertrack"
+    # Saved again, it is a current file: same predictions, the current version recorded.
+    old.save(tmp_path / "v3.npz")
+    meta, _, _ = ordertrack_file.read_tracker(tmp_path / "v3.npz")
+    assert (meta["format"], meta["version"]) == ("brakedist-ordertrack", ordertrack_file.VERSION)
+    again = OrderTracker.load(tmp_path / "v3.npz")
+    np.testing.assert_allclose(again.predict(check["X"]), check["distance_ft"], rtol=1e-9)
+
+
+def test_a_file_of_a_newer_version_is_refused_in_one_line(tmp_path):
+    from pathlib import Path
+
+    z = np.load(Path(__file__).parent / "data" / "ordertrack_v2.npz")
+    meta = json.loads(bytes(z["meta"]).decode())
+    meta.update(format="brakedist-ordertrack", version=99)
+    arrays = {k: z[k] for k in z.files if k != "meta"}
+    np.savez(tmp_path / "new.npz", meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+    with pytest.raises(InputError, match="version 99"):
+        OrderTracker.load(tmp_path / "new.npz")

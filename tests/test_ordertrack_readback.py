@@ -8,9 +8,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-import brakedist.models.ordertrack.tracker as ot
+import brakedist.models.ordertrack.fit as ot
+from brakedist.models.contract import WindowMeta
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.units import MPH
 from test_ordertrack import FS, _car, _sessions
 
 
@@ -40,7 +42,7 @@ def _fit_and_read(monkeypatch, train, cfg, last_pin_error=0.0):
 
     monkeypatch.setattr(ot, "trim_mean", pin)
     monkeypatch.setattr(ot, "distance_fit_shared", fit)
-    tracker = OrderTracker(FS, cfg).fit(X, y, g, s, vnom)
+    tracker = OrderTracker(FS, cfg).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH))
     monkeypatch.undo()
     det = tracker.predict_details(X)
     ids = np.unique(g)
@@ -65,7 +67,7 @@ def test_fit_speeds_are_the_read_speeds_where_the_alternation_does_not_settle(mo
 
 def test_read_back_reads_the_spectra_not_the_search_centre(train):
     X, y, g, s, vnom, v_true = train
-    tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
+    tracker = OrderTracker(FS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH))
     st, cfg = tracker.state, tracker.config
     from brakedist.models.ordertrack.logspec import spectra
 

@@ -49,7 +49,7 @@ def _stand_ins(monkeypatch) -> dict:
     monkeypatch.setattr(rp, "run_sweep", sweep)
     monkeypatch.setattr(rp, "train_run", train)
     monkeypatch.setattr(rp, "fit_peer", lambda *a, **k: None)
-    monkeypatch.setattr(rp, "fit_ordertrack", lambda *a, **k: _Tracker())
+    monkeypatch.setattr(rp, "fit_windows", lambda *a, **k: _Tracker())
     return seen
 
 

@@ -206,7 +206,12 @@ def test_the_model_registry_imports_no_model():
     assert not g["brakedist.models.registry"] & models
     assert not g["brakedist.models"] & models
     registering = {p.stem for p in (PKG / "models").glob("*.py") if "@register(" in p.read_text()}
-    assert registering == set(MODEL_MODULES) == {"linear", "ours", "resnet"}
+    registering |= {
+        p.parent.name
+        for p in (PKG / "models").glob("*/__init__.py")
+        if "@register_tracker(" in p.read_text()
+    }
+    assert registering == set(MODEL_MODULES) == {"linear", "ours", "resnet", "ordertrack"}
 
 
 def test_the_contract_loads_no_pyarrow_and_the_models_package_fills_the_registry():

@@ -131,7 +131,7 @@ def test_another_tyre_is_caught_on_simulated_sessions_and_the_same_one_is_not(tm
     """Trained on the default tyre (8 sessions a surface), tested on 6 a surface: the same
     tyre fits, 75 pitches (tones +11 %) does not; concrete shows it most."""
     from brakedist.data import build_windows, load_dataset
-    from brakedist.experiments.fresh import fit_ordertrack
+    from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import check_dataset
     from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 
@@ -142,7 +142,7 @@ def test_another_tyre_is_caught_on_simulated_sessions_and_the_same_one_is_not(tm
         return load_dataset(simulate_dataset(tmp_path / name, cfg, params, progress=False))
 
     tr = sim("train", 0, 8)
-    tracker = fit_ordertrack(tr, build_windows(tr, range(tr.n_sessions), 6288))
+    tracker = fit_windows("ordertrack", tr, build_windows(tr, range(tr.n_sessions), 6288))
     same_ds, other_ds = sim("same", 900, 6), sim("p75", 900, 6, "[tire]\npitches = 75\n")
     same, other = check_dataset(tracker, same_ds), check_dataset(tracker, other_ds)
     assert same["refit"] is False and other["refit"] is True

@@ -23,8 +23,6 @@ from brakedist.experiments.peer import peer_predict
 from brakedist.experiments.results import FRESH_NOTE
 from brakedist.experiments.runs import RunSpec, references_on, split_for
 from brakedist.models.ordertrack import OrderTracker
-from brakedist.models.ordertrack.config import OrderTrackConfig
-from brakedist.models.ordertrack.fusion import SpeedFusion
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.models.registry import model_info
 from brakedist.runfolder import ReproductionFolder
@@ -34,45 +32,6 @@ from brakedist.train.checkpoint import load_checkpoint, predict
 from brakedist.units import MPH
 
 LENGTH = PAPER_LENGTH  # every fresh row uses the paper's window length
-
-
-def fit_ordertrack(
-    ds: Dataset, table: WindowTable, config: OrderTrackConfig | None = None
-) -> OrderTracker:
-    """Fit the order tracker on windows, with data_entry.csv's columns only (never truth);
-    where every session has a measured speed, its ``speed_fusion`` (ordertrack+speed) too.
-
-    Args:
-        ds: the data set.
-        table: training windows.
-        config: the tracker's settings (None: the defaults, as chosen on the tuning seeds).
-    """
-    s = table.session
-    tracker = OrderTracker(ds.sample_rate, config).fit(
-        gather(ds, table),
-        labels_for(ds, table),
-        s,
-        ds.surfaces[s],
-        ds.speeds_mph[s] * MPH,
-    )
-    tracker.speed_fusion = fit_speed_fusion(ds, table, tracker)
-    return tracker
-
-
-def fit_speed_fusion(ds: Dataset, table: WindowTable, tracker: OrderTracker) -> SpeedFusion | None:
-    """``ordertrack+speed`` on the tracker's training windows, or None without a speed channel.
-
-    Args:
-        ds: the data set (every session needs data_entry.csv's ``measured_speed_mph``).
-        table: the windows the tracker was fitted on, in the same order.
-        tracker: the fitted tracker (its ``out_of_session_speed_mps``).
-    """
-    vm = ds.measured_speeds_mph[table.session]
-    vt = tracker.out_of_session_speed_mps
-    if not np.isfinite(vm).all() or vt is None or len(vt) != len(table):
-        return None
-    s = table.session
-    return SpeedFusion().fit(vt, vm * MPH, labels_for(ds, table), s, ds.surfaces[s])
 
 
 def fusion_predict(tracker: OrderTracker, ds: Dataset, table: WindowTable, det: dict):
@@ -88,9 +47,7 @@ def fusion_predict(tracker: OrderTracker, ds: Dataset, table: WindowTable, det: 
     vm = ds.measured_speeds_mph[table.session]
     if tracker.speed_fusion is None or not np.isfinite(vm).all():
         return None
-    return tracker.speed_fusion.predict(det["speed_mps"], vm * MPH, det["surface"], det["ood"])[
-        "distance_ft"
-    ]
+    return tracker.fused_distance(det, vm)
 
 
 def true_speeds(ds: Dataset, table: WindowTable) -> np.ndarray | None:

@@ -24,7 +24,6 @@ from brakedist.data.windows import WindowTable, gather
 from brakedist.errors import InputError
 from brakedist.experiments.fresh import (
     LENGTH,
-    fit_ordertrack,
     fresh_evaluation,
     fusion_predict,
     simulated_with,
@@ -56,6 +55,7 @@ from brakedist.experiments.runs import (
 )
 from brakedist.experiments.schema import Results, plain
 from brakedist.experiments.sweep import run_sweep
+from brakedist.models.contract import fit_windows
 from brakedist.runfolder import ReproductionFolder
 from brakedist.sim import ProtocolConfig, simulate_dataset
 
@@ -245,7 +245,7 @@ def reproduce(
             # The order tracker: no hyperparameter is chosen on validation windows, so it
             # learns from training and validation sessions (never the test sessions).
             t = time.time()
-            tracker = fit_ordertrack(ds, union_tables(split.train, split.val))
+            tracker = fit_windows("ordertrack", ds, union_tables(split.train, split.val))
             det = tracker.predict_details(gather(ds, split.test))
             tracker.save(ReproductionFolder(out).run("ordertrack", protocol, fold).ordertrack_npz)
             track.append(score(ds, split.test, det["distance_ft"]))

@@ -13,8 +13,9 @@ from rich.console import Console
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
-from brakedist.experiments.fresh import fit_ordertrack, speed_rmse_mph
+from brakedist.experiments.fresh import speed_rmse_mph
 from brakedist.experiments.runs import references_on
+from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 from brakedist.sim.params import SimParams
@@ -148,7 +149,7 @@ def robustness(
                     simulate_dataset(tmp / f"tr{i}", train_cfg, train_params, progress=False)
                 )
                 ttr = build_windows(dtr, range(dtr.n_sessions), LENGTH)
-                trained[train_key] = (dtr, ttr, fit_ordertrack(dtr, ttr), tmp / f"tr{i}")
+                trained[train_key] = (dtr, ttr, fit_windows("ordertrack", dtr, ttr), tmp / f"tr{i}")
             dtr, ttr, tracker, _ = trained[train_key]
             dte = load_dataset(simulate_dataset(tmp / f"te{i}", test_cfg, changed, progress=False))
             tte = build_windows(dte, range(dte.n_sessions), LENGTH)

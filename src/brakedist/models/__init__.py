@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import importlib
 
-#: The modules whose ``@register`` decorators fill the registry (each needs torch).
-MODEL_MODULES = ("linear", "ours", "resnet")
+#: The modules whose ``@register`` decorators fill the registry: the networks (torch) and
+#: the order tracker (NumPy/SciPy).
+MODEL_MODULES = ("linear", "ours", "resnet", "ordertrack")
 
 _REGISTRY_API = (
     "ModelInfo",
@@ -23,8 +24,11 @@ _REGISTRY_API = (
     "create_model",
     "list_models",
     "model_info",
+    "model_kind",
     "model_names",
+    "model_needs",
     "register",
+    "register_tracker",
 )
 
 

@@ -1,15 +1,21 @@
-"""Model registry: every model is built by name and shares one input/output contract.
+"""Model registry: every model, network or tracker, by name, under one contract.
 
-Contract: a model is an ``nn.Module`` taking ``x`` of shape ``(B, 3, L)`` float32, already
-normalised (channels ax, ay, az), and returning ``(B,)`` float32 braking distances in ft.
-2D models reshape internally (row by row), so one data pipeline, one export and one test
-serve every model.
+Two kinds of model share it (:mod:`brakedist.models.contract`):
+
+- **networks** (``kind="network"``): a factory ``factory(length, sample_rate, **kw)`` builds an
+  ``nn.Module`` taking ``x`` of shape ``(B, 3, L)`` float32, already normalised (channels ax,
+  ay, az), and returning ``(B,)`` float32 braking distances in ft; 2D models reshape
+  internally (row by row), so one data pipeline, one export and one test serve every
+  network. Lightning trains them (:mod:`brakedist.train`).
+- **trackers** (``kind="tracker"``): a factory ``factory(sample_rate, **kw)`` builds an
+  unfitted model that fits on raw windows in g with their metadata (session groups,
+  surface, nominal speed, measured speed: ``contract.WindowMeta``), with no torch; the
+  torch-free runtime serves its file.
 
 The registry knows no model: each model module registers its factories when imported, and
 the registry has the package import them (``brakedist.models.load_models``) the first time
-a model is looked up, so it is full whenever it is used, while the package's other modules
-(the order tracker's) load without torch.
-Every factory is called as ``factory(length, sample_rate, **kw)``.
+a model is looked up, so it is full whenever it is used. This module itself imports no
+torch: what measures a network (its parameters and multiply-adds) loads torch when asked.
 """
 
 from __future__ import annotations
@@ -17,15 +23,18 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
-
-import torch
-from torch import nn
-from torch.utils.flop_counter import FlopCounterMode
+from typing import TYPE_CHECKING, Any
 
 from brakedist.data.contract import PAPER_LENGTH_2D, PAPER_SAMPLE_RATE
 from brakedist.errors import InputError
 
-Factory = Callable[..., nn.Module]
+if TYPE_CHECKING:
+    from torch import nn
+
+Factory = Callable[..., Any]
+
+#: The two kinds of model (``brakedist models`` shows which each is).
+KINDS = ("network", "tracker")
 
 
 @dataclass(frozen=True)
@@ -36,6 +45,9 @@ class _Entry:
     default_length: int
     description: str
     length_agnostic: bool
+    kind: str = "network"
+    needs: tuple[str, ...] = ()
+    min_length: int = 1
 
 
 @dataclass(frozen=True)
@@ -52,15 +64,26 @@ class ModelInfo:
             ``torch.utils.flop_counter.FlopCounterMode`` as flops / 2 (convolutions and
             matrix products; BN, pooling, activations and FFTs are not counted).
         length_agnostic: whether the same weights serve any window length.
+        kind: ``"network"`` (torch, trained by Lightning) or ``"tracker"`` (NumPy/SciPy).
+        torch_free: whether the torch-free runtime serves the trained model as it is (a
+            network does once exported to ONNX: ``brakedist export``).
+        needs: the window metadata the model fits on beyond the labels (``groups``,
+            ``surface``, ``speed_mph``, ``measured_speed_mph``).
+        n_params, macs: None for a tracker, whose fitted state and cost depend on its
+            training set; a trained run's metrics.json holds them
+            (``n_fitted_values``, ``macs_per_window``).
     """
 
     name: str
     input_form: str
     default_length: int
     description: str
-    n_params: int
-    macs: int
+    n_params: int | None
+    macs: int | None
     length_agnostic: bool
+    kind: str = "network"
+    torch_free: bool = False
+    needs: tuple[str, ...] = ()
 
 
 _REGISTRY: dict[str, _Entry] = {}
@@ -101,6 +124,50 @@ def register(
     return deco
 
 
+def register_tracker(
+    name: str,
+    *,
+    description: str,
+    needs: tuple[str, ...],
+    default_length: int,
+    min_length: int,
+) -> Callable[[Factory], Factory]:
+    """Register a tracker factory ``fn(sample_rate, **kw) -> model`` under ``name``.
+
+    The model it builds follows :class:`brakedist.models.contract.TrackerModel`: ``fit(X,
+    y, meta)`` on raw windows in g with their metadata, ``predict``, ``predict_details``,
+    ``save`` and ``load`` of one file that is never unpickled.
+
+    Args:
+        name: registry name (unique).
+        description: one line describing the model.
+        needs: the metadata fields ``fit`` requires (``contract.META_FIELDS``).
+        default_length: window length, samples, when a run names none.
+        min_length: the shortest window the model can read, samples.
+
+    Returns:
+        The decorator, which returns the factory unchanged.
+    """
+
+    def deco(fn: Factory) -> Factory:
+        if name in _REGISTRY:
+            raise ValueError(f"model {name!r} is already registered")
+        _REGISTRY[name] = _Entry(
+            name,
+            fn,
+            "1d",
+            default_length,
+            description,
+            True,
+            kind="tracker",
+            needs=tuple(needs),
+            min_length=int(min_length),
+        )
+        return fn
+
+    return deco
+
+
 def _fill() -> None:
     # The package knows its model modules, the registry none: imported at first use, as a
     # static import here would be circular (each model module imports ``register``).
@@ -119,22 +186,27 @@ def _entry(name: str) -> _Entry:
 
 def create_model(
     name: str, length: int | None = None, sample_rate: float = PAPER_SAMPLE_RATE, **kw
-) -> nn.Module:
+) -> Any:
     """Build a registered model.
 
     Args:
         name: registry name.
-        length: window length in samples; the model's default length when None.
+        length: window length in samples; the model's default length when None (a tracker
+            reads any length from its ``min_length`` up: checked, not passed).
         sample_rate: the windows' sample rate in Hz (spectral models place bins by it).
-        **kw: passed to the factory (e.g. ``init_bias``, ``dropout``).
+        **kw: passed to the factory (e.g. ``init_bias``, ``dropout``; a tracker's
+            ``config``).
 
     Returns:
-        The model (train mode, CPU, float32).
+        A network (``nn.Module``, train mode, CPU, float32) or an unfitted tracker.
 
     Raises:
         InputError: unknown name, a bad length, or a 2D model at a length other than 10,000.
     """
     e = _entry(name)
+    if e.kind == "tracker":
+        check_length(name, e.default_length if length is None else int(length), sample_rate)
+        return e.factory(float(sample_rate), **kw)
     length = e.default_length if length is None else int(length)
     if length < 1:
         raise InputError(f"model {name!r}: window length must be positive, got {length}")
@@ -152,8 +224,29 @@ def model_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def model_kind(name: str) -> str:
+    """``"network"`` or ``"tracker"``, without building the model.
+
+    Args:
+        name: registry name.
+
+    Raises:
+        InputError: an unknown name.
+    """
+    return _entry(name).kind
+
+
+def model_needs(name: str) -> tuple[str, ...]:
+    """The window metadata a model fits on (``contract.META_FIELDS``; empty for a network).
+
+    Args:
+        name: registry name.
+    """
+    return _entry(name).needs
+
+
 def model_info(name: str) -> ModelInfo:
-    """The ``ModelInfo`` of one model (parameters and MACs at its default length).
+    """The ``ModelInfo`` of one model (a network's parameters and MACs at its default length).
 
     Args:
         name: registry name.
@@ -162,7 +255,7 @@ def model_info(name: str) -> ModelInfo:
         Its ``ModelInfo``.
     """
     e = _entry(name)
-    n_params, macs = _measure(name)
+    n_params, macs = _measure(name) if e.kind == "network" else (None, None)
     return ModelInfo(
         name=e.name,
         input_form=e.input_form,
@@ -171,6 +264,9 @@ def model_info(name: str) -> ModelInfo:
         n_params=n_params,
         macs=macs,
         length_agnostic=e.length_agnostic,
+        kind=e.kind,
+        torch_free=e.kind == "tracker",
+        needs=e.needs,
     )
 
 
@@ -201,6 +297,9 @@ def count_macs(model: nn.Module, length: int) -> int:
     Returns:
         FlopCounterMode's total flops / 2 (convolutions and matmuls).
     """
+    import torch  # torch: only to measure a network
+    from torch.utils.flop_counter import FlopCounterMode  # likewise
+
     was_training = model.training
     model.eval()
     x = torch.zeros(1, 3, length)
@@ -213,6 +312,8 @@ def count_macs(model: nn.Module, length: int) -> int:
 
 @cache
 def _measure(name: str) -> tuple[int, int]:
+    import torch  # torch: only to measure a network
+
     e = _REGISTRY[name]
     torch_state = torch.random.get_rng_state()  # building must not disturb the caller's RNG
     try:
@@ -245,6 +346,15 @@ def check_length(name: str, length: int, sample_rate: float = PAPER_SAMPLE_RATE,
     """
     if length < 1:
         raise InputError(f"window length must be positive, got {length}")
+    e = _entry(name)
+    if length < e.min_length:
+        raise InputError(
+            f"model {name!r} cannot take windows of {length} samples (at least {e.min_length})"
+        )
+    if e.kind == "tracker":
+        return
+    import torch  # torch: only to run a network
+
     try:
         model = create_model(name, length, sample_rate, **kw).eval()
         with torch.no_grad():

@@ -13,8 +13,36 @@ a fitted tracker's file:
 - :mod:`.vehicle_check`: whether the model still fits the vehicle (another tyre).
 """
 
+from brakedist.data.contract import PAPER_LENGTH
 from brakedist.models.ordertrack.config import OrderTrackConfig
-from brakedist.models.ordertrack.tracker import OrderTracker
+from brakedist.models.ordertrack.tracker import MIN_LENGTH, OrderTracker
+from brakedist.models.registry import register_tracker
 from brakedist.units import MPH
 
-__all__ = ["MPH", "OrderTrackConfig", "OrderTracker"]
+__all__ = ["MIN_LENGTH", "MPH", "OrderTrackConfig", "OrderTracker"]
+
+_NEEDS = ("groups", "surface", "speed_mph")
+
+
+@register_tracker(
+    "ordertrack",
+    description="order tracker: the exact speed read off the tyre tones, then d = a v + b v^2 "
+    "per surface (NumPy/SciPy; the best model)",
+    needs=_NEEDS,
+    default_length=PAPER_LENGTH,
+    min_length=MIN_LENGTH,
+)
+def _ordertrack(sample_rate: float, config: OrderTrackConfig | None = None) -> OrderTracker:
+    return OrderTracker(sample_rate, config)
+
+
+@register_tracker(
+    "ordertrack+speed",
+    description="the order tracker's speed blended with a measured (CAN) speed per surface; "
+    "needs a speed channel to fit and a measured speed to predict",
+    needs=(*_NEEDS, "measured_speed_mph"),
+    default_length=PAPER_LENGTH,
+    min_length=MIN_LENGTH,
+)
+def _ordertrack_speed(sample_rate: float, config: OrderTrackConfig | None = None) -> OrderTracker:
+    return OrderTracker(sample_rate, config, name="ordertrack+speed")

@@ -1,4 +1,11 @@
-"""The order tracker's file: ``numpy.savez`` arrays and its settings as JSON, never a pickle."""
+"""The order tracker's file: ``numpy.savez`` arrays and its settings as JSON, never a pickle.
+
+The JSON (member ``meta``) names the file's format and its version (``FORMAT``,
+``VERSION``). A file of an older version is migrated on load (:func:`migrate`): each step
+fills in what that version did not record, with the value that version's tracker
+predicted with, so an old file predicts as it did when it was written. A file of a newer
+version than this release reads is refused in one line.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +19,20 @@ from brakedist.errors import InputError
 from brakedist.io import atomic_write
 from brakedist.models.ordertrack.config import OrderTrackConfig
 
-FORMAT = "brakedist-ordertrack-2"
+FORMAT = "brakedist-ordertrack"
+#: The version ``save_tracker`` writes; :func:`migrate` reads every one from 2 up.
+VERSION = 3
+
+#: Version 2 (``format: brakedist-ordertrack-2``, brakedist 0.1.0 before the model contract)
+#: wrote every setting its tracker had, but files from earlier 0.1.0 builds lacked some;
+#: those predicted with these values (the features did not exist yet).
+_V2_DEFAULTS = {
+    "research_nsig": 0.0,  # no second search
+    "shared_lag": False,  # a brake lag per surface
+    "read_fit": False,  # the distance fit on the template speeds
+    "agree_tol": 0.0,  # no check that the surfaces' templates agree
+    "coarse_k": 0,  # the coarse speed by ridge regression, not nearest neighbours
+}
 
 
 def save_tracker(tracker, path: str | Path) -> None:
@@ -23,10 +43,12 @@ def save_tracker(tracker, path: str | Path) -> None:
         path: destination file (written atomically).
     """
     meta = {
+        "format": FORMAT,
+        "version": VERSION,
+        "model": tracker.name,
         "sample_rate": tracker.sample_rate,
         "config": asdict(tracker.config),
         "surfaces": tracker.surfaces,
-        "format": FORMAT,
     }
     fusion = getattr(tracker, "speed_fusion", None)
     if fusion is not None:  # ordertrack+speed: the blend with a measured speed, as JSON
@@ -60,28 +82,56 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
                 )
             meta = json.loads(bytes(z["meta"]).decode())
             state = {k: z[k] for k in z.files if k != "meta"}
-        # A file from before the second search (or the templates' agreement) predicts as it
-        # did when it was written; one from before the shared lag or the read-back fit says
-        # how it was fitted.
-        cfg = {
-            "research_nsig": 0.0,
-            "shared_lag": False,
-            "read_fit": False,
-            "agree_tol": 0.0,
-            "coarse_k": 0,
-            **meta["config"],
-        }
+        meta = migrate(meta, path)
         cfg = OrderTrackConfig(
-            **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items()}
         )
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
         raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise InputError("not an ordertrack model (unknown format)", file=path)
     _check_settings(meta, cfg, path)
     _check_state(state, cfg, path)
     _check_shapes(state, cfg, len(meta["surfaces"]), path)
     return meta, cfg, state
+
+
+def migrate(meta: dict, path) -> dict:
+    """An ordertrack file's metadata as the current version writes it.
+
+    Args:
+        meta: the file's JSON.
+        path: the file, for messages.
+
+    Returns:
+        The metadata with ``format``, ``version`` (``VERSION``), ``model`` and every setting.
+
+    Raises:
+        InputError: not an ordertrack file, or one of a version newer than this release.
+    """
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise InputError("not an ordertrack model (no settings)", file=path)
+    if meta.get("format") == "brakedist-ordertrack-2":  # version 2 named it in the format
+        meta = {**meta, "format": FORMAT, "version": 2}
+    version = meta.get("version")
+    if meta.get("format") != FORMAT or not isinstance(version, int) or isinstance(version, bool):
+        raise InputError("not an ordertrack model (unknown format)", file=path)
+    if version > VERSION:
+        raise InputError(
+            f"ordertrack model of format version {version}; this brakedist reads up to "
+            f"{VERSION}: upgrade brakedist",
+            file=path,
+        )
+    if version < 2:
+        raise InputError(f"ordertrack model of unknown format version {version}", file=path)
+    if version == 2:  # 2 -> 3: the settings an early file lacked; the model's name
+        meta = {
+            **meta,
+            "config": {**_V2_DEFAULTS, **meta["config"]},
+            "model": "ordertrack",
+            "version": 3,
+        }
+    if meta.get("model") not in ("ordertrack", "ordertrack+speed"):
+        raise InputError(f"ordertrack model: model {meta.get('model')!r} is unknown", file=path)
+    return meta
 
 
 # A fitted tracker's file is about 1 MB; these bounds are far above any real one and far

@@ -39,25 +39,28 @@ Nothing here uses torch; the fitted state is a handful of arrays (saved with
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.fft import next_fast_len
-from scipy.stats import trim_mean
 
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.errors import InputError
-from brakedist.models.ordertrack.coarse import coarse_log_speed, fit_coarse
+from brakedist.models.contract import WindowMeta
+from brakedist.models.ordertrack.coarse import coarse_log_speed
 from brakedist.models.ordertrack.config import OrderTrackConfig
 from brakedist.models.ordertrack.file import read_tracker, save_tracker
+from brakedist.models.ordertrack.fit import fit_state
 from brakedist.models.ordertrack.fusion import SpeedFusion
-from brakedist.models.ordertrack.logspec import best_shift, shift, spectra, template
-from brakedist.models.ordertrack.match import match_speed, read_back
-from brakedist.models.ordertrack.scale import pin_scale
-from brakedist.models.ordertrack.speedsource import choose_speed, distance_fit_shared
-from brakedist.models.ordertrack.vehicle_check import ROLLING_FRACTION, rolling_level
+from brakedist.models.ordertrack.logspec import spectra
+from brakedist.models.ordertrack.match import match_speed
 from brakedist.units import MPH
 
-__all__ = ["MPH", "OrderTrackConfig", "OrderTracker"]
+__all__ = ["MIN_LENGTH", "MPH", "OrderTrackConfig", "OrderTracker"]
+
+#: The shortest window the tracker reads, samples: at 25 kHz, 512 samples hold three periods
+#: of the lowest frequency of the band the match is scored on (``band_hz``, 150 Hz).
+MIN_LENGTH = 512
 
 
 class OrderTracker:
@@ -66,215 +69,73 @@ class OrderTracker:
     Args:
         sample_rate: Hz of the windows.
         config: settings (default: :class:`OrderTrackConfig`).
+        name: ``ordertrack``, or ``ordertrack+speed``, which predicts only with a measured
+            speed (its distances are the blend's).
     """
 
-    def __init__(self, sample_rate: float = 25_000.0, config: OrderTrackConfig | None = None):
+    def __init__(
+        self,
+        sample_rate: float = 25_000.0,
+        config: OrderTrackConfig | None = None,
+        name: str = "ordertrack",
+    ):
         self.sample_rate = float(sample_rate)
         self.config = config or OrderTrackConfig()
+        self.name = name
         self.state: dict[str, np.ndarray] | None = None
         self.surfaces: list[str] = []
         self.speed_fusion: SpeedFusion | None = None  # ordertrack+speed, where fitted
         self.out_of_session_speed_mps: np.ndarray | None = None  # set by fit
         self.scale_fit: dict | None = None  # nominal_scale.pin_scale's result, set by fit
 
-    # -- geometry of the grid ----------------------------------------------------------
-    def _grid(self, v_lo: float, v_hi: float) -> tuple[float, float]:
-        r = v_hi / v_lo
-        hi = min(self.config.band_hz[1] * r * 1.03, 0.45 * self.sample_rate)
-        return self.config.band_hz[0] / r * 0.97, hi
+    def fit(self, X: np.ndarray, y: np.ndarray, meta: WindowMeta) -> OrderTracker:
+        """Learn templates, classifiers and the distance fit from training windows.
 
-    def _bins(self, v: np.ndarray) -> np.ndarray:
-        return np.log(np.asarray(v) / self.config.v_ref_mps) / self.config.du
+        The model contract's fit (:mod:`brakedist.models.contract`): where ``meta`` holds a
+        measured speed for every window, ``ordertrack+speed``'s blend with it
+        (``speed_fusion``) is fitted too.
 
-    def fit(
+        Args:
+            X: (N, 3, L) windows in g.
+            y: (N,) braking distance of each window's session, ft.
+            meta: each window's ``groups`` (session), ``surface`` and ``speed_mph`` (the
+                session's nominal speed, a weak label); ``measured_speed_mph`` optional.
+
+        Returns:
+            self.
+
+        Raises:
+            InputError: missing metadata, one surface only, or fewer than two sessions of
+                a surface.
+        """
+        meta.require(("groups", "surface", "speed_mph"), "ordertrack")
+        self._fit_tracker(X, y, meta.groups, meta.surface, meta.speed_mph * MPH)
+        self.speed_fusion = None
+        if meta.measured_speed_mph is not None:
+            # ordertrack+speed on what the tracker reads off each training window from
+            # outside its session (``out_of_session_speed_mps``): an honest input.
+            self.speed_fusion = SpeedFusion().fit(
+                self.out_of_session_speed_mps,
+                meta.measured_speed_mph * MPH,
+                y,
+                meta.groups,
+                meta.surface,
+            )
+        return self
+
+    def _fit_tracker(
         self,
         X: np.ndarray,
         y: np.ndarray,
         groups: np.ndarray,
         surfaces: np.ndarray,
         nominal_speed_mps: np.ndarray,
-    ) -> OrderTracker:
-        """Learn templates, classifiers and the distance fit from training windows.
-
-        Args:
-            X: (N, 3, L) windows in g.
-            y: (N,) braking distance of each window's session, ft.
-            groups: (N,) session id of each window.
-            surfaces: (N,) surface name of each window.
-            nominal_speed_mps: (N,) the session's nominal (target) speed, m/s; a weak label.
-
-        Returns:
-            self.
-
-        Raises:
-            InputError: fewer than two sessions of a surface, or one surface only.
-        """
-        # scikit-learn fits only: a saved tracker predicts with NumPy and SciPy alone (the
-        # torch-free runtime serves model.npz without it).
-        from sklearn.linear_model import LogisticRegression
-        from sklearn.pipeline import make_pipeline
-        from sklearn.preprocessing import StandardScaler
-
-        cfg = self.config
-        groups = np.asarray(groups)
-        surfaces = np.asarray(surfaces).astype(str)
-        vnom = np.asarray(nominal_speed_mps, float)
-        y = np.asarray(y, float)
-        self.surfaces = sorted(set(surfaces.tolist()))
-        for s in self.surfaces:
-            if np.unique(groups[surfaces == s]).size < 2:
-                raise InputError(f"ordertrack needs at least two training sessions on {s}")
-        v_lo = cfg.speed_range[0] * vnom.min()
-        v_hi = cfg.speed_range[1] * vnom.max()
-        lo, hi = self._grid(v_lo, v_hi)
-        S, feats = spectra(X, self.sample_rate, cfg, lo, hi)
-        u = np.arange(np.log(lo), np.log(hi), cfg.du)
-        b = (
-            int(np.searchsorted(u, np.log(cfg.band_hz[0]))),
-            int(np.searchsorted(u, np.log(cfg.band_hz[1]))),
-        )
-        kr = (int(np.floor(self._bins(v_lo))), int(np.ceil(self._bins(v_hi))))
-        ids, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
-        w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
-        v_sess = np.array([vnom[inv == i][0] for i in range(ids.size)])
-        v_nominal = v_sess.copy()
-        templates, fixed, own = [], [], []
-        for surface in self.surfaces:
-            m = surfaces == surface
-            sm, im = S[m], inv[m]
-            members = np.unique(im)
-            log_nom = np.log(v_sess[members])
-            nom_bins = self._bins(v_sess[im])
-            F = np.zeros(sm.shape[1:], np.float32)
-            gauge = 0.0  # bins between the nominal and the estimated speed scale
-            for _ in range(cfg.n_iter):
-                bins = self._bins(v_sess[im])
-                T = template(sm - F, bins, w[m])
-                back = shift(np.broadcast_to(T, sm.shape).copy(), -bins)
-                F = ((sm - np.nan_to_num(back)) * w[m][:, None, None]).sum(0) / w[m].sum()
-                half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
-                k, _ = best_shift(sm - F, T, *kr, b, nom_bins + gauge, half)
-                vk = cfg.v_ref_mps * np.exp(k * cfg.du)
-                est = np.array([np.median(vk[im == i]) for i in members])
-                # The shifts fix speeds up to a common factor; pin it so that the mean log
-                # ratio to the nominal speed is 0. Trimmed (20 % each side): robust to a
-                # stray session, nearly as efficient as the mean for uniform deviations.
-                g = trim_mean(log_nom - np.log(est), 0.2)
-                v_sess[members] = est * np.exp(g)
-                gauge = -g / cfg.du
-            templates.append(T)
-            fixed.append(F)
-            # Each session's own contribution to the template, kept to judge the tracker
-            # out of session below (a template without the session it is tested on).
-            z = np.nan_to_num(shift(sm - F, self._bins(v_sess[im])))
-            own.append({i: z[im == i].mean(0) for i in members})
-        # One tyre rolls on every surface, so one speed scale serves them all: measure how
-        # far each surface's template sits from the first's (its gauge error relative to
-        # it), then pin a single scale on all sessions, which halves the gauge's error
-        # against pinning each surface on its own half of the nominal column.
-        offset = np.zeros(len(self.surfaces))
-        s_inv = np.array([self.surfaces.index(surfaces[inv == i][0]) for i in range(ids.size)])
-        if len(self.surfaces) > 1:
-            half = int(np.ceil(np.log1p(cfg.pool_search) / cfg.du))
-            inner = (half + 1, templates[0].shape[1] - half - 1)
-            for j in range(1, len(self.surfaces)):
-                k, _ = best_shift(templates[0][None], templates[j], -half, half, inner)
-                offset[j] = -k[0] * cfg.du
-            common = np.log(v_sess) + offset[s_inv]
-            offset += trim_mean(np.log(v_nominal) - common, 0.2)
-            v_sess = v_sess * np.exp(offset[s_inv])
-        if cfg.read_fit:  # fit on the speeds prediction reads (ordertrack_match.read_back)
-            vr = read_back(S, fixed, templates, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
-            v_sess = np.array([np.median(vr[inv == i]) for i in range(ids.size)])
-        # The common scale, pinned on the speeds prediction reads by the nominal column's
-        # error location (nominal_scale), its standard error stated (``scale_se``). The
-        # distance fit below absorbs it; only the speed read-out carries it.
-        self.scale_fit = sf = pin_scale(v_nominal, v_sess)
-        offset, v_sess = offset + sf["log_factor"], v_sess * np.exp(sf["log_factor"])
-
-        clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
-        clf.fit(feats, surfaces)
-        sc = clf[0]
-        cvp, sigma, coarse = fit_coarse(
-            feats, np.log(v_sess[inv]), groups, cfg, sc.mean_, sc.scale_
-        )
-
-        # Which speed to trust, per surface, judged out of session on the training data:
-        # the fine speed from a template without the session, searched around the coarse
-        # speed that a coarse model without the session gives (as at prediction), against that
-        # coarse speed alone. Where the rolling tones are gone (a quiet tread), the fine
-        # search locks onto noise and the coarse speed wins: the tracker falls back.
-        y_sess = np.array([y[inv == i][0] for i in range(ids.size)])
-        v_coarse = np.exp(cvp)
-        v_fine = np.empty(len(y))
-        oos_score = np.empty(len(y))
-        for j in range(len(self.surfaces)):
-            n_s = len(own[j])
-            for i, z_i in own[j].items():
-                m = inv == i
-                t_loo = (n_s * templates[j] - z_i) / max(n_s - 1, 1)
-                k, oos_score[m] = best_shift(
-                    S[m] - fixed[j],
-                    t_loo,
-                    *kr,
-                    b,
-                    (cvp[m] - np.log(cfg.v_ref_mps) - offset[j]) / cfg.du,
-                    cfg.nsig * sigma / cfg.du,
-                )
-                v_fine[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
-        coef, use_coarse, oos = [], [], {}
-        v_coarse_sess = np.array([v_coarse[inv == i].mean() for i in range(ids.size)])
-        for surface in self.surfaces:
-            m = surfaces == surface
-            pick, c, oos[surface] = choose_speed(
-                {"fine": (v_fine[m], v_sess), "coarse": (v_coarse[m], v_coarse_sess)},
-                y[m],
-                inv[m],
-                y_sess,
-                cfg.fallback_z,
-            )
-            coef.append(c)
-            use_coarse.append(pick == "coarse")
-        if cfg.shared_lag and len(self.surfaces) > 1:
-            # One brake lag for all surfaces (speedsource.distance_fit_shared), on the speed
-            # each surface was just given.
-            v_pick = np.where(np.array(use_coarse)[s_inv], v_coarse_sess, v_sess)
-            coef = list(distance_fit_shared(v_pick, y_sess, s_inv, len(self.surfaces)))
-        self.out_of_session_mae_ft = oos
-        # What the tracker reads off each training window from outside its session (the speed
-        # it would give there): an honest input for a fusion with a measured speed.
-        self.out_of_session_speed_mps = np.where(np.array(use_coarse)[s_inv[inv]], v_coarse, v_fine)
-
-        lr = clf[1]
-        order = [list(lr.classes_).index(s) for s in self.surfaces]
-        lr_coef = lr.coef_ if lr.coef_.shape[0] > 1 else np.vstack([-lr.coef_, lr.coef_]) / 2
-        lr_int = (
-            lr.intercept_ if lr.intercept_.size > 1 else np.r_[-lr.intercept_, lr.intercept_] / 2
-        )
-        self.state = {
-            "grid": np.array([lo, hi, v_lo, v_hi], float),
-            "band_bins": np.array(b, np.int64),
-            "shift_range": np.array(kr, np.int64),
-            "templates": np.stack(templates),
-            "fixed": np.stack(fixed),
-            "feat_mean": sc.mean_.astype(float),
-            "feat_scale": sc.scale_.astype(float),
-            "surf_coef": (lr_coef[order] / sc.scale_).astype(float),
-            "surf_intercept": (lr_int[order] - lr_coef[order] @ (sc.mean_ / sc.scale_)),
-            **coarse,
-            "speed_sigma": np.array([sigma]),
-            "dist_coef": np.stack(coef),
-            "surface_offset": offset,
-            "use_coarse": np.array(use_coarse, bool),
-            "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
-            "scale_se": np.array([sf["se"]]),
-            # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
-            "rolling_floor_g": np.array([ROLLING_FRACTION * np.median(rolling_level(X))]),
-            "score_floor": np.array(
-                [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in self.surfaces]
-            ),
-        }
-        return self
+    ) -> None:
+        """fit's tracker: ``nominal_speed_mps`` in m/s (:func:`.fit.fit_state`)."""
+        res = fit_state(X, y, groups, surfaces, nominal_speed_mps, self.sample_rate, self.config)
+        self.surfaces, self.state, self.scale_fit = res.surfaces, res.state, res.scale_fit
+        self.out_of_session_mae_ft = res.out_of_session_mae_ft
+        self.out_of_session_speed_mps = res.out_of_session_speed_mps
 
     def predict_details(self, X: np.ndarray) -> dict[str, np.ndarray]:
         """Distance, speed, surface and the coarse speed of each window.
@@ -372,9 +233,48 @@ class OrderTracker:
         out["shift_by_shift"] = 3 * n_shift * band
         return out
 
-    def predict(self, X: np.ndarray) -> np.ndarray:
-        """Braking distance (ft) of each of (N, 3, L) windows in g."""
-        return self.predict_details(X)["distance_ft"]
+    def fused_distance(self, det: dict[str, np.ndarray], measured_speed_mph: Any) -> np.ndarray:
+        """``ordertrack+speed``'s distances: the windows' speeds (``det``, from
+        :meth:`predict_details`) blended with a measured speed per window.
+
+        Args:
+            det: :meth:`predict_details`'s answer on the windows.
+            measured_speed_mph: the measured speed, mph: one for all windows or one each.
+
+        Raises:
+            InputError: a tracker fitted without a speed channel, or a speed that is not
+                finite and positive.
+        """
+        if self.speed_fusion is None:
+            raise InputError(
+                "this ordertrack model was fitted without a speed channel: it takes no "
+                "measured speed (fit it on a data set with measured_speed_mph)"
+            )
+        vm = np.broadcast_to(np.asarray(measured_speed_mph, float), det["speed_mps"].shape)
+        if not (np.isfinite(vm) & (vm > 0)).all():
+            raise InputError("measured speed must be finite and positive, mph")
+        return self.speed_fusion.predict(det["speed_mps"], vm * MPH, det["surface"], det["ood"])[
+            "distance_ft"
+        ]
+
+    def predict(self, X: np.ndarray, measured_speed_mph: Any = None) -> np.ndarray:
+        """Braking distance (ft) of each of (N, 3, L) windows in g.
+
+        Args:
+            X: the windows.
+            measured_speed_mph: the sessions' measured speed, mph (one, or one per window):
+                required by ``ordertrack+speed``, which then blends it in; None for
+                ``ordertrack``.
+
+        Raises:
+            InputError: ``ordertrack+speed`` without a measured speed.
+        """
+        det = self.predict_details(X)
+        if measured_speed_mph is None:
+            if self.name == "ordertrack+speed":
+                raise InputError("ordertrack+speed predicts with a measured speed (mph)")
+            return det["distance_ft"]
+        return self.fused_distance(det, measured_speed_mph)
 
     def save(self, path: str | Path) -> None:
         """Write the fitted state to ``path`` as ``.npz`` (no pickle), its settings as JSON."""
@@ -391,7 +291,7 @@ class OrderTracker:
             InputError: not a readable ordertrack file.
         """
         meta, cfg, state = read_tracker(path)
-        tracker = cls(meta["sample_rate"], cfg)
+        tracker = cls(meta["sample_rate"], cfg, name=meta["model"])
         tracker.surfaces = list(meta["surfaces"])
         tracker.state = state
         if "speed_fusion" in meta:

@@ -1,0 +1,250 @@
+"""The order tracker's fit: templates, surface classifier, coarse speed and distance fit.
+
+:meth:`OrderTracker.fit <brakedist.models.ordertrack.tracker.OrderTracker.fit>` calls
+:func:`fit_state` with the windows and their metadata (the model contract's); the steps are
+those of the tracker's module docstring (1-7). truth.csv is never read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import trim_mean
+
+from brakedist.errors import InputError
+from brakedist.models.ordertrack.coarse import fit_coarse
+from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.models.ordertrack.logspec import best_shift, shift, spectra, template
+from brakedist.models.ordertrack.match import read_back
+from brakedist.models.ordertrack.scale import pin_scale
+from brakedist.models.ordertrack.speedsource import choose_speed, distance_fit_shared
+from brakedist.models.ordertrack.vehicle_check import ROLLING_FRACTION, rolling_level
+from brakedist.units import MPH
+
+
+@dataclass(frozen=True)
+class TrackerFit:
+    """What :func:`fit_state` learns.
+
+    Attributes:
+        surfaces: the training surfaces, sorted (the state's surface axis).
+        state: the arrays prediction reads (saved in model.npz).
+        scale_fit: :func:`~brakedist.models.ordertrack.scale.pin_scale`'s result.
+        out_of_session_mae_ft: per surface, the fine and coarse speeds' distance errors out
+            of session (what chose between them).
+        out_of_session_speed_mps: (N,) the speed read off each training window from outside
+            its session (an honest input for the fusion with a measured speed).
+    """
+
+    surfaces: list[str]
+    state: dict[str, np.ndarray]
+    scale_fit: dict
+    out_of_session_mae_ft: dict
+    out_of_session_speed_mps: np.ndarray
+
+
+def _grid(cfg: OrderTrackConfig, sample_rate: float, v_lo: float, v_hi: float):
+    """The log grid's frequency span, Hz: the band at every trained speed, below Nyquist."""
+    r = v_hi / v_lo
+    hi = min(cfg.band_hz[1] * r * 1.03, 0.45 * sample_rate)
+    return cfg.band_hz[0] / r * 0.97, hi
+
+
+def _bins(cfg: OrderTrackConfig, v: np.ndarray) -> np.ndarray:
+    """Shift, in grid bins, of speed ``v`` from the reference speed."""
+    return np.log(np.asarray(v) / cfg.v_ref_mps) / cfg.du
+
+
+def fit_state(
+    X: np.ndarray,
+    y: np.ndarray,
+    groups: np.ndarray,
+    surfaces: np.ndarray,
+    nominal_speed_mps: np.ndarray,
+    sample_rate: float,
+    cfg: OrderTrackConfig,
+) -> TrackerFit:
+    """Learn the tracker from training windows.
+
+    Args:
+        X: (N, 3, L) windows in g.
+        y: (N,) braking distance of each window's session, ft.
+        groups: (N,) session id of each window.
+        surfaces: (N,) surface name of each window.
+        nominal_speed_mps: (N,) the session's nominal (target) speed, m/s; a weak label.
+        sample_rate: Hz of the windows.
+        cfg: the settings.
+
+    Raises:
+        InputError: one surface only, or fewer than two sessions of a surface.
+    """
+    # scikit-learn fits only: a saved tracker predicts with NumPy and SciPy alone (the
+    # torch-free runtime serves model.npz without it).
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    groups = np.asarray(groups)
+    surfaces = np.asarray(surfaces).astype(str)
+    vnom = np.asarray(nominal_speed_mps, float)
+    y = np.asarray(y, float)
+    X = np.asarray(X)
+    if X.ndim != 3 or X.shape[1] != 3 or len(X) != len(y):
+        raise InputError(f"ordertrack: X must be (n, 3, L) with one label each, got {X.shape}")
+    names = sorted(set(surfaces.tolist()))
+    if len(names) < 2:
+        raise InputError(
+            f"ordertrack needs training sessions on at least two surfaces (its surface "
+            f"classifier), got only {names[0] if names else 'none'}"
+        )
+    for s in names:
+        if np.unique(groups[surfaces == s]).size < 2:
+            raise InputError(f"ordertrack needs at least two training sessions on {s}")
+    v_lo = cfg.speed_range[0] * vnom.min()
+    v_hi = cfg.speed_range[1] * vnom.max()
+    lo, hi = _grid(cfg, sample_rate, v_lo, v_hi)
+    S, feats = spectra(X, sample_rate, cfg, lo, hi)
+    u = np.arange(np.log(lo), np.log(hi), cfg.du)
+    b = (
+        int(np.searchsorted(u, np.log(cfg.band_hz[0]))),
+        int(np.searchsorted(u, np.log(cfg.band_hz[1]))),
+    )
+    kr = (int(np.floor(_bins(cfg, v_lo))), int(np.ceil(_bins(cfg, v_hi))))
+    ids, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
+    w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
+    v_sess = np.array([vnom[inv == i][0] for i in range(ids.size)])
+    v_nominal = v_sess.copy()
+    templates, fixed, own = [], [], []
+    for surface in names:
+        m = surfaces == surface
+        sm, im = S[m], inv[m]
+        members = np.unique(im)
+        log_nom = np.log(v_sess[members])
+        nom_bins = _bins(cfg, v_sess[im])
+        F = np.zeros(sm.shape[1:], np.float32)
+        gauge = 0.0  # bins between the nominal and the estimated speed scale
+        for _ in range(cfg.n_iter):
+            bins = _bins(cfg, v_sess[im])
+            T = template(sm - F, bins, w[m])
+            back = shift(np.broadcast_to(T, sm.shape).copy(), -bins)
+            F = ((sm - np.nan_to_num(back)) * w[m][:, None, None]).sum(0) / w[m].sum()
+            half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
+            k, _ = best_shift(sm - F, T, *kr, b, nom_bins + gauge, half)
+            vk = cfg.v_ref_mps * np.exp(k * cfg.du)
+            est = np.array([np.median(vk[im == i]) for i in members])
+            # The shifts fix speeds up to a common factor; pin it so that the mean log
+            # ratio to the nominal speed is 0. Trimmed (20 % each side): robust to a
+            # stray session, nearly as efficient as the mean for uniform deviations.
+            g = trim_mean(log_nom - np.log(est), 0.2)
+            v_sess[members] = est * np.exp(g)
+            gauge = -g / cfg.du
+        templates.append(T)
+        fixed.append(F)
+        # Each session's own contribution to the template, kept to judge the tracker
+        # out of session below (a template without the session it is tested on).
+        z = np.nan_to_num(shift(sm - F, _bins(cfg, v_sess[im])))
+        own.append({i: z[im == i].mean(0) for i in members})
+    # One tyre rolls on every surface, so one speed scale serves them all: measure how
+    # far each surface's template sits from the first's (its gauge error relative to
+    # it), then pin a single scale on all sessions, which halves the gauge's error
+    # against pinning each surface on its own half of the nominal column.
+    offset = np.zeros(len(names))
+    s_inv = np.array([names.index(surfaces[inv == i][0]) for i in range(ids.size)])
+    if len(names) > 1:
+        half = int(np.ceil(np.log1p(cfg.pool_search) / cfg.du))
+        inner = (half + 1, templates[0].shape[1] - half - 1)
+        for j in range(1, len(names)):
+            k, _ = best_shift(templates[0][None], templates[j], -half, half, inner)
+            offset[j] = -k[0] * cfg.du
+        common = np.log(v_sess) + offset[s_inv]
+        offset += trim_mean(np.log(v_nominal) - common, 0.2)
+        v_sess = v_sess * np.exp(offset[s_inv])
+    if cfg.read_fit:  # fit on the speeds prediction reads (ordertrack_match.read_back)
+        vr = read_back(S, fixed, templates, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
+        v_sess = np.array([np.median(vr[inv == i]) for i in range(ids.size)])
+    # The common scale, pinned on the speeds prediction reads by the nominal column's
+    # error location (nominal_scale), its standard error stated (``scale_se``). The
+    # distance fit below absorbs it; only the speed read-out carries it.
+    sf = pin_scale(v_nominal, v_sess)
+    offset, v_sess = offset + sf["log_factor"], v_sess * np.exp(sf["log_factor"])
+
+    clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
+    clf.fit(feats, surfaces)
+    sc = clf[0]
+    cvp, sigma, coarse = fit_coarse(feats, np.log(v_sess[inv]), groups, cfg, sc.mean_, sc.scale_)
+
+    # Which speed to trust, per surface, judged out of session on the training data:
+    # the fine speed from a template without the session, searched around the coarse
+    # speed that a coarse model without the session gives (as at prediction), against that
+    # coarse speed alone. Where the rolling tones are gone (a quiet tread), the fine
+    # search locks onto noise and the coarse speed wins: the tracker falls back.
+    y_sess = np.array([y[inv == i][0] for i in range(ids.size)])
+    v_coarse = np.exp(cvp)
+    v_fine = np.empty(len(y))
+    oos_score = np.empty(len(y))
+    for j in range(len(names)):
+        n_s = len(own[j])
+        for i, z_i in own[j].items():
+            m = inv == i
+            t_loo = (n_s * templates[j] - z_i) / max(n_s - 1, 1)
+            k, oos_score[m] = best_shift(
+                S[m] - fixed[j],
+                t_loo,
+                *kr,
+                b,
+                (cvp[m] - np.log(cfg.v_ref_mps) - offset[j]) / cfg.du,
+                cfg.nsig * sigma / cfg.du,
+            )
+            v_fine[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
+    coef, use_coarse, oos = [], [], {}
+    v_coarse_sess = np.array([v_coarse[inv == i].mean() for i in range(ids.size)])
+    for surface in names:
+        m = surfaces == surface
+        pick, c, oos[surface] = choose_speed(
+            {"fine": (v_fine[m], v_sess), "coarse": (v_coarse[m], v_coarse_sess)},
+            y[m],
+            inv[m],
+            y_sess,
+            cfg.fallback_z,
+        )
+        coef.append(c)
+        use_coarse.append(pick == "coarse")
+    if cfg.shared_lag and len(names) > 1:
+        # One brake lag for all surfaces (speedsource.distance_fit_shared), on the speed
+        # each surface was just given.
+        v_pick = np.where(np.array(use_coarse)[s_inv], v_coarse_sess, v_sess)
+        coef = list(distance_fit_shared(v_pick, y_sess, s_inv, len(names)))
+    # What the tracker reads off each training window from outside its session (the speed
+    # it would give there): an honest input for a fusion with a measured speed.
+    oos_speed = np.where(np.array(use_coarse)[s_inv[inv]], v_coarse, v_fine)
+
+    lr = clf[1]
+    order = [list(lr.classes_).index(s) for s in names]
+    lr_coef = lr.coef_ if lr.coef_.shape[0] > 1 else np.vstack([-lr.coef_, lr.coef_]) / 2
+    lr_int = lr.intercept_ if lr.intercept_.size > 1 else np.r_[-lr.intercept_, lr.intercept_] / 2
+    state = {
+        "grid": np.array([lo, hi, v_lo, v_hi], float),
+        "band_bins": np.array(b, np.int64),
+        "shift_range": np.array(kr, np.int64),
+        "templates": np.stack(templates),
+        "fixed": np.stack(fixed),
+        "feat_mean": sc.mean_.astype(float),
+        "feat_scale": sc.scale_.astype(float),
+        "surf_coef": (lr_coef[order] / sc.scale_).astype(float),
+        "surf_intercept": (lr_int[order] - lr_coef[order] @ (sc.mean_ / sc.scale_)),
+        **coarse,
+        "speed_sigma": np.array([sigma]),
+        "dist_coef": np.stack(coef),
+        "surface_offset": offset,
+        "use_coarse": np.array(use_coarse, bool),
+        "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
+        "scale_se": np.array([sf["se"]]),
+        # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
+        "rolling_floor_g": np.array([ROLLING_FRACTION * np.median(rolling_level(X))]),
+        "score_floor": np.array(
+            [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in names]
+        ),
+    }
+
+    return TrackerFit(names, state, sf, oos, oos_speed)
