@@ -603,6 +603,7 @@ def test_a_file_of_a_newer_version_is_refused_in_one_line(tmp_path):
     meta = json.loads(bytes(z["meta"]).decode())
     meta.update(format="brakedist-ordertrack", version=99)
     arrays = {k: z[k] for k in z.files if k != "meta"}
-    np.savez(tmp_path / "new.npz", meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+    blob = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(tmp_path / "new.npz", meta=blob, **arrays)
     with pytest.raises(InputError, match="version 99"):
         OrderTracker.load(tmp_path / "new.npz")
