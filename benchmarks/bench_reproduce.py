@@ -97,7 +97,8 @@ def estimate(profile: str, data: Path | None) -> dict:
     from brakedist.data import load_dataset
     from brakedist.data.contract import sweep_lengths
     from brakedist.experiments.profiles import get_profile
-    from brakedist.experiments.runs import RunSpec, train_run
+    from brakedist.experiments.runs import train_run
+    from brakedist.runfolder import RunSpec
     from brakedist.sim import ProtocolConfig, simulate_dataset
 
     prof = get_profile(profile)

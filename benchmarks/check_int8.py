@@ -26,8 +26,8 @@ import brakedist.deploy.export as export
 from brakedist.deploy.onnx_graph import onnx_bytes
 from brakedist.deploy.quantize import METHOD, PERCENTILE, quantize_int8
 from brakedist.deploy.runtime import TorchPredictor
-from brakedist.experiments.runs import load_run
 from brakedist.io import write_json
+from brakedist.runfolder import load_run
 
 OUT = Path(__file__).parent / "results" / "int8.json"
 DEFAULT_VARIANTS = ["minmax", "percentile", "percentile+ends", "minmax+all", "percentile+all"]

@@ -28,8 +28,8 @@ from brakedist.data.windows import build_windows, gather, labels_for
 from brakedist.deploy import guards
 from brakedist.deploy.conformal import LEVELS, coverage, fit_calibration, level_key
 from brakedist.deploy.runtime import load_predictor
-from brakedist.experiments.runs import load_run, split_for
 from brakedist.io import write_json
+from brakedist.runfolder import load_run, split_for
 
 OUT = Path(__file__).parent / "results" / "intervals.json"
 

@@ -67,7 +67,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     """Train on car ``car``'s default set (or a smaller one), score its 100 fresh sessions."""
     from brakedist.data import build_windows, gather, load_dataset
     from brakedist.experiments.fresh import speed_rmse_mph, speed_scale
-    from brakedist.experiments.runs import references_on
+    from brakedist.experiments.scoring import references_on
     from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset

@@ -35,11 +35,11 @@ from brakedist.experiments.intervals import interval_stage, intervals_markdown, 
 from brakedist.experiments.profiles import get_profile
 from brakedist.experiments.reproduce import _ensemble
 from brakedist.experiments.results import headline_of
-from brakedist.experiments.runs import RunSpec, reference_predictions, split_for
 from brakedist.experiments.schema import Results, plain
+from brakedist.experiments.scoring import reference_predictions
 from brakedist.io import write_json
 from brakedist.models.ordertrack import OrderTracker
-from brakedist.runfolder import ReproductionFolder
+from brakedist.runfolder import ReproductionFolder, RunSpec, split_for
 
 OUT = Path(__file__).parent / "results" / "reproduce_intervals.json"
 

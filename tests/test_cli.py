@@ -57,7 +57,7 @@ def test_train_and_evaluate_json_keep_stdout_clean(
     # The reference rows beside the model, fitted on the run's own training windows.
     from brakedist.data.dataset import load_dataset
     from brakedist.data.windows import build_windows, labels_for
-    from brakedist.experiments.runs import load_run, split_for
+    from brakedist.runfolder import load_run, split_for
 
     spec, _ = load_run(run)
     ds = load_dataset(spec.dataset, progress=False)

@@ -91,7 +91,7 @@ def test_train_writes_the_run_folder(trained):
     assert len({r["file"] for r in rows}) == m["n_sessions"]
     # Session protocol: no test file was a training or validation file.
     from brakedist.data import load_dataset
-    from brakedist.experiments.runs import load_run, split_for
+    from brakedist.runfolder import load_run, split_for
 
     spec, _ = load_run(run)
     split = split_for(load_dataset(ds), spec)

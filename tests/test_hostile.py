@@ -563,7 +563,7 @@ def test_read_only_out_folder_is_one_line(trained, tmp_path, env):
 def test_second_writer_of_a_run_folder_is_refused(trained, tmp_path, env):
     from filelock import FileLock
 
-    from brakedist.experiments.runs import LOCK_NAME
+    from brakedist.experiments.ownership import LOCK_NAME
 
     out = tmp_path / "busy"
     out.mkdir()
@@ -587,7 +587,8 @@ def test_two_trains_into_one_folder(trained, tmp_path, env):
 
 
 def test_failed_train_leaves_nothing(trained, tmp_path, monkeypatch):
-    from brakedist.experiments.runs import RunSpec, train_run
+    from brakedist.experiments.runs import train_run
+    from brakedist.runfolder import RunSpec
 
     fit_mod = sys.modules["brakedist.train.fit"]  # the package re-exports fit(), shadowing it
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from brakedist.data.dataset import load_dataset
-from brakedist.experiments.runs import RunSpec, same_run, train_run
-from brakedist.runfolder import RunFolder
+from brakedist.experiments.runs import same_run, train_run
+from brakedist.runfolder import RunFolder, RunSpec
 from test_train import _Interrupt  # a crash at the start of an epoch
 
 

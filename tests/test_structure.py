@@ -1,5 +1,7 @@
-"""The source tree's shape (DESIGN section 6): no import loops, files of one concern, no
-hidden imports.
+"""The source tree's shape (DESIGN section 6): no import loops, no hidden imports.
+
+Files are split by concern, not by a line count: ruff's complexity and size rules
+(pyproject.toml) measure the functions.
 
 Read from the code with ``ast`` (nothing is imported or run), over every module under
 ``src/brakedist``. Each check carries the list of what is known not to meet it yet, with
@@ -15,10 +17,6 @@ from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 PKG = SRC / "brakedist"
-MAX_LINES = 400
-
-#: Files over MAX_LINES not split yet (path under src/brakedist -> owner).
-NOT_YET_SPLIT: dict[str, str] = {}
 
 #: Import loops known today (sorted module names of the loop -> owner).
 KNOWN_CYCLES: dict[tuple[str, ...], str] = {}
@@ -143,14 +141,6 @@ def test_no_import_loops():
     gone = [c for c in KNOWN_CYCLES if c not in found]
     assert not new, f"import loops: {sorted(new)}"
     assert not gone, f"no longer loops, remove from KNOWN_CYCLES: {gone}"
-
-
-def test_files_stay_under_the_line_limit():
-    sizes = {str(p.relative_to(PKG)): len(p.read_text().splitlines()) for p in _files()}
-    over = {f: n for f, n in sizes.items() if n > MAX_LINES and f not in NOT_YET_SPLIT}
-    split = [f for f in NOT_YET_SPLIT if sizes.get(f, 0) <= MAX_LINES]
-    assert not over, f"over {MAX_LINES} lines, split by concern: {over}"
-    assert not split, f"now within the limit (or gone), remove from NOT_YET_SPLIT: {split}"
 
 
 def _explained(lines: list[str], lineno: int) -> bool:

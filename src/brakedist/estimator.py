@@ -10,6 +10,17 @@ file cannot run code.
 It follows scikit-learn's conventions: ``__init__`` stores its arguments unchanged, ``fit``
 returns ``self`` and sets the fitted attributes (names ending in ``_``), so ``clone``,
 ``get_params``/``set_params``, ``GridSearchCV`` and ``cross_val_score`` work unchanged.
+
+Every registered model fits through it (:mod:`brakedist.models.contract`): a network by
+Lightning, a tracker (``ordertrack``, ``ordertrack+speed``) on the windows' metadata, which
+``fit`` takes by name (``groups``, ``surface``, ``speed_mph``, ``measured_speed_mph``) and
+requests through scikit-learn's metadata routing, so with
+``sklearn.set_config(enable_metadata_routing=True)``::
+
+    cross_val_score(BrakeDistanceRegressor(model="ordertrack"), X, y, cv=GroupKFold(5),
+                    params={"groups": g, "surface": s, "speed_mph": v})
+
+routes the sessions to the splitter and all three to ``fit``.
 """
 
 from __future__ import annotations
@@ -28,7 +39,8 @@ from brakedist.data.contract import PAPER_SAMPLE_RATE
 from brakedist.data.windows import Normalizer
 from brakedist.errors import InputError
 from brakedist.modelfile import META_KEY, read_model_file
-from brakedist.models.registry import check_length
+from brakedist.models.contract import WindowMeta
+from brakedist.models.registry import check_length, create_model, model_kind, model_needs
 from brakedist.train.checkpoint import AtomicCheckpointIO, load_checkpoint, predict
 from brakedist.train.config import TrainConfig
 from brakedist.train.fit import fit as fit_model
@@ -122,12 +134,25 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
 
     Attributes:
         length_: window length the model was trained on.
-        normalizer_: per-channel mean and std of the training cases (g).
-        best_val_mae_: validation MAE of the kept model, ft.
-        best_epoch_: 0-based epoch of the kept model.
-        n_epochs_: epochs run.
-        module_: the trained ``BrakeRegressor`` (torch module, eval mode, on CPU).
+        normalizer_: per-channel mean and std of the training cases (g); a network's.
+        best_val_mae_: validation MAE of the kept model, ft; a network's.
+        best_epoch_: 0-based epoch of the kept model; a network's.
+        n_epochs_: epochs run; a network's.
+        module_: the trained ``BrakeRegressor`` (torch module, eval mode, on CPU); a
+            network's.
+        tracker_: the fitted tracker (``OrderTracker``); a tracker's.
+        surfaces_: the surfaces a tracker was fitted on.
     """
+
+    # Metadata routing: fit asks for the windows' metadata by name (a network uses only
+    # ``groups``, to keep its validation sessions whole); predict for the measured speed.
+    __metadata_request__fit = {
+        "groups": True,
+        "surface": True,
+        "speed_mph": True,
+        "measured_speed_mph": True,
+    }
+    __metadata_request__predict = {"measured_speed_mph": True}
 
     def __init__(
         self,
@@ -170,21 +195,36 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             over["batch_size"] = int(self.batch_size)
         return TrainConfig.from_preset(self.preset, **over)
 
-    def fit(self, X: Any, y: Any, groups: Any = None) -> BrakeDistanceRegressor:
-        """Train on windows ``X`` with labels ``y``, keeping the best epoch on validation.
+    def fit(
+        self,
+        X: Any,
+        y: Any,
+        groups: Any = None,
+        surface: Any = None,
+        speed_mph: Any = None,
+        measured_speed_mph: Any = None,
+    ) -> BrakeDistanceRegressor:
+        """Fit on windows ``X`` with labels ``y`` and, for a tracker, their metadata.
+
+        A network trains keeping the best epoch on validation; a tracker fits in one pass.
 
         Args:
             X: ``(n_cases, 3, n_timepoints)`` acceleration in g (ax, ay, az).
             y: ``(n_cases,)`` braking distances in ft.
-            groups: ``(n_cases,)`` session of each case; the validation set is then whole
-                sessions. None holds out a random share of cases.
+            groups: ``(n_cases,)`` session of each case: a network's validation set is then
+                whole sessions (None: a random share of cases); a tracker needs it.
+            surface: ``(n_cases,)`` road surface of each case (a tracker needs it).
+            speed_mph: ``(n_cases,)`` the session's nominal speed, mph (a tracker needs it).
+            measured_speed_mph: ``(n_cases,)`` a measured (CAN) speed, mph
+                (``ordertrack+speed`` needs it; ``ordertrack`` then fits the blend too).
 
         Returns:
             self.
 
         Raises:
             InputError: bad arrays, an unknown model or preset, a window length the model
-                cannot take, or a sample rate that is not positive.
+                cannot take, a sample rate that is not positive, or metadata a tracker
+                needs and did not get.
         """
         x = _check_x(X)
         t = _check_y(y, x.shape[0])
@@ -194,6 +234,18 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         length = x.shape[2] if self.length is None else int(self.length)
         if x.shape[2] != length:
             raise InputError(f"length={length} but X holds windows of {x.shape[2]} samples")
+        if model_kind(self.model) == "tracker":
+            meta = WindowMeta.of(
+                x.shape[0],
+                groups=groups,
+                surface=surface,
+                speed_mph=speed_mph,
+                measured_speed_mph=measured_speed_mph,
+            )
+            return self._fit_tracker(x, t, meta, length, fs)
+        for name, v in (("surface", surface), ("speed_mph", speed_mph)):
+            if v is not None:  # a network reads the window only
+                raise InputError(f"model {self.model!r} is a network: it takes no {name}")
         kw = dict(self.model_kwargs or {})
         cfg = self._config()  # unknown preset: one line before any work
         check_length(self.model, length, fs, **kw)
@@ -223,6 +275,23 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         self.n_epochs_ = int(res.epochs_run)
         return self
 
+    def _fit_tracker(
+        self, x: np.ndarray, t: np.ndarray, meta: WindowMeta, length: int, fs: float
+    ) -> BrakeDistanceRegressor:
+        check_length(self.model, length, fs)
+        meta.require(model_needs(self.model), self.model)
+        for name in ("preset", "max_epochs", "batch_size"):
+            default = {"preset": "default"}.get(name)
+            if getattr(self, name) != default:
+                raise InputError(f"{self.model} is a tracker: {name} applies to networks only")
+        tracker = create_model(self.model, length, fs, **dict(self.model_kwargs or {}))
+        self.tracker_ = tracker.fit(x, t, meta)
+        self.surfaces_ = list(tracker.surfaces)
+        self.length_ = length
+        for name in ("module_", "checkpoint_", "normalizer_"):  # a refit of another kind
+            self.__dict__.pop(name, None)
+        return self
+
     def _set_fitted(self, ckpt: dict[str, Any], path: str | os.PathLike) -> None:
         # Only what predicting needs: Lightning's loop and optimiser state would triple
         # the file and mean nothing once training is over.
@@ -235,12 +304,15 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
 
     # -- predicting ----------------------------------------------------------------------
 
-    def predict(self, X: Any) -> np.ndarray:
+    def predict(self, X: Any, measured_speed_mph: Any = None) -> np.ndarray:
         """Braking distance for each case.
 
         Args:
             X: ``(n_cases, 3, n_timepoints)`` acceleration in g, at the fitted sample rate;
                 ``n_timepoints`` must be the trained length unless the model takes any.
+            measured_speed_mph: the sessions' measured speed, mph (one, or one per case):
+                ``ordertrack+speed`` needs it, an ``ordertrack`` fitted with a speed
+                channel then blends it in; a network takes none.
 
         Returns:
             ``(n_cases,)`` float64 distances in ft.
@@ -249,9 +321,18 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             NotFittedError: before ``fit`` or ``load``.
             InputError: bad shape, values or window length.
         """
+        x = _check_x(X)
+        if hasattr(self, "tracker_"):
+            if x.shape[2] < self.tracker_.window_length // 2:
+                raise InputError(
+                    f"X holds windows of {x.shape[2]} samples; the tracker was fitted on "
+                    f"{self.tracker_.window_length}"
+                )
+            return np.asarray(self.tracker_.predict(x, measured_speed_mph), np.float64)
         if not hasattr(self, "module_"):
             raise NotFittedError("this BrakeDistanceRegressor is not fitted: call fit or load")
-        x = _check_x(X)
+        if measured_speed_mph is not None:
+            raise InputError(f"model {self.model!r} is a network: it takes no measured speed")
         return predict(self.module_, x).astype(np.float64)
 
     # -- the model file ------------------------------------------------------------------

@@ -3,7 +3,8 @@
 A **run folder** holds one trained model::
 
     RUN/run.json           the spec, the window length and the training settings
-    RUN/best.ckpt          best validation checkpoint (weights-only loadable)
+    RUN/best.ckpt          a network's best validation checkpoint (weights-only loadable)
+    RUN/model.npz          a tracker's fitted model (no pickle), in place of the checkpoints
     RUN/last.ckpt          the last epoch's (resume)
     RUN/curves.csv         per-epoch train/validation L1
     RUN/metrics.json       test metrics
@@ -21,13 +22,148 @@ A **reproduction folder** holds everything ``reproduce`` writes::
     OUT/runs/<model>/<protocol>/fold<k>/   a run folder per model, protocol and fold
     OUT/runs/ordertrack/<protocol>/fold<k>/model.npz
 
-Nothing here reads or writes a file's content; the owners of each file do.
+This module owns the layout and what a run *is* (:class:`RunSpec`, the split it names,
+:func:`load_run`); the owners of each other file read and write its content.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from brakedist.errors import InputError, excerpt
+
+if TYPE_CHECKING:
+    from brakedist.data.dataset import Dataset
+    from brakedist.data.splits import Split
+    from brakedist.data.windows import WindowTable
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines one training run (saved as run.json).
+
+    Args:
+        dataset: data set path.
+        model: registry name.
+        protocol: ``paper`` (window shuffle; leaks) or ``session`` (grouped K-fold).
+        fold: fold index, from 0.
+        length: window length in samples (None: the model's default).
+        preset: training preset (``paper``, ``default``, ``quick``).
+        seed: seed of the split and the training.
+        k: number of folds of the session protocol.
+        max_train_windows: train on a seeded random subset of at most this many windows
+            (the default profile uses it to keep the big CNNs within a CPU budget).
+        overrides: TrainConfig fields overriding the preset (e.g. epochs).
+        model_kwargs: extra model-factory arguments.
+    """
+
+    dataset: str
+    model: str
+    protocol: str = "session"
+    fold: int = 0
+    length: int | None = None
+    preset: str = "default"
+    seed: int = 0
+    k: int = 5
+    max_train_windows: int | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    model_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def resolved_length(self) -> int:
+        """The window length, from the spec or the model's default."""
+        # The registry fills itself with the networks (torch): only when asked.
+        from brakedist.models.registry import default_length
+
+        return int(default_length(self.model) if self.length is None else self.length)
+
+
+def subsample(table: WindowTable, n: int | None, seed: int) -> WindowTable:
+    """At most ``n`` of a table's windows, a seeded random subset in their order (all of them
+    where ``n`` is None).
+
+    Args:
+        table: the windows.
+        n: the most to keep.
+        seed: the subset's seed.
+    """
+    if n is None or len(table) <= n:
+        return table
+    rng = np.random.default_rng([seed, 7])
+    return table.subset(np.sort(rng.choice(len(table), size=n, replace=False)))
+
+
+def split_for(ds: Dataset, spec: RunSpec) -> Split:
+    """The split a spec names (deterministic: evaluation rebuilds it from run.json).
+
+    Args:
+        ds: the data set.
+        spec: the run spec.
+    """
+    from brakedist.data.splits import make_split  # the data layer (pyarrow): when splitting
+
+    return make_split(
+        ds, spec.protocol, spec.resolved_length(), fold=spec.fold, k=spec.k, seed=spec.seed
+    )
+
+
+def load_run(run: str | Path) -> tuple[RunSpec, Path]:
+    """The spec and model file of a run folder (or of a model file inside one).
+
+    Args:
+        run: run folder, or its model file (``best.ckpt`` of a network, ``model.npz`` of a
+            tracker).
+
+    Returns:
+        The spec and the model file.
+
+    Raises:
+        InputError: no run.json, an unreadable one, or no model file yet.
+    """
+    run = Path(run)
+    folder = run.parent if run.is_file() else run
+    meta = RunFolder(folder).run_json
+    if not meta.is_file():
+        raise InputError("not a run folder (no run.json)", file=folder)
+    try:
+        spec = RunSpec(**json.loads(meta.read_text())["spec"])
+        if not isinstance(spec.dataset, str) or not isinstance(spec.model, str):
+            raise TypeError("dataset and model must be strings")
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"unreadable run.json ({excerpt(str(err), 100)})", file=meta) from None
+    if run.is_file():
+        return spec, run
+    model = RunFolder(folder).model_file()
+    if model is None:
+        raise InputError("no model file (best.ckpt or model.npz): train the run first", file=folder)
+    return spec, model
+
+
+def same_run(out: str | Path, meta: dict) -> str | None:
+    """Whether ``out`` already holds the run ``meta`` describes, and how far it got.
+
+    Args:
+        out: a run folder.
+        meta: the run.json the run would write.
+
+    Returns:
+        ``"done"`` (run.json equal to ``meta``, with best.ckpt, metrics.json and
+        predictions.csv), ``"interrupted"`` (equal run.json and a last.ckpt, no metrics),
+        or None (anything else: absent, another spec, settings or data, unreadable).
+    """
+    f = RunFolder(out)
+    try:
+        if json.loads(f.run_json.read_text()) != json.loads(json.dumps(meta)):
+            return None
+    except (OSError, ValueError):
+        return None
+    if f.model_file() is not None and f.metrics_json.is_file() and f.predictions_csv.is_file():
+        return "done"
+    return "interrupted" if f.last_ckpt.is_file() else None
 
 
 @dataclass(frozen=True)
@@ -80,8 +216,16 @@ class RunFolder:
 
     @property
     def ordertrack_npz(self) -> Path:
-        """An order tracker's fitted state (its run folders hold only this)."""
+        """A tracker's fitted model (no checkpoints beside it)."""
         return self.path / "model.npz"
+
+    def model_file(self) -> Path | None:
+        """The trained model's file: a network's ``best.ckpt`` or a tracker's ``model.npz``;
+        None before training ends."""
+        for p in (self.best_ckpt, self.ordertrack_npz):
+            if p.is_file():
+                return p
+        return None
 
     def is_run(self) -> bool:
         """Whether the folder holds a trained run (its run.json)."""

@@ -13,7 +13,9 @@ from brakedist.io import json_text
 
 @command("export")
 def export_cmd(
-    run: Path = typer.Argument(..., help="Run folder or checkpoint file."),
+    run: Path = typer.Argument(
+        ..., help="Run folder or checkpoint file (a tracker's run: already torch-free)."
+    ),
     fmt: str = typer.Option("onnx", "--format", help="(onnx) the only format so far."),
     int8: bool = typer.Option(
         False,
@@ -34,6 +36,18 @@ def export_cmd(
     """
     if fmt != "onnx":
         raise InputError(f"--format {fmt!r}: only onnx is supported")
+    from brakedist.runfolder import RunFolder
+
+    tracker = run if run.suffix == ".npz" else RunFolder(run).model_file() if run.is_dir() else None
+    if tracker is not None and tracker.suffix == ".npz":
+        # A tracker's model file is what the torch-free runtime serves: nothing to convert.
+        if int8:
+            raise InputError("--int8 quantises a network; a tracker has nothing to quantise")
+        typer.echo(
+            f"{tracker} is already served torch-free (NumPy and SciPy): brakedist predict "
+            f"and stream take it as it is; nothing to export"
+        )
+        return
     # torch and onnx load only for this command (the runtime extra has neither).
     from brakedist.deploy.export import export_run
 

@@ -22,7 +22,18 @@ from brakedist.io import json_text, write_json
 # The choices, for --help. Listed here because the owners are costly to import for a help
 # page (the model registry imports torch, the presets' package Lightning);
 # tests/test_cli.py checks each against its owner.
-MODEL_CHOICES = ("linear", "physnet", "resnet1d", "resnet1d_gap", "resnet2d", "specnet")
+MODEL_CHOICES = (
+    "linear",
+    "ordertrack",
+    "ordertrack+speed",
+    "physnet",
+    "resnet1d",
+    "resnet1d_gap",
+    "resnet2d",
+    "specnet",
+)
+#: The best model (README "Results"): what `train` fits unless --model names another.
+DEFAULT_MODEL = "ordertrack"
 PROTOCOL_CHOICES = ("paper", "session")
 PRESET_CHOICES = ("default", "paper", "quick")
 PROFILE_CHOICES = ("quick", "default", "paper")
@@ -38,29 +49,37 @@ def _choices(values: tuple[str, ...]) -> str:
 def models(
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
-    """List the registered models: parameters, multiply-adds and input form."""
+    """List every model, network or tracker: kind, whether the torch-free runtime serves it,
+    parameters and multiply-adds, input form."""
     from brakedist.models.registry import list_models  # torch: only for this command
 
     infos = list_models()
     if as_json:
         typer.echo(json.dumps([asdict(i) for i in infos], indent=2))
         return
-    table = Table(title="registered models")
-    for col in ("name", "input", "length", "parameters", "mult-adds", "any length"):
-        table.add_column(col, justify="left" if col in ("name", "input") else "right", no_wrap=True)
+    table = Table(title="models")
+    cols = ("name", "kind", "torch-free", "input", "length", "parameters", "mult-adds")
+    for col in cols:
+        left = col in ("name", "kind", "input")
+        table.add_column(col, justify="left" if left else "right", no_wrap=True)
     for i in infos:
         table.add_row(
-            i.name,
+            i.name + (" (default)" if i.name == DEFAULT_MODEL else ""),
+            i.kind,
+            "yes" if i.torch_free else "after export",
             i.input_form,
-            str(i.default_length),
-            f"{i.n_params:,}",
-            _count(i.macs),
-            "yes" if i.length_agnostic else "no",
+            str(i.default_length) + ("+" if i.length_agnostic else ""),
+            "per fit" if i.n_params is None else f"{i.n_params:,}",
+            "per fit" if i.macs is None else _count(i.macs),
         )
     console = Console()
     console.print(table)
     for i in infos:
         console.print(f"[bold]{i.name}[/bold]: {i.description}")
+    console.print(
+        "length: the default window, samples ('+': the model takes other lengths too); "
+        "a tracker's size and cost depend on its fit: a run's metrics.json has them."
+    )
 
 
 def _count(n: int) -> str:
@@ -95,9 +114,11 @@ def _show_metrics(m: dict, as_json: bool) -> None:
 def train(
     dataset: Path = typer.Argument(..., help="Data set folder or zip."),
     model: str = typer.Option(
-        ...,
+        DEFAULT_MODEL,
         "--model",
-        help=f"Registered model {_choices(MODEL_CHOICES)} (details: `brakedist models`).",
+        help=f"Model {_choices(MODEL_CHOICES)}; default {DEFAULT_MODEL}, the best "
+        "(details: `brakedist models`). A tracker fits in seconds and takes no training "
+        "options (--epochs, --preset, --precision, --devices, --logger).",
     ),
     protocol: str = typer.Option(
         "session",
@@ -138,9 +159,11 @@ def train(
     out: Path = typer.Option(..., "--out", help="Run folder to write."),
     as_json: bool = typer.Option(False, "--json", help="Print the test metrics as JSON."),
 ) -> None:
-    """Train one model on one fold; writes the checkpoint, curves and test metrics."""
+    """Train one model on one fold; writes the model file (a network's best.ckpt, a tracker's
+    model.npz), run.json, metrics.json (with the reference rows) and predictions.csv."""
     # The data layer, then torch and Lightning.
-    from brakedist.experiments import RunSpec, train_run
+    from brakedist.experiments.runs import train_run
+    from brakedist.runfolder import RunSpec
     from brakedist.train.loggers import check_logger
 
     if protocol not in ("paper", "session"):
@@ -190,7 +213,7 @@ def evaluate(
 ) -> None:
     """Score a trained run: metrics.json and predictions.csv (with RUN/calibration.json:
     interval columns lo80_ft, hi80_ft, ... and their coverage per surface)."""
-    from brakedist.experiments import evaluate_run  # the data layer, then torch
+    from brakedist.experiments.runs import evaluate_run  # the data layer, then torch
 
     m = evaluate_run(run, data, out, progress=not quiet)
     folder = run if run.is_dir() else run.parent

@@ -31,7 +31,7 @@ def calibrate_cmd(
     guards; writes RUN/calibration.json, which predict, stream, evaluate and export read."""
     # The run's model (torch) loads only when calibrating: --help stays fast.
     from brakedist.deploy.conformal_run import calibrate_run
-    from brakedist.experiments.runs import own_folder
+    from brakedist.experiments.ownership import own_folder
     from brakedist.io import json_text, write_json
 
     folder = run if run.is_dir() else run.parent

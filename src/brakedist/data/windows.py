@@ -76,6 +76,20 @@ def build_windows(
     return WindowTable(np.concatenate(ses), np.concatenate(sts), int(L))
 
 
+def union_tables(a: WindowTable, b: WindowTable) -> WindowTable:
+    """Two window tables of one length as one (training plus validation windows).
+
+    Args:
+        a: the first table.
+        b: the second, of the same window length.
+    """
+    if a.length != b.length:
+        raise ValueError(f"window lengths differ: {a.length} and {b.length}")
+    return WindowTable(
+        np.concatenate([a.session, b.session]), np.concatenate([a.start, b.start]), a.length
+    )
+
+
 def gather(dataset: Dataset, table: WindowTable) -> np.ndarray:
     """Cut the windows out of the sessions, channels first.
 

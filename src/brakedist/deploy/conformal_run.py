@@ -18,7 +18,7 @@ from brakedist.deploy import guards
 from brakedist.deploy.conformal import WIDEN, WITHHOLD, Calibration, fit_calibration
 from brakedist.deploy.runtime import load_predictor
 from brakedist.errors import InputError
-from brakedist.experiments.runs import load_run, split_for
+from brakedist.runfolder import load_run, split_for
 
 
 def _fingerprints(ds, sessions) -> dict[bytes, int]:

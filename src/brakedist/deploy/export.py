@@ -33,8 +33,8 @@ from brakedist.deploy.runtime import (
     ort_session,
 )
 from brakedist.errors import InputError
-from brakedist.experiments.runs import load_run, split_for
 from brakedist.io import atomic_write, write_json
+from brakedist.runfolder import load_run, split_for
 
 #: Largest |ORT - torch| accepted at export: PARITY_FT plus PARITY_REL of the prediction.
 #: Two fp32 runtimes sum in other orders (and other CPUs pick other kernels: AVX2 against

@@ -24,12 +24,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from brakedist import __version__
-from brakedist.data.contract import PAPER_LENGTH
 
 # predict_file and predict_with_flags live in deploy.files; this module is their documented
 # place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
 from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
 from brakedist.errors import InputError, excerpt
+from brakedist.runfolder import RunFolder
 
 __all__ = [
     "BATCH",
@@ -217,7 +217,7 @@ class TorchPredictor:
             ckpt_path = path
         else:
             # torch loads only for a run folder or .ckpt: an .onnx needs none.
-            from brakedist.experiments.runs import load_run
+            from brakedist.runfolder import load_run
 
             _, ckpt_path = load_run(path)
         self.ckpt_path = ckpt_path
@@ -269,10 +269,11 @@ class OrderTrackPredictor:
 
     Args:
         path: the ``.npz`` file.
-        window_length: window the predictions are made on (the project's contract).
+        window_length: window the predictions are made on (None: the file's own, the length
+            the tracker was fitted on).
     """
 
-    def __init__(self, path: str | os.PathLike, window_length: int = PAPER_LENGTH):
+    def __init__(self, path: str | os.PathLike, window_length: int | None = None):
         # SciPy (the tracker's spectra) loads only when an ordertrack file is served.
         from brakedist.models.ordertrack import OrderTracker
 
@@ -280,11 +281,11 @@ class OrderTrackPredictor:
         self.tracker = OrderTracker.load(path)
         self.contract = {
             "sample_rate": float(self.tracker.sample_rate),
-            "window_length": int(window_length),
+            "window_length": int(window_length or self.tracker.window_length),
             "axes": list(AXES),
             "units": "g",
             "label_unit": "ft",
-            "model": "ordertrack",
+            "model": self.tracker.name,
             "data_sha256": None,
             "version": __version__,
         }
@@ -344,6 +345,11 @@ class OrderTrackPredictor:
         Args:
             x: ``(n, 3, L)`` windows in g.
         """
+        if self.measured_speed_mps is None and self.tracker.name == "ordertrack+speed":
+            raise InputError(
+                "an ordertrack+speed model predicts with the session's measured speed: "
+                "pass --speed-mph (or use an ordertrack run)"
+            )
         x = _check_windows(x, self.contract["window_length"])
         det = self.tracker.predict_details(x)
         moved = (
@@ -385,8 +391,9 @@ def load_predictor(path: str | os.PathLike, *, threads: int | None = None) -> Pr
         return OnnxPredictor(path, threads=threads)
     if path.suffix == ".npz":
         return OrderTrackPredictor(path)
-    if path.is_dir() and (path / "model.npz").is_file() and not (path / "run.json").is_file():
-        return OrderTrackPredictor(path / "model.npz")
+    model = RunFolder(path).model_file() if path.is_dir() else None
+    if model is not None and model.suffix == ".npz":  # a tracker's run (or model) folder
+        return OrderTrackPredictor(model)
     try:
         import torch  # noqa: F401 - only to say in one line which extra is missing
     except ModuleNotFoundError:

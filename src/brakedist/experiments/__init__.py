@@ -1,11 +1,5 @@
-"""Experiments: one training run, the length sweep, and the full reproduction."""
+"""Experiments: one training run, the length sweep, and the full reproduction.
 
-from brakedist.experiments.runs import (
-    RunSpec,
-    evaluate_run,
-    load_run,
-    reference_predictions,
-    train_run,
-)
-
-__all__ = ["RunSpec", "evaluate_run", "load_run", "reference_predictions", "train_run"]
+The run's spec and folder live in :mod:`brakedist.runfolder`; a run is trained and scored
+by :mod:`brakedist.experiments.runs`.
+"""

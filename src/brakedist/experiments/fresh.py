@@ -17,15 +17,15 @@ import numpy as np
 
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import Dataset, load_dataset
-from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
+from brakedist.data.windows import WindowTable, build_windows, gather, labels_for, union_tables
 from brakedist.errors import InputError
 from brakedist.experiments.peer import peer_predict
 from brakedist.experiments.results import FRESH_NOTE
-from brakedist.experiments.runs import RunSpec, references_on, split_for
+from brakedist.experiments.scoring import references_on
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.models.registry import model_info
-from brakedist.runfolder import ReproductionFolder
+from brakedist.runfolder import ReproductionFolder, RunSpec, split_for
 from brakedist.sim import ProtocolConfig, simulate_dataset
 from brakedist.sim.params import SimParams, params_from_tables
 from brakedist.train.checkpoint import load_checkpoint, predict
@@ -140,14 +140,6 @@ def bootstrap(
             float(v) for v in np.percentile(mae_b / (so[idx].sum(1) / nb), [2.5, 97.5])
         ]
     return out
-
-
-def union_tables(a, b):
-    """Two window tables of one length as one (training plus validation windows)."""
-
-    return WindowTable(
-        np.concatenate([a.session, b.session]), np.concatenate([a.start, b.start]), a.length
-    )
 
 
 def fresh_config(data: Path, prof: Any, seed: int, fresh_seed: int | None):

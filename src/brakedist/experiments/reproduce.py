@@ -20,7 +20,7 @@ from rich.console import Console
 import brakedist
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import Dataset, load_dataset
-from brakedist.data.windows import WindowTable, gather
+from brakedist.data.windows import WindowTable, gather, union_tables
 from brakedist.errors import InputError
 from brakedist.experiments.fresh import (
     LENGTH,
@@ -28,7 +28,6 @@ from brakedist.experiments.fresh import (
     fusion_predict,
     simulated_with,
     speed_rmse_mph,
-    union_tables,
 )
 from brakedist.experiments.intervals import interval_stage, read_oof
 from brakedist.experiments.peer import fit_peer, peer_predict
@@ -45,18 +44,13 @@ from brakedist.experiments.results import (
     results_markdown,
 )
 from brakedist.experiments.robust import ROBUSTNESS, robustness
-from brakedist.experiments.runs import (
-    RunSpec,
-    reference_predictions,
-    score,
-    split_for,
-    train_run,
-    write_text_atomic,
-)
+from brakedist.experiments.runs import train_run
 from brakedist.experiments.schema import Results, plain
+from brakedist.experiments.scoring import reference_predictions, score
 from brakedist.experiments.sweep import run_sweep
+from brakedist.io import write_text_atomic
 from brakedist.models.contract import fit_windows
-from brakedist.runfolder import ReproductionFolder
+from brakedist.runfolder import ReproductionFolder, RunSpec, split_for
 from brakedist.sim import ProtocolConfig, simulate_dataset
 
 

@@ -8,27 +8,42 @@ from pathlib import Path
 import numpy as np
 
 from brakedist.data.contract import speed_class
-from brakedist.data.dataset import Dataset
+from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.splits import Split
 from brakedist.data.windows import WindowTable, labels_for
+from brakedist.errors import InputError
 from brakedist.evaluate import metrics
 from brakedist.io import write_text_atomic
+from brakedist.runfolder import RunSpec, split_for
 from brakedist.units import MPH
 
 
-def write_predictions(path: Path, ds: Dataset, table: WindowTable, pred: np.ndarray) -> None:
-    """predictions.csv: file, window start, label, prediction (and surface, speed).
+def write_predictions(
+    path: Path,
+    ds: Dataset,
+    table: WindowTable,
+    pred: np.ndarray,
+    speed_mps: np.ndarray | None = None,
+) -> None:
+    """predictions.csv: file, window start, label, prediction, surface, nominal speed and,
+    for a model that reads one (a tracker), the speed read off each window.
 
     Args:
         path: destination.
         ds: the data set the windows come from.
         table: the windows.
         pred: predictions, ft.
+        speed_mps: (N,) the speed the model read off each window, m/s (column
+            ``speed_read_mph``), or None.
     """
-    lines = ["file,window_start,label_ft,prediction_ft,surface,speed_mph"]
-    for s, st, p in zip(table.session.tolist(), table.start.tolist(), pred.tolist(), strict=True):
+    head = "file,window_start,label_ft,prediction_ft,surface,speed_mph"
+    lines = [head + ("" if speed_mps is None else ",speed_read_mph")]
+    speeds = [None] * len(table) if speed_mps is None else (np.asarray(speed_mps) / MPH).tolist()
+    rows = zip(table.session.tolist(), table.start.tolist(), pred.tolist(), speeds, strict=True)
+    for s, st, p, v in rows:
         e = ds.entries[s]
-        lines.append(f"{e.file},{st},{e.label_ft:g},{p:.4f},{e.surface},{e.speed_mph:g}")
+        line = f"{e.file},{st},{e.label_ft:g},{p:.4f},{e.surface},{e.speed_mph:g}"
+        lines.append(line if v is None else f"{line},{v:.3f}")
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
@@ -146,3 +161,24 @@ def _measured_speed_fit(
         sel = s_te == surface
         out[sel] = a * v_te[sel] + b * v_te[sel] ** 2
     return out
+
+
+def run_references(spec: RunSpec, ds: Dataset, table: WindowTable, data, progress: bool) -> dict:
+    """The reference rows on the scored windows, fitted on the run's own training windows:
+    the training mean, the nominal-speed table, the measured-speed fit (with a speed
+    channel) and the oracle (with truth.csv). Empty where the run's data set is gone.
+
+    Args:
+        spec: the run's spec.
+        ds: the data set of the scored windows.
+        table: the scored windows.
+        data: the other data set scored (None: the run's own test windows).
+        progress: progress bars while loading the run's data set.
+    """
+    if data is None:
+        return reference_predictions(ds, split_for(ds, spec))
+    try:
+        train_ds = load_dataset(spec.dataset, progress=progress)
+    except (InputError, OSError):
+        return {}  # the run's own data set moved: no training labels to fit them on
+    return references_with_mean(train_ds, split_for(train_ds, spec).train, ds, table)

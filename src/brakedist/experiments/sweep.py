@@ -10,9 +10,9 @@ import numpy as np
 from brakedist.data.contract import PAPER_LENGTH, sweep_lengths
 from brakedist.data.dataset import Dataset
 from brakedist.errors import InputError
-from brakedist.experiments.runs import RunSpec, train_run
+from brakedist.experiments.runs import train_run
 from brakedist.io import atomic_write, write_json, write_text_atomic
-from brakedist.runfolder import sweep_run
+from brakedist.runfolder import RunSpec, sweep_run
 
 
 def run_sweep(

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from brakedist.data.contract import CHANNELS, PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.io import atomic_write
 from brakedist.models.ordertrack.config import OrderTrackConfig
@@ -46,7 +47,11 @@ def save_tracker(tracker, path: str | Path) -> None:
         "format": FORMAT,
         "version": VERSION,
         "model": tracker.name,
+        # the input contract: windows of this many samples at this rate, in g on these axes
         "sample_rate": tracker.sample_rate,
+        "window_length": tracker.window_length,
+        "axes": list(CHANNELS),
+        "units": "g",
         "config": asdict(tracker.config),
         "surfaces": tracker.surfaces,
     }
@@ -122,15 +127,23 @@ def migrate(meta: dict, path) -> dict:
         )
     if version < 2:
         raise InputError(f"ordertrack model of unknown format version {version}", file=path)
-    if version == 2:  # 2 -> 3: the settings an early file lacked; the model's name
+    if version == 2:  # 2 -> 3: the settings an early file lacked; name and input contract
         meta = {
             **meta,
             "config": {**_V2_DEFAULTS, **meta["config"]},
             "model": "ordertrack",
+            "window_length": PAPER_LENGTH,  # what every version-2 file was served at
+            "axes": list(CHANNELS),
+            "units": "g",
             "version": 3,
         }
     if meta.get("model") not in ("ordertrack", "ordertrack+speed"):
         raise InputError(f"ordertrack model: model {meta.get('model')!r} is unknown", file=path)
+    wl = meta.get("window_length")
+    if not (isinstance(wl, int) and not isinstance(wl, bool) and 2**9 <= wl <= 2**22):
+        raise InputError(f"ordertrack model: window_length {wl!r} is out of range", file=path)
+    if meta.get("axes") != list(CHANNELS) or meta.get("units") != "g":
+        raise InputError("ordertrack model: axes or units are not the contract's", file=path)
     return meta
 
 

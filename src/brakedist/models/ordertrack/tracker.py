@@ -82,6 +82,7 @@ class OrderTracker:
         self.sample_rate = float(sample_rate)
         self.config = config or OrderTrackConfig()
         self.name = name
+        self.window_length: int | None = None  # samples; set by fit, saved in the file
         self.state: dict[str, np.ndarray] | None = None
         self.surfaces: list[str] = []
         self.speed_fusion: SpeedFusion | None = None  # ordertrack+speed, where fitted
@@ -110,6 +111,7 @@ class OrderTracker:
         """
         meta.require(("groups", "surface", "speed_mph"), "ordertrack")
         self._fit_tracker(X, y, meta.groups, meta.surface, meta.speed_mph * MPH)
+        self.window_length = int(np.shape(X)[-1])
         self.speed_fusion = None
         if meta.measured_speed_mph is not None:
             # ordertrack+speed on what the tracker reads off each training window from
@@ -292,6 +294,7 @@ class OrderTracker:
         """
         meta, cfg, state = read_tracker(path)
         tracker = cls(meta["sample_rate"], cfg, name=meta["model"])
+        tracker.window_length = int(meta["window_length"])
         tracker.surfaces = list(meta["surfaces"])
         tracker.state = state
         if "speed_fusion" in meta:

@@ -1,0 +1,178 @@
+"""A tracker's run (``brakedist train DS --model ordertrack``): the same folder as a network's.
+
+``run.json`` (the spec, the window length, the tracker's settings, the data digest), the
+model file ``model.npz`` in place of the checkpoints, ``metrics.json`` (the test sessions'
+metrics, the reference rows on the same windows, the speed read-out's error where truth.csv
+exists, the model's size and cost) and ``predictions.csv`` (with the speed read off each
+window). The tracker chooses nothing on validation windows, so it fits on the training and
+validation sessions of the split (never the test sessions), as the reproduction fits it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.windows import WindowTable, gather, union_tables
+from brakedist.errors import InputError
+from brakedist.experiments.scoring import reference_predictions, score, write_predictions
+from brakedist.io import write_json
+from brakedist.models.contract import fit_windows
+from brakedist.models.ordertrack import OrderTracker
+from brakedist.runfolder import RunFolder, RunSpec, same_run, split_for
+from brakedist.units import MPH
+
+#: TrainConfig overrides that mean nothing to a tracker (it has no epochs, optimiser or
+#: processes): a run that names one is refused rather than silently ignoring it.
+NETWORK_ONLY = ("epochs", "batch_size", "precision", "devices", "nodes", "strategy", "lr")
+
+
+def check_tracker_spec(spec: RunSpec, logger: str | None) -> None:
+    """Refuse, in one line, a tracker run that names a network's training option.
+
+    Args:
+        spec: the run spec.
+        logger: the run's Lightning logger, if any.
+    """
+    named = sorted(set(spec.overrides) & set(NETWORK_ONLY))
+    if named or logger or spec.preset != "default" or spec.max_train_windows is not None:
+        what = named or (["--logger"] if logger else []) or ["--preset/--max-train-windows"]
+        raise InputError(
+            f"{spec.model} is a tracker: it fits in one pass, in one process; "
+            f"{', '.join(what)} apply to networks only"
+        )
+
+
+class TrackerScorer:
+    """A fitted tracker, predicting on a data set's windows as a run scores them.
+
+    Args:
+        tracker: the fitted tracker (its ``name`` says whether it fuses a measured speed).
+    """
+
+    def __init__(self, tracker: OrderTracker):
+        self.tracker = tracker
+        self.sample_rate = float(tracker.sample_rate)
+
+    def predict(self, ds: Dataset, table: WindowTable) -> tuple[np.ndarray, np.ndarray]:
+        """Distances (ft) and the speed read off each window (m/s).
+
+        Raises:
+            InputError: ``ordertrack+speed`` on sessions without a measured speed.
+        """
+        det = self.tracker.predict_details(gather(ds, table))
+        if self.tracker.name != "ordertrack+speed":
+            return det["distance_ft"], det["speed_mps"]
+        vm = ds.measured_speeds_mph[table.session]
+        if not np.isfinite(vm).all():
+            raise InputError(
+                "ordertrack+speed predicts with each session's measured speed: "
+                "data_entry.csv lacks measured_speed_mph for some sessions"
+            )
+        return self.tracker.fused_distance(det, vm), det["speed_mps"]
+
+
+def load_tracker_scorer(path: Path) -> TrackerScorer:
+    """The scorer of a tracker's ``model.npz``.
+
+    Args:
+        path: the model file.
+    """
+    return TrackerScorer(OrderTracker.load(path))
+
+
+def model_figures(tracker: OrderTracker, length: int) -> dict[str, Any]:
+    """The fitted tracker's size and cost: what ``brakedist models`` cannot know before a fit.
+
+    Args:
+        tracker: the fitted tracker.
+        length: the window length, samples.
+    """
+    return {
+        "n_fitted_values": int(sum(np.asarray(a).size for a in tracker.state.values())),
+        "macs_per_window": tracker.macs_per_window(length),
+        "torch_free": True,
+    }
+
+
+def speed_rmse_mph(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> float | None:
+    """RMSE of the speed read off each window against truth.csv, mph (None without it).
+
+    Args:
+        ds: the data set.
+        table: its windows.
+        speed_mps: (N,) the speed read off each window, m/s.
+    """
+    if not ds.truth or len(table) == 0:
+        return None
+    vt = np.array([ds.truth[ds.entries[s].file].speed_mps for s in table.session.tolist()])
+    return float(np.sqrt(np.mean((np.asarray(speed_mps) - vt) ** 2)) / MPH)
+
+
+def train_tracker(
+    spec: RunSpec, out: Path, length: int, ds: Dataset | None, reuse: bool, progress: bool
+) -> dict:
+    """Fit a tracker on one fold's training sessions and score its test sessions.
+
+    Args:
+        spec: the run (a tracker's name in ``spec.model``).
+        out: the run folder (its lock held by the caller).
+        length: the window length, samples.
+        ds: the loaded data set, or None to load ``spec.dataset``.
+        reuse: return a finished run's metrics.json when run.json is the same.
+        progress: progress bars while loading.
+
+    Returns:
+        The test metrics (also written to metrics.json).
+    """
+    ds = ds or load_dataset(spec.dataset, progress=progress, min_window=length)
+    split = split_for(ds, spec)
+    if len(split.train) == 0 or len(split.test) == 0:
+        raise InputError(
+            f"the {spec.protocol} split at length {length} leaves a part without windows; "
+            "use more sessions or a shorter window"
+        )
+    config = OrderTracker(ds.sample_rate).config  # the defaults, recorded in run.json
+    meta = {
+        "spec": asdict(spec),
+        "length": length,
+        "train_config": {"kind": "tracker", **asdict(config)},
+        "data_digest": ds.digest(),
+    }
+    folder = RunFolder(out)
+    if reuse and same_run(out, meta) == "done":
+        try:
+            return {**json.loads(folder.metrics_json.read_text()), "reused": True}
+        except (OSError, ValueError):
+            pass  # unreadable metrics: fit it again
+    write_json(folder.run_json, meta)
+    train = union_tables(split.train, split.val)
+    t0 = time.perf_counter()
+    tracker = fit_windows(spec.model, ds, train, config=config)
+    seconds = time.perf_counter() - t0
+    tracker.save(folder.ordertrack_npz)
+    pred, speed = TrackerScorer(tracker).predict(ds, split.test)
+    m = score(ds, split.test, pred)
+    m.update(
+        model=spec.model,
+        protocol=spec.protocol,
+        fold=spec.fold,
+        length=length,
+        train_seconds=seconds,
+        n_train_windows=len(train),
+        data=str(spec.dataset),
+        speed_rmse_mph=speed_rmse_mph(ds, split.test, speed),
+        **model_figures(tracker, length),
+    )
+    m["references"] = {
+        name: score(ds, split.test, p) for name, p in reference_predictions(ds, split).items()
+    }
+    write_predictions(folder.predictions_csv, ds, split.test, pred, speed)
+    write_json(folder.metrics_json, m)  # last: its presence marks a finished run
+    return m
