@@ -10,7 +10,14 @@ import importlib
 from brakedist.cli.app import app
 
 # Command modules, imported for their registrations (order = order in --help).
-_MODULES = ("data_cmds", "learn_cmds", "deploy_cmds", "stream_cmds", "report_cmds")
+_MODULES = (
+    "data_cmds",
+    "learn_cmds",
+    "deploy_cmds",
+    "stream_cmds",
+    "report_cmds",
+    "diagnose_cmds",
+)
 for _name in _MODULES:
     try:
         importlib.import_module(f"brakedist.cli.{_name}")

@@ -1,0 +1,412 @@
+"""``diagnose``: does a recording carry the wheel-rate comb the order tracker reads?
+
+:func:`diagnose_source` runs the whole analysis on an opened recording: the Welch spectra
+(:mod:`~brakedist.diagnose.spectrum`), the harmonic search (:mod:`~brakedist.diagnose.comb`),
+the speed a tyre size implies (:mod:`~brakedist.diagnose.tyre`), and whether the recording
+has what the tracker needs. :class:`Diagnosis` holds the result; ``to_dict`` is what
+``brakedist diagnose --json`` prints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from brakedist.diagnose import comb, spectrum
+from brakedist.diagnose.source import Source, open_source, select_channels
+from brakedist.diagnose.tyre import (
+    PASSENGER_CIRCUMFERENCE_M,
+    ROLLING_ALLOWANCE,
+    Tyre,
+    speed_range_mps,
+    true_speed_range_mps,
+)
+from brakedist.errors import InputError
+from brakedist.models.ordertrack_config import OrderTrackConfig
+from brakedist.sim.params import TireParams
+
+#: Road speeds the search spans without a stated speed, m/s (L: 7-252 km/h, from walking
+#: pace in a car park to above any passenger car's top speed on most roads).
+PLAUSIBLE_SPEED_MPS = (2.0, 70.0)
+#: The search needs at least this many harmonics of its fastest rate below 0.45 fs.
+MIN_HARMONICS = 8
+#: Flat tops: a channel is flagged clipped where more than this share of its samples (and
+#: at least ``CLIP_MIN_SAMPLES``) sit at its largest magnitude, or at a PCM file's full scale.
+CLIP_SHARE = 1e-4
+CLIP_MIN_SAMPLES = 10
+_MPS_PER_KMH = 1 / 3.6
+
+
+@dataclass
+class Diagnosis:
+    """What ``diagnose`` found. ``to_dict`` gives the JSON; the arrays feed the figures."""
+
+    name: str
+    fs: float
+    duration_s: float
+    channels: list[str]
+    searched_hz: tuple[float, float]
+    allowed_hz: tuple[float, float] | None
+    wheel: comb.Rate | None
+    wheel_score: float
+    best_hz: float  # the rate the band table is read at (the wheel, else the top score)
+    combs: list[comb.Comb]
+    bands: list[dict]
+    orders: list[dict]
+    tread: dict
+    tyre: dict | None
+    speed: dict
+    tracker: dict
+    level: dict
+    # For the figures.
+    spectrum_hz: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    spectrum_db: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    f0: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    score: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    harmonic_orders: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    harmonic_z: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+
+    @property
+    def comb_present(self) -> bool:
+        """Whether a wheel-rate comb was found."""
+        return self.wheel is not None
+
+    def to_dict(self) -> dict:
+        """The JSON report (SI units in every key's suffix)."""
+        w = self.wheel
+        return {
+            "recording": {
+                "file": self.name,
+                "sample_rate_hz": self.fs,
+                "duration_s": round(self.duration_s, 3),
+                "channels": self.channels,
+                "usable_bandwidth_hz": round(spectrum.USABLE_FRACTION * self.fs, 1),
+            },
+            "search": {
+                "wheel_rates_searched_hz": [round(x, 4) for x in self.searched_hz],
+                "wheel_rates_allowed_by_stated_speed_hz": None
+                if self.allowed_hz is None
+                else [round(x, 4) for x in self.allowed_hz],
+                "detect_score": comb.Z_DETECT,
+                "band_score_shows": comb.Z_BAND,
+            },
+            "comb_present": self.comb_present,
+            "wheel_rate": None
+            if w is None
+            else {
+                "hz": round(w.hz, 5),
+                "se_hz": round(w.se_hz, 5),
+                "se_pct": round(100 * w.se_hz / w.hz, 3),
+                "score": round(self.wheel_score, 2),
+                "harmonics_fitted": w.harmonics,
+                "method": w.method,
+            },
+            "bands_at_hz": round(self.best_hz, 5),
+            "bands": self.bands,
+            "order_bands": self.orders,
+            "tread_pitch_comb": self.tread,
+            "combs": [
+                {"rate_hz": round(c.rate_hz, 4), "score": round(c.score, 2), "harmonic_of": c.of}
+                for c in self.combs[:12]
+            ],
+            "tyre": self.tyre,
+            "speed": self.speed,
+            "tracker": self.tracker,
+            "level": self.level,
+        }
+
+
+def search_range(
+    fs: float, tyre: Tyre | None, speed_mps: float | None
+) -> tuple[tuple[float, float], tuple[float, float] | None]:
+    """The plausible wheel rates and, with a stated speed, the ones it allows, Hz.
+
+    Args:
+        fs: sample rate, Hz.
+        tyre: the tyre, if known.
+        speed_mps: the stated (speedometer) speed, m/s, if any.
+
+    Raises:
+        InputError: the sample rate leaves fewer than ``MIN_HARMONICS`` harmonics of the
+            fastest rate to be searched.
+    """
+    circ = tyre.rolling_circumference_m() if tyre else PASSENGER_CIRCUMFERENCE_M
+    plaus = (PLAUSIBLE_SPEED_MPS[0] / circ[1], PLAUSIBLE_SPEED_MPS[1] / circ[0])
+    allowed = None
+    if speed_mps is not None:
+        v = true_speed_range_mps(speed_mps)
+        allowed = (max(v[0], 0.5) / circ[1], v[1] / circ[0])
+    top = allowed[1] if allowed else plaus[1]
+    usable = spectrum.USABLE_FRACTION * fs
+    if usable < MIN_HARMONICS * top:
+        need = MIN_HARMONICS * top / spectrum.USABLE_FRACTION
+        hint = "" if allowed else "; a stated speed (--speed-kmh) narrows the search"
+        raise InputError(
+            f"sample rate {fs:g} Hz is below what the comb search needs: {MIN_HARMONICS} "
+            f"harmonics of a {top:.3g} Hz wheel rate under 0.45 fs, i.e. at least "
+            f"{need:.0f} Hz{hint}"
+        )
+    return plaus, allowed
+
+
+def diagnose(
+    path: str | Path,
+    *,
+    channel: str | None = None,
+    speed_mps: float | None = None,
+    tyre: Tyre | None = None,
+    df_floor_hz: float | None = None,
+) -> Diagnosis:
+    """Diagnose a recording file (WAV streamed; session CSV, MDF4, TDMS read whole).
+
+    Args:
+        path: the recording.
+        channel: one channel (name, axis or 0-based index); None: all, power summed.
+        speed_mps: the stated speed, m/s (read as a speedometer's, UN ECE R39).
+        tyre: the tyre size.
+        df_floor_hz: the finest frequency resolution, Hz (None: what the length affords).
+    """
+    src = open_source(path)
+    return diagnose_source(
+        src,
+        select_channels(src, channel),
+        speed_mps=speed_mps,
+        tyre=tyre,
+        df_floor_hz=df_floor_hz,
+    )
+
+
+def diagnose_source(
+    src: Source,
+    cols: list[int],
+    *,
+    speed_mps: float | None = None,
+    tyre: Tyre | None = None,
+    df_floor_hz: float | None = None,
+) -> Diagnosis:
+    """Diagnose an opened recording's channels ``cols``. See :func:`diagnose`.
+
+    Raises:
+        InputError: too short, a sample rate too low for the search, a silent channel.
+    """
+    plaus, allowed = search_range(src.fs, tyre, speed_mps)
+    sp = spectrum.welch_spectra(src.blocks(cols), src.fs, src.n_frames, src.full_scale, df_floor_hz)
+    names = [src.channels[c] for c in cols]
+    lev = sp.level
+    if lev is None or lev.n == 0:
+        raise InputError("the recording holds no samples", src.name)
+    for j, nm in enumerate(names):
+        if lev.high[j] == lev.low[j]:
+            raise InputError(
+                f"channel {nm} is silent: every sample is {lev.high[j]:g}, no spectrum to search",
+                src.name,
+            )
+    bands = comb.whiten(sp)
+    lo = min(plaus[0], allowed[0]) if allowed else plaus[0]
+    hi = max(plaus[1], allowed[1]) if allowed else plaus[1]
+    lo = max(lo, comb.MIN_BIN_SPACING * min(b.df for b in bands))
+    hi = min(hi, spectrum.USABLE_FRACTION * src.fs / 2)
+    if not lo < hi:
+        raise InputError(
+            f"no wheel rate can be resolved: {src.n_frames / src.fs:.3g} s at {src.fs:g} Hz "
+            "gives too coarse a spectrum",
+            src.name,
+        )
+    s = comb.search(bands, lo, hi)
+    pick = comb.pick_wheel(s.combs, allowed)
+    wheel = comb.refine(bands, s, pick.rate_hz) if pick else None
+    best = wheel.hz if wheel else float(s.f0[int(np.nanargmax(s.score))])
+    Zb, Zo, sc = comb.scores_at(bands, s, np.array([best]))
+    k, zk, rk = comb.profile(bands, best)
+    band_rows = _band_rows(bands, Zb[:, 0], best, k, rk)
+    order_rows = _order_rows(Zo[:, 0], k)
+    tread = _tread(order_rows, k, zk, best, wheel is not None)
+    tyre_d, speed_d = _speeds(tyre, speed_mps, wheel)
+    tracker = _tracker(src.fs, wheel, tyre, speed_mps, band_rows)
+    level = _level(lev, names, src.full_scale)
+    tracker["clipped"] = any(c["clipped"] for c in level["channels"])
+    tracker["ready"] = bool(
+        wheel is not None
+        and tracker["bandwidth"] != "none"
+        and not tracker["clipped"]
+        and tracker["comb_score"] is not None
+        and tracker["comb_score"] >= comb.Z_BAND
+    )
+    fz, fdb = _composite(sp, bands)
+    return Diagnosis(
+        src.name,
+        src.fs,
+        src.n_frames / src.fs,
+        names,
+        (float(lo), float(hi)),
+        allowed,
+        wheel,
+        float(sc[0]),
+        best,
+        s.combs,
+        band_rows,
+        order_rows,
+        tread,
+        tyre_d,
+        speed_d,
+        tracker,
+        level,
+        fz,
+        fdb,
+        s.f0,
+        s.score,
+        k,
+        zk,
+    )
+
+
+def _finite(x: float, nd: int = 2) -> float | None:
+    return round(float(x), nd) if np.isfinite(x) else None
+
+
+def _band_rows(bands, zb, rate, k, rk) -> list[dict]:
+    rows = []
+    f = k * rate
+    for b, band in enumerate(bands):
+        m = (f >= band.lo) & (f < band.hi)
+        rows.append(
+            {
+                "lo_hz": round(float(band.lo), 2),
+                "hi_hz": round(float(band.hi), 2),
+                "resolution_hz": round(float(band.df), 4),
+                "harmonics": int(m.sum()),
+                "score": _finite(zb[b]),
+                # Mean level of the harmonics over the band's whitened background, dB.
+                "excess_db": _finite(comb._DB * rk[m].mean()) if m.any() else None,
+                "level_db": round(band.level_db, 1),
+            }
+        )
+    return rows
+
+
+def _order_rows(zo, k) -> list[dict]:
+    rows = []
+    for (a, b), z in zip(comb.ORDER_BANDS, zo, strict=True):
+        rows.append(
+            {
+                "first_order": a,
+                "last_order": b if b < 100_000 else None,
+                "harmonics": int(((k >= a) & (k <= b)).sum()),
+                "score": _finite(z),
+            }
+        )
+    return rows
+
+
+def _tread(order_rows, k, zk, rate, present) -> dict:
+    a, b = comb.TREAD_ORDERS
+    row = next(r for r in order_rows if r["first_order"] == a)
+    shows = bool(present and row["score"] is not None and row["score"] >= comb.Z_BAND)
+    peak = comb.tread_peak(k, zk) if shows else None
+    return {
+        "orders": [a, b],
+        "score": row["score"],
+        "shows": shows,
+        "envelope_peak_order": peak,
+        "envelope_peak_hz": None if peak is None else round(peak * rate, 1),
+    }
+
+
+def _speeds(tyre, speed_mps, wheel) -> tuple[dict | None, dict]:
+    speed: dict = {}
+    tyre_d = None
+    if tyre is not None:
+        rc = tyre.rolling_circumference_m()
+        tyre_d = {
+            "code": tyre.code,
+            "unloaded_diameter_m": round(tyre.diameter_m, 4),
+            "unloaded_circumference_m": round(tyre.circumference_m, 4),
+            "rolling_circumference_m": [round(rc[0], 4), round(rc[1], 4)],
+            "rolling_allowance": f"{100 * (1 - ROLLING_ALLOWANCE[1]):g}-"
+            f"{100 * (1 - ROLLING_ALLOWANCE[0]):g} % under the unloaded circumference",
+        }
+    speed["tyre"] = "unknown" if tyre is None else tyre.code
+    if wheel is not None and tyre is not None:
+        v = speed_range_mps(wheel.hz, tyre.rolling_circumference_m())
+        speed["implied_mps"] = [round(v[0], 3), round(v[1], 3)]
+        speed["implied_kmh"] = [round(v[0] * 3.6, 2), round(v[1] * 3.6, 2)]
+    if speed_mps is not None:
+        t = true_speed_range_mps(speed_mps)
+        speed["stated_kmh"] = round(speed_mps * 3.6, 2)
+        speed["true_kmh_allowed_by_r39"] = [round(t[0] * 3.6, 2), round(t[1] * 3.6, 2)]
+        if "implied_mps" in speed:
+            lo, hi = speed["implied_mps"]
+            speed["consistent"] = bool(lo <= t[1] and hi >= t[0])
+    return tyre_d, speed
+
+
+def _tracker(fs, wheel, tyre, speed_mps, band_rows) -> dict:
+    cfg = OrderTrackConfig()
+    sim_circ = 2 * np.pi * TireParams().rolling_radius_m
+    # The tracker's band is in Hz at its reference speed and moves with the speed.
+    if wheel is None:
+        return {
+            "band_hz": None,
+            "bandwidth": "unknown",
+            "comb_score": None,
+            "speed_from": None,
+            "covered": None,
+        }
+    if tyre is not None:
+        v = wheel.hz * float(np.mean(tyre.rolling_circumference_m()))
+        frm = "the tyre size"
+    elif speed_mps is not None:
+        v, frm = speed_mps, "the stated speed"
+    else:
+        v, frm = wheel.hz * sim_circ, "the simulated car's tyre (235/50R17), no size given"
+    a, b = (f * v / cfg.v_ref_mps for f in cfg.band_hz)
+    top = spectrum.USABLE_FRACTION * fs
+    covered = float(np.clip(np.log(min(b, top) / a) / np.log(b / a), 0, 1)) if top > a else 0.0
+    bandwidth = "full" if covered >= 0.999 else ("partial" if covered > 0 else "none")
+    # The octave bands whose (geometric) centre lies inside the tracker's band.
+    zs = [
+        r["score"]
+        for r in band_rows
+        if r["score"] is not None and a <= np.sqrt(r["lo_hz"] * r["hi_hz"]) <= b
+    ]
+    score = float(np.sum(zs) / np.sqrt(len(zs))) if zs else None
+    return {
+        "band_hz": [round(a, 1), round(b, 1)],
+        "speed_from": frm,
+        "speed_mps": round(v, 3),
+        "covered": round(covered, 3),
+        "bandwidth": bandwidth,
+        "comb_score": None if score is None else round(score, 2),
+    }
+
+
+def _level(lev, names, full_scale) -> dict:
+    chans = []
+    for j, nm in enumerate(names):
+        n_at = int(lev.at_full_scale[j]) if full_scale is not None else int(lev.at_peak[j])
+        clipped = n_at >= max(CLIP_MIN_SAMPLES, CLIP_SHARE * lev.n)
+        chans.append(
+            {
+                "channel": nm,
+                "peak": float(lev.peak[j]),
+                "rms": float(np.sqrt(lev.sumsq[j] / lev.n)),
+                "samples_at_limit": n_at,
+                "limit": "full scale" if full_scale is not None else "the channel's own peak",
+                "clipped": bool(clipped),
+            }
+        )
+    return {"channels": chans}
+
+
+def _composite(sp: spectrum.Spectra, bands) -> tuple[np.ndarray, np.ndarray]:
+    """Each band's spectrum at its own resolution, joined: the figure's curve (dB)."""
+    fs_, ps = [], []
+    for b, band in enumerate(bands):
+        p = sp.psd[sp.band_nperseg[b]]
+        i0, i1 = int(np.ceil(band.lo / band.df)), min(int(band.hi / band.df), p.size - 1)
+        fs_.append(np.arange(i0, i1 + 1) * band.df)
+        ps.append(p[i0 : i1 + 1])
+    f, p = np.concatenate(fs_), np.concatenate(ps)
+    return f, comb._DB * np.log(np.maximum(p, np.finfo(float).tiny))

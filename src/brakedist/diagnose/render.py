@@ -1,0 +1,97 @@
+"""The diagnosis for people: a few lines of text, and the figures written to a folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from brakedist.diagnose import comb
+from brakedist.diagnose.analysis import Diagnosis
+from brakedist.diagnose.figures import band_figure, score_figure, spectrum_figure
+from brakedist.io import atomic_write, ensure_dir
+from brakedist.report.figures_base import to_png
+
+
+def text_report(d: Diagnosis) -> list[str]:
+    """The diagnosis in lines of text.
+
+    Args:
+        d: the diagnosis.
+    """
+    lines = [f"{d.name}: {d.fs:g} Hz, {d.duration_s:.1f} s, channels {', '.join(d.channels)}"]
+    lines.append(f"searched wheel rates {d.searched_hz[0]:.3g}-{d.searched_hz[1]:.3g} Hz")
+    if d.wheel is None:
+        lines.append(
+            f"wheel-rate comb: absent (best score {d.wheel_score:.1f} < {comb.Z_DETECT:g} at "
+            f"{d.best_hz:.4g} Hz)"
+        )
+    else:
+        w = d.wheel
+        lines.append(
+            f"wheel rate: {w.hz:.4f} +- {w.se_hz:.4f} Hz (score {d.wheel_score:.1f}; {w.method})"
+        )
+    shows = [
+        f"{b['lo_hz']:g}-{b['hi_hz']:g} Hz ({b['score']:.1f})"
+        for b in d.bands
+        if b["score"] is not None and b["score"] >= comb.Z_BAND
+    ]
+    lines.append("bands where the comb shows: " + (", ".join(shows) if shows else "none"))
+    t = d.tread
+    lines.append(
+        f"tread-pitch comb (orders {t['orders'][0]}-{t['orders'][1]}): "
+        + (
+            f"shows, score {t['score']:.1f}, envelope peak at order {t['envelope_peak_order']} "
+            f"({t['envelope_peak_hz']} Hz)"
+            if t["shows"]
+            else f"not shown (score {t['score']})"
+        )
+    )
+    sp = d.speed
+    if "implied_kmh" in sp:
+        lines.append(
+            f"speed on {sp['tyre']}: {sp['implied_kmh'][0]:.1f}-{sp['implied_kmh'][1]:.1f} km/h"
+        )
+    elif d.wheel is not None:
+        lines.append("tyre unknown: no speed implied (give --tyre)")
+    if "consistent" in sp:
+        lines.append(
+            f"stated {sp['stated_kmh']} km/h (true {sp['true_kmh_allowed_by_r39'][0]}-"
+            f"{sp['true_kmh_allowed_by_r39'][1]} km/h under UN ECE R39): "
+            + ("consistent" if sp["consistent"] else "NOT consistent")
+        )
+    tr = d.tracker
+    if tr["band_hz"] is not None:
+        lines.append(
+            f"order tracker: band {tr['band_hz'][0]:g}-{tr['band_hz'][1]:g} Hz at this speed "
+            f"(from {tr['speed_from']}), bandwidth {tr['bandwidth']} "
+            f"({100 * tr['covered']:.0f} %), "
+            f"comb score there {tr['comb_score']}, clipped {'yes' if tr['clipped'] else 'no'}: "
+            + ("ready" if tr["ready"] else "NOT ready")
+        )
+    return lines
+
+
+def write_figures(d: Diagnosis, out: str | Path) -> list[Path]:
+    """Write the spectrum, the band scores and the search as PNG files, each atomically.
+
+    Args:
+        d: the diagnosis.
+        out: the folder (created if missing).
+
+    Returns:
+        The files written.
+    """
+    folder = ensure_dir(out)
+    title = Path(d.name).name
+    figs = {
+        "spectrum.png": spectrum_figure(
+            d.spectrum_hz,
+            d.spectrum_db,
+            d.wheel.hz if d.wheel else None,
+            d.harmonic_orders if d.wheel else d.harmonic_orders[:0],
+            d.harmonic_z,
+            title,
+        ),
+        "band_scores.png": band_figure(d.bands, title),
+        "rate_search.png": score_figure(d.f0, d.score, d.wheel.hz if d.wheel else None, title),
+    }
+    return [atomic_write(folder / name, to_png(fig)) for name, fig in figs.items()]
