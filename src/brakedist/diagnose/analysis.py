@@ -185,8 +185,12 @@ def diagnose_source(
     speed_mps: float | None = None,
     tyre: Tyre | None = None,
     df_floor_hz: float | None = None,
+    at_hz: float | None = None,
 ) -> Diagnosis:
     """Diagnose an opened recording's channels ``cols``. See :func:`diagnose`.
+
+    ``at_hz`` reads the band and order tables at a known wheel rate (a simulated session's
+    truth) instead of the one found; the search and its pick are reported all the same.
 
     Raises:
         InputError: too short, a sample rate too low for the search, a silent channel.
@@ -218,6 +222,7 @@ def diagnose_source(
     pick = comb.pick_wheel(s.combs, allowed)
     wheel = comb.refine(bands, s, pick.rate_hz) if pick else None
     best = wheel.hz if wheel else float(s.f0[int(np.nanargmax(s.score))])
+    best = best if at_hz is None else float(at_hz)
     Zb, Zo, sc = comb.scores_at(bands, s, np.array([best]))
     k, zk, rk = comb.profile(bands, best)
     band_rows = _band_rows(bands, Zb[:, 0], best, k, rk)
