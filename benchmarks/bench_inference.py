@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _provenance import write_result
 
 from brakedist.data.writer import write_session_csv
 from brakedist.deploy.export import export_run, onnx_bytes, quantize_int8
@@ -49,7 +50,6 @@ from brakedist.deploy.runtime import (
     ort_session,
 )
 from brakedist.errors import InputError
-from brakedist.io import write_json
 from brakedist.models.registry import model_info, model_names
 from brakedist.train.module import BrakeRegressor
 
@@ -327,7 +327,7 @@ def main() -> None:
         res["runs"] = bench_runs(args.runs, tmp, 1 if args.quick else 2)
     res["seconds"] = time.perf_counter() - t0
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    write_json(args.out, res)
+    write_result(args.out, res)
     for name, r in res["models"].items():
         for row in r["rows"]:
             thr = row.get("batch_n_chunked", row["batch_n"])

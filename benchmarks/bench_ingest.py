@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow
 import pyarrow.csv as pacsv
+from _provenance import write_result
 
 from brakedist.data import cache as cache_mod
 from brakedist.data.contract import SessionEntry
@@ -145,8 +146,7 @@ def main() -> None:
             "goal_ingest_at_least_half_raw": bool(ingest_ratio >= 0.5),
             "goal_reload_at_least_10x_faster": bool(reload_speedup >= 10),
         }
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        write_result(args.out, result)
         print(json.dumps(result, indent=2))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -18,7 +18,6 @@ Run: ``.venv/bin/python benchmarks/bench_memory.py [--seconds 2,8,32,128]``
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
@@ -29,6 +28,7 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+from _provenance import write_result
 
 from brakedist.data.contract import SessionEntry
 from brakedist.data.writer import write_dataset
@@ -152,8 +152,7 @@ def main() -> None:
         "goal": "a 1 GiB zip bomb refused (exit 2) with peak RSS under 500 MB",
         "goal_met": bomb["exit"] == 2 and (bomb["peak_rss_mb"] or 1e9) < 500,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    write_result(args.out, result)
     print(f"validate: {result['validate_fit']}; predict: {result['predict_fit']}")
     print(f"wrote {args.out}")
 

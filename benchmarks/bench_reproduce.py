@@ -1,7 +1,8 @@
 """Wall time of ``brakedist reproduce`` per profile, stage by stage.
 
 Runs the reproduction (simulating the default data set unless ``--data`` is given) and
-writes benchmarks/results/reproduce_<profile>.json with the stage timings that
+writes benchmarks/results/reproduce_<profile>_<cpu>.json (``<cpu>``: ``amx``, ``avx2``, ...;
+``--estimate``: reproduce_paper_estimate.json) with the stage timings that
 ``reproduce`` records itself, the machine, and whether the profile's goal is met
 (default: within 20 minutes on 2 cores; quick: within 2 minutes; paper: no goal on a
 CPU, it is meant for a GPU). ``--existing RUN`` reads the timings of a run already made
@@ -28,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _provenance import RESULTS, cpu_tag, write_result
+
 from brakedist.runfolder import ReproductionFolder
 
 GOALS_S = {"quick": 120.0, "default": 1500.0}  # issue 7: the default profile in 25 min
@@ -44,9 +47,8 @@ def main() -> None:
 
     if args.estimate:
         record = estimate(args.profile, args.data)
-        out = args.out or Path(__file__).parent / "results" / f"reproduce_{args.profile}.json"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(record, indent=2) + "\n")
+        out = args.out or RESULTS / f"reproduce_{args.profile}_estimate.json"
+        write_result(out, record)
         print(json.dumps(record, indent=2))
         return
     if args.existing:
@@ -86,9 +88,8 @@ def main() -> None:
         "goal_met": None if goal is None else bool(wall <= goal),
         "headline": results.get("headline", {}),
     }
-    out = args.out or Path(__file__).parent / "results" / f"reproduce_{args.profile}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=2) + "\n")
+    out = args.out or RESULTS / f"reproduce_{args.profile}_{cpu_tag()}.json"
+    write_result(out, record)
     print(json.dumps(record, indent=2))
 
 

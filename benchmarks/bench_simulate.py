@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy
+from _provenance import write_result
 
 GOAL_S = 120.0
 
@@ -70,8 +71,7 @@ def main() -> None:
             "goal_s": GOAL_S,
             "goal_under_2_minutes": bool(best < GOAL_S),
         }
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        write_result(args.out, result)
         print(json.dumps(result, indent=2))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _provenance import write_result
 
 OUT = Path(__file__).parent / "results" / "stream.json"
 BIN = Path(sys.executable).parent / "brakedist"
@@ -259,9 +260,8 @@ def main() -> None:
         "note": "2 shared CPU cores, OMP_NUM_THREADS=1 for the stream; the generator and the "
         "stream share the cores, so latencies are upper bounds",
     }
-    from brakedist.io import write_json
 
-    write_json(a.out, res)
+    write_result(a.out, res)
 
 
 if __name__ == "__main__":

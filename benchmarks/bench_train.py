@@ -8,7 +8,8 @@ reported apart). In the same run: a 2048-square ``torch.matmul`` in fp32 and bf1
 threads, in GFLOP/s, and each model's achieved FLOP rate (3x the forward multiply-adds x 2
 per window) as a share of the peak of its precision. Also the default precision
 ``resolve_precision`` picks per model on this device. Results go to
-benchmarks/results/train.json. Wall times on a shared machine are noisy upper bounds.
+benchmarks/results/train_<cpu>.json (``amx``, ``avx2``, ...). Wall times on a shared
+machine are noisy upper bounds.
 
 Run: ``.venv/bin/python benchmarks/bench_train.py [--quick] [--compile] [--models a,b]``
 """
@@ -25,6 +26,7 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from _provenance import RESULTS, cpu_tag, write_result
 
 MODELS = ("resnet2d", "resnet1d", "specnet", "physnet", "resnet1d_gap", "linear")
 
@@ -114,13 +116,13 @@ def main() -> None:
         "--out",
         type=Path,
         default=None,
-        help="default results/train.json "
-        "(train_quick.json with --quick, so a smoke run keeps the real figures)",
+        help="default results/train_<cpu>.json, <cpu> one of amx, avx512, avx2 "
+        "(train_quick_<cpu>.json with --quick, so a smoke run keeps the real figures)",
     )
     args = ap.parse_args()
     if args.out is None:
-        name = "train_quick.json" if args.quick else "train.json"
-        args.out = Path(__file__).parent / "results" / name
+        name = f"train_quick_{cpu_tag()}.json" if args.quick else f"train_{cpu_tag()}.json"
+        args.out = RESULTS / name
     from brakedist.models.registry import list_models
     from brakedist.train.fit import resolve_precision
 
@@ -204,8 +206,7 @@ def main() -> None:
         "default_precision": {m: resolve_precision("auto", m, "cpu") for m in models},
         "note": "shared 2-core machine: wall times are noisy upper bounds",
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    write_result(args.out, result)
     print(json.dumps({"peaks": peaks, "speedup": speedup}, indent=1))
 
 

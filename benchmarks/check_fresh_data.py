@@ -6,12 +6,12 @@ on a new data set (seed N, car seed N: another car and other sessions) whose fol
 scored on 100 fresh sessions of that car (seed N + 1000), beside the nominal-speed table,
 the oracle and aeon's MiniRocket; and one set at speeds never trained on (17 and 23 mph,
 car seed N). No CNN rows: they are the default profile's business. Writes
-benchmarks/results/fresh_data_check.json.
+benchmarks/results/fresh_car_<seeds>.json.
 
 Run: ``.venv/bin/python benchmarks/check_fresh_data.py [--seeds 1 2] [--speed-channel]``
 (~6 min a seed on 2 cores). ``--speed-channel``: the sets carry a CAN speed channel, so the
 fresh rows gain ``measured_speed`` (a speed sensor alone) and ``ordertrack+speed`` (the
-tracker fused with it); written to ``fresh_data_check_speed.json``.
+tracker fused with it); written to ``fresh_car_<seeds>_speed_channel.json``.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from _provenance import RESULTS, write_result
 
 
 def _unseen_speeds(seed: int, tmp: Path) -> dict:
@@ -77,12 +78,13 @@ def main() -> None:
         type=Path,
         default=None,
         help="JSON to write (default: "
-        "results/fresh_data_check.json, or fresh_data_check_speed.json)",
+        "results/fresh_car_<seeds>.json, or fresh_car_<seeds>_speed_channel.json)",
     )
     args = ap.parse_args()
     if args.out is None:
-        name = "fresh_data_check_speed.json" if args.speed_channel else "fresh_data_check.json"
-        args.out = Path(__file__).parent / "results" / name
+        seeds = "_".join(map(str, args.seeds))
+        name = f"fresh_car_{seeds}{'_speed_channel' if args.speed_channel else ''}.json"
+        args.out = RESULTS / name
 
     from brakedist.experiments import profiles as P
     from brakedist.experiments import reproduce as R
@@ -131,8 +133,7 @@ def main() -> None:
             }
         )
         print(json.dumps(record["runs"][-1], indent=1), flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(record, indent=2) + "\n")
+    write_result(args.out, record)
 
 
 if __name__ == "__main__":

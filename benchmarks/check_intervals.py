@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _provenance import write_result
 
 from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
@@ -29,7 +30,6 @@ from brakedist.deploy import guards
 from brakedist.deploy.conformal import LEVELS, coverage, fit_calibration, level_key
 from brakedist.deploy.runtime import load_predictor
 from brakedist.experiments.runs import load_run, split_for
-from brakedist.io import write_json
 
 OUT = Path(__file__).parent / "results" / "intervals.json"
 
@@ -194,7 +194,7 @@ def main() -> None:
         "seconds": time.perf_counter() - t0,
         "note": "wall time on 2 shared cores: an upper bound",
     }
-    write_json(a.out, res)
+    write_result(a.out, res)
     for s, d in summary.items():
         print(
             s,

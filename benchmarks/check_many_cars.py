@@ -1,12 +1,12 @@
-"""The order tracker on many cars no choice was made on: how often each issue-7 goal holds.
+"""The order tracker on many cars no choice was made on: how often each goal holds.
 
-``ordertrack``'s settings were chosen on car seeds 0 and 3 and, from stop 17, 8 and 30-32
-(README "Which data is which"); ``check_fresh_data.py`` reports on car 1. This script
+``ordertrack``'s settings were chosen on car seeds 0, 3, 8 and 30-32
+(docs/evaluation.md, "Which data is which"); ``check_fresh_data.py`` reports on car 1. This script
 draws more cars (car seeds 11 to 25 by default, no setting chosen on them) and, for each:
 simulates the default protocol's 50 sessions (seed N, car seed N), fits one tracker on all
 of them (as a user deploying it would; ``reproduce``'s fresh table averages five fold
 trackers of 40 sessions instead), once with the shipped settings and once with the settings before
-(``BEFORE``: stop 18's tracker, whose coarse speed is a ridge regression on band levels and
+(``BEFORE``: the tracker at 0faa522, whose coarse speed is a ridge regression on band levels and
 whose weak matches fall back to it even where the surfaces' templates agree), and scores 100 fresh
 sessions of the same car (seed N + 1000), on windows that do not overlap, beside the
 nominal-speed table and the oracle fitted on the same training windows.
@@ -15,15 +15,15 @@ Per car it records the MAE and its ratios, the speed RMSE against truth.csv, tha
 split into a common scale error and the rest (``speed_scale``), the tracker's own stated
 standard error of the scale (``scale_se``), the training sessions' nominal column's
 mean log error against truth.csv (what a scale pinned by that column's mean would be off
-by), and the speed figures the tracker would give with its scale pinned as before stop 23
+by), and the speed figures the tracker would give with its scale pinned as before 1e509fe
 (``trimmed_mean_pin``: the column's 20 %-trimmed mean instead of ``nominal_scale``'s
 fitted-shape location; the same fit, its fine speeds rescaled by the two pins' ratio).
 The summary says on how many cars each goal holds.
 
 Run: ``.venv/bin/python benchmarks/check_many_cars.py [--cars 11 12 ...]
 [--train-per-surface 25] [--out JSON]`` (~2.5 min a car on 2 quiet cores). Writes
-benchmarks/results/many_cars.json after every car; a rerun keeps the cars already there
-that were made with the same training size and tracker settings.
+benchmarks/results/ordertrack_cars_<seeds>.json after every car; a rerun keeps the cars
+already there that were made with the same training size and tracker settings.
 """
 
 from __future__ import annotations
@@ -37,13 +37,14 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+from _provenance import RESULTS, cars_label, write_result
 
 from brakedist.models.ordertrack.config import OrderTrackConfig
 
-# The tracker before stop 19: the coarse speed from a ridge regression (not the nearest
+# The tracker at 0faa522: the coarse speed from a ridge regression (not the nearest
 # training windows, ``coarse_k``) and no agreement of the surfaces' templates (``agree_tol``).
 BEFORE = OrderTrackConfig(agree_tol=0.0, coarse_k=0)
-BEFORE_WHAT = "stop 18's tracker (agree_tol=0, coarse_k=0)"
+BEFORE_WHAT = "the tracker at 0faa522 (agree_tol=0, coarse_k=0)"
 
 
 def true_speed_fit(train, fresh, tte, surfaces: list[str]) -> float:
@@ -170,7 +171,8 @@ def summary(cars: list[dict]) -> dict:
         "cars": len(cars),
         "ratio_to_oracle": {"mean": float(ratio.mean()), "max": float(ratio.max())},
         "cars_at_most_1.15x_oracle": int(np.sum(ratio <= 1.15)),
-        # exact speeds, distance fitted on the same training sessions (absent before stop 23)
+        # exact speeds, distance fitted on the same training sessions (absent from files
+        # written before 2edd880)
         "true_speed_fit_to_oracle_mean": float(
             np.mean([c.get("true_speed_fit_to_oracle", np.nan) for c in cars])
         ),
@@ -225,11 +227,12 @@ def main() -> None:
     ap.add_argument(
         "--out",
         type=Path,
-        default=Path(__file__).parent / "results" / "many_cars.json",
-        help="JSON to write",
+        default=None,
+        help="JSON to write (default results/ordertrack_cars_<seeds>.json)",
     )
     args = ap.parse_args()
-    from brakedist.io import write_json
+    if args.out is None:
+        args.out = RESULTS / f"ordertrack_cars_{cars_label(args.cars)}.json"
 
     record = {
         "what": __doc__.split("\n")[0],
@@ -261,7 +264,7 @@ def main() -> None:
         record["cars"].sort(key=lambda c: args.cars.index(c["car_seed"]))
         record["summary"] = summary(record["cars"])
         record["total_s"] = round(sum(c["seconds"] for c in record["cars"]), 1)
-        write_json(args.out, record)  # atomic
+        write_result(args.out, record)  # atomic
     print(json.dumps(record.get("summary"), indent=1))
 
 

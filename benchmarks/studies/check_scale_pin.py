@@ -11,17 +11,21 @@ car 61), and records the pin's error against the known factor, for the estimate 
 mean), with the stated standard error beside the errors' spread. No tracker is fitted: this
 is the pin alone, the floor a tracker whose speeds are exact up to the factor would reach.
 
-Run: ``.venv/bin/python benchmarks/check_scale_pin.py [--seeds 200] [--noise 0 0.002 0.01]
+Run: ``.venv/bin/python benchmarks/studies/check_scale_pin.py [--seeds 200] [--noise 0 0.002 0.01]
 [--sessions-per-surface 25] [--out JSON]`` (about 1 min on 2 cores). Writes
-benchmarks/results/scale_pin.json.
+benchmarks/studies/results/scale_pin_200_cars.json.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
+from _provenance import write_result  # noqa: E402
 
 
 def draws(n_seeds: int, per_surface: int):
@@ -39,7 +43,6 @@ def draws(n_seeds: int, per_surface: int):
 
 
 def main() -> None:
-    from brakedist.io import write_json
     from brakedist.models.ordertrack.scale import pin_scale
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -54,7 +57,7 @@ def main() -> None:
     ap.add_argument("--sessions-per-surface", type=int, default=25)
     ap.add_argument("--boot-seeds", type=int, default=40, help="seeds whose stated SE is computed")
     ap.add_argument(
-        "--out", type=Path, default=Path(__file__).parent / "results" / "scale_pin.json"
+        "--out", type=Path, default=Path(__file__).parent / "results" / "scale_pin_200_cars.json"
     )
     args = ap.parse_args()
     factor = 1.03  # the tracker's speeds read 3 % slow before the pin
@@ -87,7 +90,7 @@ def main() -> None:
         }
         rows.append(row)
         print(row, flush=True)
-    write_json(
+    write_result(
         args.out,
         {
             "what": __doc__.split("\n")[0],

@@ -22,19 +22,21 @@ Per tyre it also records the vehicle check
 surfaces' windows, one vehicle's, and the MAE with it applied beside the table's: where the
 check says refit, every window falls back to the coarse speed.
 
-Run: ``.venv/bin/python benchmarks/check_tyre_change.py [--cars 0 3 8] [--out JSON]``
-(about 3 min a car on 2 cores; writes benchmarks/results/tyre_change.json).
+Run: ``.venv/bin/python benchmarks/studies/check_tyre_change.py [--cars 0 3 8] [--out JSON]``
+(about 3 min a car on 2 cores; writes benchmarks/studies/results/tyre_change_cars_<cars>.json).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
+import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
+from _provenance import STUDY_RESULTS, cars_label, write_result  # noqa: E402
 
 TRAINED_PITCHES, TRAINED_RADIUS_M = 67, 0.323
 TYRES = {
@@ -135,9 +137,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cars", type=int, nargs="+", default=[0, 3, 8])
     ap.add_argument("--per-surface", type=int, default=15, help="test sessions per surface")
-    ap.add_argument(
-        "--out", type=Path, default=Path(__file__).parent / "results" / "tyre_change.json"
-    )
+    ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     cars = []
     for car in args.cars:
@@ -167,15 +167,13 @@ def main() -> None:
         "what": "per surface: ood share, the unflagged windows' speed error, MAE; per tyre: "
         "the vehicle check over both surfaces and the MAE with it; "
         "trained on the tyre of 67 pitches and 0.323 m, tested on others",
-        "command": "benchmarks/check_tyre_change.py --cars "
+        "command": "benchmarks/studies/check_tyre_change.py --cars "
         + " ".join(map(str, args.cars))
         + f" --per-surface {args.per_surface}",
         "cars": cars,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(rec, indent=1))
-    os.replace(tmp, args.out)
+    name = f"tyre_change_cars_{cars_label(args.cars)}.json"
+    write_result(args.out or STUDY_RESULTS / name, rec)
 
 
 if __name__ == "__main__":

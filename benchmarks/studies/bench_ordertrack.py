@@ -8,8 +8,8 @@ protocol's data set (car 0, simulated into a temporary folder): the fit on all 5
 windows, prediction of a batch, and prediction one window at a time (what a stream does),
 and checks that both give the same speeds, flags and distances.
 
-Run: ``.venv/bin/python benchmarks/bench_ordertrack.py [--rounds 2] [--out JSON]``
-(about 4 min on 2 cores; writes benchmarks/results/ordertrack.json).
+Run: ``.venv/bin/python benchmarks/studies/bench_ordertrack.py [--rounds 2] [--out JSON]``
+(about 4 min on 2 cores; writes benchmarks/studies/results/ordertrack_fft_vs_direct.json).
 """
 
 from __future__ import annotations
@@ -18,18 +18,24 @@ import argparse
 import json
 import os
 import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
+from _provenance import write_result  # noqa: E402
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds per method")
     ap.add_argument(
-        "--out", type=Path, default=Path(__file__).parent / "results" / "ordertrack.json"
+        "--out",
+        type=Path,
+        default=Path(__file__).parent / "results" / "ordertrack_fft_vs_direct.json",
     )
     args = ap.parse_args()
     import brakedist.models.ordertrack.logspec as logspec
@@ -74,7 +80,7 @@ def main() -> None:
     rec = {
         "what": "ordertrack fit (50 sessions' windows) and prediction, shift_scores by FFT vs "
         "shift by shift, interleaved rounds in one run; best of the rounds",
-        "command": f"benchmarks/bench_ordertrack.py --rounds {args.rounds}",
+        "command": f"benchmarks/studies/bench_ordertrack.py --rounds {args.rounds}",
         "machine": {
             "cpus": os.cpu_count(),
             "processor": platform.processor() or platform.machine(),
@@ -93,10 +99,7 @@ def main() -> None:
         "measured side by side",
     }
     print(json.dumps({"speedup_fft": rec["speedup_fft"], "same_result": rec["same_result"]}))
-    from brakedist.io import write_json
-
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    write_json(args.out, rec)  # atomic
+    write_result(args.out, rec)
 
 
 if __name__ == "__main__":

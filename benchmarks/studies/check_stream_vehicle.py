@@ -14,8 +14,8 @@ share, and the MAE of the lines whose window lies in a constant-speed span (what
 is made for) with the check and without it (``--no-vehicle-check``), beside the offline
 check's figures on the same sessions (``check_dataset``).
 
-Run: ``.venv/bin/python benchmarks/check_stream_vehicle.py [--cars 49 50 51] [--out JSON]``
-(about 5 min a car on 2 cores; writes benchmarks/results/stream_vehicle.json).
+Run: ``.venv/bin/python benchmarks/studies/check_stream_vehicle.py [--cars 49 50 51] [--out JSON]``
+(about 5 min a car on 2 cores; writes benchmarks/studies/results/stream_vehicle_cars_<seeds>.json).
 """
 
 from __future__ import annotations
@@ -23,11 +23,15 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 from check_tyre_change import train_set, tyre_sets
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
+from _provenance import STUDY_RESULTS, cars_label, write_result  # noqa: E402
 
 PER_SURFACE = 8
 
@@ -109,9 +113,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cars", type=int, nargs="+", default=[49, 50, 51])
     ap.add_argument("--per-surface", type=int, default=PER_SURFACE, help="sessions a surface")
-    ap.add_argument(
-        "--out", type=Path, default=Path(__file__).parent / "results" / "stream_vehicle.json"
-    )
+    ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     cars = []
     for car in args.cars:
@@ -131,15 +133,13 @@ def main() -> None:
         "what": "brakedist stream model.npz over whole simulated sessions, shuffled into one "
         "drive per tyre: the vehicle check's verdict line by line, and the MAE of the lines "
         "inside constant-speed spans with and without it; trained on 67 pitches, 0.323 m",
-        "command": "benchmarks/check_stream_vehicle.py --cars "
+        "command": "benchmarks/studies/check_stream_vehicle.py --cars "
         + " ".join(map(str, args.cars))
         + f" --per-surface {args.per_surface}",
         "cars": cars,
     }
-    from brakedist.io import write_json
-
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    write_json(args.out, rec)  # atomic
+    out = args.out or STUDY_RESULTS / f"stream_vehicle_cars_{cars_label(args.cars)}.json"
+    write_result(out, rec)
 
 
 if __name__ == "__main__":

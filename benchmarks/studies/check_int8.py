@@ -9,14 +9,15 @@ Variants (``--variants``; ``+`` joins options):
 - ``ends``: the first and last product left in float (``keep_ends_float``);
 - ``all``: every training window calibrates, not the export's 128.
 
-Results: benchmarks/results/int8.json (the goal: within 0.1 ft of float, issue 8).
+Results: benchmarks/studies/results/int8_calibrations.json (the goal: within 0.1 ft of float).
 
-Run: ``nice .venv/bin/python benchmarks/check_int8.py --runs RUN ... [--variants ...]``
+Run: ``nice .venv/bin/python benchmarks/studies/check_int8.py --runs RUN ... [--variants ...]``
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -27,9 +28,11 @@ from brakedist.deploy.onnx_graph import onnx_bytes
 from brakedist.deploy.quantize import METHOD, PERCENTILE, quantize_int8
 from brakedist.deploy.runtime import TorchPredictor
 from brakedist.experiments.runs import load_run
-from brakedist.io import write_json
 
-OUT = Path(__file__).parent / "results" / "int8.json"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
+from _provenance import write_result  # noqa: E402
+
+OUT = Path(__file__).parent / "results" / "int8_calibrations.json"
 DEFAULT_VARIANTS = ["minmax", "percentile", "percentile+ends", "minmax+all", "percentile+all"]
 
 
@@ -106,7 +109,7 @@ def main() -> None:
     }
     res["seconds"] = time.perf_counter() - t0
     res["note"] = "2 shared cores: quantize_seconds are upper bounds"
-    write_json(a.out, res)
+    write_result(a.out, res)
 
 
 if __name__ == "__main__":

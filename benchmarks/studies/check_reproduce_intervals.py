@@ -7,11 +7,11 @@ run), from what the folder holds: the CNN fold runs' test predictions (predictio
 checkpoints, ``ordertrack``'s saved fold models, the references refitted per fold, the
 ensemble of ours; MiniRocket is not saved, so it is left out. The folder is only read
 (its fresh set must be the one its protocol names, else the script stops). Writes
-benchmarks/results/reproduce_intervals.json and, in ``--out``, results.json with the
+benchmarks/studies/results/reproduce_intervals_default.json and, in ``--out``, results.json with the
 ``intervals`` section, intervals_fresh.csv and report.html (runs/, sweep/ and fresh_data/
 linked to RUN's).
 
-Run: ``nice .venv/bin/python benchmarks/check_reproduce_intervals.py RUN --out DIR``
+Run: ``nice .venv/bin/python benchmarks/studies/check_reproduce_intervals.py RUN --out DIR``
 (a few minutes on 2 shared cores for the default profile: the CNNs predict the fresh set).
 """
 
@@ -22,6 +22,7 @@ import dataclasses
 import json
 import os
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -37,11 +38,13 @@ from brakedist.experiments.reproduce import _ensemble
 from brakedist.experiments.results import headline_of
 from brakedist.experiments.runs import RunSpec, reference_predictions, split_for
 from brakedist.experiments.schema import Results, plain
-from brakedist.io import write_json
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.runfolder import ReproductionFolder
 
-OUT = Path(__file__).parent / "results" / "reproduce_intervals.json"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
+from _provenance import write_result  # noqa: E402
+
+OUT = Path(__file__).parent / "results" / "reproduce_intervals_default.json"
 
 
 def _link_fresh(src: Path, dest: Path, cfg) -> None:
@@ -139,12 +142,12 @@ def main() -> None:
     from brakedist.report import write_report  # matplotlib: only here
 
     write_report(out)
-    write_json(
+    write_result(
         OUT,
         {
             "run": str(run),
             "profile": res["profile"],
-            "command": f"benchmarks/check_reproduce_intervals.py {run} --out {out}",
+            "command": f"benchmarks/studies/check_reproduce_intervals.py {run} --out {out}",
             "seconds": {"oof": t_oof, "fresh_predictions": t_fresh, "stage": t_stage},
             "intervals": typed.to_dict()["intervals"],
         },
