@@ -8,7 +8,7 @@ STAMP   := $(VENV)/.installed
 OUT     ?= runs/demo
 PROFILE ?= default
 
-.PHONY: demo test test-slow test-browser lint bench clean
+.PHONY: demo test test-slow test-browser lint docs bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -35,8 +35,13 @@ test-browser: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[dev,browser]'
 	MPLBACKEND=Agg $(BIN)/pytest -q -m browser || [ $$? -eq 5 ]
 
+# The documentation site (MkDocs, Material, mkdocstrings) into site/; --strict: a broken link,
+# a missing page or a docstring the API pages cannot read fails the build.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache site

@@ -81,9 +81,9 @@ def test_check_vehicle_reads_a_data_set_with_the_model_of_a_reproduction(quick_r
     assert text.exit_code == 0 and "windows" in text.output and "threshold 25%" in text.output
 
 
-def test_readme_tracker_example_runs(quick_reproduction, tmp_path, monkeypatch, capsys):
-    """The README's order-tracker example, exactly as shown, on a reproduction's tracker
-    (RUN) and its fresh sessions' windows (X)."""
+def test_docs_tracker_example_runs(quick_reproduction, tmp_path, monkeypatch, capsys):
+    """The order-tracker example of docs/ordertrack.md, exactly as shown, on a
+    reproduction's tracker (RUN) and its fresh sessions' windows (X)."""
     import re
     from pathlib import Path
 
@@ -91,14 +91,14 @@ def test_readme_tracker_example_runs(quick_reproduction, tmp_path, monkeypatch, 
 
     out, code, _ = quick_reproduction
     assert code == 0
-    readme = Path(__file__).resolve().parents[1] / "README.md"
-    section = readme.read_text().split("## Python API", 1)[1].split("\n## ", 1)[0]
-    block = re.findall(r"```python\n(.*?)```", section, flags=re.S)[1]
+    page = Path(__file__).resolve().parents[1] / "docs" / "ordertrack.md"
+    section = page.read_text().split("## Using it", 1)[1].split("\n## ", 1)[0]
+    (block,) = re.findall(r"```python\n(.*?)```", section, flags=re.S)
     (tmp_path / "RUN").symlink_to(out)
     monkeypatch.chdir(tmp_path)
     ds = load_dataset(out / "fresh_data")
     X = gather(ds, build_windows(ds, range(ds.n_sessions), 6288, hop=6288))
-    exec(compile(block, str(readme), "exec"), {"__name__": "__readme__", "X": X})
+    exec(compile(block, str(page), "exec"), {"__name__": "__docs__", "X": X})
     share, refit = capsys.readouterr().out.split()
     assert 0 <= float(share) <= 1 and refit in ("True", "False", "None")
 

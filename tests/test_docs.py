@@ -1,0 +1,59 @@
+"""The documentation cannot drift: the CLI page is generated, the benchmarks are indexed and
+every stored result says where it came from."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+PROVENANCE = {"commit", "date", "cpu", "python", "torch", "command"}
+CPU_FLAGS = {"avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
+
+
+def _module(path: Path):
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_cli_page_is_the_cli():
+    gen = _module(ROOT / "docs" / "gen_cli.py")
+    text = gen.render()
+    assert (ROOT / "docs" / "cli.md").read_text() == text, "run python docs/gen_cli.py"
+    for name in ("simulate", "train", "evaluate", "predict", "stream", "export", "calibrate"):
+        assert f"## brakedist {name}\n" in text and f"Usage: brakedist {name}" in text
+
+
+def test_the_benchmarks_index_lists_every_script():
+    index = (BENCH / "README.md").read_text()
+    scripts = [p for p in [*BENCH.glob("*.py"), *BENCH.glob("studies/*.py")]]
+    scripts = [p.name for p in scripts if not p.name.startswith("_")]
+    assert len(scripts) >= 15
+    assert [s for s in scripts if f"`{s}" not in index] == []
+
+
+def test_every_result_file_says_where_it_came_from():
+    files = [*BENCH.glob("results/*.json"), *BENCH.glob("studies/results/*.json")]
+    assert len(files) >= 30
+    for path in files:
+        prov = json.loads(path.read_text())["provenance"]
+        assert PROVENANCE <= set(prov), path.name
+        assert set(prov["cpu"]["flags"]) == CPU_FLAGS and prov["cpu"]["model"], path.name
+        assert prov["command"].startswith(("python ", "unknown")), path.name
+
+
+def test_the_provenance_header_measures_this_machine(tmp_path):
+    prov = _module(BENCH / "_provenance.py")
+    out = prov.write_result(tmp_path / "r.json", {"figure": 1.5, "provenance": "stale"})
+    rec = json.loads(out.read_text())
+    assert list(rec) == ["provenance", "figure"] and rec["figure"] == 1.5
+    head = rec["provenance"]
+    assert PROVENANCE <= set(head) and set(head["cpu"]["flags"]) == CPU_FLAGS
+    assert head["date"].endswith("Z") and head["command"].startswith("python ")
+    assert prov.cars_label([0, 1, 49, 50, 51]) == "0_1_49-51"
+    assert prov.cars_label([26, 27, 28, 29, 33, 34, 35]) == "26-29_33-35"
+    assert prov.cpu_tag() in {"amx", "avx512_bf16", "avx512", "avx2", "cpu"}
