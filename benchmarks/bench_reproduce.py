@@ -87,6 +87,9 @@ def main() -> None:
         "goal_s": goal,
         "goal_met": None if goal is None else bool(wall <= goal),
         "headline": results.get("headline", {}),
+        # the fresh-session table (every model on sessions no choice was made on): the
+        # README's results table is generated from it (benchmarks/readme_table.py)
+        "fresh": results.get("fresh"),
     }
     out = args.out or RESULTS / f"reproduce_{args.profile}_{cpu_tag()}.json"
     write_result(out, record)

@@ -7,7 +7,7 @@ each session's exact speed: nominal + its conditions stream's uniform draw, +-2 
 simulating any signal, hands the pin the exact speeds (optionally with a per-session
 reading noise, as the tracker's speeds carry: 0.18-0.19 % on tuning cars 0 and 3, 1.1 % on
 car 61), and records the pin's error against the known factor, for the estimate shipped
-(``pin_scale``: the errors' shape fitted) and the one before stop 23 (their 20 %-trimmed
+(``pin_scale``: the errors' shape fitted) and the one before it (1e509fe; their 20 %-trimmed
 mean), with the stated standard error beside the errors' spread. No tracker is fitted: this
 is the pin alone, the floor a tracker whose speeds are exact up to the factor would reach.
 
