@@ -202,7 +202,7 @@ def test_readme_python_example_runs(
     text = README.read_text()
     section = text.split("## Python API", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
-    assert len(blocks) == 2, "the Python API section holds the estimator's and the tracker's"
+    assert len(blocks) == 1, "the Python API section is one example (the tracker's: docs/)"
     monkeypatch.chdir(tmp_path)
     # In this process (torch is loaded already): the code exactly as the README shows it.
     exec(compile(blocks[0], str(README), "exec"), {"__name__": "__readme__"})
