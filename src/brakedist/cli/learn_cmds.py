@@ -113,7 +113,7 @@ def train(
     precision: str = typer.Option(
         "auto",
         help="(auto | 32 | bf16) 32: fp32; bf16: bf16 autocast (Lightning's "
-        "bf16-mixed); auto: per model and device, as measured (README 'Training speed').",
+        "bf16-mixed); auto: per model and device, as measured (docs/training.md).",
     ),
     devices: int = typer.Option(
         1, help="Data-parallel processes (GPUs, or CPU processes); the batch stays global."

@@ -1,4 +1,4 @@
-"""The data contract (DESIGN section 2): the facts every reader and writer shares.
+"""The data contract (README "Data layout"): the facts every reader and writer shares.
 
 ```
 DATASET/
@@ -233,7 +233,7 @@ def norm_surface(value: str) -> str:
     return v if v in SURFACES else "unknown"
 
 
-# ---- windows: equal spans, 50 % overlap (DESIGN section 1) ---------------------------
+# ---- windows: equal spans, 50 % overlap (the paper's) ----------------------------------
 
 
 def _hop(L: int, hop: int | None) -> int:

@@ -1,4 +1,4 @@
-"""Train / validation / test splits (DESIGN section 4).
+"""Train / validation / test splits (docs/evaluation.md).
 
 Two protocols, both always reported:
 

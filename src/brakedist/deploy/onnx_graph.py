@@ -15,7 +15,7 @@ parity check, <= 1e-3 ft against the untouched torch module, is the proof):
 
 Measured by benchmarks/bench_inference.py (resnet1d, batch 256, one thread, fractions of a
 one-core sgemm beside it): 35 % as plain 1D, ~48 % with a Squeeze around each conv,
-~70 % with the stacks in 2D and BN folded (shared cores; see the README's table).
+~70 % with the stacks in 2D and BN folded (shared cores; benchmarks/results/inference.json).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ PRODUCTS = ("Conv", "Gemm", "MatMul")
 METHODS = ("minmax", "percentile", "entropy")
 #: The export's: on resnet2d, MinMax moved the MAE by +0.157 ft on a quick-profile run and
 #: the 99.999th percentile by +0.074 ft; on a run of another seed -0.082 / -0.069 ft; on two
-#: default-profile runs both stayed within 0.01 ft (README "int8", on the runs' test windows).
+#: default-profile runs both stayed within 0.01 ft (docs/deployment.md, on the runs' test windows).
 METHOD, PERCENTILE = "percentile", 99.999
 
 

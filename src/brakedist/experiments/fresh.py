@@ -1,6 +1,6 @@
 """Fresh sessions, the order tracker's rows, bootstrap intervals and the robustness table.
 
-Fifty sessions are too few to steer by (DESIGN section 4), so every session-protocol fold
+Fifty sessions are too few to steer by (docs/evaluation.md), so every session-protocol fold
 model is also scored on a large fresh set of the *same car* (another ``--seed``, the same
 ``--car-seed``) that no training, selection or tuning touched. Intervals are a bootstrap
 over fresh sessions (windows of one session are correlated, so sessions are resampled).

@@ -158,7 +158,7 @@ def _asphalt() -> SurfaceParams:
         macro_rms_m=0.25e-3,  # L: MPD ~0.6 mm dense-graded asphalt (rms ~ MPD/2.4)
         macro_min_m=0.5e-3,  # texture band 0.5-50 mm [PIARC macrotexture definition]
         macro_max_m=50e-3,
-        mu_mean=0.80,  # dry asphalt ABS stop: 0.70-0.85 [DESIGN sources]
+        mu_mean=0.80,  # dry asphalt ABS stop: 0.70-0.85 [published ranges, which differ]
     )
 
 
@@ -177,7 +177,7 @@ def _concrete() -> SurfaceParams:
         macro_rms_m=0.08e-3,  # L: broom-drag microtexture between tines
         macro_min_m=0.5e-3,
         macro_max_m=20e-3,
-        mu_mean=0.86,  # dry concrete ABS stop: 0.80-0.90 [DESIGN sources]
+        mu_mean=0.86,  # dry concrete ABS stop: 0.80-0.90 [published ranges, which differ]
     )
 
 
@@ -189,12 +189,12 @@ class PowertrainParams:
     final_drive: float = 3.07  # L
     upshift_mph: tuple[tuple[float, float], ...] = (
         (6.0, 9.0),  # 1-2, L
-        (13.0, 17.0),  # 2-3, light throttle [DESIGN]
-        (18.0, 23.0),  # 3-4, light throttle [DESIGN]
+        (13.0, 17.0),  # 2-3, light throttle [typical]
+        (18.0, 23.0),  # 3-4, light throttle [typical]
         (28.0, 33.0),  # 4-5, L
         (38.0, 43.0),  # 5-6, L
     )
-    converter_slip: tuple[float, float] = (0.01, 0.04)  # gears 1-3 [DESIGN: a few %]
+    converter_slip: tuple[float, float] = (0.01, 0.04)  # gears 1-3 [typical: a few %]
     idle_rpm: tuple[float, float] = (650.0, 750.0)  # L
     order2_g: float = 0.004  # L: 2nd-order shaking at the windshield at 1500 rpm, g
     order2_axes: tuple[float, float, float] = (0.3, 0.6, 1.0)  # L
@@ -206,10 +206,10 @@ class PowertrainParams:
 class BrakeParams:
     """Emergency stop with ABS, from brake light on to standstill."""
 
-    lag_s: tuple[float, float] = (0.05, 0.15)  # brake light -> decel onset [DESIGN], L
+    lag_s: tuple[float, float] = (0.05, 0.15)  # brake light -> decel onset, L
     rise_s: tuple[float, float] = (0.15, 0.35)  # linear rise to full decel, L
     mu_sigma: float = 0.035  # L: trial-to-trial friction scatter (tyre/pad temperature)
-    abs_hz: tuple[float, float] = (2.0, 15.0)  # ABS modulation frequency [DESIGN]
+    abs_hz: tuple[float, float] = (2.0, 15.0)  # ABS modulation frequency [typical]
     abs_depth: tuple[float, float] = (0.05, 0.2)  # L: relative decel ripple
     reading_sigma_ft: float = 0.35  # L: parallax and frame timing of the video reading
 

@@ -32,7 +32,7 @@ class ProtocolConfig:
         seed: the data set's seed; same seed, same bytes.
         car_seed: the seed of what is drawn once per car (the tyre's pitch sequence, its
             tread wear); None means ``seed``. ``seed=7, car_seed=0`` gives fresh sessions of the
-            default data set's car; another car seed is another car (DESIGN section 4).
+            default data set's car; another car seed is another car (docs/evaluation.md).
         speed_channel: record a CAN wheel-based vehicle speed per session, written as
             data_entry.csv's ``measured_speed_mph`` (:mod:`speedometer`); off by default,
             and every other byte is the same either way.

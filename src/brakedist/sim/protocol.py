@@ -111,7 +111,7 @@ def speedometer_seed(cfg: ProtocolConfig, index: int) -> np.random.SeedSequence:
 def draw_set_speed_mps(plan, cfg: ProtocolConfig, rc: np.random.Generator) -> float:
     """The session's exact set speed, m/s: its nominal speed plus a uniform draw within the
     protocol's tolerance. The first draw of the conditions stream (``session_seeds``' first),
-    so it can be drawn without simulating anything else (``benchmarks/check_scale_pin.py``).
+    so it can be drawn without simulating anything else (``benchmarks/studies/check_scale_pin.py``).
 
     Args:
         plan: the schedule row.

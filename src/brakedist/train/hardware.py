@@ -12,8 +12,8 @@ from brakedist.train.config import TrainConfig
 
 # bf16 autocast pays on a CPU with AMX / AVX512-BF16 for the convolution-heavy nets, where
 # its accuracy was measured too (benchmarks/bench_train.py on quiet cores of this project's
-# 2-core Xeon: resnet2d 7.2x, resnet1d 1.7x; the small nets gain ~1.1x; README "Training
-# speed"). Measured on shared cores, resnet1d had looked no faster in bf16.
+# 2-core Xeon: resnet2d 7.2x, resnet1d 1.7x; the small nets gain ~1.1x; docs/training.md).
+# Measured on shared cores, bf16 looks no faster: compare quiet timings only.
 _BF16_ON_CPU = frozenset({"resnet2d", "resnet1d"})
 
 
@@ -52,7 +52,7 @@ def trainer_kwargs(cfg: TrainConfig, model_name: str) -> dict[str, Any]:
     """The Trainer's accelerator, devices, strategy, precision and determinism for ``cfg``.
 
     ``accelerator="auto"``: a GPU where one is visible (CUDA path unverified on a GPU in
-    this project: see README), else the CPU. Deterministic kernels: required on CPU;
+    this project: see docs/training.md), else the CPU. Deterministic kernels: required on CPU;
     on CUDA ``warn`` (``torch.use_deterministic_algorithms(True, warn_only=True)``), as
     some CUDA kernels have no deterministic version. Several devices: our own samplers
     shard the data (``use_distributed_sampler=False``), and on GPUs BatchNorm statistics are

@@ -13,7 +13,7 @@
 
 Each run logs ``train_l1`` and ``val_l1`` (ft) per epoch, the learning rate, and the
 module's hyperparameters. ``version_N`` counts up: a ``--resume`` logs into a new version.
-Without a logger (the default) fit() writes only its own ``curves.csv``, as before.
+Without a logger (the default) fit() writes only its own ``curves.csv``.
 """
 
 from __future__ import annotations
