@@ -7,7 +7,7 @@ as it exits (``ru_maxrss`` from ``wait4`` would include the forking parent's ima
   (2.3-147 MB of CSV);
 - ``predict`` of a quick linear run on the same session CSVs;
 - ``validate`` of a data set whose sessions zip holds a 1 GiB member (5.5 MB on disk): the
-  issue's bound is a refusal under 500 MB.
+  goal is a refusal under 500 MB.
 
 The slope (MB of peak RSS per MB of CSV) says what a bigger file costs; the intercept is
 the interpreter and its imports. Results go to benchmarks/results/memory.json.

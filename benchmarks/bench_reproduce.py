@@ -33,7 +33,7 @@ from _provenance import RESULTS, cpu_tag, write_result
 
 from brakedist.runfolder import ReproductionFolder
 
-GOALS_S = {"quick": 120.0, "default": 1500.0}  # issue 7: the default profile in 25 min
+GOALS_S = {"quick": 120.0, "default": 1500.0}  # the default profile's goal: 25 min on 2 cores
 
 
 def main() -> None:

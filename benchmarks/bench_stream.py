@@ -10,7 +10,7 @@ the row that completes the hop to the line's serialisation) and samples the stre
 process's RSS from /proc every few seconds. ``cpu_ms`` (the stream's own CPU time in the
 hop) tells computing from waiting for a shared core.
 
-Goals (issue 8): p99 latency < 10 % of the hop (12.6 ms at L = 6288, 25 kHz); RSS flat.
+Goals: p99 latency < 10 % of the hop (12.6 ms at L = 6288, 25 kHz); RSS flat.
 
 Run: ``nice .venv/bin/python benchmarks/bench_stream.py [--model M ...] [--seconds 3600]``.
 Without ``--model`` a small specnet run is trained (quick preset) and exported to ONNX in a
