@@ -10,7 +10,7 @@ the row that completes the hop to the line's serialisation) and samples the stre
 process's RSS from /proc every few seconds. ``cpu_ms`` (the stream's own CPU time in the
 hop) tells computing from waiting for a shared core.
 
-Goals (issue 8): p99 latency < 10 % of the hop (12.6 ms at L = 6288, 25 kHz); RSS flat.
+Goals: p99 latency < 10 % of the hop (12.6 ms at L = 6288, 25 kHz); RSS flat.
 
 Run: ``nice .venv/bin/python benchmarks/bench_stream.py [--model M ...] [--seconds 3600]``.
 Without ``--model`` a small specnet run is trained (quick preset) and exported to ONNX in a
@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _provenance import write_result
 
 OUT = Path(__file__).parent / "results" / "stream.json"
 BIN = Path(sys.executable).parent / "brakedist"
@@ -259,9 +260,8 @@ def main() -> None:
         "note": "2 shared CPU cores, OMP_NUM_THREADS=1 for the stream; the generator and the "
         "stream share the cores, so latencies are upper bounds",
     }
-    from brakedist.io import write_json
 
-    write_json(a.out, res)
+    write_result(a.out, res)
 
 
 if __name__ == "__main__":
