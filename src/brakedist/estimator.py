@@ -292,6 +292,17 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             self.__dict__.pop(name, None)
         return self
 
+    @classmethod
+    def _load_tracker(cls, path: str | os.PathLike) -> BrakeDistanceRegressor:
+        from brakedist.models.ordertrack import OrderTracker  # a tracker's file: its reader
+
+        tracker = OrderTracker.load(path)
+        self = cls(model=tracker.name, sample_rate=tracker.sample_rate)
+        self.tracker_ = tracker
+        self.surfaces_ = list(tracker.surfaces)
+        self.length_ = int(tracker.window_length)
+        return self
+
     def _set_fitted(self, ckpt: dict[str, Any], path: str | os.PathLike) -> None:
         # Only what predicting needs: Lightning's loop and optimiser state would triple
         # the file and mean nothing once training is over.
@@ -321,6 +332,8 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             NotFittedError: before ``fit`` or ``load``.
             InputError: bad shape, values or window length.
         """
+        if not hasattr(self, "tracker_") and not hasattr(self, "module_"):
+            raise NotFittedError("this BrakeDistanceRegressor is not fitted: call fit or load")
         x = _check_x(X)
         if hasattr(self, "tracker_"):
             if x.shape[2] < self.tracker_.window_length // 2:
@@ -329,8 +342,6 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
                     f"{self.tracker_.window_length}"
                 )
             return np.asarray(self.tracker_.predict(x, measured_speed_mph), np.float64)
-        if not hasattr(self, "module_"):
-            raise NotFittedError("this BrakeDistanceRegressor is not fitted: call fit or load")
         if measured_speed_mph is not None:
             raise InputError(f"model {self.model!r} is a network: it takes no measured speed")
         return predict(self.module_, x).astype(np.float64)
@@ -340,11 +351,12 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
     def save(self, path: str | os.PathLike) -> Path:
         """Write the fitted model to one file (atomically), readable by ``load``.
 
-        The file is a brakedist checkpoint: ``brakedist predict FILE.ckpt SESSION`` and
-        ``evaluate`` read it too.
+        A network's is a brakedist checkpoint, a tracker's its ``model.npz`` (no pickle);
+        ``brakedist predict FILE SESSION`` reads either.
 
         Args:
-            path: destination, conventionally ``*.ckpt``.
+            path: destination, conventionally ``*.ckpt`` (a network) or ``*.npz`` (a
+                tracker).
 
         Returns:
             The path written.
@@ -352,6 +364,10 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         Raises:
             NotFittedError: before ``fit`` or ``load``.
         """
+        if hasattr(self, "tracker_"):  # a tracker's own file (numpy.savez and JSON)
+            path = Path(path)
+            self.tracker_.save(path)
+            return path
         if not hasattr(self, "checkpoint_"):
             raise NotFittedError("this BrakeDistanceRegressor is not fitted: nothing to save")
         meta = dict(self.checkpoint_[META_KEY])
@@ -375,6 +391,8 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             InputError: not a brakedist model file, a damaged one, or one that holds code
                 (refused before anything in it runs).
         """
+        if _is_zip(path):  # a tracker's model.npz (a checkpoint is a torch zip too: named so)
+            return cls._load_tracker(path)
         ckpt = read_model_file(path)
         meta = ckpt[META_KEY]
         est = meta.get(ESTIMATOR_KEY)
@@ -406,6 +424,11 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             self.best_epoch_ = int(best["epoch"]) if _is_num(best.get("epoch")) else -1
         self.n_epochs_ = len(hist) if isinstance(hist, list) else 0
         return self
+
+
+def _is_zip(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a tracker's ``.npz`` (by name: a torch checkpoint is a zip too)."""
+    return Path(path).suffix == ".npz"
 
 
 def _is_num(v: Any) -> bool:

@@ -115,6 +115,20 @@ def speed_rmse_mph(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> fl
     return float(np.sqrt(np.mean((np.asarray(speed_mps) - vt) ** 2)) / MPH)
 
 
+def _check_surfaces(ds: Dataset, train: WindowTable, spec: RunSpec) -> None:
+    """One line naming the surface, where the fold leaves a tracker too few sessions of it."""
+    have = {s: 0 for s in sorted(set(ds.surfaces.tolist()))}
+    for s in np.unique(train.session).tolist():
+        have[ds.entries[s].surface] += 1
+    for surface, n in have.items():
+        if n < 2:
+            raise InputError(
+                f"the {spec.protocol} split's fold {spec.fold} leaves {n} training session(s) "
+                f"on {surface}; a tracker needs at least 2 a surface: record more {surface} "
+                "sessions (or drop the surface)"
+            )
+
+
 def train_tracker(
     spec: RunSpec, out: Path, length: int, ds: Dataset | None, reuse: bool, progress: bool
 ) -> dict:
@@ -151,8 +165,9 @@ def train_tracker(
             return {**json.loads(folder.metrics_json.read_text()), "reused": True}
         except (OSError, ValueError):
             pass  # unreadable metrics: fit it again
-    write_json(folder.run_json, meta)
     train = union_tables(split.train, split.val)
+    _check_surfaces(ds, train, spec)
+    write_json(folder.run_json, meta)
     t0 = time.perf_counter()
     tracker = fit_windows(spec.model, ds, train, config=config)
     seconds = time.perf_counter() - t0

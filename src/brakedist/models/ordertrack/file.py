@@ -10,6 +10,8 @@ version than this release reads is refused in one line.
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from dataclasses import asdict
 from pathlib import Path
 
@@ -91,7 +93,12 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
         cfg = OrderTrackConfig(
             **{k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items()}
         )
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+    except (
+        OSError, EOFError, ValueError, KeyError, TypeError, AttributeError,
+        zipfile.BadZipFile, zlib.error,
+    ) as err:  # fmt: skip
+        # EOFError: an empty or truncated file (Click would print "Aborted." for it);
+        # BadZipFile, zlib.error: a damaged zip (a flipped bit fails its CRC or inflation)
         raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
     _check_settings(meta, cfg, path)
     _check_state(state, cfg, path)
