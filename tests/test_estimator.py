@@ -204,8 +204,12 @@ def test_readme_python_example_runs(
     blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
     assert len(blocks) == 1, "the Python API section is one example (the tracker's: docs/)"
     monkeypatch.chdir(tmp_path)
-    # In this process (torch is loaded already): the code exactly as the README shows it.
-    exec(compile(blocks[0], str(README), "exec"), {"__name__": "__readme__"})
+    # In this process (torch is loaded already): the code exactly as the README shows it;
+    # it turns metadata routing on, which is scikit-learn's global setting: restored after.
+    import sklearn
+
+    with sklearn.config_context():
+        exec(compile(blocks[0], str(README), "exec"), {"__name__": "__readme__"})
     out = capsys.readouterr().out
     assert re.search(r"MAE on held-out sessions: \d+\.\d ft", out), out
-    assert (tmp_path / "specnet.ckpt").is_file() and (tmp_path / "data/small").is_dir()
+    assert (tmp_path / "ordertrack.npz").is_file() and (tmp_path / "data/small").is_dir()

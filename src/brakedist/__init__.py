@@ -4,8 +4,9 @@ The Python API::
 
     import brakedist
     ds = brakedist.load_dataset("data/default")
-    X, y, groups = brakedist.windows(ds, 6288)
-    est = brakedist.BrakeDistanceRegressor(model="specnet").fit(X, y, groups=groups)
+    X, y, _ = brakedist.windows(ds, 6288)
+    meta = brakedist.window_metadata(ds, 6288)  # sessions, surfaces, nominal speeds
+    est = brakedist.BrakeDistanceRegressor(model="ordertrack").fit(X, y, **meta)
 
 Names are resolved on first access (PEP 562), so ``import brakedist`` stays cheap: torch
 and Lightning load only with the estimator.
@@ -23,13 +24,21 @@ _LAZY = {
     "BrakeDistanceRegressor": "brakedist.estimator",
     "load_dataset": "brakedist.data.dataset",
     "windows": "brakedist.api",
+    "window_metadata": "brakedist.api",
     "simulate": "brakedist.api",
 }
 
-__all__ = ["BrakeDistanceRegressor", "__version__", "load_dataset", "simulate", "windows"]
+__all__ = [
+    "BrakeDistanceRegressor",
+    "__version__",
+    "load_dataset",
+    "simulate",
+    "window_metadata",
+    "windows",
+]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; never run
-    from brakedist.api import simulate, windows
+    from brakedist.api import simulate, window_metadata, windows
     from brakedist.data.dataset import load_dataset
     from brakedist.estimator import BrakeDistanceRegressor
 

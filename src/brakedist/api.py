@@ -1,8 +1,10 @@
 """The Python API's helpers beside the estimator: data set to arrays, and simulation.
 
 ``brakedist.windows(ds, length)`` gives ``(X, y, groups)`` in aeon's layout for
-:class:`~brakedist.estimator.BrakeDistanceRegressor`; ``brakedist.simulate`` writes a
-data set from physics (the ``brakedist simulate`` command).
+:class:`~brakedist.estimator.BrakeDistanceRegressor`, ``brakedist.window_metadata(ds,
+length)`` the same windows' metadata that a tracker fits on (as ``fit``'s keyword
+arguments, or scikit-learn's routed ``params``); ``brakedist.simulate`` writes a data set
+from physics (the ``brakedist simulate`` command).
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ import numpy as np
 from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
+from brakedist.models.contract import window_meta
 from brakedist.sim import ProtocolConfig, simulate_dataset
 
-__all__ = ["simulate", "windows"]
+__all__ = ["simulate", "window_metadata", "windows"]
 
 
 def windows(
@@ -42,6 +45,28 @@ def windows(
         ds = load_dataset(ds, progress=False, min_window=length)
     table = build_windows(ds, range(ds.n_sessions), int(length), hop)
     return gather(ds, table), labels_for(ds, table), table.session.copy()
+
+
+def window_metadata(
+    ds: Dataset | str | os.PathLike, length: int = PAPER_LENGTH, hop: int | None = None
+) -> dict[str, np.ndarray]:
+    """The metadata of :func:`windows`' windows (the same windows, in the same order).
+
+    Args:
+        ds: a loaded data set, or the path of one (loaded, quietly).
+        length: window length in samples.
+        hop: step between window starts; None means ``length // 2``.
+
+    Returns:
+        ``{"groups", "surface", "speed_mph"}`` and ``measured_speed_mph`` where every
+        session has one: ``est.fit(X, y, **meta)``, or ``params=meta`` in scikit-learn's
+        cross-validation with metadata routing on.
+    """
+    if not isinstance(ds, Dataset):
+        ds = load_dataset(ds, progress=False, min_window=length)
+    meta = window_meta(ds, build_windows(ds, range(ds.n_sessions), int(length), hop))
+    fields = ("groups", "surface", "speed_mph", "measured_speed_mph")
+    return {k: getattr(meta, k) for k in fields if getattr(meta, k) is not None}
 
 
 def simulate(
