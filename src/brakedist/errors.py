@@ -73,3 +73,20 @@ class BrakedistWarning(UserWarning):
 
     The CLI prints it as one ``warning: ...`` line on stderr.
     """
+
+
+class PeerFailure(Exception):
+    """Another process of a distributed training stopped, so this one stops too.
+
+    The CLI prints ``str(err)`` as one ``error:`` line where there is one (empty where the
+    failing process printed its own line) and exits with ``exit_code``: the failing
+    process's own status where it is known (2: bad input), else 1.
+
+    Args:
+        message: what happened, or "".
+        exit_code: the exit status to end with.
+    """
+
+    def __init__(self, message: str = "", exit_code: int = 1):
+        self.exit_code = int(exit_code)
+        super().__init__(_cut(" ".join(str(message).split()), MAX_MESSAGE_CHARS))

@@ -1,6 +1,9 @@
 """The Typer application and the one wrapper every command goes through.
 
-Exit status: 0 success, 2 bad input or usage (one line on stderr), 1 internal fault.
+Exit status: 0 success, 2 bad input or usage (one line on stderr), 1 internal fault. A
+rank of a distributed training that stops because another rank failed ends with that
+rank's status (:class:`~brakedist.errors.PeerFailure`), adding a line only where the
+failing rank could not print its own.
 
 Errors the data layer did not anticipate still reach the user as one line: an ``OSError``
 (a full disk, a folder that vanished) names the path and the reason, and a
@@ -18,7 +21,7 @@ from typing import Any
 import typer
 
 from brakedist import __version__
-from brakedist.errors import BrakedistWarning, InputError, excerpt
+from brakedist.errors import BrakedistWarning, InputError, PeerFailure, excerpt
 
 app = typer.Typer(
     name="brakedist",
@@ -89,6 +92,10 @@ def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callabl
             except InputError as err:
                 typer.echo(f"error: {err}", err=True)
                 raise typer.Exit(2) from None
+            except PeerFailure as err:  # another rank of a distributed training failed
+                if str(err):
+                    typer.echo(f"error: {err}", err=True)
+                raise typer.Exit(err.exit_code) from None
             except OSError as err:
                 typer.echo(_os_error_line(err), err=True)
                 raise typer.Exit(2) from None
