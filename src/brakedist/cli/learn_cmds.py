@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -15,6 +14,7 @@ from rich.table import Table
 from brakedist.cli.app import command
 from brakedist.errors import InputError
 from brakedist.io import json_text, write_json
+from brakedist.ranks import is_main_process
 
 # Each command imports what it runs inside its body: the owners load torch, Lightning or
 # the data layer, which `brakedist --help` and the other commands must not pay for.
@@ -166,8 +166,8 @@ def train(
     spec.resolved_length()  # unknown model -> exit 2 before any loading
     check_logger(logger)  # an unknown or missing logger too
     metrics = train_run(spec, out, resume=resume, progress=not quiet, logger=logger)
-    # Under DDP launched per process (ddp, torchrun, SLURM) every rank gets here: one prints.
-    if int(os.environ.get("RANK", os.environ.get("SLURM_PROCID", "0"))) == 0:
+    # Under a distributed launch (ddp, torchrun, SLURM) every rank gets here: rank 0 prints.
+    if is_main_process():
         _show_metrics(metrics, as_json)
 
 

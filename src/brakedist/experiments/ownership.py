@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import shutil
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from filelock import FileLock, Timeout
 
 from brakedist.errors import InputError
 from brakedist.io import check_writable, ensure_dir
+from brakedist.ranks import undone_on_abort
 from brakedist.runfolder import RunFolder
 
 #: The lock file a process writing a run folder holds (``flock``: freed if it dies).
@@ -29,7 +30,8 @@ def own_folder(out: str | Path, *, keep_on_failure: bool = False) -> Iterator[Pa
     On an exception the entries this call created are removed (the folder too, if this
     call created it) and a ``run.json`` it replaced is put back, so a failed run leaves
     nothing half written. An interrupt (Ctrl-C, a kill) keeps everything: a killed
-    ``train`` resumes from its last checkpoint.
+    ``train`` resumes from its last checkpoint. A process ended by
+    :func:`brakedist.ranks.abort` (another rank of its training failed) is undone too.
 
     Args:
         out: the folder.
@@ -59,11 +61,13 @@ def own_folder(out: str | Path, *, keep_on_failure: bool = False) -> Iterator[Pa
         ) from None
     except OSError as err:
         raise InputError(f"cannot lock the folder ({err.strerror})", out) from None
+    undo = lambda: _undo(out, created, before, old_meta)  # noqa: E731
     try:
-        yield out
+        with nullcontext() if keep_on_failure else undone_on_abort(undo):
+            yield out
     except Exception:
         if not keep_on_failure:
-            _undo(out, created, before, old_meta)
+            undo()
         raise
     finally:
         lock.release()

@@ -32,6 +32,7 @@ from brakedist.experiments.scoring import (
     write_predictions,
 )
 from brakedist.io import write_json, write_text_atomic
+from brakedist.ranks import is_main_process
 from brakedist.runfolder import RunFolder
 
 # Names other modules import from here: the folder lock and the scoring now live in
@@ -135,8 +136,13 @@ def train_run(
         logger: a Lightning logger for the training (``csv``, ``tensorboard``,
             ``mlflow``; :mod:`brakedist.train.loggers`), or None.
 
+    Under a distributed launch (torchrun, SLURM, Lightning's ``ddp`` launcher) every rank
+    calls this alike: rank 0 owns the folder (its lock, run.json, the scores), the other
+    ranks train their share, write nothing and return an empty dict (``reuse`` is for one
+    process: ``reproduce`` runs there).
+
     Returns:
-        The test metrics (also written to out/metrics.json).
+        The test metrics (also written to out/metrics.json); {} on a rank other than 0.
 
     Raises:
         InputError: a bad spec or data set; a logger that is unknown or not installed; an
@@ -154,6 +160,8 @@ def train_run(
     # The data set as an absolute, resolved path: run.json must mean the same from any
     # working directory (a relative "./d" would name another data set elsewhere).
     spec = replace(spec, dataset=str(Path(spec.dataset).resolve()))
+    if not is_main_process():  # no lock, no progress: rank 0 holds and shows them
+        return _train_run(spec, Path(out), length, ds, resume, False, False, logger, main=False)
     with own_folder(out, keep_on_failure=resume or reuse) as folder:
         return _train_run(spec, folder, length, ds, resume, reuse, progress, logger)
 
@@ -200,8 +208,10 @@ def _train_run(
     reuse: bool,
     progress: bool,
     logger: str | None,
+    main: bool = True,
 ) -> dict:
-    """train_run's body, inside the run folder's lock."""
+    """train_run's body, inside the run folder's lock (``main``; the other ranks train
+    only)."""
     # Lightning loads only when a model trains (runs also serves the reference rows).
     from brakedist.train.checkpoint import load_checkpoint, predict
     from brakedist.train.config import TrainConfig
@@ -218,15 +228,16 @@ def _train_run(
     norm = Normalizer.fit(ds, split.sessions("train").tolist())
     # The spec's seed fixes the split and, unless overrides name another, the training.
     cfg = TrainConfig.from_preset(spec.preset, **{"seed": spec.seed, **spec.overrides})
-    meta = _run_meta(spec, length, cfg, ds)
-    state = same_run(out, meta) if reuse else None
-    if state == "done":
-        try:
-            return {**json.loads(RunFolder(out).metrics_json.read_text()), "reused": True}
-        except (OSError, ValueError):
-            state = None  # unreadable metrics: train it again
-    resume = resume or state == "interrupted"
-    write_json(RunFolder(out).run_json, meta)
+    if main:
+        meta = _run_meta(spec, length, cfg, ds)
+        state = same_run(out, meta) if reuse else None
+        if state == "done":
+            try:
+                return {**json.loads(RunFolder(out).metrics_json.read_text()), "reused": True}
+            except (OSError, ValueError):
+                state = None  # unreadable metrics: train it again
+        resume = resume or state == "interrupted"
+        write_json(RunFolder(out).run_json, meta)
     result = fit(
         spec.model,
         (gather(ds, train_table), labels_for(ds, train_table)),
@@ -242,6 +253,8 @@ def _train_run(
         progress=progress,
         logger=logger,
     )
+    if not main:
+        return {}
     module, _ = load_checkpoint(result.best_checkpoint)
     pred = predict(module, gather(ds, split.test))
     m = score(ds, split.test, pred)

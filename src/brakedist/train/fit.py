@@ -29,6 +29,7 @@ from lightning.pytorch.callbacks import (
 from torch.utils.data import DataLoader
 
 from brakedist.errors import InputError
+from brakedist.ranks import is_main_process
 from brakedist.train.batches import EpochSeededSampler, EvalBatches, WindowArrays
 from brakedist.train.callbacks import (
     CURVE_FIELDS,
@@ -41,6 +42,7 @@ from brakedist.train.callbacks import (
 )
 from brakedist.train.checkpoint import AtomicCheckpointIO, read_checkpoint
 from brakedist.train.config import TrainConfig
+from brakedist.train.ddp import run_fit, strategy_for
 from brakedist.train.hardware import cpu_has_bf16, fp32_head, resolve_precision, trainer_kwargs
 from brakedist.train.loggers import check_logger, make_logger
 from brakedist.train.module import BrakeRegressor
@@ -136,19 +138,29 @@ def fit(
         resume: continue from ``out_dir/last.ckpt`` (an InputError if it is missing).
         progress: show Lightning's info lines and model summary (on stderr), and a
             progress bar when stderr is a terminal (on stderr: stdout is for results).
+            Only rank 0 of a distributed training shows them.
         callbacks: extra Lightning callbacks (tests use one to simulate an interruption).
         logger: a Lightning logger writing under ``out_dir`` (``csv``, ``tensorboard``,
             ``mlflow``: see :mod:`brakedist.train.loggers`), or None (curves.csv only).
+
+    Under a distributed launch (torchrun, SLURM, or Lightning's ``ddp`` launcher: see
+    :mod:`brakedist.ranks`) every rank calls ``fit`` alike; only rank 0 writes to
+    ``out_dir``, and every rank returns once all of them are done.
 
     Returns:
         A ``FitResult``.
 
     Raises:
-        InputError: bad arrays, unknown model, ``resume`` without a last checkpoint, or a
-            logger that is unknown or not installed.
+        InputError: bad arrays, unknown model, ``resume`` without a last checkpoint, a
+            logger that is unknown or not installed, or settings that disagree with the
+            launcher that started the ranks.
+        PeerFailure: another rank of a distributed training failed or could not be
+            reached (:func:`brakedist.train.ddp.run_fit`).
     """
     t0 = time.perf_counter()
     out = Path(out_dir)
+    main = is_main_process()
+    progress = progress and main
     check_logger(logger)
     _check_arrays("training", train, length)
     _check_arrays("validation", val, length)
@@ -165,7 +177,8 @@ def fit(
                 file=last_path,
             )
         ckpt_path = str(last_path)
-    out.mkdir(parents=True, exist_ok=True)
+    if main:  # rank 0 owns the folder; under torchrun the others may start before it
+        out.mkdir(parents=True, exist_ok=True)
 
     # The checkpoint records the precision trained with, not "auto".
     device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -247,12 +260,19 @@ def fit(
         # Spawned processes receive the module's tensors through shared memory; the default
         # file-descriptor passing fails in some containers ("unable to resize file").
         torch.multiprocessing.set_sharing_strategy("file_system")
+    kw = trainer_kwargs(cfg, model_name)
+    if "strategy" in kw:
+        kw["strategy"] = strategy_for(cfg, kw["strategy"], quiet=not progress)
     with quiet_lightning(not progress):
-        trainer = pl.Trainer(**trainer_kwargs(cfg, model_name), **common)
-        trainer.fit(module, train_dl, val_dl, ckpt_path=ckpt_path)
+        trainer = pl.Trainer(**kw, **common)
+        run_fit(trainer, module, train_dl, val_dl, ckpt_path=ckpt_path)
 
-    # From curves.csv, not the module: under ddp_spawn this process's module never trained.
-    hist = read_curves(curves_path) if curves_path.is_file() else []
+    # Rank 0 from curves.csv, not the module: under ddp_spawn this process's module never
+    # trained. The other ranks read no run file (on several machines it may not be theirs).
+    if main:
+        hist = read_curves(curves_path) if curves_path.is_file() else []
+    else:
+        hist = list(module.history)
     if not hist:
         raise InputError("training ran no epoch", file=out)
     vals = [r["val_l1"] for r in hist]
