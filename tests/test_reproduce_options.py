@@ -1,4 +1,5 @@
-"""brakedist reproduce --devices: the option reaches every training, as train --devices does."""
+"""brakedist reproduce --devices: the option reaches every training, as train --devices does
+(each training spawning its processes), and a distributed launcher is refused."""
 
 from __future__ import annotations
 
@@ -69,14 +70,16 @@ def test_reproduce_passes_devices_to_the_trainer(tiny_dataset, tmp_path, monkeyp
     if devices == 1:  # as train: the default leaves the runs' overrides as they were
         assert seen["sweep"] == prof.sweep_overrides
         assert spec.overrides == prof.models[0].overrides
-    else:
-        assert seen["sweep"] == {**prof.sweep_overrides, "devices": devices}
-        assert spec.overrides == {**prof.models[0].overrides, "devices": devices}
+    else:  # each training spawns its processes from the one running the reproduction
+        scale = {"devices": devices, "strategy": "ddp_spawn"}
+        assert seen["sweep"] == {**prof.sweep_overrides, **scale}
+        assert spec.overrides == {**prof.models[0].overrides, **scale}
     # The trainer's own config takes it as `train --devices` sets it.
     from brakedist.train.config import TrainConfig
 
     cfg = TrainConfig.from_preset(spec.preset, **spec.overrides)
     assert cfg.devices == devices
+    assert cfg.strategy == ("auto" if devices == 1 else "ddp_spawn")
 
 
 def test_reproduce_cli_devices_reaches_reproduce(tmp_path, monkeypatch):
@@ -139,3 +142,22 @@ def test_reproduce_speed_channel_simulates_the_default_set_with_it(tmp_path, mon
     args = ["reproduce", "--profile", "quick", "--quiet", "--out", str(tmp_path / "c")]
     assert runner.invoke(app, [*args, "--speed-channel"]).exit_code == 0
     assert got["speed_channel"] is True
+
+
+@pytest.mark.parametrize(
+    "env",
+    [
+        {"TORCHELASTIC_RUN_ID": "x", "RANK": "0", "LOCAL_RANK": "0", "WORLD_SIZE": "2"},
+        {"SLURM_NTASKS": "2", "SLURM_PROCID": "1", "SLURM_JOB_NAME": "job"},
+    ],
+)
+def test_reproduce_refuses_a_distributed_launcher(tmp_path, monkeypatch, env):
+    """Under torchrun or srun every rank would run the whole reproduction: one line, exit 2,
+    before anything is written."""
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    res = runner.invoke(
+        app, ["reproduce", "--profile", "quick", "--devices", "2", "--out", str(tmp_path / "r")]
+    )
+    assert res.exit_code == 2 and "start it once" in res.output, res.output
+    assert "Traceback" not in res.output and not (tmp_path / "r").exists()

@@ -8,6 +8,7 @@ from typing import Any
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.experiments.robust import ROBUSTNESS
+from brakedist.ranks import current_launch
 
 
 @dataclass(frozen=True)
@@ -150,3 +151,30 @@ def get_profile(name: str) -> Profile:
     if name not in PROFILES:
         raise InputError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}")
     return PROFILES[name]
+
+
+def training_scale(devices: int) -> dict[str, Any]:
+    """The TrainConfig overrides that run each of a reproduction's trainings on ``devices``
+    processes ({} for one, so a run.json is as before).
+
+    A reproduction is one process: its stages read what earlier stages wrote (predictions,
+    simulated sets, the sweep), and it trains many runs in turn. So each training spawns its
+    ranks from that process (``ddp_spawn``) and the rest runs once; Lightning's ``ddp``
+    launcher, torchrun or SLURM would instead run the whole command in every rank.
+
+    Args:
+        devices: processes per training, as ``train --devices``.
+
+    Raises:
+        InputError: ``devices`` below 1, or this process started by a distributed
+            launcher (torchrun, srun: every rank would run the reproduction).
+    """
+    if devices < 1:
+        raise InputError(f"--devices must be >= 1, got {devices}")
+    launch = current_launch()
+    if launch.external:
+        raise InputError(
+            f"reproduce runs as one process and spawns --devices processes for each "
+            f"training; start it once, not under {launch.launcher or 'a launcher'}"
+        )
+    return {} if devices == 1 else {"devices": int(devices), "strategy": "ddp_spawn"}

@@ -33,7 +33,7 @@ from brakedist.experiments.fresh import (
 )
 from brakedist.experiments.intervals import interval_stage, read_oof
 from brakedist.experiments.peer import fit_peer, peer_predict
-from brakedist.experiments.profiles import ModelPlan, get_profile
+from brakedist.experiments.profiles import ModelPlan, get_profile, training_scale
 from brakedist.experiments.results import (
     FUSION_NOTE,
     LEAK_SENTENCE,
@@ -135,7 +135,8 @@ def reproduce(
         progress: progress bars and one line per finished row.
         report: write report.html at the end (when the report module is available).
         devices: data-parallel processes for every training it runs (the sweep's and the
-            models'), as ``brakedist train --devices``: the batch stays global.
+            models'), as ``brakedist train --devices``: the batch stays global; each
+            training spawns them (:func:`~brakedist.experiments.profiles.training_scale`).
         speed_channel: simulate the default set (and so its fresh set) with a CAN speed
             channel (``simulate --speed-channel``): the tables gain ``measured_speed`` and
             ``ordertrack+speed``. Only where ``data`` is None.
@@ -147,18 +148,15 @@ def reproduce(
             ``reused_runs``.
 
     Raises:
-        InputError: ``devices`` below 1 (before anything is simulated or trained).
+        InputError: ``devices`` below 1, or started by torchrun or srun (before anything
+            is simulated or trained).
     """
-    if devices < 1:
-        raise InputError(f"--devices must be >= 1, got {devices}")
+    scale = training_scale(devices)  # checked before anything is simulated or trained
     if speed_channel and data is not None:
         raise InputError(
             "--speed-channel simulates the default set with a speed channel; a given data "
             "set brings its own (data_entry.csv's measured_speed_mph)"
         )
-    # As `train --devices`: only a value other than 1 goes into the runs' overrides, so a
-    # run.json is as before otherwise.
-    scale = {} if devices == 1 else {"devices": int(devices)}
     console = Console(stderr=True, quiet=not progress)
     prof = get_profile(profile)
     out = Path(out)
