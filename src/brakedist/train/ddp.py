@@ -12,6 +12,7 @@ in one line too (:func:`run_fit`). Every wait between ranks is bounded
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -89,10 +90,17 @@ def _kill(procs: list[subprocess.Popen]) -> None:
         p.wait()
 
 
+#: What Lightning's launcher sets in this process's environment for its children (and
+#: that would make a later fit here think a launcher had started it).
+_LAUNCH_VARS = ("MASTER_ADDR", "MASTER_PORT", "NODE_RANK", "LOCAL_RANK", "WORLD_SIZE")
+
+
 class WatchedLauncher(_SubprocessScriptLauncher):
-    """Lightning's ``ddp`` launcher with the children watched by :class:`_Watch`."""
+    """Lightning's ``ddp`` launcher with the children watched by :class:`_Watch`; once they
+    are gone this process's environment is as before, so a later fit starts its own."""
 
     watch: _Watch | None = None
+    _env_before: dict[str, str | None] | None = None
 
     def launch(self, function: Any, *args: Any, trainer: pl.Trainer | None = None, **kw: Any):
         """Start the children (where no launcher did), then run ``function`` here."""
@@ -100,6 +108,7 @@ class WatchedLauncher(_SubprocessScriptLauncher):
             num_devices=self.num_processes, num_nodes=self.num_nodes
         )
         if not self.cluster_environment.creates_processes_externally:
+            self._env_before = {k: os.environ.get(k) for k in _LAUNCH_VARS}
             self._call_children_scripts()
             self.watch = _Watch(self.procs)
             self.watch.start()
@@ -128,6 +137,15 @@ class WatchedLauncher(_SubprocessScriptLauncher):
         if self.watch is not None:
             self.watch.done.set()
         _kill(self.procs)
+        self._restore_env()
+
+    def _restore_env(self) -> None:
+        for key, value in (self._env_before or {}).items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+        self._env_before = None
 
     def join_children(self) -> None:
         """Wait for the children to end (they do once training is over); a failed one, or
@@ -141,6 +159,7 @@ class WatchedLauncher(_SubprocessScriptLauncher):
             self.stop_children()
             raise PeerFailure(f"a training process did not end within {wait_s:g} s") from None
         self.watch.done.set()
+        self._restore_env()
         failed = self.watch.failed
         bad = [(i + 1, c) for i, c in enumerate(codes) if c != 0]
         if failed is None and bad:
