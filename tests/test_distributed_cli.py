@@ -42,6 +42,7 @@ TORCHRUN = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or sh
 )
 #: Seconds any one launch may take before the test fails (not hangs).
 LAUNCH_TIMEOUT_S = 240
+REPRODUCE_TIMEOUT_S = 900
 TRAIN = ["--model", "linear", "--protocol", "paper", "--preset", "quick", "--length", "1000"]
 #: Two ranks against one: float summation order only (tests/test_ddp.py measures 1e-4 ft).
 TOL_FT = 1e-3
@@ -78,15 +79,8 @@ def _env(extra: dict | None = None) -> dict:
     return env
 
 
-def _run(args: list[str], env: dict | None = None, cwd: Path | None = None):
-    return subprocess.run(
-        args,
-        capture_output=True,
-        text=True,
-        timeout=LAUNCH_TIMEOUT_S,
-        env=_env(env),
-        cwd=cwd,
-    )
+def _run(args: list[str], env: dict | None = None, timeout: float = LAUNCH_TIMEOUT_S):
+    return subprocess.run(args, capture_output=True, text=True, timeout=timeout, env=_env(env))
 
 
 def _train(data: Path, out: Path, *extra: str, env: dict | None = None, launch=()):
@@ -313,19 +307,47 @@ def test_resume_after_a_killed_two_process_run_is_bit_for_bit(tiny_dataset, tmp_
     assert mw == mk
 
 
-@pytest.mark.slow  # a few minutes: every training of the quick profile spawns two ranks
+#: ``brakedist reproduce`` with the quick profile cut to two models, one sweep length, one
+#: fold per protocol and no robustness rows: each training spawns two ranks (~20 s of
+#: imports on CPU), and the full quick profile's ~20 trainings would take 10 min or more.
+#: The command line is the user's; only the profile table is smaller.
+REPRODUCE = """
+import sys
+from dataclasses import replace
+from brakedist.cli import main
+from brakedist.experiments.profiles import PROFILES, ModelPlan
+PROFILES["quick"] = replace(
+    PROFILES["quick"],
+    paper_folds=(0,),
+    session_folds=(0,),
+    sweep_lengths=(1000,),
+    models=(
+        ModelPlan("linear", "baseline", "quick", {"epochs": 1}),
+        ModelPlan("specnet", "ours", "quick", {"epochs": 1}),
+    ),
+    robust_rows=(),
+)
+sys.argv = ["brakedist", *sys.argv[1:]]
+main()
+"""
+
+
+@pytest.mark.slow  # ~3 min on 2 cores: six trainings, each spawning two ranks
 def test_reproduce_devices_2(tiny_dataset, tmp_path):
     out = tmp_path / "rq"
     res = _run(
-        [BRAKEDIST, "reproduce", "--data", str(tiny_dataset), "--profile", "quick"]
-        + ["--fresh-sessions", "0", "--devices", "2", "--quiet", "--out", str(out)]
+        [sys.executable, "-c", REPRODUCE, "reproduce", "--data", str(tiny_dataset)]
+        + ["--profile", "quick", "--fresh-sessions", "0", "--devices", "2", "--quiet"]
+        + ["--out", str(out)],
+        timeout=REPRODUCE_TIMEOUT_S,
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert not _errors(res.stderr) and "Traceback" not in res.stderr
+    assert res.stderr.strip() == "", res.stderr[-2000:]  # --quiet holds in spawned ranks
     results = json.loads((out / "results.json").read_text())
-    assert any(r["model"] == "specnet" for r in results["rows"])
+    assert {"linear", "specnet", "ours_ensemble"} <= {r["model"] for r in results["rows"]}
     runs = list(out.rglob("run.json"))
-    assert runs
+    assert len(runs) == 6  # 2 sweep runs, 2 models x 2 protocols
     for meta in runs:  # every training ran on two spawned ranks
         cfg = json.loads(meta.read_text())["train_config"]
         assert (cfg["devices"], cfg["strategy"]) == (2, "ddp_spawn"), meta

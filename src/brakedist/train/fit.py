@@ -2,8 +2,9 @@
 
 The pieces it assembles live beside it: :mod:`~brakedist.train.batches` (windows and
 samplers), :mod:`~brakedist.train.hardware` (devices and precision),
-:mod:`~brakedist.train.callbacks` (curves.csv, the progress bar) and
-:mod:`~brakedist.train.checkpoint` (atomic, weights-only checkpoints).
+:mod:`~brakedist.train.callbacks` (curves.csv, the progress bar),
+:mod:`~brakedist.train.checkpoint` (atomic, weights-only checkpoints) and
+:mod:`~brakedist.train.ddp` (the data-parallel strategy, and its ranks' failures).
 """
 
 from __future__ import annotations
