@@ -12,7 +12,7 @@ import pytest
 
 from brakedist.deploy.conformal import fit_calibration
 from brakedist.deploy.stream import Streamer, parse_rows, run_stream
-from brakedist.errors import InputError
+from brakedist.errors import BrakedistWarning, InputError
 from brakedist.io import follow_lines
 
 FS, L = 25_000.0, 6288
@@ -73,18 +73,27 @@ def test_nan_and_malformed_rows_flag_the_windows_holding_them():
     lines = _csv_lines(sig)
     lines[1 + 2 * L] = b"%.9f,nan,0,0\n" % (2 * L / FS)  # data row 2L + 1
     lines[1 + 3 * L + 5] = b"oops,1,2\n"  # data row 3L + 6: malformed
-    recs, _ = _run(lines)
+    with pytest.warns(BrakedistWarning, match="1 of 25152 rows could not be read"):
+        recs, summary = _run(lines)
+    assert summary["malformed_rows"] == 1
     starts, want = _expected(sig)
+    held = sig.copy()
+    held[3 * L + 5] = held[3 * L + 4]  # a malformed row holds the previous row's samples
+    want_held = StandIn().predict(np.stack([held[s : s + L].T for s in starts]))
     assert len(recs) == len(starts)
-    for r, s in zip(recs, starts, strict=True):
+    for r, s, w in zip(recs, starts, want_held, strict=True):
         holds_nan = s <= 2 * L < s + L
         holds_bad = s <= 3 * L + 5 < s + L
-        assert ("nonfinite" in r["flags"]) == (holds_nan or holds_bad)
+        assert ("nonfinite" in r["flags"]) == holds_nan
         assert ("malformed" in r["flags"]) == holds_bad
         if holds_bad:
-            assert r["malformed_rows"] == [3 * L + 6]
+            assert r["malformed_rows"] == [3 * L + 6] and r["malformed_count"] == 1
+        if holds_nan:
+            assert r["estimate_ft"] is None
+        elif holds_bad:  # an estimate from the held sample, but no interval
+            assert r["estimate_ft"] == pytest.approx(w, abs=2e-3)
         if r["flags"]:
-            assert r["estimate_ft"] is None and r["interval_ft"] is None
+            assert r["interval_ft"] is None
     clean = [i for i, r in enumerate(recs) if not r["flags"]]
     assert clean  # the stream went on
     np.testing.assert_allclose([recs[i]["estimate_ft"] for i in clean], want[clean], atol=2e-3)

@@ -196,36 +196,135 @@ def check_writable(path: str | Path) -> None:
     os.unlink(probe)
 
 
+#: The longest line a stream reads, bytes (a session row is under 100); the rest of a
+#: longer one is read and dropped a piece at a time, never held.
+MAX_LINE_BYTES = 64 << 10
+#: What :func:`read_lines` and :func:`follow_lines` give in place of an over-long line: no
+#: reader takes it for a row (the NUL byte), so it counts as one unreadable row.
+OVERLONG = b"\x00over-long line\n"
+
+
+def read_lines(fh: BinaryIO, limit: int = MAX_LINE_BYTES) -> Iterator[bytes]:
+    """The lines of a binary stream, each at most ``limit`` bytes (plus its newline).
+
+    A longer line comes out as :data:`OVERLONG` at once (a reader may stop there: a header
+    of ``/dev/zero`` is refused at once), and its rest is read in pieces of ``limit`` bytes
+    and dropped when the next line is asked for: memory stays bounded whatever the input.
+
+    Args:
+        fh: a binary file object with ``readline(size)`` (``sys.stdin.buffer``).
+        limit: the longest line kept, bytes.
+    """
+    while True:
+        ln = fh.readline(limit + 1)
+        if not ln:
+            return
+        if len(ln) <= limit or ln.endswith(b"\n"):
+            yield ln
+            continue
+        yield OVERLONG
+        while True:  # drop the rest of the line
+            rest = fh.readline(limit)
+            if not rest or rest.endswith(b"\n"):
+                break
+
+
+def check_timeout(seconds: float | None, what: str = "--idle-timeout") -> float | None:
+    """A wait in seconds that ends: finite and >= 0 (None: no limit).
+
+    Raises:
+        InputError: NaN (a comparison with it is never true, so the wait would never end),
+            an infinity or a negative number.
+    """
+    if seconds is None:
+        return None
+    if not (math.isfinite(seconds) and seconds >= 0):
+        raise InputError(
+            f"{what} must be a finite number of seconds >= 0, got {seconds:g} "
+            "(leave it out to wait without end)"
+        )
+    return float(seconds)
+
+
+def _replaced(fh: BinaryIO, path) -> bool:
+    """Whether ``path`` now names another file than the one ``fh`` reads (a rename over it,
+    or a delete and create); False while nothing is at ``path``."""
+    try:
+        now = os.stat(path)
+    except OSError:
+        return False
+    mine = os.fstat(fh.fileno())
+    return (now.st_dev, now.st_ino) != (mine.st_dev, mine.st_ino)
+
+
 def follow_lines(
-    path, *, poll_s: float = 0.05, idle_timeout_s: float | None = None
+    path,
+    *,
+    poll_s: float = 0.05,
+    idle_timeout_s: float | None = None,
+    limit: int = MAX_LINE_BYTES,
 ) -> Iterator[bytes]:
-    """Lines of a file that grows (``tail -f``), complete lines only.
+    """Lines of a file that grows (``tail -F``), complete lines only.
+
+    A file truncated under the reader (a logger's ``copytruncate``) is read again from its
+    start; a file replaced at ``path`` (renamed over, or deleted and created again) is
+    opened anew once the old one is read to its end. Lines are capped as in
+    :func:`read_lines`.
 
     Args:
         path: the file.
         poll_s: wait between looks when no new line has come.
         idle_timeout_s: stop after this long without a new line (None: never).
+        limit: the longest line kept, bytes.
+
+    Raises:
+        InputError: the file cannot be opened; a timeout that is not finite and >= 0.
     """
+    idle_timeout_s = check_timeout(idle_timeout_s)
     try:
         fh = open(path, "rb")  # noqa: SIM115 - held for the generator's life
     except OSError as err:
         raise InputError(f"cannot read ({err.strerror})", file=path) from None
-    with fh:
+    try:
         part = b""
-        idle = 0.0
+        dropping = False  # inside an over-long line: its bytes are read and dropped
+        last = time.monotonic()
         while True:
-            ln = fh.readline()
-            if not ln:
-                if idle_timeout_s is not None and idle >= idle_timeout_s:
-                    if part:
-                        yield part
-                    return
-                time.sleep(poll_s)
-                idle += poll_s
-                continue
-            idle = 0.0
-            if not ln.endswith(b"\n"):  # the writer is mid-line: wait for the rest
+            ln = fh.readline(limit + 1 - len(part))
+            if ln:
+                last = time.monotonic()
+                if dropping:  # the rest of an over-long line, already given as OVERLONG
+                    dropping = not ln.endswith(b"\n")
+                    continue
                 part += ln
+                if part.endswith(b"\n"):
+                    yield part
+                    part = b""
+                elif len(part) > limit:
+                    part, dropping = b"", True
+                    yield OVERLONG
                 continue
-            yield part + ln
-            part = b""
+            # At the end of what is there: truncated, replaced, idle, or just waiting.
+            if os.fstat(fh.fileno()).st_size < fh.tell():
+                fh.seek(0)
+                part, dropping = b"", False
+                continue
+            if _replaced(fh, path):
+                try:
+                    new = open(path, "rb")  # noqa: SIM115 - held for the generator's life
+                except OSError:
+                    new = None  # gone again meanwhile: look next time
+                if new is not None:
+                    if part:  # the old file's last line, without its newline
+                        yield part
+                    fh.close()
+                    fh, part, dropping = new, b"", False
+                    last = time.monotonic()
+                    continue
+            if idle_timeout_s is not None and time.monotonic() - last >= idle_timeout_s:
+                if part:
+                    yield part
+                return
+            time.sleep(poll_s)
+    finally:
+        fh.close()

@@ -84,8 +84,12 @@ def stream_cmd(
     # ONNX Runtime or torch loads only when a stream starts: --help stays fast.
     from brakedist.deploy.runtime import load_predictor
     from brakedist.deploy.stream import Streamer, run_stream
-    from brakedist.io import follow_lines
+    from brakedist.errors import InputError
+    from brakedist.io import check_timeout, follow_lines, read_lines
 
+    check_timeout(idle_timeout)  # before the model loads: nan would never stop
+    if idle_timeout is not None and follow is None:
+        raise InputError("--idle-timeout needs --follow FILE (stdin ends when its writer does)")
     # One intra-op thread: a hop is one window (batch 1), and ONNX Runtime's thread pool
     # spinning on a shared core costs more than it gains (measured in bench_stream.py).
     pred = load_predictor(model, threads=1)
@@ -94,7 +98,7 @@ def stream_cmd(
     lines = (
         follow_lines(follow, idle_timeout_s=idle_timeout)
         if follow is not None
-        else sys.stdin.buffer
+        else read_lines(sys.stdin.buffer)
     )
     try:
         run_stream(streamer, lines, sys.stdout)

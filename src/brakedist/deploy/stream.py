@@ -9,14 +9,25 @@ length.
 
 What the stream may do, and what comes out:
 
-- a NaN or inf sample, or a malformed row (wrong field count, text): the row becomes a NaN
-  sample at its expected time; every window holding it is flagged ``nonfinite`` (a
-  malformed row adds ``malformed`` and its row number) with no estimate and no interval;
+- a NaN or inf sample (or one beyond float32's range): every window holding it is flagged
+  ``nonfinite``, with no estimate and no interval;
+- a row that cannot be read (a wrong field count, text, an empty field, a NUL byte, a time
+  that is not finite or beyond :data:`MAX_TIME_S`, a line longer than
+  :data:`brakedist.io.MAX_LINE_BYTES`): it is counted and takes its expected time and the
+  previous row's samples; every window holding it is flagged ``malformed`` with its row
+  numbers and no interval, and with no estimate either once such rows are more than
+  :data:`MAX_MALFORMED_SHARE` of the window;
+- a model output that is NaN or infinite: flagged ``nonfinite_prediction``, the estimate
+  ``null`` (every line is strict JSON);
+- the header again (files concatenated, a followed file replaced): skipped; the clock
+  going back then gives a ``clock_step`` line;
 - a gap (a step of more than 1.5 sample periods) or a clock step (time standing still or
   going back): one line flagged ``gap`` / ``clock_step`` with the row, and the buffer
   starts filling again after it (no window spans the break);
-- another sample rate, detected from the first rows: resampled (``resampled``) when close
-  (:func:`brakedist.deploy.guards.rate_ratio`), refused (InputError, exit 2) when far;
+- another sample rate, read off the first rows (:func:`estimate_rate`: a line fitted to
+  the clock's readable rows, robust to unreadable rows, a wrong time or a gap): resampled
+  (``resampled``) when close (:func:`brakedist.deploy.guards.rate_ratio`), refused
+  (InputError, exit 2) when far;
 - a header other than ``time_s,ax_g,ay_g,az_g``: refused (InputError).
 
 An ``ordertrack`` model also runs the vehicle check over the stream (``watch_vehicle``): each
@@ -30,7 +41,6 @@ thread's CPU time over the same span (the difference is time spent waiting for a
 
 from __future__ import annotations
 
-import json
 import math
 import time
 import warnings
@@ -42,12 +52,23 @@ import numpy as np
 from brakedist.deploy import guards
 from brakedist.deploy.conformal import Calibration, interval
 from brakedist.deploy.runtime import predict_with_flags
-from brakedist.errors import InputError
+from brakedist.errors import BrakedistWarning, InputError, excerpt
+from brakedist.io import MAX_LINE_BYTES, OVERLONG, json_text
 
 HEADER = b"time_s,ax_g,ay_g,az_g"
 #: Rows used to read the input's sample rate before the first window (0.08 s at 25 kHz:
 #: a clock of six decimals then gives the rate to about 1e-5).
 RATE_ROWS = 2048
+#: Readable rows on the clock's line needed to read the rate; rows are read on (up to
+#: ``RATE_ROWS_MAX``) while fewer than this have come.
+RATE_MIN_ROWS = RATE_ROWS // 2
+RATE_ROWS_MAX = 8 * RATE_ROWS
+#: Largest |time_s| a row may carry, s (about 317 years: a Unix time fits, and float64
+#: still resolves a 25 kHz period there; past it a clock's steps are lost to rounding).
+MAX_TIME_S = 1e10
+#: Share of a window's rows that may be unreadable (held from the previous row) and still
+#: give an estimate.
+MAX_MALFORMED_SHARE = 0.05
 #: Rows parsed at a time while a hop fills.
 CHUNK_ROWS = 256
 #: Relative tolerance of the stream's rate against a ratio of small integers.
@@ -64,6 +85,8 @@ def parse_rows(lines: list[bytes], first_row: int) -> tuple[np.ndarray, list[int
 
     The fast path parses the whole hop at C speed; if any line has other than four fields
     or anything but numbers, every line is parsed alone and the bad ones become NaN rows.
+    A row whose time is not finite or beyond :data:`MAX_TIME_S` is bad too (its samples
+    are not trusted either).
 
     Args:
         lines: raw lines (with or without their newline).
@@ -76,24 +99,113 @@ def parse_rows(lines: list[bytes], first_row: int) -> tuple[np.ndarray, list[int
     n = len(lines)
     if n == 0:
         return np.zeros((0, 4)), []
+    out = _parse_fast(lines)
+    if out is None:
+        out = np.full((n, 4), np.nan)
+        for i, ln in enumerate(lines):
+            parts = ln.strip().split(b",")
+            if len(parts) == 4:
+                try:
+                    out[i] = [float(p) for p in parts]
+                except ValueError:  # text, an empty field, a NUL byte: a NaN row
+                    pass
+    with np.errstate(invalid="ignore"):
+        bad_time = ~(np.abs(out[:, 0]) <= MAX_TIME_S)  # NaN too
+    # A parse failure leaves the whole row NaN; a literal NaN sample keeps its time.
+    bad = np.flatnonzero(bad_time)
+    out[bad] = np.nan
+    return out, (bad + first_row).tolist()
+
+
+def _parse_fast(lines: list[bytes]) -> np.ndarray | None:
+    """All lines at C speed, or None where any is not four plain numbers."""
     text = b"".join(lines).replace(b"\r", b"")
-    if text.count(b",") == 3 * n and all(ln.count(b",") == 3 for ln in lines):
+    n = len(lines)
+    if b"\x00" in text or text.count(b",") != 3 * n or any(ln.count(b",") != 3 for ln in lines):
+        return None
+    try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # numpy warns when the text has junk: handled
+            warnings.simplefilter("ignore")  # older numpy warns where newer raises
             v = np.fromstring(text.replace(b"\n", b","), dtype=np.float64, sep=",")
-        if v.size == 4 * n:
-            return v.reshape(n, 4), []
-    out = np.full((n, 4), np.nan)
-    bad = []
-    for i, ln in enumerate(lines):
-        parts = ln.strip().split(b",")
-        try:
-            if len(parts) != 4:
-                raise ValueError
-            out[i] = [float(p) for p in parts]
-        except ValueError:
-            bad.append(first_row + i)
-    return out, bad
+    except ValueError:  # junk in a field (numpy >= 2.3 raises)
+        return None
+    return v.reshape(n, 4) if v.size == 4 * n else None
+
+
+def estimate_rate(t: np.ndarray) -> float | None:
+    """The sample rate of consecutive rows read off their clock, robust to bad rows.
+
+    The rows' times are fitted by a line against their row index: a first line through
+    one of the longest runs of rows whose steps are near the median step, then refitted on
+    every row within 0.4 sample periods of the line until that set no longer changes; of
+    the runs tried, the line that holds the most rows wins. An unreadable row (NaN) keeps
+    its place in the count, a wrong time or a gap lies off the line, and a clock rounded
+    to a few decimals still gives the rate to its precision over the whole span.
+
+    Args:
+        t: (n,) times of consecutive rows, s (NaN where a row could not be read).
+
+    Returns:
+        The rate, Hz, or None when fewer than :data:`RATE_MIN_ROWS` rows lie on one line
+        of positive slope.
+    """
+    idx = np.flatnonzero(np.isfinite(t))
+    if idx.size < RATE_MIN_ROWS:
+        return None
+    tv = t[idx] - t[idx[0]]  # relative: a Unix clock keeps its precision
+    dt, di = np.diff(tv), np.diff(idx)
+    steps = dt[dt > 0] / di[dt > 0]
+    if steps.size == 0:
+        return None
+    p = float(np.median(steps))
+    # Runs of rows joined by steps near p: the seeds of the fit.
+    near = np.abs(dt - di * p) <= 0.5 * p
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], near.astype(np.int8), [0]])))
+    starts, stops = edges[::2], edges[1::2]  # rows starts[k] .. stops[k] are one run
+    best: tuple[int, float] | None = None
+    for k in np.argsort(starts - stops, kind="stable")[:RATE_SEEDS].tolist():
+        inl = np.zeros(idx.size, bool)
+        inl[starts[k] : stops[k] + 1] = True
+        fit = _line_fit(idx, tv, inl)
+        if fit is not None and (best is None or fit[0] > best[0]):
+            best = fit
+    if best is None or best[0] < RATE_MIN_ROWS:
+        return None
+    return 1.0 / best[1]
+
+
+#: Runs of steady steps tried as the first line of :func:`estimate_rate`.
+RATE_SEEDS = 3
+
+
+def _line_fit(idx: np.ndarray, tv: np.ndarray, inl: np.ndarray) -> tuple[int, float] | None:
+    """Grow a seed set of rows to every row on its line: ``(rows on it, slope)``."""
+    for _ in range(10):
+        x, y = idx[inl].astype(np.float64), tv[inl]
+        xm, ym = x.mean(), y.mean()
+        den = ((x - xm) ** 2).sum()
+        slope = float(((x - xm) * (y - ym)).sum() / den) if den > 0 else 0.0
+        if not slope > 0:
+            return None
+        new = np.abs(tv - (ym + slope * (idx - xm))) <= 0.4 * slope
+        if (new == inl).all():
+            break
+        inl = new
+    return int(inl.sum()), slope
+
+
+def _hold(x: np.ndarray, bad: np.ndarray, prev: np.ndarray) -> np.ndarray:
+    """Samples with each unreadable row's taken from the readable row before it.
+
+    Args:
+        x: (n, 3) samples.
+        bad: (n,) the rows that could not be read.
+        prev: (3,) the samples before ``x[0]`` (the last row written).
+    """
+    x = np.vstack([prev[None], x])
+    src = np.where(np.concatenate([[False], bad]), 0, np.arange(len(x)))
+    np.maximum.accumulate(src, out=src)
+    return x[src][1:]
 
 
 class Streamer:
@@ -130,9 +242,12 @@ class Streamer:
         self.name = name
         self.rate: float | None = None
         self.ratio: tuple[int, int] | None = None
-        self._pending: list[np.ndarray] = []  # rows before the rate is known (< RATE_ROWS)
+        self._pending: list[np.ndarray] = []  # rows before the rate is known
         self._pending_bad: list[int] = []
+        self._rate_at = RATE_ROWS  # pending rows at the next try to read the rate
         self.rows_seen = 0
+        self.n_malformed = 0  # rows that could not be read, over the whole stream
+        self.first_malformed: int | None = None
         # One prediction and one pass of the guards before the first row: the first hop's
         # latency is then the model's, not a lazy predictor's build or scipy's import.
         z = np.zeros((1, 3, self.L), dtype=np.float32)
@@ -165,11 +280,12 @@ class Streamer:
         self.since = 0  # samples since the last output
         self.last_t: float | None = None
         self.bad_rows: list[int] = []  # malformed rows still in the ring
+        self.written = False  # any row in the ring yet (the sample a malformed row holds)
 
     def need(self) -> int:
         """Rows to read before the next output is due (at least 1)."""
         if self.rate is None:
-            return max(1, RATE_ROWS - sum(len(p) for p in self._pending))
+            return max(1, self._rate_at - sum(len(p) for p in self._pending))
         if self.filled < self.n_ring:
             return self.n_ring - self.filled
         return max(1, self.n_hop - self.since)
@@ -190,17 +306,29 @@ class Streamer:
         first = self.rows_seen + 1
         rows, bad = parse_rows(lines, first)
         self.rows_seen += len(lines)
+        if bad:
+            self.n_malformed += len(bad)
+            if self.first_malformed is None:
+                self.first_malformed = bad[0]
         if self.rate is None:  # still reading the rate: hold the rows
             self._pending.append(rows)
             self._pending_bad += bad
-            got = np.concatenate(self._pending)
-            if len(got) < RATE_ROWS:
+            if sum(len(p) for p in self._pending) < self._rate_at:
                 return []
-            tt = got[:, 0][np.isfinite(got[:, 0])]
-            span = float(tt[-1] - tt[0]) if tt.size >= 2 else 0.0
-            if not span > 0:
-                raise InputError("no increasing time_s in the first rows", file=self.name)
-            self._setup((tt.size - 1) / span)
+            got = np.concatenate(self._pending)
+            self._pending = [got]
+            rate = estimate_rate(got[:, 0])
+            if rate is None:
+                if len(got) < RATE_ROWS_MAX:
+                    self._rate_at = len(got) + RATE_ROWS  # too few readable rows: read on
+                    return []
+                raise InputError(
+                    f"no steady clock in the first {len(got)} rows "
+                    f"({len(self._pending_bad)} of them unreadable): time_s must increase "
+                    "by one sample period a row",
+                    file=self.name,
+                )
+            self._setup(rate)
             rows, bad, first = got, self._pending_bad, 1
             self._pending, self._pending_bad = [], []
         return self._push(rows, first, bad, t_arrival)
@@ -209,10 +337,20 @@ class Streamer:
         """Append rows, splitting at clock breaks (one flagged line each, then a refill)."""
         period = 1.0 / self.rate
         t = rows[:, 0].copy()
-        if not np.isfinite(t).all():  # a malformed row sits at its expected time
-            for j in np.flatnonzero(~np.isfinite(t)).tolist():
-                before = t[j - 1] if j else self.last_t
-                t[j] = (before if before is not None and np.isfinite(before) else 0.0) + period
+        is_bad = np.zeros(len(t), bool)
+        if bad:
+            is_bad[np.asarray(bad) - first] = True
+            # A malformed row sits at its expected time, with the last readable samples.
+            good = np.flatnonzero(~is_bad)
+            for j in np.flatnonzero(is_bad).tolist():
+                if j:
+                    t[j] = t[j - 1] + period
+                elif self.last_t is not None:
+                    t[j] = self.last_t + period
+                else:  # the stream's first rows: counted back from the first readable one
+                    t[j] = t[good[0]] - good[0] * period if good.size else 0.0
+            last = self.buf[(self.pos - 1) % self.n_ring] if self.written else np.zeros(3)
+            rows = np.column_stack([t, _hold(rows[:, 1:], is_bad, last)])
         prev = self.last_t
         dt = np.diff(t, prepend=t[0] - period if prev is None else prev)
         brk = np.flatnonzero((dt > GAP_LIMIT * period) | (dt <= CLOCK_STEP_LIMIT * period))
@@ -249,7 +387,9 @@ class Streamer:
                 len(rows) - a, (self.n_hop - self.since) if full else (self.n_ring - self.filled)
             )
             idx = (self.pos + np.arange(take)) % self.n_ring
-            self.buf[idx] = rows[a : a + take, 1:]
+            with np.errstate(over="ignore"):  # past float32's range: inf, flagged nonfinite
+                self.buf[idx] = rows[a : a + take, 1:]
+            self.written = True
             self.tbuf[idx] = times[a : a + take]
             self.pos = (self.pos + take) % self.n_ring
             self.last_t = float(times[a + take - 1])
@@ -283,19 +423,21 @@ class Streamer:
         x = self._window()
         t_end = float(self.tbuf[(self.pos - 1) % self.n_ring])
         t_start = float(self.tbuf[self.pos % self.n_ring])
-        pred, own = np.array([np.nan]), [[]]
-        if np.isfinite(x).all():
-            pred, own = predict_with_flags(self.pred, x)
-        flags = guards.window_flags(
-            x, pred, self.calibration, self.fs, resampled=self.ratio is not None
-        )[0]
-        flags = sorted(set(flags) | set(own[0]))
         # Malformed rows still inside the window (older ones have rolled out).
         self.bad_rows = [r for r in self.bad_rows if r > row - self.n_ring]
+        pred, own = np.array([np.nan]), [[]]
+        usable = len(self.bad_rows) <= MAX_MALFORMED_SHARE * self.n_ring
+        if usable and np.isfinite(x).all():
+            pred, own = predict_with_flags(self.pred, x)
+        flags = guards.window_flags(
+            x, pred if usable else None, self.calibration, self.fs, resampled=self.ratio is not None
+        )[0]
+        flags = sorted(set(flags) | set(own[0]))
         extra = {} if self.monitor is None else {"vehicle": self.monitor.verdict()}
         if self.bad_rows:
             flags = sorted(set(flags) | {"malformed"})
             extra["malformed_rows"] = self.bad_rows[:10]
+            extra["malformed_count"] = len(self.bad_rows)
         p = float(pred[0]) if np.isfinite(pred[0]) else None
         return self._record(
             t_end,
@@ -320,20 +462,29 @@ class Streamer:
         return rec
 
 
+def _is_header(ln: bytes) -> bool:
+    return ln.strip().lstrip(b"\xef\xbb\xbf").replace(b" ", b"") == HEADER
+
+
 def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict:
     """Feed lines through a streamer and write one JSON line per output.
 
+    Unreadable rows are counted and flagged, never a stop; when any came, one
+    :class:`~brakedist.errors.BrakedistWarning` at the end says how many.
+
     Args:
         streamer: the stream's state.
-        lines: raw lines, the header first.
+        lines: raw lines, the header first (a line longer than
+            :data:`~brakedist.io.MAX_LINE_BYTES` is an unreadable row;
+            :func:`brakedist.io.read_lines` caps them as they are read).
         out: where the JSON lines go (flushed after each).
 
     Returns:
-        A summary: rows, lines written, flagged lines.
+        A summary: rows, lines written, flagged lines, malformed rows.
 
     Raises:
-        InputError: no header, a header other than the contract's, or a sample rate too far
-            from the model's.
+        InputError: no header, a header other than the contract's, no steady clock in the
+            first rows, or a sample rate too far from the model's.
     """
     it = iter(lines)
     head = next(it, None)
@@ -341,9 +492,10 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
         raise InputError(
             "empty stream: expected the header time_s,ax_g,ay_g,az_g", file=streamer.name
         )
-    if head.strip().lstrip(b"\xef\xbb\xbf").replace(b" ", b"") != HEADER:
+    if len(head) > MAX_LINE_BYTES + 2 or not _is_header(head):
+        what = "a line over the length limit" if head is OVERLONG else excerpt(head)
         raise InputError(
-            f"first line must be the header {HEADER.decode()}, got {head[:60]!r}",
+            f"first line must be the header {HEADER.decode()}, got {what}",
             file=streamer.name,
             row=0,
         )
@@ -358,13 +510,17 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
             # Taken as the line is serialised: a line cannot carry its own write time.
             rec["latency_ms"] = round((time.perf_counter() - t0) * 1e3, 3)
             rec["cpu_ms"] = round((time.thread_time() - c0) * 1e3, 3)  # without waits
-            out.write(json.dumps(rec, allow_nan=False) + "\n")
+            out.write(json_text(rec, indent=None) + "\n")  # strict: NaN would be null
             out.flush()
             n_out += 1
             n_flag += bool(rec["flags"])
 
     for ln in it:
+        if len(ln) > MAX_LINE_BYTES + 2:  # a caller's own over-long line (+ CR LF)
+            ln = OVERLONG
         if not ln.strip():
+            continue
+        if ln[:1] in b"t\xef " and _is_header(ln):  # the header again: a file concatenated
             continue
         batch.append(ln)
         # Parsed in chunks as they come: a hop's output waits only for its last chunk.
@@ -374,4 +530,17 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
             need = streamer.need()
     if batch:
         flush(batch, (time.perf_counter(), time.thread_time()))
-    return {"rows": streamer.rows_seen, "lines": n_out, "flagged_lines": n_flag}
+    if streamer.n_malformed:
+        warnings.warn(
+            f"{streamer.name}: {streamer.n_malformed} of {streamer.rows_seen} rows could not "
+            f"be read (first: row {streamer.first_malformed}); their windows are flagged "
+            "malformed",
+            BrakedistWarning,
+            stacklevel=2,
+        )
+    return {
+        "rows": streamer.rows_seen,
+        "lines": n_out,
+        "flagged_lines": n_flag,
+        "malformed_rows": streamer.n_malformed,
+    }
