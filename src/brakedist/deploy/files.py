@@ -57,6 +57,8 @@ def predict_file(
     Returns:
         ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft",
         "flags", "interval_ft"}], "median_ft"}``: the same for every kind of model file.
+        A prediction that is not finite is None (flagged ``nonfinite_prediction``); the
+        median is over the finite ones (None where there are none).
         ``flags`` and ``interval_ft`` (``{"80": [lo, hi], ...}``, None when withheld or
         uncalibrated) come from :func:`brakedist.deploy.conformal.annotate`.
 
@@ -107,13 +109,15 @@ def predict_file(
         )
     # Starts are rows of the file (at its own rate, when it was resampled).
     file_rows = np.round(rel * (rate / fs)).astype(np.int64) if resampled else rel
+    # A NaN or infinite output is flagged (nonfinite_prediction) and null: JSON has no NaN.
+    finite = np.isfinite(out)
     return {
         "file": str(path),
         "window_length": L,
         "sample_rate": fs,
         "windows": [
-            {"start": int(s + a), "prediction_ft": float(p), **note}
-            for s, p, note in zip(file_rows, out, notes, strict=True)
+            {"start": int(s + a), "prediction_ft": float(p) if ok else None, **note}
+            for s, p, ok, note in zip(file_rows, out, finite, notes, strict=True)
         ],
-        "median_ft": float(np.median(out)),
+        "median_ft": float(np.median(out[finite])) if finite.any() else None,
     }

@@ -14,6 +14,8 @@ Flags (what :mod:`brakedist.deploy.conformal` does with them: ``WITHHOLD`` / ``W
 - ``ood_spectrum``: the window's spectrum is far from every training session's (see
   :func:`fit_reference`).
 - ``ood_label``: the prediction lies outside the training labels' range.
+- ``nonfinite_prediction``: the model gave NaN or an infinity for a finite window (the
+  estimate is then null: JSON has no NaN).
 
 Everything here is numpy/scipy: it runs under the torch-free runtime.
 """
@@ -284,7 +286,8 @@ def window_flags(
 
     Args:
         x: (n, 3, L) windows in g.
-        pred_ft: (n,) predictions (NaN where none), or None.
+        pred_ft: (n,) predictions, or None where the model was not run (a NaN for a
+            finite window is flagged ``nonfinite_prediction``).
         calibration: the calibration JSON (None: only the signal and rate flags).
         fs: the model's sample rate, Hz.
         resampled: the windows were resampled to ``fs``.
@@ -293,7 +296,12 @@ def window_flags(
     Returns:
         One sorted list of flags per window.
     """
-    cal = calibration or {}
+    # Samples or outputs near float's range overflow in the spectra: flagged, not warned.
+    with np.errstate(all="ignore"):
+        return _window_flags(x, pred_ft, calibration or {}, fs, resampled, full_scale_g)
+
+
+def _window_flags(x, pred_ft, cal: dict, fs: float, resampled: bool, full_scale_g) -> list:
     fsg = full_scale_g if full_scale_g is not None else float(cal.get("full_scale_g", FULL_SCALE_G))
     flags = signal_flags(x, fsg)
     ood = cal.get("ood") or {}
@@ -304,10 +312,13 @@ def window_flags(
             if di > float(ood["threshold_db"]):
                 flags[i].append("ood_spectrum")
     lr = cal.get("label_range_ft")
-    if lr and pred_ft is not None:
-        lo, hi = float(lr[0]), float(lr[1])
+    if pred_ft is not None:
+        lo, hi = (float(lr[0]), float(lr[1])) if lr else (-np.inf, np.inf)
         for i, p in enumerate(np.asarray(pred_ft, float).tolist()):
-            if np.isfinite(p) and not lo <= p <= hi:
+            if not np.isfinite(p):
+                if good[i]:  # the model ran on a finite window and gave no number
+                    flags[i].append("nonfinite_prediction")
+            elif not lo <= p <= hi:
                 flags[i].append("ood_label")
     if resampled:
         for f in flags:
