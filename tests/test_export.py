@@ -147,15 +147,23 @@ def _train(ds: Path, out: Path, model: str = "linear") -> None:
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
-    """A quick linear run on the tiny data set, with a stand-in calibration.json."""
+    """A quick linear run on the tiny data set, with a calibration.json."""
     from conftest import write_tiny_dataset
 
     root = tmp_path_factory.mktemp("exp")
     ds = write_tiny_dataset(root / "tiny")
     _train(ds, root / "run")
-    # A stand-in for the conformal calibration's file (its format is not this test's).
-    (root / "run" / "calibration.json").write_text(json.dumps({"stand_in": [1.5, 2.5]}))
+    (root / "run" / "calibration.json").write_text(json.dumps(_calibration()))
     return root / "run"
+
+
+def _calibration() -> dict:
+    """A small valid calibration (its content is not this test's): it is checked at load."""
+    from brakedist.deploy.conformal import fit_calibration
+
+    ses = np.repeat(np.arange(6), 2)
+    err = np.linspace(0.5, 2.0, ses.size)
+    return fit_calibration(err, ses, ["asphalt"] * ses.size, (10.0, 40.0)).to_dict()
 
 
 def test_export_writes_model_and_sidecar(run, tmp_path):
@@ -171,7 +179,7 @@ def test_export_writes_model_and_sidecar(run, tmp_path):
     assert c["axes"] == ["ax_g", "ay_g", "az_g"] and c["units"] == "g"
     assert c["label_unit"] == "ft" and c["model"] == "linear"
     assert len(c["data_sha256"]) == 64 and c["version"]
-    assert side["calibration"] == {"stand_in": [1.5, 2.5]}
+    assert side["calibration"] == _calibration()
     assert side["parity"]["max_abs_diff_ft"] <= PARITY_FT
     assert side["parity"]["on"] == "test windows"
     onnx.checker.check_model(onnx.load(str(out)), full_check=True)

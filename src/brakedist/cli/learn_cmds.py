@@ -192,15 +192,20 @@ def evaluate(
     interval columns lo80_ft, hi80_ft, ... and their coverage per surface)."""
     from brakedist.experiments import evaluate_run  # the data layer, then torch
 
-    m = evaluate_run(run, data, out, progress=not quiet)
     folder = run if run.is_dir() else run.parent
+    cal = None
     if (folder / "calibration.json").is_file():
-        # Only with a calibration (the interval columns).
         from brakedist.deploy.conformal import Calibration
+        from brakedist.deploy.runtime import read_calibration
+
+        # Read first: a damaged file is one line before anything is written.
+        cal = Calibration.from_dict(read_calibration(folder / "calibration.json"))
+    m = evaluate_run(run, data, out, progress=not quiet)
+    if cal is not None:
+        # Only with a calibration (the interval columns).
         from brakedist.evaluate import add_intervals
         from brakedist.experiments.ownership import own_folder
 
-        cal = Calibration.from_dict(json.loads((folder / "calibration.json").read_text()))
         # Where evaluate_run wrote (its rule, repeated: it does not return the folder).
         dest = (
             Path(out)
@@ -287,15 +292,17 @@ def predict_cmd(
         run, input_csv, start=start, stop=stop, surface=surface, speed_mph=speed_mph
     )
     if as_json:
-        typer.echo(json.dumps(res, indent=2))
+        typer.echo(json_text(res))  # strict: a NaN prediction is null
         return
     typer.echo("window_start,prediction_ft")
-    for w in res["windows"]:
-        typer.echo(f"{w['start']},{w['prediction_ft']:.2f}")
+    for w in res["windows"]:  # no prediction (a NaN from the model): an empty field
+        p = w["prediction_ft"]
+        typer.echo(f"{w['start']}," + ("" if p is None else f"{p:.2f}"))
     counts = Counter(f for w in res["windows"] for f in w.get("flags") or [])
     flagged = "; flagged: " + ", ".join(f"{f} {n}" for f, n in sorted(counts.items()))
+    med = "n/a (no finite prediction)" if res["median_ft"] is None else f"{res['median_ft']:.2f} ft"
     typer.echo(
-        f"# median {res['median_ft']:.2f} ft over {len(res['windows'])} windows "
+        f"# median {med} over {len(res['windows'])} windows "
         f"of {res['window_length']} samples" + (flagged if counts else ""),
         err=True,
     )

@@ -31,13 +31,14 @@ The planner should use the **upper** bound: braking distance is a one-sided risk
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from brakedist.deploy import guards
-from brakedist.errors import InputError
+from brakedist.errors import InputError, excerpt
 
 #: Nominal coverage levels, and their keys in JSON ("80", "90", "95").
 LEVELS: tuple[float, ...] = (0.80, 0.90, 0.95)
@@ -142,37 +143,119 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, d: dict) -> Calibration:
-        """Inverse of :meth:`to_dict`.
+        """Inverse of :meth:`to_dict`, every field checked (type, range, shape).
 
         Args:
             d: the JSON object.
 
         Raises:
-            InputError: not a calibration of this format.
+            InputError: not a calibration of this format, or a field of the wrong type, a
+                non-finite or negative half-width (an inverted interval), a label range
+                with its ends swapped, a sensor range that is not positive, or a spectral
+                reference that does not fit its own bands.
         """
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise InputError(f"not a {FORMAT} calibration")
         try:
-            hw = {
-                str(s): {
-                    level_key(lv): float("inf")
-                    if v.get(level_key(lv)) is None
-                    else float(v[level_key(lv)])
-                    for lv in LEVELS
-                }
-                for s, v in d["half_width_ft"].items()
-            }
-            lo, hi = (float(v) for v in d["label_range_ft"])
-            return cls(
-                hw,
-                {str(k): int(v) for k, v in d["n_sessions"].items()},
-                (lo, hi),
-                dict(d.get("ood") or {}),
-                float(d.get("full_scale_g", 500.0)),
-                dict(d.get("meta") or {}),
-            )
-        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            return cls._checked(d)
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
             raise InputError(f"bad calibration record ({type(err).__name__}: {err})") from None
+
+    @classmethod
+    def _checked(cls, d: dict) -> Calibration:
+        hw_in, ns_in = d["half_width_ft"], d["n_sessions"]
+        if not isinstance(hw_in, dict) or not hw_in or not isinstance(ns_in, dict):
+            raise TypeError("half_width_ft and n_sessions must be objects, one key a surface")
+        hw = {
+            str(s): {level_key(lv): _half_width(v, s, lv) for lv in LEVELS}
+            for s, v in hw_in.items()
+        }
+        ns = {str(k): _count(v, f"n_sessions {k}") for k, v in ns_in.items()}
+        lr = d["label_range_ft"]
+        if not isinstance(lr, list) or len(lr) != 2:
+            raise ValueError("label_range_ft must be [min, max]")
+        lo, hi = (_real(v, "label_range_ft") for v in lr)
+        if not lo <= hi:
+            raise ValueError(f"label_range_ft [{lo:g}, {hi:g}] has its ends swapped")
+        fsg = _real(d.get("full_scale_g", 500.0), "full_scale_g")
+        if not fsg > 0:
+            raise ValueError(f"full_scale_g {fsg:g} is not positive")
+        ood = d.get("ood") or {}
+        if not isinstance(ood, dict):
+            raise TypeError("ood must be an object")
+        if ood.get("reference_db") is not None:
+            _check_ood(ood)
+        meta = d.get("meta") or {}
+        if not isinstance(meta, dict):
+            raise TypeError("meta must be an object")
+        return cls(hw, ns, (lo, hi), dict(ood), fsg, dict(meta))
+
+    def check_model(self, sample_rate: float, window_length: int) -> None:
+        """Refuse a spectral reference made for another model's windows.
+
+        Args:
+            sample_rate: the model's rate, Hz.
+            window_length: the model's window, samples.
+
+        Raises:
+            InputError: the reference's sample rate or window length differs from the
+                model's.
+        """
+        if self.ood.get("reference_db") is None:
+            return
+        rate, length = self.ood["sample_rate"], self.ood.get("window_length", window_length)
+        if abs(rate - sample_rate) > 1e-6 * sample_rate or length != window_length:
+            raise InputError(
+                f"calibration's spectral reference is for windows of {length} samples at "
+                f"{rate:g} Hz, the model's are {window_length} at {sample_rate:g} Hz: "
+                "calibrate this model again"
+            )
+
+
+def _real(v, what: str) -> float:
+    """A finite number from JSON (not a bool, a string or NaN)."""
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{what} {excerpt(str(v), 30)} is not a finite number")
+    return float(v)
+
+
+def _count(v, what: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"{what} {excerpt(str(v), 30)} is not a count")
+    return v
+
+
+def _half_width(levels, surface, level: float) -> float:
+    """One half-width: ``null`` (withheld: inf) or a finite number >= 0."""
+    if not isinstance(levels, dict):
+        raise TypeError(f"half_width_ft {excerpt(str(surface), 30)} must be an object")
+    v = levels.get(level_key(level))
+    if v is None:
+        return float("inf")
+    q = _real(v, f"half-width {level_key(level)} %")
+    if q < 0:
+        raise ValueError(f"half-width {level_key(level)} % of {q:g} ft is negative")
+    return q
+
+
+def _check_ood(ood: dict) -> None:
+    """The spectral reference: finite dB levels, one per band of its own rate."""
+    rate = _real(ood.get("sample_rate"), "ood sample_rate")
+    if not 1.0 <= rate <= 1e7:
+        raise ValueError(f"ood sample_rate {rate:g} Hz is out of range")
+    _real(ood.get("threshold_db"), "ood threshold_db")
+    length = ood.get("window_length", guards.WELCH_SEGMENT)
+    if isinstance(length, bool) or not isinstance(length, int) or length < guards.WELCH_SEGMENT:
+        raise ValueError(f"ood window_length {excerpt(str(length), 30)} is not a window")
+    ref = ood["reference_db"]
+    bands = guards.band_edges(rate).size - 1
+    if not isinstance(ref, list) or not 1 <= len(ref) <= 100_000:
+        raise ValueError("ood reference_db must be a list of spectra")
+    for row in ref:
+        if not isinstance(row, list) or len(row) != bands:
+            raise ValueError(f"ood reference_db spectra must have {bands} bands")
+        for v in row:
+            _real(v, "ood reference_db level")
 
 
 def fit_calibration(
@@ -222,6 +305,7 @@ WITHHOLD = frozenset(
         "gap",
         "clock_step",
         "malformed",
+        "nonfinite_prediction",
     }
 )
 #: Flags that widen the interval by this factor on the half-width (an assumption, not

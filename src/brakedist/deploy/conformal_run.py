@@ -78,6 +78,8 @@ def calibrate_run(
                     "session of the run: calibrate on sessions it never saw",
                     file=data,
                 )
+    # A window shorter than one Welch segment has no spectrum to compare: no OOD reference.
+    spectral = L >= guards.WELCH_SEGMENT
     errs, sess, surf, cal_spec = [], [], [], []
     for s in cal_ids.tolist():  # one session at a time: bounded memory
         t = build_windows(ds_cal, [s], L)
@@ -87,16 +89,21 @@ def calibrate_run(
         errs.append(np.abs(pred.predict(x) - labels_for(ds_cal, t)))
         sess.append(np.full(len(t), s))
         surf.append(np.full(len(t), ds_cal.entries[s].surface))
-        cal_spec.append(guards.log_spectrum(x, fs))
+        if spectral:
+            cal_spec.append(guards.log_spectrum(x, fs))
     if not errs:
         raise InputError("no calibration session is long enough for one window", file=data)
     tr_spec, tr_sess = [], []
-    for s in train_ids.tolist():
+    for s in train_ids.tolist() if spectral else []:
         t = build_windows(ds_tr, [s], L)
         tr_spec.append(guards.log_spectrum(gather(ds_tr, t), fs))
         tr_sess.append(np.full(len(t), s))
-    ood = guards.fit_reference(
-        np.concatenate(tr_spec), np.concatenate(tr_sess), np.concatenate(cal_spec), fs, L
+    ood = (
+        guards.fit_reference(
+            np.concatenate(tr_spec), np.concatenate(tr_sess), np.concatenate(cal_spec), fs, L
+        )
+        if spectral
+        else {}
     )
     labels = ds_tr.labels[train_ids]
     meta = {

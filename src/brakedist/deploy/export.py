@@ -208,7 +208,7 @@ def export_run(
             "on": "test windows" if data is not None else "noise at the data's scale",
         },
         "quantization": None,
-        "calibration": _calibration_of(folder),
+        "calibration": _calibration_of(folder, tp.contract),
     }
     if int8:
         q = quantize_int8(model, data["calibration"])

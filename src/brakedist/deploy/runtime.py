@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -28,6 +29,7 @@ from brakedist.data.contract import PAPER_LENGTH
 
 # predict_file and predict_with_flags live in deploy.files; this module is their documented
 # place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
+from brakedist.deploy.conformal import Calibration
 from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
 from brakedist.errors import InputError, excerpt
 
@@ -79,19 +81,67 @@ def _check_windows(x: np.ndarray, length: int) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.float32)
 
 
+#: Largest sidecar or calibration JSON read, bytes (ours are well under 1 MiB).
+MAX_JSON_BYTES = 64 << 20
+
+
 def _read_json(path: Path, what: str) -> dict:
     try:
+        if path.stat().st_size > MAX_JSON_BYTES:
+            raise InputError(f"{what} is larger than {MAX_JSON_BYTES >> 20} MiB", file=path)
         obj = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, RecursionError) as err:  # RecursionError: deep nesting
         raise InputError(f"unreadable {what} ({excerpt(str(err), 80)})", file=path) from None
     if not isinstance(obj, dict):
         raise InputError(f"{what} is not a JSON object", file=path)
     return obj
 
 
-def _calibration_of(folder: Path) -> dict | None:
+def check_calibration(obj: Any, contract: dict, file: str | os.PathLike) -> dict:
+    """A calibration (``RUN/calibration.json``'s object) checked field by field at load.
+
+    Args:
+        obj: the JSON object.
+        contract: the model's input contract (the spectral reference must be for its
+            windows: ``sample_rate``, ``window_length``).
+        file: where it came from, for the error line.
+
+    Returns:
+        ``obj``, safe for :mod:`~brakedist.deploy.guards` and the intervals to read.
+
+    Raises:
+        InputError: see :meth:`~brakedist.deploy.conformal.Calibration.from_dict`.
+    """
+    try:
+        Calibration.from_dict(obj).check_model(
+            float(contract["sample_rate"]), int(contract["window_length"])
+        )
+    except InputError as err:
+        raise InputError(err.message, file=file) from None
+    return obj
+
+
+def read_calibration(path: str | os.PathLike, contract: dict | None = None) -> dict:
+    """Read and check a ``calibration.json`` (one line, exit 2, where it is damaged).
+
+    Args:
+        path: the file.
+        contract: the model's input contract, where known.
+    """
+    path = Path(path)
+    obj = _read_json(path, "calibration")
+    if contract is None:
+        try:
+            Calibration.from_dict(obj)
+        except InputError as err:
+            raise InputError(err.message, file=path) from None
+        return obj
+    return check_calibration(obj, contract, path)
+
+
+def _calibration_of(folder: Path, contract: dict) -> dict | None:
     path = folder / "calibration.json"
-    return _read_json(path, "calibration") if path.is_file() else None
+    return read_calibration(path, contract) if path.is_file() else None
 
 
 def _check_contract(c: Any, path: Path) -> dict:
@@ -132,7 +182,9 @@ def ort_session(path: str | os.PathLike | bytes, threads: int | None = None):
     so = ort.SessionOptions()
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    so.log_severity_level = 3  # errors only: no fusion notes on stderr
+    # Fatal only: no fusion notes on stderr, and an error reaches the caller as an
+    # exception (one line from the CLI), not as a log line beside it.
+    so.log_severity_level = 4
     if threads is not None:
         so.intra_op_num_threads = int(threads)
         so.inter_op_num_threads = 1
@@ -167,7 +219,7 @@ class OnnxPredictor:
             raise InputError(f"sidecar is not a {SIDECAR_FORMAT} file", file=side)
         self.contract = _check_contract(self.sidecar.get("contract"), side)
         cal = self.sidecar.get("calibration")
-        self.calibration = cal if isinstance(cal, dict) else None
+        self.calibration = None if cal is None else check_calibration(cal, self.contract, side)
         self.path = path
         try:
             self.session = ort_session(path, threads)
@@ -177,8 +229,12 @@ class OnnxPredictor:
             raise InputError(
                 f"not a model ONNX Runtime reads ({excerpt(str(err), 80)})", file=path
             ) from None
-        self._input = self.session.get_inputs()[0].name
+        self._input = _check_graph(self.session, self.contract["window_length"], path)
         self.chunk = max(1, int(chunk))
+        # One run on zero windows, in a chunk and alone: a graph that loads but cannot run
+        # on the contract's windows (a reshape of its own, a wrong output) fails here.
+        for n in sorted({1, self.chunk}):
+            self.predict(np.zeros((n, 3, self.contract["window_length"]), np.float32))
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Distances (ft) of raw windows.
@@ -192,10 +248,80 @@ class OnnxPredictor:
         x = _check_windows(x, self.contract["window_length"])
         out = np.empty(len(x), dtype=np.float64)
         for i in range(0, len(x), self.chunk):
-            out[i : i + self.chunk] = self.session.run(None, {self._input: x[i : i + self.chunk]})[
-                0
-            ]
+            out[i : i + self.chunk] = self._run(x[i : i + self.chunk])
         return out
+
+    def _run(self, x: np.ndarray) -> np.ndarray:
+        """One ONNX Runtime call: ``(n, 3, L)`` -> ``(n,)``, or one line where it fails."""
+        try:
+            y = self.session.run(None, {self._input: x})[0]
+        except Exception as err:  # noqa: BLE001 - ORT raises its own untyped errors
+            raise InputError(
+                f"the model failed on {len(x)} window(s) of the contract's shape "
+                f"({excerpt(_ort_reason(err), 120)})",
+                file=self.path,
+            ) from None
+        y = np.asarray(y)
+        if y.dtype.kind != "f" or y.size != len(x) or y.ndim not in (1, 2):
+            raise InputError(
+                f"the model gave {y.dtype} of shape {list(y.shape)} for {len(x)} window(s); "
+                "the contract is one float distance per window",
+                file=self.path,
+            )
+        return y.reshape(len(x)).astype(np.float64)
+
+
+def _ort_reason(err: Exception) -> str:
+    """The informative part of an ONNX Runtime error: its status message, without the
+    source location and C++ signature it starts with."""
+    text = str(err)
+    text = text.split("Status Message:", 1)[-1]
+    text = re.sub(r"^\s*\S+:\d+ \S+?\(.*?\)( [^.]*? was false\.)? ", "", text)
+    return " ".join(text.split())
+
+
+#: ONNX element types a distance may come out as (the contract's is float32).
+_FLOAT_OUTPUTS = ("tensor(float)", "tensor(double)", "tensor(float16)")
+
+
+def _check_graph(session, length: int, path: Path) -> str:
+    """The graph's inputs and outputs against the contract; the input's name.
+
+    The contract: one input of float32 ``(batch, 3, L)`` with a dynamic batch axis
+    (windows come in chunks) and one output of floats ``(batch,)`` (``(batch, 1)`` is
+    taken too).
+
+    Raises:
+        InputError: another number of inputs or outputs, another dtype, rank, channel
+            count or window length than the sidecar's.
+    """
+    ins, outs = session.get_inputs(), session.get_outputs()
+
+    def refuse(what: str) -> InputError:
+        return InputError(f"graph does not fit the sidecar's contract: {what}", file=path)
+
+    if len(ins) != 1:
+        raise refuse(f"{len(ins)} inputs, not one")
+    if len(outs) != 1:
+        raise refuse(f"{len(outs)} outputs, not one")
+    x, y = ins[0], outs[0]
+    if x.type != "tensor(float)":
+        raise refuse(f"input of {x.type}, not tensor(float)")
+    shape = list(x.shape or [])
+
+    def fixed(d) -> bool:
+        return isinstance(d, int) and d > 0
+
+    if len(shape) != 3 or shape[1] != 3 or (fixed(shape[2]) and shape[2] != length):
+        raise refuse(f"input of shape {shape}, not [batch, 3, {length}]")
+    if fixed(shape[0]):
+        raise refuse(f"a fixed batch of {shape[0]} windows (the batch axis must be dynamic)")
+    if y.type not in _FLOAT_OUTPUTS:
+        raise refuse(f"output of {y.type}, not tensor(float)")
+    oshape = list(y.shape or [])
+    if not (len(oshape) == 1 or (len(oshape) == 2 and oshape[1] == 1)):
+        raise refuse(f"output of shape {oshape}, not [batch]")
+    return x.name
 
 
 class TorchPredictor:
@@ -234,7 +360,7 @@ class TorchPredictor:
             "data_sha256": None,  # known once exported (the export reads the data set)
             "version": __version__,
         }
-        self.calibration = _calibration_of(ckpt_path.parent)
+        self.calibration = _calibration_of(ckpt_path.parent, self.contract)
         self._module = None
 
     @property
@@ -288,7 +414,7 @@ class OrderTrackPredictor:
             "data_sha256": None,
             "version": __version__,
         }
-        self.calibration = _calibration_of(path.parent)
+        self.calibration = _calibration_of(path.parent, self.contract)
         self.measured_speed_mps: float | None = None
         self.monitor = None  # the vehicle check over a stream (watch_vehicle)
 
@@ -316,7 +442,7 @@ class OrderTrackPredictor:
                 "measured speed (fit it on a data set with measured_speed_mph)"
             )
         if not (np.isfinite(speed_mps) and speed_mps > 0):
-            raise InputError(f"measured speed {speed_mps!r} m/s is not finite and positive")
+            raise InputError(f"measured speed {float(speed_mps):g} m/s is not finite and positive")
         self.measured_speed_mps = float(speed_mps)
         self.contract["model"] = "ordertrack+speed"
 
