@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from brakedist.errors import InputError
+from brakedist.errors import InputError, excerpt
 from brakedist.models.ordertrack.speedsource import distance_fit
 
 #: The weights tried for the tracker's speed (0: measured speed alone, 1: tracker alone).
@@ -138,19 +138,51 @@ class SpeedFusion:
 
     @classmethod
     def from_dict(cls, d: dict) -> SpeedFusion:
-        """Inverse of :meth:`to_dict`.
+        """Inverse of :meth:`to_dict`, every field checked (type, range, finite).
 
         Raises:
-            InputError: a malformed state.
+            InputError: a malformed state: not an object, a weight outside [0, 1], a
+                coefficient that is not a finite number (NaN or infinity in the file), a
+                ``b`` that is not positive (distances falling with speed), surfaces of the
+                weights and the fits that differ.
         """
         try:
-            weight = {str(k): float(v) for k, v in d["weight"].items()}
-            coef = {str(k): (float(v[0]), float(v[1])) for k, v in d["dist_coef"].items()}
+            weight = {str(k): _real(v, "weight") for k, v in _items(d["weight"])}
+            coef = {str(k): _coef(v) for k, v in _items(d["dist_coef"])}
+            mae = {
+                str(s): {str(w): _real(v, "train_mae_ft") for w, v in _items(m)}
+                for s, m in _items(d.get("train_mae_ft", {}))
+            }
         except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
-            raise InputError(f"ordertrack+speed: malformed state ({e})") from None
-        if set(weight) != set(coef) or not all(0.0 <= w <= 1.0 for w in weight.values()):
+            raise InputError(f"ordertrack+speed: malformed state ({excerpt(str(e), 80)})") from None
+        if not weight or set(weight) != set(coef):
             raise InputError("ordertrack+speed: malformed state (weights and fits disagree)")
-        return cls(weight, coef, dict(d.get("train_mae_ft", {})))
+        if not all(0.0 <= w <= 1.0 for w in weight.values()):
+            raise InputError("ordertrack+speed: malformed state (a weight outside [0, 1])")
+        return cls(weight, coef, mae)
+
+
+def _items(d) -> list:
+    if not isinstance(d, dict):
+        raise TypeError(f"expected an object, got {type(d).__name__}")
+    return list(d.items())
+
+
+def _real(v, what: str) -> float:
+    """A finite JSON number (not a bool or a string; NaN and infinities refused)."""
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        raise ValueError(f"{what} {excerpt(str(v), 30)} is not a finite number")
+    return float(v)
+
+
+def _coef(v) -> tuple[float, float]:
+    """``(a, b)`` of ``d = a v + b v^2``: finite, ``b > 0``."""
+    if not isinstance(v, list | tuple) or len(v) != 2:
+        raise ValueError("dist_coef must be [a, b]")
+    a, b = _real(v[0], "dist_coef a"), _real(v[1], "dist_coef b")
+    if not b > 0:
+        raise ValueError(f"dist_coef b {b:g} is not positive")
+    return a, b
 
 
 def _speeds(vt, vm) -> tuple[np.ndarray, np.ndarray]:
