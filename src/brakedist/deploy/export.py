@@ -33,6 +33,7 @@ from brakedist.deploy.runtime import (
     ort_session,
 )
 from brakedist.errors import InputError
+from brakedist.experiments.ownership import own_folder, reading_folder
 from brakedist.experiments.runs import load_run, split_for
 from brakedist.io import atomic_write, write_json
 
@@ -142,6 +143,21 @@ def export_run(
         RuntimeError: the exported graph disagrees with torch by more than 1e-3 ft.
     """
     run = Path(run)
+    folder = run if run.is_dir() else run.parent
+    out = Path(out) if out is not None else folder / ("model.int8.onnx" if int8 else "model.onnx")
+    if out.suffix != ".onnx":
+        raise InputError(
+            "--out must end in .onnx (the sidecar gets the same stem, .json)", file=out
+        )
+    # Into the run: it is owned (a failed export leaves nothing); elsewhere, read under its
+    # lock shared. Either way never while train or calibrate writes it.
+    inside = out.parent.resolve() == folder.resolve()
+    with own_folder(folder) if inside else reading_folder(folder):
+        return _export(run, out, int8, progress)
+
+
+def _export(run: Path, out: Path, int8: bool, progress: bool) -> dict:
+    """export_run's body, under the run folder's lock."""
     tp = TorchPredictor(run)
     module = tp.module
     length = int(tp.contract["window_length"])
@@ -149,11 +165,6 @@ def export_run(
     if (tp.ckpt_path.parent / "run.json").is_file():
         spec, _ = load_run(tp.ckpt_path.parent)
     folder = tp.ckpt_path.parent
-    out = Path(out) if out is not None else folder / ("model.int8.onnx" if int8 else "model.onnx")
-    if out.suffix != ".onnx":
-        raise InputError(
-            "--out must end in .onnx (the sidecar gets the same stem, .json)", file=out
-        )
     data = _run_windows(spec, length, progress)
     if int8 and data is None:
         raise InputError(

@@ -1,12 +1,19 @@
 """A process owns the folder it writes: a lock, and a failed write undone.
 
 A process writing a run (or any output) folder holds ``.brakedist.lock`` (``flock``: freed
-if it dies); a second one is refused with one line. On a failure the entries this process
-created are removed and a ``run.json`` it replaced is put back.
+if it dies) exclusively; a second one is refused with one line. On a failure the entries
+this process created are removed and a ``run.json`` it replaced is put back.
+
+A process that reads a run to write elsewhere (``export``, ``evaluate --data``, ``evaluate
+--out``) holds the same lock shared (:func:`reading_folder`): it is refused while a
+``train`` or ``calibrate`` writes the run, and such a writer is refused while it reads,
+so no checkpoint is taken mid-training. Readers do not exclude one another.
 """
 
 from __future__ import annotations
 
+import fcntl
+import os
 import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -15,7 +22,7 @@ from pathlib import Path
 from filelock import FileLock, Timeout
 
 from brakedist.errors import InputError
-from brakedist.io import check_writable, ensure_dir
+from brakedist.io import check_writable, default_mode, ensure_dir
 from brakedist.runfolder import RunFolder
 
 #: The lock file a process writing a run folder holds (``flock``: freed if it dies).
@@ -54,7 +61,7 @@ def own_folder(out: str | Path, *, keep_on_failure: bool = False) -> Iterator[Pa
         lock.acquire(timeout=0)
     except Timeout:
         raise InputError(
-            "another brakedist process is writing this folder; wait for it or use another --out",
+            "another brakedist process is using this folder; wait for it or use another --out",
             out,
         ) from None
     except OSError as err:
@@ -67,6 +74,46 @@ def own_folder(out: str | Path, *, keep_on_failure: bool = False) -> Iterator[Pa
         raise
     finally:
         lock.release()
+
+
+@contextmanager
+def reading_folder(folder: str | Path) -> Iterator[Path]:
+    """Hold a run folder's lock shared while reading it (its checkpoint, run.json).
+
+    A folder whose lock file can neither be opened nor created (read-only, someone
+    else's) has no brakedist writer that could lock it either, and is read unlocked.
+
+    Args:
+        folder: the run folder.
+
+    Yields:
+        The folder.
+
+    Raises:
+        InputError: a process writes the folder now (it holds the lock exclusively).
+    """
+    folder = Path(folder)
+    fd = None
+    for flags in (os.O_RDWR | os.O_CREAT, os.O_RDONLY):
+        try:
+            fd = os.open(folder / LOCK_NAME, flags, default_mode())
+            break
+        except OSError:
+            continue
+    try:
+        if fd is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except OSError:
+                raise InputError(
+                    "another brakedist process is writing this run (train or calibrate); "
+                    "wait for it to finish",
+                    folder,
+                ) from None
+        yield folder
+    finally:
+        if fd is not None:
+            os.close(fd)  # closing frees the lock
 
 
 def _undo(out: Path, created: bool, before: set[str], old_meta: bytes | None) -> None:

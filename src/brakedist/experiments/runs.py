@@ -13,6 +13,7 @@ come from :mod:`~brakedist.experiments.scoring`.
 from __future__ import annotations
 
 import json
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.splits import Split, make_split
 from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError, excerpt
-from brakedist.experiments.ownership import LOCK_NAME, own_folder
+from brakedist.experiments.ownership import LOCK_NAME, own_folder, reading_folder
 from brakedist.experiments.scoring import (
     reference_predictions,
     references_on,
@@ -324,8 +325,10 @@ def evaluate_run(
         dest = folder
     else:  # never overwrite the run's own test results with another data set's
         dest = RunFolder(folder).external(Path(data).name.removesuffix(".zip")).path
+    # Written elsewhere, the run is read under its lock shared: never mid-training.
+    reading = nullcontext() if dest.resolve() == folder.resolve() else reading_folder(folder)
     # The output folder first: a bad --out fails before the model and the data load.
-    with own_folder(dest) as dest:
+    with reading, own_folder(dest) as dest:
         from brakedist.train.checkpoint import load_checkpoint  # Lightning: only now
 
         module, meta = load_checkpoint(ckpt)
