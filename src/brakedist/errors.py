@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 #: The most characters of a file's own content that a message may quote (see ``excerpt``):
@@ -36,6 +37,26 @@ def excerpt(text: str | bytes | bytearray | memoryview, limit: int = EXCERPT_CHA
     return f"{head[:limit]!r}... ({n} {unit})"
 
 
+#: NumPy 2's scalar reprs (``np.float64(0.5)``, ``np.str_('a')``, ``np.True_``): a message
+#: that formats a value with ``!r`` shows the plain value instead.
+_NP_REPR = re.compile(
+    r"\bnp\.(?:float|int|uint|complex|str_|bytes_|bool|longdouble|clongdouble|datetime64|"
+    r"timedelta64)\w*\(((?:[^()]|\([^()]*\))*)\)"
+)
+_NP_BOOL = re.compile(r"\bnp\.(True|False)_")
+
+
+def plain(text: str) -> str:
+    """``text`` with NumPy scalar reprs shown as their values (``np.float64(0.0)`` -> ``0.0``).
+
+    Args:
+        text: a message.
+    """
+    if "np." not in text:
+        return text
+    return _NP_BOOL.sub(r"\1", _NP_REPR.sub(r"\1", text))
+
+
 def _cut(text: str, limit: int, keep_tail: bool = False) -> str:
     if len(text) <= limit:
         return text
@@ -52,7 +73,7 @@ class InputError(Exception):
     """
 
     def __init__(self, message: str, file: str | Path | None = None, row: int | None = None):
-        self.message = _cut(" ".join(str(message).split()), MAX_MESSAGE_CHARS)
+        self.message = _cut(plain(" ".join(str(message).split())), MAX_MESSAGE_CHARS)
         self.file = None if file is None else _cut(str(file), MAX_FILE_CHARS, keep_tail=True)
         self.row = row
         super().__init__(self.format())

@@ -18,7 +18,7 @@ from typing import Any
 import typer
 
 from brakedist import __version__
-from brakedist.errors import BrakedistWarning, InputError, excerpt
+from brakedist.errors import BrakedistWarning, InputError, excerpt, plain
 
 app = typer.Typer(
     name="brakedist",
@@ -51,7 +51,7 @@ def _root(
 def _show_warning(default, message, category, filename, lineno, file=None, line=None) -> None:
     """Our warnings as one ``warning: ...`` line; any other as ``default`` shows it."""
     if issubclass(category, BrakedistWarning):
-        typer.echo(f"warning: {' '.join(str(message).split())}", err=True)
+        typer.echo(f"warning: {plain(' '.join(str(message).split()))}", err=True)
     else:
         default(message, category, filename, lineno, file, line)
 
