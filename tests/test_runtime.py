@@ -103,9 +103,17 @@ def test_calibration_comes_from_the_sidecar(exported, tmp_path):
     dst = tmp_path / "c.onnx"
     shutil.copy(model, dst)
     side = json.loads(model.with_suffix(".json").read_text())
-    side["calibration"] = {"stand_in": 1}
+    from brakedist.deploy.conformal import fit_calibration
+
+    ses = np.repeat(np.arange(6), 2)
+    cal = fit_calibration(np.linspace(0.5, 2, 12), ses, ["asphalt"] * 12, (10.0, 40.0))
+    side["calibration"] = cal.to_dict()
     dst.with_suffix(".json").write_text(json.dumps(side))
-    assert load_predictor(dst).calibration == {"stand_in": 1}
+    assert load_predictor(dst).calibration == cal.to_dict()
+    side["calibration"] = {"stand_in": 1}  # checked at load: not a calibration
+    dst.with_suffix(".json").write_text(json.dumps(side))
+    with pytest.raises(InputError, match="c.json: not a brakedist-calibration-1"):
+        load_predictor(dst)
 
 
 def test_bad_model_files_are_one_line(exported, tmp_path):
