@@ -21,7 +21,7 @@ from typing import Any
 import typer
 
 from brakedist import __version__
-from brakedist.errors import BrakedistWarning, InputError, PeerFailure, excerpt
+from brakedist.errors import BrakedistWarning, InputError, PeerFailure, excerpt, plain
 
 app = typer.Typer(
     name="brakedist",
@@ -54,7 +54,7 @@ def _root(
 def _show_warning(default, message, category, filename, lineno, file=None, line=None) -> None:
     """Our warnings as one ``warning: ...`` line; any other as ``default`` shows it."""
     if issubclass(category, BrakedistWarning):
-        typer.echo(f"warning: {' '.join(str(message).split())}", err=True)
+        typer.echo(f"warning: {plain(' '.join(str(message).split()))}", err=True)
     else:
         default(message, category, filename, lineno, file, line)
 
