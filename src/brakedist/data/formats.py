@@ -30,6 +30,7 @@ import io
 import logging
 import math
 import sys
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+from brakedist.data import blockscan
 from brakedist.data.contract import CHANNELS, rate_from_clock
 from brakedist.errors import InputError, excerpt
 from brakedist.units import G
@@ -132,20 +134,29 @@ def _quiet(logger: str) -> Iterator[None]:
     """Keep a reader library's own complaints off stderr: our error is the one line.
 
     asammdf's ``MDF4.__del__`` raises on a half-opened file ("Exception ignored in ..."
-    and a traceback at collection), and the libraries log warnings that Python's
-    last-resort handler would print. Both are muted while reading; the half-built objects
-    are collected before the hook is put back.
+    and a traceback at collection), and the libraries log and warn: npTDMS gives each of
+    its module loggers (``nptdms.reader`` ...) a level and a stderr handler of its own, so
+    muting the package's logger alone does not reach them. While reading, every logger
+    of the package is disabled, warnings are ignored, and the unraisable hook is a no-op;
+    the half-built objects are collected before all of it is put back.
     """
-    log = logging.getLogger(logger)
-    level, hook = log.level, sys.unraisablehook
-    log.setLevel(logging.CRITICAL + 1)
+    names = [logger] + [
+        n for n in list(logging.Logger.manager.loggerDict) if n.startswith(logger + ".")
+    ]
+    logs = [logging.getLogger(n) for n in names]
+    disabled, hook = [log.disabled for log in logs], sys.unraisablehook
+    for log in logs:
+        log.disabled = True
     sys.unraisablehook = lambda _unraisable: None
     try:
-        yield
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
     finally:
         gc.collect()
         sys.unraisablehook = hook
-        log.setLevel(level)
+        for log, was in zip(logs, disabled, strict=True):
+            log.disabled = was
 
 
 # ---- units -----------------------------------------------------------------------------
@@ -211,6 +222,7 @@ def _missing(channel: str, found: list[str], name: str) -> InputError:
 def read_mdf(data: bytes, name: str, columns: ChannelMap, units: str | None):
     """An MDF (3 or 4) recording. See :func:`read_recording`."""
     asammdf = _library("asammdf", "MDF4")
+    blockscan.scan_mdf(data, name)  # bounded: asammdf itself follows links without a bound
     with _quiet("asammdf"):
         return _read_mdf(asammdf, data, name, columns, units)
 
@@ -256,6 +268,7 @@ def _read_mdf(asammdf: Any, data: bytes, name: str, columns: ChannelMap, units: 
 def read_tdms(data: bytes, name: str, columns: ChannelMap, units: str | None):
     """A TDMS (LabVIEW) recording. See :func:`read_recording`."""
     nptdms = _library("nptdms", "TDMS")
+    blockscan.scan_tdms(data, name)  # bounded: npTDMS allocates for the counts it reads
     with _quiet("nptdms"):
         return _read_tdms(nptdms, data, name, columns, units)
 
@@ -305,15 +318,23 @@ def read_wav(data: bytes, name: str, columns: ChannelMap, units: str | None):
     sf = _library("soundfile", "WAV")
     try:
         info = sf.info(io.BytesIO(data))
-        x, fs = sf.read(io.BytesIO(data), dtype="float64", always_2d=True)
     except Exception as err:  # noqa: BLE001 - any parse failure means "not a WAV file"
         raise InputError(f"not a readable .wav recording ({type(err).__name__})", name) from None
+    # The header decides before any sample is decoded (100 MB of 8-bit PCM would decode
+    # to 800 MB of float64 only to be refused).
     if info.subtype not in ("FLOAT", "DOUBLE"):
         raise InputError(
-            f"WAV samples are {info.subtype}: integer PCM has no physical scale; store the "
-            "axes as 32- or 64-bit float in g",
+            f"WAV samples are {excerpt(info.subtype, 20)}: integer PCM has no physical scale; "
+            "store the axes as 32- or 64-bit float in g",
             name,
         )
+    if info.channels != 3:
+        raise InputError(f"WAV has {info.channels} channel(s): need 3 (ax, ay, az in order)", name)
+    try:
+        dtype = "float32" if info.subtype == "FLOAT" else "float64"
+        x, fs = sf.read(io.BytesIO(data), dtype=dtype, always_2d=True)
+    except Exception as err:  # noqa: BLE001 - a damaged body after a readable header
+        raise InputError(f"not a readable .wav recording ({type(err).__name__})", name) from None
     if x.shape[1] != 3:
         raise InputError(f"WAV has {x.shape[1]} channel(s): need 3 (ax, ay, az in order)", name)
     scale = _scale(None, units, "WAV", name)
