@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+import math
+import zipfile
+import zlib
+from dataclasses import asdict, fields
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +14,7 @@ import numpy as np
 from brakedist.errors import InputError
 from brakedist.io import atomic_write
 from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.models.ordertrack.logspec import N_BANDS
 
 FORMAT = "brakedist-ordertrack-2"
 
@@ -74,14 +78,24 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
         cfg = OrderTrackConfig(
             **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
         )
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+    except _UNREADABLE as err:
         raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise InputError("not an ordertrack model (unknown format)", file=path)
     _check_settings(meta, cfg, path)
     _check_state(state, cfg, path)
     _check_shapes(state, cfg, len(meta["surfaces"]), path)
+    _check_fields(meta, cfg, state, path)
     return meta, cfg, state
+
+
+#: What reading a damaged file raises: a truncated or bit-flipped zip (BadZipFile, a zlib
+#: error, a CRC mismatch), an empty file (EOFError, which Click would turn into "Aborted!"),
+#: JSON nested past the recursion limit, or values of the wrong type in the settings.
+_UNREADABLE = (
+    OSError, ValueError, KeyError, TypeError, AttributeError, EOFError, RecursionError,
+    zipfile.BadZipFile, zlib.error,
+)  # fmt: skip
 
 
 # A fitted tracker's file is about 1 MB; these bounds are far above any real one and far
@@ -188,3 +202,112 @@ def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None
         rf.shape == (1,) and rf.dtype.kind == "f" and np.isfinite(rf).all() and rf[0] >= 0
     ):
         raise bad(f"rolling_floor_g (shape {rf.shape}) is not one finite level >= 0")
+
+
+#: The range of every setting, as ``(kind, lo, hi)``: ``"int"``, ``"num"`` (int or float,
+#: finite), ``"bool"``, or ``"pair"`` (two finite numbers lo <= a < b <= hi). Far wider than
+#: any fit chooses; a setting not listed must have its default's type.
+_CONFIG_RANGES: dict[str, tuple[str, float, float]] = {
+    "band_hz": ("pair", 1.0, 1e6),
+    "n_iter": ("int", 1, 1000),
+    "nsig": ("num", 1e-3, 1e3),
+    "v_ref_mps": ("num", 0.1, 200.0),
+    "speed_range": ("pair", 1e-3, 1e3),
+    "logistic_c": ("num", 1e-12, 1e12),
+    "train_search_mph": ("num", 1e-3, 1e3),
+    "pool_search": ("num", 0.0, 1.0),
+    "ood_quantile": ("num", 0.0, 1.0),
+    "fallback_z": ("num", 0.0, 1e3),
+    "research_nsig": ("num", 0.0, 1e4),
+    "research_accept": ("num", 0.0, 1e3),
+    "shared_lag": ("bool", 0, 1),
+    "read_fit": ("bool", 0, 1),
+    "agree_tol": ("num", 0.0, 1.0),
+    "agree_min": ("num", 0.0, 1e3),
+    "coarse_k": ("int", 0, 1000),
+}
+#: Speeds a tracker may read, m/s: a file whose shifts or neighbours reach outside
+#: (a negative reference speed, a shift range of e**1000) is refused.
+SPEED_BOUNDS_MPS = (0.05, 200.0)
+
+
+def _setting_ok(value, kind: str, lo: float, hi: float) -> bool:
+    if kind == "bool":
+        return isinstance(value, bool)
+    if kind == "int":
+        return isinstance(value, int) and not isinstance(value, bool) and lo <= value <= hi
+    if kind == "num":
+        return _num(value) and math.isfinite(value) and lo <= value <= hi
+    return (
+        isinstance(value, tuple)
+        and len(value) == 2
+        and all(_num(v) and math.isfinite(v) for v in value)
+        and lo <= value[0] < value[1] <= hi
+    )
+
+
+def _default_kind(default) -> str:
+    if isinstance(default, bool):
+        return "bool"
+    return "int" if isinstance(default, int) else "pair" if isinstance(default, tuple) else "num"
+
+
+def _check_fields(meta: dict, cfg: OrderTrackConfig, state: dict, path) -> None:
+    """Every setting's type and range, and the state's values where prediction would turn
+    them into NaN, negative or infinite distances, or a crash (one line, at load)."""
+
+    def bad(what: str):
+        return InputError(f"ordertrack model: {what}", file=path)
+
+    for f in fields(OrderTrackConfig):
+        kind, lo, hi = _CONFIG_RANGES.get(f.name, (_default_kind(f.default), -1e12, 1e12))
+        value = getattr(cfg, f.name)
+        if not _setting_ok(value, kind, lo, hi):
+            raise bad(f"setting {f.name} = {value!r:.60} is not {kind} in [{lo:g}, {hi:g}]")
+    names = meta["surfaces"]
+    if len(set(names)) != len(names) or not all(0 < len(n) <= 64 for n in names):
+        raise bad("surfaces are not distinct names of 1-64 characters")
+    _check_state_values(meta, cfg, state, bad)
+
+
+def _check_state_values(meta: dict, cfg: OrderTrackConfig, st: dict, bad) -> None:
+    n_feat, n_surf = 3 * N_BANDS, len(meta["surfaces"])
+    grid = st["grid"]
+    n_u = st["fixed"].shape[-1]
+    if not grid[1] <= 0.5 * meta["sample_rate"]:
+        raise bad(f"grid top {grid[1]:.6g} Hz is above the Nyquist frequency")
+    for k in ("band_bins", "shift_range"):
+        if st[k].dtype.kind not in "iu":
+            raise bad(f"{k} holds {st[k].dtype} values, not whole numbers")
+    if st["use_coarse"].dtype.kind != "b":
+        raise bad(f"use_coarse holds {st['use_coarse'].dtype} values, not booleans")
+    if st["feat_mean"].shape != (n_feat,):
+        raise bad(f"feat_mean has shape {st['feat_mean'].shape}, not ({n_feat},)")
+    if st["templates"].shape != (n_surf, 3, n_u):
+        raise bad(f"templates have shape {st['templates'].shape}, not {(n_surf, 3, n_u)}")
+    if not (st["feat_scale"] > 0).all():
+        raise bad("feat_scale is not positive")
+    k0, k1 = int(st["shift_range"][0]), int(st["shift_range"][1])
+    if k1 - k0 < 2:
+        raise bad(f"shift_range {[k0, k1]} spans fewer than 3 shifts")
+    sigma = float(st["speed_sigma"][0])
+    if not 0 < sigma <= 1:
+        raise bad(f"speed_sigma {sigma:.6g} is not in (0, 1] (log units)")
+    off = st["surface_offset"]
+    if not (np.abs(off) <= 1).all():
+        raise bad("surface_offset is not within +-1 (log units)")
+    lo, hi = (math.log(v) for v in SPEED_BOUNDS_MPS)
+    u_lo = math.log(cfg.v_ref_mps) + k0 * cfg.du + float(off.min())
+    u_hi = math.log(cfg.v_ref_mps) + k1 * cfg.du + float(off.max())
+    lv = st.get("coarse_logv") if cfg.coarse_k > 0 else None
+    if not lo <= u_lo <= u_hi <= hi or (lv is not None and not ((lv >= lo) & (lv <= hi)).all()):
+        raise bad(f"its speeds leave {SPEED_BOUNDS_MPS[0]}-{SPEED_BOUNDS_MPS[1]} m/s")
+    a, b = st["dist_coef"].T
+    if not ((a >= 0) & (b > 0)).all():
+        raise bad("dist_coef is not a lag >= 0 and a braking term > 0 (distances would be <= 0)")
+    for k, shape in (("train_speed_range", (2,)), ("scale_se", (1,))):  # not in older files
+        x = st.get(k)
+        if x is not None and not (
+            x.shape == shape and x.dtype.kind == "f" and np.isfinite(x).all() and (x >= 0).all()
+        ):
+            raise bad(f"{k} (shape {x.shape}) is not {shape[0]} finite value(s) >= 0")
