@@ -252,7 +252,14 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         if not hasattr(self, "module_"):
             raise NotFittedError("this BrakeDistanceRegressor is not fitted: call fit or load")
         x = _check_x(X)
+        if x.shape[2] != self.length_:  # a model that takes any length, on windows of another
+            self._check_length(x.shape[2])
         return predict(self.module_, x).astype(np.float64)
+
+    def _check_length(self, length: int) -> None:
+        """Refuse windows too short for the model to use (its output would be NaN)."""
+        kw = dict(self.model_kwargs or {})
+        check_length(self.model, length, float(self.sample_rate), **kw)
 
     # -- the model file ------------------------------------------------------------------
 

@@ -234,8 +234,9 @@ def default_length(name: str) -> int:
 def check_length(name: str, length: int, sample_rate: float = PAPER_SAMPLE_RATE, **kw) -> None:
     """Raise InputError unless the model builds and runs on windows of ``length`` samples.
 
-    One forward pass of a zero window, so a length a model cannot take (too short for its
-    pooling or its spectrum frames) is one clear line before any data are loaded.
+    One forward pass of a zero window and of a noise window, so a length a model cannot
+    take (too short for its pooling) or cannot use (a spectrum frame of two samples has a
+    Hann window of zeros: its output is NaN) is one clear line before any data are loaded.
 
     Args:
         name: registry name.
@@ -247,8 +248,10 @@ def check_length(name: str, length: int, sample_rate: float = PAPER_SAMPLE_RATE,
         raise InputError(f"window length must be positive, got {length}")
     try:
         model = create_model(name, length, sample_rate, **kw).eval()
+        probe = torch.zeros(2, 3, length)
+        probe[1].normal_(0.0, 0.01, generator=torch.Generator().manual_seed(0))
         with torch.no_grad():
-            model(torch.zeros(2, 3, length))
+            out = model(probe)
     except InputError:
         raise
     except (ValueError, RuntimeError, TypeError) as err:
@@ -256,3 +259,8 @@ def check_length(name: str, length: int, sample_rate: float = PAPER_SAMPLE_RATE,
         raise InputError(
             f"model {name!r} cannot take windows of {length} samples ({first})"
         ) from None
+    if not bool(torch.isfinite(out).all()):
+        raise InputError(
+            f"model {name!r} cannot use windows of {length} samples (its output is not "
+            "finite): use longer windows"
+        )
