@@ -5,22 +5,61 @@ Exit status: 0 success, 2 bad input or usage (one line on stderr), 1 internal fa
 Errors the data layer did not anticipate still reach the user as one line: an ``OSError``
 (a full disk, a folder that vanished) names the path and the reason, and a
 ``MemoryError`` says the input is too large, both with exit 2; only a genuine bug
-(any other exception) is a traceback and exit 1.
+(any other exception) is a traceback and exit 1. A usage error (an unknown option, a
+missing argument, a value of the wrong type) is one ``error: ...`` line and exit 2, not
+Click's boxed usage; Ctrl-C is one ``error: interrupted`` line and exit 130.
 """
 
 from __future__ import annotations
 
 import functools
+import signal
+import sys
+import threading
 import warnings
 from collections.abc import Callable
 from typing import Any
 
 import typer
+from typer.core import TyperGroup
+
+try:  # Typer vendors its own Click from 0.2x: the exceptions its parser raises
+    from typer._click import exceptions as click_errors
+except ImportError:  # an older Typer on the public Click
+    from click import exceptions as click_errors  # type: ignore[no-redef]
 
 from brakedist import __version__
 from brakedist.errors import BrakedistWarning, InputError, excerpt
 
+
+class _OneLineErrors(TyperGroup):
+    """The command group, whose usage errors are one ``error: ...`` line (exit 2)."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        """Run a command; a usage error is one stderr line, not Click's boxed usage."""
+        if not standalone_mode:  # a caller that handles Click's exceptions itself
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            code = super().main(args, prog_name, complete_var, False, **extra)
+        except click_errors.NoArgsIsHelpError as err:  # bare `brakedist`: the help
+            typer.echo(err.ctx.get_help())
+            sys.exit(err.exit_code)
+        except click_errors.ClickException as err:
+            where = ""
+            ctx = getattr(err, "ctx", None)
+            if ctx is not None and ctx.command_path:
+                where = f" (see {ctx.command_path} --help)"
+            typer.echo(f"error: {InputError(err.format_message() + where)}", err=True)
+            sys.exit(err.exit_code)
+        except typer.Abort:  # end of input at a prompt
+            typer.echo("error: aborted", err=True)
+            sys.exit(1)
+        # Without standalone mode Click returns the command's value or an Exit's code.
+        sys.exit(code if isinstance(code, int) else 0)
+
+
 app = typer.Typer(
+    cls=_OneLineErrors,
     name="brakedist",
     help="Emergency-braking distance from a quarter second of windshield accelerometer data.",
     no_args_is_help=True,
@@ -76,16 +115,57 @@ _EXTRA_OF = {
 }
 
 
+class _Interrupts:
+    """Whether Ctrl-C arrived while a command ran.
+
+    Lightning catches the KeyboardInterrupt itself, shuts training down and calls
+    ``exit(1)``; the flag, set by our SIGINT handler before Python raises, tells that
+    exit from a genuine one, so an interrupted ``train`` exits 130 with one line too.
+    """
+
+    def __init__(self):
+        self.seen = False
+        self._previous = None
+
+    def _handler(self, signum, frame):
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def __enter__(self):
+        self.seen = False
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+        return False
+
+
+def _interrupted() -> typer.Exit:
+    typer.echo("error: interrupted", err=True)
+    return typer.Exit(130)
+
+
 def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Register a command whose :class:`InputError` becomes one stderr line and exit 2."""
 
     def decorate(fn: Callable[..., Any]) -> Callable[..., Any]:
         @functools.wraps(fn)
         def wrapper(*a: Any, **k: Any) -> Any:
+            interrupts = _Interrupts()
             try:
-                with warnings.catch_warnings():  # restores showwarning afterwards
+                with interrupts, warnings.catch_warnings():  # restores showwarning afterwards
                     warnings.showwarning = functools.partial(_show_warning, warnings.showwarning)
                     return fn(*a, **k)
+            except KeyboardInterrupt:
+                raise _interrupted() from None
+            except SystemExit:
+                if interrupts.seen:  # a library that turned Ctrl-C into exit(1)
+                    raise _interrupted() from None
+                raise
             except InputError as err:
                 typer.echo(f"error: {err}", err=True)
                 raise typer.Exit(2) from None
