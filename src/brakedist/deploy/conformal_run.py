@@ -20,6 +20,9 @@ from brakedist.deploy.runtime import load_predictor
 from brakedist.errors import InputError
 from brakedist.experiments.runs import load_run, split_for
 
+#: The largest sensor range accepted, g (an IEPE shock accelerometer reaches 100,000 g).
+MAX_FULL_SCALE_G = 1e6
+
 
 def _fingerprints(ds, sessions) -> dict[bytes, int]:
     """A digest of each session's first samples: the same recording under two names."""
@@ -52,8 +55,17 @@ def calibrate_run(
 
     Raises:
         InputError: not a run; a data set that breaks the contract, has another sample
-            rate, or holds training sessions.
+            rate, or holds training sessions; a full scale that is not a positive finite
+            number of g.
     """
+    if full_scale_g is not None and not (
+        isinstance(full_scale_g, int | float) and 0 < full_scale_g <= MAX_FULL_SCALE_G
+    ):
+        # NaN fails the comparison too: it would be written into calibration.json
+        raise InputError(
+            f"--full-scale-g must be a positive number of g up to {MAX_FULL_SCALE_G:g}, "
+            f"got {full_scale_g!r}"
+        )
     spec, _ = load_run(run)
     pred = load_predictor(run)
     L = int(pred.contract["window_length"])
