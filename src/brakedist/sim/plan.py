@@ -13,6 +13,14 @@ from brakedist.errors import InputError
 PAPER_SPEEDS_MPH = (15.0, 20.0, 25.0)
 PAPER_PROPORTIONS = (2, 2, 1)  # 10/10/5 sessions per surface
 
+#: Bounds of the protocol's numbers. The rate: the sensor's band ends at 5 kHz, and a
+#: 15 s session at 200 kHz is a ~135 MB CSV, within the reader's session cap (256 MiB);
+#: faster, sessions would be written that validate refuses. The speeds: the protocol's
+#: valid span and stop must fit in a session of at most 15 s.
+MIN_SAMPLE_RATE, MAX_SAMPLE_RATE = 1000.0, 200_000.0
+MAX_SPEED_MPH = 60.0
+MAX_SESSIONS_PER_SURFACE = 100_000
+
 
 @dataclass(frozen=True)
 class ProtocolConfig:
@@ -53,15 +61,33 @@ class ProtocolConfig:
     speed_channel: bool = False
 
     def check(self) -> None:
-        """Raise InputError for a protocol that cannot be recorded."""
-        if self.sessions_per_surface < 1:
-            raise InputError("--sessions-per-surface must be at least 1")
-        if not self.speeds_mph or min(self.speeds_mph) <= self.speed_tolerance_mph:
+        """Raise InputError for a protocol that cannot be recorded.
+
+        Every number is checked here, in the parent, with comparisons that NaN fails: a
+        value a session cannot be built from would otherwise crash in a worker process.
+        """
+        if not 1 <= self.sessions_per_surface <= MAX_SESSIONS_PER_SURFACE:
+            raise InputError(
+                f"--sessions-per-surface must be 1 to {MAX_SESSIONS_PER_SURFACE}, "
+                f"got {self.sessions_per_surface}"
+            )
+        for what, seed in (("--seed", self.seed), ("--car-seed", self.car_seed)):
+            if seed is not None and seed < 0:
+                raise InputError(f"{what} must not be negative, got {seed}")
+        if not 0 <= self.speed_tolerance_mph <= MAX_SPEED_MPH:
+            raise InputError(
+                f"--speed-tolerance-mph must be 0 to {MAX_SPEED_MPH:g}, "
+                f"got {self.speed_tolerance_mph:g}"
+            )
+        if not self.speeds_mph or not all(0 < v <= MAX_SPEED_MPH for v in self.speeds_mph):
+            raise InputError(f"--speeds-mph: every speed must be in (0, {MAX_SPEED_MPH:g}] mph")
+        if min(self.speeds_mph) <= self.speed_tolerance_mph:
             raise InputError("every speed must exceed the speed tolerance")
-        if self.speed_tolerance_mph < 0:
-            raise InputError("--speed-tolerance-mph must not be negative")
-        if self.sample_rate < 1000:
-            raise InputError("--sample-rate must be at least 1000 Hz")
+        if not MIN_SAMPLE_RATE <= self.sample_rate <= MAX_SAMPLE_RATE:
+            raise InputError(
+                f"--sample-rate must be {MIN_SAMPLE_RATE:g} to {MAX_SAMPLE_RATE:g} Hz, "
+                f"got {self.sample_rate:g}"
+            )
         if not self.surfaces:
             raise InputError("--surfaces needs at least one surface")
 
