@@ -3,7 +3,9 @@
 A session CSV is written through :func:`brakedist.io.atomic_write`; a data set is built
 in a locked hidden sibling folder and renamed into place, so a crash leaves either the
 old data set or the new one, never a mix, and the next writer removes what a killed one
-left behind.
+left behind. The destination itself is claimed (:func:`claim_output`) for the whole write:
+a second writer into the same folder is refused at once, rather than both reporting
+success while one's data set replaces the other's.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import tempfile
 import time
 import zipfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -107,6 +110,7 @@ def write_dataset(
     truth: list[TruthRow] | None = None,
     zip: bool = False,
     force: bool = False,
+    extra: dict[str, str] | None = None,
 ) -> Path:
     """Write a whole data set in the contract's layout, all or nothing.
 
@@ -123,21 +127,113 @@ def write_dataset(
         truth: rows of truth.csv, or None to write none.
         zip: store the sessions in brake_data_csv.zip instead of brake_data_csv/.
         force: replace an existing non-empty out_dir (only once the new one is complete).
+        extra: more text files of the data set (name -> text), written before the rename,
+            so they arrive with it (simulate's ``simulation.json``).
 
     Returns:
         The data set folder.
+
+    Raises:
+        InputError: out_dir is a file, not empty (without force), being written by another
+            process, or cannot be written.
+    """
+    out_dir = Path(out_dir)
+    with claim_output(out_dir, force):
+        try:
+            return _write_dataset(out_dir, entries, signals, fs, truth, zip, extra or {})
+        except OSError as err:  # a read-only folder, a full disk: one line, not a traceback
+            raise _cannot_write(err, out_dir) from None
+
+
+def _cannot_write(err: OSError, out_dir: Path) -> InputError:
+    return InputError(
+        f"cannot write the data set here ({err.strerror or type(err).__name__})", out_dir
+    )
+
+
+#: Folders this process has claimed (device, inode): a writer that claims a folder and
+#: then calls another that claims it again (simulate, then write_dataset) holds one lock.
+_CLAIMED: set[tuple[int, int]] = set()
+
+
+def _lock_claimed(fd: int, inode: int, out_dir: Path) -> None:
+    """Lock the folder open on ``fd``, or refuse: another writer holds it, or swapped it."""
+    busy = InputError(
+        "another brakedist process is writing this data set; wait for it or use another folder",
+        out_dir,
+    )
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise busy from None
+    try:
+        now = os.stat(out_dir).st_ino
+    except FileNotFoundError:  # between the two renames of another writer's swap
+        raise busy from None
+    if now != inode:  # another writer finished and put its data set in the folder's place
+        raise InputError("exists and is not empty (pass force to replace it)", out_dir)
+
+
+@contextmanager
+def claim_output(out_dir: str | Path, force: bool = False) -> Iterator[Path]:
+    """Hold a data set's destination folder for one writer, from the first check to the end.
+
+    The folder is created if absent and locked (an exclusive, non-blocking ``flock`` on
+    the folder itself, dropped by the kernel if the process dies); a folder another
+    process holds is refused at once, and so is one that is not empty unless ``force``.
+    A folder created here is removed again if the write fails before filling it.
+
+    Args:
+        out_dir: the data set folder.
+        force: an existing, non-empty data set may be replaced.
+
+    Yields:
+        The folder.
+
+    Raises:
+        InputError: not a folder, not empty, held by another writer, or not creatable.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError("exists and is not a folder", out_dir)
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
-        raise InputError("exists and is not empty (pass force to replace it)", out_dir)
+    created = False
     try:
-        return _write_dataset(out_dir, entries, signals, fs, truth, zip)
-    except OSError as err:  # a read-only folder, a full disk: one line, not a traceback
-        raise InputError(
-            f"cannot write the data set here ({err.strerror or type(err).__name__})", out_dir
-        ) from None
+        if not out_dir.is_dir():
+            out_dir.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                out_dir.mkdir()
+                created = True
+            except FileExistsError:  # another writer made it just now: its lock decides
+                pass
+        fd = os.open(out_dir, os.O_RDONLY) if fcntl is not None else None
+    except OSError as err:
+        raise _cannot_write(err, out_dir) from None
+    key, held = None, fd is None
+    try:
+        if fd is not None:
+            st = os.fstat(fd)
+            key = (st.st_dev, st.st_ino)
+            if key in _CLAIMED:  # ours already, further up this call
+                key = None
+            else:
+                _lock_claimed(fd, st.st_ino, out_dir)
+                _CLAIMED.add(key)
+            held = True
+        if not created and any(out_dir.iterdir()) and not force:
+            raise InputError("exists and is not empty (pass force to replace it)", out_dir)
+        yield out_dir
+    except BaseException:
+        if created and held:
+            try:
+                out_dir.rmdir()  # only if still empty: never a data set that got there
+            except OSError:
+                pass
+        raise
+    finally:
+        if key is not None:
+            _CLAIMED.discard(key)
+        if fd is not None:
+            os.close(fd)  # drops the lock
 
 
 _TMP_TAG, _OLD_TAG = ".tmp-", ".old-"
@@ -208,6 +304,7 @@ def _write_dataset(
     fs: float,
     truth: list[TruthRow] | None,
     zip: bool,
+    extra: dict[str, str],
 ) -> Path:
     """write_dataset's body: build in a locked hidden sibling, then rename into place."""
     out_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -221,6 +318,8 @@ def _write_dataset(
         (tmp / "data_entry.csv").write_text(entry_csv_text(entries))
         if truth is not None:
             (tmp / "truth.csv").write_text(truth_csv_text(truth))
+        for name, text in extra.items():
+            (tmp / name).write_text(text)
         zf = None
         if zip:
             # Deflate level 1: float text still shrinks ~2x at a fraction of level 6's cost.

@@ -8,13 +8,11 @@ truth.csv); see :mod:`brakedist.sim.protocol` for how one session is built and
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from brakedist.data.writer import write_dataset
+from brakedist.data.writer import claim_output, write_dataset
 from brakedist.errors import InputError
-from brakedist.io import write_text_atomic
-from brakedist.sim.batch import index_rows, recipe_text, simulate_one
+from brakedist.sim.batch import index_rows, recipe_text, simulate_many
 from brakedist.sim.params import SimParams, load_params
 from brakedist.sim.protocol import (
     ProtocolConfig,
@@ -85,8 +83,16 @@ def simulate_dataset(
         from brakedist.sim.shard import simulate_shard
 
         return simulate_shard(out, cfg, params, shard, progress=progress, workers=workers)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        raise InputError("exists and is not empty (pass --force to replace it)", out)
+    # Claimed before the first session is simulated: a second simulate into the same
+    # folder is refused now, not after minutes of work (or, worse, after replacing ours).
+    with claim_output(out, force):
+        return _simulate_into(
+            out, cfg, params, zip=zip, force=force, progress=progress, workers=workers
+        )
+
+
+def _simulate_into(out: Path, cfg, params, *, zip: bool, force: bool, progress: bool, workers):
+    """simulate_dataset's body, once ``out`` is claimed: simulate, then write it all."""
     plans = plan_sessions(cfg)
     workers = workers or min(4, os.cpu_count() or 1)
     sessions: list[SimSession] = []
@@ -95,16 +101,9 @@ def simulate_dataset(
 
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("simulating sessions", total=len(plans))
-        jobs = [(p, cfg, params) for p in plans]
-        if workers > 1 and len(plans) > 1:
-            with ProcessPoolExecutor(workers) as pool:
-                for s in pool.map(simulate_one, jobs):
-                    sessions.append(s)
-                    bar.advance(task)
-        else:
-            for job in jobs:
-                sessions.append(simulate_one(job))
-                bar.advance(task)
+        for s in simulate_many([(p, cfg, params) for p in plans], workers):
+            sessions.append(s)
+            bar.advance(task)
         bar.update(task, description="writing CSV files")
         entries, truth = index_rows(sessions)
 
@@ -113,7 +112,8 @@ def simulate_dataset(
                 yield s.plan.file, s.signal_g
                 s.signal_g = None  # free as we go
 
-        path = write_dataset(out, entries, signals(), cfg.sample_rate, truth, zip=zip, force=force)
-    # The recipe beside the data, so a data set says how it was made.
-    write_text_atomic(path / "simulation.json", recipe_text(cfg, params))
-    return path
+        # The recipe beside the data, so a data set says how it was made; written with it.
+        recipe = {"simulation.json": recipe_text(cfg, params)}
+        return write_dataset(
+            out, entries, signals(), cfg.sample_rate, truth, zip=zip, force=force, extra=recipe
+        )
