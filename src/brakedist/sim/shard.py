@@ -23,7 +23,6 @@ import json
 import os
 import shutil
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -33,7 +32,7 @@ from brakedist.data.rows import entry_csv_text, truth_csv_text
 from brakedist.data.writer import write_session_csv
 from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
-from brakedist.sim.batch import index_rows, recipe_text, simulate_one
+from brakedist.sim.batch import index_rows, recipe_text, simulate_many
 from brakedist.sim.params import SimParams
 from brakedist.sim.protocol import ProtocolConfig, plan_sessions
 
@@ -110,16 +109,9 @@ def _simulated(jobs: list, workers: int, progress: bool, label: str):
 
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task(label, total=len(jobs))
-        if workers > 1 and len(jobs) > 1:
-            with ProcessPoolExecutor(workers) as pool:
-                for s in pool.map(simulate_one, jobs):
-                    bar.advance(task)
-                    yield s
-        else:
-            for job in jobs:
-                s = simulate_one(job)
-                bar.advance(task)
-                yield s
+        for s in simulate_many(jobs, workers):
+            bar.advance(task)
+            yield s
 
 
 def simulate_shard(
