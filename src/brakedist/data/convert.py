@@ -32,7 +32,7 @@ from brakedist.data.contract import (
 from brakedist.data.resample import resample, resample_ratio
 from brakedist.data.rows import read_data_entry, read_truth
 from brakedist.data.session import read_session_csv
-from brakedist.data.writer import write_dataset
+from brakedist.data.writer import session_csv_bytes, write_dataset
 from brakedist.errors import InputError, excerpt
 
 __all__ = ["import_dataset", "read_any"]
@@ -65,6 +65,29 @@ def read_any(
     return formats.read_mapped_csv(
         data, name, columns or formats.ChannelMap("time_s"), formats.parse_units(units)
     )
+
+
+def _check_output_size(sig: np.ndarray, n_new: int, fs: float, display: str, row: int) -> None:
+    """Refuse, before anything is written, a session whose CSV the reader would refuse.
+
+    Its size is estimated from the CSV of up to 4096 of its rows, spread over the session,
+    times its row count at the new rate; the writer checks the exact size as it writes.
+    """
+    cap = max_session_bytes()
+    if n_new * 72 <= cap:  # no row is longer: a time, three float32 values of <= 15 chars
+        return
+    step = max(1, sig.shape[0] // 4096)
+    sample = sig[::step][:4096]
+    per_row = len(session_csv_bytes(sample, fs)) / sample.shape[0]
+    estimate = int(n_new * per_row)
+    if estimate > cap:
+        raise InputError(
+            f"converted to {fs:g} Hz this session is {n_new:,} rows, a CSV of about "
+            f"{estimate:,} bytes, over the reader's limit of {cap:,} bytes "
+            "($BRAKEDIST_MAX_SESSION_MB); import at a lower --sample-rate",
+            display,
+            row,
+        )
 
 
 def _csv_name(file: str) -> str:
@@ -157,6 +180,7 @@ def import_dataset(
         del data
         up, down = resample_ratio(fs, sample_rate, e.file)
         n_new = -(-sig.shape[0] * up // down)  # resample_poly's length: ceil(n up / down)
+        _check_output_size(sig, n_new, sample_rate, entry_display, i + 1)
         start = -(-e.valid_start * up // down)
         stop = min(n_new, e.valid_stop * up // down)
         if stop <= start:

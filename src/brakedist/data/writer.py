@@ -30,7 +30,14 @@ try:
 except ImportError:  # Windows: temp folders are then cleaned by age only
     fcntl = None  # type: ignore[assignment]
 
-from brakedist.data.contract import CHANNELS, SESSIONS_DIR, SessionEntry, TruthRow
+from brakedist.data.contract import (
+    CHANNELS,
+    SESSIONS_DIR,
+    SessionEntry,
+    TruthRow,
+    max_session_bytes,
+    too_big,
+)
 from brakedist.data.rows import entry_csv_text, truth_csv_text
 from brakedist.errors import InputError
 from brakedist.io import atomic_write, default_mode
@@ -297,6 +304,13 @@ def _clean_abandoned(out_dir: Path) -> None:
                 shutil.rmtree(cand, ignore_errors=True)
 
 
+def _check_session_size(size: int, name: str) -> None:
+    """A session CSV the reader would refuse is not written: the whole data set is dropped."""
+    cap = max_session_bytes()
+    if size > cap:
+        raise InputError(too_big(size, cap, "session CSV") + ": not written", name)
+
+
 def _write_dataset(
     out_dir: Path,
     entries: list[SessionEntry],
@@ -334,11 +348,14 @@ def _write_dataset(
                 if e.valid_stop > n:
                     raise InputError(f"valid_stop {e.valid_stop} beyond the {n} rows", e.file)
                 if zf is not None:
-                    zf.writestr(f"{SESSIONS_DIR}/{e.file}", session_csv_bytes(arr, fs))
+                    data = session_csv_bytes(arr, fs)
+                    _check_session_size(len(data), e.file)
+                    zf.writestr(f"{SESSIONS_DIR}/{e.file}", data)
                 else:
                     dest = tmp / SESSIONS_DIR / e.file
                     dest.parent.mkdir(parents=True, exist_ok=True)
                     write_session_csv(dest, arr, fs)
+                    _check_session_size(dest.stat().st_size, e.file)
                 del arr  # let the producer's array go before the next one is made
         finally:
             if zf is not None:
