@@ -175,6 +175,9 @@ def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None
         a = state[k]
         if a.dtype.kind not in "biuf" or (a.dtype.kind == "f" and not np.isfinite(a).all()):
             raise bad(f"{k} is not finite numbers")
+    for k in ("band_bins", "shift_range"):  # indices and bounds of shifts: whole numbers
+        if state[k].dtype.kind not in "iu":
+            raise bad(f"{k} holds {state[k].dtype} values, not whole numbers")
     grid = state["grid"]
     if grid.shape != (4,) or not 0 < grid[0] < grid[1]:
         raise bad(f"grid {grid.tolist()} is not 0 < lo < hi")
@@ -229,6 +232,23 @@ _CONFIG_RANGES: dict[str, tuple[str, float, float]] = {
 #: Speeds a tracker may read, m/s: a file whose shifts or neighbours reach outside
 #: (a negative reference speed, a shift range of e**1000) is refused.
 SPEED_BOUNDS_MPS = (0.05, 200.0)
+#: Magnitudes of the regressions' arrays (min, max of |x|): the features are log band
+#: levels (about -33 to 35), standardised to a few units; beyond these bounds a product
+#: overflows into inf - inf = NaN. ``feat_scale`` is bounded away from 0 as well.
+_MAGNITUDES = {
+    "feat_mean": (0.0, 1e3),
+    "feat_scale": (1e-3, 1e3),
+    "coarse_feats": (0.0, 1e6),
+    "surf_coef": (0.0, 1e6),
+    "surf_intercept": (0.0, 1e6),
+}
+#: The largest |band level| a window can have (log power of 500 g over a long window),
+#: and the largest |log speed| the ridge may read from it (beyond e**300 m/s a distance
+#: overflows to inf).
+MAX_BAND_LEVEL, MAX_COARSE_LOG_SPEED = 40.0, 300.0
+#: dist_coef's bounds: ``a`` (ft per m/s: the lag, 1 s is 3.3) and ``b`` (ft per (m/s)^2:
+#: 1 / (2 mu g) is 0.2 at mu 0.8), each far above any car's.
+MAX_LAG_S_FT, MAX_BRAKE_TERM = 1e3, 1e2
 
 
 def _setting_ok(value, kind: str, lo: float, hi: float) -> bool:
@@ -276,17 +296,24 @@ def _check_state_values(meta: dict, cfg: OrderTrackConfig, st: dict, bad) -> Non
     n_u = st["fixed"].shape[-1]
     if not grid[1] <= 0.5 * meta["sample_rate"]:
         raise bad(f"grid top {grid[1]:.6g} Hz is above the Nyquist frequency")
-    for k in ("band_bins", "shift_range"):
-        if st[k].dtype.kind not in "iu":
-            raise bad(f"{k} holds {st[k].dtype} values, not whole numbers")
     if st["use_coarse"].dtype.kind != "b":
         raise bad(f"use_coarse holds {st['use_coarse'].dtype} values, not booleans")
     if st["feat_mean"].shape != (n_feat,):
         raise bad(f"feat_mean has shape {st['feat_mean'].shape}, not ({n_feat},)")
     if st["templates"].shape != (n_surf, 3, n_u):
         raise bad(f"templates have shape {st['templates'].shape}, not {(n_surf, 3, n_u)}")
+    for k, (lo, hi) in _MAGNITUDES.items():
+        a = st.get(k)
+        if a is not None and a.size and not (lo <= np.abs(a).min() and np.abs(a).max() <= hi):
+            raise bad(f"{k} holds values outside {lo:g}-{hi:g} in magnitude")
     if not (st["feat_scale"] > 0).all():
         raise bad("feat_scale is not positive")
+    if cfg.coarse_k == 0:  # the ridge's coarse log speed, over any band level a window has
+        worst = MAX_BAND_LEVEL * np.abs(st["speed_coef"]).sum() + abs(st["speed_intercept"][0])
+        if not worst <= MAX_COARSE_LOG_SPEED:
+            raise bad(
+                f"speed_coef can read a log speed of {worst:.3g} (at most {MAX_COARSE_LOG_SPEED:g})"
+            )
     k0, k1 = int(st["shift_range"][0]), int(st["shift_range"][1])
     if k1 - k0 < 2:
         raise bad(f"shift_range {[k0, k1]} spans fewer than 3 shifts")
@@ -305,6 +332,8 @@ def _check_state_values(meta: dict, cfg: OrderTrackConfig, st: dict, bad) -> Non
     a, b = st["dist_coef"].T
     if not ((a >= 0) & (b > 0)).all():
         raise bad("dist_coef is not a lag >= 0 and a braking term > 0 (distances would be <= 0)")
+    if not ((a <= MAX_LAG_S_FT) & (b <= MAX_BRAKE_TERM)).all():
+        raise bad(f"dist_coef is above {MAX_LAG_S_FT:g} (lag) or {MAX_BRAKE_TERM:g} (braking)")
     for k, shape in (("train_speed_range", (2,)), ("scale_se", (1,))):  # not in older files
         x = st.get(k)
         if x is not None and not (
