@@ -344,7 +344,14 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             return np.asarray(self.tracker_.predict(x, measured_speed_mph), np.float64)
         if measured_speed_mph is not None:
             raise InputError(f"model {self.model!r} is a network: it takes no measured speed")
+        if x.shape[2] != self.length_:  # a model that takes any length, on windows of another
+            self._check_length(x.shape[2])
         return predict(self.module_, x).astype(np.float64)
+
+    def _check_length(self, length: int) -> None:
+        """Refuse windows too short for the model to use (its output would be NaN)."""
+        kw = dict(self.model_kwargs or {})
+        check_length(self.model, length, float(self.sample_rate), **kw)
 
     # -- the model file ------------------------------------------------------------------
 
