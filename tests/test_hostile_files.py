@@ -37,7 +37,9 @@ from brakedist.data import formats
 from brakedist.data.contract import SessionEntry
 from brakedist.data.writer import write_dataset, write_session_csv
 from brakedist.errors import InputError
+from brakedist.models.contract import WindowMeta
 from brakedist.models.ordertrack import OrderTracker
+from brakedist.units import MPH
 from test_hostile import CLI, MAX_LINE, RSS_VALIDATE_MB, assert_refused, run_cli, snapshot
 
 AXES = ("ax_g", "ay_g", "az_g")
@@ -331,7 +333,7 @@ def tracker_file(tmp_path_factory) -> tuple[Path, Path, OrderTracker]:
     rng = np.random.default_rng(0)
     amps = _car(rng)
     X, y, g, s, vnom, _ = _sessions(rng, amps, 6, windows=2)
-    tracker = OrderTracker(FS).fit(X, y, g, s, vnom)
+    tracker = OrderTracker(FS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH))
     root = tmp_path_factory.mktemp("tracker")
     path = root / "model.npz"
     tracker.save(path)

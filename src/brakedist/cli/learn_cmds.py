@@ -218,6 +218,7 @@ def evaluate(
     folder = run if run.is_dir() else run.parent
     cal = None
     if (folder / "calibration.json").is_file():
+        # The intervals' owners load only for a run that has a calibration.
         from brakedist.deploy.conformal import Calibration
         from brakedist.deploy.runtime import read_calibration
 
