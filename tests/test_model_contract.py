@@ -313,3 +313,30 @@ def test_the_checks_that_cannot_apply_still_fail_for_that_reason():
         with pytest.raises(InputError, match=r"X must have shape \(n_cases, 3, n_timepoints\)"):
             getattr(ec, name)("BrakeDistanceRegressor", _estimators()[0])
         assert "2D" in why
+
+
+def test_ordertrack_speed_runs_with_a_speed_channel(tracker_run, tmp_path):
+    """ordertrack+speed fits where data_entry.csv has measured_speed_mph; predict and stream
+    then need the session's measured speed, and say so in one line without it."""
+    import shutil
+
+    data, other, _, _ = tracker_run
+    ds = Path(shutil.copytree(data, tmp_path / "with_speed"))
+    lines = (ds / "data_entry.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    i = head.index("speed_mph")
+    rows = [lines[0] + ",measured_speed_mph"]
+    rows += [r + f",{float(r.split(',')[i]) * 1.01:.3f}" for r in lines[1:]]
+    (ds / "data_entry.csv").write_text("\n".join(rows) + "\n")
+    run = tmp_path / "run"
+    res = _cli("train", ds, "--model", "ordertrack+speed", "--out", run, "--quiet", "--json")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["model"] == "ordertrack+speed"
+    assert "measured_speed" in json.loads(res.stdout)["references"]
+    session = other / "brake_data_csv" / "session_00.csv"
+    err = _one_line_error(_cli("predict", run, session))
+    assert "--speed-mph" in err
+    res = _cli("predict", run, session, "--speed-mph", "20", "--json")
+    assert res.exit_code == 0, res.output
+    res = _cli("stream", run, "--speed-mph", "20", input=session.read_text())
+    assert res.exit_code == 0 and res.stdout.strip(), res.output

@@ -50,12 +50,24 @@ def predict_session(
     # fails in about a second, without importing Lightning.
     pred = load_predictor(run)
     if speed_mph is not None:
-        use = getattr(pred, "use_measured_speed", None)
-        if use is None:
-            raise InputError(
-                "--speed-mph needs an ordertrack model.npz fitted with a speed channel; "
-                "this model reads the window only",
-                file=run,
-            )
-        use(float(speed_mph) * MPH)
+        use_measured_speed(pred, speed_mph, run)
     return predict_file(pred, csv, start=start, stop=stop, surface=surface)
+
+
+def use_measured_speed(pred, speed_mph: float, model: str | Path) -> None:
+    """Have a predictor fuse a measured speed (``ordertrack+speed``), or say in one line that
+    it cannot.
+
+    Args:
+        pred: a :func:`~brakedist.deploy.runtime.load_predictor` predictor.
+        speed_mph: the measured speed, mph.
+        model: the model file, for the message.
+    """
+    use = getattr(pred, "use_measured_speed", None)
+    if use is None:
+        raise InputError(
+            "--speed-mph needs an ordertrack model fitted with a speed channel; "
+            "this model reads the window only",
+            file=model,
+        )
+    use(float(speed_mph) * MPH)

@@ -77,6 +77,12 @@ def stream_cmd(
         "still fits the vehicle (another tyre); once it says refit, every estimate is the "
         "coarse one, flagged `vehicle`. Each line carries the verdict.",
     ),
+    speed_mph: float | None = typer.Option(
+        None,
+        "--speed-mph",
+        help="The measured (CAN or wheel) speed, mph: an ordertrack model fitted with a speed "
+        "channel fuses it with each window's (ordertrack+speed, which needs it).",
+    ),
 ) -> None:
     """Predict as rows come: session-CSV rows (header, then time_s,ax_g,ay_g,az_g) in, one
     JSON line per hop (half a window) out: time_s, estimate_ft, interval_ft, flags,
@@ -93,6 +99,10 @@ def stream_cmd(
     # One intra-op thread: a hop is one window (batch 1), and ONNX Runtime's thread pool
     # spinning on a shared core costs more than it gains (measured in bench_stream.py).
     pred = load_predictor(model, threads=1)
+    if speed_mph is not None:
+        from brakedist.predict import use_measured_speed  # the one rule predict follows too
+
+        use_measured_speed(pred, speed_mph, model)
     name = str(follow) if follow is not None else "<stdin>"
     streamer = Streamer(pred, surface=surface, name=name, vehicle_check=vehicle_check)
     lines = (
