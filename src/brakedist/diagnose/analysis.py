@@ -24,7 +24,7 @@ from brakedist.diagnose.tyre import (
     true_speed_range_mps,
 )
 from brakedist.errors import InputError
-from brakedist.models.ordertrack_config import OrderTrackConfig
+from brakedist.models.ordertrack.config import OrderTrackConfig
 from brakedist.sim.params import TireParams
 
 #: Road speeds the search spans without a stated speed, m/s (L: 7-252 km/h, from walking
