@@ -20,15 +20,14 @@ Usage: python benchmarks/diagnose_evidence.py [--real DIR] [--out FILE]
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
-import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/: _provenance
+from _provenance import write_result  # noqa: E402
 
 from brakedist.diagnose import diagnose, diagnose_source, from_array, parse_tyre
 from brakedist.sim import ProtocolConfig, plan_sessions, simulate_session
@@ -47,36 +46,6 @@ VARIANTS = {
     "sim asphalt tread_gain 0.1": ("asphalt", {"road": {"asphalt": {"tread_gain": 0.1}}}),
     "sim asphalt tread_gain 0": ("asphalt", {"road": {"asphalt": {"tread_gain": 0.0}}}),
 }
-
-
-def _machine() -> dict:
-    cpu, flags = platform.processor(), []
-    try:
-        info = Path("/proc/cpuinfo").read_text()
-        cpu = next(ln.split(":", 1)[1].strip() for ln in info.splitlines() if "model name" in ln)
-        have = next(ln for ln in info.splitlines() if ln.startswith("flags")).split()
-        flags = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in have]
-    except (OSError, StopIteration):
-        pass
-    try:
-        import torch
-
-        torch_v = torch.__version__
-    except ImportError:
-        torch_v = None
-    commit = subprocess.run(
-        ["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
-    return {
-        "commit": commit,
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "cpu": cpu,
-        "cpu_flags": flags,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "torch": torch_v,
-        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-    }
 
 
 def _row(d, truth_hz: float | None = None) -> dict:
@@ -132,7 +101,6 @@ def main() -> None:
     result: dict = {
         "what": __doc__.split("\n\n")[1].replace("\n", " "),
         "df_floor_hz": DF_FLOOR_HZ,
-        "machine": _machine(),
         "speeds": {},
     }
     for key, (fname, kmh, tyre) in REAL.items():
@@ -157,8 +125,7 @@ def main() -> None:
                 flush=True,
             )
         result["speeds"][key] = block
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    write_result(args.out, result)  # the provenance header every result file carries
     print(f"wrote {args.out}")
 
 

@@ -16,7 +16,7 @@ torch = pytest.importorskip("torch")
 from brakedist.cli import app  # noqa: E402
 from brakedist.deploy.export import PARITY_FT, onnx_bytes, parity_excess  # noqa: E402
 from brakedist.deploy.runtime import ort_session  # noqa: E402
-from brakedist.models.registry import model_info, model_names  # noqa: E402
+from brakedist.models.registry import model_info, model_kind, model_names  # noqa: E402
 from brakedist.train.module import BrakeRegressor  # noqa: E402
 
 pytestmark = pytest.mark.onnx
@@ -52,7 +52,7 @@ def _randomised(name: str, x: np.ndarray) -> BrakeRegressor:
     return m.eval()
 
 
-@pytest.mark.parametrize("name", model_names())
+@pytest.mark.parametrize("name", [n for n in model_names() if model_kind(n) == "network"])
 def test_ort_matches_torch_on_real_windows(name, real_windows):
     L = model_info(name).default_length
     m = _randomised(name, real_windows)

@@ -94,7 +94,8 @@ def test_docs_tracker_example_runs(quick_reproduction, tmp_path, monkeypatch, ca
     page = Path(__file__).resolve().parents[1] / "docs" / "ordertrack.md"
     section = page.read_text().split("## Using it", 1)[1].split("\n## ", 1)[0]
     (block,) = re.findall(r"```python\n(.*?)```", section, flags=re.S)
-    (tmp_path / "RUN").symlink_to(out)
+    # RUN: a tracker's run folder, as `brakedist train` writes it (one of the reproduction's)
+    (tmp_path / "RUN").symlink_to(out / "runs" / "ordertrack" / "session" / "fold0")
     monkeypatch.chdir(tmp_path)
     ds = load_dataset(out / "fresh_data")
     X = gather(ds, build_windows(ds, range(ds.n_sessions), 6288, hop=6288))
