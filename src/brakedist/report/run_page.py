@@ -155,8 +155,8 @@ def write_run_report(run: str | Path, out: str | Path | None = None) -> Path:
         (predicted_vs_measured_figure(panels), "predicted against measured distance",
          "Each test window's prediction against its session's measured distance."),
         (speed_figure(pred), "speed read off each window",
-         "A tracker reads each window's speed (m/s shown in mph); the nominal speed is the "
-         "driver's target, +-2 mph."),
+         "The speed the tracker read off each test window against its session's nominal speed "
+         "(the driver's target, +-2 mph off the exact one)."),
     ]  # fmt: skip
     run_pairs = [
         ("model", model),
