@@ -19,9 +19,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/brakedist reproduce --out $(OUT) --profile $(PROFILE)
 
+# ruff: style and the size of each function; lint-imports: the layer order (pyproject.toml).
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/lint-imports
 
 test: $(STAMP) lint
 	MPLBACKEND=Agg $(BIN)/pytest -q

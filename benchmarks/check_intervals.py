@@ -27,9 +27,9 @@ from _provenance import write_result
 from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
 from brakedist.deploy import guards
-from brakedist.deploy.conformal import LEVELS, coverage, fit_calibration, level_key
 from brakedist.deploy.runtime import load_predictor
 from brakedist.runfolder import load_run, split_for
+from brakedist.stats.conformal import LEVELS, coverage, fit_calibration, level_key
 
 OUT = Path(__file__).parent / "results" / "intervals.json"
 

@@ -1,4 +1,4 @@
-"""Split-conformal intervals by session, Mondrian by surface (brakedist.deploy.conformal)."""
+"""Split-conformal intervals by session, Mondrian by surface (stats.conformal, deploy.intervals)."""
 
 from __future__ import annotations
 
@@ -7,15 +7,15 @@ import json
 import numpy as np
 import pytest
 
-from brakedist.deploy.conformal import (
+from brakedist.deploy.intervals import interval
+from brakedist.errors import InputError
+from brakedist.stats.conformal import (
     Calibration,
     coverage,
     fit_calibration,
-    interval,
     interval_columns,
     session_quantile,
 )
-from brakedist.errors import InputError
 
 
 def test_quantile_is_the_corrected_order_statistic_of_sessions():

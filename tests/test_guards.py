@@ -126,8 +126,8 @@ class _StandIn:
 
 
 def test_predict_file_resamples_a_close_rate_and_annotates_each_window(tmp_path):
-    from brakedist.deploy.conformal import fit_calibration
     from brakedist.deploy.runtime import predict_file
+    from brakedist.stats.conformal import fit_calibration
 
     rate = 25_600.0
     n = int(0.9 * rate)

@@ -284,7 +284,7 @@ def test_fresh_set_takes_another_seed_and_the_same_car(tmp_path):
 
 
 def test_bootstrap_interval_brackets_the_estimate_and_resamples_sessions():
-    from brakedist.experiments.fresh import bootstrap
+    from brakedist.stats.bootstrap import bootstrap
 
     rng = np.random.default_rng(0)
     session = np.repeat(np.arange(40), 10)

@@ -12,7 +12,6 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from brakedist.deploy.conformal import session_quantile
 from brakedist.experiments.intervals import (
     CSV_NAME,
     cv_plus,
@@ -20,7 +19,8 @@ from brakedist.experiments.intervals import (
     interval_stage,
     intervals_markdown,
 )
-from brakedist.experiments.schema import Results, plain
+from brakedist.results import Results, plain
+from brakedist.stats.conformal import session_quantile
 
 SURFACES = ("asphalt", "concrete")
 FOLDS = (0, 1, 2, 3, 4)

@@ -206,8 +206,9 @@ def test_an_ordertrack_file_predicts_where_torch_cannot_be_imported(tmp_path):
 def test_ordertrack_says_when_its_tones_are_not_the_learned_ones(tmp_path):
     """The tracker's own ``ood``/``fallback`` reach the deployed prediction as flags, and
     ``ood_tones`` withholds the interval: the speed is not read, so no width is promised."""
-    from brakedist.deploy.conformal import Calibration, annotate
+    from brakedist.deploy.intervals import annotate
     from brakedist.deploy.runtime import predict_with_flags
+    from brakedist.stats.conformal import Calibration
     from test_ordertrack import FS
 
     tracker, X, rng = _saved_tracker(tmp_path)

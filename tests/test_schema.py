@@ -8,7 +8,7 @@ import math
 import pytest
 
 from brakedist.errors import InputError
-from brakedist.experiments.schema import Fresh, ModelRow, Results, RobustResult
+from brakedist.results import Fresh, ModelRow, Results, RobustResult
 from brakedist.runfolder import ReproductionFolder, RunFolder, sweep_run
 
 

@@ -150,7 +150,7 @@ def _fresh(models):
 
 
 def test_the_results_say_what_the_accelerometer_adds_over_a_speed_sensor():
-    from brakedist.experiments.results import speed_sensor_sentence
+    from brakedist.report.sentences import speed_sensor_sentence
     from brakedist.report.tables import fresh_table
 
     plain = _fresh([("ordertrack", "ours", 1.3), ("nominal_speed", "reference", 2.0)])

@@ -10,10 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from brakedist.deploy.conformal import fit_calibration
 from brakedist.deploy.stream import Streamer, parse_rows, run_stream
 from brakedist.errors import InputError
 from brakedist.io import follow_lines
+from brakedist.stats.conformal import fit_calibration
 
 FS, L = 25_000.0, 6288
 RAMP = np.linspace(0.0, 1.0, L)

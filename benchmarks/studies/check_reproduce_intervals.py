@@ -36,9 +36,9 @@ from brakedist.experiments.intervals import interval_stage, intervals_markdown, 
 from brakedist.experiments.profiles import get_profile
 from brakedist.experiments.reproduce import _ensemble
 from brakedist.experiments.results import headline_of
-from brakedist.experiments.schema import Results, plain
 from brakedist.experiments.scoring import reference_predictions
 from brakedist.models.ordertrack import OrderTracker
+from brakedist.results import Results, plain
 from brakedist.runfolder import ReproductionFolder, RunSpec, split_for
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance

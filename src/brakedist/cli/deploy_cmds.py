@@ -36,7 +36,7 @@ def export_cmd(
     """
     if fmt != "onnx":
         raise InputError(f"--format {fmt!r}: only onnx is supported")
-    from brakedist.runfolder import RunFolder
+    from brakedist.runfolder import RunFolder  # the run layout, loaded with the command only
 
     tracker = run if run.suffix == ".npz" else RunFolder(run).model_file() if run.is_dir() else None
     if tracker is not None and tracker.suffix == ".npz":

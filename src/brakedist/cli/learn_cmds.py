@@ -219,9 +219,9 @@ def evaluate(
     folder = run if run.is_dir() else run.parent
     if (folder / "calibration.json").is_file():
         # Only with a calibration (the interval columns).
-        from brakedist.deploy.conformal import Calibration
-        from brakedist.evaluate import add_intervals
+        from brakedist.deploy.conformal_run import add_intervals
         from brakedist.experiments.ownership import own_folder
+        from brakedist.stats.conformal import Calibration
 
         cal = Calibration.from_dict(json.loads((folder / "calibration.json").read_text()))
         # Where evaluate_run wrote (its rule, repeated: it does not return the folder).

@@ -1,12 +1,13 @@
 """Calibrating a trained run: its intervals and input guards, on sessions it never saw.
 
-The data-set and run side of :mod:`brakedist.deploy.conformal`, kept apart from it: the
-torch-free runtime and ``evaluate`` import the intervals (``conformal``), and this module
-imports the runtime and the run folder, so it sits above them all (no import loop).
+The data-set and run side of :mod:`brakedist.stats.conformal` (the statistics, numpy only):
+this module reads data sets and run folders, calibrates, and writes the intervals into an
+evaluated run's predictions.csv.
 """
 
 from __future__ import annotations
 
+import csv
 import hashlib
 from pathlib import Path
 
@@ -15,10 +16,19 @@ import numpy as np
 from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
 from brakedist.deploy import guards
-from brakedist.deploy.conformal import WIDEN, WITHHOLD, Calibration, fit_calibration
+from brakedist.deploy.intervals import WIDEN, WITHHOLD
 from brakedist.deploy.runtime import load_predictor
 from brakedist.errors import InputError
+from brakedist.io import write_text_atomic
 from brakedist.runfolder import load_run, split_for
+from brakedist.stats.conformal import (
+    LEVELS,
+    Calibration,
+    coverage,
+    fit_calibration,
+    interval_columns,
+    level_key,
+)
 
 
 def _fingerprints(ds, sessions) -> dict[bytes, int]:
@@ -120,3 +130,47 @@ def calibrate_run(
         full_scale_g=guards.FULL_SCALE_G if full_scale_g is None else float(full_scale_g),
         meta=meta,
     )
+
+
+def add_intervals(folder, cal, *, same_as_calibration: bool = False) -> dict:
+    """Add the calibrated intervals to ``folder/predictions.csv`` and score their coverage.
+
+    Columns ``lo80_ft, hi80_ft, lo90_ft, hi90_ft, lo95_ft, hi95_ft`` (empty where a level
+    is withheld for too few calibration sessions) are appended, Mondrian by each window's
+    known surface. The window guards of ``predict``/``stream`` are not applied here: the
+    sessions of a data set passed its contract checks.
+
+        Args:
+        folder: the folder ``evaluate`` wrote (its predictions.csv).
+        cal: the run's :class:`~brakedist.stats.conformal.Calibration`.
+        same_as_calibration: the scored sessions are the calibration sessions (then the
+            coverage is no test, and says so).
+
+    Returns:
+        ``{"by_surface": coverage, "surface_unknown": coverage with the widest interval,
+        "note"}`` (see :func:`brakedist.stats.conformal.coverage`).
+    """
+    path = Path(folder) / "predictions.csv"
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    head, body = rows[0], rows[1:]
+    col = {name: i for i, name in enumerate(head)}
+    pred = np.array([float(r[col["prediction_ft"]]) for r in body])
+    label = np.array([float(r[col["label_ft"]]) for r in body])
+    surface = [r[col["surface"]] for r in body]
+    session = np.array([r[col["file"]] for r in body])
+    ivl = interval_columns(pred, surface, cal)
+    names = [f"{side}{level_key(lv)}_ft" for lv in LEVELS for side in ("lo", "hi")]
+    keep = [i for i, name in enumerate(head) if name not in names]  # a second evaluate
+    lines = [",".join([head[i] for i in keep] + names)]
+    for j, r in enumerate(body):
+        vals = [f"{ivl[n][j]:.4f}" if np.isfinite(ivl[n][j]) else "" for n in names]
+        lines.append(",".join([r[i] for i in keep] + vals))
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return {
+        "by_surface": coverage(pred, label, session, surface, cal),
+        "surface_unknown": coverage(pred, label, session, surface, cal, surface_known=False),
+        "note": "on the calibration sessions: not a test of coverage"
+        if same_as_calibration
+        else "sessions no calibration saw",
+    }

@@ -14,7 +14,7 @@ import numpy as np
 
 from brakedist.data.contract import window_starts
 from brakedist.deploy import guards
-from brakedist.deploy.conformal import annotate
+from brakedist.deploy.intervals import annotate
 from brakedist.errors import InputError
 
 #: Windows cut from a file at a time (bounds the copy of a long file's windows) and the
@@ -58,7 +58,7 @@ def predict_file(
         ``{"file", "window_length", "sample_rate", "windows": [{"start", "prediction_ft",
         "flags", "interval_ft"}], "median_ft"}``: the same for every kind of model file.
         ``flags`` and ``interval_ft`` (``{"80": [lo, hi], ...}``, None when withheld or
-        uncalibrated) come from :func:`brakedist.deploy.conformal.annotate`.
+        uncalibrated) come from :func:`brakedist.deploy.intervals.annotate`.
 
     Raises:
         InputError: a session file that breaks the contract, a span outside the file or

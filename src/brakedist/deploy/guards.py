@@ -1,6 +1,6 @@
 """Input guards: a flag per prediction for input the model was not made for.
 
-Flags (what :mod:`brakedist.deploy.conformal` does with them: ``WITHHOLD`` / ``WIDEN``):
+Flags (what :mod:`brakedist.deploy.intervals` does with them: ``WITHHOLD`` / ``WIDEN``):
 
 - ``nonfinite``: a NaN or inf sample in the window; no prediction is made.
 - ``clipped``: a sample at the sensor's range (the simulator's PCB 356A02 reads +-500 g,

@@ -40,9 +40,10 @@ from typing import IO
 import numpy as np
 
 from brakedist.deploy import guards
-from brakedist.deploy.conformal import Calibration, interval
+from brakedist.deploy.intervals import interval
 from brakedist.deploy.runtime import predict_with_flags
 from brakedist.errors import InputError
+from brakedist.stats.conformal import Calibration
 
 HEADER = b"time_s,ax_g,ay_g,az_g"
 #: Rows used to read the input's sample rate before the first window (0.08 s at 25 kHz:

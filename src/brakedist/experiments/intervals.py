@@ -3,7 +3,7 @@
 **Calibration.** Under the session protocol every session of the data set is predicted by
 the one fold model that neither trained, selected nor (``ordertrack``) fitted on it. The
 absolute errors of these out-of-fold predictions, pooled over the folds, calibrate one
-half-width per surface and level (:func:`brakedist.deploy.conformal.fit_calibration`: each
+half-width per surface and level (:func:`brakedist.stats.conformal.fit_calibration`: each
 session weighted once, split conformal's ``(n + 1) / n`` correction with sessions as the
 unit). With the default profile's 5 folds that is every session: 25 a surface.
 
@@ -23,7 +23,7 @@ training, choice or calibration saw, of two intervals at 80/90/95 %:
   (1 - K/n)/(K + 1))`` for ``n`` exchangeable units in ``K`` folds (with 25 sessions and 5
   folds: ``1 - 2a - 0.13``, a weak floor; near ``1 - a`` in their experiments). Here the
   units are sessions and their windows' CDFs are pooled, so even that holds only
-  asymptotically (as for :mod:`brakedist.deploy.conformal`).
+  asymptotically (as for :mod:`brakedist.stats.conformal`).
 
 **Sampling.** With ``n`` calibration sessions the realised coverage of split conformal,
 one outcome per session, is ``Beta(k, n + 1 - k)`` with ``k = ceil(level (n + 1))``
@@ -43,8 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.deploy.conformal import LEVELS, fit_calibration, interval_columns, level_key
 from brakedist.io import write_text_atomic
+from brakedist.stats.conformal import LEVELS, fit_calibration, interval_columns, level_key
 
 #: The per-window file of the figure's model (under the reproduction folder).
 CSV_NAME = "intervals_fresh.csv"

@@ -45,11 +45,11 @@ from brakedist.experiments.results import (
 )
 from brakedist.experiments.robust import ROBUSTNESS, robustness
 from brakedist.experiments.runs import train_run
-from brakedist.experiments.schema import Results, plain
 from brakedist.experiments.scoring import reference_predictions, score
 from brakedist.experiments.sweep import run_sweep
 from brakedist.io import write_text_atomic
 from brakedist.models.contract import fit_windows
+from brakedist.results import Results, plain
 from brakedist.runfolder import ReproductionFolder, RunSpec, split_for
 from brakedist.sim import ProtocolConfig, simulate_dataset
 

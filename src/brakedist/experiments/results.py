@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from brakedist.data.contract import PAPER_LENGTH
-from brakedist.evaluate import summarize_folds
 from brakedist.experiments.intervals import intervals_markdown
+from brakedist.report.sentences import speed_sensor_sentence, vehicle_verdict
+from brakedist.stats.metrics import summarize_folds
 
 PAPER_FT = {"resnet1d": 3.79, "resnet2d": 3.19}
 PAPER_NOTE = {"linear": "about 1 ft worse than the CNNs"}
@@ -164,38 +165,6 @@ def _ci(v, ci) -> str:
     return f"{v:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
 
 
-def speed_sensor_sentence(fresh: dict | None) -> str | None:
-    """What the accelerometer adds over a measured speed, on the fresh sessions; None
-    unless the set has a speed channel (``measured_speed`` and ``ordertrack+speed`` rows).
-
-    Args:
-        fresh: results.json's ``fresh`` section.
-    """
-    rows = {r["model"]: r for r in (fresh or {}).get("rows", [])}
-    if not {"measured_speed", "ordertrack+speed"} <= set(rows):
-        return None
-
-    def ft(name: str) -> str:
-        r = rows[name]
-        lo, hi = r["mae_ci"]
-        return f"{r['mae_ft']:.2f} ft [{lo:.2f}, {hi:.2f}]"
-
-    alone = (
-        f"; the accelerometer alone (`ordertrack`): {ft('ordertrack')}"
-        if ("ordertrack" in rows)
-        else ""
-    )
-    gain = rows["measured_speed"]["mae_ft"] - rows["ordertrack+speed"]["mae_ft"]
-    return (
-        "What the accelerometer adds over a measured speed: a speed sensor alone "
-        f"(`measured_speed`, the surface given): {ft('measured_speed')}; the tracker fused "
-        f"with it (`ordertrack+speed`, the surface read off the window): "
-        f"{ft('ordertrack+speed')}{alone}. The fusion is {abs(gain):.2f} ft "
-        f"{'better' if gain > 0 else 'worse'} than the sensor alone (95 % intervals over "
-        "sessions, not of the difference)."
-    )
-
-
 def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
     """The fresh-sessions table and the speed estimate's error."""
     lines = ["", "## Fresh sessions of the same car", ""]
@@ -271,13 +240,6 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
 
 def _ft(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f}"
-
-
-def vehicle_verdict(check: dict | None) -> str:
-    """A robustness row's vehicle check in a word: refit, fits, or '-' (none, too few)."""
-    if not check or check.get("refit") is None:
-        return "-"
-    return "refit" if check["refit"] else "fits"
 
 
 def _robust_markdown(robust: list[dict]) -> list[str]:

@@ -12,9 +12,9 @@ from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.splits import Split
 from brakedist.data.windows import WindowTable, labels_for
 from brakedist.errors import InputError
-from brakedist.evaluate import metrics
 from brakedist.io import write_text_atomic
 from brakedist.runfolder import RunSpec, split_for
+from brakedist.stats.metrics import metrics
 from brakedist.units import MPH
 
 
@@ -60,7 +60,7 @@ def score(ds: Dataset, table: WindowTable, pred: np.ndarray) -> dict:
         labels_for(ds, table),
         table.session,
         ds.surfaces[table.session],
-        ds.speeds_mph[table.session],
+        [speed_class(s) for s in ds.speeds_mph[table.session]],
     )
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from brakedist.data.contract import PAPER_LENGTH, speed_class
 from brakedist.data.dataset import load_dataset
 from brakedist.errors import InputError
-from brakedist.experiments.schema import Results
+from brakedist.results import Results
 from brakedist.runfolder import ReproductionFolder
 from brakedist.sim.params import SimParams
 from brakedist.units import MPH

@@ -11,9 +11,9 @@ import html
 import json
 from typing import Any
 
-from brakedist.experiments.results import speed_sensor_sentence, vehicle_verdict
 from brakedist.report.collect import best_ours
 from brakedist.report.collect import is_number as _finite
+from brakedist.report.sentences import speed_sensor_sentence, vehicle_verdict
 
 
 def _e(x: Any) -> str:

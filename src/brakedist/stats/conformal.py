@@ -27,6 +27,9 @@ weights objects, so they fit only the one-window-per-session variant; the pooled
 the ten lines of :func:`session_quantile`, so it is written here.
 
 The planner should use the **upper** bound: braking distance is a one-sided risk.
+
+Statistics only (numpy): what a deployed prediction does with its flags (withhold, widen)
+is :mod:`brakedist.deploy.intervals`.
 """
 
 from __future__ import annotations
@@ -36,7 +39,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from brakedist.deploy import guards
 from brakedist.errors import InputError
 
 #: Nominal coverage levels, and their keys in JSON ("80", "90", "95").
@@ -84,7 +86,7 @@ class Calibration:
         half_width_ft: surface -> level key -> half-width (inf: withheld).
         n_sessions: surface -> calibration sessions.
         label_range_ft: (min, max) of the training labels.
-        ood: the spectral reference of :mod:`brakedist.deploy.guards` (a JSON dict).
+        ood: the spectral reference of the input guards (a JSON dict).
         full_scale_g: the sensor's range (samples at it are clipped).
         meta: provenance: model, data sets, sessions, rules.
     """
@@ -192,7 +194,7 @@ def fit_calibration(
         session: (N,) session id per window.
         surface: (N,) surface per window.
         label_range_ft: training labels' (min, max).
-        ood: the spectral reference (:func:`brakedist.deploy.guards.fit_reference`).
+        ood: the spectral reference (``deploy.guards.fit_reference``).
         full_scale_g: the sensor's range.
         meta: provenance.
 
@@ -207,90 +209,6 @@ def fit_calibration(
         hw[s] = {level_key(lv): session_quantile(abs_err[m], session[m], lv) for lv in LEVELS}
         ns[s] = int(np.unique(session[m]).size)
     return Calibration(hw, ns, label_range_ft, ood or {}, full_scale_g, meta or {})
-
-
-#: Flags under which no interval is given: the window is not like the calibration
-#: sessions (or not a measurement at all), so no width has a guarantee.
-WITHHOLD = frozenset(
-    {
-        "nonfinite",
-        "clipped",
-        "flat",
-        "ood_spectrum",
-        "ood_tones",
-        "vehicle",
-        "gap",
-        "clock_step",
-        "malformed",
-    }
-)
-#: Flags that widen the interval by this factor on the half-width (an assumption, not
-#: calibrated: resampling and extrapolating past the trained labels add error of unknown
-#: size, but the window is still a measurement of the kind calibrated).
-WIDEN = {"resampled": 1.5, "ood_label": 1.5}
-
-
-def interval(
-    pred_ft: float | None, flags: Sequence[str], cal: Calibration | None, surface: str | None
-) -> dict[str, list[float] | None] | None:
-    """The intervals of one prediction, ``{"80": [lo, hi], ...}``, or None when withheld.
-
-    Rule: any flag in :data:`WITHHOLD` withholds every level; each flag in :data:`WIDEN`
-    multiplies the half-widths by its factor; a level with too few calibration sessions is
-    ``None``. No calibration, or no prediction: None.
-
-    Args:
-        pred_ft: the prediction, ft (None: none was made).
-        flags: the window's flags.
-        cal: the calibration, or None.
-        surface: the surface if known (None: the widest of the calibrated surfaces).
-    """
-    if cal is None or pred_ft is None or not np.isfinite(pred_ft) or WITHHOLD & set(flags):
-        return None
-    scale = float(np.prod([WIDEN[f] for f in set(flags) if f in WIDEN]))
-    out: dict[str, list[float] | None] = {}
-    for k, q in cal.half_widths(surface).items():
-        if not np.isfinite(q):
-            out[k] = None
-        else:
-            h = q * scale
-            out[k] = [round(pred_ft - h, 3), round(pred_ft + h, 3)]
-    return out
-
-
-def annotate(
-    x: np.ndarray,
-    pred_ft: np.ndarray,
-    calibration: dict | None,
-    fs: float,
-    *,
-    resampled: bool = False,
-    surface: str | None = None,
-    model_flags: Sequence[Sequence[str]] | None = None,
-) -> list[dict]:
-    """``{"flags", "interval_ft"}`` for each window: what ``predict --json`` adds per window.
-
-    Args:
-        x: (n, 3, L) windows in g (as the model saw them).
-        pred_ft: (n,) predictions (NaN where none was made).
-        calibration: the predictor's calibration JSON, or None (flags of the signal only,
-            no interval).
-        fs: the model's sample rate, Hz.
-        resampled: the windows were resampled to ``fs``.
-        surface: the surface if known (None: the widest calibrated interval).
-        model_flags: the model's own flags per window (``ordertrack``'s ``ood_tones``,
-            ``fallback``), merged with the signal's.
-    """
-    cal = Calibration.from_dict(calibration) if calibration else None
-    flags = guards.window_flags(x, pred_ft, calibration, fs, resampled=resampled)
-    if model_flags is not None:
-        flags = [sorted(set(f) | set(m)) for f, m in zip(flags, model_flags, strict=True)]
-    out = []
-    for p, f in zip(np.asarray(pred_ft, float).tolist(), flags, strict=True):
-        out.append(
-            {"flags": f, "interval_ft": interval(p if np.isfinite(p) else None, f, cal, surface)}
-        )
-    return out
 
 
 def interval_columns(
