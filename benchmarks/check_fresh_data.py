@@ -29,8 +29,8 @@ from _provenance import RESULTS, write_result
 def _unseen_speeds(seed: int, tmp: Path) -> dict:
     """Train on the seed's 15/20/25 mph set, score a 17/23 mph set of the same car."""
     from brakedist.data import build_windows, gather, load_dataset
-    from brakedist.experiments.fresh import speed_rmse_mph, speed_scale
     from brakedist.experiments.scoring import references_on
+    from brakedist.experiments.speed import speed_rmse_mph, speed_scale
     from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset

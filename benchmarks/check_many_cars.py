@@ -52,7 +52,7 @@ def true_speed_fit(train, fresh, tte, surfaces: list[str]) -> float:
     training sessions' exact speeds and applied at the fresh windows' exact speeds: what a
     perfect speed reading gives with the distance fitted on these sessions' labels (their
     trial scatter included); the oracle knows the car's physics instead (truth.csv)."""
-    from brakedist.experiments.fresh import true_speeds
+    from brakedist.experiments.speed import true_speeds
     from brakedist.models.ordertrack.speedsource import distance_fit_shared
 
     idx = {s: i for i, s in enumerate(surfaces)}
@@ -67,8 +67,8 @@ def true_speed_fit(train, fresh, tte, surfaces: list[str]) -> float:
 def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     """Train on car ``car``'s default set (or a smaller one), score its 100 fresh sessions."""
     from brakedist.data import build_windows, gather, load_dataset
-    from brakedist.experiments.fresh import speed_rmse_mph, speed_scale
     from brakedist.experiments.scoring import references_on
+    from brakedist.experiments.speed import speed_rmse_mph, speed_scale
     from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
     from brakedist.sim import ProtocolConfig, simulate_dataset

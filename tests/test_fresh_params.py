@@ -76,9 +76,8 @@ def test_fresh_evaluation_simulates_with_the_data_sets_params(tmp_path, monkeypa
         def log(self, *a):
             pass
 
+    req = fresh.FreshRequest(None, str(data), tmp_path / "out", get_profile("quick"), 5)
     with pytest.raises(_Stop):
-        fresh.fresh_evaluation(
-            None, data, tmp_path / "out", get_profile("quick"), 5, None, {}, {}, _Console(), False
-        )
+        fresh.fresh_evaluation(req, fresh.FoldModels({}, {}), _Console())
     assert seen["params"] == other
     assert seen["cfg"].car_seed == 5 and seen["cfg"].seed == 1005

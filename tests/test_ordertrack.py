@@ -129,32 +129,32 @@ def test_scale_is_pinned_by_the_nominal_columns_flat_band(fitted):
 
 def test_speed_scale_splits_a_common_factor_from_the_rest(monkeypatch):
     """``speed_scale``: 3 % too fast everywhere is a +2.96 % scale error and nothing else."""
-    from brakedist.experiments import fresh
+    from brakedist.experiments import speed
 
     vt = np.array([6.0, 8.0, 9.0, 11.0])
-    monkeypatch.setattr(fresh, "true_speeds", lambda ds, table: vt)
-    out = fresh.speed_scale(None, None, vt * 1.03)
+    monkeypatch.setattr(speed, "true_speeds", lambda ds, table: vt)
+    out = speed.speed_scale(None, None, vt * 1.03)
     assert out["speed_scale_error_pct"] == pytest.approx(100 * np.log(1.03))
     assert out["speed_rmse_rescaled_mph"] == pytest.approx(0.0, abs=1e-12)
     noisy = vt * 1.03 + np.array([0.1, -0.1, 0.1, -0.1])
-    assert fresh.speed_scale(None, None, noisy)["speed_rmse_rescaled_mph"] > 0.1
+    assert speed.speed_scale(None, None, noisy)["speed_rmse_rescaled_mph"] > 0.1
 
 
 def test_speed_scale_is_fitted_on_the_fine_speeds_only(monkeypatch):
     """A window on the coarse speed (``fallback``) does not carry the pinned scale: one wild
     coarse speed must not move the common factor, but its error stays in the RMSE."""
-    from brakedist.experiments import fresh
+    from brakedist.experiments import speed
 
     vt = np.array([6.0, 8.0, 9.0, 11.0, 7.0])
-    monkeypatch.setattr(fresh, "true_speeds", lambda ds, table: vt)
+    monkeypatch.setattr(speed, "true_speeds", lambda ds, table: vt)
     est = vt * 1.02
     est[4] = vt[4] * 1.8  # a wild coarse speed
     trusted = np.array([True, True, True, True, False])
-    out = fresh.speed_scale(None, None, est, trusted)
+    out = speed.speed_scale(None, None, est, trusted)
     assert out["speed_scale_error_pct"] == pytest.approx(100 * np.log(1.02))
     assert out["speed_rmse_rescaled_mph"] > 1.0  # the wild window, rescaled, is still off
-    assert fresh.speed_scale(None, None, est)["speed_scale_error_pct"] > 10
-    assert fresh.speed_scale(None, None, est, np.zeros(5, bool)) is None
+    assert speed.speed_scale(None, None, est)["speed_scale_error_pct"] > 10
+    assert speed.speed_scale(None, None, est, np.zeros(5, bool)) is None
 
 
 def test_the_fft_shift_scores_equal_the_direct_sum_at_every_shift():
@@ -254,7 +254,8 @@ def test_calibration_reads_data_entry_columns_only(tiny_dataset):
 
 def test_car_seed_keeps_the_car_and_changes_the_sessions():
     from brakedist.sim.params import SimParams
-    from brakedist.sim.protocol import ProtocolConfig, make_vehicle, session_seeds
+    from brakedist.sim.plan import ProtocolConfig
+    from brakedist.sim.protocol import make_vehicle, session_seeds
 
     p = SimParams()
     default_car = make_vehicle(ProtocolConfig(seed=0), p).pitch_seq

@@ -35,6 +35,7 @@ class _Tracker:
 def _stand_ins(monkeypatch) -> dict:
     """The reproduction's trainers and fits replaced; returns what the trainers were given."""
     import brakedist.experiments.reproduce as rp
+    import brakedist.experiments.rows as rows
 
     seen: dict = {}
 
@@ -47,9 +48,9 @@ def _stand_ins(monkeypatch) -> dict:
         raise _Stop
 
     monkeypatch.setattr(rp, "run_sweep", sweep)
-    monkeypatch.setattr(rp, "train_run", train)
-    monkeypatch.setattr(rp, "fit_peer", lambda *a, **k: None)
-    monkeypatch.setattr(rp, "fit_windows", lambda *a, **k: _Tracker())
+    monkeypatch.setattr(rows, "train_run", train)
+    monkeypatch.setattr(rows, "fit_peer", lambda *a, **k: None)
+    monkeypatch.setattr(rows, "fit_windows", lambda *a, **k: _Tracker())
     return seen
 
 

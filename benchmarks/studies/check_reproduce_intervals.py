@@ -31,12 +31,19 @@ from rich.console import Console
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import gather
-from brakedist.experiments.fresh import fresh_config, fresh_evaluation, simulated_with
+from brakedist.experiments.fresh import (
+    FoldModels,
+    FreshRequest,
+    fresh_config,
+    fresh_evaluation,
+    simulated_with,
+)
 from brakedist.experiments.intervals import interval_stage, intervals_markdown, read_oof
 from brakedist.experiments.profiles import get_profile
-from brakedist.experiments.reproduce import _ensemble
 from brakedist.experiments.results import headline_of
+from brakedist.experiments.rows import ensemble_rows
 from brakedist.experiments.scoring import reference_predictions
+from brakedist.experiments.stages import Context, DataResult
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.results import Results, plain
 from brakedist.runfolder import ReproductionFolder, RunSpec, split_for
@@ -118,15 +125,15 @@ def main() -> None:
             got = read_oof(ds, fold_dir.predictions_csv)
             if got is not None:
                 oof.setdefault(plan.name, {})[fold] = got
-    ens: dict = {}
-    if _ensemble(ds, run, "session", folds, [p for p in prof.models if p.kind == "ours"], ens):
-        oof["ours_ensemble"] = ens
+    ctx = Context(out=Path(run), prof=prof, seed=seed, _ds=ds)
+    oof.update(ensemble_rows(ctx, DataResult(str(data), {}, {}), "session").oof)
     t_oof = time.time() - t0
 
-    keep: dict = {}
     t = time.time()
     console = Console(stderr=True)
-    fresh_evaluation(ds, data, out, prof, seed, cfg.seed, trackers, {}, console, False, keep)
+    req = FreshRequest(ds, str(data), Path(out), prof, seed, cfg.seed)
+    _, preds = fresh_evaluation(req, FoldModels(trackers, {}), console)
+    keep = preds.as_dict() if preds is not None else {}
     t_fresh = time.time() - t
     rows = res["rows"]
     kinds = {r["model"]: r["kind"] for r in rows if r["protocol"] == "session"}

@@ -82,8 +82,8 @@ def tyre_sets(car: int, tmp: Path, per_surface: int):
 def one_car(car: int, tmp: Path, per_surface: int = 15) -> dict:
     """Fit on car ``car``'s default set; per tyre and surface, where the error sits."""
     from brakedist.data import build_windows, gather
-    from brakedist.experiments.fresh import true_speeds
     from brakedist.experiments.scoring import references_on
+    from brakedist.experiments.speed import true_speeds
     from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 

@@ -75,6 +75,12 @@ def _from_dict(cls: type, d: Any, where: str) -> Any:
     return cls(**kw)
 
 
+def from_plain(cls: type, d: Any, where: str) -> Any:
+    """A dataclass of this schema (or one built of its parts) from its JSON form, every
+    field checked (InputError naming the field)."""
+    return _from_dict(cls, d, where)
+
+
 @dataclass
 class ModelRow:
     """One model (or reference) on one protocol: fold mean and spread of its test errors."""

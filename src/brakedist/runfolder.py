@@ -288,6 +288,15 @@ class ReproductionFolder:
         """The trained runs, by model, protocol and fold."""
         return self.path / "runs"
 
+    @property
+    def stages(self) -> Path:
+        """The finished stages' results."""
+        return self.path / "stages"
+
+    def stage(self, name: str) -> Path:
+        """A stage's result file (``resnet1d/paper`` -> ``stages/resnet1d-paper.json``)."""
+        return self.stages / (name.replace("/", "-") + ".json")
+
     def run(self, model: str, protocol: str, fold: int) -> RunFolder:
         """The run folder of one model, protocol and fold."""
         return RunFolder(self.runs / model / protocol / f"fold{int(fold)}")

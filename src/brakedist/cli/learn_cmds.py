@@ -359,9 +359,16 @@ def reproduce_cmd(
     resume: bool = typer.Option(
         False,
         "--resume",
-        help="Reuse the training runs already in --out with the same spec, settings and "
-        "data, and continue interrupted ones from their last checkpoint; the rest is "
-        "computed again.",
+        help="Read back every stage already finished in --out under the same settings, reuse "
+        "its finished training runs and continue interrupted ones from their last checkpoint.",
+    ),
+    stages: str | None = typer.Option(
+        None,
+        "--stages",
+        help="Run only these stages, comma-separated (e.g. resnet1d/paper,resnet2d/paper); "
+        "the stages they need must be finished in --out. Names: data, sweep, "
+        "references/PROTOCOL, MODEL/PROTOCOL, ensemble/PROTOCOL, fresh, intervals, "
+        "robustness, report.",
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
@@ -387,7 +394,10 @@ def reproduce_cmd(
         devices=devices,
         speed_channel=speed_channel,
         resume=resume,
+        stages=None if stages is None else [n.strip() for n in stages.split(",") if n.strip()],
     )
+    if res is None:  # a subset without the report stage
+        return
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())
     h = res.headline

@@ -1,4 +1,4 @@
-"""Fresh sessions, the order tracker's rows, bootstrap intervals and the robustness table.
+"""Fresh sessions: a large set of the same car, scored with every session fold's models.
 
 Fifty sessions are too few to steer by (docs/evaluation.md), so every session-protocol fold
 model is also scored on a large fresh set of the *same car* (another ``--seed``, the same
@@ -9,19 +9,23 @@ over fresh sessions (windows of one session are correlated, so sessions are resa
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rich.console import Console
 
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for, union_tables
 from brakedist.errors import InputError
 from brakedist.experiments.peer import peer_predict
+from brakedist.experiments.profiles import Profile
 from brakedist.experiments.results import FRESH_NOTE
 from brakedist.experiments.scoring import references_on
+from brakedist.experiments.speed import fusion_predict, speed_rmse_mph, speed_scale
+from brakedist.io import atomic_write
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.models.registry import model_info
@@ -30,74 +34,8 @@ from brakedist.sim import ProtocolConfig, simulate_dataset
 from brakedist.sim.params import SimParams, params_from_tables
 from brakedist.stats.bootstrap import bootstrap
 from brakedist.train.checkpoint import load_checkpoint, predict
-from brakedist.units import MPH
 
 LENGTH = PAPER_LENGTH  # every fresh row uses the paper's window length
-
-
-def fusion_predict(tracker: OrderTracker, ds: Dataset, table: WindowTable, det: dict):
-    """``ordertrack+speed``'s distances on a set's windows; None where the tracker has no
-    fusion (fitted without a speed channel) or the set has no speed channel.
-
-    Args:
-        tracker: the fitted tracker (its ``speed_fusion``).
-        ds: the data set of the windows.
-        table: its windows.
-        det: the tracker's ``predict_details`` on those windows.
-    """
-    vm = ds.measured_speeds_mph[table.session]
-    if tracker.speed_fusion is None or not np.isfinite(vm).all():
-        return None
-    return tracker.fused_distance(det, vm)
-
-
-def true_speeds(ds: Dataset, table: WindowTable) -> np.ndarray | None:
-    """Each window's exact speed from truth.csv (m/s), for scoring only; None without it."""
-    if not ds.truth:
-        return None
-    return np.array([ds.truth[ds.entries[s].file].speed_mps for s in table.session])
-
-
-def speed_rmse_mph(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> float | None:
-    """RMSE of a speed estimate against truth.csv, mph (None without truth)."""
-    vt = true_speeds(ds, table)
-    if vt is None or len(vt) == 0:
-        return None
-    return float(np.sqrt(np.mean((np.asarray(speed_mps) - vt) ** 2)) / MPH)
-
-
-def speed_scale(
-    ds: Dataset, table: WindowTable, speed_mps: np.ndarray, trusted: np.ndarray | None = None
-) -> dict | None:
-    """A speed estimate's common scale error and what is left after it, against truth.csv.
-
-    Args:
-        ds: the data set of the windows.
-        table: its windows.
-        speed_mps: (N,) the estimate, m/s.
-        trusted: (N,) True where the estimate is the tracker's fine speed (not its
-            ``fallback``): the common factor is the one the nominal column pinned, and a
-            window on the coarse speed does not carry it; None: every window.
-
-    Returns:
-        ``speed_scale_error_pct``: 100 x the mean log ratio of estimate to truth over the
-        trusted windows (a common factor, as the nominal column's pin leaves it);
-        ``speed_rmse_rescaled_mph``: the RMSE over every window once that factor is divided
-        out. None without truth (or with no trusted window).
-    """
-    vt = true_speeds(ds, table)
-    if vt is None or len(vt) == 0:
-        return None
-    lr = np.log(np.asarray(speed_mps, float) / vt)
-    keep = np.ones(len(lr), bool) if trusted is None else np.asarray(trusted, bool)
-    if not keep.any():
-        return None
-    common = lr[keep].mean()
-    rescaled = np.asarray(speed_mps, float) * np.exp(-common)
-    return {
-        "speed_scale_error_pct": float(100 * common),
-        "speed_rmse_rescaled_mph": float(np.sqrt(np.mean((rescaled - vt) ** 2)) / MPH),
-    }
 
 
 def fresh_config(data: Path, prof: Any, seed: int, fresh_seed: int | None):
@@ -149,129 +87,242 @@ def fresh_params(data: Path) -> SimParams:
     return params_from_tables(saved, str(recipe))
 
 
-def fresh_evaluation(
-    ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress, keep=None
-):
-    """Score every session-protocol fold model on a large fresh set of the same car.
+@dataclass(frozen=True)
+class FreshRequest:
+    """What the fresh-sessions evaluation scores, and where.
 
-    ``prof`` is the reproduction's ``profiles.Profile``; ``trackers`` and ``peers`` map a
-    session fold to its fitted order tracker and MiniRocket. ``keep``, a dict, receives
-    the fresh windows' ``label``, ``session``, ``surface``, ``file`` and every model's
-    predictions ``pred[name][fold]`` (the intervals stage measures coverage on them).
+    Attributes:
+        ds: the reproduction's data set (its session folds' training windows).
+        data: its folder (simulation.json names the car).
+        out: the reproduction folder (the fresh set goes to its ``fresh_data``).
+        prof: the reproduction's profile (fresh-set size, folds, model rows).
+        seed: the data set's seed (also the bootstrap's).
+        fresh_seed: the fresh set's seed (None: ``seed + 1000``).
+        progress: progress bars while simulating.
     """
-    cfg = fresh_config(data, prof, seed, fresh_seed)
-    if cfg is None:
-        console.log("fresh-set evaluation skipped: the data set was not simulated here")
-        return None
-    fresh_dir = ReproductionFolder(out).fresh_data
-    params = fresh_params(data)
-    if not simulated_with(fresh_dir, cfg, params):
-        console.log(f"simulating {2 * cfg.sessions_per_surface} fresh sessions into {fresh_dir}")
-        simulate_dataset(fresh_dir, cfg, params, progress=progress, force=True)
-    fds = load_dataset(fresh_dir)
-    ft = build_windows(fds, range(fds.n_sessions), LENGTH, hop=LENGTH)
-    xf = gather(fds, ft)
-    y = labels_for(fds, ft).astype(float)
-    if keep is not None:
-        keep.update(label=y, session=ft.session, surface=fds.surfaces[ft.session], pred={})
-        keep["file"] = np.array([fds.entries[s].file for s in ft.session.tolist()])
 
-    errs: dict[str, list[np.ndarray]] = {}
-    kinds: dict[str, str] = {}
-    macs: dict[str, int] = {}
-    speed = []
-    scale: list[dict] = []
-    vehicle: list[dict] = []
+    ds: Dataset
+    data: str
+    out: Path
+    prof: Profile
+    seed: int
+    fresh_seed: int | None = None
+    progress: bool = False
 
-    def add(name, kind, pred):
-        errs.setdefault(name, []).append(np.abs(np.asarray(pred, float) - y))
-        kinds[name] = kind
-        if keep is not None:  # ``fold``: the loop's current fold
-            keep["pred"].setdefault(name, {})[fold] = np.asarray(pred, float)
 
-    for fold in prof.session_folds:
-        split = split_for(
-            ds,
-            RunSpec(
-                dataset=data,
-                model="linear",
-                protocol="session",
-                fold=fold,
-                length=LENGTH,
-                seed=seed,
-                k=prof.k,
-            ),
-        )
-        train = union_tables(split.train, split.val)
-        for name, pred in references_on(ds, train, fds, ft).items():
-            add(name, "reference", pred)
-        # The fresh set is one vehicle's windows: the vehicle check judges them all.
-        det, verdict = apply_vehicle_check(
-            trackers[fold].predict_details(xf), trackers[fold].config
-        )
-        vehicle.append(verdict)
-        add("ordertrack", "ours", det["distance_ft"])
-        fused = fusion_predict(trackers[fold], fds, ft, det)
-        if fused is not None:
-            add("ordertrack+speed", "fusion", fused)
-        macs["ordertrack"] = trackers[fold].macs_per_window(LENGTH)["total"]
-        speed.append(speed_rmse_mph(fds, ft, det["speed_mps"]))
-        sc = speed_scale(fds, ft, det["speed_mps"], ~det["fallback"]) or {}
-        if sc and trackers[fold].scale_se is not None:
-            sc["speed_scale_se_pct"] = 100 * trackers[fold].scale_se
-        scale.append(sc)
-        if fold in peers and (
-            prof.fresh_peer_folds is None or len(errs.get("minirocket", ())) < prof.fresh_peer_folds
-        ):
-            add("minirocket", "peer", peer_predict(peers[fold], xf))
-        members = []
-        for plan in prof.models:
-            fold_dir = ReproductionFolder(out).run(plan.name, "session", fold)
-            module, meta = load_checkpoint(fold_dir.best_ckpt)
-            if int(meta.get("length", 0)) != LENGTH:
-                continue  # resnet2d reads 10,000-sample windows: not these windows
-            pred = predict(module, xf)
-            add(plan.name, plan.kind, pred)
-            macs[plan.name] = model_info(plan.name).macs
-            if plan.kind == "ours":
-                members.append(pred)
-                for extra in plan.ensemble_seeds:
-                    m, _ = load_checkpoint(fold_dir.seed_member(extra).best_ckpt)
-                    members.append(predict(m, xf))
-        if members:
-            add("ours_ensemble", "ours", np.mean(members, axis=0))
-    oracle = np.mean(errs["oracle"], axis=0) if "oracle" in errs else None
+@dataclass
+class FreshPredictions:
+    """The fresh windows and every model's predictions on them, per session fold.
+
+    What the intervals stage measures coverage on; saved beside the stage's result.
+    """
+
+    label: np.ndarray
+    session: np.ndarray
+    surface: np.ndarray
+    file: np.ndarray
+    pred: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The form ``intervals.interval_stage`` reads."""
+        return {
+            "label": self.label,
+            "session": self.session,
+            "surface": self.surface,
+            "file": self.file,
+            "pred": self.pred,
+        }
+
+    def save(self, path: Path) -> None:
+        """Write the arrays to one .npz (``pred/MODEL/FOLD`` keys for the predictions)."""
+        # "files", not "file": np.savez takes its path as ``file``.
+        arrays = {"label": self.label, "session": self.session, "surface": self.surface}
+        arrays["files"] = self.file
+        for name, by_fold in self.pred.items():
+            arrays.update({f"pred/{name}/{f}": v for f, v in by_fold.items()})
+        atomic_write(path, lambda fh: np.savez(fh, **arrays))
+
+    @classmethod
+    def load(cls, path: Path) -> FreshPredictions:
+        """Read what :meth:`save` wrote."""
+        with np.load(path, allow_pickle=False) as z:
+            pred: dict[str, dict[int, np.ndarray]] = {}
+            for key in z.files:
+                if key.startswith("pred/"):
+                    _, name, fold = key.rsplit("/", 2)
+                    pred.setdefault(name, {})[int(fold)] = z[key]
+            return cls(z["label"], z["session"], z["surface"], z["files"], pred)
+
+
+@dataclass
+class _Scores:
+    """Every model's absolute errors on the fresh windows, fold by fold."""
+
+    y: np.ndarray
+    errs: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    kinds: dict[str, str] = field(default_factory=dict)
+    macs: dict[str, int] = field(default_factory=dict)
+    pred: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)
+    # The tracker's own diagnostics, one per fold: speed RMSE, scale error, vehicle check.
+    speed: list = field(default_factory=list)
+    scale: list[dict] = field(default_factory=list)
+    vehicle: list[dict] = field(default_factory=list)
+
+    def add(self, name: str, kind: str, fold: int, pred: np.ndarray) -> None:
+        pred = np.asarray(pred, float)
+        self.errs.setdefault(name, []).append(np.abs(pred - self.y))
+        self.kinds[name] = kind
+        self.pred.setdefault(name, {})[fold] = pred
+
+
+@dataclass(frozen=True)
+class _FreshSet:
+    """The fresh windows: the set, its window table, the windows (g) and their labels."""
+
+    fds: Dataset
+    table: WindowTable
+    x: np.ndarray
+
+
+def _tracker_rows(scores: _Scores, fold: int, tracker: OrderTracker, fresh: _FreshSet) -> None:
+    """The order tracker (and its fusion with a speed channel) of one fold."""
+    # The fresh set is one vehicle's windows: the vehicle check judges them all.
+    det, verdict = apply_vehicle_check(tracker.predict_details(fresh.x), tracker.config)
+    scores.vehicle.append(verdict)
+    scores.add("ordertrack", "ours", fold, det["distance_ft"])
+    fused = fusion_predict(tracker, fresh.fds, fresh.table, det)
+    if fused is not None:
+        scores.add("ordertrack+speed", "fusion", fold, fused)
+    scores.macs["ordertrack"] = tracker.macs_per_window(LENGTH)["total"]
+    scores.speed.append(speed_rmse_mph(fresh.fds, fresh.table, det["speed_mps"]))
+    sc = speed_scale(fresh.fds, fresh.table, det["speed_mps"], ~det["fallback"]) or {}
+    if sc and tracker.scale_se is not None:
+        sc["speed_scale_se_pct"] = 100 * tracker.scale_se
+    scores.scale.append(sc)
+
+
+def _network_rows(scores: _Scores, fold: int, req: FreshRequest, fresh: _FreshSet) -> None:
+    """Every trained network of one fold that reads the paper's length, and our ensemble."""
+    members = []
+    for plan in req.prof.models:
+        fold_dir = ReproductionFolder(req.out).run(plan.name, "session", fold)
+        module, meta = load_checkpoint(fold_dir.best_ckpt)
+        if int(meta.get("length", 0)) != LENGTH:
+            continue  # resnet2d reads 10,000-sample windows: not these windows
+        pred = predict(module, fresh.x)
+        scores.add(plan.name, plan.kind, fold, pred)
+        scores.macs[plan.name] = model_info(plan.name).macs
+        if plan.kind == "ours":
+            members.append(pred)
+            for extra in plan.ensemble_seeds:
+                m, _ = load_checkpoint(fold_dir.seed_member(extra).best_ckpt)
+                members.append(predict(m, fresh.x))
+    if members:
+        scores.add("ours_ensemble", "ours", fold, np.mean(members, axis=0))
+
+
+def _score_fold(scores: _Scores, fold: int, req: FreshRequest, folds, fresh: _FreshSet) -> None:
+    """Every model of one session fold on the fresh windows, in the table's row order."""
+    spec = RunSpec(
+        dataset=req.data,
+        model="linear",
+        protocol="session",
+        fold=fold,
+        length=LENGTH,
+        seed=req.seed,
+        k=req.prof.k,
+    )
+    split = split_for(req.ds, spec)
+    train = union_tables(split.train, split.val)
+    for name, pred in references_on(req.ds, train, fresh.fds, fresh.table).items():
+        scores.add(name, "reference", fold, pred)
+    _tracker_rows(scores, fold, folds.trackers[fold], fresh)
+    cap = req.prof.fresh_peer_folds
+    if fold in folds.peers and (cap is None or len(scores.errs.get("minirocket", ())) < cap):
+        scores.add("minirocket", "peer", fold, peer_predict(folds.peers[fold], fresh.x))
+    _network_rows(scores, fold, req, fresh)
+
+
+def _fresh_rows(scores: _Scores, session: np.ndarray, seed: int) -> list[dict]:
+    """One row per model: its bootstrap MAE and ratio to the oracle, the tracker's speed."""
+    oracle = np.mean(scores.errs["oracle"], axis=0) if "oracle" in scores.errs else None
     rows = []
-    for name, e in errs.items():
+    for name, e in scores.errs.items():
         row = {
             "model": name,
-            "kind": kinds[name],
-            "macs_per_window": macs.get(name),
+            "kind": scores.kinds[name],
+            "macs_per_window": scores.macs.get(name),
             "n_fold_models": len(e),
         }
-        row.update(bootstrap(np.stack(e), oracle, ft.session, seed=seed))
-        if name == "ordertrack" and speed[0] is not None:
-            row["speed_rmse_mph"] = float(np.mean(speed))
-            for key in set.intersection(*(set(sc) for sc in scale)):
-                row[key] = float(np.mean([sc[key] for sc in scale]))
-            row["vehicle_ood_share"] = float(np.mean([v["ood_share"] for v in vehicle]))
-            row["vehicle_refits"] = sum(bool(v["refit"]) for v in vehicle)
+        row.update(bootstrap(np.stack(e), oracle, session, seed=seed))
+        if name == "ordertrack" and scores.speed[0] is not None:
+            row["speed_rmse_mph"] = float(np.mean(scores.speed))
+            for key in set.intersection(*(set(sc) for sc in scores.scale)):
+                row[key] = float(np.mean([sc[key] for sc in scores.scale]))
+            row["vehicle_ood_share"] = float(np.mean([v["ood_share"] for v in scores.vehicle]))
+            row["vehicle_refits"] = sum(bool(v["refit"]) for v in scores.vehicle)
         rows.append(row)
+    return rows
+
+
+@dataclass(frozen=True)
+class FoldModels:
+    """The session-protocol fold models that are not run folders: fold -> fitted model."""
+
+    trackers: dict[int, OrderTracker]
+    peers: dict[int, Any]
+
+
+def fresh_evaluation(
+    req: FreshRequest, folds: FoldModels, console: Console
+) -> tuple[dict | None, FreshPredictions | None]:
+    """Score every session-protocol fold model on a large fresh set of the same car.
+
+    Args:
+        req: the data set, profile, seeds and folders.
+        folds: the fold trackers and MiniRocket models (the networks are read from their
+            run folders).
+        console: where the rows are logged.
+
+    Returns:
+        The ``fresh`` section of results.json and the predictions it was computed from;
+        ``(None, None)`` where the data set was not simulated here (no car to draw from).
+    """
+    cfg = fresh_config(Path(req.data), req.prof, req.seed, req.fresh_seed)
+    if cfg is None:
+        console.log("fresh-set evaluation skipped: the data set was not simulated here")
+        return None, None
+    fresh_dir = ReproductionFolder(req.out).fresh_data
+    params = fresh_params(Path(req.data))
+    if not simulated_with(fresh_dir, cfg, params):
+        console.log(f"simulating {2 * cfg.sessions_per_surface} fresh sessions into {fresh_dir}")
+        simulate_dataset(fresh_dir, cfg, params, progress=req.progress, force=True)
+    fds = load_dataset(fresh_dir)
+    ft = build_windows(fds, range(fds.n_sessions), LENGTH, hop=LENGTH)
+    fresh = _FreshSet(fds, ft, gather(fds, ft))
+    scores = _Scores(labels_for(fds, ft).astype(float))
+    for fold in req.prof.session_folds:
+        _score_fold(scores, fold, req, folds, fresh)
+    rows = _fresh_rows(scores, ft.session, req.seed)
+    for row in rows:
         console.log(
-            f"fresh   {name:13s} MAE {row['mae_ft']:.2f} ft "
+            f"fresh   {row['model']:13s} MAE {row['mae_ft']:.2f} ft "
             f"[{row['mae_ci'][0]:.2f}, {row['mae_ci'][1]:.2f}]"
         )
-    return {
+    section = {
         "data": str(fresh_dir),
         "seed": cfg.seed,
         "car_seed": cfg.car_seed,
         "n_sessions": fds.n_sessions,
         "n_windows": len(ft),
         "length": LENGTH,
-        "folds": list(prof.session_folds),
+        "folds": list(req.prof.session_folds),
         "note": FRESH_NOTE,
         "rows": rows,
     }
+    files = np.array([fds.entries[s].file for s in ft.session.tolist()])
+    preds = FreshPredictions(scores.y, ft.session, fds.surfaces[ft.session], files, scores.pred)
+    return section, preds
 
 
 def simulated_with(data: Path, cfg, params: SimParams | None = None) -> bool:

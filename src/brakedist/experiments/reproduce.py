@@ -1,15 +1,24 @@
 """The full reproduction: data, sweep, reference rows, the paper's models and ours,
-both protocols, one results table.
+both protocols, fresh sessions, intervals, robustness, one results table.
+
+It runs as stages (:func:`stage_list`), each a function from the results of the stages it
+needs to a typed result of its own, written under ``RUN/stages`` when it finishes
+(:mod:`brakedist.experiments.stages`): ``data``, ``sweep``, then per protocol
+``references/PROTOCOL`` (the references, MiniRocket, the order tracker), one stage per model
+``MODEL/PROTOCOL`` and ``ensemble/PROTOCOL``; then ``fresh``, ``intervals``,
+``robustness`` and ``report``. ``resume=True`` reads a finished stage back instead of
+running it; ``stages=[...]`` runs a named subset.
 """
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import os
 import platform
 import time
-from dataclasses import asdict, replace
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import lightning
 import numpy as np
@@ -19,76 +28,192 @@ from rich.console import Console
 
 import brakedist
 from brakedist.data.contract import PAPER_LENGTH
-from brakedist.data.dataset import Dataset, load_dataset
-from brakedist.data.windows import WindowTable, gather, union_tables
 from brakedist.errors import InputError
-from brakedist.experiments.fresh import (
-    LENGTH,
-    fresh_evaluation,
-    fusion_predict,
-    simulated_with,
-    speed_rmse_mph,
-)
-from brakedist.experiments.intervals import interval_stage, read_oof
-from brakedist.experiments.peer import fit_peer, peer_predict
-from brakedist.experiments.profiles import ModelPlan, get_profile
+from brakedist.experiments.fresh import FoldModels, FreshRequest, fresh_evaluation, simulated_with
+from brakedist.experiments.intervals import interval_stage
+from brakedist.experiments.profiles import ModelPlan, Profile, get_profile
 from brakedist.experiments.results import (
-    FUSION_NOTE,
     LEAK_SENTENCE,
-    ORDERTRACK_NOTE,
     PAPER_FT,
     PAPER_NOTE,
-    REFERENCE_NOTE,
     headline_of,
-    model_row,
     results_markdown,
 )
 from brakedist.experiments.robust import ROBUSTNESS, robustness
-from brakedist.experiments.runs import train_run
-from brakedist.experiments.scoring import reference_predictions, score
+from brakedist.experiments.rows import ensemble_rows, model_rows, reference_rows
+from brakedist.experiments.stages import (
+    PROTOCOLS,
+    Context,
+    DataResult,
+    FreshResult,
+    IntervalsResult,
+    Oof,
+    ReportResult,
+    RobustnessResult,
+    RowsResult,
+    Stage,
+    SweepResult,
+    run_stages,
+)
 from brakedist.experiments.sweep import run_sweep
 from brakedist.io import write_text_atomic
-from brakedist.models.contract import fit_windows
-from brakedist.results import Results, plain
-from brakedist.runfolder import ReproductionFolder, RunSpec, split_for
+from brakedist.results import Fresh, Intervals, Results, RobustResult, from_plain, plain
 from brakedist.sim import ProtocolConfig, simulate_dataset
 
 
-def _ensemble(
-    ds: Dataset, out: Path, protocol: str, folds, plans: list[ModelPlan], oof: dict | None = None
-) -> list[dict]:
-    """Average our models' window predictions (same split, same windows) and score them.
+def data_stage(ctx: Context, done: dict[str, Any]) -> DataResult:
+    """The data set: the given one, or the profile's simulated into RUN/data."""
+    t0 = time.time()
+    timings: dict[str, float] = {}
+    data = ctx.data
+    if data is None:
+        data = ctx.folder.data
+        cfg = ProtocolConfig(seed=ctx.seed, **{**ctx.prof.sim, "speed_channel": ctx.speed_channel})
+        if not simulated_with(data, cfg):  # absent, or from another seed or profile
+            ctx.console.log(f"simulating the default data set into {data}")
+            simulate_dataset(data, cfg, progress=ctx.progress, force=True)
+        timings["simulate_s"] = time.time() - t0
+    t = time.time()
+    result = DataResult(str(data), {}, timings)
+    ctx._ds = None
+    result.dataset = ctx.dataset(result).summary()
+    timings["load_s"] = time.time() - t
+    return result
 
-    Members: each plan's run with the profile's seed plus its ``ensemble_seeds`` runs.
-    ``oof``, a dict, receives each fold's ``(sessions, mean predictions)``.
-    """
-    if not plans:
-        return []
-    by_file = {e.file: i for i, e in enumerate(ds.entries)}
-    scored = []
-    for fold in folds:
-        preds, keys = [], None
-        members = []
-        for plan in plans:
-            fold_dir = ReproductionFolder(out).run(plan.name, protocol, fold)
-            members += [fold_dir, *(fold_dir.seed_member(s) for s in plan.ensemble_seeds)]
-        for member in members:
-            with open(member.predictions_csv) as fh:
-                rows = list(csv.DictReader(fh))
-            k = [(r["file"], int(r["window_start"])) for r in rows]
-            if keys is not None and k != keys:
-                return []  # different windows (another length): no ensemble
-            keys = k
-            preds.append([float(r["prediction_ft"]) for r in rows])
-        table = WindowTable(
-            np.array([by_file[f] for f, _ in keys], dtype=np.int64),
-            np.array([s for _, s in keys], dtype=np.int64),
-            0,
+
+def sweep_stage(ctx: Context, done: dict[str, Any]) -> SweepResult:
+    """The linear baseline at each length; the length of lowest validation MAE."""
+    t = time.time()
+    data = done["data"]
+    sweep = run_sweep(
+        ctx.dataset(data),
+        data.data,
+        ctx.folder.sweep,
+        lengths=ctx.prof.sweep_lengths,
+        preset=ctx.prof.sweep_preset,
+        overrides={**ctx.prof.sweep_overrides, **ctx.scale},
+        seed=ctx.seed,
+        progress=ctx.progress,
+        resume=ctx.resume,
+    )
+    ctx.console.log(f"sweep: chosen length {sweep['chosen_length']} (paper: {PAPER_LENGTH})")
+    return SweepResult(sweep, time.time() - t)
+
+
+def _rows_stage(protocol: str) -> Callable[[Context, dict[str, Any]], RowsResult]:
+    def run(ctx: Context, done: dict[str, Any]) -> RowsResult:
+        return reference_rows(ctx, done["data"], protocol)
+
+    return run
+
+
+def _model_stage(plan: ModelPlan, protocol: str) -> Callable[[Context, dict[str, Any]], RowsResult]:
+    def run(ctx: Context, done: dict[str, Any]) -> RowsResult:
+        return model_rows(ctx, done["data"], plan, protocol)
+
+    return run
+
+
+def _ensemble_stage(protocol: str) -> Callable[[Context, dict[str, Any]], RowsResult]:
+    def run(ctx: Context, done: dict[str, Any]) -> RowsResult:
+        return ensemble_rows(ctx, done["data"], protocol)
+
+    return run
+
+
+def fresh_stage(ctx: Context, done: dict[str, Any]) -> FreshResult:
+    """Every session fold's models on a large fresh set of the same car."""
+    t = time.time()
+    data = done["data"]
+    folds = ctx.prof.session_folds
+    req = FreshRequest(
+        ctx.dataset(data), data.data, ctx.out, ctx.prof, ctx.seed, ctx.fresh_seed, ctx.progress
+    )
+    cap = ctx.prof.fresh_peer_folds  # the fresh set scores this many folds' MiniRocket
+    models = FoldModels(
+        {f: ctx.tracker("session", f) for f in folds},
+        {f: p for f in folds[:cap] if (p := ctx.peer(data, f)) is not None},
+    )
+    section, preds = fresh_evaluation(req, models, ctx.console)
+    fresh = None if section is None else from_plain(Fresh, plain(section), "fresh")
+    return FreshResult(fresh, time.time() - t, preds)
+
+
+def session_rows(done: dict[str, Any]) -> list[RowsResult]:
+    """The session protocol's row stages, in the table's order."""
+    return [r for name, r in done.items() if name.endswith("/session")]
+
+
+def intervals_stage(ctx: Context, done: dict[str, Any]) -> IntervalsResult:
+    """Calibrated on the out-of-fold predictions, measured on the fresh sessions."""
+    t = time.time()
+    oof: Oof = {}
+    rows: list[dict] = []
+    for part in session_rows(done):
+        oof.update(part.oof)
+        rows += [dataclasses.asdict(r) for r in part.rows]
+    fresh = done["fresh"].predictions
+    kinds = {r["model"]: r["kind"] for r in rows}
+    best = headline_of(rows).get("best_model")
+    ds = ctx.dataset(done["data"])
+    got = interval_stage(
+        ds, oof, fresh.as_dict() if fresh else None, kinds, ctx.prof.session_folds, ctx.out, best
+    )
+    ivl = None if got is None else from_plain(Intervals, plain(got), "intervals")
+    return IntervalsResult(ivl, time.time() - t)
+
+
+def robustness_stage(ctx: Context, done: dict[str, Any]) -> RobustnessResult:
+    """The order tracker under changed physics beside its references."""
+    t = time.time()
+    chosen = tuple(r for r in ROBUSTNESS if r.name in ctx.prof.robust_rows)
+    got = robustness(
+        chosen, ctx.prof.sim, *ctx.prof.robust_sessions, seed=ctx.seed, progress=ctx.progress
+    )
+    rows = [from_plain(RobustResult, plain(r), "robustness") for r in got]
+    return RobustnessResult(rows, time.time() - t)
+
+
+def report_stage(ctx: Context, done: dict[str, Any]) -> ReportResult:
+    """results.json, results.md and report.html from every stage's result."""
+    t = time.time()
+    ctx.results = write_results(ctx, done)
+    return ReportResult(time.time() - t)
+
+
+def stage_list(prof: Profile) -> list[Stage]:
+    """The stages of a profile, in the order they run."""
+    stages = [
+        Stage("data", (), data_stage, DataResult),
+        Stage("sweep", ("data",), sweep_stage, SweepResult),
+    ]
+    for protocol in PROTOCOLS:
+        stages.append(Stage(f"references/{protocol}", ("data",), _rows_stage(protocol), RowsResult))
+        for plan in prof.models:
+            stages.append(
+                Stage(
+                    f"{plan.name}/{protocol}", ("data",), _model_stage(plan, protocol), RowsResult
+                )
+            )
+        ours = tuple(f"{p.name}/{protocol}" for p in prof.models if p.kind == "ours")
+        stages.append(
+            Stage(f"ensemble/{protocol}", ("data", *ours), _ensemble_stage(protocol), RowsResult)
         )
-        scored.append(score(ds, table, np.mean(preds, axis=0)))
-        if oof is not None:
-            oof[fold] = (table.session, np.mean(preds, axis=0))
-    return scored
+    rows = tuple(s.name for s in stages[2:])
+    session = tuple(n for n in rows if n.endswith("/session"))
+    if prof.fresh_sessions_per_surface and prof.session_folds:
+        models = tuple(f"{p.name}/session" for p in prof.models)
+        stages.append(
+            Stage("fresh", ("data", "references/session", *models), fresh_stage, FreshResult)
+        )
+        stages.append(
+            Stage("intervals", ("data", *session, "fresh"), intervals_stage, IntervalsResult)
+        )
+    if prof.robust_rows:
+        stages.append(Stage("robustness", (), robustness_stage, RobustnessResult))
+    before = tuple(s.name for s in stages)
+    stages.append(Stage("report", before, report_stage, ReportResult))
+    return stages
 
 
 def _versions() -> dict[str, str]:
@@ -104,6 +229,78 @@ def _versions() -> dict[str, str]:
     }
 
 
+def _timings(done: dict[str, Any]) -> dict[str, float]:
+    """Seconds by stage, under the names results.json has always used."""
+    timings = dict(done["data"].timings)
+    timings["sweep_s"] = done["sweep"].seconds
+    train_s = float(done["sweep"].sweep.get("train_s", 0.0))
+    reused = int(done["sweep"].sweep.get("reused", 0))
+    for name, got in done.items():
+        if isinstance(got, RowsResult):
+            train_s, reused = train_s + got.train_s, reused + got.reused
+            model, protocol = name.split("/")
+            if model not in ("references", "ensemble"):
+                timings[f"{model}/{protocol}_s"] = got.seconds
+    for name in ("fresh", "intervals", "robustness"):
+        if name in done:
+            timings[f"{name}_s"] = done[name].seconds
+    timings["train_s"] = train_s
+    timings["reused_runs"] = float(reused)
+    return timings
+
+
+def write_results(ctx: Context, done: dict[str, Any]) -> Results:
+    """results.json and results.md from the stages' results (and report.html)."""
+    data: DataResult = done["data"]
+    rows = [
+        dataclasses.asdict(r)
+        for got in done.values()
+        if isinstance(got, RowsResult)
+        for r in got.rows
+    ]
+    fresh = done["fresh"].fresh if "fresh" in done else None
+    fresh = None if fresh is None else dataclasses.asdict(fresh)
+    ivl = done["intervals"].intervals if "intervals" in done else None
+    robust = done["robustness"].robustness if "robustness" in done else []
+    timings = _timings(done)
+    timings["total_s"] = time.time() - ctx.t0
+    results = {
+        "profile": ctx.prof.name,
+        "profile_note": ctx.prof.note,
+        "data": data.data,
+        "dataset": data.dataset,
+        "seed": ctx.seed,
+        "config": {"profile": dataclasses.asdict(ctx.prof)},
+        "versions": _versions(),
+        "timings": timings,
+        "paper": {
+            "resnet1d_ft": PAPER_FT["resnet1d"],
+            "resnet2d_ft": PAPER_FT["resnet2d"],
+            "linear": PAPER_NOTE["linear"],
+            "chosen_length": PAPER_LENGTH,
+        },
+        "leak": LEAK_SENTENCE,
+        "sweep": done["sweep"].sweep,
+        "rows": rows,
+        "fresh": fresh,
+        "robustness": [dataclasses.asdict(r) for r in robust],
+        "intervals": None if ivl is None else dataclasses.asdict(ivl),
+    }
+    results["headline"] = headline_of(rows, fresh)
+    typed = Results.from_dict(plain(results))  # the one schema checks what is written
+    typed.save(ctx.folder.results_json)
+    write_text_atomic(ctx.folder.results_md, results_markdown(typed.to_dict()))
+    if ctx.report:
+        try:
+            # The report imports matplotlib: only when the page is written.
+            from brakedist.report import write_report
+        except ImportError:
+            write_report = None
+        if write_report is not None:
+            write_report(ctx.out)
+    return typed
+
+
 def reproduce(
     data: str | Path | None = None,
     out: str | Path = "runs/reproduce",
@@ -116,8 +313,10 @@ def reproduce(
     devices: int = 1,
     speed_channel: bool = False,
     resume: bool = False,
-) -> Results:
-    """Run everything and write RUN/results.json, RUN/results.md (and RUN/report.html).
+    stages: Sequence[str] | None = None,
+) -> Results | None:
+    """Run every stage (or those named) and write RUN/results.json, RUN/results.md (and
+    RUN/report.html).
 
     Args:
         data: a data set; None simulates the profile's default set into RUN/data.
@@ -133,15 +332,20 @@ def reproduce(
         speed_channel: simulate the default set (and so its fresh set) with a CAN speed
             channel (``simulate --speed-channel``): the tables gain ``measured_speed`` and
             ``ordertrack+speed``. Only where ``data`` is None.
-        resume: reuse every training run already in ``out`` with the same spec,
-            settings and data digest, and continue interrupted ones from their last
-            checkpoint (a long profile survives a stop); the reference rows, the tracker,
-            the fresh and robustness stages are computed again. ``timings`` gains
-            ``train_s`` (every run's own training seconds, reused ones included) and
-            ``reused_runs``.
+        resume: read back every stage already finished in ``out`` under the same settings
+            instead of running it, reuse the training runs already there with the same
+            spec, settings and data digest, and continue interrupted ones from their last
+            checkpoint (a long profile survives a stop). ``timings`` gains ``train_s``
+            (every run's own training seconds, reused ones included) and ``reused_runs``.
+        stages: run only these stages (:func:`stage_list`'s names); every stage they need
+            must be finished in ``out``. None: every stage.
+
+    Returns:
+        The results, or None where ``stages`` leaves out ``report``.
 
     Raises:
-        InputError: ``devices`` below 1 (before anything is simulated or trained).
+        InputError: ``devices`` below 1, an unknown stage, or a named stage whose inputs
+            are not finished (before anything is simulated or trained).
     """
     if devices < 1:
         raise InputError(f"--devices must be >= 1, got {devices}")
@@ -150,240 +354,22 @@ def reproduce(
             "--speed-channel simulates the default set with a speed channel; a given data "
             "set brings its own (data_entry.csv's measured_speed_mph)"
         )
-    # As `train --devices`: only a value other than 1 goes into the runs' overrides, so a
-    # run.json is as before otherwise.
-    scale = {} if devices == 1 else {"devices": int(devices)}
-    console = Console(stderr=True, quiet=not progress)
-    prof = get_profile(profile)
-    out = Path(out)
-    t0 = time.time()
-    timings: dict[str, float] = {}
-    if data is None:
-        data = ReproductionFolder(out).data
-        cfg = ProtocolConfig(seed=seed, **{**prof.sim, "speed_channel": speed_channel})
-        if not simulated_with(data, cfg):  # absent, or from another seed or profile
-            console.log(f"simulating the default data set into {data}")
-            simulate_dataset(data, cfg, progress=progress, force=True)
-        timings["simulate_s"] = time.time() - t0
-    data = str(data)
-    t = time.time()
-    ds = load_dataset(data, progress=progress)
-    timings["load_s"] = time.time() - t
-
-    t = time.time()
-    sweep = run_sweep(
-        ds,
-        data,
-        ReproductionFolder(out).sweep,
-        lengths=prof.sweep_lengths,
-        preset=prof.sweep_preset,
-        overrides={**prof.sweep_overrides, **scale},
+    ctx = Context(
+        out=Path(out),
+        prof=get_profile(profile),
         seed=seed,
-        progress=progress,
+        fresh_seed=fresh_seed,
+        data=None if data is None else Path(data),
+        speed_channel=speed_channel,
+        # As `train --devices`: only a value other than 1 goes into the runs' overrides,
+        # so a run.json is as before otherwise.
+        scale={} if devices == 1 else {"devices": int(devices)},
         resume=resume,
+        progress=progress,
+        report=report,
+        console=Console(stderr=True, quiet=not progress),
     )
-    timings["sweep_s"] = time.time() - t
-    train_s, reused = float(sweep.get("train_s", 0.0)), int(sweep.get("reused", 0))
-
-    def trained(spec: RunSpec, path: Path) -> dict:
-        """``train_run`` (reusing a finished run under --resume), its seconds counted."""
-        nonlocal train_s, reused
-        m = train_run(spec, path, ds=ds, progress=False, reuse=resume)
-        train_s += float(m.get("train_seconds", 0.0))
-        reused += bool(m.pop("reused", False))
-        return m
-
-    console.log(f"sweep: chosen length {sweep['chosen_length']} (paper: {PAPER_LENGTH})")
-
-    rows = []
-    trackers: dict[int, object] = {}  # session fold -> fitted order tracker
-    peers: dict[int, object] = {}  # session fold -> fitted MiniRocket
-    speed_rmse: dict[str, list[float]] = {}
-    # Session protocol, model -> fold -> (test sessions, predictions): the out-of-fold
-    # predictions the intervals are calibrated on.
-    oof: dict[str, dict[int, tuple]] = {}
-
-    def keep_oof(protocol, name, fold, got):
-        if protocol == "session" and got is not None:
-            oof.setdefault(name, {})[fold] = got
-
-    for protocol, folds in (("paper", prof.paper_folds), ("session", prof.session_folds)):
-        refs: dict[str, list[dict]] = {}
-        peer: list[dict] = []
-        track: list[dict] = []
-        fused: list[dict] = []  # ordertrack+speed, where the data set has a speed channel
-        t_track = 0.0
-        for fold in folds:
-            split = split_for(
-                ds,
-                RunSpec(
-                    dataset=data,
-                    model="linear",
-                    protocol=protocol,
-                    fold=fold,
-                    length=PAPER_LENGTH,
-                    seed=seed,
-                    k=prof.k,
-                ),
-            )
-            for name, pred in reference_predictions(ds, split).items():
-                refs.setdefault(name, []).append(score(ds, split.test, pred))
-                keep_oof(protocol, name, fold, (split.test.session, pred))
-            model = fit_peer(ds, split, seed)
-            if model is not None:
-                pp = peer_predict(model, gather(ds, split.test))
-                peer.append(score(ds, split.test, pp))
-                keep_oof(protocol, "minirocket", fold, (split.test.session, pp))
-                if protocol == "session":
-                    peers[fold] = model
-            # The order tracker: no hyperparameter is chosen on validation windows, so it
-            # learns from training and validation sessions (never the test sessions).
-            t = time.time()
-            tracker = fit_windows("ordertrack", ds, union_tables(split.train, split.val))
-            det = tracker.predict_details(gather(ds, split.test))
-            tracker.save(ReproductionFolder(out).run("ordertrack", protocol, fold).ordertrack_npz)
-            track.append(score(ds, split.test, det["distance_ft"]))
-            keep_oof(protocol, "ordertrack", fold, (split.test.session, det["distance_ft"]))
-            fp = fusion_predict(tracker, ds, split.test, det)
-            if fp is not None:
-                fused.append(score(ds, split.test, fp))
-                keep_oof(protocol, "ordertrack+speed", fold, (split.test.session, fp))
-            rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
-            if rm is not None:
-                speed_rmse.setdefault(protocol, []).append(rm)
-            t_track += time.time() - t
-            if protocol == "session":
-                trackers[fold] = tracker
-        for name, folds_m in refs.items():
-            note = REFERENCE_NOTE.get(name, "")
-            rows.append(model_row(name, "reference", protocol, folds_m, note))
-        if peer:
-            rows.append(model_row("minirocket", "peer", protocol, peer, "aeon MiniRocketRegressor"))
-        else:
-            console.log("minirocket row skipped: aeon is not installed (pip install aeon)")
-        row = model_row("ordertrack", "ours", protocol, track, ORDERTRACK_NOTE)
-        row["seconds"] = t_track
-        row["macs_per_window"] = tracker.macs_per_window(LENGTH)
-        if speed_rmse.get(protocol):
-            row["speed_rmse_mph"] = float(np.mean(speed_rmse[protocol]))
-        rows.append(row)
-        console.log(
-            f"{protocol:7s} ordertrack    MAE {row['mae_ft_mean']:.2f} "
-            f"+- {row['mae_ft_std']:.2f} ft ({t_track:.0f} s)"
-        )
-        if len(fused) == len(folds):
-            rows.append(model_row("ordertrack+speed", "fusion", protocol, fused, FUSION_NOTE))
-        for plan in prof.models:
-            t = time.time()
-            fold_metrics = []
-            for fold in folds:
-                spec = RunSpec(
-                    dataset=data,
-                    model=plan.name,
-                    protocol=protocol,
-                    fold=fold,
-                    preset=plan.preset,
-                    seed=seed,
-                    k=prof.k,
-                    max_train_windows=plan.max_train_windows,
-                    overrides={**plan.overrides, **scale},
-                )
-                fold_dir = ReproductionFolder(out).run(plan.name, protocol, fold)
-                fold_metrics.append(trained(spec, fold_dir.path))
-                keep_oof(protocol, plan.name, fold, read_oof(ds, fold_dir.predictions_csv))
-                for extra in plan.ensemble_seeds:
-                    member = replace(spec, overrides={**spec.overrides, "seed": extra})
-                    trained(member, fold_dir.seed_member(extra).path)
-            note = (
-                f"preset {plan.preset}"
-                + (f", {plan.overrides}" if plan.overrides else "")
-                + (
-                    f", at most {plan.max_train_windows} training windows"
-                    if plan.max_train_windows
-                    else ""
-                )
-            )
-            row = model_row(plan.name, plan.kind, protocol, fold_metrics, note)
-            row["seconds"] = time.time() - t
-            rows.append(row)
-            timings[f"{plan.name}/{protocol}_s"] = row["seconds"]
-            console.log(
-                f"{protocol:7s} {plan.name:13s} MAE {row['mae_ft_mean']:.2f} "
-                f"+- {row['mae_ft_std']:.2f} ft ({row['seconds']:.0f} s)"
-            )
-
-        ours = [p for p in prof.models if p.kind == "ours"]
-        ens_oof: dict[int, tuple] = {}
-        ens = _ensemble(ds, out, protocol, folds, ours, ens_oof)
-        if ens and protocol == "session":
-            oof["ours_ensemble"] = ens_oof
-        if ens:
-            rows.append(
-                model_row(
-                    "ours_ensemble",
-                    "ours",
-                    protocol,
-                    ens,
-                    "mean of our models' predictions per window (every training seed)",
-                )
-            )
-
-    fresh = intervals = None
-    if prof.fresh_sessions_per_surface and prof.session_folds:
-        t = time.time()
-        keep: dict = {}
-        fresh = fresh_evaluation(
-            ds, data, out, prof, seed, fresh_seed, trackers, peers, console, progress, keep
-        )
-        timings["fresh_s"] = time.time() - t
-        # Calibrated on the out-of-fold predictions, measured on the fresh sessions.
-        t = time.time()
-        kinds = {r["model"]: r["kind"] for r in rows if r["protocol"] == "session"}
-        best = headline_of(rows).get("best_model")
-        intervals = interval_stage(ds, oof, keep, kinds, prof.session_folds, out, best)
-        timings["intervals_s"] = time.time() - t
-    robust = []
-    if prof.robust_rows:
-        t = time.time()
-        chosen = tuple(r for r in ROBUSTNESS if r.name in prof.robust_rows)
-        robust = robustness(chosen, prof.sim, *prof.robust_sessions, seed=seed, progress=progress)
-        timings["robustness_s"] = time.time() - t
-
-    timings["train_s"] = train_s
-    timings["reused_runs"] = float(reused)
-    timings["total_s"] = time.time() - t0
-    results = {
-        "profile": prof.name,
-        "profile_note": prof.note,
-        "data": data,
-        "dataset": ds.summary(),
-        "seed": seed,
-        "config": {"profile": asdict(prof)},
-        "versions": _versions(),
-        "timings": timings,
-        "paper": {
-            "resnet1d_ft": PAPER_FT["resnet1d"],
-            "resnet2d_ft": PAPER_FT["resnet2d"],
-            "linear": PAPER_NOTE["linear"],
-            "chosen_length": PAPER_LENGTH,
-        },
-        "leak": LEAK_SENTENCE,
-        "sweep": sweep,
-        "rows": rows,
-        "fresh": fresh,
-        "robustness": robust,
-        "intervals": intervals,
-    }
-    results["headline"] = headline_of(rows, fresh)
-    typed = Results.from_dict(plain(results))  # the one schema checks what is written
-    typed.save(ReproductionFolder(out).results_json)
-    write_text_atomic(ReproductionFolder(out).results_md, results_markdown(typed.to_dict()))
-    if report:
-        try:
-            # The report imports matplotlib: only when the page is written.
-            from brakedist.report import write_report
-        except ImportError:
-            write_report = None
-        if write_report is not None:
-            write_report(out)
-    return typed
+    done = run_stages(ctx, stage_list(ctx.prof), stages)
+    if ctx.results is not None:
+        return ctx.results
+    return Results.load(ctx.folder.results_json) if "report" in done else None

@@ -13,8 +13,8 @@ from rich.console import Console
 from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
-from brakedist.experiments.fresh import speed_rmse_mph
 from brakedist.experiments.scoring import references_on
+from brakedist.experiments.speed import speed_rmse_mph
 from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset

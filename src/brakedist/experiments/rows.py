@@ -1,0 +1,208 @@
+"""The results table's model rows, one protocol at a time: what the row stages compute.
+
+``reference_rows``: the references, MiniRocket and the order tracker, which fit in seconds;
+``model_rows``: one model's training runs over the protocol's folds; ``ensemble_rows``: the
+mean of our models' predictions.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from brakedist.data.dataset import Dataset
+from brakedist.data.splits import Split
+from brakedist.data.windows import WindowTable, gather, union_tables
+from brakedist.experiments.fresh import LENGTH
+from brakedist.experiments.intervals import read_oof
+from brakedist.experiments.peer import fit_peer, peer_predict
+from brakedist.experiments.profiles import ModelPlan
+from brakedist.experiments.results import FUSION_NOTE, ORDERTRACK_NOTE, REFERENCE_NOTE, model_row
+from brakedist.experiments.runs import train_run
+from brakedist.experiments.scoring import reference_predictions, score
+from brakedist.experiments.speed import fusion_predict, speed_rmse_mph
+from brakedist.experiments.stages import Context, DataResult, Oof, RowsResult
+from brakedist.models.contract import fit_windows
+from brakedist.results import ModelRow, from_plain
+
+
+def _typed(rows: list[dict]) -> list[ModelRow]:
+    return [from_plain(ModelRow, row, f"row {row['model']}") for row in rows]
+
+
+@dataclass
+class _Folds:
+    """Each reference row's fold metrics, and the out-of-fold predictions, fold by fold."""
+
+    protocol: str
+    metrics: dict[str, list[dict]] = field(default_factory=dict)
+    oof: Oof = field(default_factory=dict)
+    speed_rmse: list[float] = field(default_factory=list)
+    track_s: float = 0.0
+
+    def add(self, name: str, fold: int, split: Split, ds: Dataset, pred: np.ndarray) -> None:
+        self.metrics.setdefault(name, []).append(score(ds, split.test, pred))
+        if self.protocol == "session":
+            self.oof.setdefault(name, {})[fold] = (split.test.session, pred)
+
+
+def _tracker_fold(ctx: Context, ds: Dataset, acc: _Folds, fold: int, split: Split):
+    """The order tracker of one fold (and its fusion with a speed channel); saved."""
+    # No hyperparameter is chosen on validation windows, so the tracker learns from the
+    # training and validation sessions (never the test sessions).
+    t = time.time()
+    tracker = fit_windows("ordertrack", ds, union_tables(split.train, split.val))
+    det = tracker.predict_details(gather(ds, split.test))
+    tracker.save(ctx.folder.run("ordertrack", acc.protocol, fold).ordertrack_npz)
+    acc.add("ordertrack", fold, split, ds, det["distance_ft"])
+    fp = fusion_predict(tracker, ds, split.test, det)
+    if fp is not None:
+        acc.add("ordertrack+speed", fold, split, ds, fp)
+    rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
+    if rm is not None:
+        acc.speed_rmse.append(rm)
+    acc.track_s += time.time() - t
+    return tracker
+
+
+def _reference_table(ctx: Context, acc: _Folds, n_folds: int, tracker) -> list[dict]:
+    """The rows in the table's order: references, MiniRocket, the tracker, its fusion."""
+    protocol = acc.protocol
+    rows = []
+    refs = {k: v for k, v in acc.metrics.items() if k not in _NOT_REFERENCES}
+    for name, folds_m in refs.items():
+        rows.append(model_row(name, "reference", protocol, folds_m, REFERENCE_NOTE.get(name, "")))
+    if "minirocket" in acc.metrics:
+        note = "aeon MiniRocketRegressor"
+        rows.append(model_row("minirocket", "peer", protocol, acc.metrics["minirocket"], note))
+    else:
+        ctx.console.log("minirocket row skipped: aeon is not installed (pip install aeon)")
+    row = model_row("ordertrack", "ours", protocol, acc.metrics["ordertrack"], ORDERTRACK_NOTE)
+    row["seconds"] = acc.track_s
+    row["macs_per_window"] = tracker.macs_per_window(LENGTH)
+    if acc.speed_rmse:
+        row["speed_rmse_mph"] = float(np.mean(acc.speed_rmse))
+    rows.append(row)
+    ctx.console.log(
+        f"{protocol:7s} ordertrack    MAE {row['mae_ft_mean']:.2f} "
+        f"+- {row['mae_ft_std']:.2f} ft ({acc.track_s:.0f} s)"
+    )
+    fused = acc.metrics.get("ordertrack+speed", [])
+    if len(fused) == n_folds:
+        rows.append(model_row("ordertrack+speed", "fusion", protocol, fused, FUSION_NOTE))
+    return rows
+
+
+_NOT_REFERENCES = ("minirocket", "ordertrack", "ordertrack+speed")
+
+
+def reference_rows(ctx: Context, data: DataResult, protocol: str) -> RowsResult:
+    """The reference rows, MiniRocket and the order tracker of one protocol."""
+    t = time.time()
+    ds = ctx.dataset(data)
+    acc = _Folds(protocol)
+    tracker = None
+    folds = ctx.folds(protocol)
+    for fold in folds:
+        split = ctx.split(data, protocol, fold)
+        for name, pred in reference_predictions(ds, split).items():
+            acc.add(name, fold, split, ds, pred)
+        model = fit_peer(ds, split, ctx.seed)
+        if model is not None:
+            acc.add("minirocket", fold, split, ds, peer_predict(model, gather(ds, split.test)))
+            if protocol == "session":
+                ctx.peers[fold] = model
+        tracker = _tracker_fold(ctx, ds, acc, fold, split)
+    rows = _reference_table(ctx, acc, len(folds), tracker)
+    return RowsResult(_typed(rows), time.time() - t, oof=acc.oof)
+
+
+def _plan_note(plan: ModelPlan) -> str:
+    note = f"preset {plan.preset}"
+    if plan.overrides:
+        note += f", {plan.overrides}"
+    if plan.max_train_windows:
+        note += f", at most {plan.max_train_windows} training windows"
+    return note
+
+
+def model_rows(ctx: Context, data: DataResult, plan: ModelPlan, protocol: str) -> RowsResult:
+    """One model's row of one protocol: a training run per fold (and per extra seed)."""
+    t = time.time()
+    ds = ctx.dataset(data)
+    fold_metrics, oof = [], {}
+    train_s, reused = 0.0, 0
+    for fold in ctx.folds(protocol):
+        spec = ctx.spec(data.data, protocol, fold, plan)
+        fold_dir = ctx.folder.run(plan.name, protocol, fold)
+        runs = [(spec, fold_dir.path)] + [
+            (
+                replace(spec, overrides={**spec.overrides, "seed": extra}),
+                fold_dir.seed_member(extra).path,
+            )
+            for extra in plan.ensemble_seeds
+        ]
+        for i, (s, path) in enumerate(runs):
+            m = train_run(s, path, ds=ds, progress=False, reuse=ctx.resume)
+            train_s += float(m.get("train_seconds", 0.0))
+            reused += bool(m.pop("reused", False))
+            if i == 0:
+                fold_metrics.append(m)
+        got = read_oof(ds, fold_dir.predictions_csv)
+        if protocol == "session" and got is not None:
+            oof.setdefault(plan.name, {})[fold] = got
+    row = model_row(plan.name, plan.kind, protocol, fold_metrics, _plan_note(plan))
+    row["seconds"] = time.time() - t
+    ctx.console.log(
+        f"{protocol:7s} {plan.name:13s} MAE {row['mae_ft_mean']:.2f} "
+        f"+- {row['mae_ft_std']:.2f} ft ({row['seconds']:.0f} s)"
+    )
+    return RowsResult(_typed([row]), row["seconds"], train_s, reused, oof)
+
+
+def _members(ctx: Context, protocol: str, fold: int, plans: list[ModelPlan]) -> list:
+    """Each plan's run with the profile's seed plus its ``ensemble_seeds`` runs."""
+    members = []
+    for plan in plans:
+        fold_dir = ctx.folder.run(plan.name, protocol, fold)
+        members += [fold_dir, *(fold_dir.seed_member(s) for s in plan.ensemble_seeds)]
+    return members
+
+
+def ensemble_rows(ctx: Context, data: DataResult, protocol: str) -> RowsResult:
+    """Our models' window predictions averaged (same split, same windows) and scored.
+
+    No row where a member read other windows (another length) or there are no models of
+    ours.
+    """
+    t = time.time()
+    ds = ctx.dataset(data)
+    plans = [p for p in ctx.prof.models if p.kind == "ours"]
+    by_file = {e.file: i for i, e in enumerate(ds.entries)}
+    scored, oof = [], {}
+    for fold in ctx.folds(protocol) if plans else ():
+        preds, keys = [], None
+        for member in _members(ctx, protocol, fold, plans):
+            with open(member.predictions_csv) as fh:
+                got = list(csv.DictReader(fh))
+            k = [(r["file"], int(r["window_start"])) for r in got]
+            if keys is not None and k != keys:
+                return RowsResult([], time.time() - t)
+            keys = k
+            preds.append([float(r["prediction_ft"]) for r in got])
+        table = WindowTable(
+            np.array([by_file[f] for f, _ in keys], dtype=np.int64),
+            np.array([s for _, s in keys], dtype=np.int64),
+            0,
+        )
+        scored.append(score(ds, table, np.mean(preds, axis=0)))
+        if protocol == "session":
+            oof.setdefault("ours_ensemble", {})[fold] = (table.session, np.mean(preds, axis=0))
+    if not scored:
+        return RowsResult([], time.time() - t)
+    note = "mean of our models' predictions per window (every training seed)"
+    row = model_row("ours_ensemble", "ours", protocol, scored, note)
+    return RowsResult(_typed([row]), time.time() - t, oof=oof)

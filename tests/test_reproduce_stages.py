@@ -1,0 +1,111 @@
+"""The reproduction as stages: a finished stage is read back under --resume, never rerun;
+--stages runs a subset and says in one line what a stage lacks."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from brakedist.errors import InputError
+from brakedist.experiments import reproduce as rep
+from brakedist.experiments.profiles import get_profile
+from brakedist.experiments.stages import Context, RowsResult, read_stage, save_stage
+from brakedist.results import ModelRow
+
+
+class _Stop(Exception):
+    pass
+
+
+def _tracked(monkeypatch, ran: list[str], stop: list[str]) -> None:
+    """Record each stage that runs; raise at the one named in ``stop``."""
+    real = rep.stage_list
+
+    def stages(prof):
+        out = []
+        for st in real(prof):
+
+            def run(ctx, done, _st=st):
+                ran.append(_st.name)
+                if _st.name == stop[0]:
+                    raise _Stop(_st.name)
+                return _st.run(ctx, done)
+
+            out.append(replace(st, run=run))
+        return out
+
+    monkeypatch.setattr(rep, "stage_list", stages)
+
+
+def test_resume_after_a_stop_repeats_no_finished_stage(tmp_path, monkeypatch):
+    ran: list[str] = []
+    stop = ["sweep"]
+    _tracked(monkeypatch, ran, stop)
+    out = tmp_path / "q"
+    with pytest.raises(_Stop):
+        rep.reproduce(None, out, "quick", progress=False, report=False)
+    assert ran == ["data", "sweep"]
+    assert (out / "stages" / "data.json").is_file()
+    assert not (out / "stages" / "sweep.json").exists()
+
+    ran.clear()
+    stop[0] = "references/paper"
+    with pytest.raises(_Stop):
+        rep.reproduce(None, out, "quick", progress=False, report=False, resume=True)
+    assert ran == ["sweep", "references/paper"]  # data was read back
+
+    ran.clear()
+    stop[0] = "linear/paper"
+    with pytest.raises(_Stop):
+        rep.reproduce(None, out, "quick", progress=False, report=False, resume=True)
+    assert ran == ["references/paper", "linear/paper"]  # data and sweep read back
+
+    # Without --resume every stage runs again.
+    ran.clear()
+    stop[0] = "data"
+    with pytest.raises(_Stop):
+        rep.reproduce(None, out, "quick", progress=False, report=False)
+    assert ran == ["data"]
+
+
+def test_a_named_stage_whose_inputs_are_missing_says_so_before_any_work(tmp_path):
+    with pytest.raises(InputError, match=r"stage fresh needs data, references/session"):
+        rep.reproduce(None, tmp_path / "q", "quick", stages=["fresh"], progress=False)
+    with pytest.raises(InputError, match=r"unknown stage 'resnet3d/paper'; the stages: data"):
+        rep.reproduce(None, tmp_path / "q", "quick", stages=["resnet3d/paper"], progress=False)
+    assert not (tmp_path / "q").exists()  # nothing was simulated or trained
+
+
+def test_the_profile_names_one_stage_per_model_and_protocol():
+    names = [s.name for s in rep.stage_list(get_profile("quick"))]
+    assert names[:3] == ["data", "sweep", "references/paper"]
+    assert {"resnet1d/paper", "resnet2d/paper", "resnet1d/session", "ensemble/session"} <= set(
+        names
+    )
+    assert names[-4:] == ["fresh", "intervals", "robustness", "report"]
+    # Every stage needs only stages before it.
+    seen: set[str] = set()
+    for st in rep.stage_list(get_profile("default")):
+        assert set(st.needs) <= seen, st.name
+        seen.add(st.name)
+
+
+def _row(model: str) -> ModelRow:
+    figures = {k: 1.5 for k in ModelRow.__dataclass_fields__ if k.endswith(("_mean", "_std"))}
+    return ModelRow(model, "ours", "session", "", 2, **figures, seconds=float("nan"))
+
+
+def test_a_stage_reads_back_exactly_and_only_under_its_own_settings(tmp_path):
+    ctx = Context(out=tmp_path, prof=get_profile("quick"), seed=3)
+    stage = next(s for s in rep.stage_list(ctx.prof) if s.name == "linear/session")
+    sessions, pred = np.array([4, 4, 9]), np.array([12.25, 13.0, 30.125])
+    result = RowsResult([_row("linear")], 1.25, 0.5, 1, {"linear": {0: (sessions, pred)}})
+    save_stage(ctx, stage, result)
+    back = read_stage(ctx, stage)
+    assert back.rows[0].model == "linear" and back.rows[0].mae_ft_mean == 1.5
+    assert np.isnan(back.rows[0].seconds)  # NaN survives: the rows read back as computed
+    got_sessions, got_pred = back.oof["linear"][0]
+    assert got_sessions.tolist() == [4, 4, 9] and got_pred.tolist() == pred.tolist()
+    assert read_stage(replace(ctx, seed=4), stage) is None  # another seed: run it again
