@@ -11,6 +11,7 @@ import zipfile
 from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -182,6 +183,198 @@ class Dataset:
         }
 
 
+class _Problems:
+    """Passes each problem on to the caller's reporter, counting them."""
+
+    def __init__(self, report: Reporter) -> None:
+        self.report = report
+        self.n = 0
+
+    def __call__(self, err: InputError) -> None:
+        self.n += 1
+        self.report(err)
+
+
+@dataclass(frozen=True)
+class _Tables:
+    """A data set's tables as text: data_entry.csv, and truth.csv where there is one."""
+
+    entry_text: str
+    entry_display: str
+    truth: tuple[str, str] | None  # (text, display)
+
+
+class _FolderTables:
+    """Tables and sessions of a data set folder."""
+
+    def __init__(self, root: Path, root_real: Path) -> None:
+        self.root, self.root_real = root, root_real
+
+    def _inside(self, p: Path) -> Path:
+        # data_entry.csv, truth.csv and the sessions' folder or zip obey the sessions' rule.
+        if p.exists() and not inside_root(p, self.root_real):
+            raise InputError("is a link that leads outside the data set; refused", p)
+        return p
+
+    def read(self, name: str, required: bool) -> tuple[str, str] | None:
+        path = self._inside(self.root / name)
+        if not required and not path.is_file():
+            return None
+        return read_table_text(path, str(path)), str(path)
+
+    def attach_sessions(self, src: SessionSource) -> None:
+        if self._inside(self.root / SESSIONS_DIR).is_dir():
+            src.folder = self.root / SESSIONS_DIR
+        elif self._inside(self.root / f"{SESSIONS_DIR}.zip").is_file():
+            src.open_zip(self.root / f"{SESSIONS_DIR}.zip", ("", f"{SESSIONS_DIR}/"))
+        else:
+            raise InputError(f"neither {SESSIONS_DIR}/ nor {SESSIONS_DIR}.zip found", self.root)
+
+
+class _ZipTables:
+    """Tables and sessions of a data set zip (members checked, the common prefix found)."""
+
+    def __init__(self, root: Path, zf: zipfile.ZipFile) -> None:
+        for info in zf.infolist():
+            check_member_name(info.filename, str(root))
+        self.root, self.zf = root, zf
+        self.prefix = find_zip_prefix(zf, root)
+        self.names = set(zf.namelist())
+
+    def read(self, name: str, required: bool) -> tuple[str, str] | None:
+        member = f"{self.prefix}{name}"
+        if not required and member not in self.names:
+            return None
+        display = f"{self.root}:{member}"
+        raw = read_member_capped(self.zf, self.zf.getinfo(member), MAX_TABLE_BYTES, display, "file")
+        return decode_table(raw, display), display
+
+    def attach_sessions(self, src: SessionSource) -> None:
+        src.open_zip(self.root, (f"{self.prefix}{SESSIONS_DIR}/",))
+
+
+def _read_tables(reader: _FolderTables | _ZipTables, src: SessionSource) -> _Tables:
+    """data_entry.csv, then the sessions' folder or zip, then truth.csv if present."""
+    entry_text, entry_display = reader.read("data_entry.csv", required=True)
+    reader.attach_sessions(src)
+    return _Tables(entry_text, entry_display, reader.read("truth.csv", required=False))
+
+
+def find_tables(root: Path, root_real: Path, src: SessionSource) -> _Tables:
+    """A data set's tables, with ``src`` pointed at its sessions: one path for a folder and
+    a zip.
+
+    Raises:
+        InputError: not a data set, a table missing or unreadable, a link out of it.
+    """
+    if root.is_dir():
+        return _read_tables(_FolderTables(root, root_real), src)
+    if root.is_file() and zipfile.is_zipfile(root):
+        with open_zip(root) as zf:
+            return _read_tables(_ZipTables(root, zf), src)
+    if root.exists():
+        raise InputError("not a data set folder or zip", root)
+    raise InputError("no such data set folder or zip", root)
+
+
+def _truth_for(tables: _Tables, entries: list[SessionEntry], rep: _Problems):
+    """truth.csv's rows (None without one, or where it is unreadable or lacks a session)."""
+    if tables.truth is None:
+        return None
+    try:
+        truth = parse_truth(*tables.truth)
+        missing = [e.file for e in entries if e.file not in truth]
+        if missing:
+            raise InputError(
+                f"no row for {len(missing)} session(s), first {excerpt(missing[0])}",
+                tables.truth[1],
+            )
+    except InputError as err:
+        rep(err)
+        return None
+    return truth
+
+
+@dataclass
+class _Rate:
+    """The data set's one sample rate: the first session's, which every other must match."""
+
+    fs: float | None = None
+    file: str = ""
+
+    def check(self, fs: float, file: str, display: str) -> None:
+        if self.fs is None:
+            self.fs, self.file = fs, file
+        elif abs(fs - self.fs) > 1e-6 * self.fs:
+            raise InputError(
+                f"sample rate {fs:g} Hz differs from {self.fs:g} Hz of {self.file}", display
+            )
+
+
+def _check_span(e: SessionEntry, n: int, min_window: int | None, where: tuple[str, int]) -> None:
+    """The entry's valid span fits the session's ``n`` rows (and one window, if given)."""
+    if e.valid_stop > n:
+        raise InputError(f"valid_stop {e.valid_stop} is beyond the {n} rows of {e.file}", *where)
+    if min_window is not None and e.valid_stop - e.valid_start < min_window:
+        raise InputError(
+            f"valid span of {e.valid_stop - e.valid_start} rows is shorter than "
+            f"one window of {min_window}",
+            *where,
+        )
+
+
+@dataclass(frozen=True)
+class _LoadPlan:
+    """What loading the sessions needs besides the entries."""
+
+    src: SessionSource
+    store: cache.SessionCache
+    entry_display: str
+    min_window: int | None
+    progress: bool
+
+
+def load_sessions(
+    plan: _LoadPlan, numbered: list[tuple[int, SessionEntry]], rep: _Problems
+) -> tuple[list[np.ndarray], float | None]:
+    """Every entry's samples, checked against its entry and the first session's rate.
+
+    Returns:
+        The signals (those that loaded) and the sample rate (None if none loaded).
+    """
+    rate = _Rate()
+    signals: list[np.ndarray] = []
+    bar = _progress_bar(plan.progress, len(numbered))
+    # Sessions load on a small thread pool: hashing, numpy checks and the cache write
+    # are serial stretches that leave cores idle between pyarrow's parallel parses
+    # (all of them release the GIL). Results are consumed in entry order, so errors
+    # come out in the same order as with a plain loop.
+    pool = ThreadPoolExecutor(max_workers=_LOAD_WORKERS)
+    futures = [
+        pool.submit(load_session, plan.src, e, plan.store, plan.entry_display, row)
+        for row, e in numbered
+    ]
+    try:
+        for (row, e), fut in zip(numbered, futures, strict=True):
+            try:
+                arr, fs = fut.result()
+                rate.check(fs, e.file, display_of(plan.src, e))
+                _check_span(e, arr.shape[0], plan.min_window, (plan.entry_display, row))
+                signals.append(arr)
+            except InputError as err:
+                rep(err)
+            if bar is not None:
+                bar[0].advance(bar[1])
+    finally:
+        for fut in futures:
+            fut.cancel()  # after a raised error, nothing more is started
+        pool.shutdown(wait=True)
+        if bar is not None:
+            bar[0].stop()
+        plan.store.flush()
+    return signals, rate.fs
+
+
 def load_checked(
     path: str | Path,
     cache_dir: str | Path | None,
@@ -192,6 +385,8 @@ def load_checked(
     """Load and check a data set, sending each problem to ``report`` (which may raise).
 
     :func:`load_dataset` raises at the first problem; ``brakedist validate`` collects them.
+    First the tables are found (:func:`find_tables`), then the sessions are loaded
+    (:func:`load_sessions`).
 
     Args:
         path: a data set folder or zip.
@@ -204,156 +399,30 @@ def load_checked(
         The data set, or None where any problem was reported.
     """
     root = Path(path)
-    n_problems = 0
-
-    def rep(err: InputError) -> None:
-        nonlocal n_problems
-        n_problems += 1
-        report(err)
-
+    rep = _Problems(report)
     try:
         root_real = root.resolve()
     except (OSError, RuntimeError):
         root_real = root.absolute()
     src = SessionSource(str(root), root_real)
-    truth_text: tuple[str, str] | None = None
-
-    def inside(p: Path) -> Path:
-        # data_entry.csv, truth.csv and the sessions' folder or zip obey the sessions' rule.
-        if p.exists() and not inside_root(p, root_real):
-            raise InputError("is a link that leads outside the data set; refused", p)
-        return p
-
     try:
-        if root.is_dir():
-            entry_path = inside(root / "data_entry.csv")
-            entry_display = str(entry_path)
-            entry_text = read_table_text(entry_path, entry_display)
-            if inside(root / SESSIONS_DIR).is_dir():
-                src.folder = root / SESSIONS_DIR
-            elif inside(root / f"{SESSIONS_DIR}.zip").is_file():
-                src.open_zip(root / f"{SESSIONS_DIR}.zip", ("", f"{SESSIONS_DIR}/"))
-            else:
-                raise InputError(f"neither {SESSIONS_DIR}/ nor {SESSIONS_DIR}.zip found", root)
-            if inside(root / "truth.csv").is_file():
-                truth_text = (
-                    read_table_text(root / "truth.csv", str(root / "truth.csv")),
-                    str(root / "truth.csv"),
-                )
-        elif root.is_file() and zipfile.is_zipfile(root):
-            with open_zip(root) as zf:
-                for info in zf.infolist():
-                    check_member_name(info.filename, str(root))
-                prefix = find_zip_prefix(zf, root)
-                entry_display = f"{root}:{prefix}data_entry.csv"
-                names = set(zf.namelist())
-                entry_text = decode_table(
-                    read_member_capped(
-                        zf,
-                        zf.getinfo(f"{prefix}data_entry.csv"),
-                        MAX_TABLE_BYTES,
-                        entry_display,
-                        "file",
-                    ),
-                    entry_display,
-                )
-                if f"{prefix}truth.csv" in names:
-                    truth_display = f"{root}:{prefix}truth.csv"
-                    truth_text = (
-                        decode_table(
-                            read_member_capped(
-                                zf,
-                                zf.getinfo(f"{prefix}truth.csv"),
-                                MAX_TABLE_BYTES,
-                                truth_display,
-                                "file",
-                            ),
-                            truth_display,
-                        ),
-                        truth_display,
-                    )
-            src.open_zip(root, (f"{prefix}{SESSIONS_DIR}/",))
-        elif root.exists():
-            raise InputError("not a data set folder or zip", root)
-        else:
-            raise InputError("no such data set folder or zip", root)
-    except InputError as err:
-        src.close()
-        rep(err)
-        return None
-
-    try:
-        numbered = parse_data_entry(entry_text, entry_display, rep)
-        entries = [e for _, e in numbered]
-        rows = [r for r, _ in numbered]
-        truth = None
-        if truth_text is not None:
-            try:
-                truth = parse_truth(*truth_text)
-                missing = [e.file for e in entries if e.file not in truth]
-                if missing:
-                    raise InputError(
-                        f"no row for {len(missing)} session(s), first {excerpt(missing[0])}",
-                        truth_text[1],
-                    )
-            except InputError as err:
-                rep(err)
-        store = cache.SessionCache(cache_dir)
-        signals: list[np.ndarray] = []
-        fs0: float | None = None
-        fs0_file = ""
-        bar = _progress_bar(progress, len(entries))
-        # Sessions load on a small thread pool: hashing, numpy checks and the cache write
-        # are serial stretches that leave cores idle between pyarrow's parallel parses
-        # (all of them release the GIL). Results are consumed in entry order, so errors
-        # come out in the same order as with a plain loop.
-        pool = ThreadPoolExecutor(max_workers=_LOAD_WORKERS)
-        futures = [
-            pool.submit(load_session, src, e, store, entry_display, row)
-            for e, row in zip(entries, rows, strict=True)
-        ]
         try:
-            for e, row, fut in zip(entries, rows, futures, strict=True):
-                try:
-                    arr, fs = fut.result()
-                    if fs0 is None:
-                        fs0, fs0_file = fs, e.file
-                    elif abs(fs - fs0) > 1e-6 * fs0:
-                        raise InputError(
-                            f"sample rate {fs:g} Hz differs from {fs0:g} Hz of {fs0_file}",
-                            display_of(src, e),
-                        )
-                    n = arr.shape[0]
-                    if e.valid_stop > n:
-                        raise InputError(
-                            f"valid_stop {e.valid_stop} is beyond the {n} rows of {e.file}",
-                            entry_display,
-                            row,
-                        )
-                    if min_window is not None and e.valid_stop - e.valid_start < min_window:
-                        raise InputError(
-                            f"valid span of {e.valid_stop - e.valid_start} rows is shorter than "
-                            f"one window of {min_window}",
-                            entry_display,
-                            row,
-                        )
-                    signals.append(arr)
-                except InputError as err:
-                    rep(err)
-                if bar is not None:
-                    bar[0].advance(bar[1])
-        finally:
-            for fut in futures:
-                fut.cancel()  # after a raised error, nothing more is started
-            pool.shutdown(wait=True)
-            if bar is not None:
-                bar[0].stop()
-            store.flush()
+            tables = find_tables(root, root_real, src)
+        except InputError as err:
+            rep(err)
+            return None
+        numbered = parse_data_entry(tables.entry_text, tables.entry_display, rep)
+        entries = [e for _, e in numbered]
+        truth = _truth_for(tables, entries, rep)
+        plan = _LoadPlan(
+            src, cache.SessionCache(cache_dir), tables.entry_display, min_window, progress
+        )
+        signals, fs = load_sessions(plan, numbered, rep)
     finally:
         src.close()
-    if n_problems or fs0 is None:
+    if rep.n or fs is None:
         return None
-    return Dataset(root, entries, fs0, signals, truth)
+    return Dataset(root, entries, fs, signals, truth)
 
 
 def _progress_bar(enabled: bool, total: int):
