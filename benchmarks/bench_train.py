@@ -124,7 +124,7 @@ def main() -> None:
         name = f"train_quick_{cpu_tag()}.json" if args.quick else f"train_{cpu_tag()}.json"
         args.out = RESULTS / name
     from brakedist.models.registry import list_models
-    from brakedist.train.fit import resolve_precision
+    from brakedist.train.hardware import resolve_precision
 
     models = args.models.split(",") if args.models else list(MODELS)
     if args.quick:

@@ -42,7 +42,7 @@ def test_train_and_evaluate_json_keep_stdout_clean(
     tiny_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ):
     # Progress on and "a terminal" on stderr: the bar is drawn, and must not reach stdout.
-    monkeypatch.setattr(fit_mod, "_stderr_is_terminal", lambda: True)
+    monkeypatch.setattr(fit_mod, "stderr_is_terminal", lambda: True)
     run = tmp_path / "run"
     args = ["train", str(tiny_dataset), "--model", "linear", "--preset", "quick"]
     r = runner.invoke(app, [*args, "--length", "2000", "--out", str(run), "--json"])

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from brakedist.train import TrainConfig, fit
-from brakedist.train.fit import read_curves
+from brakedist.train.callbacks import read_curves
 
 L = 256
 TOL_FT = 1e-4

@@ -12,7 +12,8 @@ import torch
 from brakedist.errors import InputError
 from brakedist.modelfile import read_model_file
 from brakedist.train import TrainConfig, fit
-from brakedist.train.fit import read_curves, resolve_precision, trainer_kwargs
+from brakedist.train.callbacks import read_curves
+from brakedist.train.hardware import resolve_precision, trainer_kwargs
 
 L = 256
 
@@ -56,21 +57,21 @@ def test_bf16_trains_in_bf16_and_stays_close_to_fp32(tmp_path):
     # machine `auto` picks bf16 on). Without it (an AVX2-only AMD EPYC) the bf16 kernels
     # take another path and two epochs of this toy drift further apart (9.3 % measured), so
     # the bound there only catches a broken path (a diverged or 0.125-ft-rounded output).
-    from brakedist.train.fit import _cpu_has_bf16
+    from brakedist.train.hardware import cpu_has_bf16
 
-    bound = 0.05 if _cpu_has_bf16() else 0.15
+    bound = 0.05 if cpu_has_bf16() else 0.15
     assert abs(v32 - v16) < bound * v32, (v32, v16)
 
 
 def test_output_layer_runs_in_fp32_under_autocast():
-    from brakedist.train.fit import _fp32_head
+    from brakedist.train.hardware import fp32_head
     from brakedist.train.module import BrakeRegressor
 
     m = BrakeRegressor("resnet1d", L, 25_000.0, [0, 0, 0], [0.1, 0.1, 0.1], init_bias=30.0)
     x = torch.randn(4, 3, L) * 0.1
     with torch.autocast("cpu", dtype=torch.bfloat16):
         plain = m(x)
-        _fp32_head(m.model)
+        fp32_head(m.model)
         patched = m(x)
     assert plain.dtype == torch.bfloat16 and patched.dtype == torch.float32
     assert set(m.state_dict()) == set(
@@ -83,10 +84,10 @@ def test_auto_precision_is_per_model_and_device():
     assert resolve_precision("bf16", "specnet", "cpu") == "bf16"
     assert resolve_precision("auto", "specnet", "cpu") == "32"
     assert resolve_precision("auto", "physnet", "cpu") == "32"
-    from brakedist.train.fit import _cpu_has_bf16
+    from brakedist.train.hardware import cpu_has_bf16
 
-    assert resolve_precision("auto", "resnet2d", "cpu") == ("bf16" if _cpu_has_bf16() else "32")
-    assert resolve_precision("auto", "resnet1d", "cpu") == ("bf16" if _cpu_has_bf16() else "32")
+    assert resolve_precision("auto", "resnet2d", "cpu") == ("bf16" if cpu_has_bf16() else "32")
+    assert resolve_precision("auto", "resnet1d", "cpu") == ("bf16" if cpu_has_bf16() else "32")
 
 
 def test_trainer_settings():

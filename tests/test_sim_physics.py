@@ -14,7 +14,8 @@ import pytest
 from scipy import signal
 
 from brakedist.sim import ProtocolConfig, SimParams, brakes, road, sensor, vehicle
-from brakedist.sim.protocol import SessionPlan, make_vehicle, simulate_session
+from brakedist.sim.plan import SessionPlan
+from brakedist.sim.protocol import make_vehicle, simulate_session
 from brakedist.units import FT, MPH, G
 
 PARAMS = SimParams()

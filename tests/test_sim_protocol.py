@@ -17,14 +17,8 @@ from typer.testing import CliRunner
 
 from brakedist.cli import app
 from brakedist.sim import ProtocolConfig, SimParams, simulate_dataset
-from brakedist.sim.protocol import (
-    SessionPlan,
-    make_vehicle,
-    plan_sessions,
-    session_counts,
-    session_seeds,
-    simulate_session,
-)
+from brakedist.sim.plan import SessionPlan, plan_sessions, session_counts
+from brakedist.sim.protocol import make_vehicle, session_seeds, simulate_session
 from brakedist.units import MPH
 
 PARAMS = SimParams()

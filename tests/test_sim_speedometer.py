@@ -23,7 +23,8 @@ from brakedist.data.windows import build_windows
 from brakedist.errors import InputError
 from brakedist.sim import ProtocolConfig, SimParams, load_params, simulate_dataset
 from brakedist.sim.batch import recipe_text
-from brakedist.sim.protocol import SessionPlan, make_vehicle, simulate_session
+from brakedist.sim.plan import SessionPlan
+from brakedist.sim.protocol import make_vehicle, simulate_session
 from brakedist.sim.speedometer import (
     can_frames,
     measured_speed_mph,

@@ -6,7 +6,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from brakedist.diagnose import comb
-from brakedist.report.figures_base import empty_panel, new_figure
+from brakedist.report.figures import empty_panel, new_figure
 
 
 def spectrum_figure(

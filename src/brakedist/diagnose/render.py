@@ -8,7 +8,7 @@ from brakedist.diagnose import comb
 from brakedist.diagnose.analysis import Diagnosis
 from brakedist.diagnose.figures import band_figure, score_figure, spectrum_figure
 from brakedist.io import atomic_write, ensure_dir
-from brakedist.report.figures_base import to_png
+from brakedist.report.figures import to_png
 
 
 def text_report(d: Diagnosis) -> list[str]:

@@ -22,8 +22,13 @@ from markupsafe import Markup, escape
 
 from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
-from brakedist.report.figures_base import empty_panel, new_figure, surface_color, to_png
-from brakedist.report.figures_results import predicted_vs_measured_figure
+from brakedist.report.figures import (
+    empty_panel,
+    new_figure,
+    predicted_vs_measured_figure,
+    surface_color,
+    to_png,
+)
 from brakedist.report.tables import kv_table
 from brakedist.report.templates import CSS
 from brakedist.runfolder import RunFolder

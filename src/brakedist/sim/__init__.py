@@ -16,14 +16,8 @@ from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
 from brakedist.sim.batch import index_rows, recipe_text, simulate_one
 from brakedist.sim.params import SimParams, load_params
-from brakedist.sim.protocol import (
-    ProtocolConfig,
-    SessionPlan,
-    SimSession,
-    plan_sessions,
-    session_counts,
-    simulate_session,
-)
+from brakedist.sim.plan import ProtocolConfig, SessionPlan, plan_sessions, session_counts
+from brakedist.sim.protocol import SimSession, simulate_session
 from brakedist.sim.speedometer import check_params
 
 __all__ = [

@@ -8,13 +8,8 @@ from dataclasses import asdict
 
 from brakedist.data.contract import SessionEntry, TruthRow
 from brakedist.sim.params import SimParams
-from brakedist.sim.protocol import (
-    ProtocolConfig,
-    SessionPlan,
-    SimSession,
-    make_vehicle,
-    simulate_session,
-)
+from brakedist.sim.plan import ProtocolConfig, SessionPlan
+from brakedist.sim.protocol import SimSession, make_vehicle, simulate_session
 
 
 def simulate_one(args: tuple[SessionPlan, ProtocolConfig, SimParams]) -> SimSession:

@@ -33,16 +33,7 @@ import numpy as np
 from brakedist.errors import InputError
 from brakedist.sim import brakes, powertrain, road, sensor, speedometer, tire, vehicle
 from brakedist.sim.params import SimParams
-
-# The schedule (what to record) lives in plan.py; its names stay importable from here.
-from brakedist.sim.plan import (  # noqa: F401
-    PAPER_PROPORTIONS,
-    PAPER_SPEEDS_MPH,
-    ProtocolConfig,
-    SessionPlan,
-    plan_sessions,
-    session_counts,
-)
+from brakedist.sim.plan import ProtocolConfig, SessionPlan
 from brakedist.units import FT, MPH, G
 
 

@@ -35,7 +35,7 @@ from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
 from brakedist.sim.batch import index_rows, recipe_text, simulate_one
 from brakedist.sim.params import SimParams
-from brakedist.sim.protocol import ProtocolConfig, plan_sessions
+from brakedist.sim.plan import ProtocolConfig, plan_sessions
 
 try:
     import fcntl

@@ -33,7 +33,7 @@ class TrainConfig:
         num_workers: DataLoader workers (0: load in the main process).
         precision: ``"32"`` (fp32), ``"bf16"`` (Lightning's ``bf16-mixed``: bf16 autocast,
             fp32 weights) or ``"auto"``: per model and device, as measured
-            (:func:`brakedist.train.fit.resolve_precision`).
+            (:func:`brakedist.train.hardware.resolve_precision`).
         devices: processes (one per GPU, or CPU processes) training data-parallel; the
             batch size is the global batch (each process takes ``batch_size / devices``), so
             the optimisation does not depend on the number of devices.

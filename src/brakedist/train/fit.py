@@ -31,36 +31,19 @@ from torch.utils.data import DataLoader
 from brakedist.errors import InputError
 from brakedist.train.batches import EpochSeededSampler, EvalBatches, WindowArrays
 from brakedist.train.callbacks import (
-    CURVE_FIELDS,
     CurvesCallback,
     StderrProgressBar,
     quiet_lightning,
     read_curves,
     stderr_is_terminal,
-    write_csv_atomic,
 )
 from brakedist.train.checkpoint import AtomicCheckpointIO, read_checkpoint
 from brakedist.train.config import TrainConfig
-from brakedist.train.hardware import cpu_has_bf16, fp32_head, resolve_precision, trainer_kwargs
+from brakedist.train.hardware import fp32_head, resolve_precision, trainer_kwargs
 from brakedist.train.loggers import check_logger, make_logger
 from brakedist.train.module import BrakeRegressor
 
-__all__ = [
-    "CURVE_FIELDS",
-    "EpochSeededSampler",
-    "FitResult",
-    "fit",
-    "read_curves",
-    "resolve_precision",
-    "trainer_kwargs",
-    "write_csv_atomic",
-]
-
-# The names these had when they lived here (tests import them from this module). fit()
-# reads _stderr_is_terminal from this module's namespace, so a test can patch it here.
-_stderr_is_terminal = stderr_is_terminal
-_fp32_head = fp32_head
-_cpu_has_bf16 = cpu_has_bf16
+__all__ = ["FitResult", "fit"]
 
 
 @dataclass(frozen=True)
@@ -222,7 +205,7 @@ def fit(
         cbs.append(EarlyStopping(monitor="val_l1", mode="min", patience=cfg.patience))
     # A bar only on a terminal: piped or logged, its frames are noise. The summary is the
     # plain one, logged to stderr (the rich one Lightning picks prints to stdout).
-    bar = progress and _stderr_is_terminal()
+    bar = progress and stderr_is_terminal()  # read here: a test patches it in this module
     if bar:
         cbs.append(StderrProgressBar())
     if progress:
