@@ -14,9 +14,14 @@ and Lightning load only with the estimator.
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+# pyproject.toml is the one place the version is written; the installed metadata carries it.
+try:
+    __version__ = importlib.metadata.version("brakedist")
+except importlib.metadata.PackageNotFoundError:  # a source tree on PYTHONPATH, not installed
+    __version__ = "0+unknown"
 
 #: Public name -> the module that defines it.
 _LAZY = {

@@ -38,6 +38,10 @@ from brakedist.errors import InputError, excerpt
 SURFACES = ("asphalt", "concrete")
 #: The accelerometer channels, in axis order: every reader looks for these names.
 CHANNELS = ("ax_g", "ay_g", "az_g")
+#: Share of the sample rate a recorder's anti-alias filter leaves clean (a delta-sigma ADC's
+#: decimation filter is flat to about 0.45 fs; the simulated sensor's as well): the top of
+#: every band the models, the input guards and the diagnosis read.
+BAND_TOP_FRACTION = 0.45
 SESSION_HEADER = ("time_s", *CHANNELS)
 ENTRY_COLUMNS = ("label_ft", "file", "valid_start", "valid_stop", "speed_mph")
 #: Optional columns, by header only: ``measured_speed_mph`` is a recording's speed channel

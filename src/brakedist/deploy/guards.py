@@ -25,6 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from brakedist.data.contract import BAND_TOP_FRACTION
 from brakedist.errors import InputError
 
 #: The sensor's range, g: the simulator's ``SensorParams.full_scale_g`` (+-5 V at 10 mV/g;
@@ -39,11 +40,10 @@ CLIP_FRACTION = 0.999
 MAX_RATE_DEVIATION = 0.10
 #: Largest numerator/denominator of the resampling ratio (25.6 kS/s -> 25 kS/s is 125/128).
 MAX_RATIO_TERM = 1000
-#: Spectral reference: Welch segment (samples), lowest band edge (Hz), top as a fraction
-#: of the rate (the ADC's alias-free band), band growth.
+#: Spectral reference: Welch segment (samples), lowest band edge (Hz), band growth; the
+#: top is the contract's BAND_TOP_FRACTION of the rate.
 WELCH_SEGMENT = 1024
 BAND_LO_HZ = 100.0
-BAND_TOP_FRACTION = 0.45
 BAND_GROWTH = 1.03
 #: The OOD threshold: this many times the largest distance seen on calibration windows.
 OOD_MARGIN = 1.25

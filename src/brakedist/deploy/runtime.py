@@ -27,6 +27,7 @@ from brakedist import __version__
 
 # predict_file and predict_with_flags live in deploy.files; this module is their documented
 # place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
+from brakedist.data.contract import CHANNELS
 from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
 from brakedist.errors import InputError, excerpt
 from brakedist.runfolder import RunFolder
@@ -43,8 +44,8 @@ __all__ = [
     "predict_with_flags",
 ]
 
-#: Axes of a window, in the order the models read them.
-AXES = ["ax_g", "ay_g", "az_g"]
+#: Axes of a window, in the order the models read them (the data contract's, as a JSON list).
+AXES = list(CHANNELS)
 #: Sidecar format tag (bumped when a reader could misread an older file).
 SIDECAR_FORMAT = "brakedist-onnx-1"
 #: Windows per ONNX Runtime call. Small calls keep a window's activations in cache: resnet1d

@@ -39,13 +39,14 @@ from typing import IO
 
 import numpy as np
 
+from brakedist.data.contract import SESSION_HEADER
 from brakedist.deploy import guards
 from brakedist.deploy.intervals import interval
 from brakedist.deploy.runtime import predict_with_flags
 from brakedist.errors import InputError
 from brakedist.stats.conformal import Calibration
 
-HEADER = b"time_s,ax_g,ay_g,az_g"
+HEADER = ",".join(SESSION_HEADER).encode()
 #: Rows used to read the input's sample rate before the first window (0.08 s at 25 kHz:
 #: a clock of six decimals then gives the rate to about 1e-5).
 RATE_ROWS = 2048

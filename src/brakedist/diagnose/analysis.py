@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from brakedist.data.contract import BAND_TOP_FRACTION
 from brakedist.diagnose import comb, spectrum
 from brakedist.diagnose.source import Source, open_source, select_channels
 from brakedist.diagnose.tyre import (
@@ -24,7 +25,7 @@ from brakedist.diagnose.tyre import (
     true_speed_range_mps,
 )
 from brakedist.errors import InputError
-from brakedist.models.ordertrack_config import OrderTrackConfig
+from brakedist.models.ordertrack.config import OrderTrackConfig
 from brakedist.sim.params import TireParams
 
 #: Road speeds the search spans without a stated speed, m/s (L: 7-252 km/h, from walking
@@ -82,7 +83,7 @@ class Diagnosis:
                 "sample_rate_hz": self.fs,
                 "duration_s": round(self.duration_s, 3),
                 "channels": self.channels,
-                "usable_bandwidth_hz": round(spectrum.USABLE_FRACTION * self.fs, 1),
+                "usable_bandwidth_hz": round(BAND_TOP_FRACTION * self.fs, 1),
             },
             "search": {
                 "wheel_rates_searched_hz": [round(x, 4) for x in self.searched_hz],
@@ -139,9 +140,9 @@ def search_range(
         v = true_speed_range_mps(speed_mps)
         allowed = (max(v[0], 0.5) / circ[1], v[1] / circ[0])
     top = allowed[1] if allowed else plaus[1]
-    usable = spectrum.USABLE_FRACTION * fs
+    usable = BAND_TOP_FRACTION * fs
     if usable < MIN_HARMONICS * top:
-        need = MIN_HARMONICS * top / spectrum.USABLE_FRACTION
+        need = MIN_HARMONICS * top / BAND_TOP_FRACTION
         hint = "" if allowed else "; a stated speed (--speed-kmh) narrows the search"
         raise InputError(
             f"sample rate {fs:g} Hz is below what the comb search needs: {MIN_HARMONICS} "
@@ -211,7 +212,7 @@ def diagnose_source(
     lo = min(plaus[0], allowed[0]) if allowed else plaus[0]
     hi = max(plaus[1], allowed[1]) if allowed else plaus[1]
     lo = max(lo, comb.MIN_BIN_SPACING * min(b.df for b in bands))
-    hi = min(hi, spectrum.USABLE_FRACTION * src.fs / 2)
+    hi = min(hi, BAND_TOP_FRACTION * src.fs / 2)
     if not lo < hi:
         raise InputError(
             f"no wheel rate can be resolved: {src.n_frames / src.fs:.3g} s at {src.fs:g} Hz "
@@ -367,7 +368,7 @@ def _tracker(fs, wheel, tyre, speed_mps, band_rows) -> dict:
     else:
         v, frm = wheel.hz * sim_circ, "the simulated car's tyre (235/50R17), no size given"
     a, b = (f * v / cfg.v_ref_mps for f in cfg.band_hz)
-    top = spectrum.USABLE_FRACTION * fs
+    top = BAND_TOP_FRACTION * fs
     covered = float(np.clip(np.log(min(b, top) / a) / np.log(b / a), 0, 1)) if top > a else 0.0
     bandwidth = "full" if covered >= 0.999 else ("partial" if covered > 0 else "none")
     # The octave bands whose (geometric) centre lies inside the tracker's band.

@@ -24,13 +24,11 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.fft import rfft
 from scipy.signal import get_window
 
+from brakedist.data.contract import BAND_TOP_FRACTION
 from brakedist.errors import InputError
 
-#: Octave bands start at 2.5 Hz x 2^k and stop at ``USABLE_FRACTION`` x fs.
+#: Octave bands start at 2.5 Hz x 2^k and stop at ``BAND_TOP_FRACTION`` x fs.
 BAND_BASE_HZ = 2.5
-#: Share of the sample rate a recorder's anti-alias filter leaves clean (a delta-sigma
-#: ADC's decimation filter is flat to about 0.45 fs; the simulated sensor's as well).
-USABLE_FRACTION = 0.45
 #: Relative frequency resolution above the floor (see the module docstring).
 RTOL = 1e-3
 #: Finest resolution, Hz.
@@ -46,12 +44,12 @@ _SEGS_PER_FFT = 64
 
 
 def band_edges(fs: float) -> np.ndarray:
-    """Octave band edges from ``BAND_BASE_HZ`` up to ``USABLE_FRACTION`` x fs, Hz.
+    """Octave band edges from ``BAND_BASE_HZ`` up to ``BAND_TOP_FRACTION`` x fs, Hz.
 
     Args:
         fs: sample rate, Hz.
     """
-    top = USABLE_FRACTION * fs
+    top = BAND_TOP_FRACTION * fs
     edges = [BAND_BASE_HZ]
     while edges[-1] * 2 < top:
         edges.append(edges[-1] * 2)

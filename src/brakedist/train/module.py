@@ -10,11 +10,10 @@ import torch
 import torch.nn.functional as F
 from torchmetrics import MeanAbsoluteError
 
+from brakedist.data.contract import CHANNELS
 from brakedist.modelfile import META_KEY
 from brakedist.models.registry import _entry, create_model
 from brakedist.train.config import TrainConfig
-
-CHANNELS = ["ax_g", "ay_g", "az_g"]
 
 
 def _mix(*ints: int) -> int:

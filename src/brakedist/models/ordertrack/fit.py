@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import trim_mean
 
+from brakedist.data.contract import BAND_TOP_FRACTION
 from brakedist.errors import InputError
 from brakedist.models.ordertrack.coarse import fit_coarse
 from brakedist.models.ordertrack.config import OrderTrackConfig
@@ -47,7 +48,7 @@ class TrackerFit:
 def _grid(cfg: OrderTrackConfig, sample_rate: float, v_lo: float, v_hi: float):
     """The log grid's frequency span, Hz: the band at every trained speed, below Nyquist."""
     r = v_hi / v_lo
-    hi = min(cfg.band_hz[1] * r * 1.03, 0.45 * sample_rate)
+    hi = min(cfg.band_hz[1] * r * 1.03, BAND_TOP_FRACTION * sample_rate)
     return cfg.band_hz[0] / r * 0.97, hi
 
 

@@ -13,6 +13,8 @@ import numpy as np
 from scipy.fft import irfft, next_fast_len, rfft
 from scipy.ndimage import uniform_filter1d
 
+from brakedist.data.contract import BAND_TOP_FRACTION
+
 N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
 
 
@@ -36,7 +38,9 @@ def spectra(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float):
     pos = np.interp(np.exp(u), f, np.arange(f.size))
     i0 = np.minimum(np.floor(pos).astype(int), f.size - 2)
     a = (pos - i0).astype(np.float32)
-    edges = np.searchsorted(f, np.geomspace(10.0, min(10_000.0, 0.45 * fs), N_BANDS + 1))
+    edges = np.searchsorted(
+        f, np.geomspace(10.0, min(10_000.0, BAND_TOP_FRACTION * fs), N_BANDS + 1)
+    )
     width = np.maximum(edges[1:] - edges[:-1], 1)
     hann = np.hanning(x.shape[-1]).astype(np.float32)
     S = np.empty((n, 3, u.size), np.float32)
