@@ -78,8 +78,11 @@ def test_cross_val_score_with_group_kfold(arrays):
         params={"groups": g},
     )
     assert scores.shape == (2,) and np.isfinite(scores).all() and (scores < 0).all()
-    # The labels span ~11-31 ft: an MAE past 30 ft would mean the predictions are garbage.
-    assert (-scores < 30).all()
+    # Against the mean predictor on the same folds: a fitted model is not far off it (one
+    # that predicts the wrong scale, or ignores its training labels, is).
+    for score, (tr, te) in zip(-scores, GroupKFold(2).split(X, y, g), strict=True):
+        mean_predictor = float(np.abs(y[te] - y[tr].mean()).mean())
+        assert score < 1.5 * mean_predictor, (score, mean_predictor)
     assert not hasattr(est, "module_")  # scikit-learn fitted clones, not the original
 
 

@@ -288,9 +288,16 @@ def test_reproduce_quick_end_to_end(quick_reproduction):
     paper_rows = [r for r in results["sweep"]["rows"] if r["protocol"] == "paper"]
     best = min(paper_rows, key=lambda r: r["val_mae_ft"])
     assert results["sweep"]["chosen_length"] == best["length"]
-    # The oracle is the floor: on the session protocol nothing we trained for one epoch
-    # should come close, and the mean predictor is worse than the nominal-speed table.
+    # The oracle is the floor: on the session protocol every fitted row (trained for one
+    # epoch, or fitted in seconds) stays above it; and the mean predictor is worse than the
+    # nominal-speed table.
     by = {(r["model"], r["protocol"]): r for r in results["rows"]}
+    oracle = by[("oracle", "session")]["mae_ft_mean"]
+    fitted = [r for r in session_rows if r["kind"] != "reference"]
+    assert len(fitted) >= 5
+    assert all(r["mae_ft_mean"] > oracle for r in fitted), [
+        (r["model"], r["mae_ft_mean"]) for r in fitted if r["mae_ft_mean"] <= oracle
+    ]
     assert by[("mean", "session")]["mae_ft_mean"] > by[("nominal_speed", "session")]["mae_ft_mean"]
 
 

@@ -20,7 +20,7 @@ from brakedist.train import (
     predict,
     presets,
 )
-from brakedist.train.fit import EpochSeededSampler
+from brakedist.train.batches import EpochSeededSampler
 
 SR = 25_000.0
 L = 2048
@@ -205,8 +205,11 @@ def test_fit_other_models(data, tmp_path, model):
     cfg = TrainConfig.from_preset("quick", epochs=1)
     res = _fit(data, tmp_path, model=model, cfg=cfg)
     assert res.epochs_run == 1 and np.isfinite(res.best_val_mae)
-    # Output bias at the label mean: no model starts far from the mean predictor.
-    assert res.best_val_mae < 15.0
+    # Output bias at the label mean: after one epoch no model is far from the mean
+    # predictor on the same validation windows (a model off by the labels' scale is).
+    (_, y_tr), (_, y_va) = data[0], data[1]
+    mean_predictor = float(np.abs(y_va - y_tr.mean()).mean())
+    assert res.best_val_mae < 1.5 * mean_predictor, (res.best_val_mae, mean_predictor)
 
 
 def test_reseed_draws_as_torch_manual_seed_does():
