@@ -218,3 +218,55 @@ def test_the_contract_loads_no_pyarrow_and_the_models_package_fills_the_registry
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     ).stdout.split()
     assert {"linear", "resnet1d", "resnet2d", "specnet", "physnet", "resnet1d_gap"} <= set(out)
+
+
+#: The longest a function under src/ may be, in lines (signature and docstring included).
+MAX_FUNCTION_LINES = 80
+
+
+def _long_functions(limit: int) -> list[tuple[str, str, int]]:
+    out = []
+    for p in _files():
+        for fn in ast.walk(ast.parse(p.read_text())):
+            if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+                start = min([fn.lineno] + [d.lineno for d in fn.decorator_list])
+                n = fn.end_lineno - start + 1
+                if n > limit:
+                    out.append((str(p.relative_to(PKG)), fn.name, n))
+    return sorted(out)
+
+
+def test_the_length_check_counts_a_function_from_its_decorator_to_its_end(tmp_path):
+    tree = ast.parse("@dec\ndef f():\n    x = 1\n    return x\n")
+    (fn,) = tree.body
+    assert fn.end_lineno - min(fn.lineno, fn.decorator_list[0].lineno) + 1 == 4
+
+
+#: Functions known to be longer today (file, function -> owner); the list only shrinks.
+KNOWN_LONG: dict[tuple[str, str], str] = {
+    ("cli/data_cmds.py", "simulate"): "cli (one parameter per option)",
+    ("cli/learn_cmds.py", "reproduce_cmd"): "cli (one parameter per option)",
+    ("cli/learn_cmds.py", "train"): "cli (one parameter per option)",
+    ("data/convert.py", "import_dataset"): "data",
+    ("data/rows.py", "parse_data_entry"): "data readers",
+    ("data/session.py", "read_session_csv"): "data readers",
+    ("data/splits.py", "make_split"): "data",
+    ("deploy/conformal_run.py", "calibrate_run"): "deploy",
+    ("deploy/export.py", "export_run"): "deploy",
+    ("deploy/files.py", "predict_file"): "deploy",
+    ("diagnose/analysis.py", "diagnose_source"): "diagnose",
+    ("experiments/intervals.py", "interval_stage"): "experiments",
+    ("experiments/robust.py", "robustness"): "experiments",
+    ("experiments/sweep.py", "run_sweep"): "experiments",
+    ("models/ordertrack/fit.py", "fit_state"): "ordertrack",
+    ("sim/protocol.py", "simulate_session"): "sim",
+    ("train/fit.py", "fit"): "train",
+}
+
+
+def test_no_function_in_src_is_longer_than_80_lines():
+    found = {(f, name): n for f, name, n in _long_functions(MAX_FUNCTION_LINES)}
+    new = sorted((k, n) for k, n in found.items() if k not in KNOWN_LONG)
+    gone = sorted(k for k in KNOWN_LONG if k not in found)
+    assert not new, f"functions over {MAX_FUNCTION_LINES} lines: {new}"
+    assert not gone, f"80 lines or shorter now, remove from KNOWN_LONG: {gone}"
