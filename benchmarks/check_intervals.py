@@ -51,6 +51,34 @@ def _score_set(pred, path: str, L: int, fs: float) -> dict:
     }
 
 
+def _pooled(sets: dict, labels: np.ndarray) -> list[dict]:
+    """Leave one set out: calibrate on all the others pooled (more sessions per surface)."""
+    pooled = []
+    for test_name in sets:
+        others = [n for n in sets if n != test_name]
+        c = {k: np.concatenate([sets[n][k] for n in others]) for k in ("pred", "label", "surface")}
+        # Session ids are per set: offset them so two sets' sessions stay apart.
+        c["session"] = np.concatenate(
+            [sets[n]["session"] + 1_000_000 * j for j, n in enumerate(others)]
+        )
+        t = sets[test_name]
+        cal = fit_calibration(
+            np.abs(c["pred"] - c["label"]),
+            c["session"],
+            c["surface"],
+            (float(labels.min()), float(labels.max())),
+        )
+        pooled.append(
+            {
+                "calibrated_on": others,
+                "measured_on": test_name,
+                "half_width_ft": cal.to_dict()["half_width_ft"],
+                "coverage": coverage(t["pred"], t["label"], t["session"], t["surface"], cal),
+            }
+        )
+    return pooled
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True)
@@ -98,34 +126,7 @@ def main() -> None:
                 "ood_flag_rate_fresh": float(np.mean(d > ood["threshold_db"])),
             }
         )
-    # Leave one set out: calibrate on all the others pooled (more sessions per surface).
-    pooled = []
-    if len(sets) > 2:
-        for test_name in sets:
-            others = [n for n in sets if n != test_name]
-            c = {
-                k: np.concatenate([sets[n][k] for n in others])
-                for k in ("pred", "label", "surface")
-            }
-            # Session ids are per set: offset them so two sets' sessions stay apart.
-            c["session"] = np.concatenate(
-                [sets[n]["session"] + 1_000_000 * j for j, n in enumerate(others)]
-            )
-            t = sets[test_name]
-            cal = fit_calibration(
-                np.abs(c["pred"] - c["label"]),
-                c["session"],
-                c["surface"],
-                (float(labels.min()), float(labels.max())),
-            )
-            pooled.append(
-                {
-                    "calibrated_on": others,
-                    "measured_on": test_name,
-                    "half_width_ft": cal.to_dict()["half_width_ft"],
-                    "coverage": coverage(t["pred"], t["label"], t["session"], t["surface"], cal),
-                }
-            )
+    pooled = _pooled(sets, labels) if len(sets) > 2 else []
     summary = {}
     for s in sorted({k for p in pairs for k in p["coverage"]}):
         summary[s] = {}

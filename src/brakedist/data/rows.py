@@ -109,6 +109,105 @@ def _measured(text: str, file: str, row: int) -> float | None:
 # ---- data_entry.csv -----------------------------------------------------------------
 
 
+def _header_problem(cols: list[str], known: set[str]) -> str | None:
+    """What is wrong with a header row (missing, unexpected, repeated columns), or None."""
+    missing = [c for c in ENTRY_COLUMNS if c not in cols]
+    extra = [c for c in cols if c not in known]
+    dup = [c for c, n in Counter(cols).items() if n > 1]
+    parts = []
+    if missing:
+        parts.append("missing column(s) " + ", ".join(missing))
+    if extra:
+        parts.append(
+            "unexpected column(s) "
+            + ", ".join(excerpt(c, 30) for c in extra[:5])
+            + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
+        )
+    if dup:
+        parts.append("repeated column(s) " + ", ".join(dup))
+    return "; ".join(parts) or None
+
+
+def _entry_columns(numbered: list[tuple[int, list[str]]], display: str):
+    """The columns, the data rows and the line index of data row 1 (blank lines count).
+
+    Raises:
+        InputError: a bad header, or no header and neither 5 nor 6 columns.
+    """
+    first = [c.strip().lower() for c in numbered[0][1]]
+    known = set(ENTRY_COLUMNS) | set(ENTRY_OPTIONAL)
+    if any(c in known for c in first):
+        problem = _header_problem(first, known)
+        if problem:
+            raise InputError("header: " + problem, display)
+        return first, numbered[1:], numbered[0][0] + 1
+    # No header: the paper's order label, file, valid start, valid stop, speed[, surface].
+    n = len(numbered[0][1])
+    if n not in (5, 6):
+        raise InputError(
+            f"no header and {n} columns; expected label_ft,file,valid_start,"
+            "valid_stop,speed_mph[,surface]",
+            display,
+            1,
+        )
+    return list(ENTRY_COLUMNS) + (["surface"] if n == 6 else []), numbered, 0
+
+
+def _label(text: str, display: str, row: int) -> float:
+    label = _float(text, "label_ft", display, row)
+    if label <= 0:
+        raise InputError(f"label_ft {label:g} is not positive", display, row)
+    if label > MAX_LABEL_FT:
+        raise InputError(
+            f"label_ft {label:g} is above {MAX_LABEL_FT:g} ft, farther than any car "
+            "needs to stop (a unit or parsing error?)",
+            display,
+            row,
+        )
+    return label
+
+
+def _span(rec: dict[str, str], display: str, row: int) -> tuple[int, int]:
+    start = _int(rec["valid_start"], "valid_start", display, row)
+    stop = _int(rec["valid_stop"], "valid_stop", display, row)
+    if start < 0 or stop < 0:
+        raise InputError(f"negative index (valid_start {start}, valid_stop {stop})", display, row)
+    if stop <= start:
+        raise InputError(
+            f"valid_stop {stop} is not after valid_start {start} (reversed or empty span)",
+            display,
+            row,
+        )
+    return start, stop
+
+
+def _entry(
+    cells: list[str], cols: list[str], display: str, row: int, seen: dict[str, int]
+) -> SessionEntry:
+    """One data row as an entry (InputError naming the row and the cell at fault); ``seen``
+    maps each file named so far to its row."""
+    if len(cells) != len(cols):
+        raise InputError(f"expected {len(cols)} columns, found {len(cells)}", display, row)
+    rec = dict(zip(cols, cells, strict=True))
+    label = _label(rec["label_ft"], display, row)
+    name = rec["file"].strip()
+    if not name:
+        raise InputError("file name is empty", display, row)
+    check_member_name(name, display, row)
+    start, stop = _span(rec, display, row)
+    speed = _float(rec["speed_mph"], "speed_mph", display, row)
+    if speed <= 0:
+        raise InputError(f"speed_mph {speed:g} is not positive", display, row)
+    if name in seen:
+        raise InputError(
+            f"duplicate file {excerpt(name)} (first at row {seen[name]})", display, row
+        )
+    seen[name] = row
+    surface = norm_surface(rec.get("surface", ""))
+    measured = _measured(rec.get("measured_speed_mph", ""), display, row)
+    return SessionEntry(label, name, start, stop, speed, surface, measured)
+
+
 def parse_data_entry(text: str, display: str, report: Reporter) -> list[tuple[int, SessionEntry]]:
     """Parse data_entry.csv text; report every bad row; return (row, entry) of good rows."""
     try:
@@ -121,90 +220,17 @@ def parse_data_entry(text: str, display: str, report: Reporter) -> list[tuple[in
     if not numbered:
         report(InputError("empty file: no sessions", display))
         return []
-    first = [c.strip().lower() for c in numbered[0][1]]
-    known = set(ENTRY_COLUMNS) | set(ENTRY_OPTIONAL)
-    offset = 0  # line index of data row 1 (blank lines count, so rows match the file)
-    if any(c in known for c in first):
-        cols = first
-        missing = [c for c in ENTRY_COLUMNS if c not in cols]
-        extra = [c for c in cols if c not in known]
-        dup = [c for c, n in Counter(cols).items() if n > 1]
-        if missing or extra or dup:
-            parts = []
-            if missing:
-                parts.append("missing column(s) " + ", ".join(missing))
-            if extra:
-                parts.append(
-                    "unexpected column(s) "
-                    + ", ".join(excerpt(c, 30) for c in extra[:5])
-                    + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
-                )
-            if dup:
-                parts.append("repeated column(s) " + ", ".join(dup))
-            report(InputError("header: " + "; ".join(parts), display))
-            return []
-        data = numbered[1:]
-        offset = numbered[0][0] + 1
-    else:
-        # No header: the paper's order label, file, valid start, valid stop, speed[, surface].
-        n = len(numbered[0][1])
-        if n not in (5, 6):
-            report(
-                InputError(
-                    f"no header and {n} columns; expected label_ft,file,valid_start,"
-                    "valid_stop,speed_mph[,surface]",
-                    display,
-                    1,
-                )
-            )
-            return []
-        cols = list(ENTRY_COLUMNS) + (["surface"] if n == 6 else [])
-        data = numbered
+    try:
+        cols, data, offset = _entry_columns(numbered, display)
+    except InputError as err:
+        report(err)
+        return []
     entries: list[tuple[int, SessionEntry]] = []
     seen: dict[str, int] = {}
     for line_idx, cells in data:
         row = line_idx - offset + 1
         try:
-            if len(cells) != len(cols):
-                raise InputError(f"expected {len(cols)} columns, found {len(cells)}", display, row)
-            rec = dict(zip(cols, cells, strict=True))
-            label = _float(rec["label_ft"], "label_ft", display, row)
-            if label <= 0:
-                raise InputError(f"label_ft {label:g} is not positive", display, row)
-            if label > MAX_LABEL_FT:
-                raise InputError(
-                    f"label_ft {label:g} is above {MAX_LABEL_FT:g} ft, farther than any car "
-                    "needs to stop (a unit or parsing error?)",
-                    display,
-                    row,
-                )
-            name = rec["file"].strip()
-            if not name:
-                raise InputError("file name is empty", display, row)
-            check_member_name(name, display, row)
-            start = _int(rec["valid_start"], "valid_start", display, row)
-            stop = _int(rec["valid_stop"], "valid_stop", display, row)
-            if start < 0 or stop < 0:
-                raise InputError(
-                    f"negative index (valid_start {start}, valid_stop {stop})", display, row
-                )
-            if stop <= start:
-                raise InputError(
-                    f"valid_stop {stop} is not after valid_start {start} (reversed or empty span)",
-                    display,
-                    row,
-                )
-            speed = _float(rec["speed_mph"], "speed_mph", display, row)
-            if speed <= 0:
-                raise InputError(f"speed_mph {speed:g} is not positive", display, row)
-            if name in seen:
-                raise InputError(
-                    f"duplicate file {excerpt(name)} (first at row {seen[name]})", display, row
-                )
-            seen[name] = row
-            surface = norm_surface(rec.get("surface", ""))
-            measured = _measured(rec.get("measured_speed_mph", ""), display, row)
-            entries.append((row, SessionEntry(label, name, start, stop, speed, surface, measured)))
+            entries.append((row, _entry(cells, cols, display, row, seen)))
         except InputError as err:
             report(err)
     if not data:

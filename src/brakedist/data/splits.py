@@ -148,22 +148,32 @@ def make_split(
             f"val_fraction {val_fraction} and test_fraction {test_fraction} must be in [0, 1) "
             "and sum to less than 1"
         )
-    all_ids = list(range(dataset.n_sessions))
     if protocol == "paper":
-        table = build_windows(dataset, all_ids, L)
-        n = len(table)
-        if n < 3:
-            raise InputError(f"only {n} windows of {L} samples: too few to split")
-        perm = np.random.default_rng([seed, fold]).permutation(n)
-        n_test = int(round(test_fraction * n))
-        n_val = int(round(val_fraction * n))
-        test_i = np.sort(perm[:n_test])
-        val_i = np.sort(perm[n_test : n_test + n_val])
-        train_i = np.sort(perm[n_test + n_val :])
-        return Split(
-            "paper", fold, table.subset(train_i), table.subset(val_i), table.subset(test_i)
-        )
+        return _paper_split(dataset, L, fold, seed, (val_fraction, test_fraction))
+    return _session_split(dataset, L, fold, k, seed, val_fraction)
 
+
+def _paper_split(
+    dataset: Dataset, L: int, fold: int, seed: int, fractions: tuple[float, float]
+) -> Split:
+    """All windows shuffled (per fold), then cut into train / val / test by the fractions."""
+    table = build_windows(dataset, list(range(dataset.n_sessions)), L)
+    n = len(table)
+    if n < 3:
+        raise InputError(f"only {n} windows of {L} samples: too few to split")
+    perm = np.random.default_rng([seed, fold]).permutation(n)
+    n_test = int(round(fractions[1] * n))
+    n_val = int(round(fractions[0] * n))
+    test_i = np.sort(perm[:n_test])
+    val_i = np.sort(perm[n_test : n_test + n_val])
+    train_i = np.sort(perm[n_test + n_val :])
+    return Split("paper", fold, table.subset(train_i), table.subset(val_i), table.subset(test_i))
+
+
+def _session_split(
+    dataset: Dataset, L: int, fold: int, k: int, seed: int, val_fraction: float
+) -> Split:
+    """Test: one session fold; validation: a share of each stratum's other sessions."""
     folds = session_folds(dataset, k, seed)
     test = set(folds[fold])
     rng = np.random.default_rng([seed, fold, 1])
@@ -173,7 +183,7 @@ def make_split(
         if len(rest) >= 2:
             n_val = min(len(rest) - 1, max(1, int(round(val_fraction * len(rest)))))
             val.update(int(s) for s in rng.choice(rest, size=n_val, replace=False))
-    train = [s for s in all_ids if s not in test and s not in val]
+    train = [s for s in range(dataset.n_sessions) if s not in test and s not in val]
     if not train:
         raise InputError(f"no training sessions left in fold {fold} of {k}")
     return Split(

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import csv
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -170,6 +171,87 @@ def read_oof(ds, csv_path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
     )
 
 
+@dataclass(frozen=True)
+class _OutOfFold:
+    """A model's out-of-fold windows over every fold: what it is calibrated on."""
+
+    err: np.ndarray  # absolute error, ft
+    session: np.ndarray
+    surface: np.ndarray
+    fold_of: np.ndarray  # index into the folds
+
+
+def _out_of_fold(ds, by_fold: dict, folds: list[int]) -> _OutOfFold:
+    sess = np.concatenate([by_fold[f][0] for f in folds])
+    err = np.abs(np.concatenate([by_fold[f][1] for f in folds]) - ds.labels[sess])
+    fold_of = np.concatenate([np.full(len(by_fold[f][0]), i) for i, f in enumerate(folds)])
+    ok = np.isfinite(err)  # a window without a prediction calibrates nothing
+    return _OutOfFold(err[ok], sess[ok], ds.surfaces[sess[ok]], fold_of[ok])
+
+
+@dataclass(frozen=True)
+class _FreshWindows:
+    """The fresh windows' labels, sessions and surfaces, and sessions per surface."""
+
+    label: np.ndarray
+    session: np.ndarray
+    surface: np.ndarray
+    n_sessions: dict[str, int]
+
+    @classmethod
+    def of(cls, fresh: dict) -> _FreshWindows:
+        fs, fsurf = fresh["session"], np.asarray(fresh["surface"])
+        n = {s: int(np.unique(fs[fsurf == s]).size) for s in sorted(set(fsurf.tolist()))}
+        return cls(fresh["label"], fs, fsurf, n)
+
+
+def _measured(cols: dict, deployed: list[int], k: str, m: np.ndarray, fw: _FreshWindows) -> dict:
+    """The deployed fold models' coverage and width at level ``k`` on the windows ``m``."""
+    y, fs = fw.label[m], fw.session[m]
+    got = [_measure(cols[f][f"lo{k}_ft"][m], cols[f][f"hi{k}_ft"][m], y, fs) for f in deployed]
+    cov = [g["coverage"] for g in got]
+    return {
+        "coverage": float(np.mean(cov)),
+        "coverage_min": min(cov),
+        "coverage_max": max(cov),
+        "upper_coverage": float(np.mean([g["upper_coverage"] for g in got])),
+        "mean_width_ft": float(np.mean([g["mean_width_ft"] for g in got])),
+    }
+
+
+def _model_rows(
+    head: dict, cal, cols: dict, cvplus: dict, fw: _FreshWindows, deployed: list[int]
+) -> list[dict]:
+    """One model's rows: a row per level and surface (``head``: its model and kind)."""
+    rows = []
+    for lv in LEVELS:
+        k = level_key(lv)
+        cvp = cvplus.get(k)
+        for s in sorted(cal.half_width_ft):
+            q = cal.half_width_ft[s][k]
+            m = fw.surface == s
+            row = {
+                **head,
+                "surface": s,
+                "level": k,
+                "n_calibration_sessions": cal.n_sessions[s],
+                "n_fresh_sessions": fw.n_sessions.get(s, 0),
+                "n_fold_models": len(deployed),
+                "half_width_ft": float(q) if np.isfinite(q) else None,
+            }
+            exp = expected_spread(cal.n_sessions[s], fw.n_sessions.get(s, 0), lv)
+            row["expected_coverage"], row["expected_sd"] = exp if exp else (None, None)
+            if np.isfinite(q) and m.any():
+                row.update(_measured(cols, deployed, k, m, fw))
+                if cvp is not None:
+                    c = _measure(cvp[0][m], cvp[1][m], fw.label[m], fw.session[m])
+                    row["cvplus_coverage"] = c["coverage"]
+                    row["cvplus_upper_coverage"] = c["upper_coverage"]
+                    row["cvplus_mean_width_ft"] = c["mean_width_ft"]
+            rows.append(row)
+    return rows
+
+
 def interval_stage(
     ds, oof: dict, fresh: dict, kinds: dict, folds, out: str | Path, figure_model: str | None
 ) -> dict | None:
@@ -178,7 +260,9 @@ def interval_stage(
     Args:
         ds: the data set.
         oof: ``{model: {fold: (session ids, predictions)}}`` of the session protocol.
-        fresh: what :func:`brakedist.experiments.fresh.fresh_evaluation` put in ``keep``.
+        fresh: the fresh windows' ``label``, ``session``, ``surface``, ``file`` and every
+            model's predictions ``pred[name][fold]``
+            (:meth:`brakedist.experiments.fresh.FreshPredictions.as_dict`).
         kinds: model -> kind.
         folds: the session folds run.
         out: the reproduction folder (:data:`CSV_NAME` is written there).
@@ -191,8 +275,8 @@ def interval_stage(
     if not fresh or "pred" not in fresh:
         return None
     folds = list(folds)
-    y, fs, fsurf = fresh["label"], fresh["session"], np.asarray(fresh["surface"])
-    n_fresh = {s: int(np.unique(fs[fsurf == s]).size) for s in sorted(set(fsurf.tolist()))}
+    fw = _FreshWindows.of(fresh)
+    labels = (float(ds.labels.min()), float(ds.labels.max()))
     rows, per_window = [], {}
     for name, by_fold in oof.items():
         kind = kinds.get(name, "")
@@ -202,54 +286,19 @@ def interval_stage(
         deployed = [f for f in folds if f in fp]
         if not deployed:
             continue
-        sess = np.concatenate([by_fold[f][0] for f in folds])
-        err = np.abs(np.concatenate([by_fold[f][1] for f in folds]) - ds.labels[sess])
-        fold_of = np.concatenate([np.full(len(by_fold[f][0]), i) for i, f in enumerate(folds)])
-        ok = np.isfinite(err)  # a window without a prediction calibrates nothing
-        sess, err, fold_of = sess[ok], err[ok], fold_of[ok]
-        surf = ds.surfaces[sess]
-        cal = fit_calibration(err, sess, surf, (float(ds.labels.min()), float(ds.labels.max())))
+        o = _out_of_fold(ds, by_fold, folds)
+        cal = fit_calibration(o.err, o.session, o.surface, labels)
         # A fresh window without a prediction counts as not covered (NaN compares False).
-        cols = {f: interval_columns(fp[f], fsurf, cal) for f in deployed}
-        full = len(deployed) == len(folds)
-        stack = np.stack([fp[f] for f in folds]) if full else None
-        for lv in LEVELS:
-            k = level_key(lv)
-            cvp = cv_plus(stack, fsurf, err, fold_of, sess, surf, lv) if full else None
-            for s in sorted(cal.half_width_ft):
-                q = cal.half_width_ft[s][k]
-                m = fsurf == s
-                row = {
-                    "model": name,
-                    "kind": kind,
-                    "surface": s,
-                    "level": k,
-                    "n_calibration_sessions": cal.n_sessions[s],
-                    "n_fresh_sessions": n_fresh.get(s, 0),
-                    "n_fold_models": len(deployed),
-                    "half_width_ft": float(q) if np.isfinite(q) else None,
-                }
-                exp = expected_spread(cal.n_sessions[s], n_fresh.get(s, 0), lv)
-                row["expected_coverage"], row["expected_sd"] = exp if exp else (None, None)
-                if np.isfinite(q) and m.any():
-                    got = [
-                        _measure(cols[f][f"lo{k}_ft"][m], cols[f][f"hi{k}_ft"][m], y[m], fs[m])
-                        for f in deployed
-                    ]
-                    cov = [g["coverage"] for g in got]
-                    row.update(
-                        coverage=float(np.mean(cov)),
-                        coverage_min=min(cov),
-                        coverage_max=max(cov),
-                        upper_coverage=float(np.mean([g["upper_coverage"] for g in got])),
-                        mean_width_ft=float(np.mean([g["mean_width_ft"] for g in got])),
-                    )
-                    if cvp is not None:
-                        c = _measure(cvp[0][m], cvp[1][m], y[m], fs[m])
-                        row["cvplus_coverage"] = c["coverage"]
-                        row["cvplus_upper_coverage"] = c["upper_coverage"]
-                        row["cvplus_mean_width_ft"] = c["mean_width_ft"]
-                rows.append(row)
+        cols = {f: interval_columns(fp[f], fw.surface, cal) for f in deployed}
+        cvplus = {}
+        if len(deployed) == len(folds):  # CV+ needs every fold's model
+            stack = np.stack([fp[f] for f in folds])
+            for lv in LEVELS:
+                cvplus[level_key(lv)] = cv_plus(
+                    stack, fw.surface, o.err, o.fold_of, o.session, o.surface, lv
+                )
+        head = {"model": name, "kind": kind}
+        rows += _model_rows(head, cal, cols, cvplus, fw, deployed)
         per_window[name] = (deployed, cols)
     if not rows:
         return None
@@ -261,7 +310,7 @@ def interval_stage(
         "note": NOTE,
         "levels": [level_key(lv) for lv in LEVELS],
         "folds": folds,
-        "n_fresh_sessions": int(np.unique(fs).size),
+        "n_fresh_sessions": int(np.unique(fw.session).size),
         "figure_model": pick,
         "csv": CSV_NAME,
         "rows": rows,

@@ -11,11 +11,12 @@ import numpy as np
 from rich.console import Console
 
 from brakedist.data.contract import PAPER_LENGTH
-from brakedist.data.dataset import load_dataset
-from brakedist.data.windows import build_windows, gather, labels_for
+from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
 from brakedist.experiments.scoring import references_on
 from brakedist.experiments.speed import speed_rmse_mph
 from brakedist.models.contract import fit_windows
+from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 from brakedist.sim.params import SimParams
@@ -97,6 +98,56 @@ ROBUSTNESS: tuple[RobustRow, ...] = (
 )
 
 
+@dataclass(frozen=True)
+class _Trained:
+    """A robustness training set, its windows, the tracker fitted on them, its folder."""
+
+    ds: Dataset
+    table: WindowTable
+    tracker: OrderTracker
+    folder: Path
+
+
+def _train(folder: Path, cfg: ProtocolConfig, params) -> _Trained:
+    ds = load_dataset(simulate_dataset(folder, cfg, params, progress=False))
+    table = build_windows(ds, range(ds.n_sessions), LENGTH)
+    return _Trained(ds, table, fit_windows("ordertrack", ds, table), folder)
+
+
+def _score_row(row: RobustRow, tr: _Trained, dte: Dataset) -> dict:
+    """The tracker and its references on a row's test set."""
+    tte = build_windows(dte, range(dte.n_sessions), LENGTH)
+    raw = tr.tracker.predict_details(gather(dte, tte))
+    # The test set is one vehicle's windows: the vehicle check sees all of them.
+    det, verdict = apply_vehicle_check(raw, tr.tracker.config)
+    y = labels_for(dte, tte).astype(float)
+    refs = references_on(tr.ds, tr.table, dte, tte)
+    mae = {
+        "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
+        # Without the vehicle check: each window judged alone.
+        "per_window": float(np.mean(np.abs(raw["distance_ft"] - y))),
+        # What the fallback alone would give: every window on the coarse speed.
+        "coarse_only": float(np.mean(np.abs(det["coarse_distance_ft"] - y))),
+        "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
+        "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
+    }
+    return {
+        "name": row.name,
+        "note": row.note,
+        "test_only": row.test_only,
+        "n_train_sessions": tr.ds.n_sessions,
+        "n_test_sessions": dte.n_sessions,
+        "mae_ft": mae,
+        "ratio_to_oracle": mae["ordertrack"] / mae["oracle"],
+        "ratio_to_nominal": mae["ordertrack"] / mae["nominal_speed"],
+        "speed_rmse_mph": speed_rmse_mph(dte, tte, det["speed_mps"]),
+        "surface_accuracy": float(np.mean(det["surface"] == dte.surfaces[tte.session])),
+        "fallback_fraction": float(np.mean(det["fallback"])),
+        "ood_fraction": float(np.mean(det["ood"])),
+        "vehicle_check": verdict,
+    }
+
+
 def robustness(
     rows: tuple[RobustRow, ...],
     sim: dict,
@@ -135,7 +186,7 @@ def robustness(
     )
     # Rows trained under the same physics (the baseline and every test-time-only row)
     # share one training set and one fitted tracker: same seed, same parameters, same fit.
-    trained: dict[str, tuple] = {}
+    trained: dict[str, _Trained] = {}
     with tempfile.TemporaryDirectory(prefix="brakedist-robust-") as tmp:
         tmp = Path(tmp)
         for i, row in enumerate(rows):
@@ -145,51 +196,18 @@ def robustness(
             train_key = "" if row.test_only else row.toml
             if train_key not in trained:
                 train_params = load_params() if row.test_only else changed
-                dtr = load_dataset(
-                    simulate_dataset(tmp / f"tr{i}", train_cfg, train_params, progress=False)
-                )
-                ttr = build_windows(dtr, range(dtr.n_sessions), LENGTH)
-                trained[train_key] = (dtr, ttr, fit_windows("ordertrack", dtr, ttr), tmp / f"tr{i}")
-            dtr, ttr, tracker, _ = trained[train_key]
+                trained[train_key] = _train(tmp / f"tr{i}", train_cfg, train_params)
             dte = load_dataset(simulate_dataset(tmp / f"te{i}", test_cfg, changed, progress=False))
-            tte = build_windows(dte, range(dte.n_sessions), LENGTH)
-            raw = tracker.predict_details(gather(dte, tte))
-            # The test set is one vehicle's windows: the vehicle check sees all of them.
-            det, verdict = apply_vehicle_check(raw, tracker.config)
-            y = labels_for(dte, tte).astype(float)
-            refs = references_on(dtr, ttr, dte, tte)
-            mae = {
-                "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
-                # Without the vehicle check: each window judged alone.
-                "per_window": float(np.mean(np.abs(raw["distance_ft"] - y))),
-                # What the fallback alone would give: every window on the coarse speed.
-                "coarse_only": float(np.mean(np.abs(det["coarse_distance_ft"] - y))),
-                "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
-                "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
-            }
-            rec = {
-                "name": row.name,
-                "note": row.note,
-                "test_only": row.test_only,
-                "n_train_sessions": dtr.n_sessions,
-                "n_test_sessions": dte.n_sessions,
-                "mae_ft": mae,
-                "ratio_to_oracle": mae["ordertrack"] / mae["oracle"],
-                "ratio_to_nominal": mae["ordertrack"] / mae["nominal_speed"],
-                "speed_rmse_mph": speed_rmse_mph(dte, tte, det["speed_mps"]),
-                "surface_accuracy": float(np.mean(det["surface"] == dte.surfaces[tte.session])),
-                "fallback_fraction": float(np.mean(det["fallback"])),
-                "ood_fraction": float(np.mean(det["ood"])),
-                "vehicle_check": verdict,
-            }
+            rec = _score_row(row, trained[train_key], dte)
             out.append(rec)
+            mae = rec["mae_ft"]
             console.log(
                 f"robustness {row.name:22s} ordertrack {mae['ordertrack']:.2f} ft, "
                 f"nominal {mae['nominal_speed']:.2f}, oracle {mae['oracle']:.2f}"
-                + (" (vehicle check: refit)" if verdict["refit"] else "")
+                + (" (vehicle check: refit)" if rec["vehicle_check"]["refit"] else "")
             )
             # Keep the disk use small: only the shared training set outlives its row.
             shutil.rmtree(tmp / f"te{i}", ignore_errors=True)
             if train_key:
-                shutil.rmtree(trained.pop(train_key)[3], ignore_errors=True)
+                shutil.rmtree(trained.pop(train_key).folder, ignore_errors=True)
     return out

@@ -15,6 +15,17 @@ from brakedist.io import atomic_write, write_json, write_text_atomic
 from brakedist.runfolder import RunSpec, sweep_run
 
 
+def _sweep_row(spec: RunSpec, path: Path, ds: Dataset, resume: bool) -> tuple[dict, dict]:
+    """One length's linear run: its row of the sweep, and the run's metrics."""
+    row = {"protocol": spec.protocol, "length": int(spec.length)}
+    try:
+        m = train_run(spec, path, ds=ds, progress=False, reuse=resume)
+    except InputError:  # a length with too few windows: keep going
+        return {**row, "val_mae_ft": float("nan"), "test_mae_ft": float("nan"), "n_windows": 0}, {}
+    row.update(val_mae_ft=m["best_val_mae_ft"], test_mae_ft=m["mae_ft"], n_windows=m["n_windows"])
+    return row, m
+
+
 def run_sweep(
     ds: Dataset,
     dataset_path: str,
@@ -71,35 +82,10 @@ def run_sweep(
                     seed=seed,
                     overrides=dict(overrides or {}),
                 )
-                try:
-                    m = train_run(
-                        spec,
-                        sweep_run(out, protocol, L).path,
-                        ds=ds,
-                        progress=False,
-                        reuse=resume,
-                    )
-                    train_s += float(m.get("train_seconds", 0.0))
-                    reused += bool(m.get("reused"))
-                    rows.append(
-                        {
-                            "protocol": protocol,
-                            "length": int(L),
-                            "val_mae_ft": m["best_val_mae_ft"],
-                            "test_mae_ft": m["mae_ft"],
-                            "n_windows": m["n_windows"],
-                        }
-                    )
-                except InputError:  # a length with too few windows: keep going
-                    rows.append(
-                        {
-                            "protocol": protocol,
-                            "length": int(L),
-                            "val_mae_ft": float("nan"),
-                            "test_mae_ft": float("nan"),
-                            "n_windows": 0,
-                        }
-                    )
+                row, m = _sweep_row(spec, sweep_run(out, protocol, L).path, ds, resume)
+                train_s += float(m.get("train_seconds", 0.0))
+                reused += bool(m.get("reused"))
+                rows.append(row)
                 bar.advance(task)
     chosen = {}
     for protocol in protocols:
@@ -114,16 +100,21 @@ def run_sweep(
         "train_s": train_s,
         "reused": reused,
     }
+    _write_sweep(out, result)
+    return result
+
+
+def _write_sweep(out: Path, result: dict) -> None:
+    """sweep.csv, sweep.json and sweep.png."""
     lines = ["protocol,length,val_mae_ft,test_mae_ft,n_windows"]
     lines += [
         f"{r['protocol']},{r['length']},{r['val_mae_ft']:.4f},{r['test_mae_ft']:.4f},"
         f"{r['n_windows']}"
-        for r in rows
+        for r in result["rows"]
     ]
     write_text_atomic(out / "sweep.csv", "\n".join(lines) + "\n")
     write_json(out / "sweep.json", result)
     plot_sweep(result, out / "sweep.png")
-    return result
 
 
 def plot_sweep(result: dict, path: Path) -> None:
