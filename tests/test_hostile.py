@@ -563,7 +563,7 @@ def test_read_only_out_folder_is_one_line(trained, tmp_path, env):
 def test_second_writer_of_a_run_folder_is_refused(trained, tmp_path, env):
     from filelock import FileLock
 
-    from brakedist.experiments.ownership import LOCK_NAME
+    from brakedist.ownership import LOCK_NAME
 
     out = tmp_path / "busy"
     out.mkdir()

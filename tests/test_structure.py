@@ -250,7 +250,7 @@ KNOWN_LONG: dict[tuple[str, str], str] = {
     ("data/convert.py", "import_dataset"): "data",
     ("data/session.py", "read_session_csv"): "data readers",
     ("deploy/conformal_run.py", "calibrate_run"): "deploy",
-    ("deploy/export.py", "export_run"): "deploy",
+    ("deploy/export.py", "_export"): "deploy",
     ("deploy/files.py", "predict_file"): "deploy",
     ("diagnose/analysis.py", "diagnose_source"): "diagnose",
     ("models/ordertrack/fit.py", "fit_state"): "ordertrack",

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -15,6 +14,7 @@ from rich.table import Table
 from brakedist.cli.app import command
 from brakedist.errors import InputError
 from brakedist.io import json_text, write_json
+from brakedist.ranks import is_main_process
 
 # Each command imports what it runs inside its body: the owners load torch, Lightning or
 # the data layer, which `brakedist --help` and the other commands must not pay for.
@@ -189,8 +189,8 @@ def train(
     spec.resolved_length()  # unknown model -> exit 2 before any loading
     check_logger(logger)  # an unknown or missing logger too
     metrics = train_run(spec, out, resume=resume, progress=not quiet, logger=logger)
-    # Under DDP launched per process (ddp, torchrun, SLURM) every rank gets here: one prints.
-    if int(os.environ.get("RANK", os.environ.get("SLURM_PROCID", "0"))) == 0:
+    # Under a distributed launch (ddp, torchrun, SLURM) every rank gets here: rank 0 prints.
+    if is_main_process():
         _show_metrics(metrics, as_json)
 
 
@@ -215,15 +215,21 @@ def evaluate(
     interval columns lo80_ft, hi80_ft, ... and their coverage per surface)."""
     from brakedist.experiments.runs import evaluate_run  # the data layer, then torch
 
-    m = evaluate_run(run, data, out, progress=not quiet)
     folder = run if run.is_dir() else run.parent
+    cal = None
     if (folder / "calibration.json").is_file():
-        # Only with a calibration (the interval columns).
-        from brakedist.deploy.conformal_run import add_intervals
-        from brakedist.experiments.ownership import own_folder
+        # The intervals' owners load only for a run that has a calibration.
+        from brakedist.deploy.runtime import read_calibration
         from brakedist.stats.conformal import Calibration
 
-        cal = Calibration.from_dict(json.loads((folder / "calibration.json").read_text()))
+        # Read first: a damaged file is one line before anything is written.
+        cal = Calibration.from_dict(read_calibration(folder / "calibration.json"))
+    m = evaluate_run(run, data, out, progress=not quiet)
+    if cal is not None:
+        # Only with a calibration (the interval columns).
+        from brakedist.deploy.conformal_run import add_intervals
+        from brakedist.ownership import own_folder
+
         # Where evaluate_run wrote (its rule, repeated: it does not return the folder).
         dest = (
             Path(out)
@@ -310,15 +316,17 @@ def predict_cmd(
         run, input_csv, start=start, stop=stop, surface=surface, speed_mph=speed_mph
     )
     if as_json:
-        typer.echo(json.dumps(res, indent=2))
+        typer.echo(json_text(res))  # strict: a NaN prediction is null
         return
     typer.echo("window_start,prediction_ft")
-    for w in res["windows"]:
-        typer.echo(f"{w['start']},{w['prediction_ft']:.2f}")
+    for w in res["windows"]:  # no prediction (a NaN from the model): an empty field
+        p = w["prediction_ft"]
+        typer.echo(f"{w['start']}," + ("" if p is None else f"{p:.2f}"))
     counts = Counter(f for w in res["windows"] for f in w.get("flags") or [])
     flagged = "; flagged: " + ", ".join(f"{f} {n}" for f, n in sorted(counts.items()))
+    med = "n/a (no finite prediction)" if res["median_ft"] is None else f"{res['median_ft']:.2f} ft"
     typer.echo(
-        f"# median {res['median_ft']:.2f} ft over {len(res['windows'])} windows "
+        f"# median {med} over {len(res['windows'])} windows "
         f"of {res['window_length']} samples" + (flagged if counts else ""),
         err=True,
     )

@@ -31,8 +31,8 @@ def calibrate_cmd(
     guards; writes RUN/calibration.json, which predict, stream, evaluate and export read."""
     # The run's model (torch) loads only when calibrating: --help stays fast.
     from brakedist.deploy.conformal_run import calibrate_run
-    from brakedist.experiments.ownership import own_folder
     from brakedist.io import json_text, write_json
+    from brakedist.ownership import own_folder
 
     folder = run if run.is_dir() else run.parent
     with own_folder(folder) as folder:
@@ -77,6 +77,12 @@ def stream_cmd(
         "still fits the vehicle (another tyre); once it says refit, every estimate is the "
         "coarse one, flagged `vehicle`. Each line carries the verdict.",
     ),
+    speed_mph: float | None = typer.Option(
+        None,
+        "--speed-mph",
+        help="The measured (CAN or wheel) speed, mph: an ordertrack model fitted with a speed "
+        "channel fuses it with each window's (ordertrack+speed, which needs it).",
+    ),
 ) -> None:
     """Predict as rows come: session-CSV rows (header, then time_s,ax_g,ay_g,az_g) in, one
     JSON line per hop (half a window) out: time_s, estimate_ft, interval_ft, flags,
@@ -84,17 +90,25 @@ def stream_cmd(
     # ONNX Runtime or torch loads only when a stream starts: --help stays fast.
     from brakedist.deploy.runtime import load_predictor
     from brakedist.deploy.stream import Streamer, run_stream
-    from brakedist.io import follow_lines
+    from brakedist.errors import InputError
+    from brakedist.io import check_timeout, follow_lines, read_lines
 
+    check_timeout(idle_timeout)  # before the model loads: nan would never stop
+    if idle_timeout is not None and follow is None:
+        raise InputError("--idle-timeout needs --follow FILE (stdin ends when its writer does)")
     # One intra-op thread: a hop is one window (batch 1), and ONNX Runtime's thread pool
     # spinning on a shared core costs more than it gains (measured in bench_stream.py).
     pred = load_predictor(model, threads=1)
+    if speed_mph is not None:
+        from brakedist.predict import use_measured_speed  # the one rule predict follows too
+
+        use_measured_speed(pred, speed_mph, model)
     name = str(follow) if follow is not None else "<stdin>"
     streamer = Streamer(pred, surface=surface, name=name, vehicle_check=vehicle_check)
     lines = (
         follow_lines(follow, idle_timeout_s=idle_timeout)
         if follow is not None
-        else sys.stdin.buffer
+        else read_lines(sys.stdin.buffer)
     )
     try:
         run_stream(streamer, lines, sys.stdout)

@@ -30,6 +30,9 @@ from brakedist.stats.conformal import (
     level_key,
 )
 
+#: The largest sensor range accepted, g (an IEPE shock accelerometer reaches 100,000 g).
+MAX_FULL_SCALE_G = 1e6
+
 
 def _fingerprints(ds, sessions) -> dict[bytes, int]:
     """A digest of each session's first samples: the same recording under two names."""
@@ -62,8 +65,17 @@ def calibrate_run(
 
     Raises:
         InputError: not a run; a data set that breaks the contract, has another sample
-            rate, or holds training sessions.
+            rate, or holds training sessions; a full scale that is not a positive finite
+            number of g.
     """
+    if full_scale_g is not None and not (
+        isinstance(full_scale_g, int | float) and 0 < full_scale_g <= MAX_FULL_SCALE_G
+    ):
+        # NaN fails the comparison too: it would be written into calibration.json
+        raise InputError(
+            f"--full-scale-g must be a positive number of g up to {MAX_FULL_SCALE_G:g}, "
+            f"got {full_scale_g!r}"
+        )
     spec, _ = load_run(run)
     pred = load_predictor(run)
     L = int(pred.contract["window_length"])
@@ -88,6 +100,8 @@ def calibrate_run(
                     "session of the run: calibrate on sessions it never saw",
                     file=data,
                 )
+    # A window shorter than one Welch segment has no spectrum to compare: no OOD reference.
+    spectral = L >= guards.WELCH_SEGMENT
     errs, sess, surf, cal_spec = [], [], [], []
     for s in cal_ids.tolist():  # one session at a time: bounded memory
         t = build_windows(ds_cal, [s], L)
@@ -97,16 +111,21 @@ def calibrate_run(
         errs.append(np.abs(pred.predict(x) - labels_for(ds_cal, t)))
         sess.append(np.full(len(t), s))
         surf.append(np.full(len(t), ds_cal.entries[s].surface))
-        cal_spec.append(guards.log_spectrum(x, fs))
+        if spectral:
+            cal_spec.append(guards.log_spectrum(x, fs))
     if not errs:
         raise InputError("no calibration session is long enough for one window", file=data)
     tr_spec, tr_sess = [], []
-    for s in train_ids.tolist():
+    for s in train_ids.tolist() if spectral else []:
         t = build_windows(ds_tr, [s], L)
         tr_spec.append(guards.log_spectrum(gather(ds_tr, t), fs))
         tr_sess.append(np.full(len(t), s))
-    ood = guards.fit_reference(
-        np.concatenate(tr_spec), np.concatenate(tr_sess), np.concatenate(cal_spec), fs, L
+    ood = (
+        guards.fit_reference(
+            np.concatenate(tr_spec), np.concatenate(tr_sess), np.concatenate(cal_spec), fs, L
+        )
+        if spectral
+        else {}
     )
     labels = ds_tr.labels[train_ids]
     meta = {

@@ -14,6 +14,8 @@ Flags (what :mod:`brakedist.deploy.intervals` does with them: ``WITHHOLD`` / ``W
 - ``ood_spectrum``: the window's spectrum is far from every training session's (see
   :func:`fit_reference`).
 - ``ood_label``: the prediction lies outside the training labels' range.
+- ``nonfinite_prediction``: the model gave NaN or an infinity for a finite window (the
+  estimate is then null: JSON has no NaN).
 
 Everything here is numpy/scipy: it runs under the torch-free runtime.
 """
@@ -26,7 +28,8 @@ from functools import lru_cache
 import numpy as np
 
 from brakedist.data.contract import BAND_TOP_FRACTION
-from brakedist.errors import InputError
+from brakedist.errors import InputError, excerpt
+from brakedist.stats.conformal import finite_real
 
 #: The sensor's range, g: the simulator's ``SensorParams.full_scale_g`` (+-5 V at 10 mV/g;
 #: not imported from ``brakedist.sim``, which the torch-free runtime does not ship; a test
@@ -284,7 +287,8 @@ def window_flags(
 
     Args:
         x: (n, 3, L) windows in g.
-        pred_ft: (n,) predictions (NaN where none), or None.
+        pred_ft: (n,) predictions, or None where the model was not run (a NaN for a
+            finite window is flagged ``nonfinite_prediction``).
         calibration: the calibration JSON (None: only the signal and rate flags).
         fs: the model's sample rate, Hz.
         resampled: the windows were resampled to ``fs``.
@@ -293,7 +297,12 @@ def window_flags(
     Returns:
         One sorted list of flags per window.
     """
-    cal = calibration or {}
+    # Samples or outputs near float's range overflow in the spectra: flagged, not warned.
+    with np.errstate(all="ignore"):
+        return _window_flags(x, pred_ft, calibration or {}, fs, resampled, full_scale_g)
+
+
+def _window_flags(x, pred_ft, cal: dict, fs: float, resampled: bool, full_scale_g) -> list:
     fsg = full_scale_g if full_scale_g is not None else float(cal.get("full_scale_g", FULL_SCALE_G))
     flags = signal_flags(x, fsg)
     ood = cal.get("ood") or {}
@@ -304,12 +313,52 @@ def window_flags(
             if di > float(ood["threshold_db"]):
                 flags[i].append("ood_spectrum")
     lr = cal.get("label_range_ft")
-    if lr and pred_ft is not None:
-        lo, hi = float(lr[0]), float(lr[1])
+    if pred_ft is not None:
+        lo, hi = (float(lr[0]), float(lr[1])) if lr else (-np.inf, np.inf)
         for i, p in enumerate(np.asarray(pred_ft, float).tolist()):
-            if np.isfinite(p) and not lo <= p <= hi:
+            if not np.isfinite(p):
+                if good[i]:  # the model ran on a finite window and gave no number
+                    flags[i].append("nonfinite_prediction")
+            elif not lo <= p <= hi:
                 flags[i].append("ood_label")
     if resampled:
         for f in flags:
             f.append("resampled")
     return [sorted(f) for f in flags]
+
+
+def check_reference(ood: dict) -> None:
+    """A calibration's spectral reference, where it has one: finite dB levels, one per band
+    of its own rate, and a window of at least one Welch segment.
+
+    Args:
+        ood: calibration.json's ``ood`` object.
+
+    Raises:
+        InputError: a reference that does not fit its own bands (one line).
+    """
+    if ood.get("reference_db") is None:
+        return
+    try:
+        _check_reference(ood)
+    except (KeyError, TypeError, ValueError) as err:
+        raise InputError(f"bad calibration record ({type(err).__name__}: {err})") from None
+
+
+def _check_reference(ood: dict) -> None:
+    rate = finite_real(ood.get("sample_rate"), "ood sample_rate")
+    if not 1.0 <= rate <= 1e7:
+        raise ValueError(f"ood sample_rate {rate:g} Hz is out of range")
+    finite_real(ood.get("threshold_db"), "ood threshold_db")
+    length = ood.get("window_length", WELCH_SEGMENT)
+    if isinstance(length, bool) or not isinstance(length, int) or length < WELCH_SEGMENT:
+        raise ValueError(f"ood window_length {excerpt(str(length), 30)} is not a window")
+    ref = ood["reference_db"]
+    bands = band_edges(rate).size - 1
+    if not isinstance(ref, list) or not 1 <= len(ref) <= 100_000:
+        raise ValueError("ood reference_db must be a list of spectra")
+    for row in ref:
+        if not isinstance(row, list) or len(row) != bands:
+            raise ValueError(f"ood reference_db spectra must have {bands} bands")
+        for v in row:
+            finite_real(v, "ood reference_db level")

@@ -27,6 +27,7 @@ WITHHOLD = frozenset(
         "gap",
         "clock_step",
         "malformed",
+        "nonfinite_prediction",
     }
 )
 #: Flags that widen the interval by this factor on the half-width (an assumption, not

@@ -31,7 +31,7 @@ from brakedist.data.contract import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.experiments.fresh import FoldModels, FreshRequest, fresh_evaluation, simulated_with
 from brakedist.experiments.intervals import interval_stage
-from brakedist.experiments.profiles import ModelPlan, Profile, get_profile
+from brakedist.experiments.profiles import ModelPlan, Profile, get_profile, training_scale
 from brakedist.experiments.results import (
     LEAK_SENTENCE,
     PAPER_FT,
@@ -328,7 +328,8 @@ def reproduce(
         progress: progress bars and one line per finished row.
         report: write report.html at the end (when the report module is available).
         devices: data-parallel processes for every training it runs (the sweep's and the
-            models'), as ``brakedist train --devices``: the batch stays global.
+            models'), as ``brakedist train --devices``: the batch stays global; each
+            training spawns them (:func:`~brakedist.experiments.profiles.training_scale`).
         speed_channel: simulate the default set (and so its fresh set) with a CAN speed
             channel (``simulate --speed-channel``): the tables gain ``measured_speed`` and
             ``ordertrack+speed``. Only where ``data`` is None.
@@ -344,11 +345,11 @@ def reproduce(
         The results, or None where ``stages`` leaves out ``report``.
 
     Raises:
-        InputError: ``devices`` below 1, an unknown stage, or a named stage whose inputs
-            are not finished (before anything is simulated or trained).
+        InputError: ``devices`` below 1, started by torchrun or srun, an unknown stage, or
+            a named stage whose inputs are not finished (before anything is simulated or
+            trained).
     """
-    if devices < 1:
-        raise InputError(f"--devices must be >= 1, got {devices}")
+    scale = training_scale(devices)  # checked before anything is simulated or trained
     if speed_channel and data is not None:
         raise InputError(
             "--speed-channel simulates the default set with a speed channel; a given data "
@@ -361,9 +362,7 @@ def reproduce(
         fresh_seed=fresh_seed,
         data=None if data is None else Path(data),
         speed_channel=speed_channel,
-        # As `train --devices`: only a value other than 1 goes into the runs' overrides,
-        # so a run.json is as before otherwise.
-        scale={} if devices == 1 else {"devices": int(devices)},
+        scale=scale,
         resume=resume,
         progress=progress,
         report=report,
