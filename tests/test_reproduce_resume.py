@@ -138,6 +138,10 @@ def test_reproduce_resume_reuses_every_training_run(tiny_dataset, tmp_path, monk
     a = reproduce(tiny_dataset, out, "quick", progress=False, report=False, resume=True)
     n_runs = 2 * len(small.sweep_lengths) + len(small.paper_folds) + len(small.session_folds)
     assert a.timings["reused_runs"] == 0
+    # A stop inside a stage leaves its finished training runs but no record of the stage
+    # (finished stages are read back whole: tests/test_reproduce_stages.py). Without the
+    # records, a resumed run reuses every training run.
+    shutil.rmtree(out / "stages")
     b = reproduce(tiny_dataset, out, "quick", progress=False, report=False, resume=True)
     assert b.timings["reused_runs"] == n_runs
     assert b.timings["train_s"] == pytest.approx(a.timings["train_s"])

@@ -368,7 +368,7 @@ def reproduce(
         report=report,
         console=Console(stderr=True, quiet=not progress),
     )
-    done = run_stages(ctx, stage_list(ctx.prof), stages)
-    if ctx.results is not None:
-        return ctx.results
-    return Results.load(ctx.folder.results_json) if "report" in done else None
+    run_stages(ctx, stage_list(ctx.prof), stages)
+    if stages and "report" not in stages:
+        return None  # a subset: results.json is the report stage's, when it runs
+    return ctx.results or Results.load(ctx.folder.results_json)
