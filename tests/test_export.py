@@ -159,7 +159,7 @@ def run(tmp_path_factory) -> Path:
 
 def _calibration() -> dict:
     """A small valid calibration (its content is not this test's): it is checked at load."""
-    from brakedist.deploy.conformal import fit_calibration
+    from brakedist.stats.conformal import fit_calibration
 
     ses = np.repeat(np.arange(6), 2)
     err = np.linspace(0.5, 2.0, ses.size)

@@ -32,12 +32,12 @@ from typer.testing import CliRunner
 
 from brakedist.cli import app
 from brakedist.deploy import guards
-from brakedist.deploy.conformal import Calibration, fit_calibration
 from brakedist.deploy.runtime import SIDECAR_FORMAT, OnnxPredictor, load_predictor
 from brakedist.deploy.stream import RATE_ROWS, Streamer, estimate_rate, parse_rows, run_stream
 from brakedist.errors import BrakedistWarning, InputError, plain
 from brakedist.io import MAX_LINE_BYTES, OVERLONG, follow_lines, read_lines
 from brakedist.models.contract import WindowMeta
+from brakedist.stats.conformal import Calibration, fit_calibration
 from brakedist.units import MPH
 from test_hostile import CLI, MAX_LINE, Outcome, assert_refused, snapshot
 
@@ -699,7 +699,7 @@ def trained(tmp_path_factory) -> tuple[Path, Path]:
 
 
 def test_readers_and_writers_of_a_run_exclude_each_other(tmp_path):
-    from brakedist.experiments.ownership import own_folder, reading_folder
+    from brakedist.ownership import own_folder, reading_folder
 
     run = tmp_path / "run"
     run.mkdir()
@@ -741,7 +741,7 @@ def _lock_cases(ds: Path, run: Path, tmp: Path, other: Path) -> dict[str, tuple]
 def test_no_command_writes_from_a_run_that_train_holds(trained, tmp_path, env, which):
     from filelock import FileLock
 
-    from brakedist.experiments.ownership import LOCK_NAME
+    from brakedist.ownership import LOCK_NAME
 
     ds, run = trained
     other = tmp_path / "other"

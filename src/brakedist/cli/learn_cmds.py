@@ -219,16 +219,16 @@ def evaluate(
     cal = None
     if (folder / "calibration.json").is_file():
         # The intervals' owners load only for a run that has a calibration.
-        from brakedist.deploy.conformal import Calibration
         from brakedist.deploy.runtime import read_calibration
+        from brakedist.stats.conformal import Calibration
 
         # Read first: a damaged file is one line before anything is written.
         cal = Calibration.from_dict(read_calibration(folder / "calibration.json"))
     m = evaluate_run(run, data, out, progress=not quiet)
     if cal is not None:
         # Only with a calibration (the interval columns).
-        from brakedist.evaluate import add_intervals
-        from brakedist.experiments.ownership import own_folder
+        from brakedist.deploy.conformal_run import add_intervals
+        from brakedist.ownership import own_folder
 
         # Where evaluate_run wrote (its rule, repeated: it does not return the folder).
         dest = (
@@ -367,9 +367,16 @@ def reproduce_cmd(
     resume: bool = typer.Option(
         False,
         "--resume",
-        help="Reuse the training runs already in --out with the same spec, settings and "
-        "data, and continue interrupted ones from their last checkpoint; the rest is "
-        "computed again.",
+        help="Read back every stage already finished in --out under the same settings, reuse "
+        "its finished training runs and continue interrupted ones from their last checkpoint.",
+    ),
+    stages: str | None = typer.Option(
+        None,
+        "--stages",
+        help="Run only these stages, comma-separated (e.g. resnet1d/paper,resnet2d/paper); "
+        "the stages they need must be finished in --out. Names: data, sweep, "
+        "references/PROTOCOL, MODEL/PROTOCOL, ensemble/PROTOCOL, fresh, intervals, "
+        "robustness, report.",
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
@@ -395,7 +402,10 @@ def reproduce_cmd(
         devices=devices,
         speed_channel=speed_channel,
         resume=resume,
+        stages=None if stages is None else [n.strip() for n in stages.split(",") if n.strip()],
     )
+    if res is None:  # a subset without the report stage
+        return
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())
     h = res.headline

@@ -31,8 +31,8 @@ def calibrate_cmd(
     guards; writes RUN/calibration.json, which predict, stream, evaluate and export read."""
     # The run's model (torch) loads only when calibrating: --help stays fast.
     from brakedist.deploy.conformal_run import calibrate_run
-    from brakedist.experiments.ownership import own_folder
     from brakedist.io import json_text, write_json
+    from brakedist.ownership import own_folder
 
     folder = run if run.is_dir() else run.parent
     with own_folder(folder) as folder:

@@ -33,8 +33,8 @@ from brakedist.deploy.runtime import (
     ort_session,
 )
 from brakedist.errors import InputError
-from brakedist.experiments.ownership import own_folder, reading_folder
 from brakedist.io import atomic_write, write_json
+from brakedist.ownership import own_folder, reading_folder
 from brakedist.runfolder import load_run, split_for
 
 #: Largest |ORT - torch| accepted at export: PARITY_FT plus PARITY_REL of the prediction.

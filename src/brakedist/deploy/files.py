@@ -14,7 +14,7 @@ import numpy as np
 
 from brakedist.data.contract import window_starts
 from brakedist.deploy import guards
-from brakedist.deploy.conformal import annotate
+from brakedist.deploy.intervals import annotate
 from brakedist.errors import InputError
 
 #: Windows cut from a file at a time (bounds the copy of a long file's windows) and the
@@ -60,7 +60,7 @@ def predict_file(
         A prediction that is not finite is None (flagged ``nonfinite_prediction``); the
         median is over the finite ones (None where there are none).
         ``flags`` and ``interval_ft`` (``{"80": [lo, hi], ...}``, None when withheld or
-        uncalibrated) come from :func:`brakedist.deploy.conformal.annotate`.
+        uncalibrated) come from :func:`brakedist.deploy.intervals.annotate`.
 
     Raises:
         InputError: a session file that breaks the contract, a span outside the file or

@@ -1,6 +1,6 @@
 """Input guards: a flag per prediction for input the model was not made for.
 
-Flags (what :mod:`brakedist.deploy.conformal` does with them: ``WITHHOLD`` / ``WIDEN``):
+Flags (what :mod:`brakedist.deploy.intervals` does with them: ``WITHHOLD`` / ``WIDEN``):
 
 - ``nonfinite``: a NaN or inf sample in the window; no prediction is made.
 - ``clipped``: a sample at the sensor's range (the simulator's PCB 356A02 reads +-500 g,
@@ -27,7 +27,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from brakedist.errors import InputError
+from brakedist.data.contract import BAND_TOP_FRACTION
+from brakedist.errors import InputError, excerpt
+from brakedist.stats.conformal import finite_real
 
 #: The sensor's range, g: the simulator's ``SensorParams.full_scale_g`` (+-5 V at 10 mV/g;
 #: not imported from ``brakedist.sim``, which the torch-free runtime does not ship; a test
@@ -41,11 +43,10 @@ CLIP_FRACTION = 0.999
 MAX_RATE_DEVIATION = 0.10
 #: Largest numerator/denominator of the resampling ratio (25.6 kS/s -> 25 kS/s is 125/128).
 MAX_RATIO_TERM = 1000
-#: Spectral reference: Welch segment (samples), lowest band edge (Hz), top as a fraction
-#: of the rate (the ADC's alias-free band), band growth.
+#: Spectral reference: Welch segment (samples), lowest band edge (Hz), band growth; the
+#: top is the contract's BAND_TOP_FRACTION of the rate.
 WELCH_SEGMENT = 1024
 BAND_LO_HZ = 100.0
-BAND_TOP_FRACTION = 0.45
 BAND_GROWTH = 1.03
 #: The OOD threshold: this many times the largest distance seen on calibration windows.
 OOD_MARGIN = 1.25
@@ -324,3 +325,40 @@ def _window_flags(x, pred_ft, cal: dict, fs: float, resampled: bool, full_scale_
         for f in flags:
             f.append("resampled")
     return [sorted(f) for f in flags]
+
+
+def check_reference(ood: dict) -> None:
+    """A calibration's spectral reference, where it has one: finite dB levels, one per band
+    of its own rate, and a window of at least one Welch segment.
+
+    Args:
+        ood: calibration.json's ``ood`` object.
+
+    Raises:
+        InputError: a reference that does not fit its own bands (one line).
+    """
+    if ood.get("reference_db") is None:
+        return
+    try:
+        _check_reference(ood)
+    except (KeyError, TypeError, ValueError) as err:
+        raise InputError(f"bad calibration record ({type(err).__name__}: {err})") from None
+
+
+def _check_reference(ood: dict) -> None:
+    rate = finite_real(ood.get("sample_rate"), "ood sample_rate")
+    if not 1.0 <= rate <= 1e7:
+        raise ValueError(f"ood sample_rate {rate:g} Hz is out of range")
+    finite_real(ood.get("threshold_db"), "ood threshold_db")
+    length = ood.get("window_length", WELCH_SEGMENT)
+    if isinstance(length, bool) or not isinstance(length, int) or length < WELCH_SEGMENT:
+        raise ValueError(f"ood window_length {excerpt(str(length), 30)} is not a window")
+    ref = ood["reference_db"]
+    bands = band_edges(rate).size - 1
+    if not isinstance(ref, list) or not 1 <= len(ref) <= 100_000:
+        raise ValueError("ood reference_db must be a list of spectra")
+    for row in ref:
+        if not isinstance(row, list) or len(row) != bands:
+            raise ValueError(f"ood reference_db spectra must have {bands} bands")
+        for v in row:
+            finite_real(v, "ood reference_db level")

@@ -28,10 +28,12 @@ from brakedist import __version__
 
 # predict_file and predict_with_flags live in deploy.files; this module is their documented
 # place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
-from brakedist.deploy.conformal import Calibration
+from brakedist.data.contract import CHANNELS
+from brakedist.deploy import guards
 from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
 from brakedist.errors import InputError, excerpt
 from brakedist.runfolder import RunFolder
+from brakedist.stats.conformal import Calibration
 
 __all__ = [
     "BATCH",
@@ -45,8 +47,8 @@ __all__ = [
     "predict_with_flags",
 ]
 
-#: Axes of a window, in the order the models read them.
-AXES = ["ax_g", "ay_g", "az_g"]
+#: Axes of a window, in the order the models read them (the data contract's, as a JSON list).
+AXES = list(CHANNELS)
 #: Sidecar format tag (bumped when a reader could misread an older file).
 SIDECAR_FORMAT = "brakedist-onnx-1"
 #: Windows per ONNX Runtime call. Small calls keep a window's activations in cache: resnet1d
@@ -110,12 +112,13 @@ def check_calibration(obj: Any, contract: dict, file: str | os.PathLike) -> dict
         ``obj``, safe for :mod:`~brakedist.deploy.guards` and the intervals to read.
 
     Raises:
-        InputError: see :meth:`~brakedist.deploy.conformal.Calibration.from_dict`.
+        InputError: see :meth:`~brakedist.stats.conformal.Calibration.from_dict` and
+            :func:`~brakedist.deploy.guards.check_reference`.
     """
     try:
-        Calibration.from_dict(obj).check_model(
-            float(contract["sample_rate"]), int(contract["window_length"])
-        )
+        cal = Calibration.from_dict(obj)
+        guards.check_reference(cal.ood)
+        cal.check_model(float(contract["sample_rate"]), int(contract["window_length"]))
     except InputError as err:
         raise InputError(err.message, file=file) from None
     return obj
@@ -132,7 +135,7 @@ def read_calibration(path: str | os.PathLike, contract: dict | None = None) -> d
     obj = _read_json(path, "calibration")
     if contract is None:
         try:
-            Calibration.from_dict(obj)
+            guards.check_reference(Calibration.from_dict(obj).ood)
         except InputError as err:
             raise InputError(err.message, file=path) from None
         return obj

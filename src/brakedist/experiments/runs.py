@@ -4,7 +4,7 @@ A run folder holds ``run.json`` (the resolved spec: enough to rebuild the split)
 ``best.ckpt``/``last.ckpt`` and ``curves.csv`` from training, and ``metrics.json`` and
 ``predictions.csv`` from evaluation.
 
-A run owns its folder (:func:`~brakedist.experiments.ownership.own_folder`: a lock, and a
+A run owns its folder (:func:`~brakedist.ownership.own_folder`: a lock, and a
 failed run removes what it wrote), and the data set in ``run.json`` is an absolute,
 resolved path, so the run means the same from any folder. Scores and the reference rows
 come from :mod:`~brakedist.experiments.scoring`.
@@ -23,7 +23,6 @@ import numpy as np
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError, excerpt
-from brakedist.experiments.ownership import own_folder, reading_folder
 from brakedist.experiments.scoring import run_references, score, write_predictions
 from brakedist.experiments.tracker_run import (
     check_tracker_spec,
@@ -32,6 +31,7 @@ from brakedist.experiments.tracker_run import (
     train_tracker,
 )
 from brakedist.io import write_json
+from brakedist.ownership import own_folder, reading_folder
 from brakedist.ranks import is_main_process
 from brakedist.runfolder import RunFolder, RunSpec, load_run, same_run, split_for, subsample
 
