@@ -10,8 +10,8 @@ falls back to where the template match is not trusted. Two estimators:
   gear or a surface it did not recognise (car 37 of ``check_many_cars.py``, fresh sessions
   at 13.0-13.4 mph against training from 14.0: +16 % median error on those windows;
   neighbours: +8 %), and over all fresh windows it reads 25-35 % closer on three cars.
-- **ridge regression** of the log speed on the band levels (``coarse_k = 0``; before, and
-  how files written before read).
+- **ridge regression** of the log speed on the band levels (``coarse_k = 0``; what a
+  version-2 model file that lacks the setting predicts with).
 
 Either way its out-of-session spread ``sigma`` (grouped 5-fold: each session predicted
 from models without it) sets the width of the fine search.

@@ -9,7 +9,7 @@ from brakedist.units import MPH
 
 @dataclass(frozen=True)
 class OrderTrackConfig:
-    """Settings of the order tracker (chosen on the seed-0 data set and a seed-7 fresh set).
+    """Settings of the order tracker (which data they were chosen on: docs/ordertrack.md).
 
     Args:
         band_hz: band whose correlation decides the shift, Hz (at the window's speed).
@@ -36,25 +36,25 @@ class OrderTrackConfig:
             (:mod:`brakedist.models.ordertrack.speedsource`); 0: the plain lower-error rule.
         research_nsig: a window whose match within ``nsig`` sigmas is weaker than the floor
             (or at the edge) is searched again within +- this many sigmas
-            (:mod:`brakedist.models.ordertrack.match`); 0: no second search (before).
+            (:mod:`brakedist.models.ordertrack.match`); 0: no second search.
         research_accept: the second search's match is taken where it reaches this many
             times the floor.
         shared_lag: the distance fit's ``v`` term (brake lag plus half the rise) is one
             for all surfaces, only ``b = 1 / (2 mu g)`` per surface; False: ``a`` and ``b``
-            per surface (before).
+            per surface.
         read_fit: the distance fit (and the common scale's pin) is made on the training
             windows' speeds as the final templates read them
             (:func:`brakedist.models.ordertrack.match.read_back`), not on the
-            template/speed alternation's last pinned speeds; False: the latter (before).
+            template/speed alternation's last pinned speeds; False: the latter.
         agree_tol: a window still weak after the second search takes its peak all the
             same where every surface's template puts its peak within this log spread
             (0.005 = 0.5 %) (:func:`brakedist.models.ordertrack.match.match_speed`); 0: off
-            (before; also with one surface or no second search).
+            (also with one surface or no second search).
         agree_min: ... and each of those matches reaches this many times its surface's
             floor.
         coarse_k: the coarse speed is the distance-weighted mean of this many nearest
             training windows' speeds in band levels (:mod:`brakedist.models.ordertrack.coarse`);
-            0: a ridge regression on them (before).
+            0: a ridge regression on them.
         vehicle_ood_share: the vehicle check (:mod:`brakedist.models.ordertrack.vehicle_check`):
             where at least this share of a vehicle's windows is ``ood``, the tracker no
             longer fits the vehicle (another tyre) and every window falls back to the
