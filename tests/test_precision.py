@@ -1,4 +1,4 @@
-"""--precision: bf16-mixed really trains in bf16, close to fp32; "auto" picks per model.
+"""--precision: bf16-mixed trains in bf16, close to fp32; "auto" picks per model and CPU kind.
 
 A small paper ResNet (1D, 256 samples) on 64 windows: its convolutions run in bf16.
 """
@@ -11,7 +11,8 @@ import torch
 
 from brakedist.errors import InputError
 from brakedist.modelfile import read_model_file
-from brakedist.train import TrainConfig, fit
+from brakedist.models.registry import list_models
+from brakedist.train import TrainConfig, fit, hardware
 from brakedist.train.fit import read_curves, resolve_precision, trainer_kwargs
 
 L = 256
@@ -41,6 +42,18 @@ def _fit(tmp_path, precision: str):
     return res, read_curves(res.curves_csv)
 
 
+# How far two epochs of this toy may drift apart in bf16 (|val L1 bf16 - fp32| / fp32), per
+# CPU kind (brakedist.train.hardware.cpu_kind), from what was measured on each: the bf16
+# kernels differ between kinds and so does the drift; the same kind gives the same figures
+# (deterministic kernels, fixed seed). A bound about 1.5x the drift measured catches a
+# broken path (a diverged or 0.125-ft-rounded output) without failing a working one.
+# - amx (2-core Sapphire Rapids): under 5 % (the exact figure was not recorded).
+# - avx512_bf16 (2-core AMD EPYC, family 26, Zen 5, no AMX): 7.0 % (1.317 vs 1.224).
+# - avx2 (2-core AMD EPYC, AVX2 only; bf16 emulated): 9.3 % (1.324 vs 1.201).
+# - other: not measured; the loosest bound.
+DRIFT_BOUND = {"amx": 0.05, "avx512_bf16": 0.10, "avx2": 0.15, "other": 0.15}
+
+
 @pytest.mark.slow  # two fits: ~20 s on 2 idle cores, more when they are shared
 def test_bf16_trains_in_bf16_and_stays_close_to_fp32(tmp_path):
     r32, c32 = _fit(tmp_path, "32")
@@ -52,14 +65,8 @@ def test_bf16_trains_in_bf16_and_stays_close_to_fp32(tmp_path):
     assert all(v.dtype == torch.float32 for v in sd.values() if v.is_floating_point())
     v32, v16 = c32[-1]["val_l1"], c16[-1]["val_l1"]
     assert v32 != v16  # bf16 arithmetic really ran (an fp32 run would be bit-identical)
-    # And it stays close: under 5 % on a CPU with native bf16 (AMX or AVX512-BF16, the
-    # machine `auto` picks bf16 on). Without it (an AVX2-only AMD EPYC) the bf16 kernels
-    # take another path and two epochs of this toy drift further apart (9.3 % measured), so
-    # the bound there only catches a broken path (a diverged or 0.125-ft-rounded output).
-    from brakedist.train.fit import _cpu_has_bf16
-
-    bound = 0.05 if _cpu_has_bf16() else 0.15
-    assert abs(v32 - v16) < bound * v32, (v32, v16)
+    bound = DRIFT_BOUND[hardware.cpu_kind()]
+    assert abs(v32 - v16) < bound * v32, (v32, v16, hardware.cpu_kind())
 
 
 def test_output_layer_runs_in_fp32_under_autocast():
@@ -81,12 +88,60 @@ def test_output_layer_runs_in_fp32_under_autocast():
 def test_auto_precision_is_per_model_and_device():
     assert resolve_precision("32", "resnet2d", "cpu") == "32"
     assert resolve_precision("bf16", "specnet", "cpu") == "bf16"
-    assert resolve_precision("auto", "specnet", "cpu") == "32"
-    assert resolve_precision("auto", "physnet", "cpu") == "32"
-    from brakedist.train.fit import _cpu_has_bf16
+    # On this CPU, auto follows its kind's row of the table.
+    for name in ("resnet2d", "resnet1d", "specnet", "physnet", "linear"):
+        want = "bf16" if name in hardware.BF16_NETS[hardware.cpu_kind()] else "32"
+        assert resolve_precision("auto", name, "cpu") == want
 
-    assert resolve_precision("auto", "resnet2d", "cpu") == ("bf16" if _cpu_has_bf16() else "32")
-    assert resolve_precision("auto", "resnet1d", "cpu") == ("bf16" if _cpu_has_bf16() else "32")
+
+# What auto picks on each CPU kind, as measured there (BF16_NETS' comment has the figures).
+AUTO_BF16 = {
+    "amx": {"resnet2d", "resnet1d"},
+    "avx512_bf16": {"resnet2d", "resnet1d"},
+    "avx2": set(),
+    "other": set(),
+}
+
+
+@pytest.mark.parametrize("kind", hardware.CPU_KINDS)
+def test_auto_precision_per_cpu_kind(monkeypatch, kind):
+    monkeypatch.setattr(hardware, "cpu_kind", lambda: kind)
+    models = [i.name for i in list_models()]
+    got = {m for m in models if resolve_precision("auto", m, "cpu") == "bf16"}
+    assert got == AUTO_BF16[kind]
+    assert hardware.cpu_has_bf16() == (kind in ("amx", "avx512_bf16"))
+    # An explicit precision is never overridden.
+    assert resolve_precision("32", "resnet2d", "cpu") == "32"
+    assert resolve_precision("bf16", "linear", "cpu") == "bf16"
+
+
+def test_every_cpu_kind_has_a_row_and_a_drift_bound():
+    assert set(hardware.BF16_NETS) == set(hardware.CPU_KINDS) == set(DRIFT_BOUND)
+    names = {i.name for i in list_models()}
+    assert all(nets <= names for nets in hardware.BF16_NETS.values())
+
+
+@pytest.mark.parametrize(
+    "flags, kind",
+    [
+        ("fpu sse2 avx2 avx512f avx512_bf16 amx_bf16 amx_tile", "amx"),
+        ("fpu sse2 avx2 avx512f avx512_bf16", "avx512_bf16"),
+        ("fpu sse2 avx2 avx512f", "avx2"),
+        ("fpu sse2 avx2", "avx2"),
+        ("fp asimd sve bf16", "other"),
+    ],
+)
+def test_cpu_kind_from_the_flags(monkeypatch, flags, kind):
+    monkeypatch.setattr(hardware, "_cpu_flags", lambda: set(flags.split()))
+    assert hardware.cpu_kind() == kind
+
+
+def test_cpu_kind_without_cpuinfo_asks_torch(monkeypatch):
+    monkeypatch.setattr(hardware, "_cpu_flags", lambda: None)
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
+    assert hardware.cpu_kind() == "avx2"  # AVX-512 alone says nothing of bf16
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "DEFAULT")
+    assert hardware.cpu_kind() == "other"
 
 
 def test_trainer_settings():

@@ -10,18 +10,34 @@ import torch.nn.functional as F
 
 from brakedist.train.config import TrainConfig
 
-# bf16 autocast pays on a CPU with AMX / AVX512-BF16 for the convolution-heavy nets, where
-# its accuracy was measured too (benchmarks/bench_train.py on quiet cores of this project's
-# 2-core Xeon: resnet2d 7.2x, resnet1d 1.7x; the small nets gain ~1.1x; docs/training.md).
-# Measured on shared cores, bf16 looks no faster: compare quiet timings only.
-_BF16_ON_CPU = frozenset({"resnet2d", "resnet1d"})
+#: CPU kinds, by their fastest bf16 path: :func:`cpu_kind` names the one at hand.
+CPU_KINDS = ("amx", "avx512_bf16", "avx2", "other")
+
+# The networks that train clearly faster in bf16 autocast than in fp32 (>= 1.3x, training
+# step, batch 32, benchmarks/bench_train.py) on each CPU kind, with an accuracy cost that
+# was measured too (docs/training.md has the tables). Every other network trains in fp32.
+# - amx: 2-core Sapphire Rapids, quiet (train_amx.json): resnet2d 7.2x (9.9x channels-last),
+#   resnet1d 1.7x, resnet1d_gap 2.1x; the small nets 1.1x, linear 0.6x. bf16 test MAE of
+#   resnet2d 8.58 vs 8.81 ft fp32, resnet1d 3.53 vs 3.50 ft. resnet1d_gap's accuracy in
+#   bf16 was not measured, so it stays fp32.
+# - avx512_bf16: 2-core AMD EPYC, family 26 (Zen 5), AVX512-BF16 without AMX
+#   (train_avx512bf16.json): not measured yet; treated as amx.
+# - avx2 (and AVX-512 without bf16): bf16 is emulated, 5-37x slower (train_quick_avx2.json).
+# - other (no x86 flags seen: another architecture): not measured.
+BF16_NETS: dict[str, frozenset[str]] = {
+    "amx": frozenset({"resnet2d", "resnet1d"}),
+    "avx512_bf16": frozenset({"resnet2d", "resnet1d"}),
+    "avx2": frozenset(),
+    "other": frozenset(),
+}
 
 
 def resolve_precision(precision: str, model_name: str, device: str) -> str:
     """The precision to train with: ``"32"`` or ``"bf16"``.
 
     Args:
-        precision: ``"32"``, ``"bf16"`` or ``"auto"`` (per model and device, as measured).
+        precision: ``"32"``, ``"bf16"`` or ``"auto"``: on a GPU with bf16, bf16; on a CPU,
+            bf16 where :data:`BF16_NETS` lists the model for this CPU's :func:`cpu_kind`.
         model_name: registry name.
         device: ``"cpu"`` or ``"cuda"``.
 
@@ -32,20 +48,49 @@ def resolve_precision(precision: str, model_name: str, device: str) -> str:
         return precision
     if device == "cuda":
         return "bf16" if torch.cuda.is_bf16_supported() else "32"
-    return "bf16" if model_name in _BF16_ON_CPU and cpu_has_bf16() else "32"
+    return "bf16" if model_name in BF16_NETS[cpu_kind()] else "32"
+
+
+def _cpu_flags() -> set[str] | None:
+    """The first ``flags`` line of /proc/cpuinfo (None where there is none)."""
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                key, _, value = line.partition(":")
+                if key.strip() == "flags":
+                    return set(value.split())
+    except OSError:
+        pass
+    return None
+
+
+def cpu_kind() -> str:
+    """This CPU's kind, one of :data:`CPU_KINDS`, by its fastest bf16 path.
+
+    ``amx``: AMX-BF16 tiles (Sapphire Rapids and later Xeons). ``avx512_bf16``: AVX512-BF16
+    dot products without AMX (AMD Zen 4 and Zen 5, Intel Cooper Lake). ``avx2``: an x86 CPU
+    without bf16 instructions (AVX2, or AVX-512 without BF16), where bf16 is emulated.
+    ``other``: none of these flags seen (another architecture, or no /proc/cpuinfo and a
+    torch that does not say).
+    """
+    flags = _cpu_flags()
+    if flags is not None:
+        if "amx_bf16" in flags:
+            return "amx"
+        if "avx512_bf16" in flags:
+            return "avx512_bf16"
+        if "avx2" in flags:
+            return "avx2"
+        return "other"
+    cap = torch.backends.cpu.get_cpu_capability()  # not every torch build reports bf16
+    return {"AMX": "amx", "AVX512_BF16": "avx512_bf16", "AVX512": "avx2", "AVX2": "avx2"}.get(
+        cap, "other"
+    )
 
 
 def cpu_has_bf16() -> bool:
-    """Whether this CPU has native bf16 matrix units (AMX or AVX512-BF16)."""
-    cap = torch.backends.cpu.get_cpu_capability()
-    if cap in ("AVX512_BF16", "AMX"):  # not every torch build reports these
-        return True
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = f.read(65536)
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
+    """Whether this CPU has native bf16 units (AMX or AVX512-BF16)."""
+    return cpu_kind() in ("amx", "avx512_bf16")
 
 
 def trainer_kwargs(cfg: TrainConfig, model_name: str) -> dict[str, Any]:
