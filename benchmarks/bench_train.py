@@ -6,10 +6,11 @@ inside), in windows per second; fp32, bf16 autocast (what Lightning's ``bf16-mix
 and for resnet2d channels-last variants; optionally ``torch.compile`` (compile time
 reported apart). In the same run: a 2048-square ``torch.matmul`` in fp32 and bf16 on 1 and 2
 threads, in GFLOP/s, and each model's achieved FLOP rate (3x the forward multiply-adds x 2
-per window) as a share of the peak of its precision. Also the default precision
-``resolve_precision`` picks per model on this device. Results go to
-benchmarks/results/train_<cpu>.json (``amx``, ``avx2``, ...). Wall times on a shared
-machine are noisy upper bounds.
+per window) as a share of the peak of its precision. Also this CPU's kind and the default
+precision ``resolve_precision`` picks per model on it. Results go to
+benchmarks/results/train_<cpu>.json (``amx``, ``avx512bf16``, ``avx2``, ...), each step time
+kept, with the speed-up per round (the variant against fp32 in the same round) and the load
+average before and after each model: wall times beside other jobs are noisy upper bounds.
 
 Run: ``.venv/bin/python benchmarks/bench_train.py [--quick] [--compile] [--models a,b]``
 """
@@ -27,6 +28,8 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from _provenance import RESULTS, cpu_tag, write_result
+
+from brakedist.train.hardware import fp32_head
 
 MODELS = ("resnet2d", "resnet1d", "specnet", "physnet", "resnet1d_gap", "linear")
 
@@ -63,6 +66,8 @@ def make_step(
     """A closure running one training step of ``name`` as configured, and its warm-up time."""
     torch.manual_seed(0)
     module, length = _module(name)
+    if precision == "bf16":
+        fp32_head(module.model)  # as fit() trains in bf16
     if channels_last:
         module = module.to(memory_format=torch.channels_last)
     module.train()
@@ -91,10 +96,11 @@ def make_step(
 
 
 def interleaved(steps: dict, rounds: int) -> dict:
-    """Median step time of each closure, timed in interleaved rounds (A B C A B C ...).
+    """Each closure's step times, timed in interleaved rounds (A B C A B C ...).
 
     On a shared machine the load drifts; interleaving spreads the drift over every
-    variant instead of biasing whichever ran in a busy minute.
+    variant instead of biasing whichever ran in a busy minute, and a ratio taken within
+    one round (see :func:`paired_ratio`) compares two variants under nearly the same load.
     """
     times: dict = {k: [] for k in steps}
     for _ in range(rounds):
@@ -102,7 +108,27 @@ def interleaved(steps: dict, rounds: int) -> dict:
             t = time.perf_counter()
             fn()
             times[k].append(time.perf_counter() - t)
-    return {k: sorted(v)[len(v) // 2] for k, v in times.items()}
+    return times
+
+
+def median(v: list[float]) -> float:
+    """The median of ``v`` (the mean of the middle two for an even count)."""
+    s, n = sorted(v), len(v)
+    return s[n // 2] if n % 2 else (s[n // 2 - 1] + s[n // 2]) / 2
+
+
+def paired_ratio(base: list[float], other: list[float]) -> dict:
+    """``base[i] / other[i]`` per round (a speed-up of ``other``): median, min and max."""
+    r = [b / o for b, o in zip(base, other, strict=True)]
+    return {"median": round(median(r), 3), "min": round(min(r), 3), "max": round(max(r), 3)}
+
+
+def load_average() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (None where the OS has none)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
 
 
 def main() -> None:
@@ -111,20 +137,22 @@ def main() -> None:
     ap.add_argument("--compile", action="store_true", help="also time torch.compile")
     ap.add_argument("--models", default=None, help="comma-separated subset")
     ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--steps", type=int, default=None, help="timed rounds (default 9)")
+    ap.add_argument("--note", default=None, help="stored with the result (how it was run)")
     ap.add_argument(
         "--out",
         type=Path,
         default=None,
-        help="default results/train_<cpu>.json, <cpu> one of amx, avx512, avx2 "
+        help="default results/train_<cpu>.json, <cpu> one of amx, avx512bf16, avx512, avx2 "
         "(train_quick_<cpu>.json with --quick, so a smoke run keeps the real figures)",
     )
     args = ap.parse_args()
     if args.out is None:
-        name = f"train_quick_{cpu_tag()}.json" if args.quick else f"train_{cpu_tag()}.json"
+        tag = cpu_tag().replace("_", "")  # avx512_bf16 -> avx512bf16, as the file is named
+        name = f"train_quick_{tag}.json" if args.quick else f"train_{tag}.json"
         args.out = RESULTS / name
     from brakedist.models.registry import list_models
-    from brakedist.train.fit import resolve_precision
+    from brakedist.train.hardware import cpu_kind, resolve_precision
 
     models = args.models.split(",") if args.models else list(MODELS)
     if args.quick:
@@ -143,6 +171,8 @@ def main() -> None:
     }
     macs = {i.name: i.macs for i in list_models()}
     rows = []
+    loads: dict = {}
+    load_start = load_average()
     for name in models:
         variants = [("32", False, False), ("bf16", False, False)]
         if name == "resnet2d":
@@ -152,9 +182,13 @@ def main() -> None:
         steps_, warm = {}, {}
         for v in variants:
             steps_[v], warm[v] = make_step(name, v[0], args.batch, v[1], v[2])
-        med = interleaved(steps_, steps)
+        load_before = load_average()
+        times = interleaved(steps_, steps)
         del steps_
-        for (prec, cl, comp), t in med.items():
+        loads[name] = {"before": load_before, "after": load_average()}
+        base_times = times[("32", False, False)]
+        for (prec, cl, comp), ts in times.items():
+            t = median(ts)
             wps = args.batch / t
             flops = 3 * 2 * macs[name] * wps
             r = {
@@ -164,6 +198,8 @@ def main() -> None:
                 "compiled": comp,
                 "windows_per_s": wps,
                 "step_s_median": t,
+                "step_s": [round(x, 4) for x in ts],
+                "paired_speedup_vs_fp32": paired_ratio(base_times, ts),
                 "warmup_s": warm[(prec, cl, comp)],
                 "gflops": flops / 1e9,
                 "share_of_peak": flops / 1e9 / peak[prec],
@@ -175,7 +211,8 @@ def main() -> None:
                 f"  (warm-up {r['warmup_s']:.1f} s)",
                 flush=True,
             )
-    speedup = {}
+    load_end = load_average()
+    speedup, paired = {}, {}
     for name in models:
         by = {
             (r["precision"], r["channels_last"]): r
@@ -187,10 +224,16 @@ def main() -> None:
             f"{p}{'_cl' if c else ''}": round(r["windows_per_s"] / base, 3)
             for (p, c), r in by.items()
         }
+        paired[name] = {
+            f"{p}{'_cl' if c else ''}": r["paired_speedup_vs_fp32"]["median"]
+            for (p, c), r in by.items()
+        }
     result = {
         "what": f"training step (SGD, L1, batch {args.batch}) windows/s per model, fp32 vs bf16 "
         f"autocast, median of {steps} interleaved rounds after 2 warm-up steps "
-        "(warm-up includes torch.compile's compile time); 2048^2 matmul peaks in the same run",
+        "(warm-up includes torch.compile's compile time); 2048^2 matmul peaks in the same run. "
+        "speedup_vs_fp32: ratio of the medians; paired_speedup_vs_fp32: median over rounds of "
+        "the fp32 (NCHW) step time over the variant's in the same round",
         "quick": args.quick,
         "machine": {
             "cpus": os.cpu_count(),
@@ -203,11 +246,16 @@ def main() -> None:
         "peak_gflops_used": peak,
         "rows": rows,
         "speedup_vs_fp32": speedup,
+        "paired_speedup_vs_fp32": paired,
+        "load_average": {"start": load_start, "end": load_end, "per_model": loads},
+        "cpu_kind": cpu_kind(),
         "default_precision": {m: resolve_precision("auto", m, "cpu") for m in models},
-        "note": "shared 2-core machine: wall times are noisy upper bounds",
+        "note": args.note
+        or "2-core machine; load_average (1, 5, 15 min) says how busy it was: a load above "
+        "about 1.5 means other jobs shared the cores and wall times are upper bounds",
     }
     write_result(args.out, result)
-    print(json.dumps({"peaks": peaks, "speedup": speedup}, indent=1))
+    print(json.dumps({"peaks": peaks, "paired_speedup": paired, "load": load_end}, indent=1))
 
 
 if __name__ == "__main__":
