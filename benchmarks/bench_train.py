@@ -212,7 +212,7 @@ def main() -> None:
                 flush=True,
             )
     load_end = load_average()
-    speedup, paired = {}, {}
+    speedup, paired, as_fit = {}, {}, {}
     for name in models:
         by = {
             (r["precision"], r["channels_last"]): r
@@ -228,12 +228,20 @@ def main() -> None:
             f"{p}{'_cl' if c else ''}": r["paired_speedup_vs_fp32"]["median"]
             for (p, c), r in by.items()
         }
+        # bf16 against fp32 in the memory layout fit() trains the model in (channels-last
+        # for the 2-d input), per round: what --precision decides between.
+        cl = ("32", True) in by
+        as_fit[name] = {
+            "channels_last": cl,
+            **paired_ratio(by[("32", cl)]["step_s"], by[("bf16", cl)]["step_s"]),
+        }
     result = {
         "what": f"training step (SGD, L1, batch {args.batch}) windows/s per model, fp32 vs bf16 "
         f"autocast, median of {steps} interleaved rounds after 2 warm-up steps "
         "(warm-up includes torch.compile's compile time); 2048^2 matmul peaks in the same run. "
         "speedup_vs_fp32: ratio of the medians; paired_speedup_vs_fp32: median over rounds of "
-        "the fp32 (NCHW) step time over the variant's in the same round",
+        "the fp32 (NCHW) step time over the variant's in the same round; "
+        "bf16_speedup_as_fit_trains: the same, bf16 against fp32 in the layout fit() uses",
         "quick": args.quick,
         "machine": {
             "cpus": os.cpu_count(),
@@ -247,6 +255,7 @@ def main() -> None:
         "rows": rows,
         "speedup_vs_fp32": speedup,
         "paired_speedup_vs_fp32": paired,
+        "bf16_speedup_as_fit_trains": as_fit,
         "load_average": {"start": load_start, "end": load_end, "per_model": loads},
         "cpu_kind": cpu_kind(),
         "default_precision": {m: resolve_precision("auto", m, "cpu") for m in models},
@@ -255,7 +264,7 @@ def main() -> None:
         "about 1.5 means other jobs shared the cores and wall times are upper bounds",
     }
     write_result(args.out, result)
-    print(json.dumps({"peaks": peaks, "paired_speedup": paired, "load": load_end}, indent=1))
+    print(json.dumps({"peaks": peaks, "bf16_as_fit": as_fit, "load": load_end}, indent=1))
 
 
 if __name__ == "__main__":
