@@ -48,7 +48,7 @@ def _fit(tmp_path, precision: str):
 # (deterministic kernels, fixed seed). A bound about 1.5x the drift measured catches a
 # broken path (a diverged or 0.125-ft-rounded output) without failing a working one.
 # - amx (2-core Sapphire Rapids): under 5 % (the exact figure was not recorded).
-# - avx512_bf16 (2-core AMD EPYC, family 26, Zen 5, no AMX): 7.0 % (1.317 vs 1.224).
+# - avx512_bf16 (2-core AMD EPYC, family 26, Zen 5, no AMX): 7.0 % (fp32 1.317, bf16 1.224).
 # - avx2 (2-core AMD EPYC, AVX2 only; bf16 emulated): 9.3 % (1.324 vs 1.201).
 # - other: not measured; the loosest bound.
 DRIFT_BOUND = {"amx": 0.05, "avx512_bf16": 0.10, "avx2": 0.15, "other": 0.15}
@@ -97,7 +97,7 @@ def test_auto_precision_is_per_model_and_device():
 # What auto picks on each CPU kind, as measured there (BF16_NETS' comment has the figures).
 AUTO_BF16 = {
     "amx": {"resnet2d", "resnet1d"},
-    "avx512_bf16": {"resnet2d", "resnet1d"},
+    "avx512_bf16": {"resnet2d"},
     "avx2": set(),
     "other": set(),
 }
