@@ -39,6 +39,7 @@ def _tracked(monkeypatch, ran: list[str], stop: list[str]) -> None:
     monkeypatch.setattr(rep, "stage_list", stages)
 
 
+@pytest.mark.slow  # a quick reproduction in three parts: the default suite's budget is 10 min
 def test_resume_after_a_stop_repeats_no_finished_stage(tmp_path, monkeypatch):
     ran: list[str] = []
     stop = ["sweep"]
