@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from brakedist.sim import ProtocolConfig, SimParams, brakes, road, sensor, vehicle
+from brakedist.sim import ProtocolConfig, SimParams, brakes, road, sensor, tire, vehicle
 from brakedist.sim.plan import SessionPlan
 from brakedist.sim.protocol import make_vehicle, simulate_session
 from brakedist.units import FT, MPH, G
@@ -381,3 +381,53 @@ def test_aero_buffet_in_a_session_adds_broadband_power_and_keeps_the_rest():
     # anti-alias filter pass the 500 Hz band; quantisation adds well under 1 %).
     assert diff[:, 2].std() == pytest.approx(0.05 * 0.09 * 0.866, rel=0.1)
     assert diff[:, 1].std() < 1e-4  # nothing across the glass
+
+
+# ---- tyre non-uniformity ------------------------------------------------------------------
+
+
+def test_radial_force_variation_harmonics_closed_form():
+    # One revolution sampled at 1024 points: the DFT's bin k is wheel order k, and a cosine
+    # of amplitude A and phase phi there has the coefficient (A / 2) e^{i phi} exactly.
+    n = 1024
+    s = np.arange(n) / n * CIRC
+    amps, phases = (12.0, 0.0, 5.0), np.array([0.3, 1.0, -2.0])  # orders 2, 3 (off), 4
+    f = tire.radial_force_variation(s, CIRC, 40.0, amps, phases)
+    c = np.fft.rfft(f) / n
+    np.testing.assert_allclose(c[1], 20.0, atol=1e-9)  # the first harmonic, phase 0
+    np.testing.assert_allclose(c[2], 6.0 * np.exp(0.3j), atol=1e-9)
+    np.testing.assert_allclose(c[4], 2.5 * np.exp(-2.0j), atol=1e-9)
+    others = np.delete(np.abs(c), [1, 2, 4])
+    assert others.max() < 1e-9  # nothing at order 3 (amplitude 0) nor anywhere else
+    # Without harmonics: the first-order line alone, as before they existed.
+    np.testing.assert_array_equal(
+        tire.radial_force_variation(s, CIRC, 40.0), 40.0 * np.cos(2 * np.pi * s / CIRC)
+    )
+
+
+def test_rfv_harmonics_phases_drawn_per_car_only_where_set():
+    assert CAR.rfv_phases.size == 0  # the default car draws none: its streams are unchanged
+    p = dataclasses.replace(
+        PARAMS, tire=dataclasses.replace(PARAMS.tire, rfv_harmonics_n=(9.0,) * 5)
+    )
+    car = make_vehicle(CFG, p)
+    assert car.rfv_phases.shape == (5,)
+    np.testing.assert_array_equal(car.pitch_seq, CAR.pitch_seq)  # same tyre otherwise
+    np.testing.assert_array_equal(make_vehicle(CFG, p).rfv_phases, car.rfv_phases)  # per car
+
+
+def test_rfv_harmonic_in_a_session_is_a_line_at_its_wheel_order():
+    v = 9.0
+    f0 = v / CIRC
+    p = dataclasses.replace(
+        PARAMS, tire=dataclasses.replace(PARAMS.tire, rfv_harmonics_n=(0.0, 0.0, 0.0, 0.0, 200.0))
+    )  # order 6 only
+    plan = SessionPlan(0, "x.csv", "asphalt", 20.0)
+    a = _session("asphalt", v)
+    b = simulate_session(plan, CFG, p, make_vehicle(CFG, p), exact_speed_mps=v)
+    assert a.label_ft == b.label_ft  # the braking is untouched
+    f, pa = _valid_psd(a, nperseg=1 << 14)
+    _, pb = _valid_psd(b, nperseg=1 << 14)
+    at = lambda hz: int(np.argmin(np.abs(f - hz)))  # noqa: E731
+    assert pb[at(6 * f0)] > 10 * pa[at(6 * f0)]  # a line where order 6 sits
+    np.testing.assert_allclose(pb[at(9 * f0)], pa[at(9 * f0)], rtol=0.05)  # and not at order 9

@@ -92,6 +92,11 @@ class TireParams:
     pitch_force_speed_exp: float = 0.5  # L: impact force grows with speed, sub-linearly
     pitch_pulse_m: float = 0.02  # L: width of one block-edge impact along the road
     rfv_n: float = 40.0  # first-harmonic radial force variation [typical uniformity specs]
+    # Higher harmonics of the radial force variation, N, of wheel orders 2, 3, ... (entry i is
+    # order i + 2): runout, stiffness variation and splices put force at every wheel order,
+    # not the first alone. None in the default car (L: first harmonic only); the profile
+    # src/brakedist/sim/profiles/real_cabin.toml sets them from two real recordings.
+    rfv_harmonics_n: tuple[float, ...] = ()
     contact_length_m: float = 0.12  # L: contact patch, envelopes road profile
     tread_block_m: float = 0.025  # L: envelopes texture (first-order spatial low-pass)
     texture_stiffness_n_m: float = 60_000.0  # L: local tread-texture contact stiffness

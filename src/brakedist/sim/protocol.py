@@ -62,6 +62,8 @@ class Vehicle:
 
     pitch_seq: np.ndarray
     tread_wear_m: float = 0.0  # worn off since new; read only by the speed channel
+    # Phases of the radial force variation's higher harmonics (``tire.rfv_harmonics_n``), rad.
+    rfv_phases: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def make_vehicle(cfg: ProtocolConfig, params: SimParams) -> Vehicle:
@@ -76,7 +78,15 @@ def make_vehicle(cfg: ProtocolConfig, params: SimParams) -> Vehicle:
     pitch_seq = tire.pitch_sequence(rng, params.tire.pitches, params.tire.pitch_ratios)
     # The tread wear from a stream of its own: the pitch sequence keeps its draws.
     wear_rng = np.random.default_rng(np.random.SeedSequence([car_seed, 4]))
-    return Vehicle(pitch_seq, speedometer.car_tread_wear(wear_rng, params.speedometer))
+    wear = speedometer.car_tread_wear(wear_rng, params.speedometer)
+    # The non-uniformity's phases from a stream of their own, drawn only where harmonics are
+    # set: the other draws, and the default car, are unchanged.
+    n_h = len(params.tire.rfv_harmonics_n)
+    phases = np.zeros(0)
+    if n_h:
+        rfv_rng = np.random.default_rng(np.random.SeedSequence([car_seed, 5]))
+        phases = rfv_rng.uniform(0.0, 2 * np.pi, n_h)
+    return Vehicle(pitch_seq, wear, phases)
 
 
 def session_seeds(cfg: ProtocolConfig, index: int) -> tuple[np.random.SeedSequence, ...]:
@@ -247,7 +257,7 @@ def simulate_session(
         fw = (
             tp.texture_stiffness_n_m * np.interp(xc, grid, tex_env)
             + tread_gain * tire.pitch_excitation(s, car.pitch_seq, circ, tp.pitch_pulse_m)
-            + tire.radial_force_variation(s, circ, tp.rfv_n)
+            + tire.radial_force_variation(s, circ, tp.rfv_n, tp.rfv_harmonics_n, car.rfv_phases)
         )
         corners[name] = vehicle.quarter_car_response(zr, fw, veh, fs)
 

@@ -58,12 +58,28 @@ def pitch_excitation(s: np.ndarray, seq: np.ndarray, circ_m: float, pulse_m: flo
     return pulse - mean
 
 
-def radial_force_variation(s: np.ndarray, circ_m: float, rfv_n: float) -> np.ndarray:
-    """First-harmonic radial force variation (tyre non-uniformity), N.
+def radial_force_variation(
+    s: np.ndarray,
+    circ_m: float,
+    rfv_n: float,
+    harmonics_n: tuple[float, ...] = (),
+    phases_rad: np.ndarray | tuple[float, ...] = (),
+) -> np.ndarray:
+    """Radial force variation (tyre and wheel non-uniformity), N: a Fourier series over one
+    revolution, as uniformity machines report it harmonic by harmonic.
+
+    ``rfv_n cos(2 pi s / C) + sum_k A_k cos(2 pi k s / C + phi_k)`` for k = 2, 3, ...
 
     Args:
         s: rolled distance of the wheel (including its phase), m.
         circ_m: circumference, m.
         rfv_n: first-harmonic amplitude, N.
+        harmonics_n: amplitudes A_k of wheel orders 2, 3, ... (entry i is order i + 2), N.
+        phases_rad: their phases phi_k, rad (one per amplitude).
     """
-    return rfv_n * np.cos(2 * np.pi * s / circ_m)
+    theta = 2 * np.pi * np.asarray(s) / circ_m
+    out = rfv_n * np.cos(theta)
+    for i, (amp, phi) in enumerate(zip(harmonics_n, phases_rad, strict=True)):
+        if amp:
+            out = out + amp * np.cos((i + 2) * theta + phi)
+    return out
