@@ -14,7 +14,7 @@ brake), the exact speed forced, the span from the start to 0.2 s before the brak
 analysed (the driver's wander, 0.2 % rms, included), all three axes' power summed. The real
 recordings are microphones (sound pressure); the simulator writes windshield acceleration.
 
-Usage: python benchmarks/diagnose_evidence.py [--real DIR] [--out FILE]
+Usage: python benchmarks/diagnose_evidence.py [--real DIR] [--out FILE] [--params FILE.toml ...]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -95,9 +96,21 @@ def main() -> None:
     ap.add_argument("--real", type=Path, default=REPO.parent / "shared" / "real")
     ap.add_argument("--seed", type=int, default=0, help="the simulated sessions' seed")
     ap.add_argument(
+        "--params",
+        type=Path,
+        action="append",
+        default=[],
+        help="a --params TOML file whose simulated sessions (asphalt) join the table as "
+        "'sim FILE-STEM' (repeatable)",
+    )
+    ap.add_argument(
         "--out", type=Path, default=REPO / "benchmarks" / "results" / "diagnose_evidence.json"
     )
     args = ap.parse_args()
+    variants = dict(VARIANTS)
+    for path in args.params:
+        tables = tomllib.loads(path.read_text())
+        variants[f"sim {path.stem}"] = ("asphalt", tables)
     result: dict = {
         "what": __doc__.split("\n\n")[1].replace("\n", " "),
         "df_floor_hz": DF_FLOOR_HZ,
@@ -116,7 +129,7 @@ def main() -> None:
             block["real"] = {"file": fname, "tyre": tyre, **_row(d)}
         else:
             block["real"] = {"file": fname, "skipped": f"not found under {args.real}"}
-        for name, (surface, tables) in VARIANTS.items():
+        for name, (surface, tables) in variants.items():
             row, secs = simulated(kmh / 3.6, surface, tables, args.seed)
             block[name] = row
             print(

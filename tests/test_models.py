@@ -107,6 +107,11 @@ def test_registry_errors():
         create_model("no_such_model")
     with pytest.raises(InputError, match="at least 512"):
         create_model("ordertrack", length=100)
+    # The tracker's shortest window is a duration (20 ms): 10 samples at 500 Hz, so the
+    # paper's 0.25 s at 500 Hz (126 samples) builds and 9 samples do not.
+    create_model("ordertrack", length=126, sample_rate=500.0)
+    with pytest.raises(InputError, match="at least 11 at 500 Hz"):
+        create_model("ordertrack", length=9, sample_rate=500.0)
     with pytest.raises(InputError, match="10000"):
         create_model("resnet2d", length=6288)
     with pytest.raises(InputError):

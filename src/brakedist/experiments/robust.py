@@ -1,18 +1,21 @@
-"""Where it breaks: the order tracker trained and tested under changed physics."""
+"""Where it breaks: the order tracker trained and tested under changed physics or rate."""
 
 from __future__ import annotations
 
 import shutil
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from rich.console import Console
 
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
+from brakedist.data.convert import import_dataset
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
+from brakedist.errors import InputError
 from brakedist.experiments.scoring import references_on
 from brakedist.experiments.speed import speed_rmse_mph
 from brakedist.models.contract import fit_windows
@@ -20,6 +23,7 @@ from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 from brakedist.sim.params import SimParams
+from brakedist.sim.profiles import profile_text
 
 LENGTH = PAPER_LENGTH
 
@@ -33,12 +37,24 @@ class RobustRow:
         toml: the parameter overrides.
         test_only: the change applies to the test sessions only (training sees the default).
         note: what it stands for.
+        sample_rate: the rate, Hz, the training and test sessions are resampled to (the
+            simulator's 25 kHz sessions, through ``brakedist import``'s resampler), with
+            windows of the same duration, ``PAPER_LENGTH * sample_rate / 25 kHz`` samples;
+            None: as simulated.
     """
+
+    @property
+    def length(self) -> int:
+        """Window length in samples at the row's rate (the paper's 0.25 s)."""
+        if self.sample_rate is None:
+            return LENGTH
+        return int(round(LENGTH * self.sample_rate / PAPER_SAMPLE_RATE))
 
     name: str
     toml: str
     test_only: bool
     note: str
+    sample_rate: float | None = None
 
 
 def _modes_toml(axes_scale: tuple[float, float, float]) -> str:
@@ -81,6 +97,28 @@ ROBUSTNESS: tuple[RobustRow, ...] = (
         "asphalt macrotexture falling as n^-2 over 10-400 cycle/m (a laser profile's "
         "shape) instead of flat over 20-2000, same rms",
     ),
+    RobustRow(
+        "real-cabin profile",
+        profile_text("real_cabin"),
+        False,
+        "tyre tones as strong per band as in a real in-cabin recording at 40 km/h "
+        "(docs/evidence.md): tread comb weakened (tread_gain 0.083 on both surfaces), "
+        "wheel orders 2-14 strengthened (radial force variation harmonics)",
+    ),
+    *(
+        RobustRow(
+            f"sample rate {label}",
+            "",
+            False,
+            f"the sessions resampled to {label} ({note}), windows of the same 0.25 s",
+            sample_rate=rate,
+        )
+        for rate, label, note in (
+            (5_000.0, "5 kHz", "a MEMS logger"),
+            (1_000.0, "1 kHz", "a low-cost MEMS logger"),
+            (500.0, "500 Hz", "a phone"),
+        )
+    ),
     RobustRow("tyre 60 pitches", "[tire]\npitches = 60\n", True, "another tyre at test time"),
     RobustRow("tyre 75 pitches", "[tire]\npitches = 75\n", True, "another tyre at test time"),
     RobustRow(
@@ -100,23 +138,27 @@ ROBUSTNESS: tuple[RobustRow, ...] = (
 
 @dataclass(frozen=True)
 class _Trained:
-    """A robustness training set, its windows, the tracker fitted on them, its folder."""
+    """A robustness training set's windows and the tracker fitted on them (or why none)."""
 
     ds: Dataset
     table: WindowTable
-    tracker: OrderTracker
-    folder: Path
+    tracker: OrderTracker | InputError
 
 
-def _train(folder: Path, cfg: ProtocolConfig, params) -> _Trained:
-    ds = load_dataset(simulate_dataset(folder, cfg, params, progress=False))
-    table = build_windows(ds, range(ds.n_sessions), LENGTH)
-    return _Trained(ds, table, fit_windows("ordertrack", ds, table), folder)
+def _train(folder: Path, length: int) -> _Trained:
+    ds = load_dataset(folder)
+    table = build_windows(ds, range(ds.n_sessions), length)
+    try:
+        return _Trained(ds, table, fit_windows("ordertrack", ds, table))
+    except InputError as err:
+        # The tracker refuses these windows (at 500 Hz its band is gone): the row has no
+        # tracker figures to set beside its references, and says why.
+        return _Trained(ds, table, err)
 
 
 def _score_row(row: RobustRow, tr: _Trained, dte: Dataset) -> dict:
     """The tracker and its references on a row's test set."""
-    tte = build_windows(dte, range(dte.n_sessions), LENGTH)
+    tte = build_windows(dte, range(dte.n_sessions), row.length)
     raw = tr.tracker.predict_details(gather(dte, tte))
     # The test set is one vehicle's windows: the vehicle check sees all of them.
     det, verdict = apply_vehicle_check(raw, tr.tracker.config)
@@ -145,7 +187,71 @@ def _score_row(row: RobustRow, tr: _Trained, dte: Dataset) -> dict:
         "fallback_fraction": float(np.mean(det["fallback"])),
         "ood_fraction": float(np.mean(det["ood"])),
         "vehicle_check": verdict,
+        "sample_rate_hz": dte.sample_rate,
+        "window_samples": row.length,
     }
+
+
+def _keys(row: RobustRow) -> tuple[tuple, tuple, tuple]:
+    """A row's training set, test set and fitted tracker, as keys they are shared under."""
+    train_physics = "" if row.test_only else row.toml
+    return ("tr", train_physics), ("te", row.toml), (train_physics, row.sample_rate)
+
+
+class _Sets:
+    """Simulated sets (by role and physics) and fitted trackers (by training physics and
+    rate), each made once and dropped after the last row that needs it: the baseline, every
+    test-time-only row and every sample-rate row share one training simulation."""
+
+    def __init__(self, tmp: Path, rows: tuple[RobustRow, ...], cfgs: dict[str, ProtocolConfig]):
+        self.tmp, self.cfgs = tmp, cfgs
+        self.last_use = {key: i for i, row in enumerate(rows) for key in _keys(row)}
+        self.simulated: dict[tuple, Path] = {}
+        self.fitted: dict[tuple, _Trained] = {}
+        self.made = 0
+
+    def simulate(self, key: tuple) -> Path:
+        if key not in self.simulated:
+            self.made += 1
+            toml = self.tmp / f"physics{self.made}.toml"
+            toml.write_text(key[1])
+            folder = self.tmp / f"{key[0]}{self.made}"
+            params = load_params(toml)
+            self.simulated[key] = simulate_dataset(
+                folder, self.cfgs[key[0]], params, progress=False
+            )
+        return self.simulated[key]
+
+    def at_rate(self, key: tuple, rate: float | None) -> Path:
+        """The simulated set, resampled as ``brakedist import`` does where a rate is given."""
+        folder = self.simulate(key)
+        if rate is None:
+            return folder
+        return import_dataset(folder, folder.with_name(f"{folder.name}@{rate:g}"), sample_rate=rate)
+
+    def trained(self, row: RobustRow) -> _Trained:
+        tr_key, _, fit_key = _keys(row)
+        if fit_key not in self.fitted:
+            folder = self.at_rate(tr_key, row.sample_rate)
+            self.fitted[fit_key] = _train(folder, row.length)
+            if row.sample_rate is not None:
+                shutil.rmtree(folder, ignore_errors=True)
+        return self.fitted[fit_key]
+
+    def test_set(self, row: RobustRow) -> Dataset:
+        folder = self.at_rate(_keys(row)[1], row.sample_rate)
+        dte = load_dataset(folder)
+        if row.sample_rate is not None:
+            shutil.rmtree(folder, ignore_errors=True)
+        return dte
+
+    def done(self, i: int, row: RobustRow) -> None:
+        tr_key, te_key, fit_key = _keys(row)
+        for key in (tr_key, te_key):
+            if self.last_use[key] == i and key in self.simulated:
+                shutil.rmtree(self.simulated.pop(key), ignore_errors=True)
+        if self.last_use[fit_key] == i:
+            self.fitted.pop(fit_key, None)
 
 
 def robustness(
@@ -155,11 +261,13 @@ def robustness(
     n_test_per_surface: int,
     seed: int,
     progress: bool = False,
+    skipped: list | None = None,
 ) -> list[dict]:
     """Train and test the order tracker under each perturbation, beside its references.
 
     Each row simulates a training set (``seed``, car ``seed``) and a test set of the same car
-    (seed ``seed + 500``), under the row's physics (the test set only, for ``test_only``).
+    (seed ``seed + 500``), under the row's physics (the test set only, for ``test_only``),
+    resampled to the row's ``sample_rate`` where it has one.
 
     Args:
         rows: the perturbations.
@@ -168,37 +276,41 @@ def robustness(
         n_test_per_surface: test sessions per surface.
         seed: seed of the training set and the car.
         progress: a log line per row.
+        skipped: where given, receives ``{name, note, reason}`` for each row whose tracker
+            cannot be fitted (a rate too low for its band); such a row is left out of the
+            returned table, whose rows all carry the tracker's figures.
 
     Returns:
         One dict per row: name, note, test_only, MAE of ordertrack (with the vehicle check
         over the row's test set, :mod:`brakedist.models.ordertrack.vehicle_check`) / per window
         (without it) / coarse only / nominal / oracle, the ratios, the speed RMSE, the
         surface accuracy, the fraction of windows on which the tracker fell back to its
-        coarse speed, and the vehicle check's verdict.
+        coarse speed, the vehicle check's verdict, the rate and window length, and the row's
+        wall time (with the simulation and fit it is the first row to need).
     """
 
     console = Console(stderr=True, quiet=not progress)
     out = []
     base = {**sim, "sessions_per_surface": n_train_per_surface}
-    train_cfg = ProtocolConfig(seed=seed, car_seed=seed, **base)
-    test_cfg = ProtocolConfig(
-        **{**base, "sessions_per_surface": n_test_per_surface}, seed=seed + 500, car_seed=seed
-    )
-    # Rows trained under the same physics (the baseline and every test-time-only row)
-    # share one training set and one fitted tracker: same seed, same parameters, same fit.
-    trained: dict[str, _Trained] = {}
+    cfgs = {
+        "tr": ProtocolConfig(seed=seed, car_seed=seed, **base),
+        "te": ProtocolConfig(
+            **{**base, "sessions_per_surface": n_test_per_surface}, seed=seed + 500, car_seed=seed
+        ),
+    }
     with tempfile.TemporaryDirectory(prefix="brakedist-robust-") as tmp:
-        tmp = Path(tmp)
+        sets = _Sets(Path(tmp), rows, cfgs)
         for i, row in enumerate(rows):
-            toml = tmp / f"row{i}.toml"
-            toml.write_text(row.toml)
-            changed = load_params(toml)
-            train_key = "" if row.test_only else row.toml
-            if train_key not in trained:
-                train_params = load_params() if row.test_only else changed
-                trained[train_key] = _train(tmp / f"tr{i}", train_cfg, train_params)
-            dte = load_dataset(simulate_dataset(tmp / f"te{i}", test_cfg, changed, progress=False))
-            rec = _score_row(row, trained[train_key], dte)
+            t0 = time.perf_counter()
+            tr = sets.trained(row)
+            if isinstance(tr.tracker, InputError):
+                console.log(f"robustness {row.name:22s} not fitted: {tr.tracker}")
+                if skipped is not None:
+                    skipped.append({"name": row.name, "note": row.note, "reason": str(tr.tracker)})
+                sets.done(i, row)
+                continue
+            rec = _score_row(row, tr, sets.test_set(row))
+            rec["seconds"] = round(time.perf_counter() - t0, 1)
             out.append(rec)
             mae = rec["mae_ft"]
             console.log(
@@ -206,8 +318,5 @@ def robustness(
                 f"nominal {mae['nominal_speed']:.2f}, oracle {mae['oracle']:.2f}"
                 + (" (vehicle check: refit)" if rec["vehicle_check"]["refit"] else "")
             )
-            # Keep the disk use small: only the shared training set outlives its row.
-            shutil.rmtree(tmp / f"te{i}", ignore_errors=True)
-            if train_key:
-                shutil.rmtree(trained.pop(train_key).folder, ignore_errors=True)
+            sets.done(i, row)
     return out

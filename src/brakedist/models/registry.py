@@ -20,6 +20,7 @@ torch: what measures a network (its parameters and multiply-adds) loads torch wh
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
@@ -143,7 +144,8 @@ def register_tracker(
         description: one line describing the model.
         needs: the metadata fields ``fit`` requires (``contract.META_FIELDS``).
         default_length: window length, samples, when a run names none.
-        min_length: the shortest window the model can read, samples.
+        min_length: the shortest window the model can read, samples at the paper's 25 kHz
+            (a duration: :func:`min_length_at` scales it with the windows' rate).
 
     Returns:
         The decorator, which returns the factory unchanged.
@@ -332,6 +334,17 @@ def default_length(name: str) -> int:
     return int(_entry(name).default_length)
 
 
+def min_length_at(e: _Entry, sample_rate: float) -> int:
+    """The shortest window, samples, model entry ``e`` reads at ``sample_rate``.
+
+    A network's is a count of samples (its pooling); a tracker's is a duration, periods of its
+    band's lowest frequency, given in samples at the paper's 25 kHz and scaled with the rate.
+    """
+    if e.kind != "tracker":
+        return e.min_length
+    return max(1, math.ceil(e.min_length * sample_rate / PAPER_SAMPLE_RATE - 1e-9))
+
+
 def check_length(name: str, length: int, sample_rate: float = PAPER_SAMPLE_RATE, **kw) -> None:
     """Raise InputError unless the model builds and runs on windows of ``length`` samples.
 
@@ -348,9 +361,11 @@ def check_length(name: str, length: int, sample_rate: float = PAPER_SAMPLE_RATE,
     if length < 1:
         raise InputError(f"window length must be positive, got {length}")
     e = _entry(name)
-    if length < e.min_length:
+    need = min_length_at(e, sample_rate)
+    if length < need:
         raise InputError(
-            f"model {name!r} cannot take windows of {length} samples (at least {e.min_length})"
+            f"model {name!r} cannot take windows of {length} samples (at least {need} at "
+            f"{sample_rate:g} Hz)"
         )
     if e.kind == "tracker":
         return

@@ -58,8 +58,9 @@ from brakedist.units import MPH
 
 __all__ = ["MIN_LENGTH", "MPH", "OrderTrackConfig", "OrderTracker"]
 
-#: The shortest window the tracker reads, samples: at 25 kHz, 512 samples hold three periods
-#: of the lowest frequency of the band the match is scored on (``band_hz``, 150 Hz).
+#: The shortest window the tracker reads, samples at 25 kHz: 512 samples hold three periods
+#: of the lowest frequency of the band the match is scored on (``band_hz``, 150 Hz). It is a
+#: duration (20 ms): at another rate the registry scales it (``registry.min_length_at``).
 MIN_LENGTH = 512
 
 
