@@ -36,7 +36,8 @@ def main() -> None:
         ap.error(f"unknown rows: {', '.join(sorted(unknown))}")
     rows = tuple(r for r in ROBUSTNESS if r.name in names)
     t0 = time.perf_counter()
-    out = robustness(rows, prof.sim, *prof.robust_sessions, seed=0, progress=True)
+    skipped: list = []
+    out = robustness(rows, prof.sim, *prof.robust_sessions, seed=0, progress=True, skipped=skipped)
     record = {
         "what": __doc__.split("\n\n")[0].replace("\n", " "),
         "profile": prof.name,
@@ -44,6 +45,7 @@ def main() -> None:
         "seed": 0,
         "total_s": round(time.perf_counter() - t0, 1),
         "rows": out,
+        "not_fitted": skipped,
     }
     write_result(args.out, record)
     print(f"wrote {args.out}")

@@ -608,3 +608,30 @@ def test_a_file_of_a_newer_version_is_refused_in_one_line(tmp_path):
     np.savez(tmp_path / "new.npz", meta=blob, **arrays)
     with pytest.raises(InputError, match="version 99"):
         OrderTracker.load(tmp_path / "new.npz")
+
+
+def test_band_keeps_every_searched_shift_on_the_grid():
+    # At 25 kHz the grid's margin covers every shift: the band is band_hz exactly. Where
+    # 0.45 fs cuts the grid (5 kHz), the band's top comes down so that the slowest searched
+    # speed still reads the template on the grid (before, every shift below the reference
+    # speed scored -1e6 there); at 500 Hz nothing is left and the fit says so.
+    from brakedist.models.ordertrack.config import OrderTrackConfig
+    from brakedist.models.ordertrack.fit import _bins, _grid, band_bins
+
+    cfg = OrderTrackConfig()
+    v_lo, v_hi = 0.75 * 15 * MPH, 1.2 * 25 * MPH
+    kr = (int(np.floor(_bins(cfg, v_lo))), int(np.ceil(_bins(cfg, v_hi))))
+    for fs in (25_000.0, 5_000.0, 1_000.0):
+        lo, hi = _grid(cfg, fs, v_lo, v_hi)
+        u = np.arange(np.log(lo), np.log(hi), cfg.du)
+        b0, b1 = band_bins(u, cfg, kr, fs)
+        assert b0 - kr[1] >= 0 and b1 - kr[0] <= u.size  # every shift reads T on the grid
+        assert np.exp(u[b0]) == pytest.approx(cfg.band_hz[0], rel=2e-3)
+        if fs == 25_000.0:
+            assert b1 == np.searchsorted(u, np.log(cfg.band_hz[1]))  # unchanged
+        else:
+            assert np.exp(u[b1 - 1]) < 0.3 * fs  # lowered under 0.45 fs x v_lo / v_ref
+    lo, hi = _grid(cfg, 500.0, v_lo, v_hi)
+    u = np.arange(np.log(lo), np.log(hi), cfg.du)
+    with pytest.raises(InputError, match=r"at least \d+ Hz"):
+        band_bins(u, cfg, kr, 500.0)

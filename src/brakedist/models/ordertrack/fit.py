@@ -57,6 +57,41 @@ def _bins(cfg: OrderTrackConfig, v: np.ndarray) -> np.ndarray:
     return np.log(np.asarray(v) / cfg.v_ref_mps) / cfg.du
 
 
+#: The narrowest band the match may be scored on, as a ratio of its edges (L: half an octave
+#: and more holds some tens of the comb's harmonics at the trained speeds).
+MIN_BAND_RATIO = 1.5
+
+
+def band_bins(u: np.ndarray, cfg: OrderTrackConfig, kr: tuple[int, int], sample_rate: float):
+    """Grid indices ``(b0, b1)`` of the band the match is scored on.
+
+    ``band_hz`` on the grid, with its top lowered where needed so that every searched shift
+    ``k`` in ``kr`` reads the template on the grid (the score reads ``T(u - k)`` over the band,
+    so ``b1 - kr[0]`` must not pass the grid's end). The grid's margin covers that wherever
+    0.45 fs is above it (25 kHz: the band is ``band_hz`` exactly); where 0.45 fs cuts the grid
+    (below about 18 kHz) the top comes down to what the slowest searched speed allows.
+
+    Args:
+        u: the log-frequency grid.
+        cfg: the tracker's settings.
+        kr: (lowest, highest) searched shift, bins.
+        sample_rate: Hz of the windows (named in the error).
+
+    Raises:
+        InputError: a band narrower than ``MIN_BAND_RATIO`` is left (the rate is too low).
+    """
+    b0 = int(np.searchsorted(u, np.log(cfg.band_hz[0])))
+    b1 = min(int(np.searchsorted(u, np.log(cfg.band_hz[1]))), u.size + kr[0])
+    if b1 - b0 < np.log(MIN_BAND_RATIO) / cfg.du:
+        top = float(np.exp(u[0] + (b1 - 1) * cfg.du)) if b1 > 0 else 0.0
+        need = sample_rate * MIN_BAND_RATIO * cfg.band_hz[0] / max(top, 1e-9)
+        raise InputError(
+            f"ordertrack at {sample_rate:g} Hz: band {cfg.band_hz[0]:g}-{top:.0f} Hz, under "
+            f"{MIN_BAND_RATIO:g}x; needs at least {need:.0f} Hz or a lower band_hz"
+        )
+    return b0, b1
+
+
 def fit_state(
     X: np.ndarray,
     y: np.ndarray,
@@ -107,11 +142,8 @@ def fit_state(
     lo, hi = _grid(cfg, sample_rate, v_lo, v_hi)
     S, feats = spectra(X, sample_rate, cfg, lo, hi)
     u = np.arange(np.log(lo), np.log(hi), cfg.du)
-    b = (
-        int(np.searchsorted(u, np.log(cfg.band_hz[0]))),
-        int(np.searchsorted(u, np.log(cfg.band_hz[1]))),
-    )
     kr = (int(np.floor(_bins(cfg, v_lo))), int(np.ceil(_bins(cfg, v_hi))))
+    b = band_bins(u, cfg, kr, sample_rate)
     ids, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
     w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
     v_sess = np.array([vnom[inv == i][0] for i in range(ids.size)])
