@@ -13,6 +13,16 @@ TINY_ROWS = 37500  # 1.5 s per session
 TINY_VALID = (5000, 30000)  # 1.0 s valid span
 
 
+def load_module(path: Path):
+    """A script of the repository (benchmarks/, docs/) imported as a module, by its path."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 @pytest.fixture(autouse=True)
 def _private_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
     """Point the session cache (and matplotlib's) at temp folders: never touch ~/.cache."""

@@ -3,9 +3,10 @@ every stored result says where it came from."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
+
+from conftest import load_module
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
@@ -13,15 +14,8 @@ PROVENANCE = {"commit", "date", "cpu", "python", "torch", "command"}
 CPU_FLAGS = {"avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
 
 
-def _module(path: Path):
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_the_cli_page_is_the_cli():
-    gen = _module(ROOT / "docs" / "gen_cli.py")
+    gen = load_module(ROOT / "docs" / "gen_cli.py")
     text = gen.render()
     assert (ROOT / "docs" / "cli.md").read_text() == text, "run python docs/gen_cli.py"
     for name in ("simulate", "train", "evaluate", "predict", "stream", "export", "calibrate"):
@@ -47,7 +41,7 @@ def test_every_result_file_says_where_it_came_from():
 
 
 def test_the_provenance_header_measures_this_machine(tmp_path):
-    prov = _module(BENCH / "_provenance.py")
+    prov = load_module(BENCH / "_provenance.py")
     out = prov.write_result(tmp_path / "r.json", {"figure": 1.5, "provenance": "stale"})
     rec = json.loads(out.read_text())
     assert list(rec) == ["provenance", "figure"] and rec["figure"] == 1.5

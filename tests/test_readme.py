@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import re
 from pathlib import Path
+
+from conftest import load_module
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 
 
-def _module(path: Path):
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_the_results_table_is_the_stored_results():
-    table = _module(ROOT / "benchmarks" / "readme_table.py")
+    table = load_module(ROOT / "benchmarks" / "readme_table.py")
     text = README.read_text()
     assert table.current(text) == table.render(), "run python benchmarks/readme_table.py"
     # every row's figures come from the stored file: the headline is there to the digit
