@@ -23,7 +23,7 @@ import numpy as np
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError, excerpt
-from brakedist.experiments.scoring import run_references, score, write_predictions
+from brakedist.experiments.scoring import run_metrics, run_references, score, write_predictions
 from brakedist.experiments.tracker_run import (
     check_tracker_spec,
     load_tracker_scorer,
@@ -169,18 +169,17 @@ def _train_run(
         return {}
     module, _ = load_checkpoint(result.best_checkpoint)
     pred = predict(module, gather(ds, split.test))
-    m = score(ds, split.test, pred)
-    m.update(
-        model=spec.model,
-        protocol=spec.protocol,
-        fold=spec.fold,
-        length=length,
+    m = run_metrics(
+        ds,
+        split.test,
+        pred,
+        spec,
+        length,
         best_val_mae_ft=result.best_val_mae,
         best_epoch=result.best_epoch,
         epochs_run=result.epochs_run,
         train_seconds=result.seconds,
         n_train_windows=len(train_table),
-        data=str(spec.dataset),
     )
     # metrics.json last: its presence marks a finished run (same_run).
     write_predictions(RunFolder(out).predictions_csv, ds, split.test, pred)

@@ -64,6 +64,31 @@ def score(ds: Dataset, table: WindowTable, pred: np.ndarray) -> dict:
     )
 
 
+def run_metrics(
+    ds: Dataset, table: WindowTable, pred: np.ndarray, spec: RunSpec, length: int, **extra
+) -> dict:
+    """A trained run's metrics.json body: its test windows' metrics and what the run is.
+
+    Args:
+        ds: the data set.
+        table: the run's test windows.
+        pred: predictions on them, ft.
+        spec: the run's spec.
+        length: the window length, samples.
+        **extra: what the model's kind adds (training time, epochs, fitted size, ...).
+    """
+    m = score(ds, table, pred)
+    m.update(
+        model=spec.model,
+        protocol=spec.protocol,
+        fold=spec.fold,
+        length=length,
+        data=str(spec.dataset),
+        **extra,
+    )
+    return m
+
+
 def reference_predictions(ds: Dataset, split: Split) -> dict[str, np.ndarray]:
     """The reference rows' predictions on the split's test windows.
 

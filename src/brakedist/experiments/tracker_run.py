@@ -21,7 +21,12 @@ import numpy as np
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import WindowTable, gather, union_tables
 from brakedist.errors import InputError
-from brakedist.experiments.scoring import reference_predictions, score, write_predictions
+from brakedist.experiments.scoring import (
+    reference_predictions,
+    run_metrics,
+    score,
+    write_predictions,
+)
 from brakedist.io import write_json
 from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack import OrderTracker
@@ -173,15 +178,14 @@ def train_tracker(
     seconds = time.perf_counter() - t0
     tracker.save(folder.ordertrack_npz)
     pred, speed = TrackerScorer(tracker).predict(ds, split.test)
-    m = score(ds, split.test, pred)
-    m.update(
-        model=spec.model,
-        protocol=spec.protocol,
-        fold=spec.fold,
-        length=length,
+    m = run_metrics(
+        ds,
+        split.test,
+        pred,
+        spec,
+        length,
         train_seconds=seconds,
         n_train_windows=len(train),
-        data=str(spec.dataset),
         speed_rmse_mph=speed_rmse_mph(ds, split.test, speed),
         **model_figures(tracker, length),
     )
