@@ -24,10 +24,10 @@ from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import Normalizer, WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError, excerpt
 from brakedist.experiments.scoring import run_metrics, run_references, score, write_predictions
+from brakedist.experiments.speed import speed_rmse_mph
 from brakedist.experiments.tracker_run import (
     check_tracker_spec,
     load_tracker_scorer,
-    speed_rmse_mph,
     train_tracker,
 )
 from brakedist.io import write_json

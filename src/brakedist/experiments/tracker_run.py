@@ -27,11 +27,11 @@ from brakedist.experiments.scoring import (
     score,
     write_predictions,
 )
+from brakedist.experiments.speed import speed_rmse_mph
 from brakedist.io import write_json
 from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.runfolder import RunFolder, RunSpec, same_run, split_for
-from brakedist.units import MPH
 
 #: TrainConfig overrides that mean nothing to a tracker (it has no epochs, optimiser or
 #: processes): a run that names one is refused rather than silently ignoring it.
@@ -104,20 +104,6 @@ def model_figures(tracker: OrderTracker, length: int) -> dict[str, Any]:
         "macs_per_window": tracker.macs_per_window(length),
         "torch_free": True,
     }
-
-
-def speed_rmse_mph(ds: Dataset, table: WindowTable, speed_mps: np.ndarray) -> float | None:
-    """RMSE of the speed read off each window against truth.csv, mph (None without it).
-
-    Args:
-        ds: the data set.
-        table: its windows.
-        speed_mps: (N,) the speed read off each window, m/s.
-    """
-    if not ds.truth or len(table) == 0:
-        return None
-    vt = np.array([ds.truth[ds.entries[s].file].speed_mps for s in table.session.tolist()])
-    return float(np.sqrt(np.mean((np.asarray(speed_mps) - vt) ** 2)) / MPH)
 
 
 def _check_surfaces(ds: Dataset, train: WindowTable, spec: RunSpec) -> None:
