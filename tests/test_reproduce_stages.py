@@ -11,7 +11,14 @@ import pytest
 from brakedist.errors import InputError
 from brakedist.experiments import reproduce as rep
 from brakedist.experiments.profiles import get_profile
-from brakedist.experiments.stages import Context, RowsResult, read_stage, save_stage
+from brakedist.experiments.stages import (
+    Context,
+    DataResult,
+    RowsResult,
+    check_selection,
+    read_stage,
+    save_stage,
+)
 from brakedist.results import ModelRow
 
 
@@ -58,10 +65,23 @@ def test_resume_after_a_stop_repeats_no_finished_stage(tmp_path, monkeypatch):
     assert ran == ["sweep", "references/paper"]  # data was read back
 
     ran.clear()
-    stop[0] = "linear/paper"
+    stop[0] = "linear/paper/fold0"
     with pytest.raises(_Stop):
         rep.reproduce(None, out, "quick", progress=False, report=False, resume=True)
-    assert ran == ["references/paper", "linear/paper"]  # data and sweep read back
+    assert ran == ["references/paper", "linear/paper/fold0"]  # data and sweep read back
+
+    # Stopped inside a model's row, after its first fold: the finished fold is not rerun.
+    ran.clear()
+    stop[0] = "linear/session/fold1"
+    with pytest.raises(_Stop):
+        rep.reproduce(None, out, "quick", progress=False, report=False, resume=True)
+    assert ran[0] == "linear/paper/fold0" and ran[-2:] == ["linear/session/fold0", stop[0]]
+    ran.clear()
+    stop[0] = "physnet/session"
+    with pytest.raises(_Stop):
+        rep.reproduce(None, out, "quick", progress=False, report=False, resume=True)
+    assert ran[:2] == ["linear/session/fold1", "linear/session"]
+    assert "linear/session/fold0" not in ran and "resnet1d/paper/fold0" not in ran
 
     # Without --resume every stage runs again.
     ran.clear()
@@ -79,13 +99,19 @@ def test_a_named_stage_whose_inputs_are_missing_says_so_before_any_work(tmp_path
     assert not (tmp_path / "q").exists()  # nothing was simulated or trained
 
 
-def test_the_profile_names_one_stage_per_model_and_protocol():
+def test_the_profile_names_a_stage_per_training_fold_and_one_per_row():
     names = [s.name for s in rep.stage_list(get_profile("quick"))]
     assert names[:3] == ["data", "sweep", "references/paper"]
     assert {"resnet1d/paper", "resnet2d/paper", "resnet1d/session", "ensemble/session"} <= set(
         names
     )
     assert names[-4:] == ["fresh", "intervals", "robustness", "report"]
+    # The paper profile: each network's row is five folds, each a stage of its own (on 2
+    # cores one fold of resnet1d at the paper's settings is ~10 min; the row ~1 h).
+    paper = {s.name: s for s in rep.stage_list(get_profile("paper"))}
+    folds = [f"resnet1d/session/fold{k}" for k in range(5)]
+    assert paper["resnet1d/session"].needs == tuple(folds)
+    assert all(paper[f].needs == ("data",) for f in folds)
     # Every stage needs only stages before it.
     seen: set[str] = set()
     for st in rep.stage_list(get_profile("default")):
@@ -110,3 +136,16 @@ def test_a_stage_reads_back_exactly_and_only_under_its_own_settings(tmp_path):
     got_sessions, got_pred = back.oof["linear"][0]
     assert got_sessions.tolist() == [4, 4, 9] and got_pred.tolist() == pred.tolist()
     assert read_stage(replace(ctx, seed=4), stage) is None  # another seed: run it again
+
+
+def test_naming_a_row_runs_its_folds_and_a_fold_runs_alone(tmp_path):
+    ctx = Context(out=tmp_path, prof=get_profile("paper"))
+    stages = rep.stage_list(ctx.prof)
+    with pytest.raises(InputError, match=r"stage resnet1d/paper/fold0 needs data, not finished"):
+        check_selection(stages, ["resnet1d/paper"], ctx)
+    data = next(s for s in stages if s.name == "data")
+    save_stage(ctx, data, DataResult(str(tmp_path / "data"), {}, {}))
+    chosen = check_selection(stages, ["resnet1d/paper"], ctx)
+    assert chosen == {"resnet1d/paper", *(f"resnet1d/paper/fold{k}" for k in range(5))}
+    # One fold (the paper's own single shuffle) runs on its own.
+    assert check_selection(stages, ["resnet2d/paper/fold0"], ctx) == {"resnet2d/paper/fold0"}

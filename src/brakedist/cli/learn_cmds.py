@@ -375,7 +375,8 @@ def reproduce_cmd(
         "--stages",
         help="Run only these stages, comma-separated (e.g. resnet1d/paper,resnet2d/paper); "
         "the stages they need must be finished in --out. Names: data, sweep, "
-        "references/PROTOCOL, MODEL/PROTOCOL, ensemble/PROTOCOL, fresh, intervals, "
+        "references/PROTOCOL, MODEL/PROTOCOL/foldK (one training fold), MODEL/PROTOCOL "
+        "(the row; naming it runs its folds), ensemble/PROTOCOL, fresh, intervals, "
         "robustness, report.",
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),

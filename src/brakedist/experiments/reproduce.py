@@ -4,8 +4,9 @@ both protocols, fresh sessions, intervals, robustness, one results table.
 It runs as stages (:func:`stage_list`), each a function from the results of the stages it
 needs to a typed result of its own, written under ``RUN/stages`` when it finishes
 (:mod:`brakedist.experiments.stages`): ``data``, ``sweep``, then per protocol
-``references/PROTOCOL`` (the references, MiniRocket, the order tracker), one stage per model
-``MODEL/PROTOCOL`` and ``ensemble/PROTOCOL``; then ``fresh``, ``intervals``,
+``references/PROTOCOL`` (the references, MiniRocket, the order tracker), per model one stage
+per training fold ``MODEL/PROTOCOL/foldK`` and its row ``MODEL/PROTOCOL``, and
+``ensemble/PROTOCOL``; then ``fresh``, ``intervals``,
 ``robustness`` and ``report``. ``resume=True`` reads a finished stage back instead of
 running it; ``stages=[...]`` runs a named subset.
 """
@@ -40,11 +41,12 @@ from brakedist.experiments.results import (
     results_markdown,
 )
 from brakedist.experiments.robust import ROBUSTNESS, robustness
-from brakedist.experiments.rows import ensemble_rows, model_rows, reference_rows
+from brakedist.experiments.rows import ensemble_rows, model_fold, model_rows, reference_rows
 from brakedist.experiments.stages import (
     PROTOCOLS,
     Context,
     DataResult,
+    FoldResult,
     FreshResult,
     IntervalsResult,
     Oof,
@@ -107,11 +109,33 @@ def _rows_stage(protocol: str) -> Callable[[Context, dict[str, Any]], RowsResult
     return run
 
 
-def _model_stage(plan: ModelPlan, protocol: str) -> Callable[[Context, dict[str, Any]], RowsResult]:
-    def run(ctx: Context, done: dict[str, Any]) -> RowsResult:
-        return model_rows(ctx, done["data"], plan, protocol)
+def _fold_stage(
+    plan: ModelPlan, protocol: str, fold: int
+) -> Callable[[Context, dict[str, Any]], FoldResult]:
+    def run(ctx: Context, done: dict[str, Any]) -> FoldResult:
+        return model_fold(ctx, done["data"], plan, protocol, fold)
 
     return run
+
+
+def _model_stage(plan: ModelPlan, protocol: str) -> Callable[[Context, dict[str, Any]], RowsResult]:
+    def run(ctx: Context, done: dict[str, Any]) -> RowsResult:
+        return model_rows(
+            ctx, plan, protocol, [r for r in done.values() if isinstance(r, FoldResult)]
+        )
+
+    return run
+
+
+def _model_stages(plan: ModelPlan, protocol: str, folds: Sequence[int]) -> list[Stage]:
+    """One stage per training fold (each resumable on its own), then the row from them."""
+    name = f"{plan.name}/{protocol}"
+    stages = [
+        Stage(f"{name}/fold{f}", ("data",), _fold_stage(plan, protocol, f), FoldResult)
+        for f in folds
+    ]
+    row_needs = tuple(s.name for s in stages)
+    return [*stages, Stage(name, row_needs, _model_stage(plan, protocol), RowsResult)]
 
 
 def _ensemble_stage(protocol: str) -> Callable[[Context, dict[str, Any]], RowsResult]:
@@ -189,17 +213,14 @@ def stage_list(prof: Profile) -> list[Stage]:
     ]
     for protocol in PROTOCOLS:
         stages.append(Stage(f"references/{protocol}", ("data",), _rows_stage(protocol), RowsResult))
+        folds = prof.paper_folds if protocol == "paper" else prof.session_folds
         for plan in prof.models:
-            stages.append(
-                Stage(
-                    f"{plan.name}/{protocol}", ("data",), _model_stage(plan, protocol), RowsResult
-                )
-            )
+            stages += _model_stages(plan, protocol, folds)
         ours = tuple(f"{p.name}/{protocol}" for p in prof.models if p.kind == "ours")
         stages.append(
             Stage(f"ensemble/{protocol}", ("data", *ours), _ensemble_stage(protocol), RowsResult)
         )
-    rows = tuple(s.name for s in stages[2:])
+    rows = tuple(s.name for s in stages[2:] if s.result is RowsResult)
     session = tuple(n for n in rows if n.endswith("/session"))
     if prof.fresh_sessions_per_surface and prof.session_folds:
         models = tuple(f"{p.name}/session" for p in prof.models)

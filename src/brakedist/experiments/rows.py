@@ -1,7 +1,8 @@
 """The results table's model rows, one protocol at a time: what the row stages compute.
 
 ``reference_rows``: the references, MiniRocket and the order tracker, which fit in seconds;
-``model_rows``: one model's training runs over the protocol's folds; ``ensemble_rows``: the
+``model_fold``: one model's training run on one fold; ``model_rows``: its row over the
+protocol's folds; ``ensemble_rows``: the
 mean of our models' predictions.
 """
 
@@ -24,7 +25,7 @@ from brakedist.experiments.results import FUSION_NOTE, ORDERTRACK_NOTE, REFERENC
 from brakedist.experiments.runs import train_run
 from brakedist.experiments.scoring import reference_predictions, score
 from brakedist.experiments.speed import fusion_predict, speed_rmse_mph
-from brakedist.experiments.stages import Context, DataResult, Oof, RowsResult
+from brakedist.experiments.stages import Context, DataResult, FoldResult, Oof, RowsResult
 from brakedist.models.contract import fit_windows
 from brakedist.results import ModelRow, from_plain
 
@@ -129,38 +130,50 @@ def _plan_note(plan: ModelPlan) -> str:
     return note
 
 
-def model_rows(ctx: Context, data: DataResult, plan: ModelPlan, protocol: str) -> RowsResult:
-    """One model's row of one protocol: a training run per fold (and per extra seed)."""
+def model_fold(
+    ctx: Context, data: DataResult, plan: ModelPlan, protocol: str, fold: int
+) -> FoldResult:
+    """One fold of a model's row: its training run (and one per extra seed), scored."""
     t = time.time()
     ds = ctx.dataset(data)
-    fold_metrics, oof = [], {}
+    spec = ctx.spec(data.data, protocol, fold, plan)
+    fold_dir = ctx.folder.run(plan.name, protocol, fold)
+    runs = [(spec, fold_dir.path)] + [
+        (
+            replace(spec, overrides={**spec.overrides, "seed": extra}),
+            fold_dir.seed_member(extra).path,
+        )
+        for extra in plan.ensemble_seeds
+    ]
+    metrics: dict = {}
     train_s, reused = 0.0, 0
-    for fold in ctx.folds(protocol):
-        spec = ctx.spec(data.data, protocol, fold, plan)
-        fold_dir = ctx.folder.run(plan.name, protocol, fold)
-        runs = [(spec, fold_dir.path)] + [
-            (
-                replace(spec, overrides={**spec.overrides, "seed": extra}),
-                fold_dir.seed_member(extra).path,
-            )
-            for extra in plan.ensemble_seeds
-        ]
-        for i, (s, path) in enumerate(runs):
-            m = train_run(s, path, ds=ds, progress=False, reuse=ctx.resume)
-            train_s += float(m.get("train_seconds", 0.0))
-            reused += bool(m.pop("reused", False))
-            if i == 0:
-                fold_metrics.append(m)
-        got = read_oof(ds, fold_dir.predictions_csv)
-        if protocol == "session" and got is not None:
-            oof.setdefault(plan.name, {})[fold] = got
-    row = model_row(plan.name, plan.kind, protocol, fold_metrics, _plan_note(plan))
-    row["seconds"] = time.time() - t
+    for i, (s, path) in enumerate(runs):
+        m = train_run(s, path, ds=ds, progress=False, reuse=ctx.resume)
+        train_s += float(m.get("train_seconds", 0.0))
+        reused += bool(m.pop("reused", False))
+        if i == 0:
+            metrics = m
+    oof: Oof = {}
+    got = read_oof(ds, fold_dir.predictions_csv)
+    if protocol == "session" and got is not None:
+        oof[plan.name] = {fold: got}
+    return FoldResult(metrics, time.time() - t, train_s, reused, oof)
+
+
+def model_rows(ctx: Context, plan: ModelPlan, protocol: str, folds: list[FoldResult]) -> RowsResult:
+    """One model's row of one protocol, from its fold stages' results."""
+    oof: Oof = {}
+    for got in folds:
+        for name, by_fold in got.oof.items():
+            oof.setdefault(name, {}).update(by_fold)
+    row = model_row(plan.name, plan.kind, protocol, [f.metrics for f in folds], _plan_note(plan))
+    row["seconds"] = float(sum(f.seconds for f in folds))
     ctx.console.log(
         f"{protocol:7s} {plan.name:13s} MAE {row['mae_ft_mean']:.2f} "
         f"+- {row['mae_ft_std']:.2f} ft ({row['seconds']:.0f} s)"
     )
-    return RowsResult(_typed([row]), row["seconds"], train_s, reused, oof)
+    train_s = float(sum(f.train_s for f in folds))
+    return RowsResult(_typed([row]), row["seconds"], train_s, sum(f.reused for f in folds), oof)
 
 
 def _members(ctx: Context, protocol: str, fold: int, plans: list[ModelPlan]) -> list:

@@ -67,6 +67,18 @@ class RowsResult:
 
 
 @dataclass
+class FoldResult:
+    """One model's training run(s) on one fold: its test metrics, and (session protocol)
+    its out-of-fold predictions."""
+
+    metrics: dict[str, Any]
+    seconds: float
+    train_s: float = 0.0
+    reused: int = 0
+    oof: Oof = field(default_factory=dict)  # in NAME.npz, not the JSON
+
+
+@dataclass
 class FreshResult:
     """The fresh-sessions rows, and the predictions they were scored from."""
 
@@ -255,7 +267,7 @@ def read_stage(ctx: Context, stage: Stage) -> Any | None:
         return None
     result = from_plain(stage.result, saved.get("result"), str(path))
     npz = _npz(ctx, stage.name)
-    if isinstance(result, RowsResult) and npz.is_file():
+    if isinstance(result, (RowsResult, FoldResult)) and npz.is_file():
         result.oof = _read_oof(npz)
     if isinstance(result, FreshResult) and npz.is_file():
         result.predictions = FreshPredictions.load(npz)
@@ -269,8 +281,13 @@ def check_selection(stages: Sequence[Stage], only: Sequence[str] | None, ctx: Co
         return set(names)
     unknown = [n for n in only if n not in names]
     if unknown:
-        raise InputError(f"unknown stage {unknown[0]!r}; the stages: {', '.join(names)}")
-    chosen = set(only)
+        rows = [n for n in names if "/fold" not in n]
+        raise InputError(
+            f"unknown stage {unknown[0]!r}; the stages: {', '.join(rows)} "
+            "(and MODEL/PROTOCOL/foldK, one training fold of a model's row)"
+        )
+    # A model's row names its fold stages too: ``resnet1d/paper`` runs ``resnet1d/paper/fold0``...
+    chosen = set(only) | {n for n in names if any(n.startswith(f"{o}/") for o in only)}
     ready = {s.name for s in stages if s.name not in chosen and read_stage(ctx, s) is not None}
     for s in stages:
         if s.name in chosen:
