@@ -11,6 +11,7 @@ import pytest
 from brakedist.errors import InputError
 from brakedist.experiments import reproduce as rep
 from brakedist.experiments.profiles import get_profile
+from brakedist.experiments.rows import _plan_note
 from brakedist.experiments.stages import (
     Context,
     DataResult,
@@ -149,3 +150,14 @@ def test_naming_a_row_runs_its_folds_and_a_fold_runs_alone(tmp_path):
     assert chosen == {"resnet1d/paper", *(f"resnet1d/paper/fold{k}" for k in range(5))}
     # One fold (the paper's own single shuffle) runs on its own.
     assert check_selection(stages, ["resnet2d/paper/fold0"], ctx) == {"resnet2d/paper/fold0"}
+
+
+def test_a_model_trained_under_one_protocol_has_no_stage_or_input_under_the_other():
+    names = {s.name: s for s in rep.stage_list(get_profile("default"))}
+    assert "resnet2d/paper" in names and "resnet2d/paper/fold0" in names
+    assert not any(n.startswith("resnet2d/session") for n in names)
+    assert "resnet2d/session" not in names["fresh"].needs
+    assert "resnet1d/session" in names["fresh"].needs
+    # The row's note says so in results.md.
+    plan = next(p for p in get_profile("default").models if p.name == "resnet2d")
+    assert "under the paper protocol only" in _plan_note(plan)

@@ -205,6 +205,8 @@ def _network_rows(scores: _Scores, fold: int, req: FreshRequest, fresh: _FreshSe
     """Every trained network of one fold that reads the paper's length, and our ensemble."""
     members = []
     for plan in req.prof.models:
+        if "session" not in plan.protocols:
+            continue  # not trained under the session protocol in this profile
         fold_dir = ReproductionFolder(req.out).run(plan.name, "session", fold)
         module, meta = load_checkpoint(fold_dir.best_ckpt)
         if int(meta.get("length", 0)) != LENGTH:

@@ -23,6 +23,9 @@ class ModelPlan:
     # Extra training seeds (same split) whose runs join ``ours_ensemble`` only; the
     # model's own row is always the single run with the profile's seed.
     ensemble_seeds: tuple[int, ...] = ()
+    # The protocols this profile trains it under (its rows; the fresh set scores the
+    # session protocol's fold models).
+    protocols: tuple[str, ...] = ("paper", "session")
 
 
 @dataclass(frozen=True)
@@ -110,11 +113,15 @@ def _profiles() -> dict[str, Profile]:
             models=(
                 ModelPlan("linear", "baseline", "default", {"epochs": 20}),
                 ModelPlan("resnet1d", "paper", "default", {"epochs": 8}, 400),
-                ModelPlan("resnet2d", "paper", "default", {"epochs": 8}),
+                # The paper protocol only: its five session folds were 28 of the 53 min
+                # an AVX2-only CPU took (fp32); the paper profile trains them.
+                ModelPlan("resnet2d", "paper", "default", {"epochs": 8}, protocols=("paper",)),
                 *ours_one,
             ),
-            note="CPU budget (goal 25 min on 2 cores): resnet1d gets 8 epochs on 400 windows, "
-            "resnet2d 8 epochs on all windows (bf16 where the CPU has it); ours train fully",
+            note="CPU budget (goal 25 min on 2 cores): resnet1d gets 8 epochs on at most 400 "
+            "training windows, resnet2d 8 epochs on all windows under the paper protocol only "
+            "(its session folds are the paper profile's), precision as --precision auto "
+            "chooses for this CPU; ours train fully",
             fresh_peer_folds=2,
         ),
         "paper": Profile(

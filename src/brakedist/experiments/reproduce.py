@@ -214,16 +214,17 @@ def stage_list(prof: Profile) -> list[Stage]:
     for protocol in PROTOCOLS:
         stages.append(Stage(f"references/{protocol}", ("data",), _rows_stage(protocol), RowsResult))
         folds = prof.paper_folds if protocol == "paper" else prof.session_folds
-        for plan in prof.models:
+        plans = [p for p in prof.models if protocol in p.protocols]
+        for plan in plans:
             stages += _model_stages(plan, protocol, folds)
-        ours = tuple(f"{p.name}/{protocol}" for p in prof.models if p.kind == "ours")
+        ours = tuple(f"{p.name}/{protocol}" for p in plans if p.kind == "ours")
         stages.append(
             Stage(f"ensemble/{protocol}", ("data", *ours), _ensemble_stage(protocol), RowsResult)
         )
     rows = tuple(s.name for s in stages[2:] if s.result is RowsResult)
     session = tuple(n for n in rows if n.endswith("/session"))
     if prof.fresh_sessions_per_surface and prof.session_folds:
-        models = tuple(f"{p.name}/session" for p in prof.models)
+        models = tuple(f"{p.name}/session" for p in prof.models if "session" in p.protocols)
         stages.append(
             Stage("fresh", ("data", "references/session", *models), fresh_stage, FreshResult)
         )

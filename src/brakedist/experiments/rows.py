@@ -127,6 +127,8 @@ def _plan_note(plan: ModelPlan) -> str:
         note += f", {plan.overrides}"
     if plan.max_train_windows:
         note += f", at most {plan.max_train_windows} training windows"
+    if len(plan.protocols) == 1:
+        note += f"; trained under the {plan.protocols[0]} protocol only in this profile"
     return note
 
 
@@ -193,7 +195,7 @@ def ensemble_rows(ctx: Context, data: DataResult, protocol: str) -> RowsResult:
     """
     t = time.time()
     ds = ctx.dataset(data)
-    plans = [p for p in ctx.prof.models if p.kind == "ours"]
+    plans = [p for p in ctx.prof.models if p.kind == "ours" and protocol in p.protocols]
     by_file = {e.file: i for i, e in enumerate(ds.entries)}
     scored, oof = [], {}
     for fold in ctx.folds(protocol) if plans else ():
