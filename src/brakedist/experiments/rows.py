@@ -168,7 +168,11 @@ def model_rows(ctx: Context, plan: ModelPlan, protocol: str, folds: list[FoldRes
     for got in folds:
         for name, by_fold in got.oof.items():
             oof.setdefault(name, {}).update(by_fold)
-    row = model_row(plan.name, plan.kind, protocol, [f.metrics for f in folds], _plan_note(plan))
+    note = _plan_note(plan)
+    precisions = sorted({str(f.metrics["precision"]) for f in folds if f.metrics.get("precision")})
+    if precisions:
+        note += f"; precision {', '.join(precisions)}"
+    row = model_row(plan.name, plan.kind, protocol, [f.metrics for f in folds], note)
     row["seconds"] = float(sum(f.seconds for f in folds))
     ctx.console.log(
         f"{protocol:7s} {plan.name:13s} MAE {row['mae_ft_mean']:.2f} "

@@ -167,7 +167,7 @@ def _train_run(
     )
     if not main:
         return {}
-    module, _ = load_checkpoint(result.best_checkpoint)
+    module, ckpt_meta = load_checkpoint(result.best_checkpoint)
     pred = predict(module, gather(ds, split.test))
     m = run_metrics(
         ds,
@@ -180,6 +180,7 @@ def _train_run(
         epochs_run=result.epochs_run,
         train_seconds=result.seconds,
         n_train_windows=len(train_table),
+        precision=ckpt_meta.get("train_config", {}).get("precision"),  # as trained, not "auto"
     )
     # metrics.json last: its presence marks a finished run (same_run).
     write_predictions(RunFolder(out).predictions_csv, ds, split.test, pred)
