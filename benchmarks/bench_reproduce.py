@@ -4,7 +4,7 @@ Runs the reproduction (simulating the default data set unless ``--data`` is give
 writes benchmarks/results/reproduce_<profile>_<cpu>.json (``<cpu>``: ``amx``, ``avx2``, ...;
 ``--estimate``: reproduce_paper_estimate.json) with the stage timings that
 ``reproduce`` records itself, the machine, and whether the profile's goal is met
-(default: within 20 minutes on 2 cores; quick: within 2 minutes; paper: no goal on a
+(default: within 25 minutes on 2 cores; quick: within 2 minutes; paper: no goal on a
 CPU, it is meant for a GPU). ``--existing RUN`` reads the timings of a run already made
 instead of running again (same measurement, recorded by the run itself).
 
@@ -33,6 +33,7 @@ from _provenance import RESULTS, cpu_tag, write_result
 
 from brakedist.runfolder import ReproductionFolder
 
+ROW_KEYS = ("protocol", "model", "kind", "n_folds", "mae_ft_mean", "mae_ft_std", "note", "seconds")
 GOALS_S = {"quick": 120.0, "default": 1500.0}  # the default profile's goal: 25 min on 2 cores
 
 
@@ -43,6 +44,7 @@ def main() -> None:
     ap.add_argument("--existing", type=Path, default=None, help="read timings of this run")
     ap.add_argument("--out", type=Path, default=None, help="JSON to write")
     ap.add_argument("--estimate", action="store_true", help="one epoch per run, extrapolated")
+    ap.add_argument("--note", default="", help="how it was run (load, fresh clone, install time)")
     args = ap.parse_args()
 
     if args.estimate:
@@ -90,6 +92,10 @@ def main() -> None:
         # the fresh-session table (every model on sessions no choice was made on): the
         # README's results table is generated from it (benchmarks/readme_table.py)
         "fresh": results.get("fresh"),
+        # every row, as results.md has it: what was trained (the note names preset, epochs,
+        # window budget, protocols and precision) and its error over folds
+        "rows": [{k: r.get(k) for k in ROW_KEYS} for r in results.get("rows", [])],
+        "note": args.note,
     }
     out = args.out or RESULTS / f"reproduce_{args.profile}_{cpu_tag()}.json"
     write_result(out, record)
@@ -160,6 +166,8 @@ def estimate(profile: str, data: Path | None) -> dict:
         for plan in prof.models:
             epochs = TrainConfig.from_preset(plan.preset, **plan.overrides).epochs
             for protocol, folds in (("paper", prof.paper_folds), ("session", prof.session_folds)):
+                if protocol not in plan.protocols:
+                    continue
                 s, once = one_epoch(
                     plan.name, protocol, None, plan.preset, plan.overrides, plan.max_train_windows
                 )
