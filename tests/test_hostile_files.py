@@ -109,27 +109,33 @@ def _link4(d: bytes, block: int, index: int, value: int) -> bytes:
     return bytes(b)
 
 
+def _last_channel(d: bytes, cns: list[int]) -> int:
+    """The channel whose next link is 0: the end of the chain."""
+    return next(c for c in cns if struct.unpack_from("<Q", d, c + 24)[0] == 0)
+
+
+#: One link rewired: the case -> (block, link index, target), from the file's bytes and
+#: the offsets of its data group, channel group and channels.
+_MDF4_LINKS = {
+    # the channel chain's last link back to its start
+    "cn-next-to-first": lambda d, dg, cg, cns: (_last_channel(d, cns), 0, cns[0]),
+    "cn-self": lambda d, dg, cg, cns: (cns[1], 0, cns[1]),
+    "cn-composition-self": lambda d, dg, cg, cns: (cns[1], 1, cns[1]),
+    "dg-self": lambda d, dg, cg, cns: (dg, 0, dg),
+    # a channel group's next link onto its data group
+    "cg-next-to-dg": lambda d, dg, cg, cns: (cg, 0, dg),
+    "hd-to-hd": lambda d, dg, cg, cns: (64, 0, 64),
+    "link-past-end": lambda d, dg, cg, cns: (cns[1], 0, 10**12),
+    "link-mid-block": lambda d, dg, cg, cns: (cns[1], 0, cns[1] + 3),
+}
+
+
 def _mdf4_case(kind: str) -> bytes:
     d = _mdf_bytes("4.10")
     blocks = _mdf4_blocks(d)
     dg, cg, cns = blocks[b"DG"][0], blocks[b"CG"][0], blocks[b"CN"]
-    if kind == "cn-next-to-first":  # the channel chain's last link back to its start
-        last = next(c for c in cns if struct.unpack_from("<Q", d, c + 24)[0] == 0)
-        return _link4(d, last, 0, cns[0])
-    if kind == "cn-self":
-        return _link4(d, cns[1], 0, cns[1])
-    if kind == "cn-composition-self":
-        return _link4(d, cns[1], 1, cns[1])
-    if kind == "dg-self":
-        return _link4(d, dg, 0, dg)
-    if kind == "cg-next-to-dg":  # a channel group's next link onto its data group
-        return _link4(d, cg, 0, dg)
-    if kind == "hd-to-hd":
-        return _link4(d, 64, 0, 64)
-    if kind == "link-past-end":
-        return _link4(d, cns[1], 0, 10**12)
-    if kind == "link-mid-block":
-        return _link4(d, cns[1], 0, cns[1] + 3)
+    if kind in _MDF4_LINKS:
+        return _link4(d, *_MDF4_LINKS[kind](d, dg, cg, cns))
     if kind == "cycle-count":  # 2**40 records in a file of a few kB
         b = bytearray(d)
         n_links = struct.unpack_from("<Q", d, cg + 16)[0]
@@ -355,67 +361,71 @@ def _write(path: Path, meta: dict | bytes, arrays: dict[str, np.ndarray]) -> Pat
     return path
 
 
+def _flip_bits(data: bytes) -> bytes:
+    b = bytearray(data)
+    for i in np.random.default_rng(1).choice(len(b), 40, replace=False):
+        b[i] ^= 0x20
+    return bytes(b)
+
+
+#: Damage to the file's bytes: the case -> the bytes written instead.
+_BYTE_DAMAGE = {
+    "empty": lambda data: b"",
+    "truncated": lambda data: data[: len(data) // 2],
+    "truncated-head": lambda data: data[:100],
+    "bit-flipped": _flip_bits,
+    "not-a-zip": lambda data: b"\x93NUMPY" + b"\x00" * 200,
+}
+#: A field of the file's meta replaced: the case -> (field, value).
+_BAD_META = {
+    "nested-config": ("config", json.loads("[" * 50 + "1" + "]" * 50)),
+    "surfaces-duplicate": ("surfaces", ["asphalt", "asphalt"]),
+}
+#: A setting replaced in the meta's config: the case -> (setting, value).
+_BAD_SETTINGS = {
+    "setting-string": ("nsig", "3"),
+    "setting-list": ("v_ref_mps", [8.9]),
+    "setting-bool-as-number": ("shared_lag", 1),
+    "setting-float-count": ("coarse_k", 2.5),
+    "band-reversed": ("band_hz", [3000.0, 150.0]),
+    "negative-reference-speed": ("v_ref_mps", -8.9),
+    "unknown-setting": ("exploit", 1),
+}
+#: State arrays replaced: the case -> the new arrays, from the file's.
+_BAD_ARRAYS = {
+    "empty-templates": lambda a: {"templates": np.zeros((2, 3, 0), np.float32)},
+    "empty-features": lambda a: {
+        "feat_mean": np.zeros(0),
+        "feat_scale": np.zeros(0),
+        "surf_coef": np.zeros((2, 0)),
+    },
+    "empty-neighbours": lambda a: {
+        "coarse_feats": np.zeros((0, 144), np.float32),
+        "coarse_logv": np.zeros(0),
+    },
+    "negative-distance-term": lambda a: {"dist_coef": -np.abs(a["dist_coef"])},
+    "zero-feature-scale": lambda a: {"feat_scale": np.zeros_like(a["feat_scale"])},
+    "float-shift-range": lambda a: {"shift_range": a["shift_range"].astype(float)},
+    "float-use-coarse": lambda a: {"use_coarse": a["use_coarse"].astype(float)},
+    "shift-range-overflow": lambda a: {"shift_range": np.array([-(2**63), 2**63 - 1])},
+}
+
+
 def _damaged(src: Path, dest: Path, case: str) -> Path:
-    data = src.read_bytes()
-    if case == "empty":
-        dest.write_bytes(b"")
-        return dest
-    if case == "truncated":
-        dest.write_bytes(data[: len(data) // 2])
-        return dest
-    if case == "truncated-head":
-        dest.write_bytes(data[:100])
-        return dest
-    if case == "bit-flipped":
-        b = bytearray(data)
-        for i in np.random.default_rng(1).choice(len(b), 40, replace=False):
-            b[i] ^= 0x20
-        dest.write_bytes(bytes(b))
-        return dest
-    if case == "not-a-zip":
-        dest.write_bytes(b"\x93NUMPY" + b"\x00" * 200)
+    if case in _BYTE_DAMAGE:
+        dest.write_bytes(_BYTE_DAMAGE[case](src.read_bytes()))
         return dest
     meta, a = _arrays(src)
-    cfg = meta["config"]
     if case == "nested-json":
         return _write(dest, b"[" * 100_000 + b"]" * 100_000, a)
-    if case == "nested-config":
-        meta["config"] = json.loads("[" * 50 + "1" + "]" * 50)
-    elif case == "setting-string":
-        cfg["nsig"] = "3"
-    elif case == "setting-list":
-        cfg["v_ref_mps"] = [8.9]
-    elif case == "setting-bool-as-number":
-        cfg["shared_lag"] = 1
-    elif case == "setting-float-count":
-        cfg["coarse_k"] = 2.5
-    elif case == "band-reversed":
-        cfg["band_hz"] = [3000.0, 150.0]
-    elif case == "negative-reference-speed":
-        cfg["v_ref_mps"] = -8.9
-    elif case == "unknown-setting":
-        cfg["exploit"] = 1
-    elif case == "empty-templates":
-        a["templates"] = np.zeros((2, 3, 0), np.float32)
-    elif case == "empty-features":
-        a["feat_mean"] = np.zeros(0)
-        a["feat_scale"] = np.zeros(0)
-        a["surf_coef"] = np.zeros((2, 0))
-    elif case == "empty-neighbours":
-        a["coarse_feats"] = np.zeros((0, 144), np.float32)
-        a["coarse_logv"] = np.zeros(0)
-    elif case == "negative-distance-term":
-        a["dist_coef"] = -np.abs(a["dist_coef"])
-    elif case == "zero-feature-scale":
-        a["feat_scale"] = np.zeros_like(a["feat_scale"])
-    elif case == "float-shift-range":
-        a["shift_range"] = a["shift_range"].astype(float)
-    elif case == "float-use-coarse":
-        a["use_coarse"] = a["use_coarse"].astype(float)
-    elif case == "shift-range-overflow":
-        a["shift_range"] = np.array([-(2**63), 2**63 - 1])
-    elif case == "surfaces-duplicate":
-        meta["surfaces"] = ["asphalt", "asphalt"]
+    if case in _BAD_META:
+        field, value = _BAD_META[case]
+        meta[field] = value
+    elif case in _BAD_SETTINGS:
+        setting, value = _BAD_SETTINGS[case]
+        meta["config"][setting] = value
+    elif case in _BAD_ARRAYS:
+        a.update(_BAD_ARRAYS[case](a))
     else:
         raise AssertionError(case)
     return _write(dest, meta, a)

@@ -144,6 +144,70 @@ def stream(lines, pred=None, **kw) -> tuple[list[dict], dict, str]:
 # ---- crafted ONNX models ----------------------------------------------------------------
 
 
+def _graph_input(kind: str, length: int, onnx) -> tuple[int, list, list, str]:
+    """The input's type and shape, and the nodes that bring it to a float (batch, 3, L)
+    tensor: ``(elem, shape, nodes, name of the tensor the mean reads)``."""
+    f32 = onnx.TensorProto.FLOAT
+    x_elem, x_shape, nodes, src = f32, ["batch", 3, length], [], "x"
+    if kind == "int64-input":
+        x_elem = onnx.TensorProto.INT64
+        nodes.append(onnx.helper.make_node("Cast", ["x"], ["xf"], to=f32))
+        src = "xf"
+    if kind == "fixed-length":
+        x_shape = ["batch", 3, 1000]
+    if kind == "fixed-batch":
+        x_shape = [8, 3, length]
+    if kind == "batch-of-one":  # declared dynamic, but a reshape of its own needs batch 1
+        nodes.append(onnx.helper.make_node("Reshape", [src, "one_row"], ["xr"]))
+        src = "xr"
+    return x_elem, x_shape, nodes, src
+
+
+def _graph_mean(kind: str, src: str, onnx) -> list:
+    """The nodes from the input to ``mk``: 100 x the window's mean (or a hostile variant)."""
+    helper = onnx.helper
+    axes = [2] if kind in ("wide-output", "lying-output") else [1, 2]
+    if kind == "batch-of-one":
+        axes = [1]
+    nodes = [helper.make_node("ReduceMean", [src], ["m"], axes=axes, keepdims=0)]
+    if kind == "lying-output":  # declared (batch,), but three values a window at run time
+        nodes[-1].output[0] = "m3"
+        nodes.append(helper.make_node("Reshape", ["m3", "flat"], ["m"]))
+    if kind == "sqrt":  # NaN where the window's mean is negative
+        nodes.append(helper.make_node("Sqrt", ["m"], ["ms"]))
+        nodes.append(helper.make_node("Mul", ["ms", "k"], ["mk"]))
+    else:
+        nodes.append(helper.make_node("Mul", ["m", "k"], ["mk"]))
+    return nodes
+
+
+def _graph_output(kind: str, onnx) -> tuple[int, list, list, list, list]:
+    """The nodes from ``mk`` to ``distance_ft``, and the graph's outputs:
+    ``(elem, shape, nodes, extra inputs, extra outputs)``."""
+    f32, helper = onnx.TensorProto.FLOAT, onnx.helper
+    y_elem, y_shape = f32, ["batch"]
+    inputs, extra_out = [], []
+    if kind == "wide-output":
+        y_shape = ["batch", 3]
+    if kind == "int-output":
+        nodes = [
+            helper.make_node("Add", ["mk", "b"], ["yf"]),
+            helper.make_node("Cast", ["yf"], ["distance_ft"], to=onnx.TensorProto.INT64),
+        ]
+        y_elem = onnx.TensorProto.INT64
+    elif kind == "two-inputs":
+        nodes = [
+            helper.make_node("Add", ["mk", "speed"], ["mks"]),
+            helper.make_node("Add", ["mks", "b"], ["distance_ft"]),
+        ]
+        inputs.append(helper.make_tensor_value_info("speed", f32, ["batch"]))
+    else:
+        nodes = [helper.make_node("Add", ["mk", "b"], ["distance_ft"])]
+    if kind == "two-outputs":
+        extra_out.append(helper.make_tensor_value_info("m", f32, ["batch"]))
+    return y_elem, y_shape, nodes, inputs, extra_out
+
+
 def _graph(kind: str, length: int = L):
     """A small graph (20 + 100 * mean of the window) or one of its hostile variants.
 
@@ -152,59 +216,12 @@ def _graph(kind: str, length: int = L):
     """
     pytest.importorskip("onnxruntime")
     onnx = pytest.importorskip("onnx")
-    TensorProto, helper, numpy_helper = onnx.TensorProto, onnx.helper, onnx.numpy_helper
-
-    def _value(name, elem, shape):
-        return helper.make_tensor_value_info(name, elem, shape)
-
-    f32 = TensorProto.FLOAT
-    x_elem, x_shape = f32, ["batch", 3, length]
-    y_elem, y_shape = f32, ["batch"]
-    inputs, extra_out = [], []
-    k, b = 100.0, 20.0
-    src = "x"
-    nodes = []
-    if kind == "int64-input":
-        x_elem = TensorProto.INT64
-        nodes.append(helper.make_node("Cast", ["x"], ["xf"], to=f32))
-        src = "xf"
-    if kind == "fixed-length":
-        x_shape = ["batch", 3, 1000]
-    if kind == "fixed-batch":
-        x_shape = [8, 3, length]
-    if kind == "batch-of-one":  # declared dynamic, but a reshape of its own needs batch 1
-        nodes.append(helper.make_node("Reshape", [src, "one_row"], ["xr"]))
-        src = "xr"
-    axes = [2] if kind in ("wide-output", "lying-output") else [1, 2]
-    if kind == "batch-of-one":
-        axes = [1]
-    nodes.append(helper.make_node("ReduceMean", [src], ["m"], axes=axes, keepdims=0))
-    if kind == "lying-output":  # declared (batch,), but three values a window at run time
-        nodes[-1].output[0] = "m3"
-        nodes.append(helper.make_node("Reshape", ["m3", "flat"], ["m"]))
-    if kind == "wide-output":
-        y_shape = ["batch", 3]
-    if kind == "sqrt":  # NaN where the window's mean is negative
-        nodes.append(helper.make_node("Sqrt", ["m"], ["ms"]))
-        nodes.append(helper.make_node("Mul", ["ms", "k"], ["mk"]))
-    else:
-        nodes.append(helper.make_node("Mul", ["m", "k"], ["mk"]))
-    if kind == "nan":
-        b = float("nan")
-    if kind == "inf":
-        b = float("inf")
-    if kind == "int-output":
-        nodes.append(helper.make_node("Add", ["mk", "b"], ["yf"]))
-        nodes.append(helper.make_node("Cast", ["yf"], ["distance_ft"], to=TensorProto.INT64))
-        y_elem = TensorProto.INT64
-    elif kind == "two-inputs":
-        nodes.append(helper.make_node("Add", ["mk", "speed"], ["mks"]))
-        nodes.append(helper.make_node("Add", ["mks", "b"], ["distance_ft"]))
-        inputs.append(_value("speed", f32, ["batch"]))
-    else:
-        nodes.append(helper.make_node("Add", ["mk", "b"], ["distance_ft"]))
-    if kind == "two-outputs":
-        extra_out.append(_value("m", f32, ["batch"]))
+    helper, numpy_helper = onnx.helper, onnx.numpy_helper
+    x_elem, x_shape, nodes, src = _graph_input(kind, length, onnx)
+    nodes += _graph_mean(kind, src, onnx)
+    y_elem, y_shape, tail, inputs, extra_out = _graph_output(kind, onnx)
+    nodes += tail
+    k, b = 100.0, {"nan": float("nan"), "inf": float("inf")}.get(kind, 20.0)
     inits = [
         numpy_helper.from_array(np.array(k, np.float32), "k"),
         numpy_helper.from_array(np.array(b, np.float32), "b"),
@@ -214,8 +231,8 @@ def _graph(kind: str, length: int = L):
     g = helper.make_graph(
         nodes,
         "crafted",
-        [_value("x", x_elem, x_shape), *inputs],
-        [_value("distance_ft", y_elem, y_shape), *extra_out],
+        [helper.make_tensor_value_info("x", x_elem, x_shape), *inputs],
+        [helper.make_tensor_value_info("distance_ft", y_elem, y_shape), *extra_out],
         inits,
     )
     m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
