@@ -32,7 +32,7 @@ import numpy as np
 
 from brakedist.errors import InputError
 from brakedist.sim import brakes, powertrain, road, sensor, speedometer, tire, vehicle
-from brakedist.sim.params import SimParams
+from brakedist.sim.params import SimParams, SurfaceParams
 from brakedist.sim.plan import ProtocolConfig, SessionPlan
 from brakedist.units import FT, MPH, G
 
@@ -142,37 +142,34 @@ def _nominal_stop_s(v0: float, mu: float, params: SimParams) -> float:
     return float(lag + rise / 2 + v0 / (mu * G))
 
 
-def simulate_session(
+@dataclass(frozen=True)
+class _Timing:
+    """Step 1, the plan's times: the set speed, when the brake light comes, the valid span."""
+
+    v_set: float  # exact set speed, m/s
+    duration: float  # session length, s
+    t_brake: float  # the brake light, s
+    k_brake: int  # the brake light, sample
+    valid_start: int
+    valid_stop: int
+
+
+def _plan_timing(
     plan: SessionPlan,
     cfg: ProtocolConfig,
     params: SimParams,
-    car: Vehicle,
-    seeds: tuple[np.random.SeedSequence, ...] | None = None,
-    exact_speed_mps: float | None = None,
-) -> SimSession:
-    """Simulate one session from physics.
-
-    Args:
-        plan: the schedule row.
-        cfg: the protocol.
-        params: physics parameters.
-        car: the test car.
-        seeds: (conditions, trial, noise) streams; default from the data set's seed.
-        exact_speed_mps: force the exact speed (physics tests); default drawn.
-    """
-    cond_ss, trial_ss, noise_ss = seeds or session_seeds(cfg, plan.index)
-    rc = np.random.default_rng(cond_ss)
+    mu_mean: float,
+    rc: np.random.Generator,
+    exact_speed_mps: float | None,
+) -> _Timing:
+    """The plan, from the conditions stream only (its first draws, in this order)."""
     fs = cfg.sample_rate
-    surf = params.surface(plan.surface)
-    veh, tp = params.vehicle, params.tire
-
-    # 1. The plan, from the conditions stream only.
     v_set = draw_set_speed_mps(plan, cfg, rc)
     if exact_speed_mps is not None:
         v_set = float(exact_speed_mps)
     duration = rc.uniform(*cfg.duration_s)
     standstill = rc.uniform(*cfg.standstill_s)
-    t_brake = duration - standstill - _nominal_stop_s(v_set, surf.mu_mean, params)
+    t_brake = duration - standstill - _nominal_stop_s(v_set, mu_mean, params)
     margin = rc.uniform(*cfg.valid_margin_s)
     span = rc.uniform(*cfg.valid_span_s)
     span = min(span, t_brake - margin - 0.3)
@@ -184,14 +181,26 @@ def simulate_session(
     k_brake = int(round(t_brake * fs))
     valid_stop = k_brake - int(round(margin * fs))
     valid_start = valid_stop - int(round(span * fs))
+    return _Timing(v_set, duration, t_brake, k_brake, valid_start, valid_stop)
 
-    # 2. Speed history: wander up to the brake light, then the stop.
-    wander = _ou_wander(rc, k_brake, fs, cfg.speed_wander)
-    v_pre = v_set * (1.0 + wander)
-    v_b = float(v_pre[-1])
-    trial = brakes.draw_trial(np.random.default_rng(trial_ss), params.brakes, surf.mu_mean)
-    n_rel = int((duration - t_brake) * fs)
-    while True:  # a slippery trial may need longer than planned to stop
+
+@dataclass(frozen=True)
+class _Motion:
+    """Step 2, the speed history: up to the brake light, then the stop and standstill."""
+
+    v_pre: np.ndarray  # speed before the brake light, m/s
+    v: np.ndarray  # speed over the whole session, m/s
+    decel: np.ndarray  # deceleration over the whole session, m/s^2
+    v_b: float  # speed at the brake light, m/s
+    trial: brakes.BrakeTrial
+    k_stop: int  # samples from the brake light to standstill
+    dist_m: float  # stopping distance
+
+
+def _stop(v_b: float, trial: brakes.BrakeTrial, n_rel: int, fs: float):
+    """The stop from ``v_b``: ``(decel, v, k_stop, dist_m)`` from the brake light on, at least
+    half a second of standstill after it (a slippery trial may need longer than planned)."""
+    while True:
         decel_rel = brakes.decel_profile(np.arange(n_rel) / fs, trial)
         try:
             v_rel, k_stop, dist_m = brakes.integrate_stop(v_b, decel_rel, fs)
@@ -202,24 +211,67 @@ def simulate_session(
             break
         n_rel = k_stop + int(0.5 * fs)
     decel_rel = np.where(np.arange(n_rel) < k_stop, decel_rel, 0.0)
-    v = np.concatenate([v_pre, v_rel])
-    decel = np.concatenate([np.zeros(k_brake), decel_rel])
-    n = v.size
+    return decel_rel, v_rel, k_stop, dist_m
 
-    # 3. Road and tyre, on a distance grid fine enough to be alias-free in time.
-    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fs)])
-    dx = max(1e-3, float(v.max()) / (0.8 * fs))
-    x_front0 = veh.wheelbase_m + 1.0
-    # The road's length must not depend on the trial: the FFT synthesis (and every draw
-    # after it from the conditions stream) changes with the grid length, so a grid cut
-    # to this trial's stop would change the road, hence the signal, before the brake.
-    # Cover the longest stop any trial can make (lowest friction, deepest ABS dip).
-    b = params.brakes
+
+def _speed_history(
+    rc: np.random.Generator,
+    trial_ss: np.random.SeedSequence,
+    timing: _Timing,
+    cfg: ProtocolConfig,
+    params: SimParams,
+    mu_mean: float,
+) -> _Motion:
+    """Wander (conditions stream) up to the brake light, then the trial's stop."""
+    fs = cfg.sample_rate
+    wander = _ou_wander(rc, timing.k_brake, fs, cfg.speed_wander)
+    v_pre = timing.v_set * (1.0 + wander)
+    v_b = float(v_pre[-1])
+    trial = brakes.draw_trial(np.random.default_rng(trial_ss), params.brakes, mu_mean)
+    n_rel = int((timing.duration - timing.t_brake) * fs)
+    decel_rel, v_rel, k_stop, dist_m = _stop(v_b, trial, n_rel, fs)
+    v = np.concatenate([v_pre, v_rel])
+    decel = np.concatenate([np.zeros(timing.k_brake), decel_rel])
+    return _Motion(v_pre, v, decel, v_b, trial, k_stop, dist_m)
+
+
+def _front_axle_m(params: SimParams) -> float:
+    """Where the front axle starts on the road's grid, m (the rear starts at 1 m)."""
+    return params.vehicle.wheelbase_m + 1.0
+
+
+@dataclass(frozen=True)
+class _Road:
+    """Step 3's road: its grid, each side's track under the tyre, the texture's envelope."""
+
+    grid: np.ndarray  # positions, m
+    tracks: dict[str, np.ndarray]  # "L", "R": the profile the contact patch sees, m
+    tex_env: np.ndarray  # the texture under a tread block, m
+    joints_at: np.ndarray  # joint positions, m
+
+
+def _road(
+    rc: np.random.Generator,
+    x: np.ndarray,
+    motion: _Motion,
+    params: SimParams,
+    surf: SurfaceParams,
+    fs: float,
+) -> _Road:
+    """The road under the wheels, on a distance grid fine enough to be alias-free in time.
+
+    The road's length must not depend on the trial: the FFT synthesis (and every draw
+    after it from the conditions stream) changes with the grid length, so a grid cut to
+    this trial's stop would change the road, hence the signal, before the brake. It covers
+    the longest stop any trial can make (lowest friction, deepest ABS dip).
+    """
+    veh, tp, b, v_b = params.vehicle, params.tire, params.brakes, motion.v_b
+    dx = max(1e-3, float(motion.v.max()) / (0.8 * fs))
     worst_stop = v_b * (b.lag_s[1] + b.rise_s[1]) + v_b**2 / (
         2 * brakes.MU_RANGE[0] * G * (1 - b.abs_depth[1])
     )
-    road_len = max(float(np.sum(v_pre) / fs) + worst_stop, float(x[-1]))
-    grid_n = int((road_len + x_front0 + 1.0) / dx) + 2
+    road_len = max(float(np.sum(motion.v_pre) / fs) + worst_stop, float(x[-1]))
+    grid_n = int((road_len + _front_axle_m(params) + 1.0) / dx) + 2
     grid = np.arange(grid_n) * dx
     left = road.synth_profile(rc, grid_n, dx, surf.gd_n0_m3)
     other = road.synth_profile(rc, grid_n, dx, surf.gd_n0_m3)
@@ -243,25 +295,50 @@ def simulate_session(
         for side, prof in (("L", left), ("R", right))
     }
     tex_env = road.envelope_first_order(texture, dx, tp.tread_block_m)
+    return _Road(grid, tracks, tex_env, joints_at)
+
+
+def _corners(
+    rc: np.random.Generator,
+    x: np.ndarray,
+    v: np.ndarray,
+    rd: _Road,
+    car: Vehicle,
+    params: SimParams,
+    surf: SurfaceParams,
+    fs: float,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Step 3's tyre excitation and step 4's quarter cars: each corner's response."""
+    veh, tp = params.vehicle, params.tire
+    x_front0 = _front_axle_m(params)
     circ = tire.circumference(tp.rolling_radius_m)
     wheel_phase = rc.uniform(0.0, circ, size=4)
     tread_gain = surf.tread_gain * tp.pitch_force_n * (v / 10.0) ** tp.pitch_force_speed_exp
-
     corners = {}
     for c, (name, offset) in enumerate(
         (("FL", x_front0), ("FR", x_front0), ("RL", 1.0), ("RR", 1.0))
     ):
         xc = x + offset
-        zr = np.interp(xc, grid, tracks[name[1]])
+        zr = np.interp(xc, rd.grid, rd.tracks[name[1]])
         s = xc + wheel_phase[c]
         fw = (
-            tp.texture_stiffness_n_m * np.interp(xc, grid, tex_env)
+            tp.texture_stiffness_n_m * np.interp(xc, rd.grid, rd.tex_env)
             + tread_gain * tire.pitch_excitation(s, car.pitch_seq, circ, tp.pitch_pulse_m)
             + tire.radial_force_variation(s, circ, tp.rfv_n, tp.rfv_harmonics_n, car.rfv_phases)
         )
         corners[name] = vehicle.quarter_car_response(zr, fw, veh, fs)
+    return corners
 
-    # 4. Body and structure at the windshield mount, m/s^2.
+
+def _windshield(
+    corners: dict[str, tuple[np.ndarray, np.ndarray]],
+    motion: _Motion,
+    params: SimParams,
+    fs: float,
+    noise_ss: np.random.SeedSequence,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 4's body and structure at the windshield mount: ``(ax, ay, az)``, m/s^2."""
+    veh, decel = params.vehicle, motion.decel
     wf, wr = vehicle.windshield_weights(veh)
     acc = {k: v_[0] for k, v_ in corners.items()}
     force = {k: v_[1] for k, v_ in corners.items()}
@@ -282,63 +359,128 @@ def simulate_session(
     ay = roll + hf[:, 1]
     az = heave + hf[:, 2] - theta_dd * veh.windshield_from_front_axle_m
     # Its own stream, a child of the noise stream: the sensor noise keeps its draws.
-    aero = vehicle.aero_buffet(v, veh, fs, np.random.default_rng(noise_ss.spawn(1)[0]))
+    aero = vehicle.aero_buffet(motion.v, veh, fs, np.random.default_rng(noise_ss.spawn(1)[0]))
     if aero is not None:
         ax, ay, az = ax + aero[:, 0], ay + aero[:, 1], az + aero[:, 2]
+    return ax, ay, az
 
-    # Engine: this trial's shift points; coast-down downshifts 3 mph lower while braking.
-    pt = params.powertrain
+
+def _engine(
+    rc: np.random.Generator, v: np.ndarray, timing: _Timing, params: SimParams, fs: float
+) -> tuple[int, np.ndarray]:
+    """Step 4's engine: ``(gear before the brake, its vibration in g)``. This trial's shift
+    points; coast-down downshifts 3 mph lower while braking."""
+    pt, k_brake, n = params.powertrain, timing.k_brake, v.size
     shifts = np.array([rc.uniform(*r) for r in pt.upshift_mph])
-    gear_pre = powertrain.gear_for_speed(v_set, shifts)
+    gear_pre = powertrain.gear_for_speed(timing.v_set, shifts)
     gear = np.full(n, gear_pre)
     gear[k_brake:] = [
         powertrain.gear_for_speed(s, shifts - 3.0) for s in v[k_brake::250] for _ in range(250)
     ][: n - k_brake]
     gear[k_brake:] = np.minimum(gear[k_brake:], gear_pre)
     rpm = powertrain.engine_rpm(
-        v, gear, pt, tp.rolling_radius_m, rc.uniform(*pt.converter_slip), rc.uniform(*pt.idle_rpm)
+        v,
+        gear,
+        pt,
+        params.tire.rolling_radius_m,
+        rc.uniform(*pt.converter_slip),
+        rc.uniform(*pt.idle_rpm),
     )
-    engine = powertrain.engine_vibration(rpm, pt, fs, rc.uniform(0, 2 * np.pi, 3))
+    return gear_pre, powertrain.engine_vibration(rpm, pt, fs, rc.uniform(0, 2 * np.pi, 3))
+
+
+def _speed_channel(
+    plan: SessionPlan,
+    cfg: ProtocolConfig,
+    params: SimParams,
+    car: Vehicle,
+    v_pre: np.ndarray,
+    timing: _Timing,
+) -> tuple[float, dict]:
+    """Step 6, the CAN speed, from the speed before the brake light (v_pre) and its own
+    stream: ``(valid-span median, mph; the extras it adds)``."""
+    start, stop = timing.valid_start, timing.valid_stop
+    measured, ratio = speedometer.session_speed(
+        v_pre,
+        cfg.sample_rate,
+        start,
+        stop,
+        params.tire.rolling_radius_m,
+        car.tread_wear_m,
+        params.speedometer,
+        np.random.default_rng(speedometer_seed(cfg, plan.index)),
+    )
+    extras = {
+        "speedometer_ratio": ratio,
+        "valid_speed_mps": float(np.median(v_pre[start:stop])),
+    }
+    return measured, extras
+
+
+def simulate_session(
+    plan: SessionPlan,
+    cfg: ProtocolConfig,
+    params: SimParams,
+    car: Vehicle,
+    seeds: tuple[np.random.SeedSequence, ...] | None = None,
+    exact_speed_mps: float | None = None,
+) -> SimSession:
+    """Simulate one session from physics, in the steps of the module's docstring.
+
+    The conditions stream is drawn in the steps' order (the plan, the wander, the road,
+    the wheels' phases, the engine): a step moved would change every draw after it.
+
+    Args:
+        plan: the schedule row.
+        cfg: the protocol.
+        params: physics parameters.
+        car: the test car.
+        seeds: (conditions, trial, noise) streams; default from the data set's seed.
+        exact_speed_mps: force the exact speed (physics tests); default drawn.
+    """
+    cond_ss, trial_ss, noise_ss = seeds or session_seeds(cfg, plan.index)
+    rc = np.random.default_rng(cond_ss)
+    fs = cfg.sample_rate
+    surf = params.surface(plan.surface)
+
+    timing = _plan_timing(plan, cfg, params, surf.mu_mean, rc, exact_speed_mps)  # 1
+    motion = _speed_history(rc, trial_ss, timing, cfg, params, surf.mu_mean)  # 2
+    v = motion.v
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fs)])  # rolled, m
+    rd = _road(rc, x, motion, params, surf, fs)  # 3
+    corners = _corners(rc, x, v, rd, car, params, surf, fs)  # 3, 4
+    ax, ay, az = _windshield(corners, motion, params, fs, noise_ss)  # 4
+    gear_pre, engine = _engine(rc, v, timing, params, fs)  # 4
 
     # 5. Specific force in g (gravity on z), then the sensor chain.
     phys = np.stack([ax, ay, az], axis=1) / G + engine
     phys[:, 2] += 1.0
     rec = sensor.measure(phys, params.sensor, fs, np.random.default_rng(noise_ss))
 
+    trial, v_b = motion.trial, motion.v_b
     expected_m = brakes.expected_distance(v_b, surf.mu_mean, params.brakes)
     extras = {
         "gear": gear_pre,
-        "joints_m": joints_at,
+        "joints_m": rd.joints_at,
         "lag_s": trial.lag_s,
         "rise_s": trial.rise_s,
     }
     measured = None
-    if cfg.speed_channel:
-        # 6. The CAN speed, from the speed before the brake light (v_pre) and its own stream.
-        measured, ratio = speedometer.session_speed(
-            v_pre,
-            fs,
-            valid_start,
-            valid_stop,
-            tp.rolling_radius_m,
-            car.tread_wear_m,
-            params.speedometer,
-            np.random.default_rng(speedometer_seed(cfg, plan.index)),
-        )
-        extras["speedometer_ratio"] = ratio
-        extras["valid_speed_mps"] = float(np.median(v_pre[valid_start:valid_stop]))
+    if cfg.speed_channel:  # 6
+        measured, more = _speed_channel(plan, cfg, params, car, motion.v_pre, timing)
+        extras.update(more)
     return SimSession(
         plan=plan,
         signal_g=rec,
-        valid_start=int(valid_start),
-        valid_stop=int(valid_stop),
-        brake_index=int(k_brake),
-        stop_index=int(k_brake + k_stop),
+        valid_start=int(timing.valid_start),
+        valid_stop=int(timing.valid_stop),
+        brake_index=int(timing.k_brake),
+        stop_index=int(timing.k_brake + motion.k_stop),
         speed_mps=v_b,
         mu=trial.mu,
-        true_distance_ft=dist_m / FT,
+        true_distance_ft=motion.dist_m / FT,
         expected_distance_ft=expected_m / FT,
-        label_ft=brakes.read_marker(dist_m, trial.reading_error_ft),
+        label_ft=brakes.read_marker(motion.dist_m, trial.reading_error_ft),
         extras=extras,
         measured_speed_mph=measured,
     )
