@@ -92,6 +92,236 @@ def band_bins(u: np.ndarray, cfg: OrderTrackConfig, kr: tuple[int, int], sample_
     return b0, b1
 
 
+def _check_training(X: np.ndarray, y: np.ndarray, groups: np.ndarray, surfaces: np.ndarray):
+    """The surfaces to learn, sorted; refused: windows of another shape, one surface only,
+    or fewer than two sessions of a surface."""
+    if X.ndim != 3 or X.shape[1] != 3 or len(X) != len(y):
+        raise InputError(f"ordertrack: X must be (n, 3, L) with one label each, got {X.shape}")
+    names = sorted(set(surfaces.tolist()))
+    if len(names) < 2:
+        raise InputError(
+            f"ordertrack needs training sessions on at least two surfaces (its surface "
+            f"classifier), got only {names[0] if names else 'none'}"
+        )
+    for s in names:
+        if np.unique(groups[surfaces == s]).size < 2:
+            raise InputError(f"ordertrack needs at least two training sessions on {s}")
+    return names
+
+
+@dataclass(frozen=True)
+class _Training:
+    """The training windows as the fit reads them (step 1): spectra on the log grid,
+    band features, and which session and surface each window is of."""
+
+    S: np.ndarray  # (N, 3, n_u) log spectra on the grid
+    feats: np.ndarray  # (N, F) band levels
+    surfaces: np.ndarray  # (N,) surface names
+    names: list[str]  # the surfaces, sorted
+    inv: np.ndarray  # (N,) session of each window, 0 .. n_sessions - 1
+    s_inv: np.ndarray  # (n_sessions,) surface of each session, an index into names
+    w: np.ndarray  # (N,) float32 window weights: every session weighs the same
+    v_nominal: np.ndarray  # (n_sessions,) nominal speeds, m/s
+    grid: tuple[float, float, float, float]  # lo, hi (Hz), v_lo, v_hi (m/s)
+    kr: tuple[int, int]  # lowest, highest searched shift, bins
+    b: tuple[int, int]  # the band the match is scored on, grid bins
+
+    @property
+    def n_sessions(self) -> int:
+        return self.v_nominal.size
+
+
+def _training(X, groups, surfaces, names, vnom, sample_rate: float, cfg: OrderTrackConfig):
+    """The spectra on a grid spanning every trained speed, and the sessions' bookkeeping."""
+    v_lo = cfg.speed_range[0] * vnom.min()
+    v_hi = cfg.speed_range[1] * vnom.max()
+    lo, hi = _grid(cfg, sample_rate, v_lo, v_hi)
+    S, feats = spectra(X, sample_rate, cfg, lo, hi)
+    u = np.arange(np.log(lo), np.log(hi), cfg.du)
+    kr = (int(np.floor(_bins(cfg, v_lo))), int(np.ceil(_bins(cfg, v_hi))))
+    b = band_bins(u, cfg, kr, sample_rate)
+    ids, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
+    w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
+    v_nominal = np.array([vnom[inv == i][0] for i in range(ids.size)])
+    s_inv = np.array([names.index(surfaces[inv == i][0]) for i in range(ids.size)])
+    return _Training(
+        S, feats, surfaces, names, inv, s_inv, w, v_nominal, (lo, hi, v_lo, v_hi), kr, b
+    )
+
+
+def _surface_template(tr: _Training, cfg: OrderTrackConfig, surface: str, v_sess: np.ndarray):
+    """Step 2 on one surface: alternate its template and its sessions' speeds.
+
+    Returns:
+        ``(T, F, own, members, v)``: the template, the fixed (speed-independent) part, each
+        session's own contribution to the template (to judge it out of session), the
+        surface's sessions and their speeds, m/s (``v_sess`` itself is not changed).
+    """
+    v_sess = v_sess.copy()
+    m = tr.surfaces == surface
+    sm, im, wm = tr.S[m], tr.inv[m], tr.w[m]
+    members = np.unique(im)
+    log_nom = np.log(v_sess[members])
+    nom_bins = _bins(cfg, v_sess[im])
+    F = np.zeros(sm.shape[1:], np.float32)
+    gauge = 0.0  # bins between the nominal and the estimated speed scale
+    for _ in range(cfg.n_iter):
+        bins = _bins(cfg, v_sess[im])
+        T = template(sm - F, bins, wm)
+        back = shift(np.broadcast_to(T, sm.shape).copy(), -bins)
+        F = ((sm - np.nan_to_num(back)) * wm[:, None, None]).sum(0) / wm.sum()
+        half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
+        k, _ = best_shift(sm - F, T, *tr.kr, tr.b, nom_bins + gauge, half)
+        vk = cfg.v_ref_mps * np.exp(k * cfg.du)
+        est = np.array([np.median(vk[im == i]) for i in members])
+        # The shifts fix speeds up to a common factor; pin it so that the mean log
+        # ratio to the nominal speed is 0. Trimmed (20 % each side): robust to a
+        # stray session, nearly as efficient as the mean for uniform deviations.
+        g = trim_mean(log_nom - np.log(est), 0.2)
+        v_sess[members] = est * np.exp(g)
+        gauge = -g / cfg.du
+    # Each session's own contribution to the template, kept to judge the tracker
+    # out of session below (a template without the session it is tested on).
+    z = np.nan_to_num(shift(sm - F, _bins(cfg, v_sess[im])))
+    own = {i: z[im == i].mean(0) for i in members}
+    return T, F, own, members, v_sess[members]
+
+
+def _templates(tr: _Training, cfg: OrderTrackConfig):
+    """Step 2 on every surface, in ``names``' order: ``(templates, fixed, own, v_sess)``,
+    the last the sessions' speeds, m/s, each on its surface's own scale."""
+    v_sess = tr.v_nominal.copy()
+    templates, fixed, own = [], [], []
+    for surface in tr.names:
+        T, F, own_s, members, v_members = _surface_template(tr, cfg, surface, v_sess)
+        v_sess[members] = v_members
+        templates.append(T)
+        fixed.append(F)
+        own.append(own_s)
+    return templates, fixed, own, v_sess
+
+
+def _pool_surfaces(tr: _Training, cfg: OrderTrackConfig, templates: list, v_sess: np.ndarray):
+    """Step 2's common scale, one for all surfaces: ``(offset, v_sess)``, offsets in log units.
+
+    One tyre rolls on every surface, so one speed scale serves them all: measure how far
+    each surface's template sits from the first's (its gauge error relative to it), then
+    pin a single scale on all sessions, which halves the gauge's error against pinning
+    each surface on its own half of the nominal column.
+    """
+    offset = np.zeros(len(tr.names))
+    if len(tr.names) > 1:
+        half = int(np.ceil(np.log1p(cfg.pool_search) / cfg.du))
+        inner = (half + 1, templates[0].shape[1] - half - 1)
+        for j in range(1, len(tr.names)):
+            k, _ = best_shift(templates[0][None], templates[j], -half, half, inner)
+            offset[j] = -k[0] * cfg.du
+        common = np.log(v_sess) + offset[tr.s_inv]
+        offset += trim_mean(np.log(tr.v_nominal) - common, 0.2)
+        v_sess = v_sess * np.exp(offset[tr.s_inv])
+    return offset, v_sess
+
+
+def _surface_classifier(feats: np.ndarray, surfaces: np.ndarray, cfg: OrderTrackConfig):
+    """Step 3: the surface from the band levels (standardised, then a logistic regression)."""
+    # scikit-learn fits only: a saved tracker predicts with NumPy and SciPy alone (the
+    # torch-free runtime serves model.npz without it).
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
+    clf.fit(feats, surfaces)
+    return clf
+
+
+def _classifier_state(clf, names: list[str]) -> dict[str, np.ndarray]:
+    """The classifier as the state's arrays: per surface (in ``names``' order), on raw
+    features (the standardisation folded in); two classes as two opposite rows."""
+    sc, lr = clf[0], clf[1]
+    order = [list(lr.classes_).index(s) for s in names]
+    lr_coef = lr.coef_ if lr.coef_.shape[0] > 1 else np.vstack([-lr.coef_, lr.coef_]) / 2
+    lr_int = lr.intercept_ if lr.intercept_.size > 1 else np.r_[-lr.intercept_, lr.intercept_] / 2
+    return {
+        "feat_mean": sc.mean_.astype(float),
+        "feat_scale": sc.scale_.astype(float),
+        "surf_coef": (lr_coef[order] / sc.scale_).astype(float),
+        "surf_intercept": (lr_int[order] - lr_coef[order] @ (sc.mean_ / sc.scale_)),
+    }
+
+
+def _out_of_session_fine(
+    tr: _Training,
+    cfg: OrderTrackConfig,
+    templates: list,
+    fixed: list,
+    own: list[dict],
+    offset: np.ndarray,
+    cvp: np.ndarray,
+    sigma: float,
+):
+    """Step 7's fine speed of each window, from outside its session: ``(v_fine, score)``.
+
+    From a template without the session, searched around the coarse speed that a coarse
+    model without the session gives (``cvp``, log m/s), as at prediction.
+    """
+    S, inv, kr, b = tr.S, tr.inv, tr.kr, tr.b
+    v_fine = np.empty(len(S))
+    oos_score = np.empty(len(S))
+    for j in range(len(tr.names)):
+        n_s = len(own[j])
+        for i, z_i in own[j].items():
+            m = inv == i
+            t_loo = (n_s * templates[j] - z_i) / max(n_s - 1, 1)
+            k, oos_score[m] = best_shift(
+                S[m] - fixed[j],
+                t_loo,
+                *kr,
+                b,
+                (cvp[m] - np.log(cfg.v_ref_mps) - offset[j]) / cfg.du,
+                cfg.nsig * sigma / cfg.du,
+            )
+            v_fine[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
+    return v_fine, oos_score
+
+
+def _choose_speeds(
+    tr: _Training,
+    cfg: OrderTrackConfig,
+    y: np.ndarray,
+    v_fine: np.ndarray,
+    v_coarse: np.ndarray,
+    v_sess: np.ndarray,
+):
+    """Steps 6 and 7: per surface, the fine or the coarse speed, and the distance fit on it.
+
+    Returns:
+        ``(coef, use_coarse, oos)``: each surface's distance coefficients, whether it
+        falls back to the coarse speed, and both speeds' out-of-session errors.
+    """
+    inv, s_inv = tr.inv, tr.s_inv
+    y_sess = np.array([y[inv == i][0] for i in range(tr.n_sessions)])
+    coef, use_coarse, oos = [], [], {}
+    v_coarse_sess = np.array([v_coarse[inv == i].mean() for i in range(tr.n_sessions)])
+    for surface in tr.names:
+        m = tr.surfaces == surface
+        pick, c, oos[surface] = choose_speed(
+            {"fine": (v_fine[m], v_sess), "coarse": (v_coarse[m], v_coarse_sess)},
+            y[m],
+            inv[m],
+            y_sess,
+            cfg.fallback_z,
+        )
+        coef.append(c)
+        use_coarse.append(pick == "coarse")
+    if cfg.shared_lag and len(tr.names) > 1:
+        # One brake lag for all surfaces (speedsource.distance_fit_shared), on the speed
+        # each surface was just given.
+        v_pick = np.where(np.array(use_coarse)[s_inv], v_coarse_sess, v_sess)
+        coef = list(distance_fit_shared(v_pick, y_sess, s_inv, len(tr.names)))
+    return coef, use_coarse, oos
+
+
 def fit_state(
     X: np.ndarray,
     y: np.ndarray,
@@ -115,157 +345,46 @@ def fit_state(
     Raises:
         InputError: one surface only, or fewer than two sessions of a surface.
     """
-    # scikit-learn fits only: a saved tracker predicts with NumPy and SciPy alone (the
-    # torch-free runtime serves model.npz without it).
-    from sklearn.linear_model import LogisticRegression
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-
     groups = np.asarray(groups)
     surfaces = np.asarray(surfaces).astype(str)
     vnom = np.asarray(nominal_speed_mps, float)
     y = np.asarray(y, float)
     X = np.asarray(X)
-    if X.ndim != 3 or X.shape[1] != 3 or len(X) != len(y):
-        raise InputError(f"ordertrack: X must be (n, 3, L) with one label each, got {X.shape}")
-    names = sorted(set(surfaces.tolist()))
-    if len(names) < 2:
-        raise InputError(
-            f"ordertrack needs training sessions on at least two surfaces (its surface "
-            f"classifier), got only {names[0] if names else 'none'}"
-        )
-    for s in names:
-        if np.unique(groups[surfaces == s]).size < 2:
-            raise InputError(f"ordertrack needs at least two training sessions on {s}")
-    v_lo = cfg.speed_range[0] * vnom.min()
-    v_hi = cfg.speed_range[1] * vnom.max()
-    lo, hi = _grid(cfg, sample_rate, v_lo, v_hi)
-    S, feats = spectra(X, sample_rate, cfg, lo, hi)
-    u = np.arange(np.log(lo), np.log(hi), cfg.du)
-    kr = (int(np.floor(_bins(cfg, v_lo))), int(np.ceil(_bins(cfg, v_hi))))
-    b = band_bins(u, cfg, kr, sample_rate)
-    ids, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
-    w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
-    v_sess = np.array([vnom[inv == i][0] for i in range(ids.size)])
-    v_nominal = v_sess.copy()
-    templates, fixed, own = [], [], []
-    for surface in names:
-        m = surfaces == surface
-        sm, im = S[m], inv[m]
-        members = np.unique(im)
-        log_nom = np.log(v_sess[members])
-        nom_bins = _bins(cfg, v_sess[im])
-        F = np.zeros(sm.shape[1:], np.float32)
-        gauge = 0.0  # bins between the nominal and the estimated speed scale
-        for _ in range(cfg.n_iter):
-            bins = _bins(cfg, v_sess[im])
-            T = template(sm - F, bins, w[m])
-            back = shift(np.broadcast_to(T, sm.shape).copy(), -bins)
-            F = ((sm - np.nan_to_num(back)) * w[m][:, None, None]).sum(0) / w[m].sum()
-            half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
-            k, _ = best_shift(sm - F, T, *kr, b, nom_bins + gauge, half)
-            vk = cfg.v_ref_mps * np.exp(k * cfg.du)
-            est = np.array([np.median(vk[im == i]) for i in members])
-            # The shifts fix speeds up to a common factor; pin it so that the mean log
-            # ratio to the nominal speed is 0. Trimmed (20 % each side): robust to a
-            # stray session, nearly as efficient as the mean for uniform deviations.
-            g = trim_mean(log_nom - np.log(est), 0.2)
-            v_sess[members] = est * np.exp(g)
-            gauge = -g / cfg.du
-        templates.append(T)
-        fixed.append(F)
-        # Each session's own contribution to the template, kept to judge the tracker
-        # out of session below (a template without the session it is tested on).
-        z = np.nan_to_num(shift(sm - F, _bins(cfg, v_sess[im])))
-        own.append({i: z[im == i].mean(0) for i in members})
-    # One tyre rolls on every surface, so one speed scale serves them all: measure how
-    # far each surface's template sits from the first's (its gauge error relative to
-    # it), then pin a single scale on all sessions, which halves the gauge's error
-    # against pinning each surface on its own half of the nominal column.
-    offset = np.zeros(len(names))
-    s_inv = np.array([names.index(surfaces[inv == i][0]) for i in range(ids.size)])
-    if len(names) > 1:
-        half = int(np.ceil(np.log1p(cfg.pool_search) / cfg.du))
-        inner = (half + 1, templates[0].shape[1] - half - 1)
-        for j in range(1, len(names)):
-            k, _ = best_shift(templates[0][None], templates[j], -half, half, inner)
-            offset[j] = -k[0] * cfg.du
-        common = np.log(v_sess) + offset[s_inv]
-        offset += trim_mean(np.log(v_nominal) - common, 0.2)
-        v_sess = v_sess * np.exp(offset[s_inv])
+    names = _check_training(X, y, groups, surfaces)
+    tr = _training(X, groups, surfaces, names, vnom, sample_rate, cfg)
+    templates, fixed, own, v_sess = _templates(tr, cfg)
+    offset, v_sess = _pool_surfaces(tr, cfg, templates, v_sess)
+    inv, s_inv, kr, b = tr.inv, tr.s_inv, tr.kr, tr.b
     if cfg.read_fit:  # fit on the speeds prediction reads (ordertrack_match.read_back)
-        vr = read_back(S, fixed, templates, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
-        v_sess = np.array([np.median(vr[inv == i]) for i in range(ids.size)])
+        vr = read_back(tr.S, fixed, templates, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
+        v_sess = np.array([np.median(vr[inv == i]) for i in range(tr.n_sessions)])
     # The common scale, pinned on the speeds prediction reads by the nominal column's
     # error location (nominal_scale), its standard error stated (``scale_se``). The
     # distance fit below absorbs it; only the speed read-out carries it.
-    sf = pin_scale(v_nominal, v_sess)
+    sf = pin_scale(tr.v_nominal, v_sess)
     offset, v_sess = offset + sf["log_factor"], v_sess * np.exp(sf["log_factor"])
 
-    clf = make_pipeline(StandardScaler(), LogisticRegression(C=cfg.logistic_c, max_iter=2000))
-    clf.fit(feats, surfaces)
+    clf = _surface_classifier(tr.feats, surfaces, cfg)
     sc = clf[0]
-    cvp, sigma, coarse = fit_coarse(feats, np.log(v_sess[inv]), groups, cfg, sc.mean_, sc.scale_)
-
-    # Which speed to trust, per surface, judged out of session on the training data:
-    # the fine speed from a template without the session, searched around the coarse
-    # speed that a coarse model without the session gives (as at prediction), against that
-    # coarse speed alone. Where the rolling tones are gone (a quiet tread), the fine
-    # search locks onto noise and the coarse speed wins: the tracker falls back.
-    y_sess = np.array([y[inv == i][0] for i in range(ids.size)])
+    cvp, sigma, coarse = fit_coarse(tr.feats, np.log(v_sess[inv]), groups, cfg, sc.mean_, sc.scale_)
+    # Which speed to trust, per surface, judged out of session on the training data: the
+    # fine speed against the coarse speed alone. Where the rolling tones are gone (a quiet
+    # tread), the fine search locks onto noise and the coarse speed wins: the tracker
+    # falls back.
     v_coarse = np.exp(cvp)
-    v_fine = np.empty(len(y))
-    oos_score = np.empty(len(y))
-    for j in range(len(names)):
-        n_s = len(own[j])
-        for i, z_i in own[j].items():
-            m = inv == i
-            t_loo = (n_s * templates[j] - z_i) / max(n_s - 1, 1)
-            k, oos_score[m] = best_shift(
-                S[m] - fixed[j],
-                t_loo,
-                *kr,
-                b,
-                (cvp[m] - np.log(cfg.v_ref_mps) - offset[j]) / cfg.du,
-                cfg.nsig * sigma / cfg.du,
-            )
-            v_fine[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
-    coef, use_coarse, oos = [], [], {}
-    v_coarse_sess = np.array([v_coarse[inv == i].mean() for i in range(ids.size)])
-    for surface in names:
-        m = surfaces == surface
-        pick, c, oos[surface] = choose_speed(
-            {"fine": (v_fine[m], v_sess), "coarse": (v_coarse[m], v_coarse_sess)},
-            y[m],
-            inv[m],
-            y_sess,
-            cfg.fallback_z,
-        )
-        coef.append(c)
-        use_coarse.append(pick == "coarse")
-    if cfg.shared_lag and len(names) > 1:
-        # One brake lag for all surfaces (speedsource.distance_fit_shared), on the speed
-        # each surface was just given.
-        v_pick = np.where(np.array(use_coarse)[s_inv], v_coarse_sess, v_sess)
-        coef = list(distance_fit_shared(v_pick, y_sess, s_inv, len(names)))
+    v_fine, oos_score = _out_of_session_fine(tr, cfg, templates, fixed, own, offset, cvp, sigma)
+    coef, use_coarse, oos = _choose_speeds(tr, cfg, y, v_fine, v_coarse, v_sess)
     # What the tracker reads off each training window from outside its session (the speed
     # it would give there): an honest input for a fusion with a measured speed.
     oos_speed = np.where(np.array(use_coarse)[s_inv[inv]], v_coarse, v_fine)
 
-    lr = clf[1]
-    order = [list(lr.classes_).index(s) for s in names]
-    lr_coef = lr.coef_ if lr.coef_.shape[0] > 1 else np.vstack([-lr.coef_, lr.coef_]) / 2
-    lr_int = lr.intercept_ if lr.intercept_.size > 1 else np.r_[-lr.intercept_, lr.intercept_] / 2
     state = {
-        "grid": np.array([lo, hi, v_lo, v_hi], float),
+        "grid": np.array(tr.grid, float),
         "band_bins": np.array(b, np.int64),
         "shift_range": np.array(kr, np.int64),
         "templates": np.stack(templates),
         "fixed": np.stack(fixed),
-        "feat_mean": sc.mean_.astype(float),
-        "feat_scale": sc.scale_.astype(float),
-        "surf_coef": (lr_coef[order] / sc.scale_).astype(float),
-        "surf_intercept": (lr_int[order] - lr_coef[order] @ (sc.mean_ / sc.scale_)),
+        **_classifier_state(clf, names),
         **coarse,
         "speed_sigma": np.array([sigma]),
         "dist_coef": np.stack(coef),
@@ -279,5 +398,4 @@ def fit_state(
             [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in names]
         ),
     }
-
     return TrackerFit(names, state, sf, oos, oos_speed)
