@@ -233,6 +233,18 @@ def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None
     def bad(what: str):
         return InputError(f"ordertrack model: {what}", file=path)
 
+    _check_numbers(state, bad)
+    n_u = _grid_bins(state["grid"], cfg, bad)
+    _check_array_shapes(state, n_surf, n_u, bad)
+    rf = state.get("rolling_floor_g")  # absent in a file from before the stream's check
+    if rf is not None and not (
+        rf.shape == (1,) and rf.dtype.kind == "f" and np.isfinite(rf).all() and rf[0] >= 0
+    ):
+        raise bad(f"rolling_floor_g (shape {rf.shape}) is not one finite level >= 0")
+
+
+def _check_numbers(state: dict, bad) -> None:
+    """Every array finite numbers; the shifts' indices and bounds whole numbers."""
     coarse = ("coarse_feats", "coarse_logv", "speed_coef", "speed_intercept")
     for k in _STATE_KEYS + tuple(c for c in coarse if c in state):
         a = state[k]
@@ -241,13 +253,21 @@ def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None
     for k in ("band_bins", "shift_range"):  # indices and bounds of shifts: whole numbers
         if state[k].dtype.kind not in "iu":
             raise bad(f"{k} holds {state[k].dtype} values, not whole numbers")
-    grid = state["grid"]
+
+
+def _grid_bins(grid: np.ndarray, cfg: OrderTrackConfig, bad) -> int:
+    """The log grid's number of bins, as spectra() makes it; refused before it is made
+    where the grid is no span or a giant one."""
     if grid.shape != (4,) or not 0 < grid[0] < grid[1]:
         raise bad(f"grid {grid.tolist()} is not 0 < lo < hi")
     n_u = (np.log(grid[1]) - np.log(grid[0])) / cfg.du
     if not n_u <= 200_000:
         raise bad(f"a grid of {n_u:.3g} bins (lo {grid[0]:.3g}, hi {grid[1]:.3g} Hz)")
-    n_u = np.arange(np.log(grid[0]), np.log(grid[1]), cfg.du).size  # as spectra() makes it
+    return np.arange(np.log(grid[0]), np.log(grid[1]), cfg.du).size
+
+
+def _check_array_shapes(state: dict, n_surf: int, n_u: int, bad) -> None:
+    """Each array's shape, from the surfaces, the features and the grid's bins."""
     f = state["feat_mean"].size
     want = {
         "band_bins": (2,), "shift_range": (2,), "fixed": (n_surf, 3, n_u),
@@ -263,11 +283,6 @@ def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None
         raise bad(f"templates {tpl.shape} or band_bins {[int(b0), int(b1)]} do not fit the grid")
     if not (k0 <= k1 and k1 - k0 <= 100_000):
         raise bad(f"shift_range {[int(k0), int(k1)]}")
-    rf = state.get("rolling_floor_g")  # absent in a file from before the stream's check
-    if rf is not None and not (
-        rf.shape == (1,) and rf.dtype.kind == "f" and np.isfinite(rf).all() and rf[0] >= 0
-    ):
-        raise bad(f"rolling_floor_g (shape {rf.shape}) is not one finite level >= 0")
 
 
 #: The range of every setting, as ``(kind, lo, hi)``: ``"int"``, ``"num"`` (int or float,
@@ -354,6 +369,15 @@ def _check_fields(meta: dict, cfg: OrderTrackConfig, state: dict, path) -> None:
 
 
 def _check_state_values(meta: dict, cfg: OrderTrackConfig, st: dict, bad) -> None:
+    """The state's values, one kind of check at a time (in the order of their errors)."""
+    _check_layout(meta, st, bad)
+    _check_regressions(cfg, st, bad)
+    _check_speeds(cfg, st, bad)
+    _check_distances(st, bad)
+
+
+def _check_layout(meta: dict, st: dict, bad) -> None:
+    """The grid below Nyquist, and the arrays the shape check cannot size by themselves."""
     n_feat, n_surf = 3 * N_BANDS, len(meta["surfaces"])
     grid = st["grid"]
     n_u = st["fixed"].shape[-1]
@@ -365,6 +389,10 @@ def _check_state_values(meta: dict, cfg: OrderTrackConfig, st: dict, bad) -> Non
         raise bad(f"feat_mean has shape {st['feat_mean'].shape}, not ({n_feat},)")
     if st["templates"].shape != (n_surf, 3, n_u):
         raise bad(f"templates have shape {st['templates'].shape}, not {(n_surf, 3, n_u)}")
+
+
+def _check_regressions(cfg: OrderTrackConfig, st: dict, bad) -> None:
+    """The regressions' magnitudes, where a product would overflow into NaN."""
     for k, (lo, hi) in _MAGNITUDES.items():
         a = st.get(k)
         if a is not None and a.size and not (lo <= np.abs(a).min() and np.abs(a).max() <= hi):
@@ -377,6 +405,10 @@ def _check_state_values(meta: dict, cfg: OrderTrackConfig, st: dict, bad) -> Non
             raise bad(
                 f"speed_coef can read a log speed of {worst:.3g} (at most {MAX_COARSE_LOG_SPEED:g})"
             )
+
+
+def _check_speeds(cfg: OrderTrackConfig, st: dict, bad) -> None:
+    """The shifts, the coarse spread and the surfaces' offsets: speeds within bounds."""
     k0, k1 = int(st["shift_range"][0]), int(st["shift_range"][1])
     if k1 - k0 < 2:
         raise bad(f"shift_range {[k0, k1]} spans fewer than 3 shifts")
@@ -392,6 +424,10 @@ def _check_state_values(meta: dict, cfg: OrderTrackConfig, st: dict, bad) -> Non
     lv = st.get("coarse_logv") if cfg.coarse_k > 0 else None
     if not lo <= u_lo <= u_hi <= hi or (lv is not None and not ((lv >= lo) & (lv <= hi)).all()):
         raise bad(f"its speeds leave {SPEED_BOUNDS_MPS[0]}-{SPEED_BOUNDS_MPS[1]} m/s")
+
+
+def _check_distances(st: dict, bad) -> None:
+    """The distance fit's coefficients, and the read-out's ranges of newer files."""
     a, b = st["dist_coef"].T
     if not ((a >= 0) & (b > 0)).all():
         raise bad("dist_coef is not a lag >= 0 and a braking term > 0 (distances would be <= 0)")
