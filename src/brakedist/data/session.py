@@ -119,16 +119,39 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
             binary file, CR-only line endings, a line over ``MAX_LINE_BYTES`` and a file
             over :func:`max_session_bytes`.
     """
+    data = _session_bytes(source, name)
+    _check_text(data, name)
+    _check_header(data, name)
+    table = _parse_rows(data, name)
+    n = table.num_rows
+    if n < 2:
+        raise InputError(f"{n} data row(s): need at least 2 to read the sample rate", name)
+    t, sig = _columns(table)
+    del table
+    _check_finite(t, sig, name)
+    return sig, rate_from_clock(t, name)
+
+
+def _session_bytes(source: str | Path | bytes, name: str) -> bytes | bytearray:
+    """The file's bytes: as given (a bytearray is not copied), or read under the cap."""
     if isinstance(source, bytes | bytearray):
-        data = source
-    elif isinstance(source, memoryview):
-        data = bytes(source)
-    else:
-        data = read_file_capped(Path(source), max_session_bytes(), name, "session CSV")
+        return source
+    if isinstance(source, memoryview):
+        return bytes(source)
+    return read_file_capped(Path(source), max_session_bytes(), name, "session CSV")
+
+
+def _check_text(data: bytes | bytearray, name: str) -> None:
+    """Something to read, and text: not empty, not a recording's binary."""
     if len(data) <= 65536 and not bytes(data).strip():
         raise InputError("empty file", name)
     if _is_binary(data[:4096]):
         raise InputError("binary content, not a CSV text file (time_s,ax_g,ay_g,az_g)", name)
+
+
+def _check_header(data: bytes | bytearray, name: str) -> None:
+    """The first line is the contract's header; else why not (CR-only line ends, a first
+    line over ``MAX_LINE_BYTES``, other columns)."""
     nl = data.find(b"\n", 0, MAX_LINE_BYTES + 2)
     if nl < 0:
         if len(data) > MAX_LINE_BYTES + 1:
@@ -155,12 +178,16 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
         raise InputError(
             f"header must be {','.join(SESSION_HEADER)}, found {excerpt(head.strip())}", name
         )
+
+
+def _parse_rows(data: bytes | bytearray, name: str) -> pa.Table:
+    """The data rows, parsed by Arrow as numbers; a bad one is located and named."""
     # Small files are parsed on this thread: Arrow's thread pool is then never started,
     # so no worker thread can still be running while the interpreter exits after an error
     # (an abort, exit 134, about one run in ten otherwise). Big files keep the pool.
     threads = len(data) > _THREADED_BYTES
     try:
-        table = pacsv.read_csv(
+        return pacsv.read_csv(
             pa.py_buffer(data),
             read_options=pacsv.ReadOptions(
                 skip_rows=1, column_names=list(SESSION_HEADER), use_threads=threads
@@ -170,9 +197,11 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
         )
     except pa.ArrowInvalid:
         raise _locate_bad_row(data, name) from None
+
+
+def _columns(table: pa.Table) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, sig)``: the clock, and the three axes as one C-contiguous (n, 3) float32."""
     n = table.num_rows
-    if n < 2:
-        raise InputError(f"{n} data row(s): need at least 2 to read the sample rate", name)
     t = table.column(0).to_numpy()
     sig = np.empty((n, 3), dtype=np.float32)
     for j in range(3):
@@ -182,7 +211,11 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
             m = len(chunk)
             sig[a : a + m, j] = chunk.to_numpy(zero_copy_only=True)
             a += m
-    del table
+    return t, sig
+
+
+def _check_finite(t: np.ndarray, sig: np.ndarray, name: str) -> None:
+    """Every value finite, naming the first row that is not."""
     # Values beyond float32's range arrive here as inf, next to genuine nan/inf.
     if not np.isfinite(t).all():
         r = int(np.argmin(np.isfinite(t)))
@@ -193,7 +226,6 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
         raise InputError(
             f"{CHANNELS[c]} is {sig[r, c]} (NaN, inf, or beyond float32 range)", name, int(r) + 1
         )
-    return sig, rate_from_clock(t, name)
 
 
 def read_session(source: str | Path | bytes, name: str) -> tuple[np.ndarray, float]:
@@ -266,48 +298,72 @@ def load_session(
     src: SessionSource, e: SessionEntry, store: cache.SessionCache, entry_display: str, row: int
 ) -> tuple[np.ndarray, float]:
     """One session from the cache, or parsed (and cached) on a miss."""
-    cap = max_session_bytes()
     if src.folder is not None:
-        link = src.folder / e.file
-        display = str(link)
-        try:
-            path = link.resolve(strict=True)
-            st = path.stat()
-        except FileNotFoundError:
-            raise InputError(
-                f"{excerpt(e.file)} is missing from {src.folder}", entry_display, row
-            ) from None
-        except (OSError, RuntimeError) as err:  # a link loop, a permission
-            msg = getattr(err, "strerror", None) or "a link loop"
-            raise InputError(
-                f"{excerpt(e.file)} cannot be opened ({msg})", entry_display, row
-            ) from None
-        # A link may point anywhere; following it out of the data set would let a data
-        # set read (and our error lines quote) any file. The target is never named.
-        if not path.is_relative_to(src.root_real):
-            raise InputError(
-                f"{excerpt(e.file)} is a link that leads outside the data set; refused",
-                entry_display,
-                row,
-            )
-        if not path.is_file():
-            raise InputError(f"{excerpt(e.file)} is not a file", entry_display, row)
-        if st.st_size > cap:
-            raise InputError(too_big(st.st_size, cap, "session CSV"), display)
-        key = store.lookup_stat(path, st)
-        if key is not None:
-            hit = store.get(key)
-            if hit is not None:
-                return hit
-        data = read_file_capped(path, cap, display, "session CSV")
-        key = cache.key_for_bytes(data)
+        return _load_from_folder(src, e, store, entry_display, row)
+    return _load_from_zip(src, e, store, entry_display, row)
+
+
+def _session_file(src: SessionSource, e: SessionEntry, entry_display: str, row: int):
+    """``(path, stat)`` of entry ``e``'s file in the folder: there, a file, and inside the
+    data set."""
+    assert src.folder is not None
+    link = src.folder / e.file
+    try:
+        path = link.resolve(strict=True)
+        st = path.stat()
+    except FileNotFoundError:
+        raise InputError(
+            f"{excerpt(e.file)} is missing from {src.folder}", entry_display, row
+        ) from None
+    except (OSError, RuntimeError) as err:  # a link loop, a permission
+        msg = getattr(err, "strerror", None) or "a link loop"
+        raise InputError(
+            f"{excerpt(e.file)} cannot be opened ({msg})", entry_display, row
+        ) from None
+    # A link may point anywhere; following it out of the data set would let a data
+    # set read (and our error lines quote) any file. The target is never named.
+    if not path.is_relative_to(src.root_real):
+        raise InputError(
+            f"{excerpt(e.file)} is a link that leads outside the data set; refused",
+            entry_display,
+            row,
+        )
+    if not path.is_file():
+        raise InputError(f"{excerpt(e.file)} is not a file", entry_display, row)
+    return path, st
+
+
+def _load_from_folder(
+    src: SessionSource, e: SessionEntry, store: cache.SessionCache, entry_display: str, row: int
+) -> tuple[np.ndarray, float]:
+    """A folder's session: by its stat from the cache, else by its bytes' hash, else parsed."""
+    assert src.folder is not None
+    cap = max_session_bytes()
+    display = str(src.folder / e.file)
+    path, st = _session_file(src, e, entry_display, row)
+    if st.st_size > cap:
+        raise InputError(too_big(st.st_size, cap, "session CSV"), display)
+    key = store.lookup_stat(path, st)
+    if key is not None:
         hit = store.get(key)
-        if hit is None:
-            arr, fs = read_session(data, display)
-            del data
-            hit = store.put(key, arr, fs), fs
-        store.remember_stat(path, st, key)
-        return hit
+        if hit is not None:
+            return hit
+    data = read_file_capped(path, cap, display, "session CSV")
+    key = cache.key_for_bytes(data)
+    hit = store.get(key)
+    if hit is None:
+        arr, fs = read_session(data, display)
+        del data
+        hit = store.put(key, arr, fs), fs
+    store.remember_stat(path, st, key)
+    return hit
+
+
+def _load_from_zip(
+    src: SessionSource, e: SessionEntry, store: cache.SessionCache, entry_display: str, row: int
+) -> tuple[np.ndarray, float]:
+    """A zip member's session: from the cache by the member's place and size, else parsed."""
+    cap = max_session_bytes()
     assert src.zip is not None and src.zip_path is not None and src.zip_stat is not None
     info = src.members.get(e.file)
     if info is None:
