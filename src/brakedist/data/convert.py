@@ -95,6 +95,92 @@ def _csv_name(file: str) -> str:
     return str(p.with_suffix(".csv"))
 
 
+class _Source:
+    """The source data set: its entries, its truth, and how its session files are read."""
+
+    def __init__(self, root: Path, columns: str | None, units: str | None):
+        self.root = root
+        self.cmap = formats.ChannelMap.parse(columns) if columns is not None else None
+        self.unit = formats.parse_units(units)
+        self.entries = read_data_entry(root / "data_entry.csv")
+        truth_path = root / "truth.csv"
+        self.truth = read_truth(truth_path) if truth_path.is_file() else None
+        self.sessions = (root / SESSIONS_DIR).resolve()
+        self.entry_display = str(root / "data_entry.csv")
+        self.axis = (self.cmap or formats.ChannelMap()).axes[0]
+
+    def read_bytes(self, i: int, e: SessionEntry) -> tuple[bytes, str]:
+        """Entry ``i``'s file and how to name it; it must resolve inside the data set."""
+        check_member_name(e.file, self.entry_display, i + 1)
+        path = (self.sessions / e.file).resolve()
+        # The layout's rule: a session must resolve inside its data set (never named).
+        if not path.is_relative_to(self.sessions):
+            raise InputError(
+                f"{excerpt(e.file)} leads outside the data set; refused", self.entry_display, i + 1
+            )
+        if not path.is_file():
+            raise InputError(f"{excerpt(e.file)} is missing", self.entry_display, i + 1)
+        display = str(self.root / SESSIONS_DIR / e.file)
+        return read_file_capped(path, max_session_bytes(), display, "session file"), display
+
+    def read(self, i: int, e: SessionEntry) -> tuple[np.ndarray, float]:
+        return read_any(*self.read_bytes(i, e), self.cmap, self.unit)
+
+
+def _planned_entry(
+    source: _Source, i: int, e: SessionEntry, sample_rate: float, speed_channel: str | None
+) -> tuple[SessionEntry, bool]:
+    """Pass 1 on one session: its entry at the new rate (CSV name, moved span, measured
+    speed), and whether it is an MDF4 recording. The signal is read and let go."""
+    row = i + 1
+    data, display = source.read_bytes(i, e)
+    sig, fs = read_any(data, display, source.cmap, source.unit)
+    measured = e.measured_speed_mph
+    is_mdf = formats.RECORDING_SUFFIXES.get(PurePosixPath(e.file.lower()).suffix) == "mdf"
+    if is_mdf:
+        got = speed.measured_speed_mph(
+            data, display, e.valid_start, e.valid_stop, axis=source.axis, channel=speed_channel
+        )
+        measured = measured if got is None else got
+    del data
+    up, down = resample_ratio(fs, sample_rate, e.file)
+    n_new = -(-sig.shape[0] * up // down)  # resample_poly's length: ceil(n up / down)
+    _check_output_size(sig, n_new, sample_rate, source.entry_display, row)
+    start = -(-e.valid_start * up // down)
+    stop = min(n_new, e.valid_stop * up // down)
+    if stop <= start:
+        raise InputError(f"valid span vanishes at {sample_rate:g} Hz", source.entry_display, row)
+    entry = replace(
+        e, file=_csv_name(e.file), valid_start=start, valid_stop=stop, measured_speed_mph=measured
+    )
+    return entry, is_mdf
+
+
+def _planned_entries(
+    source: _Source, sample_rate: float, speed_channel: str | None
+) -> list[SessionEntry]:
+    """Pass 1: every file's rate and length, so data_entry.csv (written first) holds the
+    moved spans; only one session is in memory at a time, in either pass."""
+    new_entries, names, n_mdf = [], {}, 0
+    for i, e in enumerate(source.entries):
+        entry, is_mdf = _planned_entry(source, i, e, sample_rate, speed_channel)
+        n_mdf += is_mdf
+        name = entry.file
+        if name in names:
+            raise InputError(
+                f"{excerpt(e.file)} and {excerpt(names[name])} would both become {name}",
+                source.entry_display,
+                i + 1,
+            )
+        names[name] = e.file
+        new_entries.append(entry)
+    if speed_channel is not None and not n_mdf:
+        raise InputError(
+            "--speed-channel: no session is an MDF4 recording (.mf4, .mdf)", source.root
+        )
+    return new_entries
+
+
 def import_dataset(
     src: str | os.PathLike,
     out: str | os.PathLike,
@@ -138,78 +224,21 @@ def import_dataset(
         )
     if not (math.isfinite(sample_rate) and sample_rate > 0):
         raise InputError(f"--sample-rate must be positive, got {sample_rate:g}")
-    cmap = formats.ChannelMap.parse(columns) if columns is not None else None
-    unit = formats.parse_units(units)
-    entries = read_data_entry(root / "data_entry.csv")
-    truth_path = root / "truth.csv"
-    truth = read_truth(truth_path) if truth_path.is_file() else None
-    sessions = (root / SESSIONS_DIR).resolve()
-    entry_display = str(root / "data_entry.csv")
-
-    def read_bytes(i: int, e: SessionEntry) -> tuple[bytes, str]:
-        check_member_name(e.file, entry_display, i + 1)
-        path = (sessions / e.file).resolve()
-        # The layout's rule: a session must resolve inside its data set (never named).
-        if not path.is_relative_to(sessions):
-            raise InputError(
-                f"{excerpt(e.file)} leads outside the data set; refused", entry_display, i + 1
-            )
-        if not path.is_file():
-            raise InputError(f"{excerpt(e.file)} is missing", entry_display, i + 1)
-        display = str(root / SESSIONS_DIR / e.file)
-        return read_file_capped(path, max_session_bytes(), display, "session file"), display
-
-    def read(i: int, e: SessionEntry) -> tuple[np.ndarray, float]:
-        return read_any(*read_bytes(i, e), cmap, unit)
-
-    axis = (cmap or formats.ChannelMap()).axes[0]
-
-    # Pass 1: every file's rate and length, so data_entry.csv (written first) holds the
-    # moved spans; only one session is in memory at a time, in either pass.
-    new_entries, names, n_mdf = [], {}, 0
-    for i, e in enumerate(entries):
-        data, display = read_bytes(i, e)
-        sig, fs = read_any(data, display, cmap, unit)
-        measured = e.measured_speed_mph
-        if formats.RECORDING_SUFFIXES.get(PurePosixPath(e.file.lower()).suffix) == "mdf":
-            n_mdf += 1
-            got = speed.measured_speed_mph(
-                data, display, e.valid_start, e.valid_stop, axis=axis, channel=speed_channel
-            )
-            measured = measured if got is None else got
-        del data
-        up, down = resample_ratio(fs, sample_rate, e.file)
-        n_new = -(-sig.shape[0] * up // down)  # resample_poly's length: ceil(n up / down)
-        _check_output_size(sig, n_new, sample_rate, entry_display, i + 1)
-        start = -(-e.valid_start * up // down)
-        stop = min(n_new, e.valid_stop * up // down)
-        if stop <= start:
-            raise InputError(f"valid span vanishes at {sample_rate:g} Hz", entry_display, i + 1)
-        name = _csv_name(e.file)
-        if name in names:
-            raise InputError(
-                f"{excerpt(e.file)} and {excerpt(names[name])} would both become {name}",
-                entry_display,
-                i + 1,
-            )
-        names[name] = e.file
-        new_entries.append(
-            replace(e, file=name, valid_start=start, valid_stop=stop, measured_speed_mph=measured)
-        )
-        del sig
-    if speed_channel is not None and not n_mdf:
-        raise InputError("--speed-channel: no session is an MDF4 recording (.mf4, .mdf)", root)
+    source = _Source(root, columns, units)
+    entries = source.entries
+    new_entries = _planned_entries(source, sample_rate, speed_channel)
     by_new = {ne.file: (i, e) for i, (ne, e) in enumerate(zip(new_entries, entries, strict=True))}
 
     def signal(name: str) -> np.ndarray:
         i, e = by_new[name]
-        sig, fs = read(i, e)
+        sig, fs = source.read(i, e)
         if progress is not None:
             progress(e.file)
         return resample(sig, fs, sample_rate, e.file)
 
     new_truth = None
-    if truth is not None:
+    if source.truth is not None:
+        truth = source.truth
         new_truth = [
             replace(truth[e.file], file=_csv_name(e.file)) for e in entries if e.file in truth
         ]
