@@ -201,30 +201,11 @@ def claim_output(out_dir: str | Path, force: bool = False) -> Iterator[Path]:
         InputError: not a folder, not empty, held by another writer, or not creatable.
     """
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError("exists and is not a folder", out_dir)
-    created = False
-    try:
-        if not out_dir.is_dir():
-            out_dir.parent.mkdir(parents=True, exist_ok=True)
-            try:
-                out_dir.mkdir()
-                created = True
-            except FileExistsError:  # another writer made it just now: its lock decides
-                pass
-        fd = os.open(out_dir, os.O_RDONLY) if fcntl is not None else None
-    except OSError as err:
-        raise _cannot_write(err, out_dir) from None
+    fd, created = _create_and_open(out_dir)
     key, held = None, fd is None
     try:
         if fd is not None:
-            st = os.fstat(fd)
-            key = (st.st_dev, st.st_ino)
-            if key in _CLAIMED:  # ours already, further up this call
-                key = None
-            else:
-                _lock_claimed(fd, st.st_ino, out_dir)
-                _CLAIMED.add(key)
+            key = _hold(fd, out_dir)
             held = True
         if not created and any(out_dir.iterdir()) and not force:
             raise InputError("exists and is not empty (pass force to replace it)", out_dir)
@@ -241,6 +222,38 @@ def claim_output(out_dir: str | Path, force: bool = False) -> Iterator[Path]:
             _CLAIMED.discard(key)
         if fd is not None:
             os.close(fd)  # drops the lock
+
+
+def _create_and_open(out_dir: Path) -> tuple[int | None, bool]:
+    """The folder, created if absent, and opened: ``(descriptor, whether created here)``;
+    no descriptor where folders cannot be locked."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError("exists and is not a folder", out_dir)
+    created = False
+    try:
+        if not out_dir.is_dir():
+            out_dir.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                out_dir.mkdir()
+                created = True
+            except FileExistsError:  # another writer made it just now: its lock decides
+                pass
+        fd = os.open(out_dir, os.O_RDONLY) if fcntl is not None else None
+    except OSError as err:
+        raise _cannot_write(err, out_dir) from None
+    return fd, created
+
+
+def _hold(fd: int, out_dir: Path) -> tuple[int, int] | None:
+    """Lock the folder open on ``fd`` and mark it claimed: its key in ``_CLAIMED``, or None
+    where this process holds it already (further up this call)."""
+    st = os.fstat(fd)
+    key = (st.st_dev, st.st_ino)
+    if key in _CLAIMED:
+        return None
+    _lock_claimed(fd, st.st_ino, out_dir)
+    _CLAIMED.add(key)
+    return key
 
 
 _TMP_TAG, _OLD_TAG = ".tmp-", ".old-"
@@ -311,6 +324,58 @@ def _check_session_size(size: int, name: str) -> None:
         raise InputError(too_big(size, cap, "session CSV") + ": not written", name)
 
 
+def _write_sessions(
+    tmp: Path,
+    entries: list[SessionEntry],
+    signals: Iterable[tuple[str, np.ndarray]] | Callable[[str], np.ndarray],
+    fs: float,
+    zip: bool,
+) -> None:
+    """Every session's CSV into ``tmp``: a folder of them, or one zip."""
+    zf = None
+    if zip:
+        # Deflate level 1: float text still shrinks ~2x at a fraction of level 6's cost.
+        zf = zipfile.ZipFile(
+            tmp / f"{SESSIONS_DIR}.zip", "w", zipfile.ZIP_DEFLATED, compresslevel=1
+        )
+    else:
+        (tmp / SESSIONS_DIR).mkdir()
+    try:
+        for e, arr in _iter_signals(entries, signals):
+            n = int(np.shape(arr)[0])
+            if e.valid_stop > n:
+                raise InputError(f"valid_stop {e.valid_stop} beyond the {n} rows", e.file)
+            if zf is not None:
+                data = session_csv_bytes(arr, fs)
+                _check_session_size(len(data), e.file)
+                zf.writestr(f"{SESSIONS_DIR}/{e.file}", data)
+            else:
+                dest = tmp / SESSIONS_DIR / e.file
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                write_session_csv(dest, arr, fs)
+                _check_session_size(dest.stat().st_size, e.file)
+            del arr  # let the producer's array go before the next one is made
+    finally:
+        if zf is not None:
+            zf.close()
+
+
+def _swap_into_place(tmp: Path, out_dir: Path) -> None:
+    """Rename the finished ``tmp`` to ``out_dir``; an old data set there is moved aside
+    first (into a locked hidden sibling) and removed after."""
+    if out_dir.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{_OLD_TAG}", dir=out_dir.parent))
+        old_held = _lock_dir(old)
+        try:
+            os.replace(out_dir, old / "d")
+            os.replace(tmp, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        finally:
+            _unlock(old_held)
+    else:
+        os.replace(tmp, out_dir)
+
+
 def _write_dataset(
     out_dir: Path,
     entries: list[SessionEntry],
@@ -334,43 +399,8 @@ def _write_dataset(
             (tmp / "truth.csv").write_text(truth_csv_text(truth))
         for name, text in extra.items():
             (tmp / name).write_text(text)
-        zf = None
-        if zip:
-            # Deflate level 1: float text still shrinks ~2x at a fraction of level 6's cost.
-            zf = zipfile.ZipFile(
-                tmp / f"{SESSIONS_DIR}.zip", "w", zipfile.ZIP_DEFLATED, compresslevel=1
-            )
-        else:
-            (tmp / SESSIONS_DIR).mkdir()
-        try:
-            for e, arr in _iter_signals(entries, signals):
-                n = int(np.shape(arr)[0])
-                if e.valid_stop > n:
-                    raise InputError(f"valid_stop {e.valid_stop} beyond the {n} rows", e.file)
-                if zf is not None:
-                    data = session_csv_bytes(arr, fs)
-                    _check_session_size(len(data), e.file)
-                    zf.writestr(f"{SESSIONS_DIR}/{e.file}", data)
-                else:
-                    dest = tmp / SESSIONS_DIR / e.file
-                    dest.parent.mkdir(parents=True, exist_ok=True)
-                    write_session_csv(dest, arr, fs)
-                    _check_session_size(dest.stat().st_size, e.file)
-                del arr  # let the producer's array go before the next one is made
-        finally:
-            if zf is not None:
-                zf.close()
-        if out_dir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{_OLD_TAG}", dir=out_dir.parent))
-            old_held = _lock_dir(old)
-            try:
-                os.replace(out_dir, old / "d")
-                os.replace(tmp, out_dir)
-                shutil.rmtree(old, ignore_errors=True)
-            finally:
-                _unlock(old_held)
-        else:
-            os.replace(tmp, out_dir)
+        _write_sessions(tmp, entries, signals, fs, zip)
+        _swap_into_place(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
