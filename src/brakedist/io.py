@@ -293,34 +293,23 @@ def follow_lines(
             ln = fh.readline(limit + 1 - len(part))
             if ln:
                 last = time.monotonic()
-                if dropping:  # the rest of an over-long line, already given as OVERLONG
-                    dropping = not ln.endswith(b"\n")
-                    continue
-                part += ln
-                if part.endswith(b"\n"):
-                    yield part
-                    part = b""
-                elif len(part) > limit:
-                    part, dropping = b"", True
-                    yield OVERLONG
+                line, part, dropping = _assemble(part, dropping, ln, limit)
+                if line is not None:
+                    yield line
                 continue
             # At the end of what is there: truncated, replaced, idle, or just waiting.
             if os.fstat(fh.fileno()).st_size < fh.tell():
                 fh.seek(0)
                 part, dropping = b"", False
                 continue
-            if _replaced(fh, path):
-                try:
-                    new = open(path, "rb")  # noqa: SIM115 - held for the generator's life
-                except OSError:
-                    new = None  # gone again meanwhile: look next time
-                if new is not None:
-                    if part:  # the old file's last line, without its newline
-                        yield part
-                    fh.close()
-                    fh, part, dropping = new, b"", False
-                    last = time.monotonic()
-                    continue
+            new = _reopen(path) if _replaced(fh, path) else None
+            if new is not None:
+                if part:  # the old file's last line, without its newline
+                    yield part
+                fh.close()
+                fh, part, dropping = new, b"", False
+                last = time.monotonic()
+                continue
             if idle_timeout_s is not None and time.monotonic() - last >= idle_timeout_s:
                 if part:
                     yield part
@@ -328,3 +317,24 @@ def follow_lines(
             time.sleep(poll_s)
     finally:
         fh.close()
+
+
+def _assemble(part: bytes, dropping: bool, ln: bytes, limit: int):
+    """Add a piece read to the line being assembled: ``(line to give or None, part,
+    dropping)``. A line past ``limit`` is given as :data:`OVERLONG` and its rest dropped."""
+    if dropping:  # the rest of an over-long line, already given as OVERLONG
+        return None, part, not ln.endswith(b"\n")
+    part += ln
+    if part.endswith(b"\n"):
+        return part, b"", False
+    if len(part) > limit:
+        return OVERLONG, b"", True
+    return None, part, False
+
+
+def _reopen(path) -> BinaryIO | None:
+    """The file now at ``path``, or None where it is gone again meanwhile (look next time)."""
+    try:
+        return open(path, "rb")  # noqa: SIM115 - held for the generator's life
+    except OSError:
+        return None
