@@ -152,6 +152,32 @@ def _interrupted() -> typer.Exit:
     return typer.Exit(130)
 
 
+def _error_exit(err: Exception) -> typer.Exit | None:
+    """The exit a command's error becomes, its line printed on stderr; None: not ours to
+    explain (a missing module that no extra provides), re-raised as it is."""
+    if isinstance(err, InputError):
+        typer.echo(f"error: {err}", err=True)
+        return typer.Exit(2)
+    if isinstance(err, PeerFailure):  # another rank of a distributed training failed
+        if str(err):
+            typer.echo(f"error: {err}", err=True)
+        return typer.Exit(err.exit_code)
+    if isinstance(err, OSError):
+        typer.echo(_os_error_line(err), err=True)
+        return typer.Exit(2)
+    if isinstance(err, ModuleNotFoundError):
+        extra = _EXTRA_OF.get((err.name or "").split(".")[0])
+        if extra is None:
+            return None
+        typer.echo(
+            f"error: this command needs {err.name.split('.')[0]}: pip install 'brakedist[{extra}]'",
+            err=True,
+        )
+        return typer.Exit(2)
+    typer.echo("error: out of memory: the input is too large for this machine", err=True)
+    return typer.Exit(2)  # a MemoryError
+
+
 def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Register a command whose :class:`InputError` becomes one stderr line and exit 2."""
 
@@ -169,31 +195,11 @@ def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callabl
                 if interrupts.seen:  # a library that turned Ctrl-C into exit(1)
                     raise _interrupted() from None
                 raise
-            except InputError as err:
-                typer.echo(f"error: {err}", err=True)
-                raise typer.Exit(2) from None
-            except PeerFailure as err:  # another rank of a distributed training failed
-                if str(err):
-                    typer.echo(f"error: {err}", err=True)
-                raise typer.Exit(err.exit_code) from None
-            except OSError as err:
-                typer.echo(_os_error_line(err), err=True)
-                raise typer.Exit(2) from None
-            except ModuleNotFoundError as err:
-                extra = _EXTRA_OF.get((err.name or "").split(".")[0])
-                if extra is None:
+            except (InputError, PeerFailure, OSError, ModuleNotFoundError, MemoryError) as err:
+                exit_ = _error_exit(err)
+                if exit_ is None:
                     raise
-                typer.echo(
-                    f"error: this command needs {err.name.split('.')[0]}: "
-                    f"pip install 'brakedist[{extra}]'",
-                    err=True,
-                )
-                raise typer.Exit(2) from None
-            except MemoryError:
-                typer.echo(
-                    "error: out of memory: the input is too large for this machine", err=True
-                )
-                raise typer.Exit(2) from None
+                raise exit_ from None
 
         return app.command(*args, **kwargs)(wrapper)
 
