@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from brakedist.train import TrainConfig, fit
+from brakedist.train import ModelSpec, TrainConfig, fit
 from brakedist.train.callbacks import read_curves
 
 L = 256
@@ -38,16 +38,13 @@ def _fit(tmp_path, devices: int) -> list[dict]:
         devices=devices,
         strategy="ddp_spawn" if devices > 1 else "auto",
     )
+    spec = ModelSpec("linear", L, 25_000.0, norm_mean=[0, 0, 0], norm_std=[0.1, 0.1, 0.1])
     res = fit(
-        "linear",
+        spec,
         _data(90, 0),
         _data(37, 1),
         cfg,
         tmp_path / f"d{devices}",
-        length=L,
-        sample_rate=25_000.0,
-        norm_mean=[0, 0, 0],
-        norm_std=[0.1, 0.1, 0.1],
         progress=False,
     )
     assert res.epochs_run == 3

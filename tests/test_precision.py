@@ -12,7 +12,7 @@ import torch
 from brakedist.errors import InputError
 from brakedist.modelfile import read_model_file
 from brakedist.models.registry import list_models
-from brakedist.train import TrainConfig, fit, hardware
+from brakedist.train import ModelSpec, TrainConfig, fit, hardware
 from brakedist.train.callbacks import read_curves
 from brakedist.train.hardware import resolve_precision, trainer_kwargs
 
@@ -28,16 +28,13 @@ def _data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _fit(tmp_path, precision: str):
     cfg = TrainConfig.from_preset("quick", epochs=2, batch_size=16, lr=1e-2, precision=precision)
+    spec = ModelSpec("resnet1d", L, 25_000.0, norm_mean=[0, 0, 0], norm_std=[0.1, 0.1, 0.1])
     res = fit(
-        "resnet1d",
+        spec,
         _data(64, 0),
         _data(32, 1),
         cfg,
         tmp_path / precision,
-        length=L,
-        sample_rate=25_000.0,
-        norm_mean=[0, 0, 0],
-        norm_std=[0.1, 0.1, 0.1],
         progress=False,
     )
     return res, read_curves(res.curves_csv)

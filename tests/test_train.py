@@ -14,6 +14,7 @@ from brakedist.errors import InputError
 from brakedist.train import (
     AtomicCheckpointIO,
     BrakeRegressor,
+    ModelSpec,
     TrainConfig,
     fit,
     load_checkpoint,
@@ -48,10 +49,8 @@ def data():
 def _fit(data, out, model="specnet", cfg=None, **kw):
     tr, va, mean, std = data
     cfg = cfg or TrainConfig.from_preset("quick", epochs=4, scheduler="cosine")
-    return fit(
-        model, tr, va, cfg, out, length=L, sample_rate=SR, norm_mean=mean, norm_std=std,
-        progress=False, **kw,
-    )  # fmt: skip
+    spec = ModelSpec(model, length=L, sample_rate=SR, norm_mean=mean, norm_std=std)
+    return fit(spec, tr, va, cfg, out, progress=False, **kw)
 
 
 def _curves(path: Path) -> list[dict[str, float]]:

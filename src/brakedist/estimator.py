@@ -43,6 +43,7 @@ from brakedist.models.contract import WindowMeta
 from brakedist.models.registry import check_length, create_model, model_kind, model_needs
 from brakedist.train.checkpoint import AtomicCheckpointIO, load_checkpoint, predict
 from brakedist.train.config import TrainConfig
+from brakedist.train.fit import ModelSpec
 from brakedist.train.fit import fit as fit_model
 
 __all__ = ["BrakeDistanceRegressor"]
@@ -255,18 +256,9 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         # fit() works in a run folder (checkpoints, curves); the estimator keeps only the
         # best model, in memory, so the folder is temporary.
         with tempfile.TemporaryDirectory(prefix="brakedist-fit-") as tmp:
+            model = ModelSpec(self.model, length, fs, norm.mean, norm.std, model_kwargs=kw)
             res = fit_model(
-                self.model,
-                (x_tr, t[tr]),
-                (x[va], t[va]),
-                cfg,
-                tmp,
-                length=length,
-                sample_rate=fs,
-                norm_mean=norm.mean,
-                norm_std=norm.std,
-                model_kwargs=kw,
-                progress=bool(self.progress),
+                model, (x_tr, t[tr]), (x[va], t[va]), cfg, tmp, progress=bool(self.progress)
             )
             ckpt = read_model_file(res.best_checkpoint)
             self._set_fitted(ckpt, res.best_checkpoint)

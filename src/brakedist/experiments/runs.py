@@ -127,7 +127,7 @@ def _train_run(
     # Lightning loads only when a model trains (runs also serves the reference rows).
     from brakedist.train.checkpoint import load_checkpoint, predict
     from brakedist.train.config import TrainConfig
-    from brakedist.train.fit import fit
+    from brakedist.train.fit import ModelSpec, fit
 
     ds = ds or load_dataset(spec.dataset, progress=progress, min_window=length)
     split = split_for(ds, spec)
@@ -150,17 +150,20 @@ def _train_run(
                 state = None  # unreadable metrics: train it again
         resume = resume or state == "interrupted"
         write_json(RunFolder(out).run_json, meta)
-    result = fit(
+    model = ModelSpec(
         spec.model,
-        (gather(ds, train_table), labels_for(ds, train_table)),
-        (gather(ds, split.val), labels_for(ds, split.val)),
-        cfg,
-        out,
         length=length,
         sample_rate=ds.sample_rate,
         norm_mean=norm.mean,
         norm_std=norm.std,
         model_kwargs=spec.model_kwargs,
+    )
+    result = fit(
+        model,
+        (gather(ds, train_table), labels_for(ds, train_table)),
+        (gather(ds, split.val), labels_for(ds, split.val)),
+        cfg,
+        out,
         resume=resume,
         progress=progress,
         logger=logger,
