@@ -106,7 +106,7 @@ def _float_list(text: str, what: str) -> tuple[float, ...]:
 
 
 @command("simulate")
-def simulate(
+def simulate(  # noqa: PLR0913 - Typer: one parameter per command-line option
     out: Path = typer.Argument(..., help="Data set folder to write (must be new or empty)."),
     seed: int = typer.Option(0, help="Seed; the same seed writes the same bytes."),
     car_seed: int | None = typer.Option(
@@ -168,9 +168,7 @@ def simulate(
         if not quiet:
             _validated_summary(out)
         return
-    shard_ = None
-    if shard is not None:
-        shard_ = parse_shard(shard)
+    shard_ = None if shard is None else parse_shard(shard)
 
     cfg = ProtocolConfig(
         sessions_per_surface=sessions_per_surface,
@@ -185,9 +183,13 @@ def simulate(
     path = simulate_dataset(
         out, cfg, load_params(params), zip=zip_, force=force, progress=not quiet, shard=shard_
     )
-    if quiet:
-        return
-    if shard_ is not None and not (path / "data_entry.csv").exists():
+    if not quiet:
+        _report_written(path, shard)
+
+
+def _report_written(path: Path, shard: str | None) -> None:
+    """What a simulation says when done: the data set's summary, or that a shard is in."""
+    if shard is not None and not (path / "data_entry.csv").exists():
         typer.echo(f"shard {shard}: written; the data set completes with its last shard", err=True)
         return
     _validated_summary(path)

@@ -111,7 +111,7 @@ def _show_metrics(m: dict, as_json: bool) -> None:
 
 
 @command("train")
-def train(
+def train(  # noqa: PLR0913 - Typer: one parameter per command-line option
     dataset: Path = typer.Argument(..., help="Data set folder or zip."),
     model: str = typer.Option(
         DEFAULT_MODEL,
@@ -177,14 +177,7 @@ def train(
         preset=preset,
         seed=seed,
         k=folds,
-        overrides={
-            **({} if epochs is None else {"epochs": epochs}),
-            # Only what differs from the defaults: a run.json stays as before otherwise.
-            **({} if precision == "auto" else {"precision": precision}),
-            **({} if devices == 1 else {"devices": devices}),
-            **({} if nodes == 1 else {"nodes": nodes}),
-            **({} if strategy == "auto" else {"strategy": strategy}),
-        },
+        overrides=_overrides(epochs, precision, devices, nodes, strategy),
     )
     spec.resolved_length()  # unknown model -> exit 2 before any loading
     check_logger(logger)  # an unknown or missing logger too
@@ -192,6 +185,18 @@ def train(
     # Under a distributed launch (ddp, torchrun, SLURM) every rank gets here: rank 0 prints.
     if is_main_process():
         _show_metrics(metrics, as_json)
+
+
+def _overrides(epochs: int | None, precision: str, devices: int, nodes: int, strategy: str) -> dict:
+    """The training options that change the preset's configuration, for the run's spec:
+    only what differs from the defaults, so a run.json stays as before otherwise."""
+    return {
+        **({} if epochs is None else {"epochs": epochs}),
+        **({} if precision == "auto" else {"precision": precision}),
+        **({} if devices == 1 else {"devices": devices}),
+        **({} if nodes == 1 else {"nodes": nodes}),
+        **({} if strategy == "auto" else {"strategy": strategy}),
+    }
 
 
 @command("evaluate")
@@ -333,7 +338,7 @@ def predict_cmd(
 
 
 @command("reproduce")
-def reproduce_cmd(
+def reproduce_cmd(  # noqa: PLR0913 - Typer: one parameter per command-line option
     data: Path | None = typer.Option(
         None, "--data", help="Data set (default: simulate the default set into RUN/data)."
     ),
@@ -408,7 +413,12 @@ def reproduce_cmd(
         return
     if not quiet:
         typer.echo((Path(out) / "results.md").read_text())
-    h = res.headline
+    _print_headline(res.headline)
+
+
+def _print_headline(h: dict) -> None:
+    """The reproduction's headline: the best of ours against the oracle, on the session
+    protocol and on the fresh sessions (where each was run)."""
     if "ratio_to_oracle" in h:
         typer.echo(
             f"best of ours (session protocol): {h['best_model']} "
