@@ -68,14 +68,7 @@ def calibrate_run(
             rate, or holds training sessions; a full scale that is not a positive finite
             number of g.
     """
-    if full_scale_g is not None and not (
-        isinstance(full_scale_g, int | float) and 0 < full_scale_g <= MAX_FULL_SCALE_G
-    ):
-        # NaN fails the comparison too: it would be written into calibration.json
-        raise InputError(
-            f"--full-scale-g must be a positive number of g up to {MAX_FULL_SCALE_G:g}, "
-            f"got {full_scale_g!r}"
-        )
+    _check_full_scale(full_scale_g)
     spec, _ = load_run(run)
     pred = load_predictor(run)
     L = int(pred.contract["window_length"])
@@ -85,48 +78,13 @@ def calibrate_run(
     train_ids = split.sessions("train")
     same = Path(data).resolve() == Path(spec.dataset).resolve()
     ds_cal = ds_tr if same else load_dataset(data, progress=progress, min_window=L)
-    if abs(ds_cal.sample_rate - fs) > 1e-6 * fs:
-        raise InputError(
-            f"calibration data sampled at {ds_cal.sample_rate:g} Hz; the model's rate is {fs:g}",
-            file=data,
-        )
-    cal_ids = split.sessions("test") if same else np.arange(ds_cal.n_sessions)
-    if not same:
-        seen = _fingerprints(ds_tr, np.concatenate([train_ids, split.sessions("val")]))
-        for fp, s in _fingerprints(ds_cal, cal_ids).items():
-            if fp in seen:
-                raise InputError(
-                    f"session {ds_cal.entries[s].file} is also a training or validation "
-                    "session of the run: calibrate on sessions it never saw",
-                    file=data,
-                )
+    cal_ids = _calibration_sessions(data, ds_tr, ds_cal, split, same, fs)
     # A window shorter than one Welch segment has no spectrum to compare: no OOD reference.
     spectral = L >= guards.WELCH_SEGMENT
-    errs, sess, surf, cal_spec = [], [], [], []
-    for s in cal_ids.tolist():  # one session at a time: bounded memory
-        t = build_windows(ds_cal, [s], L)
-        if len(t) == 0:
-            continue
-        x = gather(ds_cal, t)
-        errs.append(np.abs(pred.predict(x) - labels_for(ds_cal, t)))
-        sess.append(np.full(len(t), s))
-        surf.append(np.full(len(t), ds_cal.entries[s].surface))
-        if spectral:
-            cal_spec.append(guards.log_spectrum(x, fs))
+    errs, sess, surf, cal_spec = _scores(pred, ds_cal, cal_ids, L, fs, spectral)
     if not errs:
         raise InputError("no calibration session is long enough for one window", file=data)
-    tr_spec, tr_sess = [], []
-    for s in train_ids.tolist() if spectral else []:
-        t = build_windows(ds_tr, [s], L)
-        tr_spec.append(guards.log_spectrum(gather(ds_tr, t), fs))
-        tr_sess.append(np.full(len(t), s))
-    ood = (
-        guards.fit_reference(
-            np.concatenate(tr_spec), np.concatenate(tr_sess), np.concatenate(cal_spec), fs, L
-        )
-        if spectral
-        else {}
-    )
+    ood = _ood_reference(ds_tr, train_ids, cal_spec, L, fs) if spectral else {}
     labels = ds_tr.labels[train_ids]
     meta = {
         "model": pred.contract.get("model"),
@@ -148,6 +106,71 @@ def calibrate_run(
         ood=ood,
         full_scale_g=guards.FULL_SCALE_G if full_scale_g is None else float(full_scale_g),
         meta=meta,
+    )
+
+
+def _check_full_scale(full_scale_g: float | None) -> None:
+    """A sensor range to write into calibration.json: a positive number of g, or None."""
+    if full_scale_g is not None and not (
+        isinstance(full_scale_g, int | float) and 0 < full_scale_g <= MAX_FULL_SCALE_G
+    ):
+        # NaN fails the comparison too: it would be written into calibration.json
+        raise InputError(
+            f"--full-scale-g must be a positive number of g up to {MAX_FULL_SCALE_G:g}, "
+            f"got {full_scale_g!r}"
+        )
+
+
+def _calibration_sessions(data, ds_tr, ds_cal, split, same: bool, fs: float) -> np.ndarray:
+    """The sessions to calibrate on: the run's test sessions of its own data set, else every
+    session of ``data``; refused: another rate, or a session the run trained or selected on."""
+    if abs(ds_cal.sample_rate - fs) > 1e-6 * fs:
+        raise InputError(
+            f"calibration data sampled at {ds_cal.sample_rate:g} Hz; the model's rate is {fs:g}",
+            file=data,
+        )
+    cal_ids = split.sessions("test") if same else np.arange(ds_cal.n_sessions)
+    if not same:
+        seen = _fingerprints(
+            ds_tr, np.concatenate([split.sessions("train"), split.sessions("val")])
+        )
+        for fp, s in _fingerprints(ds_cal, cal_ids).items():
+            if fp in seen:
+                raise InputError(
+                    f"session {ds_cal.entries[s].file} is also a training or validation "
+                    "session of the run: calibrate on sessions it never saw",
+                    file=data,
+                )
+    return cal_ids
+
+
+def _scores(pred, ds_cal, cal_ids: np.ndarray, L: int, fs: float, spectral: bool):
+    """Per calibration session with a window: ``(errors, sessions, surfaces, spectra)``, a
+    list each (the spectra only where ``spectral``); one session at a time: bounded memory."""
+    errs, sess, surf, cal_spec = [], [], [], []
+    for s in cal_ids.tolist():
+        t = build_windows(ds_cal, [s], L)
+        if len(t) == 0:
+            continue
+        x = gather(ds_cal, t)
+        errs.append(np.abs(pred.predict(x) - labels_for(ds_cal, t)))
+        sess.append(np.full(len(t), s))
+        surf.append(np.full(len(t), ds_cal.entries[s].surface))
+        if spectral:
+            cal_spec.append(guards.log_spectrum(x, fs))
+    return errs, sess, surf, cal_spec
+
+
+def _ood_reference(ds_tr, train_ids: np.ndarray, cal_spec: list, L: int, fs: float) -> dict:
+    """The input guard's spectral reference: the training sessions' spectra, its threshold
+    set on the calibration's."""
+    tr_spec, tr_sess = [], []
+    for s in train_ids.tolist():
+        t = build_windows(ds_tr, [s], L)
+        tr_spec.append(guards.log_spectrum(gather(ds_tr, t), fs))
+        tr_sess.append(np.full(len(t), s))
+    return guards.fit_reference(
+        np.concatenate(tr_spec), np.concatenate(tr_sess), np.concatenate(cal_spec), fs, L
     )
 
 
