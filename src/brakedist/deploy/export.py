@@ -172,22 +172,7 @@ def _export(run: Path, out: Path, int8: bool, progress: bool) -> dict:
         )
 
     model = onnx_bytes(module, length)
-    # Parity on real windows where the data set is there, else on noise at the data's scale.
-    if data is not None:
-        xp = data["test"][:64]
-    else:
-        g = np.random.default_rng(0)
-        m, s = module.norm_mean.numpy(), module.norm_std.numpy()
-        xp = m[None, :, None] + s[None, :, None] * g.standard_normal((16, 3, length))
-        xp = xp.astype(np.float32)
-    ref = tp.predict(xp)
-    got = _run_ort(model, xp)
-    parity = float(np.abs(got - ref).max())
-    if not parity_excess(got, ref) <= 0:
-        raise RuntimeError(
-            f"exported graph differs from torch by {parity:.3g} ft "
-            f"(> {PARITY_FT} ft + {PARITY_REL:g} of the prediction)"
-        )
+    parity, n_parity = _parity(tp, model, data, length)
 
     side: dict[str, Any] = {
         "format": SIDECAR_FORMAT,
@@ -215,38 +200,66 @@ def _export(run: Path, out: Path, int8: bool, progress: bool) -> dict:
         },
         "parity": {
             "max_abs_diff_ft": parity,
-            "windows": len(xp),
+            "windows": n_parity,
             "on": "test windows" if data is not None else "noise at the data's scale",
         },
         "quantization": None,
         "calibration": _calibration_of(folder, tp.contract),
     }
     if int8:
-        q = quantize_int8(model, data["calibration"])
-        xt, yt = data["test"], data["test_labels"]
-        p32, p8 = _run_ort(model, xt), _run_ort(q, xt)
-        mae32, mae8 = float(np.abs(p32 - yt).mean()), float(np.abs(p8 - yt).mean())
-        t32, t8 = _seconds(model, xt[:256]), _seconds(q, xt[:256])
-        side["quantization"] = {
-            "method": "onnxruntime quantize_static, QDQ, Conv/Gemm/MatMul only, per-channel "
-            f"int8 weights, uint8 activations, {METHOD} calibration ({PERCENTILE}th)",
-            "calibration_method": METHOD,
-            "calibration_percentile": PERCENTILE,
-            "calibration_windows": len(data["calibration"]),
-            "test_windows": len(xt),
-            "mae_ft_float": mae32,
-            "mae_ft_int8": mae8,
-            "mae_change_ft": mae8 - mae32,
-            "mean_abs_diff_ft": float(np.abs(p8 - p32).mean()),
-            "max_abs_diff_ft": float(np.abs(p8 - p32).max()),
-            "within_0_1_ft": bool(abs(mae8 - mae32) <= 0.1),
-            "seconds_float_1thread": t32,
-            "seconds_int8_1thread": t8,
-            "speedup": t32 / t8,
-            "timed_windows": min(256, len(xt)),
-        }
-        model = q
+        model, side["quantization"] = _quantized(model, data)
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(out, model, fsync=True)
     write_json(out.with_suffix(".json"), side)
     return {**side, "model_file": str(out)}
+
+
+def _parity(tp: TorchPredictor, model: bytes, data: dict | None, length: int):
+    """``(largest difference, ft; windows compared)`` of the graph against torch, refused
+    past the tolerance. On real windows where the data set is there, else on noise at the
+    data's scale."""
+    module = tp.module
+    if data is not None:
+        xp = data["test"][:64]
+    else:
+        g = np.random.default_rng(0)
+        m, s = module.norm_mean.numpy(), module.norm_std.numpy()
+        xp = m[None, :, None] + s[None, :, None] * g.standard_normal((16, 3, length))
+        xp = xp.astype(np.float32)
+    ref = tp.predict(xp)
+    got = _run_ort(model, xp)
+    parity = float(np.abs(got - ref).max())
+    if not parity_excess(got, ref) <= 0:
+        raise RuntimeError(
+            f"exported graph differs from torch by {parity:.3g} ft "
+            f"(> {PARITY_FT} ft + {PARITY_REL:g} of the prediction)"
+        )
+    return parity, len(xp)
+
+
+def _quantized(model: bytes, data: dict) -> tuple[bytes, dict]:
+    """The int8 graph, calibrated on the run's windows, and how it compares on its test
+    windows (error, agreement, speed on one thread)."""
+    q = quantize_int8(model, data["calibration"])
+    xt, yt = data["test"], data["test_labels"]
+    p32, p8 = _run_ort(model, xt), _run_ort(q, xt)
+    mae32, mae8 = float(np.abs(p32 - yt).mean()), float(np.abs(p8 - yt).mean())
+    t32, t8 = _seconds(model, xt[:256]), _seconds(q, xt[:256])
+    return q, {
+        "method": "onnxruntime quantize_static, QDQ, Conv/Gemm/MatMul only, per-channel "
+        f"int8 weights, uint8 activations, {METHOD} calibration ({PERCENTILE}th)",
+        "calibration_method": METHOD,
+        "calibration_percentile": PERCENTILE,
+        "calibration_windows": len(data["calibration"]),
+        "test_windows": len(xt),
+        "mae_ft_float": mae32,
+        "mae_ft_int8": mae8,
+        "mae_change_ft": mae8 - mae32,
+        "mean_abs_diff_ft": float(np.abs(p8 - p32).mean()),
+        "max_abs_diff_ft": float(np.abs(p8 - p32).max()),
+        "within_0_1_ft": bool(abs(mae8 - mae32) <= 0.1),
+        "seconds_float_1thread": t32,
+        "seconds_int8_1thread": t8,
+        "speedup": t32 / t8,
+        "timed_windows": min(256, len(xt)),
+    }

@@ -35,6 +35,45 @@ def predict_with_flags(pred: Any, x: np.ndarray) -> tuple[np.ndarray, list[list[
     return np.asarray(pred.predict(x), dtype=np.float64), [[] for _ in range(len(x))]
 
 
+def _span(sig: np.ndarray, start: int | None, stop: int | None, path) -> tuple:
+    """``(a, b, rows a to b of sig)``: a span inside the file, of finite samples only."""
+    n = sig.shape[0]
+    a = 0 if start is None else int(start)
+    b = n if stop is None else int(stop)
+    if not 0 <= a < b <= n:
+        raise InputError(f"span [{a}, {b}) is not inside the file's {n} rows", file=path)
+    span = sig[a:b]
+    if not np.isfinite(span).all():
+        row = int(np.flatnonzero(~np.isfinite(span).all(axis=1))[0]) + a + 1
+        raise InputError("NaN or infinite sample", file=path, row=row)
+    return a, b, span
+
+
+def _predict_windows(
+    pred: Any, span: np.ndarray, rel: np.ndarray, resampled: bool, surface: str | None
+) -> tuple[np.ndarray, list[dict]]:
+    """The prediction and the notes (flags, intervals) of the windows starting at ``rel``;
+    a batch at a time: never all windows copied at once (a long file has thousands)."""
+    L = int(pred.contract["window_length"])
+    fs = float(pred.contract["sample_rate"])
+    view = np.lib.stride_tricks.sliding_window_view(span, L, axis=0)  # (n-L+1, 3, L)
+    out = np.empty(len(rel), dtype=np.float64)
+    notes: list[dict] = []
+    for i in range(0, len(rel), BATCH):
+        x = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
+        out[i : i + BATCH], own = predict_with_flags(pred, x)
+        notes += annotate(
+            x,
+            out[i : i + BATCH],
+            pred.calibration,
+            fs,
+            resampled=resampled,
+            surface=surface,
+            model_flags=own,
+        )
+    return out, notes
+
+
 def predict_file(
     pred: Any,
     path: str | os.PathLike,
@@ -73,15 +112,7 @@ def predict_file(
     L = int(pred.contract["window_length"])
     fs = float(pred.contract["sample_rate"])
     sig, rate = read_session(Path(path), str(path))
-    n = sig.shape[0]
-    a = 0 if start is None else int(start)
-    b = n if stop is None else int(stop)
-    if not 0 <= a < b <= n:
-        raise InputError(f"span [{a}, {b}) is not inside the file's {n} rows", file=path)
-    span = sig[a:b]
-    if not np.isfinite(span).all():
-        row = int(np.flatnonzero(~np.isfinite(span).all(axis=1))[0]) + a + 1
-        raise InputError("NaN or infinite sample", file=path, row=row)
+    a, b, span = _span(sig, start, stop, path)
     try:  # a close rate (25.6 kS/s) is resampled and flagged; a far one refused
         span, resampled = guards.resample(span, rate, fs)
     except InputError as err:
@@ -91,22 +122,7 @@ def predict_file(
         raise InputError(
             f"span of {b - a} rows is shorter than one window of {L} samples", file=path
         )
-    view = np.lib.stride_tricks.sliding_window_view(span, L, axis=0)  # (n-L+1, 3, L)
-    out = np.empty(len(rel), dtype=np.float64)
-    notes: list[dict] = []
-    # A batch at a time: never all windows copied at once (a long file has thousands).
-    for i in range(0, len(rel), BATCH):
-        x = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
-        out[i : i + BATCH], own = predict_with_flags(pred, x)
-        notes += annotate(
-            x,
-            out[i : i + BATCH],
-            pred.calibration,
-            fs,
-            resampled=resampled,
-            surface=surface,
-            model_flags=own,
-        )
+    out, notes = _predict_windows(pred, span, rel, resampled, surface)
     # Starts are rows of the file (at its own rate, when it was resampled).
     file_rows = np.round(rel * (rate / fs)).astype(np.int64) if resampled else rel
     # A NaN or infinite output is flagged (nonfinite_prediction) and null: JSON has no NaN.
