@@ -200,25 +200,9 @@ def diagnose_source(
     sp = spectrum.welch_spectra(src.blocks(cols), src.fs, src.n_frames, src.full_scale, df_floor_hz)
     names = [src.channels[c] for c in cols]
     lev = sp.level
-    if lev is None or lev.n == 0:
-        raise InputError("the recording holds no samples", src.name)
-    for j, nm in enumerate(names):
-        if lev.high[j] == lev.low[j]:
-            raise InputError(
-                f"channel {nm} is silent: every sample is {lev.high[j]:g}, no spectrum to search",
-                src.name,
-            )
+    _check_level(lev, names, src.name)
     bands = comb.whiten(sp)
-    lo = min(plaus[0], allowed[0]) if allowed else plaus[0]
-    hi = max(plaus[1], allowed[1]) if allowed else plaus[1]
-    lo = max(lo, comb.MIN_BIN_SPACING * min(b.df for b in bands))
-    hi = min(hi, BAND_TOP_FRACTION * src.fs / 2)
-    if not lo < hi:
-        raise InputError(
-            f"no wheel rate can be resolved: {src.n_frames / src.fs:.3g} s at {src.fs:g} Hz "
-            "gives too coarse a spectrum",
-            src.name,
-        )
+    lo, hi = _search_span(src, bands, plaus, allowed)
     s = comb.search(bands, lo, hi)
     pick = comb.pick_wheel(s.combs, allowed)
     wheel = comb.refine(bands, s, pick.rate_hz) if pick else None
@@ -233,13 +217,7 @@ def diagnose_source(
     tracker = _tracker(src.fs, wheel, tyre, speed_mps, band_rows)
     level = _level(lev, names, src.full_scale)
     tracker["clipped"] = any(c["clipped"] for c in level["channels"])
-    tracker["ready"] = bool(
-        wheel is not None
-        and tracker["bandwidth"] != "none"
-        and not tracker["clipped"]
-        and tracker["comb_score"] is not None
-        and tracker["comb_score"] >= comb.Z_BAND
-    )
+    tracker["ready"] = _ready(tracker, wheel)
     fz, fdb = _composite(sp, bands)
     return Diagnosis(
         src.name,
@@ -265,6 +243,46 @@ def diagnose_source(
         s.score,
         k,
         zk,
+    )
+
+
+def _check_level(lev, names: list[str], name: str) -> None:
+    """Samples to search, and none of the channels silent (one value throughout)."""
+    if lev is None or lev.n == 0:
+        raise InputError("the recording holds no samples", name)
+    for j, nm in enumerate(names):
+        if lev.high[j] == lev.low[j]:
+            raise InputError(
+                f"channel {nm} is silent: every sample is {lev.high[j]:g}, no spectrum to search",
+                name,
+            )
+
+
+def _search_span(src: Source, bands: list, plaus: tuple, allowed: tuple | None):
+    """``(lo, hi)``: the wheel rates searched, Hz: the plausible span and the allowed one,
+    within what the spectrum resolves and below its top; refused where nothing is left."""
+    lo = min(plaus[0], allowed[0]) if allowed else plaus[0]
+    hi = max(plaus[1], allowed[1]) if allowed else plaus[1]
+    lo = max(lo, comb.MIN_BIN_SPACING * min(b.df for b in bands))
+    hi = min(hi, BAND_TOP_FRACTION * src.fs / 2)
+    if not lo < hi:
+        raise InputError(
+            f"no wheel rate can be resolved: {src.n_frames / src.fs:.3g} s at {src.fs:g} Hz "
+            "gives too coarse a spectrum",
+            src.name,
+        )
+    return lo, hi
+
+
+def _ready(tracker: dict, wheel) -> bool:
+    """Whether the order tracker can work on this recording: a wheel found, a band, no
+    clipping, and a comb that scores."""
+    return bool(
+        wheel is not None
+        and tracker["bandwidth"] != "none"
+        and not tracker["clipped"]
+        and tracker["comb_score"] is not None
+        and tracker["comb_score"] >= comb.Z_BAND
     )
 
 
