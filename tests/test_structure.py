@@ -4,8 +4,9 @@ Files are split by concern, not by a line count: ruff's complexity and size rule
 (pyproject.toml) measure the functions.
 
 Read from the code with ``ast`` (nothing is imported or run), over every module under
-``src/brakedist``. Each check carries the list of what is known not to meet it yet, with
-its owner; an entry that no longer applies fails too, so the lists only shrink.
+``src/brakedist``. The import checks carry the list of what is known not to meet them
+yet, with its owner; an entry that no longer applies fails too, so the lists only shrink.
+No function in ``src/`` is over 80 lines, with no exception.
 """
 
 from __future__ import annotations
@@ -242,26 +243,6 @@ def test_the_length_check_counts_a_function_from_its_decorator_to_its_end(tmp_pa
     assert fn.end_lineno - min(fn.lineno, fn.decorator_list[0].lineno) + 1 == 4
 
 
-#: Functions known to be longer today (file, function -> owner); the list only shrinks.
-KNOWN_LONG: dict[tuple[str, str], str] = {
-    ("cli/data_cmds.py", "simulate"): "cli (one parameter per option)",
-    ("cli/learn_cmds.py", "reproduce_cmd"): "cli (one parameter per option)",
-    ("cli/learn_cmds.py", "train"): "cli (one parameter per option)",
-    ("data/convert.py", "import_dataset"): "data",
-    ("data/session.py", "read_session_csv"): "data readers",
-    ("deploy/conformal_run.py", "calibrate_run"): "deploy",
-    ("deploy/export.py", "_export"): "deploy",
-    ("deploy/files.py", "predict_file"): "deploy",
-    ("diagnose/analysis.py", "diagnose_source"): "diagnose",
-    ("models/ordertrack/fit.py", "fit_state"): "ordertrack",
-    ("sim/protocol.py", "simulate_session"): "sim",
-    ("train/fit.py", "fit"): "train",
-}
-
-
 def test_no_function_in_src_is_longer_than_80_lines():
-    found = {(f, name): n for f, name, n in _long_functions(MAX_FUNCTION_LINES)}
-    new = sorted((k, n) for k, n in found.items() if k not in KNOWN_LONG)
-    gone = sorted(k for k in KNOWN_LONG if k not in found)
-    assert not new, f"functions over {MAX_FUNCTION_LINES} lines: {new}"
-    assert not gone, f"80 lines or shorter now, remove from KNOWN_LONG: {gone}"
+    found = _long_functions(MAX_FUNCTION_LINES)
+    assert not found, f"functions over {MAX_FUNCTION_LINES} lines: {found}"
