@@ -323,7 +323,7 @@ def write_results(ctx: Context, done: dict[str, Any]) -> Results:
     return typed
 
 
-def reproduce(
+def reproduce(  # noqa: PLR0913 - the Python API of `brakedist reproduce`: one per option
     data: str | Path | None = None,
     out: str | Path = "runs/reproduce",
     profile: str = "default",
