@@ -346,7 +346,7 @@ def reproduce_cmd(  # noqa: PLR0913 - Typer: one parameter per command-line opti
     profile: str = typer.Option(
         "default",
         help=f"{_choices(PROFILE_CHOICES)} quick (tests, ~1 min), default (goal 25 min on "
-        "2 cores), paper (the paper's full settings; meant for a GPU).",
+        "2 cores), paper (the paper's full settings: hours on a CPU, in resumable stages).",
     ),
     seed: int = typer.Option(0, help="Seed of simulation, splits and training."),
     fresh_seed: int | None = typer.Option(
