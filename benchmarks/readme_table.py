@@ -104,8 +104,8 @@ def paper_rows(source: Path, paper: Path) -> list[str]:
     lines += [
         "",
         f"Fold 0 of the paper's shuffled split (the default data set, seed 0). The paper's "
-        f"settings: `brakedist reproduce --profile paper --stages "
-        f"resnet1d/paper/fold0,resnet2d/paper/fold0` (recorded at {prov['commit']}) on a "
+        f"settings: `brakedist reproduce --profile paper --out DIR --resume --stages "
+        f"data,resnet1d/paper/fold0,resnet2d/paper/fold0` (recorded at {prov['commit']}) on a "
         f"{prov['cpu']['cores']}-core {prov['cpu']['model'].split(' (')[0]} "
         f"({_kind(prov['cpu'])}; beside other work, so the times are upper bounds), "
         f"`{paper.relative_to(ROOT)}`.",
