@@ -839,11 +839,14 @@ def test_ctrl_c_a_library_turns_into_exit_1_is_still_130(tmp_path, monkeypatch):
             sys.exit(1)
 
     monkeypatch.setattr(validate_mod, "validate_dataset", like_lightning)
+    # What was there before (Python's default handler; SIG_IGN where the test run itself
+    # was started in the background by a shell) must be put back.
+    before = signal.getsignal(signal.SIGINT)
     res = CliRunner().invoke(app, ["validate", str(tmp_path), "--quiet"])
     assert res.exit_code == 130
     assert [ln for ln in res.stderr.splitlines() if ln.strip()] == ["error: interrupted"]
     assert threading.current_thread() is threading.main_thread()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    assert signal.getsignal(signal.SIGINT) is before  # put back
 
 
 @pytest.mark.slow
