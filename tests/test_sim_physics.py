@@ -14,11 +14,15 @@ import pytest
 from scipy import signal
 
 from brakedist.sim import ProtocolConfig, SimParams, brakes, road, sensor, tire, vehicle
+from brakedist.sim.params import REAL_LOW_ORDERS_N, load_params
 from brakedist.sim.plan import SessionPlan
-from brakedist.sim.protocol import make_vehicle, simulate_session
+from brakedist.sim.profiles import profile_path
+from brakedist.sim.protocol import log_uniform, make_vehicle, simulate_session
 from brakedist.units import FT, MPH, G
 
-PARAMS = SimParams()
+# The mechanisms one by one on the bright profile: every car with the tyre's own tones (the
+# cabin family off), so a tone's size is the mechanism's, not a car's draw.
+PARAMS = load_params(profile_path("bright"))
 CFG = ProtocolConfig()  # 25 kHz, seed 0
 CAR = make_vehicle(CFG, PARAMS)
 FS = CFG.sample_rate
@@ -406,7 +410,7 @@ def test_radial_force_variation_harmonics_closed_form():
 
 
 def test_rfv_harmonics_phases_drawn_per_car_only_where_set():
-    assert CAR.rfv_phases.size == 0  # the default car draws none: its streams are unchanged
+    assert CAR.rfv_phases.size == 0  # the bright car draws none: its streams are unchanged
     p = dataclasses.replace(
         PARAMS, tire=dataclasses.replace(PARAMS.tire, rfv_harmonics_n=(9.0,) * 5)
     )
@@ -431,3 +435,84 @@ def test_rfv_harmonic_in_a_session_is_a_line_at_its_wheel_order():
     at = lambda hz: int(np.argmin(np.abs(f - hz)))  # noqa: E731
     assert pb[at(6 * f0)] > 10 * pa[at(6 * f0)]  # a line where order 6 sits
     np.testing.assert_allclose(pb[at(9 * f0)], pa[at(9 * f0)], rtol=0.05)  # and not at order 9
+
+
+# ---- the cabin family -------------------------------------------------------------------
+
+
+def test_imbalance_force_is_u_omega_squared_at_the_wheel_rate():
+    r, u = 0.323, 6e-3
+    s = np.linspace(0.0, 4 * 2 * np.pi * r, 4000, endpoint=False)  # four turns
+    for v in (5.0, 10.0):
+        f = tire.imbalance_force(s, np.full(s.shape, v), r, u)
+        c = np.fft.rfft(f) / s.size * 2
+        np.testing.assert_allclose(np.abs(c[4]), u * (v / r) ** 2, rtol=1e-9)  # order 1
+        assert np.delete(np.abs(c), 4).max() < 1e-9 * np.abs(c[4])
+    # doubling the speed quadruples it, unlike the radial force variation
+    f1 = tire.imbalance_force(s, np.full(s.shape, 5.0), r, u)
+    np.testing.assert_allclose(tire.imbalance_force(s, np.full(s.shape, 10.0), r, u), 4 * f1)
+
+
+def test_log_uniform_draws_fill_their_range_evenly_in_log():
+    rng = np.random.default_rng(1)
+    x = np.array([log_uniform(rng, (0.017, 1.0)) for _ in range(4000)])
+    assert x.min() >= 0.017 and x.max() <= 1.0
+    # uniform in log: the median is the geometric middle, a quarter below the first quartile's
+    np.testing.assert_allclose(np.median(np.log(x)), 0.5 * np.log(0.017), atol=0.06)
+    np.testing.assert_allclose(np.mean(x < 0.017**0.75), 0.25, atol=0.03)
+    assert log_uniform(rng, (0.0, 0.0)) == 0.0 and log_uniform(rng, (1.0, 1.0)) == 1.0
+
+
+def test_each_car_seed_draws_its_cabin_once_and_the_sessions_share_it():
+    p = SimParams()
+    cars = [make_vehicle(ProtocolConfig(seed=7, car_seed=c), p) for c in range(40)]
+    f = np.array([c.tread_factor for c in cars])
+    assert 0.017 <= f.min() and f.max() <= 1.0 and np.unique(f).size == f.size  # a cabin each
+    again = make_vehicle(ProtocolConfig(seed=123, car_seed=5), p)  # other sessions, car 5
+    assert again.tread_factor == cars[5].tread_factor
+    assert again.rfv_harmonics_n == cars[5].rfv_harmonics_n
+    assert again.imbalance_kg_m == cars[5].imbalance_kg_m
+    # the low orders are the real cars' shape times the car's factor, within 0.5-2
+    h = np.array(cars[5].rfv_harmonics_n) / np.array(REAL_LOW_ORDERS_N)
+    assert 0.5 <= h[0] <= 2.0 and np.allclose(h, h[0])
+    u = np.array([c.imbalance_kg_m for c in cars])
+    assert 1e-3 <= u.min() and u.max() <= 1.2e-2
+    # the other per-car draws keep their streams: the same tyre with the family off
+    bright = make_vehicle(ProtocolConfig(seed=7, car_seed=5), PARAMS)
+    np.testing.assert_array_equal(bright.pitch_seq, cars[5].pitch_seq)
+    assert bright.tread_wear_m == cars[5].tread_wear_m
+
+
+def test_the_cabin_draws_scale_the_tones_in_a_session():
+    """The family's car is the bright car with its tread comb times its factor: at the
+    tread-pitch fundamental the line's power falls by the factor squared."""
+    v = 9.0
+    plan = SessionPlan(0, "x.csv", "concrete", 20.0)
+    quiet = dataclasses.replace(CAR, tread_factor=0.1)
+    a = simulate_session(plan, CFG, PARAMS, CAR, exact_speed_mps=v)
+    b = simulate_session(plan, CFG, PARAMS, quiet, exact_speed_mps=v)
+    f, pa = _valid_psd(a, nperseg=1 << 14)
+    _, pb = _valid_psd(b, nperseg=1 << 14)
+    k = int(np.argmin(np.abs(f - PARAMS.tire.pitches * v / CIRC)))
+    ratio = pb[k - 2 : k + 3].max() / pa[k - 2 : k + 3].max()
+    assert 0.003 < ratio < 0.05  # 0.01 for the comb alone; the background under it adds
+    assert a.label_ft == b.label_ft  # the braking is untouched
+
+
+def test_an_imbalanced_wheel_adds_a_first_order_line_growing_as_v_squared():
+    plan = SessionPlan(0, "x.csv", "asphalt", 20.0)
+    p = dataclasses.replace(PARAMS, tire=dataclasses.replace(PARAMS.tire, rfv_n=0.0))
+    # 0.2 kg m, ten times the family's worst: at 15-25 mph the road's own heave at 2-5 Hz
+    # hides the family's imbalances (the v^2 law: they show at motorway speeds)
+    car = dataclasses.replace(CAR, imbalance_kg_m=0.2)
+    gain = []
+    for v in (9.0, 18.0):
+        a = simulate_session(plan, CFG, p, CAR, exact_speed_mps=v)
+        b = simulate_session(plan, CFG, p, car, exact_speed_mps=v)
+        f, pa = _valid_psd(a, nperseg=1 << 15)
+        _, pb = _valid_psd(b, nperseg=1 << 15)
+        k = int(np.argmin(np.abs(f - v / CIRC)))
+        gain.append(pb[k - 1 : k + 2].max() / pa[k - 1 : k + 2].max())
+        assert gain[-1] > 2  # a line where the wheel rate sits
+    assert gain[1] > gain[0]  # and it grows with the speed
+    assert a.label_ft == b.label_ft  # the braking is untouched

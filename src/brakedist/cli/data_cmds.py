@@ -133,8 +133,15 @@ def simulate(  # noqa: PLR0913 - Typer: one parameter per command-line option
         None,
         "--params",
         help="TOML file overriding physics parameters "
-        "(tables vehicle, tire, powertrain, brakes, sensor, speedometer, road.<surface>; "
-        "see docs/simulator.md).",
+        "(tables vehicle, tire, powertrain, brakes, sensor, speedometer, cabin, "
+        "road.<surface>; see docs/simulator.md).",
+    ),
+    profile: str | None = typer.Option(
+        None,
+        "--profile",
+        help="A shipped parameter file instead of --params: 'bright' (the first default car, "
+        "before the cabin family: tyre tones brighter than real cabins carry) or "
+        "'real_cabin' (one car with a real cabin's band strengths).",
     ),
     speed_channel: bool = typer.Option(
         False,
@@ -181,10 +188,27 @@ def simulate(  # noqa: PLR0913 - Typer: one parameter per command-line option
         speed_channel=speed_channel,
     )
     path = simulate_dataset(
-        out, cfg, load_params(params), zip=zip_, force=force, progress=not quiet, shard=shard_
+        out,
+        cfg,
+        load_params(_params_file(params, profile)),
+        zip=zip_,
+        force=force,
+        progress=not quiet,
+        shard=shard_,
     )
     if not quiet:
         _report_written(path, shard)
+
+
+def _params_file(params: Path | None, profile: str | None) -> Path | None:
+    """The parameter file: ``--params``, or the shipped ``--profile``'s (not both)."""
+    if profile is None:
+        return params
+    if params is not None:
+        raise InputError("--params and --profile: give one parameter file, not two")
+    from brakedist.sim.profiles import profile_path
+
+    return profile_path(profile)
 
 
 def _report_written(path: Path, shard: str | None) -> None:

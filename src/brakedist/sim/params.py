@@ -4,7 +4,7 @@ Sources are named in brackets; ``L`` marks a stated assumption of ours (a value 
 literature brackets but does not pin for this car). Every parameter can be overridden
 from a TOML file (``brakedist simulate --params FILE``) whose tables mirror the
 dataclasses below: ``[vehicle]``, ``[tire]``, ``[powertrain]``, ``[brakes]``,
-``[sensor]``, ``[speedometer]``, ``[road.asphalt]``, ``[road.concrete]``.
+``[sensor]``, ``[speedometer]``, ``[cabin]``, ``[road.asphalt]``, ``[road.concrete]``.
 """
 
 from __future__ import annotations
@@ -94,12 +94,49 @@ class TireParams:
     rfv_n: float = 40.0  # first-harmonic radial force variation [typical uniformity specs]
     # Higher harmonics of the radial force variation, N, of wheel orders 2, 3, ... (entry i is
     # order i + 2): runout, stiffness variation and splices put force at every wheel order,
-    # not the first alone. None in the default car (L: first harmonic only); the profile
-    # src/brakedist/sim/profiles/real_cabin.toml sets them from two real recordings.
+    # not the first alone. Added to what the cabin family draws for the car (``CabinParams``:
+    # the real cars' low orders times a per-car factor); the profile
+    # src/brakedist/sim/profiles/real_cabin.toml sets them from a real recording, family off.
     rfv_harmonics_n: tuple[float, ...] = ()
     contact_length_m: float = 0.12  # L: contact patch, envelopes road profile
     tread_block_m: float = 0.025  # L: envelopes texture (first-order spatial low-pass)
     texture_stiffness_n_m: float = 60_000.0  # L: local tread-texture contact stiffness
+
+
+#: The low wheel orders of the two real cabins (docs/evidence.md): amplitudes, N, of the radial
+#: force variation's harmonics of orders 2-14 (entry i is order i + 2), one per octave band below
+#: 80 Hz at 40 km/h, as ``benchmarks/calibrate_cabin_profile.py`` set them from the ISO 532-1
+#: car (``benchmarks/results/cabin_profile_calibration.json``); the Volvo 340's 20-80 Hz bands
+#: at 120 km/h sit within 1.1 dB of the same tyre. Orders 15-29 took none there.
+REAL_LOW_ORDERS_N = (30.63, 30.63, 16.61, 16.61, 16.61, 16.61) + (3.23,) * 7
+
+
+@dataclass(frozen=True)
+class CabinParams:
+    """The family of cabins: how bright a car's tyre tones are, drawn once per car.
+
+    Each range is sampled log-uniformly from the car's own stream (``make_vehicle``: the car
+    seed), so one car keeps its draw across sessions and data sets, and another car seed is
+    another cabin. A range whose ends are equal is that value for every car (the ``bright``
+    profile: the first default car, factor 1 and no low orders, no imbalance).
+
+    Args:
+        tread_factor: factor on each surface's ``tread_gain`` (one tyre on both), -. From the
+            Volvo 340's tracker band (about 0.017 of the first default car's comb, the weakest
+            real car) to the first default car's own (1), L: log-uniform between them.
+        low_order_factor: factor on :data:`REAL_LOW_ORDERS_N`, -: both real cars' low orders
+            agree within about 1 dB; L: +-6 dB around them (0.5-2).
+        imbalance_kg_m: residual wheel imbalance ``U = m e``, kg m, per wheel: a rotating
+            first-order force ``U omega^2`` that grows with the square of the speed. A 40-60 g
+            balance weight at a 0.2 m rim radius is 8-12e-3 kg m (a wheel that needs
+            balancing); ISO 21940-11 grade G 16-40 for a car wheel at 25 mph gives about
+            1-3e-3 kg m. L: log-uniform 1e-3 to 1.2e-2 (the Volvo's first order, 10.5 dB over
+            a 40 N radial force variation at 120 km/h, asks for about 1.2e-2).
+    """
+
+    tread_factor: tuple[float, float] = (0.017, 1.0)
+    low_order_factor: tuple[float, float] = (0.5, 2.0)
+    imbalance_kg_m: tuple[float, float] = (1e-3, 1.2e-2)
 
 
 @dataclass(frozen=True)
@@ -272,6 +309,7 @@ class SimParams:
     brakes: BrakeParams = field(default_factory=BrakeParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     speedometer: SpeedometerParams = field(default_factory=SpeedometerParams)
+    cabin: CabinParams = field(default_factory=CabinParams)
     road: dict[str, SurfaceParams] = field(
         default_factory=lambda: {"asphalt": _asphalt(), "concrete": _concrete()}
     )
@@ -363,7 +401,7 @@ def params_from_tables(data: dict[str, Any], source: str) -> SimParams:
                 base = road.get(surf, _asphalt())
                 road[surf] = _override(base, stable, f"road.{surf}", source)
             groups["road"] = road
-        elif key in {"vehicle", "tire", "powertrain", "brakes", "sensor", "speedometer"}:
+        elif key in {"vehicle", "tire", "powertrain", "brakes", "sensor", "speedometer", "cabin"}:
             groups[key] = _override(getattr(params, key), table, key, source)
         else:
             raise InputError(f"unknown parameter table [{key}]", file=source)

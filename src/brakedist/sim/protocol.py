@@ -32,7 +32,7 @@ import numpy as np
 
 from brakedist.errors import InputError
 from brakedist.sim import brakes, powertrain, road, sensor, speedometer, tire, vehicle
-from brakedist.sim.params import SimParams, SurfaceParams
+from brakedist.sim.params import REAL_LOW_ORDERS_N, SimParams, SurfaceParams
 from brakedist.sim.plan import ProtocolConfig, SessionPlan
 from brakedist.units import FT, MPH, G
 
@@ -58,12 +58,52 @@ class SimSession:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """What stays the same across sessions: the car's tyre design and its tread wear."""
+    """What stays the same across sessions: the car's tyre design, its tread wear and how
+    bright its cabin carries the tyre's tones (the cabin family's draws, ``CabinParams``)."""
 
     pitch_seq: np.ndarray
     tread_wear_m: float = 0.0  # worn off since new; read only by the speed channel
-    # Phases of the radial force variation's higher harmonics (``tire.rfv_harmonics_n``), rad.
+    # Phases of the radial force variation's higher harmonics (``rfv_harmonics_n``), rad.
     rfv_phases: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    # The cabin family's draws: factor on the tread gain; the harmonics' amplitudes, N (the
+    # tyre's own plus the family's low orders); the wheels' residual imbalance, kg m, and
+    # where on each wheel (FL, FR, RL, RR) it sits, rad.
+    tread_factor: float = 1.0
+    rfv_harmonics_n: tuple[float, ...] = ()
+    imbalance_kg_m: float = 0.0
+    imbalance_phases: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+
+
+def log_uniform(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
+    """One draw, uniform in log between the range's ends (either end itself where they are
+    equal, 0 included); the generator advances one draw either way."""
+    lo, hi = lo_hi
+    u = rng.uniform()
+    if lo == hi:
+        return float(lo)
+    return float(lo * (hi / lo) ** u)
+
+
+def _cabin_draws(car_seed: int, params: SimParams) -> dict:
+    """The car's cabin, from a stream of its own (``[car_seed, 6]``): :class:`Vehicle`'s
+    ``tread_factor``, ``rfv_harmonics_n`` (N), ``imbalance_kg_m`` and ``imbalance_phases``."""
+    cab = params.cabin
+    rng = np.random.default_rng(np.random.SeedSequence([car_seed, 6]))
+    tread = log_uniform(rng, cab.tread_factor)
+    low = log_uniform(rng, cab.low_order_factor)
+    imbalance = log_uniform(rng, cab.imbalance_kg_m)
+    own = params.tire.rfv_harmonics_n
+    family = tuple(low * a for a in REAL_LOW_ORDERS_N) if low else ()
+    n = max(len(own), len(family))
+    pad = lambda t: tuple(t) + (0.0,) * (n - len(t))  # noqa: E731
+    harm = tuple(float(a + b) for a, b in zip(pad(own), pad(family), strict=True))
+    phases = tuple(float(p) for p in rng.uniform(0.0, 2 * np.pi, 4))
+    return {
+        "tread_factor": tread,
+        "rfv_harmonics_n": harm,
+        "imbalance_kg_m": imbalance,
+        "imbalance_phases": phases,
+    }
 
 
 def make_vehicle(cfg: ProtocolConfig, params: SimParams) -> Vehicle:
@@ -79,14 +119,14 @@ def make_vehicle(cfg: ProtocolConfig, params: SimParams) -> Vehicle:
     # The tread wear from a stream of its own: the pitch sequence keeps its draws.
     wear_rng = np.random.default_rng(np.random.SeedSequence([car_seed, 4]))
     wear = speedometer.car_tread_wear(wear_rng, params.speedometer)
+    cabin = _cabin_draws(car_seed, params)
     # The non-uniformity's phases from a stream of their own, drawn only where harmonics are
-    # set: the other draws, and the default car, are unchanged.
-    n_h = len(params.tire.rfv_harmonics_n)
+    # set: the other draws, and a car without them (the bright profile), are unchanged.
     phases = np.zeros(0)
-    if n_h:
+    if cabin["rfv_harmonics_n"]:
         rfv_rng = np.random.default_rng(np.random.SeedSequence([car_seed, 5]))
-        phases = rfv_rng.uniform(0.0, 2 * np.pi, n_h)
-    return Vehicle(pitch_seq, wear, phases)
+        phases = rfv_rng.uniform(0.0, 2 * np.pi, len(cabin["rfv_harmonics_n"]))
+    return Vehicle(pitch_seq, wear, phases, **cabin)
 
 
 def session_seeds(cfg: ProtocolConfig, index: int) -> tuple[np.random.SeedSequence, ...]:
@@ -313,7 +353,8 @@ def _corners(
     x_front0 = _front_axle_m(params)
     circ = tire.circumference(tp.rolling_radius_m)
     wheel_phase = rc.uniform(0.0, circ, size=4)
-    tread_gain = surf.tread_gain * tp.pitch_force_n * (v / 10.0) ** tp.pitch_force_speed_exp
+    tread_force_n = tp.pitch_force_n * (v / 10.0) ** tp.pitch_force_speed_exp
+    tread_gain = car.tread_factor * surf.tread_gain * tread_force_n
     corners = {}
     for c, (name, offset) in enumerate(
         (("FL", x_front0), ("FR", x_front0), ("RL", 1.0), ("RR", 1.0))
@@ -324,8 +365,12 @@ def _corners(
         fw = (
             tp.texture_stiffness_n_m * np.interp(xc, rd.grid, rd.tex_env)
             + tread_gain * tire.pitch_excitation(s, car.pitch_seq, circ, tp.pitch_pulse_m)
-            + tire.radial_force_variation(s, circ, tp.rfv_n, tp.rfv_harmonics_n, car.rfv_phases)
+            + tire.radial_force_variation(s, circ, tp.rfv_n, car.rfv_harmonics_n, car.rfv_phases)
         )
+        if car.imbalance_kg_m:  # the same wheel angle: the imbalance turns with the tyre
+            fw = fw + tire.imbalance_force(
+                s, v, tp.rolling_radius_m, car.imbalance_kg_m, car.imbalance_phases[c]
+            )
         corners[name] = vehicle.quarter_car_response(zr, fw, veh, fs)
     return corners
 

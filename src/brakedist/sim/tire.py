@@ -83,3 +83,24 @@ def radial_force_variation(
         if amp:
             out = out + amp * np.cos((i + 2) * theta + phi)
     return out
+
+
+def imbalance_force(
+    s: np.ndarray, v_mps: np.ndarray, rolling_radius_m: float, u_kg_m: float, phase_rad: float = 0.0
+):
+    """Vertical force of a residual wheel imbalance, N: ``U omega^2 cos(2 pi s / C + phi)``.
+
+    A mass ``m`` at radius ``e`` on a wheel turning at ``omega = v / r`` pulls its hub with the
+    centripetal force ``m e omega^2`` [rotor balancing, ISO 21940-1], rotating with the wheel:
+    a first-order line whose amplitude grows with the square of the speed, unlike the radial
+    force variation's, which a stiffness or runout fixes.
+
+    Args:
+        s: rolled distance of the wheel (including its phase), m.
+        v_mps: the speed at each sample, m/s (same shape as s).
+        rolling_radius_m: rolling radius, m.
+        u_kg_m: residual imbalance ``U = m e``, kg m.
+        phase_rad: where on the wheel the imbalance sits, rad.
+    """
+    omega = np.asarray(v_mps) / rolling_radius_m
+    return u_kg_m * omega**2 * np.cos(np.asarray(s) / rolling_radius_m + phase_rad)

@@ -4,7 +4,10 @@ Each ``NAME.toml`` here overrides some of :mod:`brakedist.sim.params`' defaults 
 comments where each value comes from:
 
 ``real_cabin``  the tyre tones' band strengths of two real in-cabin recordings
-                (``docs/evidence.md``): a weaker tread comb, stronger low wheel orders.
+                (``docs/evidence.md``): a weaker tread comb, stronger low wheel orders
+                (the cabin family off: one car, as recorded).
+``bright``      the first default car, before the cabin family: the tyre's own tones in
+                every car (so figures measured on it can be rerun).
 """
 
 from __future__ import annotations
