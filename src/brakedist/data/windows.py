@@ -90,16 +90,21 @@ def union_tables(a: WindowTable, b: WindowTable) -> WindowTable:
     )
 
 
-def gather(dataset: Dataset, table: WindowTable) -> np.ndarray:
-    """Cut the windows out of the sessions, channels first.
+def gather(dataset: Dataset, table: WindowTable, context: int = 0) -> np.ndarray:
+    """Cut the windows out of the sessions, channels first, with their context if asked.
 
     Args:
         dataset: the loaded data set.
         table: the windows to cut.
+        context: samples before each window to include (a model's context): only from the
+            session's valid span, never after the window's end; NaN where the span began
+            later.
 
     Returns:
-        float32 array (N, 3, L).
+        float32 array (N, 3, context + L).
     """
+    if context:
+        return _gather_context(dataset, table, int(context))
     L = table.length
     out = np.empty((len(table), 3, L), dtype=np.float32)
     if len(table) == 0:
@@ -110,6 +115,21 @@ def gather(dataset: Dataset, table: WindowTable) -> np.ndarray:
         # (n - L + 1, 3, L) strided view: one fancy-index copies all windows at once.
         view = np.lib.stride_tricks.sliding_window_view(sig, L, axis=0)
         out[rows] = view[table.start[rows]]
+    return out
+
+
+def _gather_context(dataset: Dataset, table: WindowTable, context: int) -> np.ndarray:
+    """:func:`gather` with ``context`` samples before each window, NaN before the valid span."""
+    L = table.length
+    out = np.full((len(table), 3, context + L), np.nan, dtype=np.float32)
+    for s in np.unique(table.session):
+        rows = np.flatnonzero(table.session == s)
+        sig = dataset.signal(int(s))
+        first = dataset.entries[int(s)].valid_start
+        for j in rows:
+            end = int(table.start[j]) + L
+            lo = max(first, end - context - L)
+            out[j, :, context + L - (end - lo) :] = sig[lo:end].T
     return out
 
 

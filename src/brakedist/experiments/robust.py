@@ -105,6 +105,21 @@ ROBUSTNESS: tuple[RobustRow, ...] = (
         "(docs/evidence.md): tread comb weakened (tread_gain 0.083 on both surfaces), "
         "wheel orders 2-14 strengthened (radial force variation harmonics)",
     ),
+    RobustRow(
+        "Volvo-like cabin",
+        "[cabin]\ntread_factor = [0.017, 0.017]\nlow_order_factor = [1.0, 1.0]\n"
+        "imbalance_kg_m = [0.012, 0.012]\n",
+        False,
+        "the cabin family's faintest tread comb (the Volvo 340's tracker band, 0.017 of the "
+        "bright car's), the real cars' low orders, the imbalance the Volvo's first order asks for",
+    ),
+    RobustRow(
+        "bright profile",
+        profile_text("bright"),
+        False,
+        "the first default car, before the cabin family: tyre tones 4-18 dB over their "
+        "background where real cabins show 0.1-2.7 dB (docs/evidence.md)",
+    ),
     *(
         RobustRow(
             f"sample rate {label}",
@@ -145,11 +160,11 @@ class _Trained:
     tracker: OrderTracker | InputError
 
 
-def _train(folder: Path, length: int) -> _Trained:
+def _train(folder: Path, length: int, model: str) -> _Trained:
     ds = load_dataset(folder)
     table = build_windows(ds, range(ds.n_sessions), length)
     try:
-        return _Trained(ds, table, fit_windows("ordertrack", ds, table))
+        return _Trained(ds, table, fit_windows(model, ds, table))
     except InputError as err:
         # The tracker refuses these windows (at 500 Hz its band is gone): the row has no
         # tracker figures to set beside its references, and says why.
@@ -159,7 +174,7 @@ def _train(folder: Path, length: int) -> _Trained:
 def _score_row(row: RobustRow, tr: _Trained, dte: Dataset) -> dict:
     """The tracker and its references on a row's test set."""
     tte = build_windows(dte, range(dte.n_sessions), row.length)
-    raw = tr.tracker.predict_details(gather(dte, tte))
+    raw = tr.tracker.predict_details(gather(dte, tte, tr.tracker.context_samples))
     # The test set is one vehicle's windows: the vehicle check sees all of them.
     det, verdict = apply_vehicle_check(raw, tr.tracker.config)
     y = labels_for(dte, tte).astype(float)
@@ -203,8 +218,14 @@ class _Sets:
     rate), each made once and dropped after the last row that needs it: the baseline, every
     test-time-only row and every sample-rate row share one training simulation."""
 
-    def __init__(self, tmp: Path, rows: tuple[RobustRow, ...], cfgs: dict[str, ProtocolConfig]):
-        self.tmp, self.cfgs = tmp, cfgs
+    def __init__(
+        self,
+        tmp: Path,
+        rows: tuple[RobustRow, ...],
+        cfgs: dict[str, ProtocolConfig],
+        model: str = "ordertrack",
+    ):
+        self.tmp, self.cfgs, self.model = tmp, cfgs, model
         self.last_use = {key: i for i, row in enumerate(rows) for key in _keys(row)}
         self.simulated: dict[tuple, Path] = {}
         self.fitted: dict[tuple, _Trained] = {}
@@ -233,7 +254,7 @@ class _Sets:
         tr_key, _, fit_key = _keys(row)
         if fit_key not in self.fitted:
             folder = self.at_rate(tr_key, row.sample_rate)
-            self.fitted[fit_key] = _train(folder, row.length)
+            self.fitted[fit_key] = _train(folder, row.length, self.model)
             if row.sample_rate is not None:
                 shutil.rmtree(folder, ignore_errors=True)
         return self.fitted[fit_key]
@@ -262,6 +283,7 @@ def robustness(
     seed: int,
     progress: bool = False,
     skipped: list | None = None,
+    model: str = "ordertrack",
 ) -> list[dict]:
     """Train and test the order tracker under each perturbation, beside its references.
 
@@ -279,6 +301,8 @@ def robustness(
         skipped: where given, receives ``{name, note, reason}`` for each row whose tracker
             cannot be fitted (a rate too low for its band); such a row is left out of the
             returned table, whose rows all carry the tracker's figures.
+        model: the tracker (``ordertrack``, or ``ordertrack+context``, which reads the
+            seconds before each window).
 
     Returns:
         One dict per row: name, note, test_only, MAE of ordertrack (with the vehicle check
@@ -299,7 +323,7 @@ def robustness(
         ),
     }
     with tempfile.TemporaryDirectory(prefix="brakedist-robust-") as tmp:
-        sets = _Sets(Path(tmp), rows, cfgs)
+        sets = _Sets(Path(tmp), rows, cfgs, model)
         for i, row in enumerate(rows):
             t0 = time.perf_counter()
             tr = sets.trained(row)

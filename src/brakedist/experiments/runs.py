@@ -84,9 +84,8 @@ def train_run(
 
     length = spec.resolved_length()
     tracker = model_kind(spec.model) == "tracker"
-    if tracker:
+    if tracker:  # its length is checked at the data set's rate, once that is read
         check_tracker_spec(spec, logger)
-        check_length(spec.model, length)
     else:
         check_length(spec.model, length, **spec.model_kwargs)  # exit 2 before any loading
         check_logger(logger)  # a missing package too: exit 2 before the folder is made

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from brakedist.data.contract import PAPER_SAMPLE_RATE
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import WindowTable, gather, union_tables
 from brakedist.errors import InputError
@@ -31,6 +32,7 @@ from brakedist.experiments.speed import speed_rmse_mph
 from brakedist.io import write_json
 from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack import OrderTracker
+from brakedist.models.registry import check_length, create_model
 from brakedist.runfolder import RunFolder, RunSpec, same_run, split_for
 
 #: TrainConfig overrides that mean nothing to a tracker (it has no epochs, optimiser or
@@ -71,7 +73,7 @@ class TrackerScorer:
         Raises:
             InputError: ``ordertrack+speed`` on sessions without a measured speed.
         """
-        det = self.tracker.predict_details(gather(ds, table))
+        det = self.tracker.predict_details(gather(ds, table, self.tracker.context_samples))
         if self.tracker.name != "ordertrack+speed":
             return det["distance_ft"], det["speed_mps"]
         vm = ds.measured_speeds_mph[table.session]
@@ -120,6 +122,29 @@ def _check_surfaces(ds: Dataset, train: WindowTable, spec: RunSpec) -> None:
             )
 
 
+def tracker_length(spec: RunSpec, length: int, ds: Dataset) -> int:
+    """The run's window length at the data set's rate, checked against it and every span.
+
+    A length the run names is samples, as given; none named: the model's default duration
+    (``length`` samples at the paper's 25 kHz, 0.25 s) at the data set's rate.
+
+    Raises:
+        InputError: a length the tracker cannot read at this rate, or a session whose valid
+            span is shorter than one window.
+    """
+    if spec.length is None:
+        length = max(1, int(round(length * ds.sample_rate / PAPER_SAMPLE_RATE)))
+    check_length(spec.model, length, ds.sample_rate)
+    for e in ds.entries:
+        if e.valid_stop - e.valid_start < length:
+            raise InputError(
+                f"valid span of {e.valid_stop - e.valid_start} samples is shorter than one "
+                f"window ({length} samples at {ds.sample_rate:g} Hz)",
+                file=e.file,
+            )
+    return length
+
+
 def train_tracker(
     spec: RunSpec, out: Path, length: int, ds: Dataset | None, reuse: bool, progress: bool
 ) -> dict:
@@ -136,14 +161,16 @@ def train_tracker(
     Returns:
         The test metrics (also written to metrics.json).
     """
-    ds = ds or load_dataset(spec.dataset, progress=progress, min_window=length)
+    ds = ds or load_dataset(spec.dataset, progress=progress)
+    length = tracker_length(spec, length, ds)
     split = split_for(ds, spec)
     if len(split.train) == 0 or len(split.test) == 0:
         raise InputError(
             f"the {spec.protocol} split at length {length} leaves a part without windows; "
             "use more sessions or a shorter window"
         )
-    config = OrderTracker(ds.sample_rate).config  # the defaults, recorded in run.json
+    # the model's settings (its defaults), recorded in run.json
+    config = create_model(spec.model, length, ds.sample_rate).config
     meta = {
         "spec": asdict(spec),
         "length": length,

@@ -154,4 +154,4 @@ def fit_windows(name: str, ds: Dataset, table: WindowTable, **kw: Any) -> Any:
     meta = window_meta(ds, table)
     meta.require(model_needs(name), name)
     model = create_model(name, table.length, ds.sample_rate, **kw)
-    return model.fit(gather(ds, table), labels_for(ds, table), meta)
+    return model.fit(gather(ds, table, model.context_samples), labels_for(ds, table), meta)

@@ -14,7 +14,9 @@ a fitted tracker's file:
 """
 
 from brakedist.data.contract import PAPER_LENGTH
+from brakedist.errors import InputError
 from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.models.ordertrack.context import DEFAULT_CONTEXT_S
 from brakedist.models.ordertrack.tracker import MIN_LENGTH, OrderTracker
 from brakedist.models.registry import register_tracker
 from brakedist.units import MPH
@@ -46,3 +48,18 @@ def _ordertrack(sample_rate: float, config: OrderTrackConfig | None = None) -> O
 )
 def _ordertrack_speed(sample_rate: float, config: OrderTrackConfig | None = None) -> OrderTracker:
     return OrderTracker(sample_rate, config, name="ordertrack+speed")
+
+
+@register_tracker(
+    "ordertrack+context",
+    description=f"the order tracker reading {DEFAULT_CONTEXT_S:g} s of context before each "
+    "window (never after its end): the low wheel orders a quarter second cannot resolve",
+    needs=_NEEDS,
+    default_length=PAPER_LENGTH,
+    min_length=MIN_LENGTH,
+)
+def _ordertrack_context(sample_rate: float, config: OrderTrackConfig | None = None) -> OrderTracker:
+    cfg = config or OrderTrackConfig(context_s=DEFAULT_CONTEXT_S)
+    if cfg.context_s <= 0:
+        raise InputError("ordertrack+context: its settings need context_s > 0 (seconds)")
+    return OrderTracker(sample_rate, cfg, name="ordertrack+context")

@@ -60,6 +60,21 @@ class OrderTrackConfig:
             longer fits the vehicle (another tyre) and every window falls back to the
             coarse speed.
         vehicle_min_windows: ... over at least this many windows (fewer: no verdict).
+        context_s: seconds of signal before each window's end that the tracker reads (its
+            context: in the paper's layout the valid span before the window, in a stream its
+            own past; never a sample after the window's end); 0: the window alone, the
+            quarter-second tracker. With a context, the low wheel orders (about 2-30, below
+            ~200 Hz), which a quarter second cannot resolve (4 Hz bins, about the wheel rate),
+            are read by a second tracker of the same kind on the context and the window,
+            scored on ``context_band_hz`` (:mod:`brakedist.models.ordertrack.context`).
+        context_band_hz: the band that second tracker's match is scored on, Hz (at the
+            window's speed): from about order 10 of the wheel (orders 10-20 at 60 Hz over
+            15-25 mph) up through the tread comb. Chosen on car 0 (docs/ordertrack.md):
+            from 8 Hz the templates learn the engine's orders too, which move with the speed
+            only within a gear and with the converter's slip, and pull asphalt sessions a
+            few percent off; from 150 Hz the low orders are lost.
+        context_min_s: a window with less context than this (at a span's start, a lone
+            window) is read as the quarter-second tracker reads it, and says so.
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -84,3 +99,6 @@ class OrderTrackConfig:
     coarse_k: int = 10
     vehicle_ood_share: float = 0.25
     vehicle_min_windows: int = 100
+    context_s: float = 0.0
+    context_band_hz: tuple[float, float] = (60.0, 3000.0)
+    context_min_s: float = 0.5

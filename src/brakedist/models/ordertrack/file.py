@@ -62,10 +62,19 @@ def save_tracker(tracker, path: str | Path) -> None:
     fusion = getattr(tracker, "speed_fusion", None)
     if fusion is not None:  # ordertrack+speed: the blend with a measured speed, as JSON
         meta["speed_fusion"] = fusion.to_dict()
+    arrays = dict(tracker.state)
+    if tracker.context is not None:  # ordertrack+context: its context's tracker, beside it
+        sub = tracker.context
+        meta["context"] = {
+            "config": asdict(sub.config),
+            "window_length": sub.window_length,
+            "surfaces": sub.surfaces,
+        }
+        arrays.update({CONTEXT_PREFIX + k: v for k, v in sub.state.items()})
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = np.frombuffer(json.dumps(meta).encode(), np.uint8)
-    atomic_write(path, lambda fh: np.savez(fh, meta=blob, **tracker.state))
+    atomic_write(path, lambda fh: np.savez(fh, meta=blob, **arrays))
 
 
 def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np.ndarray]]:
@@ -90,18 +99,42 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
                     file=path,
                 )
             meta = json.loads(bytes(z["meta"]).decode())
-            state = {k: z[k] for k in z.files if k != "meta"}
+            arrays = {k: z[k] for k in z.files if k != "meta"}
         meta = migrate(meta, path)
-        cfg = OrderTrackConfig(
-            **{k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items()}
-        )
+        cfg = _config(meta["config"])
+        state = {k: v for k, v in arrays.items() if not k.startswith(CONTEXT_PREFIX)}
+        if "context" in meta:  # ordertrack+context: the context's tracker, checked alike
+            sub = meta["context"]
+            n = len(CONTEXT_PREFIX)
+            sub_state = {k[n:]: v for k, v in arrays.items() if k.startswith(CONTEXT_PREFIX)}
+            sub_meta = {**meta, **sub, "config": sub["config"]}
+            sub_cfg = _config(sub["config"])
+            meta["context"] = {**sub, "state": sub_state, "settings": sub_cfg}
     except _UNREADABLE as err:
         raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
+    _check_all(meta, cfg, state, path)
+    if "context" in meta:
+        _check_all(sub_meta, sub_cfg, sub_state, path)
+        if cfg.context_s <= 0 or sub_meta["window_length"] <= meta["window_length"]:
+            raise InputError("ordertrack model: its context's tracker reads no context", file=path)
+    return meta, cfg, state
+
+
+#: Prefix of the context tracker's arrays in an ``ordertrack+context`` file.
+CONTEXT_PREFIX = "context__"
+
+
+def _config(table: dict) -> OrderTrackConfig:
+    """The settings from the file's JSON (lists back to tuples)."""
+    return OrderTrackConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in table.items()})
+
+
+def _check_all(meta: dict, cfg: OrderTrackConfig, state: dict, path) -> None:
+    """Every check of one tracker's settings and state."""
     _check_settings(meta, cfg, path)
     _check_state(state, cfg, path)
     _check_shapes(state, cfg, len(meta["surfaces"]), path)
     _check_fields(meta, cfg, state, path)
-    return meta, cfg, state
 
 
 def migrate(meta: dict, path) -> dict:
@@ -142,7 +175,7 @@ def migrate(meta: dict, path) -> dict:
             "units": "g",
             "version": 3,
         }
-    if meta.get("model") not in ("ordertrack", "ordertrack+speed"):
+    if meta.get("model") not in ("ordertrack", "ordertrack+speed", "ordertrack+context"):
         raise InputError(f"ordertrack model: model {meta.get('model')!r} is unknown", file=path)
     wl = meta.get("window_length")
     if not (isinstance(wl, int) and not isinstance(wl, bool) and 2**9 <= wl <= 2**22):
@@ -171,7 +204,7 @@ def _check_settings(meta: dict, cfg: OrderTrackConfig, path) -> None:
     """Refuse settings that would make prediction allocate without bound or divide by 0."""
     sr, surfaces = meta.get("sample_rate"), meta.get("surfaces")
     checks = (
-        (isinstance(sr, int | float) and 1e3 <= sr <= 1e6, f"sample_rate {sr!r}"),
+        (isinstance(sr, int | float) and 100 <= sr <= 1e6, f"sample_rate {sr!r}"),
         (
             isinstance(surfaces, list) and 1 <= len(surfaces) <= 16
             and all(isinstance(s, str) for s in surfaces),
@@ -306,6 +339,9 @@ _CONFIG_RANGES: dict[str, tuple[str, float, float]] = {
     "agree_tol": ("num", 0.0, 1.0),
     "agree_min": ("num", 0.0, 1e3),
     "coarse_k": ("int", 0, 1000),
+    "context_s": ("num", 0.0, 60.0),
+    "context_band_hz": ("pair", 0.1, 1e6),
+    "context_min_s": ("num", 0.0, 60.0),
 }
 #: Speeds a tracker may read, m/s: a file whose shifts or neighbours reach outside
 #: (a negative reference speed, a shift range of e**1000) is refused.

@@ -393,7 +393,8 @@ def fit_state(
         "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
         "scale_se": np.array([sf["se"]]),
         # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
-        "rolling_floor_g": np.array([ROLLING_FRACTION * np.median(rolling_level(X))]),
+        # (nanmedian: a context tracker's windows begin with NaN where the span held none)
+        "rolling_floor_g": np.array([ROLLING_FRACTION * np.nanmedian(rolling_level(X))]),
         "score_floor": np.array(
             [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in names]
         ),

@@ -47,8 +47,11 @@ def spectra(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float):
     feats = np.empty((n, 3, N_BANDS), np.float32)
     for s in range(0, n, 64):  # 64 windows at a time: ~25 MB of spectrum
         xx = np.asarray(x[s : s + 64], np.float32)
-        xx = (xx - xx.mean(-1, keepdims=True)) * hann
-        p = np.abs(np.fft.rfft(xx, n=nfft, axis=-1)) ** 2
+        if np.isnan(xx).any():  # windows with a shorter context (leading NaN): their own taper
+            p = _short_power(xx, nfft, hann)
+        else:
+            xx = (xx - xx.mean(-1, keepdims=True)) * hann
+            p = np.abs(np.fft.rfft(xx, n=nfft, axis=-1)) ** 2
         cs = np.concatenate([np.zeros(p.shape[:-1] + (1,)), np.cumsum(p, -1)], -1)
         feats[s : s + 64] = np.log((cs[..., edges[1:]] - cs[..., edges[:-1]]) / width + 1e-14)
         lp = np.log(p + 1e-14).astype(np.float32)
@@ -57,6 +60,33 @@ def spectra(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float):
     S -= uniform_filter1d(S, 2 * k + 1, axis=-1, mode="nearest")
     S /= S.std(-1, keepdims=True) + 1e-9
     return S, feats.reshape(n, -1)
+
+
+def _short_power(xx: np.ndarray, nfft: int, hann: np.ndarray) -> np.ndarray:
+    """Power spectra of windows whose first samples are NaN (a context the span did not hold):
+    each tapered by a Hann window over its own samples, scaled by the full taper's energy over
+    its own, so that a level (a band feature) does not depend on how much context there was.
+
+    Args:
+        xx: (B, 3, L) windows, NaN only at the start (the same samples on every axis).
+        nfft: FFT size.
+        hann: the full window's taper, (L,).
+
+    Returns:
+        (B, 3, nfft // 2 + 1) power.
+    """
+    length = xx.shape[-1]
+    have = ~np.isnan(xx[:, 0, :])
+    first = np.argmax(have, axis=-1)  # index of the first sample held
+    m = (length - first)[:, None]  # samples held
+    t = (np.arange(length)[None, :] - first[:, None]) / np.maximum(m - 1, 1)
+    taper = np.where(have, 0.5 - 0.5 * np.cos(2 * np.pi * t), 0.0).astype(np.float32)
+    z = np.where(have[:, None, :], xx, 0.0)
+    mean = z.sum(-1, keepdims=True) / m[:, None]
+    z = np.where(have[:, None, :], z - mean, 0.0) * taper[:, None, :]
+    energy = (taper.astype(np.float64) ** 2).sum(-1)
+    gain = (hann.astype(np.float64) ** 2).sum() / np.maximum(energy, 1e-12)
+    return np.abs(np.fft.rfft(z, n=nfft, axis=-1)) ** 2 * gain[:, None, None]
 
 
 def shift(S: np.ndarray, bins: np.ndarray) -> np.ndarray:

@@ -38,6 +38,7 @@ Nothing here uses torch; the fitted state is a handful of arrays (saved with
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,7 @@ from brakedist.errors import InputError
 from brakedist.models.contract import WindowMeta
 from brakedist.models.ordertrack.coarse import coarse_log_speed
 from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.models.ordertrack.context import context_config, held_samples
 from brakedist.models.ordertrack.file import read_tracker, save_tracker
 from brakedist.models.ordertrack.fit import fit_state
 from brakedist.models.ordertrack.fusion import SpeedFusion
@@ -70,8 +72,10 @@ class OrderTracker:
     Args:
         sample_rate: Hz of the windows.
         config: settings (default: :class:`OrderTrackConfig`).
-        name: ``ordertrack``, or ``ordertrack+speed``, which predicts only with a measured
-            speed (its distances are the blend's).
+        name: ``ordertrack``, ``ordertrack+speed``, which predicts only with a measured
+            speed (its distances are the blend's), or ``ordertrack+context``, which reads each
+            window with ``config.context_s`` of context before it
+            (:mod:`brakedist.models.ordertrack.context`).
     """
 
     def __init__(
@@ -89,6 +93,13 @@ class OrderTracker:
         self.speed_fusion: SpeedFusion | None = None  # ordertrack+speed, where fitted
         self.out_of_session_speed_mps: np.ndarray | None = None  # set by fit
         self.scale_fit: dict | None = None  # nominal_scale.pin_scale's result, set by fit
+        self.context: OrderTracker | None = None  # the context's tracker, where context_s > 0
+
+    @property
+    def context_samples(self) -> int:
+        """Samples of context the input holds before each window (0: the window alone): the
+        input contract is windows of ``context_samples + window_length`` samples."""
+        return int(round(self.config.context_s * self.sample_rate))
 
     def fit(self, X: np.ndarray, y: np.ndarray, meta: WindowMeta) -> OrderTracker:
         """Learn templates, classifiers and the distance fit from training windows.
@@ -111,8 +122,19 @@ class OrderTracker:
                 a surface.
         """
         meta.require(("groups", "surface", "speed_mph"), "ordertrack")
-        self._fit_tracker(X, y, meta.groups, meta.surface, meta.speed_mph * MPH)
-        self.window_length = int(np.shape(X)[-1])
+        X = np.asarray(X)
+        c = self.context_samples
+        try:
+            self._fit_tracker(X[..., c:], y, meta.groups, meta.surface, meta.speed_mph * MPH)
+        except InputError as err:
+            if not c or "band" not in err.message:
+                raise
+            # At a rate whose Nyquist cuts the window tracker's band (500 Hz), the windows
+            # without context are read on the context's band instead.
+            self.config = replace(self.config, band_hz=tuple(self.config.context_band_hz))
+            self._fit_tracker(X[..., c:], y, meta.groups, meta.surface, meta.speed_mph * MPH)
+        self.window_length = int(np.shape(X)[-1]) - c
+        self.context = self._fit_context(X, y, meta) if c else None
         self.speed_fusion = None
         if meta.measured_speed_mph is not None:
             # ordertrack+speed on what the tracker reads off each training window from
@@ -140,11 +162,38 @@ class OrderTracker:
         self.out_of_session_mae_ft = res.out_of_session_mae_ft
         self.out_of_session_speed_mps = res.out_of_session_speed_mps
 
+    def _fit_context(self, X: np.ndarray, y: np.ndarray, meta: WindowMeta) -> OrderTracker:
+        """The context's tracker, on the training windows that hold ``context_min_s`` of it.
+
+        Raises:
+            InputError: a surface with fewer than two sessions that hold that much context.
+        """
+        need = self.window_length + self.config.context_min_s * self.sample_rate
+        rows = held_samples(X) >= need
+        sub = OrderTracker(self.sample_rate, context_config(self.config))
+        try:
+            sub._fit_tracker(
+                X[rows], np.asarray(y)[rows], meta.groups[rows], meta.surface[rows],
+                meta.speed_mph[rows] * MPH,
+            )  # fmt: skip
+        except InputError as err:
+            raise InputError(
+                f"ordertrack+context: on the windows with {self.config.context_min_s:g} s of "
+                f"context: {err.message}"
+            ) from None
+        sub.window_length = int(X.shape[-1])
+        return sub
+
     def predict_details(self, X: np.ndarray) -> dict[str, np.ndarray]:
         """Distance, speed, surface and the coarse speed of each window.
 
+        With a context (``context_s`` > 0), each window with at least ``context_min_s`` of it
+        is read by the context's tracker, the others by the window's; ``speed_source`` says
+        which (``context`` or ``window``) and ``context_s`` how much context the window had.
+
         Args:
-            X: (N, 3, L) windows in g.
+            X: (N, 3, L) windows in g; with a context, (N, 3, C + L), the ``C`` context
+                samples first, NaN where there were none.
 
         Returns:
             ``distance_ft``, ``speed_mps``, ``surface``, ``coarse_speed_mps``, ``score``,
@@ -156,6 +205,27 @@ class OrderTracker:
         """
         if self.state is None:
             raise InputError("ordertrack: predict before fit")
+        c = self.context_samples
+        if not c:
+            return self._details(X)
+        X = np.asarray(X)
+        if X.ndim != 3 or X.shape[-1] != c + self.window_length:
+            raise InputError(
+                f"{self.name}: windows of {c} context samples and {self.window_length} samples "
+                f"({c + self.window_length}), got shape {X.shape}"
+            )
+        det = self._details(X[..., c:])
+        held = np.maximum(held_samples(X) - self.window_length, 0)
+        use = held >= self.config.context_min_s * self.sample_rate
+        if use.any() and self.context is not None:
+            for k, v in self.context._details(X[use]).items():
+                det[k][use] = v
+        det["context_s"] = held / self.sample_rate
+        det["speed_source"] = np.where(use, "context", "window")
+        return det
+
+    def _details(self, X: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`predict_details` of windows without context."""
         st, cfg = self.state, self.config
         lo, hi = st["grid"][:2]
         keys = (
@@ -300,4 +370,10 @@ class OrderTracker:
         tracker.state = state
         if "speed_fusion" in meta:
             tracker.speed_fusion = SpeedFusion.from_dict(meta["speed_fusion"])
+        if "context" in meta:
+            sub = meta["context"]
+            tracker.context = cls(meta["sample_rate"], sub["settings"])
+            tracker.context.window_length = int(sub["window_length"])
+            tracker.context.surfaces = list(sub["surfaces"])
+            tracker.context.state = sub["state"]
         return tracker

@@ -1,0 +1,151 @@
+"""The order tracker with and without context on cars of the cabin family, and its rows.
+
+``ordertrack+context``'s settings (``context_s`` 1.5 s, ``context_band_hz`` 60-3000 Hz,
+``context_min_s`` 0.5 s) were chosen on car 0 only: training set seed 0, fresh sessions seed
+1000 (docs/ordertrack.md). This script reports on cars no setting was chosen on:
+
+1. **Cars** (``--cars``, default 101-103): per car seed N, the default protocol's 50 sessions
+   (seed N, car N) to fit each tracker on, and ``--fresh-per-surface`` x 2 fresh sessions of the
+   same car (seed N + 1000), scored on windows that do not overlap: MAE against the oracle
+   (truth.csv's expected distance) and the nominal-speed table fitted on the same training
+   windows, the speed RMSE against truth.csv, the share of windows read with context and the
+   share that fell back to the coarse speed; and the car's cabin draws.
+2. **Rows** (``--rows``): the reproduction's robustness function (12 + 12 sessions a surface,
+   car 0) for the family's extremes and the rates, with each tracker.
+
+Run: ``.venv/bin/python benchmarks/check_context.py [--cars 101 102 103] [--out JSON]``
+(about 4 min a car and 10 min for the rows on 2 quiet cores). Writes
+``benchmarks/results/context_tracker.json`` after every car and row set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from _provenance import RESULTS, write_result
+
+MODELS = ("ordertrack", "ordertrack+context")
+ROWS = (
+    "baseline", "real-cabin profile", "Volvo-like cabin", "bright profile",
+    "sample rate 1 kHz", "sample rate 500 Hz",
+)  # fmt: skip
+
+
+def _score(model, train, ttr, fresh, tte) -> dict:
+    from brakedist.data import gather
+    from brakedist.experiments.scoring import references_on
+    from brakedist.experiments.speed import speed_rmse_mph
+
+    det = model.predict_details(gather(fresh, tte, model.context_samples))
+    y = fresh.labels[tte.session].astype(float)
+    refs = references_on(train, ttr, fresh, tte)
+    mae = float(np.mean(np.abs(det["distance_ft"] - y)))
+    oracle = float(np.mean(np.abs(refs["oracle"] - y)))
+    nominal = float(np.mean(np.abs(refs["nominal_speed"] - y)))
+    src = det.get("speed_source")
+    return {
+        "mae_ft": mae,
+        "oracle_ft": oracle,
+        "nominal_ft": nominal,
+        "ratio_to_oracle": mae / oracle,
+        "ratio_to_nominal": mae / nominal,
+        "speed_rmse_mph": speed_rmse_mph(fresh, tte, det["speed_mps"]),
+        "fallback_fraction": float(np.mean(det["fallback"])),
+        "context_fraction": float(np.mean(src == "context")) if src is not None else 0.0,
+    }
+
+
+def one_car(car: int, tmp: Path, fresh_per_surface: int) -> dict:
+    """Fit both trackers on car ``car``'s default set, score its fresh sessions."""
+    from brakedist.data import build_windows, load_dataset
+    from brakedist.models.contract import fit_windows
+    from brakedist.sim import ProtocolConfig, SimParams, simulate_dataset
+    from brakedist.sim.protocol import make_vehicle
+
+    t0 = time.time()
+    cfg = ProtocolConfig(seed=car, car_seed=car)
+    train = load_dataset(simulate_dataset(tmp / f"train{car}", cfg, SimParams(), progress=False))
+    fcfg = ProtocolConfig(sessions_per_surface=fresh_per_surface, seed=car + 1000, car_seed=car)
+    fresh = load_dataset(simulate_dataset(tmp / f"fresh{car}", fcfg, SimParams(), progress=False))
+    length = 6288
+    ttr = build_windows(train, range(train.n_sessions), length)
+    tte = build_windows(fresh, range(fresh.n_sessions), length, hop=length)
+    vehicle = make_vehicle(cfg, SimParams())
+    out = {
+        "car_seed": car,
+        "cabin": {
+            "tread_factor": vehicle.tread_factor,
+            "low_order_factor": vehicle.rfv_harmonics_n[0] / 30.63,
+            "imbalance_kg_m": vehicle.imbalance_kg_m,
+        },
+        "n_train_sessions": train.n_sessions,
+        "n_fresh_sessions": fresh.n_sessions,
+        "n_fresh_windows": len(tte),
+        "models": {},
+    }
+    for name in MODELS:
+        t = time.time()
+        model = fit_windows(name, train, ttr)
+        out["models"][name] = {**_score(model, train, ttr, fresh, tte), "seconds": time.time() - t}
+        print(f"car {car} {name}: {out['models'][name]}", flush=True)
+    out["seconds"] = time.time() - t0
+    return out
+
+
+def rows() -> dict:
+    """The robustness function's rows for the family's extremes and the rates, per tracker."""
+    from brakedist.experiments.profiles import PROFILES
+    from brakedist.experiments.robust import ROBUSTNESS, robustness
+
+    chosen = tuple(r for r in ROBUSTNESS if r.name in ROWS)
+    sim = PROFILES["default"].sim
+    out = {}
+    for name in MODELS:
+        skipped: list = []
+        got = robustness(chosen, sim, 12, 12, seed=0, progress=True, skipped=skipped, model=name)
+        out[name] = {"rows": got, "not_fitted": skipped}
+    return out
+
+
+def _summary(cars: list[dict]) -> dict:
+    s = {}
+    for name in MODELS:
+        r = [c["models"][name]["ratio_to_oracle"] for c in cars]
+        v = [c["models"][name]["speed_rmse_mph"] for c in cars]
+        s[name] = {
+            "mean_ratio_to_oracle": float(np.mean(r)),
+            "worst_ratio_to_oracle": float(np.max(r)),
+            "mean_speed_rmse_mph": float(np.mean(v)),
+        }
+    return s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cars", type=int, nargs="+", default=[101, 102, 103])
+    ap.add_argument("--fresh-per-surface", type=int, default=50)
+    ap.add_argument("--no-rows", action="store_true", help="the cars only")
+    ap.add_argument("--out", type=Path, default=RESULTS / "context_tracker.json")
+    args = ap.parse_args()
+    result = {
+        "what": "ordertrack with and without context on cars of the cabin family no setting "
+        "was chosen on (settings chosen on car 0: seeds 0 and 1000), and the robustness rows",
+        "tuned_on": {"car_seed": 0, "train_seed": 0, "fresh_seed": 1000},
+        "cars": [],
+    }
+    with tempfile.TemporaryDirectory(prefix="brakedist-context-") as tmp:
+        for car in args.cars:
+            result["cars"].append(one_car(car, Path(tmp), args.fresh_per_surface))
+            result["summary"] = _summary(result["cars"])
+            write_result(args.out, result)
+    if not args.no_rows:
+        result["rows"] = rows()
+        write_result(args.out, result)
+
+
+if __name__ == "__main__":
+    main()

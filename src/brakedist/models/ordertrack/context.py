@@ -1,0 +1,53 @@
+"""The order tracker with a context (``ordertrack+context``): the seconds before a window.
+
+A quarter second holds 4 Hz bins, about the wheel rate itself, so the low wheel orders (the
+radial force variation's harmonics and the wheels' imbalance, about orders 1-30, below
+~200 Hz), which real cabins carry clearly where the tread comb is faint, are not resolved in
+it. A car always has those seconds: the constant-speed span before the brake is 1.5-5 s long,
+and a stream has its whole past. So a tracker with a context (``context_s`` > 0) reads each
+window together with up to ``context_s`` of the signal before it, never a sample after the
+window's end: its input is ``(N, 3, C + L)``, the ``C`` context samples first, NaN where
+there were none (the span began later).
+
+It is two trackers of one kind (:class:`~brakedist.models.ordertrack.tracker.OrderTracker`):
+
+- the **window tracker**, the quarter-second tracker on the last ``L`` samples, for a window
+  with less than ``context_min_s`` of context (at a span's start, a lone window);
+- the **context tracker**, the same fit on the whole input, its match scored on
+  ``context_band_hz`` (60-3000 Hz: the wheel orders from about 10 up, which the context
+  resolves, and the tread comb where it is there): its templates learn whatever rolls with the
+  wheel in that band, its fallback to the coarse speed is judged out of session as the window
+  tracker's is.
+
+``predict_details`` says which read each window (``speed_source``) and how much context it had
+(``context_s``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from brakedist.models.ordertrack.config import OrderTrackConfig
+
+#: The context ``ordertrack+context`` reads by default, s: the protocol's shortest valid span
+#: (1.5 s; the feasibility check of the low orders read 1.5 s).
+DEFAULT_CONTEXT_S = 1.5
+
+
+def context_config(cfg: OrderTrackConfig) -> OrderTrackConfig:
+    """The settings of the tracker that reads the context: the context band, no context of
+    its own (it reads its whole input)."""
+    return replace(cfg, band_hz=tuple(cfg.context_band_hz), context_s=0.0)
+
+
+def held_samples(X: np.ndarray) -> np.ndarray:
+    """Samples each row holds: its length less the leading NaN (a context the span lacked).
+
+    Args:
+        X: (N, 3, M) windows with their context.
+    """
+    have = ~np.isnan(X[:, 0, :])
+    first = np.where(have.any(-1), np.argmax(have, axis=-1), X.shape[-1])
+    return X.shape[-1] - first

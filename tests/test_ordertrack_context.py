@@ -1,0 +1,105 @@
+"""``ordertrack+context``: the seconds before each window, never a sample after it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from brakedist.data import build_windows, gather, load_dataset
+from brakedist.errors import InputError
+from brakedist.models.contract import fit_windows
+from brakedist.models.ordertrack import OrderTracker
+from brakedist.models.ordertrack.context import held_samples
+from brakedist.models.registry import create_model, model_names
+from brakedist.sim import ProtocolConfig, SimParams, simulate_dataset
+
+RATE = 5000.0  # a MEMS logger's rate: small arrays, the same code path as 25 kHz
+LENGTH = 1258  # 0.25 s
+
+
+@pytest.fixture(scope="module")
+def sim_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ctx") / "d"
+    cfg = ProtocolConfig(sessions_per_surface=5, sample_rate=RATE, seed=3)
+    return load_dataset(simulate_dataset(out, cfg, SimParams(), progress=False))
+
+
+@pytest.fixture(scope="module")
+def fitted(sim_set):
+    table = build_windows(sim_set, range(sim_set.n_sessions), LENGTH)
+    return fit_windows("ordertrack+context", sim_set, table), table
+
+
+def test_context_is_the_span_before_the_window_and_nan_where_the_span_began_later(sim_set):
+    table = build_windows(sim_set, range(sim_set.n_sessions), LENGTH)
+    c = 2000
+    x = gather(sim_set, table, context=c)
+    assert x.shape == (len(table), 3, c + LENGTH)
+    np.testing.assert_array_equal(x[..., c:], gather(sim_set, table))  # the window itself
+    for j in (0, 1, 5, len(table) - 1):
+        s, start = int(table.session[j]), int(table.start[j])
+        first = sim_set.entries[s].valid_start
+        sig = sim_set.signal(s)
+        lo = max(first, start - c)
+        held = start + LENGTH - lo
+        np.testing.assert_array_equal(x[j, :, c + LENGTH - held :], sig[lo : start + LENGTH].T)
+        assert np.isnan(x[j, :, : c + LENGTH - held]).all()  # nothing before the valid span
+        assert held_samples(x[j : j + 1])[0] == held
+
+
+def test_the_registry_lists_it_and_its_input_contract_holds_the_context():
+    assert "ordertrack+context" in model_names()
+    m = create_model("ordertrack+context", LENGTH, RATE)
+    assert m.context_samples == int(round(1.5 * RATE))
+    assert create_model("ordertrack", LENGTH, RATE).context_samples == 0
+
+
+def test_says_which_windows_read_context_and_falls_back_to_the_window_at_a_span_start(fitted):
+    tracker, _ = fitted
+    ds_windows = tracker.context_samples + tracker.window_length
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.0, 0.01, (4, 3, ds_windows)).astype(np.float32)
+    x[:2, :, : tracker.context_samples] = np.nan  # no context: a lone window
+    det = tracker.predict_details(x)
+    assert list(det["speed_source"]) == ["window", "window", "context", "context"]
+    np.testing.assert_allclose(det["context_s"], [0, 0, 1.5, 1.5])
+    # a window without context reads as the quarter-second tracker would read it
+    alone = tracker._details(x[:2, :, tracker.context_samples :])
+    np.testing.assert_array_equal(det["distance_ft"][:2], alone["distance_ft"])
+    with pytest.raises(InputError, match="context samples"):
+        tracker.predict_details(x[..., 10:])  # not the contract's length
+
+
+def test_saved_and_loaded_it_predicts_the_same(fitted, sim_set, tmp_path):
+    tracker, table = fitted
+    x = gather(sim_set, table, tracker.context_samples)
+    a = tracker.predict_details(x)
+    tracker.save(tmp_path / "m.npz")
+    back = OrderTracker.load(tmp_path / "m.npz")
+    assert back.name == "ordertrack+context" and back.context is not None
+    assert back.context_samples == tracker.context_samples
+    b = back.predict_details(x)
+    for k in ("distance_ft", "speed_mps", "context_s"):
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-9)
+    assert (b["speed_source"] == a["speed_source"]).all()
+    assert (a["speed_source"] == "context").mean() > 0.5  # most windows had their context
+
+
+def test_a_window_with_a_short_context_gets_its_own_taper_and_the_full_windows_level(fitted):
+    """The spectrum of a window whose first samples are NaN is that of its held samples with
+    their own Hann taper, and its band levels are those a full window of the same signal
+    has: how much context there was does not move a level."""
+    from brakedist.models.ordertrack.logspec import spectra
+
+    tracker, _ = fitted
+    cfg, n, pad = tracker.config, 4096, 3000
+    rng = np.random.default_rng(1)
+    full = rng.normal(0.0, 0.01, (8, 3, pad + n)).astype(np.float32)  # white noise
+    padded = full.copy()
+    padded[..., :pad] = np.nan
+    s_pad, f_pad = spectra(padded, RATE, cfg, 100.0, 2000.0)
+    s_own, _ = spectra(full[..., pad:], RATE, cfg, 100.0, 2000.0)
+    _, f_full = spectra(full, RATE, cfg, 100.0, 2000.0)
+    assert abs(float(np.mean(f_pad - f_full))) < 0.05  # the same level (log power)
+    assert abs(float(np.mean(f_pad - f_full))) < abs(np.log(n / (pad + n))) / 5
+    np.testing.assert_allclose(s_pad, s_own, atol=1e-3)  # the held samples' own spectrum
