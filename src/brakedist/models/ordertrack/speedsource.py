@@ -15,10 +15,33 @@ fine one by 0.05-0.2). So the coarse speed takes a surface only where it wins by
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import lsq_linear
+
+from brakedist.models.ordertrack.file import MAX_BRAKE_TERM, MAX_LAG_S_FT
+
+#: The smallest braking term a fit may give, ft per (m/s)^2: ``1 / (2 mu g)`` in ft at a
+#: friction of 100 g, far beyond any tyre's (0.2 at mu 0.8), so it binds only where the
+#: labels themselves say no braking (a fit the model file would refuse: ``b > 0``).
+MIN_BRAKE_TERM = 1e-3
+
+
+def _bounded_lstsq(A: np.ndarray, y: np.ndarray, n_b: int) -> np.ndarray:
+    """Least squares with the physics the model file checks: the lag column ``a`` (the
+    first) in ``[0, MAX_LAG_S_FT]``, each braking column ``b`` in ``[MIN_BRAKE_TERM,
+    MAX_BRAKE_TERM]``. Unconstrained least squares, where it already lies inside."""
+    c = np.linalg.lstsq(A, y, rcond=None)[0]
+    lo = np.array([0.0] + [MIN_BRAKE_TERM] * n_b)
+    hi = np.array([MAX_LAG_S_FT] + [MAX_BRAKE_TERM] * n_b)
+    if np.isfinite(c).all() and (c >= lo).all() and (c <= hi).all():
+        return c
+    # On few sessions a surface (3-5) the free fit can trade a negative lag for a steeper
+    # braking term, or the reverse: the bounded fit keeps the nearest physical pair.
+    return lsq_linear(A, y, bounds=(lo, hi), method="bvls").x
 
 
 def distance_fit(v: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Least squares ``d = a v + b v^2`` (no intercept), m/s -> ft.
+    """Least squares ``d = a v + b v^2`` (no intercept), m/s -> ft, with ``a >= 0`` and
+    ``b > 0`` (the bounds the model file checks; see :func:`_bounded_lstsq`).
 
     Args:
         v: session speeds, m/s.
@@ -28,7 +51,7 @@ def distance_fit(v: np.ndarray, y: np.ndarray) -> np.ndarray:
         ``[a, b]``.
     """
     v = np.asarray(v, float)
-    return np.linalg.lstsq(np.stack([v, v * v], 1), np.asarray(y, float), rcond=None)[0]
+    return _bounded_lstsq(np.stack([v, v * v], 1), np.asarray(y, float), 1)
 
 
 def distance_fit_shared(v: np.ndarray, y: np.ndarray, group: np.ndarray, n_groups: int):
@@ -47,11 +70,12 @@ def distance_fit_shared(v: np.ndarray, y: np.ndarray, group: np.ndarray, n_group
         n_groups: number of surfaces.
 
     Returns:
-        (n_groups, 2): ``[a, b_g]`` per surface, the same ``a`` in every row.
+        (n_groups, 2): ``[a, b_g]`` per surface, the same ``a`` in every row; bounded as
+        :func:`distance_fit`'s.
     """
     v, group = np.asarray(v, float), np.asarray(group)
     cols = [v] + [np.where(group == g, v * v, 0.0) for g in range(n_groups)]
-    c = np.linalg.lstsq(np.stack(cols, 1), np.asarray(y, float), rcond=None)[0]
+    c = _bounded_lstsq(np.stack(cols, 1), np.asarray(y, float), n_groups)
     return np.stack([np.full(n_groups, c[0]), c[1:]], 1)
 
 
