@@ -277,8 +277,10 @@ def read_stage(ctx: Context, stage: Stage) -> Any | None:
 def check_selection(stages: Sequence[Stage], only: Sequence[str] | None, ctx: Context) -> set[str]:
     """The stages to run; InputError (one line) for an unknown name or a missing input."""
     names = [s.name for s in stages]
-    if not only:
+    if only is None:
         return set(names)
+    if not only:  # "--stages ," or "": a selection of nothing is not "everything"
+        raise InputError("--stages names no stage: give stage names, comma-separated")
     unknown = [n for n in only if n not in names]
     if unknown:
         rows = [n for n in names if "/fold" not in n]
