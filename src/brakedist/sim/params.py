@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from brakedist.errors import InputError
+from brakedist.sim import param_checks
 
 
 @dataclass(frozen=True)
@@ -290,34 +291,16 @@ class SimParams:
 
 
 def _override(obj: Any, table: dict[str, Any], where: str, source: str) -> Any:
-    """Replace fields of a frozen dataclass from a TOML table, checking names and types."""
+    """Replace fields of a frozen dataclass from a TOML table, checking names and values."""
+    if not isinstance(table, dict):
+        raise InputError(f"[{where}] must be a table of parameters", file=source)
     names = {f.name: f for f in fields(obj)}
     changes: dict[str, Any] = {}
     for key, value in table.items():
         if key not in names:
             raise InputError(f"unknown parameter [{where}] {key}", file=source)
-        old = getattr(obj, key)
-        if key == "modes":
-            try:
-                value = tuple(
-                    Mode(
-                        float(m["freq_hz"]),
-                        float(m["zeta"]),
-                        float(m["mass_kg"]),
-                        tuple(float(a) for a in m["axes"]),
-                    )  # type: ignore[arg-type]
-                    for m in value
-                )
-            except (KeyError, TypeError, ValueError) as err:
-                raise InputError(f"[{where}] modes: bad entry ({err})", file=source) from None
-        elif isinstance(old, tuple):
-            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
-        elif isinstance(old, bool) or not isinstance(value, type(old) | int | float):
-            raise InputError(f"[{where}] {key}: expected {type(old).__name__}", file=source)
-        elif isinstance(old, float):
-            value = float(value)
-        elif isinstance(old, int) and not isinstance(value, int):
-            raise InputError(f"[{where}] {key}: expected an integer", file=source)
+        # Type, range and size from one table (sim.param_checks).
+        value = param_checks.checked(type(obj), key, value, where, source)
         changes[key] = value
     return replace(obj, **changes)
 
@@ -358,6 +341,8 @@ def params_from_tables(data: dict[str, Any], source: str) -> SimParams:
     groups = {}
     for key, table in data.items():
         if key == "road":
+            if not isinstance(table, dict):
+                raise InputError("[road] must hold one table per surface", file=source)
             road = dict(params.road)
             for surf, stable in table.items():
                 base = road.get(surf, _asphalt())
@@ -367,4 +352,6 @@ def params_from_tables(data: dict[str, Any], source: str) -> SimParams:
             groups[key] = _override(getattr(params, key), table, key, source)
         else:
             raise InputError(f"unknown parameter table [{key}]", file=source)
-    return replace(params, **groups)
+    params = replace(params, **groups)
+    param_checks.check_params(params, source)
+    return params
