@@ -118,7 +118,7 @@ def inject(tmp_path: Path) -> dict:
         ({}, "", True, 1),
         ({"LOCAL_RANK": "1", "NODE_RANK": "0", "WORLD_SIZE": "2"}, "lightning", False, 2),
         ({"LOCAL_RANK": "0", "NODE_RANK": "0", "WORLD_SIZE": "2"}, "lightning", True, 2),
-        ({"NODE_RANK": "1"}, "lightning", False, 1),  # another machine, started by hand
+        ({"NODE_RANK": "1", "WORLD_SIZE": "2"}, "lightning", False, 2),  # another machine, by hand
         ({"TORCHELASTIC_RUN_ID": "x", "RANK": "1", "LOCAL_RANK": "1", "WORLD_SIZE": "2"},
          "torchrun", False, 2),
         ({"TORCHELASTIC_RUN_ID": "x", "RANK": "0", "LOCAL_RANK": "0", "WORLD_SIZE": "4"},

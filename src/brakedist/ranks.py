@@ -76,22 +76,41 @@ def _int(env: Mapping[str, str], key: str, default: int = 0) -> int:
 def current_launch(env: Mapping[str, str] | None = None) -> Launch:
     """How this process was started (see the module's docstring).
 
+    One rule for every rank variable: it names a process of a launched training only
+    beside a world size above it (``RANK`` and ``LOCAL_RANK`` / ``NODE_RANK`` below
+    ``WORLD_SIZE``, ``SLURM_PROCID`` below ``SLURM_NTASKS``). A rank at or above its world
+    (``LOCAL_RANK=1`` left in a shell, outside any launcher) would make this process a
+    follower that writes nothing: it is refused.
+
     Args:
         env: the environment (default ``os.environ``).
 
     Raises:
-        InputError: a rank or size variable that is not a whole number >= 0.
+        InputError: a rank or size variable that is not a whole number >= 0, or a rank at
+            or above its world size.
     """
     env = os.environ if env is None else env
     if "TORCHELASTIC_RUN_ID" in env:
-        return Launch("torchrun", _int(env, "RANK") == 0, max(1, _int(env, "WORLD_SIZE", 1)))
+        return _launch("torchrun", {"RANK": _int(env, "RANK")}, env, "WORLD_SIZE")
     if "SLURM_NTASKS" in env and env.get("SLURM_JOB_NAME") not in ("bash", "interactive"):
-        rank = _int(env, "SLURM_PROCID")
-        return Launch("slurm", rank == 0, max(1, _int(env, "SLURM_NTASKS", 1)))
-    local, node = _int(env, "LOCAL_RANK"), _int(env, "NODE_RANK")
+        return _launch("slurm", {"SLURM_PROCID": _int(env, "SLURM_PROCID")}, env, "SLURM_NTASKS")
     if "LOCAL_RANK" in env or "NODE_RANK" in env:
-        return Launch("lightning", local == 0 and node == 0, max(1, _int(env, "WORLD_SIZE", 1)))
+        ranks = {"LOCAL_RANK": _int(env, "LOCAL_RANK"), "NODE_RANK": _int(env, "NODE_RANK")}
+        return _launch("lightning", ranks, env, "WORLD_SIZE")
     return Launch("", True, 1)
+
+
+def _launch(launcher: str, ranks: dict[str, int], env: Mapping[str, str], size: str) -> Launch:
+    """The launch, once every rank is below the world size the launcher sets beside it."""
+    world = max(1, _int(env, size, 1))
+    for key, rank in ranks.items():
+        if rank >= world:
+            raise InputError(
+                f"{key}={rank} is set, but {size} is {env.get(size, 'not set')}: no launcher "
+                f"started this process as a rank of {world}; unset {key}, or start the "
+                "training with torchrun, srun or --devices"
+            )
+    return Launch(launcher, not any(ranks.values()), world)
 
 
 def is_main_process() -> bool:

@@ -14,7 +14,7 @@ from rich.table import Table
 from brakedist.cli.app import command
 from brakedist.errors import InputError
 from brakedist.io import json_text, write_json
-from brakedist.ranks import is_main_process
+from brakedist.ranks import current_launch, is_main_process
 
 # Each command imports what it runs inside its body: the owners load torch, Lightning or
 # the data layer, which `brakedist --help` and the other commands must not pay for.
@@ -161,6 +161,7 @@ def train(  # noqa: PLR0913 - Typer: one parameter per command-line option
 ) -> None:
     """Train one model on one fold; writes the model file (a network's best.ckpt, a tracker's
     model.npz), run.json, metrics.json (with the reference rows) and predictions.csv."""
+    current_launch()  # a rank variable outside its launcher: one line before any import
     # The data layer, then torch and Lightning.
     from brakedist.experiments.runs import train_run
     from brakedist.runfolder import RunSpec

@@ -7,8 +7,34 @@ from pathlib import Path
 from brakedist.diagnose import comb
 from brakedist.diagnose.analysis import Diagnosis
 from brakedist.diagnose.figures import band_figure, score_figure, spectrum_figure
+from brakedist.errors import InputError
 from brakedist.io import atomic_write, ensure_dir
 from brakedist.report.figures import to_png
+
+#: The figures ``--out`` gets, by file name.
+FIGURES = ("spectrum.png", "band_scores.png", "rate_search.png")
+
+
+def check_out(out: str | Path) -> None:
+    """Refuse a figure folder that already holds one of :data:`FIGURES`: ``--out`` never
+    replaces a file (a user's, or an earlier diagnosis's); checked before any work.
+
+    Args:
+        out: the folder (it need not exist).
+
+    Raises:
+        InputError: the folder is a file, or a figure of that name is there already.
+    """
+    folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise InputError("--out exists and is not a folder", folder)
+    for name in FIGURES:
+        if (folder / name).exists() or (folder / name).is_symlink():
+            raise InputError(
+                f"--out already holds {name}: diagnose never replaces a file (give an empty "
+                "or new folder)",
+                folder,
+            )
 
 
 def text_report(d: Diagnosis) -> list[str]:
@@ -75,15 +101,19 @@ def write_figures(d: Diagnosis, out: str | Path) -> list[Path]:
 
     Args:
         d: the diagnosis.
-        out: the folder (created if missing).
+        out: the folder (created if missing; none of :data:`FIGURES` may be in it).
 
     Returns:
         The files written.
+
+    Raises:
+        InputError: see :func:`check_out`.
     """
+    check_out(out)
     folder = ensure_dir(out)
     title = Path(d.name).name
     figs = {
-        "spectrum.png": spectrum_figure(
+        FIGURES[0]: spectrum_figure(
             d.spectrum_hz,
             d.spectrum_db,
             d.wheel.hz if d.wheel else None,
@@ -91,7 +121,7 @@ def write_figures(d: Diagnosis, out: str | Path) -> list[Path]:
             d.harmonic_z,
             title,
         ),
-        "band_scores.png": band_figure(d.bands, title),
-        "rate_search.png": score_figure(d.f0, d.score, d.wheel.hz if d.wheel else None, title),
+        FIGURES[1]: band_figure(d.bands, title),
+        FIGURES[2]: score_figure(d.f0, d.score, d.wheel.hz if d.wheel else None, title),
     }
     return [atomic_write(folder / name, to_png(fig)) for name, fig in figs.items()]

@@ -32,7 +32,7 @@ from brakedist.experiments.tracker_run import (
 )
 from brakedist.io import write_json
 from brakedist.ownership import own_folder, reading_folder
-from brakedist.ranks import is_main_process
+from brakedist.ranks import current_launch, is_main_process
 from brakedist.runfolder import RunFolder, RunSpec, load_run, same_run, split_for, subsample
 
 __all__ = ["evaluate_run", "train_run"]
@@ -87,6 +87,10 @@ def train_run(
     if tracker:
         check_tracker_spec(spec, logger)
         check_length(spec.model, length)
+        if current_launch().external:  # every rank would fit it: none may follow rank 0
+            raise InputError(
+                f"{spec.model} trains in one process: start it once, not under a launcher"
+            )
     else:
         check_length(spec.model, length, **spec.model_kwargs)  # exit 2 before any loading
         check_logger(logger)  # a missing package too: exit 2 before the folder is made
