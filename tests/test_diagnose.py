@@ -74,8 +74,9 @@ def sessions():
 
 
 def test_simulated_wheel_rate_within_half_a_percent(sessions):
+    circ = 2 * np.pi * load_params(None).tire.rolling_radius_m
     for surface, x, fs, truth in sessions:
-        d = diagnose_source(from_array(x, fs), [0, 1, 2])
+        d = diagnose_source(from_array(x, fs), [0, 1, 2], speed_mps=truth * circ)
         assert d.wheel is not None, surface
         assert abs(d.wheel.hz / truth - 1) < 0.005, (surface, d.wheel.hz, truth)
         # The simulated tyre's comb lies in the tracker's band: it shows there.

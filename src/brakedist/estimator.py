@@ -35,7 +35,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.exceptions import NotFittedError
 
-from brakedist.data.contract import PAPER_SAMPLE_RATE
+from brakedist.data.contract import MAX_LABEL_FT, PAPER_SAMPLE_RATE
 from brakedist.data.windows import Normalizer
 from brakedist.errors import InputError
 from brakedist.modelfile import META_KEY, read_model_file
@@ -85,6 +85,11 @@ def _check_y(y: Any, n: int) -> np.ndarray:
         raise InputError(f"y must have shape ({n},), one label per case of X; got {t.shape}")
     if not (np.isfinite(t).all() and (t > 0).all()):
         raise InputError("y must hold positive, finite braking distances in ft")
+    if not (t <= MAX_LABEL_FT).all():  # the data contract's limit, as the CLI's
+        case = int(np.flatnonzero(t > MAX_LABEL_FT)[0])
+        raise InputError(
+            f"y holds {t[case]:g} ft (case {case}): labels are at most {MAX_LABEL_FT:g} ft"
+        )
     return t.astype(np.float32)
 
 
@@ -362,7 +367,10 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
 
         Raises:
             NotFittedError: before ``fit`` or ``load``.
+            InputError: ``path`` is a folder.
         """
+        if Path(path).is_dir():
+            raise InputError("is a folder: save() writes one model file", path)
         if hasattr(self, "tracker_"):  # a tracker's own file (numpy.savez and JSON)
             path = Path(path)
             self.tracker_.save(path)

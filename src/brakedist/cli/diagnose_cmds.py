@@ -31,7 +31,7 @@ def diagnose_cmd(
     """Find the wheel-rate comb without training: rate, band scores, tyre speed, readiness."""
     # Per command: SciPy and matplotlib load only for a diagnosis.
     from brakedist.diagnose import diagnose, parse_tyre
-    from brakedist.diagnose.render import text_report, write_figures
+    from brakedist.diagnose.render import check_out, text_report, write_figures
     from brakedist.io import json_text
 
     if speed_kmh is not None and speed_mph is not None:
@@ -41,6 +41,8 @@ def diagnose_cmd(
     if speed is not None and not speed > 0:
         raise InputError("a stated speed must be above 0")
     t = parse_tyre(tyre) if tyre is not None else None
+    if out is not None:
+        check_out(out)  # before the analysis: a folder with our figures' names is refused
     d = diagnose(recording, channel=channel, speed_mps=speed, tyre=t)
     written = write_figures(d, out) if out is not None else []
     if json_out:

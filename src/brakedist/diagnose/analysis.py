@@ -26,7 +26,6 @@ from brakedist.diagnose.tyre import (
 )
 from brakedist.errors import InputError
 from brakedist.models.ordertrack.config import OrderTrackConfig
-from brakedist.sim.params import TireParams
 
 #: Road speeds the search spans without a stated speed, m/s (L: 7-252 km/h, from walking
 #: pace in a car park to above any passenger car's top speed on most roads).
@@ -206,7 +205,10 @@ def diagnose_source(
     s = comb.search(bands, lo, hi)
     pick = comb.pick_wheel(s.combs, allowed)
     wheel = comb.refine(bands, s, pick.rate_hz) if pick else None
-    best = wheel.hz if wheel else float(s.f0[int(np.nanargmax(s.score))])
+    # No finite score anywhere (one impulse dominating every band: no rate differs from
+    # another): no comb, and the tables are read at the lowest rate.
+    top = int(np.argmax(np.where(np.isfinite(s.score), s.score, -np.inf)))
+    best = wheel.hz if wheel else float(s.f0[top])
     best = best if at_hz is None else float(at_hz)
     Zb, Zo, sc = comb.scores_at(bands, s, np.array([best]))
     k, zk, rk = comb.profile(bands, best)
@@ -368,7 +370,6 @@ def _speeds(tyre, speed_mps, wheel) -> tuple[dict | None, dict]:
 
 def _tracker(fs, wheel, tyre, speed_mps, band_rows) -> dict:
     cfg = OrderTrackConfig()
-    sim_circ = 2 * np.pi * TireParams().rolling_radius_m
     # The tracker's band is in Hz at its reference speed and moves with the speed.
     if wheel is None:
         return {
@@ -383,8 +384,14 @@ def _tracker(fs, wheel, tyre, speed_mps, band_rows) -> dict:
         frm = "the tyre size"
     elif speed_mps is not None:
         v, frm = speed_mps, "the stated speed"
-    else:
-        v, frm = wheel.hz * sim_circ, "the simulated car's tyre (235/50R17), no size given"
+    else:  # a comb without a tyre or a speed says no speed: the band is not placed
+        return {
+            "band_hz": None,
+            "bandwidth": "unknown (give --tyre or a speed)",
+            "comb_score": None,
+            "speed_from": None,
+            "covered": None,
+        }
     a, b = (f * v / cfg.v_ref_mps for f in cfg.band_hz)
     top = BAND_TOP_FRACTION * fs
     covered = float(np.clip(np.log(min(b, top) / a) / np.log(b / a), 0, 1)) if top > a else 0.0

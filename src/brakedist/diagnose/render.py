@@ -93,6 +93,11 @@ def text_report(d: Diagnosis) -> list[str]:
             f"comb score there {tr['comb_score']}, clipped {'yes' if tr['clipped'] else 'no'}: "
             + ("ready" if tr["ready"] else "NOT ready")
         )
+    elif d.wheel is not None:
+        lines.append(
+            "order tracker: NOT ready (a speed-locked comb, not yet the wheel: give --tyre "
+            "or a speed to place the tracker's band)"
+        )
     return lines
 
 

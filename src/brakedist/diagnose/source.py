@@ -22,8 +22,19 @@ from brakedist.data.contract import CHANNELS
 from brakedist.data.session import read_session
 from brakedist.errors import InputError, excerpt
 
-#: Frames read at a time: 2^18 frames of 8-byte samples is 2 MiB a channel.
-BLOCK_FRAMES = 1 << 18
+#: Bytes of float64 samples read at a time, every channel of the file together: a block's
+#: frames are this over the channel count, so 256 channels read as few frames as one
+#: channel reads many.
+BLOCK_BYTES = 4 << 20
+
+
+def block_frames(channels: int) -> int:
+    """Frames a block holds for a file of ``channels`` channels (:data:`BLOCK_BYTES`).
+
+    Args:
+        channels: channels in the file (soundfile reads all of them).
+    """
+    return max(1, BLOCK_BYTES // (8 * max(1, channels)))
 
 
 @dataclass
@@ -53,14 +64,13 @@ class Source:
         Args:
             cols: indices into ``channels``.
         """
+        frames = block_frames(len(self.channels))
         if self._array is not None:
-            for a in range(0, self.n_frames, BLOCK_FRAMES):
-                yield np.asarray(self._array[a : a + BLOCK_FRAMES, cols], dtype=np.float64)
+            for a in range(0, self.n_frames, frames):
+                yield np.asarray(self._array[a : a + frames, cols], dtype=np.float64)
             return
         sf = _soundfile()
-        for b in sf.blocks(
-            str(self._path), blocksize=BLOCK_FRAMES, dtype="float64", always_2d=True
-        ):
+        for b in sf.blocks(str(self._path), blocksize=frames, dtype="float64", always_2d=True):
             yield b[:, cols]
 
 

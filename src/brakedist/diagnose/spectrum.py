@@ -36,11 +36,19 @@ DF_MIN_HZ = 0.25
 #: Fewest Welch segments a band averages (a short recording coarsens the floor instead):
 #: three keep a 4 s span at 0.5 Hz, so that a 3 Hz wheel rate (13 mph) is resolved.
 MIN_SEGMENTS = 3
-#: Shortest recording the search accepts, s: at 2 s the floor is 1 Hz, enough for wheel
-#: rates from 3 Hz.
-MIN_SECONDS = 2.0
-#: Segments FFT'd at once (bounds the working memory of one feed).
-_SEGS_PER_FFT = 64
+#: Shortest recording the search accepts, s: the data layout's shortest valid span (1.5 s of
+#: constant speed); the floor there is 1.33 Hz, enough for wheel rates from 4 Hz.
+MIN_SECONDS = 1.5
+#: Bytes of samples one FFT batch works on (segments x channels x segment length, float64):
+#: the working memory of a feed is bounded in bytes, whatever the channel count.
+FFT_BYTES = 16 << 20
+#: Longest Welch segment, samples (16 MiB of float64 a channel): at very high sample rates
+#: (above 524 kHz) the finest resolution is fs / this rather than the floor.
+MAX_NPERSEG = 1 << 21
+#: The most bytes every resolution's carried-over samples may hold at once (segments of up
+#: to MAX_NPERSEG samples, times the channels): more channels than this allows must be
+#: chosen with ``--channel``.
+BUFFER_BYTES = 256 << 20
 
 
 def band_edges(fs: float) -> np.ndarray:
@@ -85,10 +93,15 @@ class _Welch:
         k = (buf.shape[0] - self.n) // self.hop + 1 if buf.shape[0] >= self.n else 0
         if k > 0:
             view = sliding_window_view(buf, self.n, axis=0)[:: self.hop][:k]  # (k, C, n)
-            for a in range(0, k, _SEGS_PER_FFT):
-                seg = view[a : a + _SEGS_PER_FFT]
-                seg = (seg - seg.mean(axis=-1, keepdims=True)) * self.win
-                self.acc += (np.abs(rfft(seg, axis=-1)) ** 2).sum(axis=(0, 1))
+            # Segments and channels per FFT by bytes: one (k, C, n) batch at a time.
+            c = view.shape[1]
+            per_c = max(1, min(c, FFT_BYTES // (8 * self.n)))
+            per_k = max(1, FFT_BYTES // (8 * self.n * per_c))
+            for a in range(0, k, per_k):
+                for j in range(0, c, per_c):
+                    seg = view[a : a + per_k, j : j + per_c]
+                    seg = (seg - seg.mean(axis=-1, keepdims=True)) * self.win
+                    self.acc += (np.abs(rfft(seg, axis=-1)) ** 2).sum(axis=(0, 1))
             self.count += k
         self.buf = buf[k * self.hop :].copy()
 
@@ -117,7 +130,10 @@ class Level:
     def feed(self, x: np.ndarray, full_scale: float | None) -> None:
         a = np.abs(x)
         m = a.max(axis=0)
-        near = a >= (m * (1 - 1e-6))
+        # A flat top holds the peak for consecutive samples; a sine's crests, each one
+        # sample, do not count (a float sine at half scale is not clipped).
+        top = a >= (m * (1 - 1e-6))
+        near = top & (np.roll(top, 1, axis=0) | np.roll(top, -1, axis=0))
         grew = m > self.peak * (1 + 1e-6)
         same = ~grew & (m >= self.peak * (1 - 1e-6))
         self.at_peak = np.where(grew, near.sum(0), self.at_peak + np.where(same, near.sum(0), 0))
@@ -174,8 +190,42 @@ def plan(fs: float, n: int, df_floor_hz: float | None = None) -> tuple[np.ndarra
         else max(df_floor_hz, resolution_floor_hz(n, fs))
     )
     edges = band_edges(fs)
-    nper = [max(16, min(n, int(fs / max(floor, RTOL * lo)))) for lo in edges[:-1]]
+    nper = [max(16, min(n, MAX_NPERSEG, int(fs / max(floor, RTOL * lo)))) for lo in edges[:-1]]
     return edges, nper
+
+
+def check_budget(nper: list[int], channels: int) -> None:
+    """Refuse a plan whose carried-over segments would not fit :data:`BUFFER_BYTES`.
+
+    Args:
+        nper: the bands' segment lengths.
+        channels: channels summed.
+
+    Raises:
+        InputError: too many channels at this resolution (choose one with ``--channel``).
+    """
+    need = 8 * channels * sum(set(nper))
+    if need > BUFFER_BYTES:
+        raise InputError(
+            f"{channels} channels at this resolution need {need / 2**20:.0f} MiB of buffers "
+            f"(at most {BUFFER_BYTES >> 20}); choose channels with --channel"
+        )
+
+
+#: The largest sample magnitude the spectra take: squares of samples over a segment of
+#: MAX_NPERSEG stay far inside float64 (a finite float32 1e38 would overflow to inf).
+MAX_SAMPLE = 1e100
+
+
+def _check_finite(b: np.ndarray, start: int) -> None:
+    """Refuse a NaN, an infinity or a sample too large to square (one line, its frame)."""
+    bad = ~(np.abs(b) <= MAX_SAMPLE)  # NaN compares false
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise InputError(
+            f"sample {start + int(i)} of channel {int(j)} is {b[i, j]:g}: the spectra need "
+            f"finite samples of magnitude at most {MAX_SAMPLE:g}"
+        )
 
 
 def welch_spectra(
@@ -204,11 +254,15 @@ def welch_spectra(
     edges, nper = plan(fs, n, df_floor_hz)
     acc = {k: _Welch(k) for k in sorted(set(nper))}
     level = None
+    frame = 0
     for b in blocks:
         if b.shape[0] == 0:
             continue
+        _check_finite(b, frame)
+        frame += b.shape[0]
         if level is None:
             level = Level.empty(b.shape[1])
+            check_budget(nper, b.shape[1])
         level.feed(b, full_scale)
         for w in acc.values():
             w.feed(b)

@@ -197,7 +197,12 @@ def _tuple(args: tuple, value: Any, name: str, rule: Rule) -> tuple:
         _convert(h, v, f"{name}[{i}]", rule)
         for i, (h, v) in enumerate(zip(hints, value, strict=True))
     )
-    if len(out) == 2 and all(isinstance(v, float) for v in out) and out[0] > out[1]:
+    if (
+        not variadic
+        and len(out) == 2
+        and all(isinstance(v, float) for v in out)
+        and out[0] > out[1]
+    ):
         raise _Bad(f"{name} is a (low, high) range: {out[0]:g} is above {out[1]:g}")
     return out
 
