@@ -103,8 +103,11 @@ def current_launch(env: Mapping[str, str] | None = None) -> Launch:
 def _launch(launcher: str, ranks: dict[str, int], env: Mapping[str, str], size: str) -> Launch:
     """The launch, once every rank is below the world size the launcher sets beside it."""
     world = max(1, _int(env, size, 1))
+    # Lightning's children carry its rendezvous address; where it is there and no size is,
+    # the launcher's own process sets the size: only a rank with neither is stray.
+    sized = size in env or "MASTER_ADDR" not in env
     for key, rank in ranks.items():
-        if rank >= world:
+        if rank >= world and sized:
             raise InputError(
                 f"{key}={rank} is set, but {size} is {env.get(size, 'not set')}: no launcher "
                 f"started this process as a rank of {world}; unset {key}, or start the "
