@@ -2,10 +2,13 @@
 
 Each file under ``benchmarks/results/`` (and ``benchmarks/studies/results/``) opens with a
 ``provenance`` object: the commit (and whether the tree had uncommitted changes), the date
-(UTC), the CPU model and the flags that decide how fast the CNNs train here (AVX2,
-AVX-512, AVX512-BF16, AMX), the core count, Python's and torch's versions and the command
-that wrote the file. Timings from different CPUs are not comparable; this is how a reader
-tells them apart. Scripts call :func:`write_result`; nothing else writes a result file.
+(UTC), the CPU (its model name, vendor, family, model and stepping numbers as
+``/proc/cpuinfo`` gives them, and the flags that decide how fast the CNNs train here: FMA,
+AVX2, AVX-512, AVX512-VNNI, AVX512-BF16, AMX), the core count, Python's and torch's
+versions and the command that wrote the file. Timings from different CPUs are not
+comparable; this is how a reader tells them apart, and a doc names a CPU by these fields
+(``AMD EPYC (family 26 model 2; AVX512-BF16, no AMX)``), never by a generation the file does
+not state. Scripts call :func:`write_result`; nothing else writes a result file.
 
 ``benchmarks/studies/`` scripts import this module after putting ``benchmarks/`` on
 ``sys.path`` (they run as plain scripts, not as a package).
@@ -29,7 +32,23 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 STUDY_RESULTS = ROOT / "benchmarks" / "studies" / "results"
 #: /proc/cpuinfo flags recorded with every result (Linux names).
-CPU_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+CPU_FLAGS = (
+    "fma",
+    "avx2",
+    "avx512f",
+    "avx512_vnni",
+    "avx512_bf16",
+    "amx_tile",
+    "amx_bf16",
+    "amx_int8",
+)
+#: /proc/cpuinfo fields that name the CPU exactly (the model name alone may be "AMD EPYC").
+CPU_IDS = {
+    "vendor_id": "vendor",
+    "cpu family": "family",
+    "model": "model_number",
+    "stepping": "stepping",
+}
 UNKNOWN = "unknown"
 
 
@@ -43,27 +62,62 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
-def cpu() -> dict[str, Any]:
-    """The CPU's model name and the flags in :data:`CPU_FLAGS` (``unknown`` off Linux)."""
-    model, flags = None, None
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's fields of /proc/cpuinfo (empty off Linux)."""
+    fields: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
             for line in fh:
+                if not line.strip():
+                    break  # the first processor's block ends at the first blank line
                 key, _, value = line.partition(":")
-                key = key.strip()
-                if key == "model name" and model is None:
-                    model = value.strip()
-                elif key == "flags" and flags is None:
-                    flags = set(value.split())
-                if model is not None and flags is not None:
-                    break
+                fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
+    return fields
+
+
+def cpu() -> dict[str, Any]:
+    """The CPU's model name, vendor, family/model/stepping and the flags in :data:`CPU_FLAGS`.
+
+    ``unknown`` where /proc/cpuinfo does not say (off Linux). Family and model are the
+    numbers the vendor documents (AMD family 26 is Zen 5, family 25 Zen 3/4; Intel family 6
+    model 143 Sapphire Rapids): a reader maps them, the file states only what it read.
+    """
+    info = _cpuinfo()
+    flags = set(info["flags"].split()) if "flags" in info else None
+    ids = {name: info.get(key, UNKNOWN) for key, name in CPU_IDS.items()}
+    for name in ("family", "model_number", "stepping"):
+        if ids[name].isdigit():
+            ids[name] = int(ids[name])
     return {
-        "model": model or platform.processor() or UNKNOWN,
+        "model": info.get("model name") or platform.processor() or UNKNOWN,
+        **ids,
         "cores": os.cpu_count(),
         "flags": {f: (f in flags) if flags is not None else UNKNOWN for f in CPU_FLAGS},
     }
+
+
+def cpu_kind(c: dict[str, Any]) -> str:
+    """A stored ``cpu`` header in words, from what it records: vendor, family/model, flags.
+
+    ``AMD EPYC (family 26 model 2; AVX512-BF16, no AMX)``; a file stored before family and
+    model were recorded gives ``AMD EPYC (AVX512-BF16, no AMX)``. No generation is guessed.
+    """
+    flags = c.get("flags", {})
+    if flags.get("amx_bf16") is True:
+        kind = "AMX-BF16"
+    elif flags.get("avx512_bf16") is True:
+        kind = "AVX512-BF16, no AMX"
+    elif flags.get("avx512f") is True:
+        kind = "AVX-512 without BF16"
+    elif flags.get("avx2") is True:
+        kind = "AVX2 only, no AVX-512"
+    else:
+        kind = "no AVX2"
+    fam, mod = c.get("family"), c.get("model_number")
+    ids = f"family {fam} model {mod}; " if isinstance(fam, int) and isinstance(mod, int) else ""
+    return f"{c.get('model', UNKNOWN).split(' (')[0]} ({ids}{kind})"
 
 
 def cpu_tag() -> str:

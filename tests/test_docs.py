@@ -11,7 +11,11 @@ from conftest import load_module
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
 PROVENANCE = {"commit", "date", "cpu", "python", "torch", "command"}
+#: The flags every stored file records (files from before the exact CPU header hold these).
 CPU_FLAGS = {"avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
+#: What a file written now records besides: the CPU by vendor, family/model, and more flags.
+CPU_IDS = {"vendor", "family", "model_number", "stepping"}
+NEW_FLAGS = {"fma", "avx512_vnni", "amx_int8"}
 
 
 def test_the_cli_page_is_the_cli():
@@ -36,7 +40,7 @@ def test_every_result_file_says_where_it_came_from():
     for path in files:
         prov = json.loads(path.read_text())["provenance"]
         assert PROVENANCE <= set(prov), path.name
-        assert set(prov["cpu"]["flags"]) == CPU_FLAGS and prov["cpu"]["model"], path.name
+        assert CPU_FLAGS <= set(prov["cpu"]["flags"]) and prov["cpu"]["model"], path.name
         assert prov["command"].startswith(("python ", "unknown")), path.name
 
 
@@ -46,7 +50,16 @@ def test_the_provenance_header_measures_this_machine(tmp_path):
     rec = json.loads(out.read_text())
     assert list(rec) == ["provenance", "figure"] and rec["figure"] == 1.5
     head = rec["provenance"]
-    assert PROVENANCE <= set(head) and set(head["cpu"]["flags"]) == CPU_FLAGS
+    assert PROVENANCE <= set(head) and set(head["cpu"]["flags"]) == CPU_FLAGS | NEW_FLAGS
+    # the CPU is named by what /proc/cpuinfo says, exactly, not by a generation
+    assert CPU_IDS <= set(head["cpu"])
+    kind = prov.cpu_kind(head["cpu"])
+    assert kind.startswith(head["cpu"]["model"].split(" (")[0]) and "Zen" not in kind
+    if isinstance(head["cpu"]["family"], int):
+        assert f"family {head['cpu']['family']} model {head['cpu']['model_number']}" in kind
+    old = {"model": "AMD EPYC", "cores": 2, "flags": dict.fromkeys(CPU_FLAGS, False)}
+    old["flags"] |= {"avx2": True, "avx512f": True, "avx512_bf16": True}
+    assert prov.cpu_kind(old) == "AMD EPYC (AVX512-BF16, no AMX)"
     assert head["date"].endswith("Z") and head["command"].startswith("python ")
     assert prov.cars_label([0, 1, 49, 50, 51]) == "0_1_49-51"
     assert prov.cars_label([26, 27, 28, 29, 33, 34, 35]) == "26-29_33-35"
