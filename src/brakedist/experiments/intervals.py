@@ -375,4 +375,26 @@ def intervals_markdown(section: dict | None) -> list[str]:
             f"{_pct(r.get('cvplus_upper_coverage'))} | "
             f"{'-' if w is None else f'{w:.2f}'} | {'-' if cw is None else f'{cw:.2f}'} |"
         )
-    return lines + [""]
+    return lines + _beyond_sampling(section["rows"]) + [""]
+
+
+def _beyond_sampling(rows: list[dict], z: float = 3.0) -> list[str]:
+    """A line naming the cells whose coverage lies over ``z`` standard deviations from what
+    sampling alone gives: there the intervals do not hold for these sessions (they are not
+    exchangeable with the calibration's), and no sample size explains it."""
+    far = [
+        f"{r['model']} {r['surface']} {r['level']} %: {_pct(r['coverage'])} against "
+        f"{_pct(r['expected_coverage'])} ± {100 * r['expected_sd']:.1f}"
+        for r in rows
+        if r.get("coverage") is not None
+        and r.get("expected_sd")
+        and abs(r["coverage"] - r["expected_coverage"]) > z * r["expected_sd"]
+    ]
+    if not far:
+        return []
+    return [
+        "",
+        f"Outside what sampling explains (over {z:g} standard deviations from the expected "
+        f"coverage): {'; '.join(far)}. These intervals do not hold on the fresh sessions: "
+        "the calibration sessions are not exchangeable with them.",
+    ]

@@ -149,7 +149,7 @@ def results_markdown(results: dict) -> str:
         lines.append(
             f"Best of ours on the session protocol: {h['best_model']} at "
             f"{h['best_session_mae_ft']:.2f} ft, {h['ratio_to_oracle']:.2f}x the oracle's "
-            f"{h['oracle_session_mae_ft']:.2f} ft."
+            f"{h['oracle_session_mae_ft']:.2f} ft.{_in_sample_note(h)}"
         )
     lines += _fresh_markdown(results.get("fresh"), results["rows"])
     lines += intervals_markdown(results.get("intervals"))
@@ -157,6 +157,24 @@ def results_markdown(results: dict) -> str:
     t = results["timings"]
     lines += ["", f"Total time {t['total_s'] / 60:.1f} min.", ""]
     return "\n".join(lines)
+
+
+def _in_sample_note(h: dict) -> str:
+    """What a session-protocol figure below the oracle is: this set's own draw, not a model
+    beating the floor; the fresh-session row carries the claim."""
+    if h["ratio_to_oracle"] >= 1:
+        return ""
+    fresh = h.get("fresh") or {}
+    where = (
+        f" On the fresh sessions below, which carry the claim: {fresh['mae_ft']:.2f} ft, "
+        f"{fresh['ratio_to_oracle']:.2f}x the oracle."
+        if fresh.get("ratio_to_oracle") is not None
+        else " Only fresh sessions of the car can carry a claim."
+    )
+    return (
+        " Below the oracle, which no model beats on average: this is the set's own draw "
+        f"(one data set's session folds), not a better model.{where}"
+    )
 
 
 def _ci(v, ci) -> str:
