@@ -23,6 +23,21 @@ def load_module(path: Path):
     return mod
 
 
+#: Fixtures whose one-off cost moves every test that uses them to the slow pass: the quick
+#: reproduction took 167 s of an 11:20 default suite on 2 shared AVX512-BF16 cores (a
+#: quarter of it; `pytest --durations`), and the AVX2-only kind ran the suite in 11:34
+#: against a 10-minute goal. CI's second pass (`make test-slow`) still runs them.
+SLOW_FIXTURES = {"quick_reproduction"}
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m 'not slow' deselects
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test that uses a fixture of :data:`SLOW_FIXTURES` slow."""
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture(autouse=True)
 def _private_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
     """Point the session cache (and matplotlib's) at temp folders: never touch ~/.cache."""
