@@ -9,6 +9,10 @@ compare: a tone's share of a bin grows as the bin narrows), and the comb's score
 level per octave band (at the rate found in a real recording, at the true rate in a simulated
 one) are written side by side to ``benchmarks/results/diagnose_evidence.json``.
 
+For each real recording the spectrum is stored too, decimated for the evidence page's picture
+(``docs_figures.py``): the maximum in each 1 % wide frequency bin, and the frequencies of the
+harmonics the search marked (whitened level z >= 3).
+
 Simulated sessions: 20 s long (so that 120 km/h has some 10 s at constant speed before the
 brake), the exact speed forced, the span from the start to 0.2 s before the brake light
 analysed (the driver's wander, 0.2 % rms, included), all three axes' power summed. The real
@@ -30,7 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/: _provenance
 from _provenance import write_result  # noqa: E402
 
-from brakedist.diagnose import diagnose, diagnose_source, from_array, parse_tyre
+from brakedist.diagnose import comb, diagnose, diagnose_source, from_array, parse_tyre
 from brakedist.sim import ProtocolConfig, plan_sessions, simulate_session
 from brakedist.sim.params import params_from_tables
 from brakedist.sim.protocol import make_vehicle
@@ -66,6 +70,27 @@ def _row(d, truth_hz: float | None = None) -> dict:
         "tracker": rep["tracker"],
         "speed": rep["speed"],
     }
+
+
+def spectrum(d, rel_width: float = 0.01) -> dict:
+    """The recording's spectrum for a picture: the max dB in each ``rel_width`` bin, and the
+    harmonics the search marked (z >= ``comb.Z_BAND``), Hz."""
+    f, db = np.asarray(d.spectrum_hz), np.asarray(d.spectrum_db)
+    keep = f > 0
+    f, db = f[keep], db[keep]
+    edges = np.exp(np.arange(np.log(f[0]), np.log(f[-1]) + rel_width, rel_width))
+    idx = np.digitize(f, edges)
+    out_f, out_db = [], []
+    for i in np.unique(idx):
+        m = idx == i
+        j = np.argmax(db[m])
+        out_f.append(round(float(f[m][j]), 2))
+        out_db.append(round(float(db[m][j]), 1))
+    marked = []
+    if d.wheel is not None:
+        hit = np.asarray(d.harmonic_z) >= comb.Z_BAND
+        marked = [round(float(h), 2) for h in np.asarray(d.harmonic_orders)[hit] * d.wheel.hz]
+    return {"freq_hz": out_f, "db": out_db, "marked_hz": marked, "bin_rel_width": rel_width}
 
 
 def simulated(speed_mps: float, surface: str, tables: dict, seed: int) -> tuple[dict, float]:
@@ -126,7 +151,7 @@ def main() -> None:
                 tyre=parse_tyre(tyre) if tyre else None,
                 df_floor_hz=DF_FLOOR_HZ,
             )
-            block["real"] = {"file": fname, "tyre": tyre, **_row(d)}
+            block["real"] = {"file": fname, "tyre": tyre, **_row(d), "spectrum": spectrum(d)}
         else:
             block["real"] = {"file": fname, "skipped": f"not found under {args.real}"}
         for name, (surface, tables) in variants.items():
