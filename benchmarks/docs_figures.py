@@ -100,7 +100,13 @@ def spectra_figure(d: dict[str, Any]) -> Figure:
     for ax, (key, r) in zip(np.atleast_1d(axes), d.items(), strict=True):
         sp = r["spectrum"]
         f, db = np.asarray(sp["freq_hz"]), np.asarray(sp["db"])
-        ax.semilogx(f, db, lw=0.6, color=BLUE, label="spectrum (max per 0.5 % bin)")
+        ax.semilogx(
+            f,
+            db,
+            lw=0.6,
+            color=BLUE,
+            label=f"spectrum (max per {100 * sp['bin_rel_width']:g} % bin)",
+        )
         hz = np.asarray(sp["marked_hz"])
         if hz.size:
             ax.plot(hz, np.interp(hz, f, db) + 3, "v", ms=3, color=RED, label="harmonics at z >= 3")
