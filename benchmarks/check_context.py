@@ -59,6 +59,25 @@ def _score(model, train, ttr, fresh, tte) -> dict:
     }
 
 
+def _true_speed_fit(train, fresh, tte) -> float:
+    """MAE ratio to the oracle of ``d = a v + b_surface v^2`` fitted on the training
+    sessions' exact speeds (truth.csv) and their labels, applied at the fresh windows' exact
+    speeds."""
+    from brakedist.experiments.speed import true_speeds
+    from brakedist.models.ordertrack.speedsource import distance_fit_shared
+
+    names = sorted(set(train.surfaces.tolist()))
+    idx = {s: i for i, s in enumerate(names)}
+    v = np.array([train.truth[e.file].speed_mps for e in train.entries])
+    g = np.array([idx[s] for s in train.surfaces])
+    coef = distance_fit_shared(v, train.labels.astype(float), g, len(names))
+    vt, gt = true_speeds(fresh, tte), np.array([idx[s] for s in fresh.surfaces[tte.session]])
+    y = fresh.labels[tte.session].astype(float)
+    exp = np.array([fresh.truth[e.file].expected_distance_ft for e in fresh.entries])
+    pred = coef[gt, 0] * vt + coef[gt, 1] * vt**2
+    return float(np.mean(np.abs(pred - y)) / np.mean(np.abs(exp[tte.session] - y)))
+
+
 def one_car(car: int, tmp: Path, fresh_per_surface: int) -> dict:
     """Fit both trackers on car ``car``'s default set, score its fresh sessions."""
     from brakedist.data import build_windows, load_dataset
@@ -87,6 +106,9 @@ def one_car(car: int, tmp: Path, fresh_per_surface: int) -> dict:
         "n_fresh_windows": len(tte),
         "models": {},
     }
+    # What a perfect speed reading gives with the distance fitted on these training labels
+    # (their trial scatter included): the floor a speed reader cannot go below here.
+    out["true_speed_fit_ratio"] = _true_speed_fit(train, fresh, tte)
     for name in MODELS:
         t = time.time()
         model = fit_windows(name, train, ttr)

@@ -103,3 +103,68 @@ def test_a_window_with_a_short_context_gets_its_own_taper_and_the_full_windows_l
     assert abs(float(np.mean(f_pad - f_full))) < 0.05  # the same level (log power)
     assert abs(float(np.mean(f_pad - f_full))) < abs(np.log(n / (pad + n))) / 5
     np.testing.assert_allclose(s_pad, s_own, atol=1e-3)  # the held samples' own spectrum
+
+
+def _session_span(ds, i):
+    e = ds.entries[i]
+    return e.valid_start, e.valid_stop, np.asarray(ds.signal(i)[e.valid_start : e.valid_stop])
+
+
+def test_a_file_and_a_stream_read_the_context_a_data_set_gives(fitted, sim_set, tmp_path):
+    """predict on a file, the stream and the data set path cut the same windows with the same
+    context: the span before each window, NaN before the span (the stream: its own past)."""
+    import io
+    import json
+
+    from brakedist.deploy.files import predict_file
+    from brakedist.deploy.runtime import load_predictor
+    from brakedist.deploy.stream import Streamer, run_stream
+
+    tracker, _ = fitted
+    tracker.save(tmp_path / "m.npz")
+    pred = load_predictor(tmp_path / "m.npz")
+    assert pred.contract["context_samples"] == tracker.context_samples
+    i = 0
+    a, b, span = _session_span(sim_set, i)
+    table = build_windows(sim_set, [i], LENGTH)
+    want = tracker.predict_details(gather(sim_set, table, tracker.context_samples))
+    got = predict_file(pred, sim_set.root / "brake_data_csv" / sim_set.entries[i].file, start=a, stop=b)
+    np.testing.assert_allclose(
+        [w["prediction_ft"] for w in got["windows"]], want["distance_ft"], rtol=1e-6
+    )
+    t = np.arange(len(span)) / RATE
+    lines = [b"time_s,ax_g,ay_g,az_g\n"] + [
+        f"{ti:.9f},{x:.9g},{y:.9g},{z:.9g}\n".encode() for ti, (x, y, z) in zip(t, span, strict=True)
+    ]
+    out = io.StringIO()
+    run_stream(Streamer(pred, vehicle_check=False), lines, out)
+    recs = [json.loads(s) for s in out.getvalue().splitlines() if '"estimate_ft"' in s]
+    est = [r["estimate_ft"] for r in recs if r.get("estimate_ft") is not None]
+    np.testing.assert_allclose(est, want["distance_ft"][: len(est)], atol=2e-3)  # 3 decimals
+    assert len(est) == len(want["distance_ft"])
+
+
+def test_the_estimator_takes_the_context_as_the_samples_before_each_window(sim_set, tmp_path):
+    from brakedist.estimator import BrakeDistanceRegressor
+
+    table = build_windows(sim_set, range(sim_set.n_sessions), LENGTH)
+    c = int(round(1.5 * RATE))
+    x = gather(sim_set, table, c)
+    s = table.session
+    meta = {
+        "groups": s,
+        "surface": sim_set.surfaces[s],
+        "speed_mph": sim_set.speeds_mph[s],
+    }
+    est = BrakeDistanceRegressor(model="ordertrack+context", sample_rate=RATE)
+    est.fit(x, sim_set.labels[s], **meta)
+    assert est.length_ == LENGTH
+    direct = fit_windows("ordertrack+context", sim_set, table)
+    np.testing.assert_allclose(est.predict(x), direct.predict(x), rtol=1e-9)
+    est.save(tmp_path / "e.npz")
+    back = BrakeDistanceRegressor.load(tmp_path / "e.npz")
+    np.testing.assert_allclose(back.predict(x), est.predict(x), rtol=1e-9)
+    bad = x.copy()
+    bad[0, 1, -5] = np.nan  # inside the window itself: refused
+    with pytest.raises(InputError, match="NaN"):
+        est.predict(bad)

@@ -12,7 +12,8 @@ returns ``self`` and sets the fitted attributes (names ending in ``_``), so ``cl
 ``get_params``/``set_params``, ``GridSearchCV`` and ``cross_val_score`` work unchanged.
 
 Every registered model fits through it (:mod:`brakedist.models.contract`): a network by
-Lightning, a tracker (``ordertrack``, ``ordertrack+speed``) on the windows' metadata, which
+Lightning, a tracker (``ordertrack``, ``ordertrack+speed``, ``ordertrack+context``) on the
+windows' metadata, which
 ``fit`` takes by name (``groups``, ``surface``, ``speed_mph``, ``measured_speed_mph``) and
 requests through scikit-learn's metadata routing, so with
 ``sklearn.set_config(enable_metadata_routing=True)``::
@@ -21,6 +22,12 @@ requests through scikit-learn's metadata routing, so with
                     params={"groups": g, "surface": s, "speed_mph": v})
 
 routes the sessions to the splitter and all three to ``fit``.
+
+``ordertrack+context`` reads the seconds before each window (its ``context_samples``, 1.5 s
+at the sample rate): each case of ``X`` is then those samples followed by the window,
+``(n_cases, 3, context_samples + L)``, with NaN where the recording held none before the
+window (``brakedist.data.gather(ds, table, context)`` cuts them so from a data set). A case
+whose context is all NaN is read as ``ordertrack`` reads its window.
 """
 
 from __future__ import annotations
@@ -54,8 +61,11 @@ ESTIMATOR_KEY = "estimator"
 FILE_FORMAT = 1
 
 
-def _check_x(X: Any) -> np.ndarray:
-    """``X`` as a float32 ``(n, 3, L)`` array, or an InputError naming what is wrong."""
+def _check_x(X: Any, context: int = 0) -> np.ndarray:
+    """``X`` as a float32 ``(n, 3, L)`` array, or an InputError naming what is wrong.
+
+    ``context``: a tracker with context reads that many samples before each window, first
+    in each case; NaN is allowed there only (before the recording or span began)."""
     try:
         x = np.asarray(X)
     except (TypeError, ValueError) as err:  # ragged nested lists
@@ -69,8 +79,14 @@ def _check_x(X: Any) -> np.ndarray:
     if x.shape[0] == 0 or x.shape[2] == 0:
         raise InputError(f"X is empty: shape {x.shape}")
     x = np.asarray(x, dtype=np.float32)
-    if not np.isfinite(x).all():
-        case = int(np.flatnonzero(~np.isfinite(x).all(axis=(1, 2)))[0])
+    if x.shape[2] <= context:
+        raise InputError(f"X holds {x.shape[2]} samples a case: no window after its {context} "
+                         "context samples")  # fmt: skip
+    bad = ~np.isfinite(x[..., context:]).all(axis=(1, 2))
+    if context:
+        bad |= np.isinf(x[..., :context]).any(axis=(1, 2))
+    if bad.any():
+        case = int(np.flatnonzero(bad)[0])
         raise InputError(f"X holds NaN or infinite values (case {case}; or beyond float32)")
     return x
 
@@ -232,13 +248,14 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
                 cannot take, a sample rate that is not positive, or metadata a tracker
                 needs and did not get.
         """
-        x = _check_x(X)
-        t = _check_y(y, x.shape[0])
         fs = float(self.sample_rate)
         if not (math.isfinite(fs) and fs > 0):
             raise InputError(f"sample_rate must be positive, got {self.sample_rate!r}")
-        length = x.shape[2] if self.length is None else int(self.length)
-        if x.shape[2] != length:
+        context = self._context_samples(fs)
+        x = _check_x(X, context)
+        t = _check_y(y, x.shape[0])
+        length = x.shape[2] - context if self.length is None else int(self.length)
+        if x.shape[2] != context + length:
             raise InputError(f"length={length} but X holds windows of {x.shape[2]} samples")
         if model_kind(self.model) == "tracker":
             meta = WindowMeta.of(
@@ -271,6 +288,14 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         self.best_epoch_ = int(res.best_epoch)
         self.n_epochs_ = int(res.epochs_run)
         return self
+
+    def _context_samples(self, fs: float) -> int:
+        """Samples of context before each window the model reads (``ordertrack+context``:
+        ``X`` holds them first in each case, NaN where there were none); 0 for the others."""
+        if model_kind(self.model) != "tracker":
+            return 0
+        kw = dict(self.model_kwargs or {})
+        return int(create_model(self.model, None, fs, **kw).context_samples)
 
     def _fit_tracker(
         self, x: np.ndarray, t: np.ndarray, meta: WindowMeta, length: int, fs: float
@@ -331,7 +356,7 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         """
         if not hasattr(self, "tracker_") and not hasattr(self, "module_"):
             raise NotFittedError("this BrakeDistanceRegressor is not fitted: call fit or load")
-        x = _check_x(X)
+        x = _check_x(X, self.tracker_.context_samples if hasattr(self, "tracker_") else 0)
         if hasattr(self, "tracker_"):
             if x.shape[2] < self.tracker_.window_length // 2:
                 raise InputError(

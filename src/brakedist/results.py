@@ -153,13 +153,15 @@ class RobustResult:
     n_train_sessions: int
     n_test_sessions: int
     mae_ft: dict[str, float]
-    ratio_to_oracle: float
-    ratio_to_nominal: float
-    surface_accuracy: float
-    fallback_fraction: float
+    ratio_to_oracle: float | None = None  # None: the quarter-second tracker was not fitted
+    ratio_to_nominal: float | None = None
+    surface_accuracy: float | None = None
+    fallback_fraction: float | None = None
     speed_rmse_mph: float | None = None
     ood_fraction: float | None = None
     vehicle_check: dict | None = None
+    not_fitted: str | None = None  # why the quarter-second tracker could not be fitted
+    context: dict | None = None  # ordertrack+context's figures (or its ``not_fitted``)
 
 
 @dataclass

@@ -25,6 +25,7 @@ from brakedist.ranks import current_launch, is_main_process
 MODEL_CHOICES = (
     "linear",
     "ordertrack",
+    "ordertrack+context",
     "ordertrack+speed",
     "physnet",
     "resnet1d",
@@ -32,8 +33,9 @@ MODEL_CHOICES = (
     "resnet2d",
     "specnet",
 )
-#: The best model (README "Results"): what `train` fits unless --model names another.
-DEFAULT_MODEL = "ordertrack"
+#: The best model on the cabin family (README "Results", benchmarks/results/context_tracker.json):
+#: what `train` fits unless --model names another.
+DEFAULT_MODEL = "ordertrack+context"
 PROTOCOL_CHOICES = ("paper", "session")
 PRESET_CHOICES = ("default", "paper", "quick")
 PROFILE_CHOICES = ("quick", "default", "paper")

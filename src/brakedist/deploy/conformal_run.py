@@ -152,8 +152,10 @@ def _scores(pred, ds_cal, cal_ids: np.ndarray, L: int, fs: float, spectral: bool
         t = build_windows(ds_cal, [s], L)
         if len(t) == 0:
             continue
+        c = int(pred.contract.get("context_samples", 0))  # a tracker with context reads more
         x = gather(ds_cal, t)
-        errs.append(np.abs(pred.predict(x) - labels_for(ds_cal, t)))
+        y = pred.predict(gather(ds_cal, t, c) if c else x)
+        errs.append(np.abs(y - labels_for(ds_cal, t)))
         sess.append(np.full(len(t), s))
         surf.append(np.full(len(t), ds_cal.entries[s].surface))
         if spectral:

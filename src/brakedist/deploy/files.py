@@ -56,12 +56,15 @@ def _predict_windows(
     a batch at a time: never all windows copied at once (a long file has thousands)."""
     L = int(pred.contract["window_length"])
     fs = float(pred.contract["sample_rate"])
-    view = np.lib.stride_tricks.sliding_window_view(span, L, axis=0)  # (n-L+1, 3, L)
+    c = int(pred.contract.get("context_samples", 0))  # a tracker with context: the span before
+    padded = np.concatenate([np.full((c, 3), np.nan, span.dtype), span]) if c else span
+    view = np.lib.stride_tricks.sliding_window_view(padded, c + L, axis=0)  # (n-L+1, 3, c+L)
     out = np.empty(len(rel), dtype=np.float64)
     notes: list[dict] = []
     for i in range(0, len(rel), BATCH):
-        x = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
-        out[i : i + BATCH], own = predict_with_flags(pred, x)
+        xc = np.ascontiguousarray(view[rel[i : i + BATCH]], dtype=np.float32)
+        x = xc[..., c:]  # the windows themselves, for the guards
+        out[i : i + BATCH], own = predict_with_flags(pred, xc)
         notes += annotate(
             x,
             out[i : i + BATCH],

@@ -74,13 +74,19 @@ class Predictor(Protocol):
         ...
 
 
-def _check_windows(x: np.ndarray, length: int) -> np.ndarray:
+def _check_windows(x: np.ndarray, length: int, allow_nan: int = 0) -> np.ndarray:
+    """The windows as float32, checked: ``(n, 3, length)``; with ``allow_nan`` (a context's
+    samples), NaN is allowed only there, as a context the signal did not hold."""
     x = np.asarray(x)
     if x.ndim != 3 or x.shape[1] != 3:
         raise InputError(f"windows must have shape (n, 3, L), got {x.shape}")
     if x.shape[2] != length:
-        raise InputError(f"this model was trained on windows of {length} samples, got {x.shape[2]}")
-    return np.ascontiguousarray(x, dtype=np.float32)
+        what = f"{allow_nan} context samples and {length - allow_nan}" if allow_nan else length
+        raise InputError(f"this model reads windows of {what} samples, got {x.shape[2]}")
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    if allow_nan and np.isnan(x[..., allow_nan:]).any():
+        raise InputError("NaN inside a window (only its context may lack samples)")
+    return x
 
 
 #: Largest sidecar or calibration JSON read, bytes (ours are well under 1 MiB).
@@ -411,6 +417,9 @@ class OrderTrackPredictor:
         self.contract = {
             "sample_rate": float(self.tracker.sample_rate),
             "window_length": int(window_length or self.tracker.window_length),
+            # ordertrack+context: each input holds this many samples before its window
+            # (NaN where the signal began later), context_samples + window_length in all
+            "context_samples": int(self.tracker.context_samples),
             "axes": list(AXES),
             "units": "g",
             "label_unit": "ft",
@@ -479,10 +488,13 @@ class OrderTrackPredictor:
                 "an ordertrack+speed model predicts with the session's measured speed: "
                 "pass --speed-mph (or use an ordertrack run)"
             )
-        x = _check_windows(x, self.contract["window_length"])
+        c = self.contract["context_samples"]
+        x = _check_windows(x, c + self.contract["window_length"], allow_nan=c)
         det = self.tracker.predict_details(x)
         moved = (
-            np.zeros(len(x), bool) if self.monitor is None else self.monitor.update(x, det["ood"])
+            np.zeros(len(x), bool)
+            if self.monitor is None
+            else self.monitor.update(x[..., c:], det["ood"])
         )
         for k, c in (("distance_ft", "coarse_distance_ft"), ("speed_mps", "coarse_speed_mps")):
             det[k] = np.where(moved, det[c], det[k])

@@ -232,6 +232,9 @@ class Streamer:
     ):
         self.pred = predictor
         self.L = int(predictor.contract["window_length"])
+        # A tracker with context reads its own past: the ring holds C more samples, NaN
+        # until the stream has them (the first output comes after L rows all the same).
+        self.C = int(predictor.contract.get("context_samples", 0))
         self.fs = float(predictor.contract["sample_rate"])
         self.hop = self.L // 2 if hop is None else int(hop)
         if self.hop < 1:
@@ -252,9 +255,9 @@ class Streamer:
         self.first_malformed: int | None = None
         # One prediction and one pass of the guards before the first row: the first hop's
         # latency is then the model's, not a lazy predictor's build or scipy's import.
-        z = np.zeros((1, 3, self.L), dtype=np.float32)
+        z = np.zeros((1, 3, self.C + self.L), dtype=np.float32)
         predictor.predict(z)
-        guards.window_flags(z, np.zeros(1), self.calibration, self.fs)
+        guards.window_flags(z[..., self.C :], np.zeros(1), self.calibration, self.fs)
         if hasattr(predictor, "watch_vehicle"):  # a tracker; after the warm-up window
             if vehicle_check:
                 predictor.watch_vehicle(self.hop)  # a fresh count for this stream
@@ -270,11 +273,13 @@ class Streamer:
             raise InputError(err.message, file=self.name) from None
         self.rate = rate
         if self.ratio is None:
-            self.n_ring, self.n_hop = self.L, self.hop
+            self.n_ring, self.n_hop = self.C + self.L, self.hop
+            self.n_first = self.L  # rows before the first output: one window
         else:
             up, down = self.ratio
-            self.n_ring = math.ceil(self.L * down / up) + 2 * RESAMPLE_PAD
+            self.n_ring = math.ceil((self.C + self.L) * down / up) + 2 * RESAMPLE_PAD
             self.n_hop = max(1, round(self.hop * down / up))
+            self.n_first = self.n_ring - math.ceil(self.C * down / up)
         self.buf = np.zeros((self.n_ring, 3), dtype=np.float32)
         self.tbuf = np.zeros(self.n_ring, dtype=np.float64)
         self.pos = 0  # next write index
@@ -288,8 +293,8 @@ class Streamer:
         """Rows to read before the next output is due (at least 1)."""
         if self.rate is None:
             return max(1, self._rate_at - sum(len(p) for p in self._pending))
-        if self.filled < self.n_ring:
-            return self.n_ring - self.filled
+        if self.filled < self.n_first:
+            return self.n_first - self.filled
         return max(1, self.n_hop - self.since)
 
     def feed(self, lines: list[bytes], t_arrival=None) -> list[dict]:
@@ -384,9 +389,9 @@ class Streamer:
         out = []
         a = 0
         while a < len(rows):
-            full = self.filled >= self.n_ring
+            full = self.filled >= self.n_first  # a window's worth: outputs every hop
             take = min(
-                len(rows) - a, (self.n_hop - self.since) if full else (self.n_ring - self.filled)
+                len(rows) - a, (self.n_hop - self.since) if full else (self.n_first - self.filled)
             )
             idx = (self.pos + np.arange(take)) % self.n_ring
             with np.errstate(over="ignore"):  # past float32's range: inf, flagged nonfinite
@@ -399,9 +404,10 @@ class Streamer:
             if full:
                 self.since += take
                 due = self.since >= self.n_hop
+                self.filled = min(self.n_ring, self.filled + take)  # the context fills on
             else:
                 self.filled += take
-                due = self.filled >= self.n_ring
+                due = self.filled >= self.n_first
             a += take
             if due:
                 self.since = 0
@@ -409,28 +415,37 @@ class Streamer:
         return out
 
     def _window(self) -> np.ndarray:
-        """The ring's contents oldest first, at the model's rate: (1, 3, L) float32."""
+        """The ring's contents oldest first, at the model's rate: (1, 3, C + L) float32, the
+        context's samples the stream has not yet had (since its start or a break) NaN."""
         w = np.roll(self.buf, -self.pos, axis=0)  # (n_ring, 3)
+        n = self.C + self.L
         if self.ratio is not None:
             # scipy.signal only for a stream at another rate.
             from scipy.signal import resample_poly
 
             up, down = self.ratio
             r = resample_poly(w.astype(np.float64), up, down, axis=0)
-            pad = (r.shape[0] - self.L) // 2
-            w = r[pad : pad + self.L].astype(np.float32)
+            pad = (r.shape[0] - n) // 2
+            w = r[pad : pad + n].astype(np.float32)
+            held = min(n, round(self.filled * up / down) - pad)
+        else:
+            held = self.filled
+        if held < n:
+            w = w.copy()
+            w[: n - held] = np.nan
         return np.ascontiguousarray(w.T[None])
 
     def _predict(self, row: int, t_arrival: tuple) -> dict:
-        x = self._window()
+        xc = self._window()
+        x = xc[..., self.C :]  # the window itself (the guards judge it, not its context)
         t_end = float(self.tbuf[(self.pos - 1) % self.n_ring])
-        t_start = float(self.tbuf[self.pos % self.n_ring])
+        t_start = float(self.tbuf[(self.pos - self.n_first) % self.n_ring])
         # Malformed rows still inside the window (older ones have rolled out).
-        self.bad_rows = [r for r in self.bad_rows if r > row - self.n_ring]
+        self.bad_rows = [r for r in self.bad_rows if r > row - self.n_first]
         pred, own = np.array([np.nan]), [[]]
-        usable = len(self.bad_rows) <= MAX_MALFORMED_SHARE * self.n_ring
+        usable = len(self.bad_rows) <= MAX_MALFORMED_SHARE * self.n_first
         if usable and np.isfinite(x).all():
-            pred, own = predict_with_flags(self.pred, x)
+            pred, own = predict_with_flags(self.pred, xc)
         flags = guards.window_flags(
             x, pred if usable else None, self.calibration, self.fs, resampled=self.ratio is not None
         )[0]

@@ -163,10 +163,10 @@ class _Scores:
     kinds: dict[str, str] = field(default_factory=dict)
     macs: dict[str, int] = field(default_factory=dict)
     pred: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)
-    # The tracker's own diagnostics, one per fold: speed RMSE, scale error, vehicle check.
-    speed: list = field(default_factory=list)
-    scale: list[dict] = field(default_factory=list)
-    vehicle: list[dict] = field(default_factory=list)
+    # Each tracker's own diagnostics, one per fold: speed RMSE, scale error, vehicle check.
+    speed: dict[str, list] = field(default_factory=dict)
+    scale: dict[str, list[dict]] = field(default_factory=dict)
+    vehicle: dict[str, list[dict]] = field(default_factory=dict)
 
     def add(self, name: str, kind: str, fold: int, pred: np.ndarray) -> None:
         pred = np.asarray(pred, float)
@@ -182,23 +182,35 @@ class _FreshSet:
     fds: Dataset
     table: WindowTable
     x: np.ndarray
+    _with_context: dict = field(default_factory=dict)
+
+    def context(self, samples: int) -> np.ndarray:
+        """The windows with ``samples`` of context before each (cut once)."""
+        if samples not in self._with_context:
+            self._with_context[samples] = gather(self.fds, self.table, samples)
+        return self._with_context[samples]
 
 
-def _tracker_rows(scores: _Scores, fold: int, tracker: OrderTracker, fresh: _FreshSet) -> None:
-    """The order tracker (and its fusion with a speed channel) of one fold."""
+def _tracker_rows(
+    scores: _Scores, fold: int, name: str, tracker: OrderTracker, fresh: _FreshSet
+) -> None:
+    """A tracker (and ordertrack's fusion with a speed channel) of one fold."""
+    x = fresh.x if not tracker.context_samples else fresh.context(tracker.context_samples)
     # The fresh set is one vehicle's windows: the vehicle check judges them all.
-    det, verdict = apply_vehicle_check(tracker.predict_details(fresh.x), tracker.config)
-    scores.vehicle.append(verdict)
-    scores.add("ordertrack", "ours", fold, det["distance_ft"])
-    fused = fusion_predict(tracker, fresh.fds, fresh.table, det)
+    det, verdict = apply_vehicle_check(tracker.predict_details(x), tracker.config)
+    scores.vehicle.setdefault(name, []).append(verdict)
+    scores.add(name, "ours", fold, det["distance_ft"])
+    fused = fusion_predict(tracker, fresh.fds, fresh.table, det) if name == "ordertrack" else None
     if fused is not None:
         scores.add("ordertrack+speed", "fusion", fold, fused)
-    scores.macs["ordertrack"] = tracker.macs_per_window(LENGTH)["total"]
-    scores.speed.append(speed_rmse_mph(fresh.fds, fresh.table, det["speed_mps"]))
+    scores.macs[name] = tracker.macs_per_window(LENGTH)["total"]
+    scores.speed.setdefault(name, []).append(
+        speed_rmse_mph(fresh.fds, fresh.table, det["speed_mps"])
+    )
     sc = speed_scale(fresh.fds, fresh.table, det["speed_mps"], ~det["fallback"]) or {}
     if sc and tracker.scale_se is not None:
         sc["speed_scale_se_pct"] = 100 * tracker.scale_se
-    scores.scale.append(sc)
+    scores.scale.setdefault(name, []).append(sc)
 
 
 def _network_rows(scores: _Scores, fold: int, req: FreshRequest, fresh: _FreshSet) -> None:
@@ -238,7 +250,8 @@ def _score_fold(scores: _Scores, fold: int, req: FreshRequest, folds, fresh: _Fr
     train = union_tables(split.train, split.val)
     for name, pred in references_on(req.ds, train, fresh.fds, fresh.table).items():
         scores.add(name, "reference", fold, pred)
-    _tracker_rows(scores, fold, folds.trackers[fold], fresh)
+    for name, by_fold in folds.trackers.items():
+        _tracker_rows(scores, fold, name, by_fold[fold], fresh)
     cap = req.prof.fresh_peer_folds
     if fold in folds.peers and (cap is None or len(scores.errs.get("minirocket", ())) < cap):
         scores.add("minirocket", "peer", fold, peer_predict(folds.peers[fold], fresh.x))
@@ -257,12 +270,13 @@ def _fresh_rows(scores: _Scores, session: np.ndarray, seed: int) -> list[dict]:
             "n_fold_models": len(e),
         }
         row.update(bootstrap(np.stack(e), oracle, session, seed=seed))
-        if name == "ordertrack" and scores.speed[0] is not None:
-            row["speed_rmse_mph"] = float(np.mean(scores.speed))
-            for key in set.intersection(*(set(sc) for sc in scores.scale)):
-                row[key] = float(np.mean([sc[key] for sc in scores.scale]))
-            row["vehicle_ood_share"] = float(np.mean([v["ood_share"] for v in scores.vehicle]))
-            row["vehicle_refits"] = sum(bool(v["refit"]) for v in scores.vehicle)
+        if name in scores.speed and scores.speed[name][0] is not None:
+            row["speed_rmse_mph"] = float(np.mean(scores.speed[name]))
+            scale, vehicle = scores.scale[name], scores.vehicle[name]
+            for key in set.intersection(*(set(sc) for sc in scale)):
+                row[key] = float(np.mean([sc[key] for sc in scale]))
+            row["vehicle_ood_share"] = float(np.mean([v["ood_share"] for v in vehicle]))
+            row["vehicle_refits"] = sum(bool(v["refit"]) for v in vehicle)
         rows.append(row)
     return rows
 
@@ -271,7 +285,7 @@ def _fresh_rows(scores: _Scores, session: np.ndarray, seed: int) -> list[dict]:
 class FoldModels:
     """The session-protocol fold models that are not run folders: fold -> fitted model."""
 
-    trackers: dict[int, OrderTracker]
+    trackers: dict[str, dict[int, OrderTracker]]  # tracker name -> fold -> fitted
     peers: dict[int, Any]
 
 

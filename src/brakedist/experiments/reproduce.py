@@ -37,11 +37,17 @@ from brakedist.experiments.results import (
     LEAK_SENTENCE,
     PAPER_FT,
     PAPER_NOTE,
+    TRACKERS,
     headline_of,
     results_markdown,
 )
 from brakedist.experiments.robust import ROBUSTNESS, robustness
-from brakedist.experiments.rows import ensemble_rows, model_fold, model_rows, reference_rows
+from brakedist.experiments.rows import (
+    ensemble_rows,
+    model_fold,
+    model_rows,
+    reference_rows,
+)
 from brakedist.experiments.stages import (
     PROTOCOLS,
     Context,
@@ -155,7 +161,7 @@ def fresh_stage(ctx: Context, done: dict[str, Any]) -> FreshResult:
     )
     cap = ctx.prof.fresh_peer_folds  # the fresh set scores this many folds' MiniRocket
     models = FoldModels(
-        {f: ctx.tracker("session", f) for f in folds},
+        {name: {f: ctx.tracker("session", f, name) for f in folds} for name in TRACKERS},
         {f: p for f in folds[:cap] if (p := ctx.peer(data, f)) is not None},
     )
     section, preds = fresh_evaluation(req, models, ctx.console)

@@ -20,6 +20,14 @@ ORDERTRACK_NOTE = (
     "speed by log-frequency order tracking, surface by band levels, d = a v + b v^2 per "
     "surface; fitted on training and validation sessions (no choice made on them)"
 )
+#: The trackers of every results table, side by side: the quarter-second tracker and the one
+#: that reads the seconds before each window.
+TRACKERS = ("ordertrack", "ordertrack+context")
+CONTEXT_NOTE = (
+    "ordertrack reading 1.5 s of the valid span before each window (never after its end): "
+    "the wheel orders a quarter second cannot resolve; windows with under 0.5 s of it read "
+    "as ordertrack does"
+)
 FUSION_NOTE = (
     "ordertrack's speed blended in log space with the recording's measured speed (weight "
     "per surface picked on the tracker's out-of-session training speeds), then "
@@ -260,6 +268,34 @@ def _ft(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f}"
 
 
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0%}"
+
+
+def _robust_line(r: dict) -> str:
+    """One robustness row in markdown: the quarter-second tracker, the references, and the
+    tracker with context ("not fitted" where one could not be)."""
+    m = r["mae_ft"]
+    plain = (
+        f"{_ft(m.get('ordertrack'))} | {_ft(m.get('per_window'))} | {_ft(m.get('coarse_only'))}"
+        if r.get("not_fitted") is None
+        else "not fitted | - | -"
+    )
+    c = r.get("context") or {}
+    ctx = (
+        f"{_ft(c.get('mae_ft'))} | {_ft(c.get('ratio_to_oracle'))} | {_ft(c.get('speed_rmse_mph'))}"
+        if c.get("not_fitted") is None
+        else "not fitted | - | -"
+    )
+    return (
+        f"| {r['name']} | {'yes' if r['test_only'] else ''} | {plain} | "
+        f"{m['nominal_speed']:.2f} | {m['oracle']:.2f} | {_ft(r.get('ratio_to_oracle'))} | "
+        f"{_ft(r.get('ratio_to_nominal'))} | {_ft(r.get('speed_rmse_mph'))} | "
+        f"{_ft(r.get('surface_accuracy'))} | {_pct(r.get('fallback_fraction'))} | "
+        f"{_pct(r.get('ood_fraction'))} | {vehicle_verdict(r.get('vehicle_check'))} | {ctx} |"
+    )
+
+
 def _robust_markdown(robust: list[dict]) -> list[str]:
     """The robustness table: the order tracker under changed physics."""
     lines = ["## Where it breaks", ""]
@@ -282,22 +318,16 @@ def _robust_markdown(robust: list[dict]) -> list[str]:
         "('refit': another tyre) and every window falls back to the coarse speed; "
         "'ordertrack' is with it, 'per window' without it.",
         "",
+        "'with context': `ordertrack+context`, reading 1.5 s before each window (the "
+        "quarter-second tracker where a window has under 0.5 s). A tracker that cannot be "
+        "fitted at a row's rate says so in its cells.",
+        "",
         "| perturbation | test only | ordertrack (ft) | per window (ft) | coarse only (ft) | "
         "nominal table (ft) | oracle (ft) | ratio to oracle | ratio to table | "
-        "speed RMSE (mph) | surface accuracy | fell back | ood | vehicle check |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "speed RMSE (mph) | surface accuracy | fell back | ood | vehicle check | "
+        "with context (ft) | ratio to oracle, context | speed RMSE, context (mph) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in robust:
-        m = r["mae_ft"]
-        sp = "-" if r["speed_rmse_mph"] is None else f"{r['speed_rmse_mph']:.2f}"
-        lines.append(
-            f"| {r['name']} | {'yes' if r['test_only'] else ''} | {m['ordertrack']:.2f} | "
-            f"{_ft(m.get('per_window'))} | "
-            f"{_ft(m.get('coarse_only'))} | {m['nominal_speed']:.2f} | {m['oracle']:.2f} | "
-            f"{r['ratio_to_oracle']:.2f} | "
-            f"{r['ratio_to_nominal']:.2f} | {sp} | {r['surface_accuracy']:.2f} | "
-            f"{r['fallback_fraction']:.0%} | "
-            f"{'-' if r.get('ood_fraction') is None else format(r['ood_fraction'], '.0%')} | "
-            f"{vehicle_verdict(r.get('vehicle_check'))} |"
-        )
+        lines.append(_robust_line(r))
     return lines + [""]

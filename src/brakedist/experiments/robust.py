@@ -16,6 +16,7 @@ from brakedist.data.convert import import_dataset
 from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError
+from brakedist.experiments.results import TRACKERS
 from brakedist.experiments.scoring import references_on
 from brakedist.experiments.speed import speed_rmse_mph
 from brakedist.models.contract import fit_windows
@@ -171,40 +172,75 @@ def _train(folder: Path, length: int, model: str) -> _Trained:
         return _Trained(ds, table, err)
 
 
-def _score_row(row: RobustRow, tr: _Trained, dte: Dataset) -> dict:
-    """The tracker and its references on a row's test set."""
-    tte = build_windows(dte, range(dte.n_sessions), row.length)
+def _tracker_figures(tr: _Trained, dte: Dataset, tte: WindowTable, y: np.ndarray) -> dict:
+    """One fitted tracker's figures on a row's test windows (``not_fitted``: why none)."""
+    if isinstance(tr.tracker, InputError):
+        return {"not_fitted": str(tr.tracker)}
     raw = tr.tracker.predict_details(gather(dte, tte, tr.tracker.context_samples))
     # The test set is one vehicle's windows: the vehicle check sees all of them.
     det, verdict = apply_vehicle_check(raw, tr.tracker.config)
-    y = labels_for(dte, tte).astype(float)
-    refs = references_on(tr.ds, tr.table, dte, tte)
-    mae = {
-        "ordertrack": float(np.mean(np.abs(det["distance_ft"] - y))),
+    src = det.get("speed_source")
+    return {
+        "mae_ft": float(np.mean(np.abs(det["distance_ft"] - y))),
         # Without the vehicle check: each window judged alone.
         "per_window": float(np.mean(np.abs(raw["distance_ft"] - y))),
         # What the fallback alone would give: every window on the coarse speed.
         "coarse_only": float(np.mean(np.abs(det["coarse_distance_ft"] - y))),
-        "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
-        "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
-    }
-    return {
-        "name": row.name,
-        "note": row.note,
-        "test_only": row.test_only,
-        "n_train_sessions": tr.ds.n_sessions,
-        "n_test_sessions": dte.n_sessions,
-        "mae_ft": mae,
-        "ratio_to_oracle": mae["ordertrack"] / mae["oracle"],
-        "ratio_to_nominal": mae["ordertrack"] / mae["nominal_speed"],
         "speed_rmse_mph": speed_rmse_mph(dte, tte, det["speed_mps"]),
         "surface_accuracy": float(np.mean(det["surface"] == dte.surfaces[tte.session])),
         "fallback_fraction": float(np.mean(det["fallback"])),
         "ood_fraction": float(np.mean(det["ood"])),
+        "context_fraction": None if src is None else float(np.mean(src == "context")),
         "vehicle_check": verdict,
+    }
+
+
+def _score_row(row: RobustRow, trained: dict[str, _Trained], dte: Dataset) -> dict:
+    """Each tracker and the references on a row's test set: the quarter-second tracker's
+    figures at the top level (``not_fitted`` where it could not be fitted, its figures None),
+    the tracker with context's under ``context``."""
+    first = next(iter(trained.values()))
+    tte = build_windows(dte, range(dte.n_sessions), row.length)
+    y = labels_for(dte, tte).astype(float)
+    refs = references_on(first.ds, first.table, dte, tte)
+    ref = {
+        "nominal_speed": float(np.mean(np.abs(refs["nominal_speed"] - y))),
+        "oracle": float(np.mean(np.abs(refs["oracle"] - y))),
+    }
+    figs = {m: _tracker_figures(tr, dte, tte, y) for m, tr in trained.items()}
+    for f in figs.values():
+        if "mae_ft" in f:
+            f["ratio_to_oracle"] = f["mae_ft"] / ref["oracle"]
+            f["ratio_to_nominal"] = f["mae_ft"] / ref["nominal_speed"]
+    plain = figs.get("ordertrack", {"not_fitted": "not run"})
+    mae = {**ref}
+    if "mae_ft" in plain:
+        mae.update(
+            ordertrack=plain["mae_ft"], per_window=plain["per_window"],
+            coarse_only=plain["coarse_only"],
+        )  # fmt: skip
+    rec = {
+        "name": row.name,
+        "note": row.note,
+        "test_only": row.test_only,
+        "n_train_sessions": first.ds.n_sessions,
+        "n_test_sessions": dte.n_sessions,
+        "mae_ft": mae,
+        **{k: plain.get(k) for k in _TOP_FIGURES},
+        "not_fitted": plain.get("not_fitted"),
         "sample_rate_hz": dte.sample_rate,
         "window_samples": row.length,
     }
+    if "ordertrack+context" in figs:
+        rec["context"] = figs["ordertrack+context"]
+    return rec
+
+
+#: A tracker's figures that a row holds at its top level (the quarter-second tracker's).
+_TOP_FIGURES = (
+    "ratio_to_oracle", "ratio_to_nominal", "speed_rmse_mph", "surface_accuracy",
+    "fallback_fraction", "ood_fraction", "vehicle_check",
+)  # fmt: skip
 
 
 def _keys(row: RobustRow) -> tuple[tuple, tuple, tuple]:
@@ -223,9 +259,9 @@ class _Sets:
         tmp: Path,
         rows: tuple[RobustRow, ...],
         cfgs: dict[str, ProtocolConfig],
-        model: str = "ordertrack",
+        models: tuple[str, ...] = TRACKERS,
     ):
-        self.tmp, self.cfgs, self.model = tmp, cfgs, model
+        self.tmp, self.cfgs, self.models = tmp, cfgs, models
         self.last_use = {key: i for i, row in enumerate(rows) for key in _keys(row)}
         self.simulated: dict[tuple, Path] = {}
         self.fitted: dict[tuple, _Trained] = {}
@@ -250,11 +286,12 @@ class _Sets:
             return folder
         return import_dataset(folder, folder.with_name(f"{folder.name}@{rate:g}"), sample_rate=rate)
 
-    def trained(self, row: RobustRow) -> _Trained:
+    def trained(self, row: RobustRow) -> dict[str, _Trained]:
+        """Each tracker fitted on the row's training set (or why it could not be)."""
         tr_key, _, fit_key = _keys(row)
         if fit_key not in self.fitted:
             folder = self.at_rate(tr_key, row.sample_rate)
-            self.fitted[fit_key] = _train(folder, row.length, self.model)
+            self.fitted[fit_key] = {m: _train(folder, row.length, m) for m in self.models}
             if row.sample_rate is not None:
                 shutil.rmtree(folder, ignore_errors=True)
         return self.fitted[fit_key]
@@ -275,6 +312,21 @@ class _Sets:
             self.fitted.pop(fit_key, None)
 
 
+def _row_line(rec: dict) -> str:
+    """A row's log line: each tracker's MAE (or why it was not fitted) and the references."""
+    mae, parts = rec["mae_ft"], []
+    for name, figs in (("ordertrack", rec), ("ordertrack+context", rec.get("context"))):
+        if figs is None:
+            continue
+        got = figs.get("mae_ft")
+        got = got.get("ordertrack") if isinstance(got, dict) else got
+        parts.append(f"{name} " + ("not fitted" if got is None else f"{got:.2f} ft"))
+    return (
+        f"robustness {rec['name']:22s} {', '.join(parts)}, nominal {mae['nominal_speed']:.2f}, "
+        f"oracle {mae['oracle']:.2f}"
+    )
+
+
 def robustness(
     rows: tuple[RobustRow, ...],
     sim: dict,
@@ -282,8 +334,7 @@ def robustness(
     n_test_per_surface: int,
     seed: int,
     progress: bool = False,
-    skipped: list | None = None,
-    model: str = "ordertrack",
+    models: tuple[str, ...] = TRACKERS,
 ) -> list[dict]:
     """Train and test the order tracker under each perturbation, beside its references.
 
@@ -298,17 +349,16 @@ def robustness(
         n_test_per_surface: test sessions per surface.
         seed: seed of the training set and the car.
         progress: a log line per row.
-        skipped: where given, receives ``{name, note, reason}`` for each row whose tracker
-            cannot be fitted (a rate too low for its band); such a row is left out of the
-            returned table, whose rows all carry the tracker's figures.
-        model: the tracker (``ordertrack``, or ``ordertrack+context``, which reads the
-            seconds before each window).
+        models: the trackers fitted on each row (``ordertrack``, the quarter-second tracker,
+            whose figures stand at the row's top level; ``ordertrack+context``, which reads
+            the seconds before each window, under ``context``).
 
     Returns:
-        One dict per row: name, note, test_only, MAE of ordertrack (with the vehicle check
-        over the row's test set, :mod:`brakedist.models.ordertrack.vehicle_check`) / per window
-        (without it) / coarse only / nominal / oracle, the ratios, the speed RMSE, the
-        surface accuracy, the fraction of windows on which the tracker fell back to its
+        One dict per row, fitted or not (a rate too low for a tracker's band: ``not_fitted``
+        says why, its figures None): name, note, test_only, MAE of ordertrack (with the
+        vehicle check over the row's test set, :mod:`~brakedist.models.ordertrack.vehicle_check`)
+        / per window (without it) / coarse only / nominal / oracle, the ratios, the speed RMSE,
+        the surface accuracy, the fraction of windows on which the tracker fell back to its
         coarse speed, the vehicle check's verdict, the rate and window length, and the row's
         wall time (with the simulation and fit it is the first row to need).
     """
@@ -323,24 +373,12 @@ def robustness(
         ),
     }
     with tempfile.TemporaryDirectory(prefix="brakedist-robust-") as tmp:
-        sets = _Sets(Path(tmp), rows, cfgs, model)
+        sets = _Sets(Path(tmp), rows, cfgs, models)
         for i, row in enumerate(rows):
             t0 = time.perf_counter()
-            tr = sets.trained(row)
-            if isinstance(tr.tracker, InputError):
-                console.log(f"robustness {row.name:22s} not fitted: {tr.tracker}")
-                if skipped is not None:
-                    skipped.append({"name": row.name, "note": row.note, "reason": str(tr.tracker)})
-                sets.done(i, row)
-                continue
-            rec = _score_row(row, tr, sets.test_set(row))
+            rec = _score_row(row, sets.trained(row), sets.test_set(row))
             rec["seconds"] = round(time.perf_counter() - t0, 1)
             out.append(rec)
-            mae = rec["mae_ft"]
-            console.log(
-                f"robustness {row.name:22s} ordertrack {mae['ordertrack']:.2f} ft, "
-                f"nominal {mae['nominal_speed']:.2f}, oracle {mae['oracle']:.2f}"
-                + (" (vehicle check: refit)" if rec["vehicle_check"]["refit"] else "")
-            )
+            console.log(_row_line(rec))
             sets.done(i, row)
     return out

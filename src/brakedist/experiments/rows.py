@@ -21,7 +21,14 @@ from brakedist.experiments.fresh import LENGTH
 from brakedist.experiments.intervals import read_oof
 from brakedist.experiments.peer import fit_peer, peer_predict
 from brakedist.experiments.profiles import ModelPlan
-from brakedist.experiments.results import FUSION_NOTE, ORDERTRACK_NOTE, REFERENCE_NOTE, model_row
+from brakedist.experiments.results import (
+    CONTEXT_NOTE,
+    FUSION_NOTE,
+    ORDERTRACK_NOTE,
+    REFERENCE_NOTE,
+    TRACKERS,
+    model_row,
+)
 from brakedist.experiments.runs import train_run
 from brakedist.experiments.scoring import reference_predictions, score
 from brakedist.experiments.speed import fusion_predict, speed_rmse_mph
@@ -41,8 +48,8 @@ class _Folds:
     protocol: str
     metrics: dict[str, list[dict]] = field(default_factory=dict)
     oof: Oof = field(default_factory=dict)
-    speed_rmse: list[float] = field(default_factory=list)
-    track_s: float = 0.0
+    speed_rmse: dict[str, list[float]] = field(default_factory=dict)
+    track_s: dict[str, float] = field(default_factory=dict)
 
     def add(self, name: str, fold: int, split: Split, ds: Dataset, pred: np.ndarray) -> None:
         self.metrics.setdefault(name, []).append(score(ds, split.test, pred))
@@ -50,23 +57,29 @@ class _Folds:
             self.oof.setdefault(name, {})[fold] = (split.test.session, pred)
 
 
+TRACKER_NOTES = {"ordertrack": ORDERTRACK_NOTE, "ordertrack+context": CONTEXT_NOTE}
+
+
 def _tracker_fold(ctx: Context, ds: Dataset, acc: _Folds, fold: int, split: Split):
-    """The order tracker of one fold (and its fusion with a speed channel); saved."""
+    """Each tracker of one fold (and ordertrack's fusion with a speed channel); saved."""
     # No hyperparameter is chosen on validation windows, so the tracker learns from the
     # training and validation sessions (never the test sessions).
-    t = time.time()
-    tracker = fit_windows("ordertrack", ds, union_tables(split.train, split.val))
-    det = tracker.predict_details(gather(ds, split.test))
-    tracker.save(ctx.folder.run("ordertrack", acc.protocol, fold).ordertrack_npz)
-    acc.add("ordertrack", fold, split, ds, det["distance_ft"])
-    fp = fusion_predict(tracker, ds, split.test, det)
-    if fp is not None:
-        acc.add("ordertrack+speed", fold, split, ds, fp)
-    rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
-    if rm is not None:
-        acc.speed_rmse.append(rm)
-    acc.track_s += time.time() - t
-    return tracker
+    trackers = {}
+    for name in TRACKERS:
+        t = time.time()
+        tracker = fit_windows(name, ds, union_tables(split.train, split.val))
+        det = tracker.predict_details(gather(ds, split.test, tracker.context_samples))
+        tracker.save(ctx.folder.run(name, acc.protocol, fold).ordertrack_npz)
+        acc.add(name, fold, split, ds, det["distance_ft"])
+        fp = fusion_predict(tracker, ds, split.test, det) if name == "ordertrack" else None
+        if fp is not None:
+            acc.add("ordertrack+speed", fold, split, ds, fp)
+        rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
+        if rm is not None:
+            acc.speed_rmse.setdefault(name, []).append(rm)
+        acc.track_s[name] = acc.track_s.get(name, 0.0) + time.time() - t
+        trackers[name] = tracker
+    return trackers
 
 
 def _reference_table(ctx: Context, acc: _Folds, n_folds: int, tracker) -> list[dict]:
@@ -81,23 +94,24 @@ def _reference_table(ctx: Context, acc: _Folds, n_folds: int, tracker) -> list[d
         rows.append(model_row("minirocket", "peer", protocol, acc.metrics["minirocket"], note))
     else:
         ctx.console.log("minirocket row skipped: aeon is not installed (pip install aeon)")
-    row = model_row("ordertrack", "ours", protocol, acc.metrics["ordertrack"], ORDERTRACK_NOTE)
-    row["seconds"] = acc.track_s
-    row["macs_per_window"] = tracker.macs_per_window(LENGTH)
-    if acc.speed_rmse:
-        row["speed_rmse_mph"] = float(np.mean(acc.speed_rmse))
-    rows.append(row)
-    ctx.console.log(
-        f"{protocol:7s} ordertrack    MAE {row['mae_ft_mean']:.2f} "
-        f"+- {row['mae_ft_std']:.2f} ft ({acc.track_s:.0f} s)"
-    )
+    for name in TRACKERS:
+        row = model_row(name, "ours", protocol, acc.metrics[name], TRACKER_NOTES[name])
+        row["seconds"] = acc.track_s[name]
+        row["macs_per_window"] = tracker[name].macs_per_window(LENGTH)
+        if acc.speed_rmse.get(name):
+            row["speed_rmse_mph"] = float(np.mean(acc.speed_rmse[name]))
+        rows.append(row)
+        ctx.console.log(
+            f"{protocol:7s} {name:18s} MAE {row['mae_ft_mean']:.2f} "
+            f"+- {row['mae_ft_std']:.2f} ft ({acc.track_s[name]:.0f} s)"
+        )
     fused = acc.metrics.get("ordertrack+speed", [])
     if len(fused) == n_folds:
         rows.append(model_row("ordertrack+speed", "fusion", protocol, fused, FUSION_NOTE))
     return rows
 
 
-_NOT_REFERENCES = ("minirocket", "ordertrack", "ordertrack+speed")
+_NOT_REFERENCES = ("minirocket", *TRACKERS, "ordertrack+speed")
 
 
 def reference_rows(ctx: Context, data: DataResult, protocol: str) -> RowsResult:

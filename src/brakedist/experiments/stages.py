@@ -188,9 +188,9 @@ class Context:
         """A fold's split (training, validation and test windows)."""
         return split_for(self.dataset(data), self.spec(data.data, protocol, fold))
 
-    def tracker(self, protocol: str, fold: int) -> OrderTracker:
-        """A fold's order tracker, read from the file its references stage wrote."""
-        return OrderTracker.load(self.folder.run("ordertrack", protocol, fold).ordertrack_npz)
+    def tracker(self, protocol: str, fold: int, name: str = "ordertrack") -> OrderTracker:
+        """A fold's tracker ``name``, read from the file its references stage wrote."""
+        return OrderTracker.load(self.folder.run(name, protocol, fold).ordertrack_npz)
 
     def peer(self, data: DataResult, fold: int) -> Any:
         """A session fold's MiniRocket (fitted again where this process has none)."""

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -163,6 +163,7 @@ def train_tracker(
     """
     ds = ds or load_dataset(spec.dataset, progress=progress)
     length = tracker_length(spec, length, ds)
+    spec = replace(spec, length=length)  # the split's windows: at the data set's rate
     split = split_for(ds, spec)
     if len(split.train) == 0 or len(split.test) == 0:
         raise InputError(

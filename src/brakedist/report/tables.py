@@ -135,6 +135,38 @@ def fresh_table(results: dict) -> str:
     )
 
 
+def _f2(x) -> str:
+    return "–" if x is None else f"{x:.2f}"
+
+
+def _robust_tr(r: dict) -> str:
+    """One robustness row: the quarter-second tracker, the references, the one with context."""
+    m, c = r["mae_ft"], r.get("context") or {}
+    nf = '<td colspan="3">not fitted</td>'
+    plain = (
+        f"<td>{_f2(m.get('ordertrack'))}</td><td>{_f2(m.get('per_window'))}</td>"
+        f"<td>{_f2(m.get('coarse_only'))}</td>"
+        if r.get("not_fitted") is None
+        else nf
+    )
+    ctx = (
+        f"<td>{_f2(c.get('mae_ft'))}</td><td>{_f2(c.get('ratio_to_oracle'))}</td>"
+        f"<td>{_f2(c.get('speed_rmse_mph'))}</td>"
+        if c.get("not_fitted") is None
+        else nf
+    )
+    pct = lambda x: "–" if x is None else format(x, ".0%")  # noqa: E731
+    return (
+        f'<tr data-row="{_e(r["name"])}"><td class="l">{_e(r["name"])}</td>'
+        f"<td>{'yes' if r['test_only'] else ''}</td>{plain}"
+        f"<td>{m['nominal_speed']:.2f}</td><td>{m['oracle']:.2f}</td>"
+        f"<td>{_f2(r.get('ratio_to_oracle'))}</td><td>{_f2(r.get('ratio_to_nominal'))}</td>"
+        f"<td>{_f2(r.get('speed_rmse_mph'))}</td><td>{pct(r.get('fallback_fraction'))}</td>"
+        f"<td>{pct(r.get('ood_fraction'))}</td><td>{vehicle_verdict(r.get('vehicle_check'))}</td>"
+        f"{ctx}</tr>"
+    )
+
+
 def robustness_table(results: dict) -> str:
     """The order tracker under changed physics, beside its nominal table and oracle.
 
@@ -144,22 +176,7 @@ def robustness_table(results: dict) -> str:
     rows = results.get("robustness") or []
     if not rows:
         return '<p class="muted" id="robustness-missing">Not run in this profile.</p>'
-    body = []
-    for r in rows:
-        m = r["mae_ft"]
-        sp = r.get("speed_rmse_mph")
-        body.append(
-            f'<tr data-row="{_e(r["name"])}"><td class="l">{_e(r["name"])}</td>'
-            f"<td>{'yes' if r['test_only'] else ''}</td><td>{m['ordertrack']:.2f}</td>"
-            f"<td>{'–' if m.get('per_window') is None else format(m['per_window'], '.2f')}</td>"
-            f"<td>{'–' if m.get('coarse_only') is None else format(m['coarse_only'], '.2f')}</td>"
-            f"<td>{m['nominal_speed']:.2f}</td><td>{m['oracle']:.2f}</td>"
-            f"<td>{r['ratio_to_oracle']:.2f}</td><td>{r['ratio_to_nominal']:.2f}</td>"
-            f"<td>{'–' if sp is None else f'{sp:.2f}'}</td>"
-            f"<td>{r.get('fallback_fraction', 0):.0%}</td>"
-            f"<td>{'–' if r.get('ood_fraction') is None else format(r['ood_fraction'], '.0%')}"
-            f"</td><td>{vehicle_verdict(r.get('vehicle_check'))}</td></tr>"
-        )
+    body = [_robust_tr(r) for r in rows]
     n = rows[0]
     return (
         f"<p>Each row simulates {_e(n['n_train_sessions'])} training and "
@@ -171,13 +188,15 @@ def robustness_table(results: dict) -> str:
         "window on the coarse speed, the best the fallback can do; ‘vehicle check’: where "
         "enough of the vehicle's windows are ood, the tracker no longer fits it (‘refit’: "
         "another tyre) and every window falls back; ‘ordertrack’ is with the check, ‘per "
-        "window’ without it.</p>"
+        "window’ without it; ‘with context’: ordertrack+context, reading 1.5 s before each "
+        "window.</p>"
         '<div class="tablewrap"><table id="robustness-table"><thead><tr>'
         '<th class="l">perturbation</th><th>test only</th><th>ordertrack (ft)</th>'
         "<th>per window (ft)</th><th>coarse only (ft)</th>"
         "<th>nominal table (ft)</th><th>oracle (ft)</th><th>ratio to oracle</th>"
         "<th>ratio to table</th><th>speed RMSE (mph)</th><th>fell back</th><th>ood</th>"
-        "<th>vehicle check</th></tr></thead>"
+        "<th>vehicle check</th><th>with context (ft)</th><th>ratio to oracle, context</th>"
+        "<th>speed RMSE, context (mph)</th></tr></thead>"
         f"<tbody>{''.join(body)}</tbody></table></div>"
     )
 

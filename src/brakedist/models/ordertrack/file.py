@@ -178,7 +178,7 @@ def migrate(meta: dict, path) -> dict:
     if meta.get("model") not in ("ordertrack", "ordertrack+speed", "ordertrack+context"):
         raise InputError(f"ordertrack model: model {meta.get('model')!r} is unknown", file=path)
     wl = meta.get("window_length")
-    if not (isinstance(wl, int) and not isinstance(wl, bool) and 2**9 <= wl <= 2**22):
+    if not (isinstance(wl, int) and not isinstance(wl, bool) and 2**3 <= wl <= 2**22):
         raise InputError(f"ordertrack model: window_length {wl!r} is out of range", file=path)
     if meta.get("axes") != list(CHANNELS) or meta.get("units") != "g":
         raise InputError("ordertrack model: axes or units are not the contract's", file=path)

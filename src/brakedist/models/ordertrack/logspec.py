@@ -83,10 +83,13 @@ def _short_power(xx: np.ndarray, nfft: int, hann: np.ndarray) -> np.ndarray:
     taper = np.where(have, 0.5 - 0.5 * np.cos(2 * np.pi * t), 0.0).astype(np.float32)
     z = np.where(have[:, None, :], xx, 0.0)
     mean = z.sum(-1, keepdims=True) / m[:, None]
-    z = np.where(have[:, None, :], z - mean, 0.0) * taper[:, None, :]
+    z = (np.where(have[:, None, :], z - mean, 0.0) * taper[:, None, :]).astype(np.float32)
     energy = (taper.astype(np.float64) ** 2).sum(-1)
     gain = (hann.astype(np.float64) ** 2).sum() / np.maximum(energy, 1e-12)
-    return np.abs(np.fft.rfft(z, n=nfft, axis=-1)) ** 2 * gain[:, None, None]
+    # float32 as a window without NaN gets it (the band levels' sums are taken in it): a
+    # window's features must not depend on the company it is computed in
+    p = np.abs(np.fft.rfft(z, n=nfft, axis=-1)) ** 2
+    return (p * gain[:, None, None].astype(np.float32)).astype(np.float32)
 
 
 def shift(S: np.ndarray, bins: np.ndarray) -> np.ndarray:
