@@ -203,7 +203,8 @@ def diagnose_source(
     bands = comb.whiten(sp)
     lo, hi = _search_span(src, bands, plaus, allowed)
     s = comb.search(bands, lo, hi)
-    pick = comb.pick_wheel(s.combs, allowed)
+    bands = s.bands
+    pick = comb.pick_wheel(s.combs)
     wheel = comb.refine(bands, s, pick.rate_hz) if pick else None
     # No finite score anywhere (one impulse dominating every band: no rate differs from
     # another): no comb, and the tables are read at the lowest rate.

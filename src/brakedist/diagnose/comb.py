@@ -26,8 +26,21 @@ question asked at every other (wrong) rate:
    4-5 m) are weak. One slower comb can be strong: the front and the rear axle meet the
    same road one wheelbase / v apart, and their sum ripples with period v / wheelbase;
    on the simulated car (2.85 m) it reaches the detection score only where the driver's
-   speed wander (0.2 % rms) is switched off, which smears the ripple's high orders. With a
-   stated speed, the strongest comb inside the rates that speed allows.
+   speed wander (0.2 % rms) is switched off, which smears the ripple's high orders. A
+   stated speed does not choose the comb: the pick is made without it and compared with it.
+4b. **A comb is lines.** A score peak is a comb only where its own harmonics show as lines
+   (a local maximum within one bin of k f0, whitened z >= ``Z_BAND`` or ``LINE_EXCESS_DB``
+   over the local background): at least ``MIN_LINES`` of them within ``LINE_SPAN_DB`` of the
+   strongest one's excess. One line (a pure tone) and its aliases at f / k fail: every
+   other harmonic there is leakage or a quantisation product, tens of dB under the tone.
+   Where the strong lines' orders share a factor g > 1, the peak is a slower copy of a comb at
+   g f0 (f0 / 2 sees only the even harmonics of f0). Where most of its strong lines are lines
+   of a stronger comb (within a bin, counted only in bands that resolve that comb's lines
+   ``ALIAS_BINS`` bins apart, so chance coincidences stay rare), it aliases that comb (a rate
+   a few % off a dense comb meets one of its lines every few orders). A ripple is not a
+   comb of lines either: where the linear whitened power over the harmonic phase (k f0 to
+   (k+1) f0, pooled over the bands that resolve it) dips as far under its mean as it peaks
+   over it (a cosine: the front and rear axles' sum, v / wheelbase), the peak is a ripple.
 5. **Rate and uncertainty.** The harmonics detected at the picked rate (z >= 3 in a band
    whose comb shows) are located to a fraction of a bin (a parabola through the log power);
    the rate is their least-squares slope ``f_k = k f_w`` (weights 1/df^2) and its standard
@@ -72,6 +85,23 @@ MAX_MULTIPLE = 8
 #: driver holds a speed to about 0.5 %); the weaker is dropped.
 SAME_TOL = 0.01
 MAX_PQ = 5
+#: A comb needs at least this many lines within ``LINE_SPAN_DB`` of its strongest (step 4b).
+MIN_LINES = 3
+LINE_SPAN_DB = 30.0
+#: A harmonic whose bin stands this far over its whitened background is a line even where
+#: the band's spread (a noise-free signal's leakage spans 100 dB) keeps its z under Z_BAND.
+LINE_EXCESS_DB = 10.0
+#: A comb aliases a stronger one where at least this share of its strong lines are the
+#: stronger one's, counted in bands that hold the stronger one's lines this many bins apart.
+ALIAS_SHARE = 0.6
+ALIAS_BINS = 10
+#: Harmonic phase bins of the ripple test, the bins per period a band needs to take part,
+#: and the trough-to-peak balance above which the peak is a ripple (a cosine: 1; lines on a
+#: background: about the line's share of the period).
+RIPPLE_PHASES = 12
+RIPPLE_BINS = 6
+RIPPLE_BALANCE = 0.5
+RIPPLE = "a ripple, not lines"
 #: Order bands of the wheel: the first order (non-uniformity, imbalance), the next low ones,
 #: the mid orders, the tread-pitch region (60-75 pitches spread by 0.8-1.2 sequencing, with
 #: margin), and above.
@@ -231,10 +261,11 @@ class Search:
     order_null: Null
     overall_null: Null
     combs: list[Comb] = field(default_factory=list)
+    bands: list[_Band] = field(default_factory=list)  # as searched (a ripple divided out)
 
 
-def search(bands: list[_Band], f_lo: float, f_hi: float) -> Search:
-    """Steps 2-4 over log-spaced candidate rates from ``f_lo`` to ``f_hi``.
+def _search(bands: list[_Band], f_lo: float, f_hi: float) -> Search:
+    """Steps 2-4 over log-spaced candidate rates from ``f_lo`` to ``f_hi``, one pass.
 
     Args:
         bands: the whitened bands.
@@ -248,13 +279,63 @@ def search(bands: list[_Band], f_lo: float, f_hi: float) -> Search:
     st = stouffer(Zb)[None, :]
     an = Null.of(st)
     score = an.z(st)[0]
-    out = Search(f0, score, Zb, Zo, bn, on, an)
-    out.combs = _combs(f0, score)
+    out = Search(f0, score, Zb, Zo, bn, on, an, bands=bands)
+    out.combs = _combs(bands, f0, score)
     return out
 
 
-def _combs(f0: np.ndarray, score: np.ndarray) -> list[Comb]:
-    """Local maxima over ``Z_DETECT``, each marked where a stronger one explains it."""
+def search(bands: list[_Band], f_lo: float, f_hi: float) -> Search:
+    """Steps 2-4 over log-spaced candidate rates from ``f_lo`` to ``f_hi``; where the
+    strongest independent-looking peak is a ripple, once more on the bands with that ripple
+    divided out (its broad peaks lift every rate near one of them, and so hide a weaker
+    comb of lines), the ripple kept in the list.
+
+    Args:
+        bands: the whitened bands.
+        f_lo: lowest candidate rate, Hz.
+        f_hi: highest candidate rate, Hz.
+    """
+    first = _search(bands, f_lo, f_hi)
+    ripples = [c for c in first.combs if c.of is not None and c.of.startswith(RIPPLE)]
+    if not ripples:
+        return first
+    again = _search(deflate(bands, ripples[0].rate_hz), f_lo, f_hi)
+    keep = [c for c in again.combs if abs(c.rate_hz / ripples[0].rate_hz - 1) >= SAME_TOL]
+    again.combs = sorted([ripples[0], *keep], key=lambda c: -c.score)
+    return again
+
+
+def deflate(bands: list[_Band], rate_hz: float) -> list[_Band]:
+    """The bands with a ripple of period ``rate_hz`` removed: in each band that resolves
+    its phase, the mean whitened log power per harmonic phase subtracted, then standardised
+    again.
+
+    Args:
+        bands: the whitened bands.
+        rate_hz: the ripple's rate, Hz.
+    """
+    out = []
+    n = RIPPLE_PHASES
+    for band in bands:
+        if not _resolves(band, rate_hz, RIPPLE_BINS):
+            out.append(band)
+            continue
+        i0, i1 = int(np.ceil(band.lo / band.df)), min(int(band.hi / band.df), band.r.size - 1)
+        ph = ((np.arange(i0, i1 + 1) * band.df / rate_hz + 0.5 / n) % 1 * n).astype(int) % n
+        seg = band.r[i0 : i1 + 1]
+        prof = np.bincount(ph, seg, n) / np.maximum(np.bincount(ph, None, n), 1)
+        r = band.r.copy()
+        r[i0 : i1 + 1] = seg - prof[ph]
+        mu, sd = float(r[i0 : i1 + 1].mean()), float(r[i0 : i1 + 1].std()) or 1.0
+        z = (r - mu) / sd
+        out.append(_Band(band.lo, band.hi, band.df, z, np.clip(z, -Z_CLIP, Z_CLIP), r - mu,
+                         band.logp, band.level_db))  # fmt: skip
+    return out
+
+
+def _combs(bands: list[_Band], f0: np.ndarray, score: np.ndarray) -> list[Comb]:
+    """Local maxima over ``Z_DETECT`` that are combs of lines (step 4b), each marked where a
+    stronger one explains it."""
     s = np.nan_to_num(score, nan=-np.inf)
     w = int(round(0.002 / GRID_STEP))
     peak = (s == maximum_filter1d(s, 2 * w + 1, mode="nearest")) & (s >= Z_DETECT)
@@ -267,13 +348,135 @@ def _combs(f0: np.ndarray, score: np.ndarray) -> list[Comb]:
             same[0].lo_hz = min(same[0].lo_hz, c.rate_hz)
             same[0].hi_hz = max(same[0].hi_hz, c.rate_hz)
             continue
-        for strong in found:
-            pq = ratio_of(c.rate_hz, strong.lo_hz, strong.hi_hz)
+        strong = strong_lines(lines_at(bands, c.rate_hz))
+        if len(strong) < MIN_LINES:
+            continue  # one line and its aliases, or noise: no comb
+        for other in found:
+            pq = ratio_of(c.rate_hz, other.lo_hz, other.hi_hz)
             if pq is not None:
-                c.of = f"{pq[0]}/{pq[1]} x {strong.rate_hz:.4g} Hz"
+                c.of = f"{pq[0]}/{pq[1]} x {other.rate_hz:.4g} Hz"
                 break
+        c.of = c.of or _explained(bands, c.rate_hz, strong, found)
         found.append(c)
     return found
+
+
+@dataclass
+class Line:
+    """One harmonic that shows as a line: its order, band, bin, sub-bin offset and excess."""
+
+    k: int
+    band: int
+    j: int
+    d: float  # sub-bin offset of the parabola's peak, bins
+    excess_db: float  # over the band's whitened background
+
+
+def line_at(
+    band: _Band, k: int, rate_hz: float, by_excess: bool = True
+) -> tuple[int, float] | None:
+    """The bin within one of k x ``rate_hz`` that shows a line there, and its sub-bin offset.
+
+    Args:
+        band: the whitened band.
+        k: the harmonic order.
+        rate_hz: the rate, Hz.
+        by_excess: a bin ``LINE_EXCESS_DB`` over its background is a line too (False: only
+            z >= ``Z_BAND``, what the rate's fit uses: lines that stand out of their band).
+    """
+    c = int(round(k * rate_hz / band.df))
+    if c < 2 or c + 2 >= band.z.size:
+        return None
+    j = c - 1 + int(np.argmax(band.z[c - 1 : c + 2]))
+    if not (band.z[j] >= Z_BAND or (by_excess and _DB * band.r[j] >= LINE_EXCESS_DB)):
+        return None
+    y0, y1, y2 = band.logp[j - 1 : j + 2]
+    den = y0 - 2 * y1 + y2
+    d = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+    return j, float(np.clip(d, -0.5, 0.5))
+
+
+def _resolves(band: _Band, rate_hz: float, bins: float = MIN_BIN_SPACING) -> bool:
+    return rate_hz >= bins * band.df and band.hi - band.lo >= MIN_BAND_BINS * band.df
+
+
+def lines_at(bands: list[_Band], rate_hz: float) -> list[Line]:
+    """Every harmonic of ``rate_hz`` that shows as a line, in every band that resolves it.
+
+    Args:
+        bands: the whitened bands.
+        rate_hz: the rate, Hz.
+    """
+    out = []
+    for b, band in enumerate(bands):
+        if not _resolves(band, rate_hz):
+            continue
+        for k in range(int(np.ceil(band.lo / rate_hz)), int(np.floor(band.hi / rate_hz)) + 1):
+            hit = line_at(band, k, rate_hz)
+            if hit is not None:
+                out.append(Line(k, b, hit[0], hit[1], float(_DB * band.r[hit[0]])))
+    return out
+
+
+def strong_lines(lines: list[Line]) -> list[Line]:
+    """The lines within ``LINE_SPAN_DB`` of the strongest one's excess.
+
+    Args:
+        lines: the lines of one rate.
+    """
+    if not lines:
+        return []
+    top = max(ln.excess_db for ln in lines)
+    return [ln for ln in lines if ln.excess_db >= top - LINE_SPAN_DB]
+
+
+def _explained(bands: list[_Band], rate_hz: float, strong: list[Line], found: list[Comb]):
+    """Step 4b's reasons a comb of lines is not independent (or None): a slower copy, an
+    alias of a stronger comb, a ripple."""
+    g = 0
+    for ln in strong:
+        g = gcd(g, ln.k)
+    if g > 1:
+        return f"1/{g} x {g * rate_hz:.4g} Hz (its strong lines are multiples of order {g})"
+    for other in (f for f in found if f.of is None):
+        counted = [ln for ln in strong if _resolves(bands[ln.band], other.rate_hz, ALIAS_BINS)]
+        shared = [ln for ln in counted if _on_comb(bands[ln.band], ln.j, other.rate_hz)]
+        if len(counted) >= MIN_LINES and len(shared) >= ALIAS_SHARE * len(counted):
+            return f"aliases {other.rate_hz:.4g} Hz (its lines are that comb's)"
+    if ripple_balance(bands, rate_hz) >= RIPPLE_BALANCE:
+        return RIPPLE + " (dips as deep as its peaks: an axle-to-axle delay)"
+    return None
+
+
+def _on_comb(band: _Band, j: int, rate_hz: float) -> bool:
+    """Whether bin j lies within one bin of a harmonic of ``rate_hz``."""
+    m = max(1, int(round(j * band.df / rate_hz)))
+    return abs(j - m * rate_hz / band.df) <= 1.0
+
+
+def ripple_balance(bands: list[_Band], rate_hz: float) -> float:
+    """How far the linear whitened power dips under its mean against how far it peaks over
+    it, over the harmonic phase of ``rate_hz`` (1: a cosine ripple; lines on a background:
+    about their share of the period; 0 where no band resolves the phase).
+
+    Args:
+        bands: the whitened bands.
+        rate_hz: the rate, Hz.
+    """
+    n = RIPPLE_PHASES
+    acc, cnt = np.zeros(n), np.zeros(n)
+    for band in bands:
+        if not _resolves(band, rate_hz, RIPPLE_BINS):
+            continue
+        i0, i1 = int(np.ceil(band.lo / band.df)), min(int(band.hi / band.df), band.r.size - 1)
+        ph = ((np.arange(i0, i1 + 1) * band.df / rate_hz + 0.5 / n) % 1 * n).astype(int) % n
+        acc += np.bincount(ph, np.exp(np.minimum(band.r[i0 : i1 + 1], 50.0)), n)
+        cnt += np.bincount(ph, None, n)
+    if not (cnt > 0).all():
+        return 0.0
+    prof = acc / cnt
+    mean = prof.mean()
+    return float((mean - prof.min()) / (prof.max() - mean)) if prof.max() > mean else 0.0
 
 
 def ratio_of(f: float, lo: float, hi: float) -> tuple[int, int] | None:
@@ -297,16 +500,12 @@ def ratio_of(f: float, lo: float, hi: float) -> tuple[int, int] | None:
     return None
 
 
-def pick_wheel(combs: list[Comb], allowed: tuple[float, float] | None) -> Comb | None:
-    """Step 4's rule: the slowest independent comb, or the strongest inside ``allowed``.
+def pick_wheel(combs: list[Comb]) -> Comb | None:
+    """Step 4's rule: the slowest independent comb (a stated speed does not choose it).
 
     Args:
         combs: the combs found.
-        allowed: rates a stated speed allows, Hz, or None.
     """
-    if allowed is not None:
-        inside = [c for c in combs if allowed[0] <= c.rate_hz <= allowed[1]]
-        return max(inside, key=lambda c: c.score) if inside else None
     independent = [c for c in combs if c.of is None]
     return min(independent, key=lambda c: c.rate_hz) if independent else None
 
@@ -351,17 +550,11 @@ def refine(bands: list[_Band], s: Search, coarse_hz: float) -> Rate:
         if not (Zb[b, i] >= Z_BAND):
             continue
         for k in range(int(np.ceil(band.lo / fine)), int(np.floor(band.hi / fine)) + 1):
-            c = int(round(k * fine / band.df))
-            if c < 2 or c + 2 >= band.z.size:
+            hit = line_at(band, k, fine, by_excess=False)
+            if hit is None:
                 continue
-            j = c - 1 + int(np.argmax(band.z[c - 1 : c + 2]))
-            if band.z[j] < Z_BAND:
-                continue
-            y0, y1, y2 = band.logp[j - 1 : j + 2]
-            den = y0 - 2 * y1 + y2
-            d = 0.5 * (y0 - y2) / den if den < 0 else 0.0
             ks.append(k)
-            fk.append((j + float(np.clip(d, -0.5, 0.5))) * band.df)
+            fk.append((hit[0] + hit[1]) * band.df)
             w.append(1.0 / band.df**2)
     ks_a, fk_a, w_a = np.array(ks, float), np.array(fk), np.array(w)
     for _ in range(2):  # one refit without the harmonics more than 3 robust sigmas off
