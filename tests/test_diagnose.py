@@ -137,8 +137,8 @@ def test_cli_on_a_simulated_wav(sessions, tmp_path):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="on the vertical axis alone the front/rear wheelbase ripple (v / 2.85 m, slower "
-    "than the wheel) is the slowest independent comb: the rule picks it",
+    reason="on the vertical axis alone the front/rear wheelbase ripple (v / 2.85 m) is "
+    "recognised and divided out, but the wheel's comb there stays under the detection score",
 )
 def test_vertical_axis_alone_finds_the_wheel(sessions):
     _, x, fs, truth = sessions[1]
@@ -157,9 +157,9 @@ BAD = {
     "zero-length WAV": (lambda p: _wav(p, np.zeros((0, 1)), 8000), [], "no samples"),
     "silent channel": (lambda p: _wav(p, np.zeros(5 * 8000), 8000), [], "silent"),
     "sample rate too low": (
-        lambda p: _wav(p, np.random.default_rng(0).uniform(-0.5, 0.5, 2000), 200),
+        lambda p: _wav(p, np.random.default_rng(0).uniform(-0.5, 0.5, 2000), 10),
         [],
-        "sample rate 200 Hz",
+        "sample rate 10 Hz",
     ),
     "tyre code": (
         lambda p: _wav(p, np.random.default_rng(0).uniform(-0.5, 0.5, 40_000), 8000),

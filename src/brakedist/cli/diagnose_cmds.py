@@ -24,6 +24,11 @@ def diagnose_cmd(
     ),
     speed_kmh: float | None = typer.Option(None, "--speed-kmh", help="Stated speed, km/h."),
     speed_mph: float | None = typer.Option(None, "--speed-mph", help="Stated speed, mph."),
+    gps_speed_kmh: float | None = typer.Option(
+        None,
+        "--gps-speed-kmh",
+        help="A true (GPS) speed, km/h: held to 2 % rather than a speedometer's R39 range.",
+    ),
     tyre: str | None = typer.Option(None, "--tyre", help="ISO metric tyre size, e.g. 175/70R13."),
     json_out: bool = typer.Option(False, "--json", help="Print the report as JSON."),
     out: Path | None = typer.Option(None, "--out", help="Folder for the figures (PNG)."),
@@ -34,16 +39,24 @@ def diagnose_cmd(
     from brakedist.diagnose.render import check_out, text_report, write_figures
     from brakedist.io import json_text
 
-    if speed_kmh is not None and speed_mph is not None:
-        raise InputError("give --speed-kmh or --speed-mph, not both")
+    given = [v for v in (speed_kmh, speed_mph, gps_speed_kmh) if v is not None]
+    if len(given) > 1:
+        raise InputError("give one of --speed-kmh, --speed-mph and --gps-speed-kmh")
     speed = speed_kmh / 3.6 if speed_kmh is not None else None
     speed = speed_mph * MPH if speed_mph is not None else speed
-    if speed is not None and not speed > 0:
-        raise InputError("a stated speed must be above 0")
+    speed = gps_speed_kmh / 3.6 if gps_speed_kmh is not None else speed
+    if speed is not None and not (0 < speed < 1e3):
+        raise InputError("a stated speed must be above 0 and below 3600 km/h")
     t = parse_tyre(tyre) if tyre is not None else None
     if out is not None:
         check_out(out)  # before the analysis: a folder with our figures' names is refused
-    d = diagnose(recording, channel=channel, speed_mps=speed, tyre=t)
+    d = diagnose(
+        recording,
+        channel=channel,
+        speed_mps=speed,
+        tyre=t,
+        speed_is_true=gps_speed_kmh is not None,
+    )
     written = write_figures(d, out) if out is not None else []
     if json_out:
         rep = d.to_dict()

@@ -22,7 +22,7 @@ from brakedist.diagnose.tyre import (
     ROLLING_ALLOWANCE,
     Tyre,
     speed_range_mps,
-    true_speed_range_mps,
+    stated_true_range_mps,
 )
 from brakedist.errors import InputError
 from brakedist.models.ordertrack.config import OrderTrackConfig
@@ -119,36 +119,41 @@ class Diagnosis:
 
 
 def search_range(
-    fs: float, tyre: Tyre | None, speed_mps: float | None
+    fs: float, tyre: Tyre | None, speed_mps: float | None, speed_is_true: bool = False
 ) -> tuple[tuple[float, float], tuple[float, float] | None]:
-    """The plausible wheel rates and, with a stated speed, the ones it allows, Hz.
+    """The wheel rates searched and, with a stated speed, the ones it allows, Hz.
+
+    The plausible rates stop where the sample rate leaves fewer than ``MIN_HARMONICS``
+    harmonics under 0.45 fs (at 200 Hz: about 80 km/h on a passenger tyre); a stated speed
+    is compared with what is found, it does not narrow the search.
 
     Args:
         fs: sample rate, Hz.
         tyre: the tyre, if known.
-        speed_mps: the stated (speedometer) speed, m/s, if any.
+        speed_mps: the stated speed, m/s, if any.
+        speed_is_true: the stated speed is a true (GPS) one, not a speedometer's.
 
     Raises:
-        InputError: the sample rate leaves fewer than ``MIN_HARMONICS`` harmonics of the
-            fastest rate to be searched.
+        InputError: the sample rate leaves no plausible rate (or none the stated speed
+            allows) with ``MIN_HARMONICS`` harmonics to be searched.
     """
     circ = tyre.rolling_circumference_m() if tyre else PASSENGER_CIRCUMFERENCE_M
-    plaus = (PLAUSIBLE_SPEED_MPS[0] / circ[1], PLAUSIBLE_SPEED_MPS[1] / circ[0])
+    cap = BAND_TOP_FRACTION * fs / MIN_HARMONICS
+    plaus = (PLAUSIBLE_SPEED_MPS[0] / circ[1], min(PLAUSIBLE_SPEED_MPS[1] / circ[0], cap))
     allowed = None
     if speed_mps is not None:
-        v = true_speed_range_mps(speed_mps)
+        v = stated_true_range_mps(speed_mps, speed_is_true)
         allowed = (max(v[0], 0.5) / circ[1], v[1] / circ[0])
-    top = allowed[1] if allowed else plaus[1]
-    usable = BAND_TOP_FRACTION * fs
-    if usable < MIN_HARMONICS * top:
-        need = MIN_HARMONICS * top / BAND_TOP_FRACTION
-        hint = "" if allowed else "; a stated speed (--speed-kmh) narrows the search"
+    low = allowed[0] if allowed else plaus[0]
+    if cap <= low:
+        need = MIN_HARMONICS * low / BAND_TOP_FRACTION
+        what = "the stated speed's slowest" if allowed else "the slowest plausible"
         raise InputError(
             f"sample rate {fs:g} Hz is below what the comb search needs: {MIN_HARMONICS} "
-            f"harmonics of a {top:.3g} Hz wheel rate under 0.45 fs, i.e. at least "
-            f"{need:.0f} Hz{hint}"
+            f"harmonics of {what} wheel rate ({low:.3g} Hz) under 0.45 fs, i.e. at least "
+            f"{need:.0f} Hz"
         )
-    return plaus, allowed
+    return plaus, allowed if allowed is None else (allowed[0], min(allowed[1], cap))
 
 
 def diagnose(
@@ -158,15 +163,18 @@ def diagnose(
     speed_mps: float | None = None,
     tyre: Tyre | None = None,
     df_floor_hz: float | None = None,
+    speed_is_true: bool = False,
 ) -> Diagnosis:
     """Diagnose a recording file (WAV streamed; session CSV, MDF4, TDMS read whole).
 
     Args:
         path: the recording.
         channel: one channel (name, axis or 0-based index); None: all, power summed.
-        speed_mps: the stated speed, m/s (read as a speedometer's, UN ECE R39).
+        speed_mps: the stated speed, m/s (read as a speedometer's, UN ECE R39, unless
+            ``speed_is_true``); compared with the rate found, it never chooses it.
         tyre: the tyre size.
         df_floor_hz: the finest frequency resolution, Hz (None: what the length affords).
+        speed_is_true: ``speed_mps`` is a true speed (GPS), not a speedometer's.
     """
     src = open_source(path)
     return diagnose_source(
@@ -175,6 +183,7 @@ def diagnose(
         speed_mps=speed_mps,
         tyre=tyre,
         df_floor_hz=df_floor_hz,
+        speed_is_true=speed_is_true,
     )
 
 
@@ -186,6 +195,7 @@ def diagnose_source(
     tyre: Tyre | None = None,
     df_floor_hz: float | None = None,
     at_hz: float | None = None,
+    speed_is_true: bool = False,
 ) -> Diagnosis:
     """Diagnose an opened recording's channels ``cols``. See :func:`diagnose`.
 
@@ -195,7 +205,7 @@ def diagnose_source(
     Raises:
         InputError: too short, a sample rate too low for the search, a silent channel.
     """
-    plaus, allowed = search_range(src.fs, tyre, speed_mps)
+    plaus, allowed = search_range(src.fs, tyre, speed_mps, speed_is_true)
     sp = spectrum.welch_spectra(src.blocks(cols), src.fs, src.n_frames, src.full_scale, df_floor_hz)
     names = [src.channels[c] for c in cols]
     lev = sp.level
@@ -216,11 +226,11 @@ def diagnose_source(
     band_rows = _band_rows(bands, Zb[:, 0], best, k, rk)
     order_rows = _order_rows(Zo[:, 0], k)
     tread = _tread(order_rows, k, zk, best, wheel is not None)
-    tyre_d, speed_d = _speeds(tyre, speed_mps, wheel)
+    tyre_d, speed_d = _speeds(tyre, (speed_mps, speed_is_true), wheel)
     tracker = _tracker(src.fs, wheel, tyre, speed_mps, band_rows)
     level = _level(lev, names, src.full_scale)
     tracker["clipped"] = any(c["clipped"] for c in level["channels"])
-    tracker["ready"] = _ready(tracker, wheel)
+    tracker["ready"] = _ready(tracker, wheel) and speed_d.get("consistent") is not False
     fz, fdb = _composite(sp, bands)
     return Diagnosis(
         src.name,
@@ -341,32 +351,41 @@ def _tread(order_rows, k, zk, rate, present) -> dict:
     }
 
 
-def _speeds(tyre, speed_mps, wheel) -> tuple[dict | None, dict]:
-    speed: dict = {}
-    tyre_d = None
-    if tyre is not None:
-        rc = tyre.rolling_circumference_m()
-        tyre_d = {
-            "code": tyre.code,
-            "unloaded_diameter_m": round(tyre.diameter_m, 4),
-            "unloaded_circumference_m": round(tyre.circumference_m, 4),
-            "rolling_circumference_m": [round(rc[0], 4), round(rc[1], 4)],
-            "rolling_allowance": f"{100 * (1 - ROLLING_ALLOWANCE[1]):g}-"
-            f"{100 * (1 - ROLLING_ALLOWANCE[0]):g} % under the unloaded circumference",
-        }
-    speed["tyre"] = "unknown" if tyre is None else tyre.code
+def _tyre_dict(tyre: Tyre) -> dict:
+    rc = tyre.rolling_circumference_m()
+    return {
+        "code": tyre.code,
+        "unloaded_diameter_m": round(tyre.diameter_m, 4),
+        "unloaded_circumference_m": round(tyre.circumference_m, 4),
+        "rolling_circumference_m": [round(rc[0], 4), round(rc[1], 4)],
+        "rolling_allowance": f"{100 * (1 - ROLLING_ALLOWANCE[1]):g}-"
+        f"{100 * (1 - ROLLING_ALLOWANCE[0]):g} % under the unloaded circumference",
+    }
+
+
+def _speeds(tyre, stated: tuple[float | None, bool], wheel) -> tuple[dict | None, dict]:
+    """The tyre's report and the speed's: implied by the rate found, stated, and whether the
+    two agree (the stated speed's true range against the one the rate and tyre imply, or
+    without a tyre the rates it allows on any passenger tyre; None: no comb to compare)."""
+    speed_mps, is_true = stated
+    speed: dict = {"tyre": "unknown" if tyre is None else tyre.code}
+    circ = tyre.rolling_circumference_m() if tyre else PASSENGER_CIRCUMFERENCE_M
     if wheel is not None and tyre is not None:
-        v = speed_range_mps(wheel.hz, tyre.rolling_circumference_m())
+        v = speed_range_mps(wheel.hz, circ)
         speed["implied_mps"] = [round(v[0], 3), round(v[1], 3)]
         speed["implied_kmh"] = [round(v[0] * 3.6, 2), round(v[1] * 3.6, 2)]
     if speed_mps is not None:
-        t = true_speed_range_mps(speed_mps)
+        t = stated_true_range_mps(speed_mps, is_true)
         speed["stated_kmh"] = round(speed_mps * 3.6, 2)
-        speed["true_kmh_allowed_by_r39"] = [round(t[0] * 3.6, 2), round(t[1] * 3.6, 2)]
-        if "implied_mps" in speed:
-            lo, hi = speed["implied_mps"]
-            speed["consistent"] = bool(lo <= t[1] and hi >= t[0])
-    return tyre_d, speed
+        speed["stated_by"] = "GPS (a true speed)" if is_true else "speedometer (UN ECE R39)"
+        speed["true_kmh_allowed"] = [round(t[0] * 3.6, 2), round(t[1] * 3.6, 2)]
+        if not is_true:
+            speed["true_kmh_allowed_by_r39"] = speed["true_kmh_allowed"]
+        speed["consistent"] = None
+        if wheel is not None:
+            v = speed_range_mps(wheel.hz, circ)
+            speed["consistent"] = bool(v[0] <= t[1] and v[1] >= t[0])
+    return (None if tyre is None else _tyre_dict(tyre)), speed
 
 
 def _tracker(fs, wheel, tyre, speed_mps, band_rows) -> dict:

@@ -52,8 +52,13 @@ def text_report(d: Diagnosis) -> list[str]:
         )
     else:
         w = d.wheel
+        # Without a tyre or a speed nothing says the comb turns with a wheel (a tracked
+        # vehicle's sprockets, a fan, a gear mesh make speed-locked combs too).
+        what = "wheel rate" if d.tyre is not None or "stated_kmh" in d.speed else (
+            "speed-locked comb (the wheel's rate only if the vehicle rolls on tyres)"
+        )  # fmt: skip
         lines.append(
-            f"wheel rate: {w.hz:.4f} +- {w.se_hz:.4f} Hz (score {d.wheel_score:.1f}; {w.method})"
+            f"{what}: {w.hz:.4f} +- {w.se_hz:.4f} Hz (score {d.wheel_score:.1f}; {w.method})"
         )
     shows = [
         f"{b['lo_hz']:g}-{b['hi_hz']:g} Hz ({b['score']:.1f})"
@@ -78,11 +83,12 @@ def text_report(d: Diagnosis) -> list[str]:
         )
     elif d.wheel is not None:
         lines.append("tyre unknown: no speed implied (give --tyre)")
-    if "consistent" in sp:
+    if "stated_kmh" in sp:
+        verdict = {None: "nothing to compare (no comb found)", True: "consistent"}
         lines.append(
-            f"stated {sp['stated_kmh']} km/h (true {sp['true_kmh_allowed_by_r39'][0]}-"
-            f"{sp['true_kmh_allowed_by_r39'][1]} km/h under UN ECE R39): "
-            + ("consistent" if sp["consistent"] else "NOT consistent")
+            f"stated {sp['stated_kmh']} km/h by {sp['stated_by']} (true "
+            f"{sp['true_kmh_allowed'][0]}-{sp['true_kmh_allowed'][1]} km/h): "
+            + verdict.get(sp["consistent"], "NOT consistent with the comb found")
         )
     tr = d.tracker
     if tr["band_hz"] is not None:

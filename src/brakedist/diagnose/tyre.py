@@ -115,3 +115,23 @@ def true_speed_range_mps(shown_mps: float) -> tuple[float, float]:
         shown_mps: the speed shown (or stated), m/s.
     """
     return (max(0.0, (shown_mps - R39_OFFSET_MPS) / R39_SCALE), shown_mps)
+
+
+#: A GPS receiver's speed over ground is a true speed, held to this share or this many
+#: m/s, whichever is more (L: consumer receivers at a steady speed, Doppler-derived).
+GPS_SHARE = 0.02
+GPS_FLOOR_MPS = 0.3
+
+
+def stated_true_range_mps(speed_mps: float, is_true: bool = False) -> tuple[float, float]:
+    """The true speeds a stated speed allows, m/s: a speedometer's under UN ECE R39, or a
+    true (GPS) speed's within ``GPS_SHARE`` or ``GPS_FLOOR_MPS``.
+
+    Args:
+        speed_mps: the stated speed, m/s.
+        is_true: the speed is a true one (GPS), not a speedometer's.
+    """
+    if not is_true:
+        return true_speed_range_mps(speed_mps)
+    tol = max(GPS_SHARE * speed_mps, GPS_FLOOR_MPS)
+    return (max(0.0, speed_mps - tol), speed_mps + tol)
