@@ -248,3 +248,96 @@ def test_the_estimator_saves_to_a_folder_with_one_error(tmp_path):
     est.checkpoint_ = {}
     with pytest.raises(InputError, match="is a folder"):
         est.save(tmp_path)
+
+
+# ---- diagnose never confirms what is not there ---------------------------------------------
+
+
+def _clicks(fs: int, seconds: float, rate: float) -> np.ndarray:
+    x = np.zeros(int(fs * seconds))
+    x[(np.arange(0, seconds, 1 / rate) * fs).astype(int)] = 0.9
+    return x
+
+
+def _hum(fs: int, seconds: float) -> np.ndarray:
+    t = np.arange(int(fs * seconds)) / fs
+    x = sum(a * np.sin(2 * np.pi * f * t + f) for f, a in ((50, 0.3), (100, 0.1), (150, 0.05)))
+    return x + 1e-4 * np.random.default_rng(2).standard_normal(t.size)
+
+
+NO_COMB = {
+    "pure 1 kHz tone at 44.1 kHz": (lambda: _sine(44100, 3), 44100),
+    "pure 1 kHz tone, float64": (lambda: _sine(8000, 4), 8000),
+    "50 Hz hum and harmonics": (lambda: _hum(8000, 4), 8000),
+    "white noise": (lambda: np.random.default_rng(5).standard_normal(32_000) * 0.1, 8000),
+}
+
+
+@pytest.mark.parametrize("case", list(NO_COMB))
+def test_no_comb_in_a_line_its_aliases_or_noise(case):
+    make, fs = NO_COMB[case]
+    x = make()
+    x = x if "float64" in case else x.astype(np.float32)
+    d = diagnose_source(from_array(x, float(fs)), [0])
+    assert d.wheel is None, (case, d.wheel, d.combs[:3])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="a float32 1 kHz tone at 8 kHz: its rounding error repeats every 8 samples, and "
+    "the spiky floor that leaves gives chance lines (z >= 3) that pass the 3-line rule",
+)
+def test_no_comb_in_a_float32_tone_at_8_khz():
+    d = diagnose_source(from_array(_sine(8000, 4).astype(np.float32), 8000.0), [0])
+    assert d.wheel is None, (d.wheel, d.combs[:3])
+
+
+def test_a_click_train_reads_its_own_rate_not_a_sub_multiple():
+    d = diagnose_source(from_array(_clicks(8000, 4, 8.0), 8000.0), [0])
+    assert d.wheel is not None and abs(d.wheel.hz / 8.0 - 1) < 1e-3, (d.wheel, d.combs[:4])
+
+
+SPEEDS = [  # (option, value, consistent) for an 8 Hz comb on a 205/55R16 (about 56 km/h)
+    ("--speed-kmh", "60", True),
+    ("--speed-kmh", "100", False),
+    ("--speed-kmh", "500", False),
+    ("--gps-speed-kmh", "56", True),
+    ("--gps-speed-kmh", "60", False),
+]
+
+
+@pytest.mark.parametrize(("opt", "value", "ok"), SPEEDS)
+def test_a_stated_speed_can_disagree(opt, value, ok, tmp_path):
+    import json
+
+    wav = _wav(tmp_path / "c.wav", _clicks(8000, 4, 8.0), 8000, "FLOAT")
+    r = runner.invoke(app, ["diagnose", str(wav), "--tyre", "205/55R16", opt, value, "--json"])
+    assert r.exit_code == 0, r.output[-2000:]
+    rep = json.loads(r.stdout)
+    assert rep["speed"]["consistent"] is ok, rep["speed"]
+    assert rep["tracker"]["ready"] is False or ok
+
+
+def test_a_pure_tone_confirms_no_stated_speed(tmp_path):
+    import json
+
+    wav = _wav(tmp_path / "s.wav", _sine(44100, 3), 44100, "FLOAT")
+    for speed in ("60", "500"):
+        r = runner.invoke(
+            app, ["diagnose", str(wav), "--tyre", "205/55R16", "--speed-kmh", speed, "--json"]
+        )
+        rep = json.loads(r.stdout)
+        assert rep["comb_present"] is False and rep["speed"]["consistent"] is None, rep
+
+
+def test_200_hz_with_a_tyre_alone_is_searched(tmp_path):
+    x = np.random.default_rng(0).uniform(-0.5, 0.5, 4000)
+    wav = _wav(tmp_path / "l.wav", x, 200, "FLOAT")
+    r = runner.invoke(app, ["diagnose", str(wav), "--tyre", "205/55R16"])
+    assert r.exit_code == 0, r.output[-2000:]
+
+
+def test_two_speeds_are_one_line(tmp_path):
+    wav = _wav(tmp_path / "s.wav", _sine(8000, 2), 8000, "FLOAT")
+    r = runner.invoke(app, ["diagnose", str(wav), "--speed-kmh", "50", "--gps-speed-kmh", "50"])
+    _one_line(r, "give one of")

@@ -90,7 +90,7 @@ MIN_LINES = 3
 LINE_SPAN_DB = 30.0
 #: A harmonic whose bin stands this far over its whitened background is a line even where
 #: the band's spread (a noise-free signal's leakage spans 100 dB) keeps its z under Z_BAND.
-LINE_EXCESS_DB = 10.0
+LINE_EXCESS_DB = 20.0
 #: A comb aliases a stronger one where at least this share of its strong lines are the
 #: stronger one's, counted in bands that hold the stronger one's lines this many bins apart.
 ALIAS_SHARE = 0.6
@@ -390,6 +390,8 @@ def line_at(
     j = c - 1 + int(np.argmax(band.z[c - 1 : c + 2]))
     if not (band.z[j] >= Z_BAND or (by_excess and _DB * band.r[j] >= LINE_EXCESS_DB)):
         return None
+    if by_excess and not (band.logp[j] >= band.logp[j - 1] and band.logp[j] >= band.logp[j + 1]):
+        return None  # a tone's skirt, not a line of its own: a line is a local maximum
     y0, y1, y2 = band.logp[j - 1 : j + 2]
     den = y0 - 2 * y1 + y2
     d = 0.5 * (y0 - y2) / den if den < 0 else 0.0
