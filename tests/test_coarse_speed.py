@@ -28,7 +28,7 @@ def test_knn_is_the_weighted_mean_of_the_nearest_rows():
 def test_the_coarse_speed_never_leaves_the_trained_speeds(fitted):  # noqa: F811
     """Windows far outside the training data (scaled 100x, so every band level moves):
     the ridge extrapolates, the neighbours stay within the trained speeds."""
-    tracker, (X, *_t), _test = fitted
+    tracker, X = fitted.tracker, fitted.train.X
     lv = tracker.state["coarse_logv"]
     det = tracker.predict_details(X[:20] * 100.0)
     lc = np.log(det["coarse_speed_mps"])
@@ -43,7 +43,7 @@ def test_agreeing_templates_keep_a_weak_peak(fitted):  # noqa: F811
     """With the coarse speed 3.5 sigma off and the second search's bar out of reach, a
     window's peak is weak; the asphalt and concrete templates (one tyre) put it at the
     same speed, so the agreement keeps it where, without it, the window falls back."""
-    tracker, _, (X, *_rest) = fitted
+    tracker, X = fitted.tracker, fitted.test.X
     right = tracker.predict_details(X)["speed_mps"]
     off = copy.deepcopy(tracker)
     _bias_coarse(off, 3.5 * off.state["speed_sigma"][0])

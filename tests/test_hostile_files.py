@@ -37,9 +37,7 @@ from brakedist.data import formats
 from brakedist.data.contract import SessionEntry
 from brakedist.data.writer import write_dataset, write_session_csv
 from brakedist.errors import InputError
-from brakedist.models.contract import WindowMeta
 from brakedist.models.ordertrack import OrderTracker
-from brakedist.units import MPH
 from test_hostile import CLI, MAX_LINE, RSS_VALIDATE_MB, assert_refused, run_cli, snapshot
 
 AXES = ("ax_g", "ay_g", "az_g")
@@ -338,8 +336,9 @@ def tracker_file(tmp_path_factory) -> tuple[Path, Path, OrderTracker]:
 
     rng = np.random.default_rng(0)
     amps = _car(rng)
-    X, y, g, s, vnom, _ = _sessions(rng, amps, 6, windows=2)
-    tracker = OrderTracker(FS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH))
+    train = _sessions(rng, amps, 6, windows=2)
+    X = train.X
+    tracker = OrderTracker(FS).fit(X, train.y, train.meta())
     root = tmp_path_factory.mktemp("tracker")
     path = root / "model.npz"
     tracker.save(path)

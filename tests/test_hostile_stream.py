@@ -36,9 +36,7 @@ from brakedist.deploy.runtime import SIDECAR_FORMAT, OnnxPredictor, load_predict
 from brakedist.deploy.stream import RATE_ROWS, Streamer, estimate_rate, parse_rows, run_stream
 from brakedist.errors import BrakedistWarning, InputError, plain
 from brakedist.io import MAX_LINE_BYTES, OVERLONG, follow_lines, read_lines
-from brakedist.models.contract import WindowMeta
 from brakedist.stats.conformal import Calibration, fit_calibration
-from brakedist.units import MPH
 from test_hostile import CLI, MAX_LINE, Outcome, assert_refused, snapshot
 
 FS = 25_000.0
@@ -517,8 +515,9 @@ def fused_file(tmp_path_factory) -> Path:
     from test_ordertrack import OrderTracker, _car, _sessions
 
     rng = np.random.default_rng(0)
-    X, y, g, s, vnom, _ = _sessions(rng, _car(rng), 3, windows=2)
-    tracker = OrderTracker(TFS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH))
+    train = _sessions(rng, _car(rng), 3, windows=2)
+    X = train.X
+    tracker = OrderTracker(TFS).fit(X, train.y, train.meta())
     tracker.speed_fusion = SpeedFusion(
         {"asphalt": 0.5, "concrete": 0.5}, {"asphalt": (1.0, 0.1), "concrete": (1.0, 0.1)}
     )

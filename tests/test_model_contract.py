@@ -271,12 +271,12 @@ API_CHECKS = (
     "check_do_not_raise_errors_in_init_or_set_params",
     "check_mixin_order",
 )
-#: Checks that cannot apply to windows of three axes, and why.
-CANNOT_APPLY = {
-    "check_dict_unchanged": "fits 2D tabular X (n, 3) or (n, 2)",
-    "check_dont_overwrite_parameters": "fits 2D tabular X",
-    "check_fit_check_is_fitted": "fits 2D tabular X",
-}
+#: Checks that fit 2D tabular X ((n, 3) or (n, 2)), which windows of three axes cannot be.
+CANNOT_APPLY = (
+    "check_dict_unchanged",
+    "check_dont_overwrite_parameters",
+    "check_fit_check_is_fitted",
+)
 
 
 def _estimators():
@@ -306,13 +306,16 @@ def test_sklearn_api_checks_by_name(name, which):
 
 
 def test_the_checks_that_cannot_apply_still_fail_for_that_reason():
-    """Each listed check fails on the 2D data it builds, not on something else."""
+    """Each listed check fails on the 2D data it builds, not on something else; and the
+    estimator's input tags say 3D only, which is why scikit-learn's own run skips them."""
     from sklearn.utils import estimator_checks as ec
 
-    for name, why in CANNOT_APPLY.items():
+    for est in _estimators():
+        tags = est.__sklearn_tags__().input_tags
+        assert tags.three_d_array and not tags.two_d_array, tags
+    for name in CANNOT_APPLY:
         with pytest.raises(InputError, match=r"X must have shape \(n_cases, 3, n_timepoints\)"):
             getattr(ec, name)("BrakeDistanceRegressor", _estimators()[0])
-        assert "2D" in why
 
 
 def test_ordertrack_speed_runs_with_a_speed_channel(tracker_run, tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -46,7 +47,32 @@ def _distance_ft(v, surface):
     return (v * 0.2 + v * v / (2 * mu * 9.80665)) / 0.3048
 
 
-def _sessions(rng, amps, n_per, windows=4, quiet_asphalt=False):
+class Sessions(NamedTuple):
+    """Synthetic windows, one row each, with their labels and metadata."""
+
+    X: np.ndarray  # (n, 3, L) float32, g
+    y: np.ndarray  # (n,) braking distance, ft
+    groups: np.ndarray  # (n,) session id
+    surface: np.ndarray  # (n,) "asphalt" or "concrete"
+    nominal_mps: np.ndarray  # (n,) the session's nominal speed, m/s (a weak label)
+    true_mps: np.ndarray  # (n,) its exact speed, m/s (scoring only)
+
+    def meta(self) -> WindowMeta:
+        """What a tracker fits on: groups, surface and the nominal speed."""
+        return WindowMeta(
+            groups=self.groups, surface=self.surface, speed_mph=self.nominal_mps / MPH
+        )
+
+
+class Fitted(NamedTuple):
+    """The module's tracker, fitted on ``train``; ``test`` is another set of the same car."""
+
+    tracker: OrderTracker
+    train: Sessions
+    test: Sessions
+
+
+def _sessions(rng, amps, n_per, windows=4, quiet_asphalt=False) -> Sessions:
     X, y, g, s, vnom, vtrue = [], [], [], [], [], []
     sid = 0
     for surface in ("asphalt", "concrete"):
@@ -61,7 +87,7 @@ def _sessions(rng, amps, n_per, windows=4, quiet_asphalt=False):
                 vnom.append(nominal * MPH)
                 vtrue.append(v)
             sid += 1
-    return (
+    return Sessions(
         np.asarray(X, np.float32),
         np.asarray(y),
         np.asarray(g),
@@ -72,40 +98,35 @@ def _sessions(rng, amps, n_per, windows=4, quiet_asphalt=False):
 
 
 @pytest.fixture(scope="module")
-def fitted():
+def fitted() -> Fitted:
     rng = np.random.default_rng(0)
     amps = _car(rng)
     train = _sessions(rng, amps, 18)
     test = _sessions(rng, amps, 9, windows=2)
-    X, y, g, s, vnom, _ = train
-    return (
-        OrderTracker(FS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH)),
-        train,
-        test,
-    )
+    return Fitted(OrderTracker(FS).fit(train.X, train.y, train.meta()), train, test)
 
 
 def test_reads_the_exact_speed_from_a_speed_scaled_comb(fitted):
     """Speeds of unseen windows come back far better than the +-2 mph nominal class."""
-    tracker, _, (X, y, _, s, vnom, vtrue) = fitted
-    det = tracker.predict_details(X)
-    assert np.all(det["surface"] == s)
-    err = np.abs(det["speed_mps"] - vtrue) / MPH
-    nominal_rmse = np.sqrt(np.mean((vnom - vtrue) ** 2)) / MPH
+    tracker, test = fitted.tracker, fitted.test
+    det = tracker.predict_details(test.X)
+    assert np.all(det["surface"] == test.surface)
+    err = np.abs(det["speed_mps"] - test.true_mps) / MPH
+    nominal_rmse = np.sqrt(np.mean((test.nominal_mps - test.true_mps) ** 2)) / MPH
     # The scale is pinned by the nominal column (18 sessions a surface: a few tenths of a
     # mph of gauge error); the shape of the comb pins each window's speed within that.
     assert np.median(err) < 0.5, np.median(err)
     assert np.median(err) < nominal_rmse / 2.5, (np.median(err), nominal_rmse)
     # d = a v + b v^2 is the label's own form here, so the distance follows the speed.
-    assert np.mean(np.abs(det["distance_ft"] - y)) < 0.6
+    assert np.mean(np.abs(det["distance_ft"] - test.y)) < 0.6
 
 
 def test_relative_speeds_are_exact_whatever_the_gauge(fitted):
     """Shifts along log-frequency are exact: estimated / true speed is one factor per surface."""
-    tracker, _, (X, _, _, s, _, vtrue) = fitted
-    log_ratio = np.log(tracker.predict_details(X)["speed_mps"] / vtrue)
+    tracker, test = fitted.tracker, fitted.test
+    log_ratio = np.log(tracker.predict_details(test.X)["speed_mps"] / test.true_mps)
     for surface in ("asphalt", "concrete"):
-        r = log_ratio[s == surface]
+        r = log_ratio[test.surface == surface]
         dev = np.abs(r - np.median(r))
         # Most windows sit within 0.3 % (~0.06 mph at 20 mph) of one common factor; the
         # synthetic comb's equal line spacing lets a few lock one order off.
@@ -117,13 +138,13 @@ def test_scale_is_pinned_by_the_nominal_columns_flat_band(fitted):
     over +-2 mph, so the fitted error shape is flat, the stated standard error is well under
     the column mean's (``std / sqrt(n)``), and the read speeds really are on the true scale
     within it."""
-    tracker, (_, _, g, _, vnom, vtrue), (X, _, _, _, _, vt_test) = fitted
-    ids = np.unique(g, return_index=True)[1]
-    dev = np.log(vnom[ids] / vtrue[ids])
+    tracker, train, test = fitted
+    ids = np.unique(train.groups, return_index=True)[1]
+    dev = np.log(train.nominal_mps[ids] / train.true_mps[ids])
     mean_se = np.std(dev, ddof=1) / np.sqrt(ids.size)
     assert tracker.scale_fit["beta"] >= 8, tracker.scale_fit
     assert tracker.scale_se < 0.7 * mean_se, (tracker.scale_se, mean_se)
-    common = np.median(np.log(tracker.predict_details(X)["speed_mps"] / vt_test))
+    common = np.median(np.log(tracker.predict_details(test.X)["speed_mps"] / test.true_mps))
     assert abs(common) < 3 * tracker.scale_se, (common, tracker.scale_se)
 
 
@@ -182,10 +203,11 @@ def test_falls_back_to_the_coarse_speed_where_the_tones_are_gone():
     used and flagged; concrete keeps its order tracking."""
     rng = np.random.default_rng(2)
     amps = _car(rng)
-    X, y, g, s, vnom, _ = _sessions(rng, amps, 12, windows=3, quiet_asphalt=True)
-    tracker = OrderTracker(FS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH))
+    train = _sessions(rng, amps, 12, windows=3, quiet_asphalt=True)
+    tracker = OrderTracker(FS).fit(train.X, train.y, train.meta())
     assert tracker.state["use_coarse"].tolist() == [True, False]  # asphalt, concrete
-    Xt, yt, _, st, _, vt = _sessions(rng, amps, 6, windows=2, quiet_asphalt=True)
+    test = _sessions(rng, amps, 6, windows=2, quiet_asphalt=True)
+    Xt, yt, st = test.X, test.y, test.surface
     det = tracker.predict_details(Xt)
     assert det["fallback"][st == "asphalt"].all() and not det["fallback"][st == "concrete"].any()
     np.testing.assert_array_equal(
@@ -197,7 +219,7 @@ def test_falls_back_to_the_coarse_speed_where_the_tones_are_gone():
 
 
 def test_save_load_predicts_identically_and_never_unpickles(fitted, tmp_path):
-    tracker, _, (X, *_rest) = fitted
+    tracker, X = fitted.tracker, fitted.test.X
     path = tmp_path / "m.npz"
     tracker.save(path)
     again = OrderTracker.load(path)
@@ -304,7 +326,7 @@ def test_another_tyre_is_flagged_and_takes_the_coarse_speed(fitted):
     """A comb of other orders (a tyre with 8 % fewer pitches) matches the learned template
     worse than the training sessions did out of session: those windows are flagged ``ood``
     and use the coarse speed. The tracker's own car is flagged at about the quantile."""
-    tracker, _, (X, *_rest) = fitted
+    tracker, X = fitted.tracker, fitted.test.X
     own = tracker.predict_details(X)
     rng = np.random.default_rng(5)
     amps = _car(rng)
@@ -338,17 +360,17 @@ def test_out_of_session_speeds_are_honest_and_feed_the_speed_fusion(fitted):
     fit), and a speed channel with 3 % per-session noise takes a small weight beside it."""
     from brakedist.models.ordertrack.fusion import SpeedFusion
 
-    tracker, (X, y, g, s, vnom, vtrue), _ = fitted
+    tracker, train = fitted.tracker, fitted.train
     oos = tracker.out_of_session_speed_mps
-    assert oos.shape == (len(X),)
-    err = np.abs(oos - vtrue) / MPH
+    assert oos.shape == (len(train.X),)
+    err = np.abs(oos - train.true_mps) / MPH
     assert np.median(err) < 0.5, np.median(err)
     assert np.median(err) > 0, "out-of-session speeds equal to the truth would be a leak"
     rng = np.random.default_rng(9)
-    sess = np.unique(g)
+    sess = np.unique(train.groups)
     noise = dict(zip(sess.tolist(), np.exp(0.03 * rng.standard_normal(sess.size)), strict=True))
-    measured = vtrue * np.array([noise[i] for i in g.tolist()])
-    f = SpeedFusion().fit(oos, measured, y, g, s)
+    measured = train.true_mps * np.array([noise[i] for i in train.groups.tolist()])
+    f = SpeedFusion().fit(oos, measured, train.y, train.groups, train.surface)
     assert all(w >= 0.7 for w in f.weight.values()), f.weight
 
 
@@ -359,13 +381,17 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
     from brakedist.deploy.runtime import load_predictor
     from brakedist.models.ordertrack.fusion import SpeedFusion
 
-    tracker, (X, y, g, s, _, vtrue), (Xt, *_r) = fitted
+    tracker, train, Xt = fitted.tracker, fitted.train, fitted.test.X
     plain = tmp_path / "plain.npz"
     tracker.save(plain)
     with pytest.raises(InputError, match="without a speed channel"):
         load_predictor(plain).use_measured_speed(9.0)
     tracker.speed_fusion = SpeedFusion().fit(
-        tracker.out_of_session_speed_mps, vtrue * 1.01, y, g, s
+        tracker.out_of_session_speed_mps,
+        train.true_mps * 1.01,
+        train.y,
+        train.groups,
+        train.surface,
     )
     try:
         tracker.save(tmp_path / "fused.npz")
@@ -403,7 +429,7 @@ def test_a_coarse_speed_far_off_is_overruled_by_a_wider_search(fitted):
     import copy
     import dataclasses
 
-    tracker, _, (X, *_rest) = fitted
+    tracker, X = fitted.tracker, fitted.test.X
     right = tracker.predict_details(X)["speed_mps"]  # with an unbiased coarse speed
     off = copy.deepcopy(tracker)
     # Every coarse speed read 3.5 sigma too fast: the true shift sits outside +-3 sigma.
@@ -420,7 +446,7 @@ def test_a_coarse_speed_far_off_is_overruled_by_a_wider_search(fitted):
 def test_a_version_2_file_from_before_the_second_search_predicts_as_before(fitted, tmp_path):
     import json as _json
 
-    tracker, _, (X, *_rest) = fitted
+    tracker, X = fitted.tracker, fitted.test.X
     path = tmp_path / "old.npz"
     tracker.save(path)
     with np.load(path) as z:
@@ -448,7 +474,7 @@ def test_a_version_2_file_from_before_the_second_search_predicts_as_before(fitte
 def test_a_file_from_before_the_rolling_floor_streams_on_the_longitudinal_test(fitted, tmp_path):
     from brakedist.deploy.runtime import OrderTrackPredictor
 
-    tracker, _, (X, *_rest) = fitted
+    tracker, X = fitted.tracker, fitted.test.X
     assert tracker.state["rolling_floor_g"][0] > 0
     path = _crafted(tracker, tmp_path / "old.npz")
     with np.load(path) as z:
@@ -465,7 +491,7 @@ def test_a_file_from_before_the_rolling_floor_streams_on_the_longitudinal_test(f
 def test_a_file_missing_state_arrays_is_one_clear_error(fitted, tmp_path, drop):
     """A tracker file without an array prediction reads fails at load with the array's name
     (an InputError: one line and exit 2 from the CLI), not with a KeyError later."""
-    tracker, _, _ = fitted
+    tracker = fitted.tracker
     path = tmp_path / "cut.npz"
     tracker.save(path)
     with np.load(path) as z:
@@ -476,7 +502,7 @@ def test_a_file_missing_state_arrays_is_one_clear_error(fitted, tmp_path, drop):
 
 
 def test_a_file_whose_neighbours_do_not_fit_its_features_is_refused(fitted, tmp_path):
-    tracker, _, _ = fitted
+    tracker = fitted.tracker
     path = tmp_path / "bad.npz"
     tracker.save(path)
     with np.load(path) as z:
@@ -526,7 +552,7 @@ HOSTILE = {
 def test_a_crafted_tracker_file_is_one_clear_error_at_load(fitted, tmp_path, case):
     """Values no fit writes, which would crash prediction or make it allocate without
     bound, are refused at load, in one line naming what is wrong."""
-    tracker, _, _ = fitted
+    tracker = fitted.tracker
     change, needle = HOSTILE[case]
     kw = dict(change)
     if case == "meta-list":
@@ -547,7 +573,7 @@ def test_a_tracker_file_that_inflates_past_the_cap_is_refused_unread(fitted, tmp
     """A compressed member is measured before it is read (a zip bomb never inflates)."""
     from brakedist.models.ordertrack import file as ordertrack_file
 
-    tracker, _, _ = fitted
+    tracker = fitted.tracker
     path = tmp_path / "bomb.npz"
     tracker.save(path)
     with np.load(path) as z:
@@ -567,7 +593,7 @@ def test_predict_with_a_crafted_tracker_file_exits_2_in_one_line(fitted, tmp_pat
     would otherwise ask for terabytes at the first window)."""
     from test_hostile import RSS_TORCH_MB, assert_refused, run_cli
 
-    tracker, _, _ = fitted
+    tracker = fitted.tracker
     model = _crafted(tracker, tmp_path / "evil.npz", {"n_fft": 2**40})
     csv = tmp_path / "rec.csv"
     t = np.arange(L + 10) / FS

@@ -13,9 +13,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from brakedist.models.contract import WindowMeta
-from brakedist.units import MPH
-
 pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 
@@ -147,8 +144,9 @@ def _saved_tracker(folder: Path):
 
     rng = np.random.default_rng(0)
     amps = _car(rng)
-    X, y, g, s, vnom, _ = _sessions(rng, amps, 6, windows=2)
-    tracker = OrderTracker(FS).fit(X, y, WindowMeta(groups=g, surface=s, speed_mph=vnom / MPH))
+    train = _sessions(rng, amps, 6, windows=2)
+    X = train.X
+    tracker = OrderTracker(FS).fit(X, train.y, train.meta())
     tracker.save(folder / "model.npz")
     return tracker, X, rng
 

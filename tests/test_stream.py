@@ -6,6 +6,7 @@ import io
 import json
 import threading
 import time
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -150,14 +151,49 @@ def test_intervals_come_with_a_calibration_and_the_surface():
         Streamer(StandIn(cal), surface="gravel")
 
 
-def test_memory_is_the_ring_whatever_the_length():
-    s = Streamer(StandIn())
-    lines = _csv_lines(_signal(3 * L))
-    run_stream(s, lines, io.StringIO())
-    size = s.buf.nbytes + s.tbuf.nbytes
-    more = _csv_lines(_signal(12 * L))
-    run_stream(s2 := Streamer(StandIn()), more, io.StringIO())
-    assert s2.buf.nbytes + s2.tbuf.nbytes == size == L * (3 * 4 + 8)
+class _Discard(io.TextIOBase):
+    """An output that keeps nothing (so only the streamer's own memory is measured)."""
+
+    def write(self, s: str) -> int:
+        return len(s)
+
+
+def _rows(n: int):
+    """The header, then ``n`` rows made one at a time (the input holds no memory either)."""
+    yield b"time_s,ax_g,ay_g,az_g\n"
+    sig = _signal(L)
+    for i in range(n):
+        a, b, c = sig[i % L]
+        yield f"{i / FS:.9f},{a:.9g},{b:.9g},{c:.9g}\n".encode()
+
+
+#: A short hop: many lines out per row in, so a record kept per hop shows.
+HOP = 256
+
+
+def _traced_bytes(n: int) -> tuple[int, int]:
+    """Peak and still-held bytes Python allocated while streaming ``n`` rows."""
+    tracemalloc.start()
+    try:
+        s = Streamer(StandIn(), hop=HOP)
+        run_stream(s, _rows(n), _Discard())
+        held, peak = tracemalloc.get_traced_memory()
+        del s
+        return peak, held
+    finally:
+        tracemalloc.stop()
+
+
+def test_memory_does_not_grow_with_the_stream():
+    """Eight times the rows cost no more memory, anywhere (tracemalloc sees every
+    allocation: the ring, the clock, counters, anything a hop might append to)."""
+    run_stream(Streamer(StandIn(), hop=HOP), _rows(L), _Discard())  # warm caches, untraced
+    short_peak, short_held = _traced_bytes(3 * L)
+    long_peak, long_held = _traced_bytes(24 * L)
+    # Allocator noise; a float kept per row would add ~1.2 MB, a dict kept per hop ~0.3 MB.
+    slack = 64 << 10
+    assert long_peak <= short_peak + slack, (short_peak, long_peak)
+    assert long_held <= short_held + slack, (short_held, long_held)
 
 
 def test_parse_rows_fast_and_slow_paths_agree():
