@@ -34,8 +34,8 @@ import pyarrow.csv as pacsv
 from _provenance import write_result
 
 from brakedist.data import cache as cache_mod
-from brakedist.data.contract import SessionEntry
 from brakedist.data.dataset import load_dataset
+from brakedist.data.layout import SessionEntry
 from brakedist.data.writer import write_dataset
 
 FS = 25000.0

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from _provenance import write_result
 
-from brakedist.data.contract import SessionEntry
+from brakedist.data.layout import SessionEntry
 from brakedist.data.writer import write_dataset
 
 FS = 25000.0

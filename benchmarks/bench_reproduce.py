@@ -105,7 +105,7 @@ def main() -> None:
 def estimate(profile: str, data: Path | None) -> dict:
     """Extrapolate a profile's wall time from one timed epoch of each of its runs."""
     from brakedist.data import load_dataset
-    from brakedist.data.contract import sweep_lengths
+    from brakedist.data.layout import sweep_lengths
     from brakedist.experiments.profiles import get_profile
     from brakedist.experiments.runs import train_run
     from brakedist.runfolder import RunSpec

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from brakedist.experiments.results import PAPER_FT
+from brakedist.experiments.summary import PAPER_FT
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from _provenance import RESULTS, cpu_tag, write_result
 
-from brakedist.experiments.results import PAPER_FT
+from brakedist.experiments.summary import PAPER_FT
 
 
 def _trained_precision(run: Path) -> str | None:

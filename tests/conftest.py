@@ -43,7 +43,7 @@ def write_tiny_dataset(root: Path, *, seed: int = 0, zip: bool = False) -> Path:
     Returns:
         ``root``.
     """
-    from brakedist.data.contract import SURFACES, SessionEntry, TruthRow
+    from brakedist.data.layout import SURFACES, SessionEntry, TruthRow
     from brakedist.data.writer import write_dataset
 
     rng = np.random.default_rng(seed)

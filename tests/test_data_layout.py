@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brakedist.data.contract import SessionEntry
 from brakedist.data.dataset import load_dataset
-from brakedist.data.rows import read_data_entry, read_truth
+from brakedist.data.index_files import read_data_entry, read_truth
+from brakedist.data.layout import SessionEntry
 from brakedist.data.session import read_session_csv
 from brakedist.data.writer import session_csv_bytes, write_dataset, write_session_csv
 from brakedist.errors import InputError

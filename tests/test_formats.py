@@ -14,9 +14,9 @@ from typer.testing import CliRunner
 
 from brakedist.cli import app
 from brakedist.data import formats
-from brakedist.data.contract import SessionEntry
 from brakedist.data.convert import import_dataset
 from brakedist.data.dataset import load_dataset
+from brakedist.data.layout import SessionEntry
 from brakedist.data.resample import resample, resample_ratio
 from brakedist.data.session import read_session
 from brakedist.data.windows import build_windows, gather

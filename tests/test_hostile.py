@@ -33,7 +33,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from brakedist.cli import app
-from brakedist.data import contract, writer
+from brakedist.data import layout, writer
 from brakedist.data.dataset import load_dataset
 from brakedist.errors import BrakedistWarning, InputError
 from conftest import write_tiny_dataset
@@ -296,10 +296,10 @@ def test_member_inflating_past_the_cap_is_stopped_while_streaming(tmp_path):
     with zipfile.ZipFile(z) as zf:
         info = zf.getinfo("s.csv")
         with pytest.raises(InputError, match="once inflated"):
-            contract.read_member_capped(zf, info, 8 << 20, "b.zip:s.csv", "session CSV")
+            layout.read_member_capped(zf, info, 8 << 20, "b.zip:s.csv", "session CSV")
         info.file_size = 1 << 20  # a lie: under the cap
         with pytest.raises(InputError):
-            contract.read_member_capped(zf, info, 8 << 20, "b.zip:s.csv", "session CSV")
+            layout.read_member_capped(zf, info, 8 << 20, "b.zip:s.csv", "session CSV")
 
 
 def test_validate_json_is_strict(tiny_dataset, env):
@@ -638,7 +638,7 @@ def test_run_json_paths_are_absolute(trained, tmp_path, monkeypatch, env):
 
 
 def test_killed_simulates_temp_folder_is_cleaned_by_the_next(tmp_path):
-    from brakedist.data.contract import SessionEntry
+    from brakedist.data.layout import SessionEntry
     from brakedist.data.writer import write_dataset
 
     entries = [SessionEntry(20.0, "a.csv", 0, 100, 20.0, "asphalt")]
@@ -717,7 +717,7 @@ _ROWS = 120
 @pytest.fixture(scope="module")
 def fuzz_base(tmp_path_factory) -> Path:
     """A minimal valid data set (two sessions of 120 rows at 1 kHz) to mutate."""
-    from brakedist.data.contract import SessionEntry
+    from brakedist.data.layout import SessionEntry
 
     root = tmp_path_factory.mktemp("fuzz") / "base"
     entries = [

@@ -34,7 +34,7 @@ from typer.testing import CliRunner
 
 from brakedist.cli import app
 from brakedist.data import formats
-from brakedist.data.contract import SessionEntry
+from brakedist.data.layout import SessionEntry
 from brakedist.data.writer import write_dataset, write_session_csv
 from brakedist.errors import InputError
 from brakedist.models.ordertrack import OrderTracker

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from brakedist.experiments.intervals import (
+from brakedist.experiments.fresh_intervals import (
     CSV_NAME,
     cv_plus,
     expected_spread,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
+from brakedist.data.layout import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.errors import InputError
 from brakedist.experiments.profiles import get_profile
 from brakedist.experiments.robust import ROBUSTNESS

@@ -12,11 +12,11 @@ from asammdf import MDF, Signal
 from typer.testing import CliRunner
 
 from brakedist.cli import app
-from brakedist.data.contract import SessionEntry
 from brakedist.data.convert import import_dataset
 from brakedist.data.dataset import Dataset, load_dataset
-from brakedist.data.rows import entry_csv_text
-from brakedist.data.speed import speed_on_clock
+from brakedist.data.index_files import entry_csv_text
+from brakedist.data.layout import SessionEntry
+from brakedist.data.speed_channel import speed_on_clock
 from brakedist.data.windows import build_windows
 from brakedist.errors import InputError
 from brakedist.experiments.scoring import references_on

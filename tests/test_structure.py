@@ -122,14 +122,14 @@ def test_the_import_walker_sees_every_kind_of_import(tmp_path: Path):
         "if TYPE_CHECKING:\n"
         "    from brakedist.errors import InputError\n"
         "def f():\n"
-        "    from . import rows\n"
+        "    from . import index_files\n"
     )
-    path = PKG / "data" / "contract.py"  # any module of a package, for the relative import
+    path = PKG / "data" / "layout.py"  # any module of a package, for the relative import
     modules = {
         "brakedist.units",
         "brakedist.data",
         "brakedist.data.cache",
-        "brakedist.data.rows",
+        "brakedist.data.index_files",
         "brakedist.io",
         "brakedist.errors",
     }
@@ -210,7 +210,7 @@ def test_the_contract_loads_no_pyarrow_and_the_models_package_fills_the_registry
     # the contract) and the CLI's --help do not pay for pyarrow.
     code = (
         "import sys\n"
-        "import brakedist.data.contract\n"
+        "import brakedist.data.layout\n"
         "assert 'pyarrow' not in sys.modules, 'pyarrow loaded'\n"
         "from brakedist.models.registry import model_names\n"
         "print(' '.join(model_names()))\n"

@@ -153,7 +153,7 @@ def test_another_tyre_is_caught_on_simulated_sessions_and_the_same_one_is_not(tm
     # stream model.npz` reads them: only the steady hops count.
     import io
 
-    from brakedist.data.contract import SESSIONS_DIR
+    from brakedist.data.layout import SESSIONS_DIR
     from brakedist.deploy.runtime import load_predictor
     from brakedist.deploy.stream import Streamer, run_stream
 

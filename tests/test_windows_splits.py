@@ -10,14 +10,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from brakedist.data.contract import (
+from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.layout import (
     SessionEntry,
     speed_class,
     sweep_lengths,
     window_count,
     window_starts,
 )
-from brakedist.data.dataset import Dataset, load_dataset
 from brakedist.data.splits import make_split, session_folds, strata
 from brakedist.data.windows import Normalizer, build_windows, gather, labels_for, to_2d
 from brakedist.errors import InputError

@@ -1,7 +1,7 @@
 """reproduce's intervals stage on a finished reproduction folder, without retraining.
 
 ``brakedist reproduce`` now calibrates intervals on the session protocol's out-of-fold
-predictions and measures them on its fresh sessions (``experiments.intervals``). This
+predictions and measures them on its fresh sessions (``experiments.fresh_intervals``). This
 script runs that stage on a reproduction written before it existed (e.g. a default-profile
 run), from what the folder holds: the CNN fold runs' test predictions (predictions.csv) and
 checkpoints, ``ordertrack``'s saved fold models, the references refitted per fold, the
@@ -28,8 +28,8 @@ from pathlib import Path
 
 from rich.console import Console
 
-from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import load_dataset
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.data.windows import gather
 from brakedist.experiments.fresh import (
     FoldModels,
@@ -38,12 +38,12 @@ from brakedist.experiments.fresh import (
     fresh_evaluation,
     simulated_with,
 )
-from brakedist.experiments.intervals import interval_stage, intervals_markdown, read_oof
+from brakedist.experiments.fresh_intervals import interval_stage, intervals_markdown, read_oof
 from brakedist.experiments.profiles import get_profile
-from brakedist.experiments.results import headline_of
 from brakedist.experiments.rows import ensemble_rows
 from brakedist.experiments.scoring import reference_predictions
 from brakedist.experiments.stages import Context, DataResult
+from brakedist.experiments.summary import headline_of
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.results import Results, plain
 from brakedist.runfolder import ReproductionFolder, RunSpec, split_for

@@ -39,7 +39,7 @@ PER_SURFACE = 8
 def drive(ds, order: np.ndarray) -> tuple[list[bytes], list[tuple[int, int, int, float]]]:
     """One stream of the sessions in ``order``: its lines, and per session (first data row
     of the stream, valid start, valid stop, label) in stream rows (1-based, as lines say)."""
-    from brakedist.data.contract import SESSIONS_DIR
+    from brakedist.data.layout import SESSIONS_DIR
 
     lines, spans, row = [b"time_s,ax_g,ay_g,az_g\n"], [], 1
     for i in order.tolist():

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.layout import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.data.windows import build_windows, gather, labels_for
 from brakedist.models.contract import window_meta
 from brakedist.sim import ProtocolConfig, simulate_dataset

@@ -35,7 +35,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.exceptions import NotFittedError
 
-from brakedist.data.contract import PAPER_SAMPLE_RATE
+from brakedist.data.layout import PAPER_SAMPLE_RATE
 from brakedist.data.windows import Normalizer
 from brakedist.errors import InputError
 from brakedist.modelfile import META_KEY, read_model_file

@@ -192,7 +192,7 @@ class IntervalRow:
 
 @dataclass
 class Intervals:
-    """The intervals stage (``experiments.intervals``): its rows and the figure's file."""
+    """The intervals stage (``experiments.fresh_intervals``): its rows and the figure's file."""
 
     note: str
     levels: list[str]

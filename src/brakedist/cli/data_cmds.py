@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from brakedist.cli.app import command
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.io import json_text
 

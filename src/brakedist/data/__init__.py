@@ -1,12 +1,13 @@
-"""The data layer: the contract, session readers, the writer, Dataset, cache, windows, splits.
+"""The data layer: the layout, session readers, the writer, Dataset, cache, windows, splits.
 
 =================  ===================================================================
 module             what it owns
 =================  ===================================================================
-``contract``       column names, ``PAPER_LENGTH``, entry and truth rows, the window
-                   arithmetic, the clock check, the limits on hostile input and the
-                   bounded readers
-``rows``           ``data_entry.csv`` and ``truth.csv``: parsed and written
+``layout``         the data contract: column names, ``PAPER_LENGTH``, entry and truth
+                   rows, the window arithmetic, the clock check, the limits on hostile
+                   input and the bounded readers
+``index_files``    ``data_entry.csv`` and ``truth.csv``: parsed and written
+``speed_channel``  a recording's speed channel (MDF4): found, on the clock, its median
 ``session``        one session file (the CSV, or a recording via ``formats``)
 ``formats``        MDF4, TDMS, WAV and column-mapped CSV readers
 ``resample``       a session to another rate (``resample_poly``)
@@ -20,7 +21,7 @@ module             what it owns
 =================  ===================================================================
 
 Names are resolved on first access (PEP 562), so importing one module of the layer (the
-contract's constants, say) loads neither pyarrow nor the rest.
+layout's constants, say) loads neither pyarrow nor the rest.
 """
 
 from __future__ import annotations
@@ -30,17 +31,17 @@ from typing import Any
 
 #: Public name -> the module that defines it.
 _LAZY = {
-    "CHANNELS": "contract",
-    "PAPER_LENGTH": "contract",
-    "SURFACES": "contract",
-    "SessionEntry": "contract",
-    "TruthRow": "contract",
-    "speed_class": "contract",
-    "sweep_lengths": "contract",
-    "window_count": "contract",
-    "window_starts": "contract",
-    "read_data_entry": "rows",
-    "read_truth": "rows",
+    "CHANNELS": "layout",
+    "PAPER_LENGTH": "layout",
+    "SURFACES": "layout",
+    "SessionEntry": "layout",
+    "TruthRow": "layout",
+    "speed_class": "layout",
+    "sweep_lengths": "layout",
+    "window_count": "layout",
+    "window_starts": "layout",
+    "read_data_entry": "index_files",
+    "read_truth": "index_files",
     "read_session": "session",
     "read_session_csv": "session",
     "write_dataset": "writer",

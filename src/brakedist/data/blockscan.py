@@ -13,7 +13,7 @@ step bounded by the file itself:
   form a cycle;
 - counts (records of a channel group, values of a TDMS channel, array dimensions,
   properties, scalers) must fit in the bytes the file holds, and compressed MDF4 blocks
-  may inflate to at most the session cap (:func:`brakedist.data.contract.max_session_bytes`).
+  may inflate to at most the session cap (:func:`brakedist.data.layout.max_session_bytes`).
 
 A file that passes may still be refused by its library (that error is one line too); one
 that fails is refused here in one line that names what is wrong, never its content.
@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import struct
 
-from brakedist.data.contract import max_session_bytes
+from brakedist.data.layout import max_session_bytes
 from brakedist.errors import InputError
 
 _MDF = "not a readable .mf4/.mdf recording"

@@ -6,7 +6,7 @@ session is read, converted to g, resampled to the target rate with
 ``scipy.signal.resample_poly`` where its rate differs, and written as a session CSV; its
 valid span is moved to the same times at the new rate (start rounded up, stop down, so the
 span never grows past what was marked valid). ``truth.csv`` travels along. An MDF4
-recording's speed channel (:mod:`brakedist.data.speed`) becomes the session's
+recording's speed channel (:mod:`brakedist.data.speed_channel`) becomes the session's
 ``measured_speed_mph``: its median over the valid span.
 """
 
@@ -20,8 +20,9 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from brakedist.data import formats, speed
-from brakedist.data.contract import (
+from brakedist.data import formats
+from brakedist.data.index_files import read_data_entry, read_truth
+from brakedist.data.layout import (
     PAPER_SAMPLE_RATE,
     SESSIONS_DIR,
     SessionEntry,
@@ -30,8 +31,8 @@ from brakedist.data.contract import (
     read_file_capped,
 )
 from brakedist.data.resample import resample, resample_ratio
-from brakedist.data.rows import read_data_entry, read_truth
 from brakedist.data.session import read_session_csv
+from brakedist.data.speed_channel import measured_speed_mph
 from brakedist.data.writer import session_csv_bytes, write_dataset
 from brakedist.errors import InputError, excerpt
 
@@ -138,7 +139,7 @@ def _planned_entry(
     measured = e.measured_speed_mph
     is_mdf = formats.RECORDING_SUFFIXES.get(PurePosixPath(e.file.lower()).suffix) == "mdf"
     if is_mdf:
-        got = speed.measured_speed_mph(
+        got = measured_speed_mph(
             data, display, e.valid_start, e.valid_stop, axis=source.axis, channel=speed_channel
         )
         measured = measured if got is None else got
@@ -203,7 +204,7 @@ def import_dataset(
         force: replace an existing data set at ``out``.
         progress: called with each session's file name as it is converted.
         speed_channel: the MDF4 speed channel (``--speed-channel``); None: the first of
-            :data:`brakedist.data.speed.SPEED_NAMES` found, if any. Its median over the
+            :data:`brakedist.data.speed_channel.SPEED_NAMES` found, if any. Its median over the
             valid span is written as ``measured_speed_mph``; sessions without one (and
             TDMS, WAV, CSV files) keep the source's value, empty if none.
 

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from brakedist.data import cache
-from brakedist.data.contract import (
+from brakedist.data.index_files import decode_table, parse_data_entry, parse_truth, read_table_text
+from brakedist.data.layout import (
     MAX_TABLE_BYTES,
     SESSIONS_DIR,
     SUMMARY_LENGTHS,
@@ -31,7 +32,6 @@ from brakedist.data.contract import (
     speed_class,
     window_count,
 )
-from brakedist.data.rows import decode_table, parse_data_entry, parse_truth, read_table_text
 from brakedist.data.session import (
     SessionSource,
     display_of,

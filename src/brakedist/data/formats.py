@@ -42,7 +42,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from brakedist.data import blockscan
-from brakedist.data.contract import CHANNELS, rate_from_clock
+from brakedist.data.layout import CHANNELS, rate_from_clock
 from brakedist.errors import InputError, excerpt
 from brakedist.units import G
 

@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from brakedist.data import cache, formats
-from brakedist.data.contract import (
+from brakedist.data.layout import (
     CHANNELS,
     MAX_LINE_BYTES,
     SESSION_HEADER,

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brakedist.data.contract import speed_class
 from brakedist.data.dataset import Dataset
+from brakedist.data.layout import speed_class
 from brakedist.data.windows import WindowTable, build_windows
 from brakedist.errors import InputError
 

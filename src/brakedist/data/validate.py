@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import load_checked
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.errors import InputError
 
 

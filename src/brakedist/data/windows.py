@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brakedist.data.contract import window_starts
 from brakedist.data.dataset import Dataset
+from brakedist.data.layout import window_starts
 from brakedist.errors import InputError
 
 

@@ -30,7 +30,8 @@ try:
 except ImportError:  # Windows: temp folders are then cleaned by age only
     fcntl = None  # type: ignore[assignment]
 
-from brakedist.data.contract import (
+from brakedist.data.index_files import entry_csv_text, truth_csv_text
+from brakedist.data.layout import (
     CHANNELS,
     SESSIONS_DIR,
     SessionEntry,
@@ -38,7 +39,6 @@ from brakedist.data.contract import (
     max_session_bytes,
     too_big,
 )
-from brakedist.data.rows import entry_csv_text, truth_csv_text
 from brakedist.errors import InputError
 from brakedist.io import atomic_write, default_mode
 

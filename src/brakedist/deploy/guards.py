@@ -27,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from brakedist.data.contract import BAND_TOP_FRACTION
+from brakedist.data.layout import BAND_TOP_FRACTION
 from brakedist.errors import InputError, excerpt
 from brakedist.stats.conformal import finite_real
 

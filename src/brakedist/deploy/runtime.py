@@ -28,7 +28,7 @@ from brakedist import __version__
 
 # predict_file and predict_with_flags live in deploy.files; this module is their documented
 # place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
-from brakedist.data.contract import CHANNELS
+from brakedist.data.layout import CHANNELS
 from brakedist.deploy import guards
 from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
 from brakedist.errors import InputError, excerpt

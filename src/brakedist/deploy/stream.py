@@ -49,7 +49,7 @@ from typing import IO
 
 import numpy as np
 
-from brakedist.data.contract import SESSION_HEADER
+from brakedist.data.layout import SESSION_HEADER
 from brakedist.deploy import guards
 from brakedist.deploy.intervals import interval
 from brakedist.deploy.runtime import predict_with_flags

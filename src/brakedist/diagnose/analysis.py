@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.contract import BAND_TOP_FRACTION
+from brakedist.data.layout import BAND_TOP_FRACTION
 from brakedist.diagnose import comb, spectrum
 from brakedist.diagnose.source import Source, open_source, select_channels
 from brakedist.diagnose.tyre import (

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.contract import CHANNELS
+from brakedist.data.layout import CHANNELS
 from brakedist.data.session import read_session
 from brakedist.errors import InputError, excerpt
 

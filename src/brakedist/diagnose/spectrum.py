@@ -24,7 +24,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.fft import rfft
 from scipy.signal import get_window
 
-from brakedist.data.contract import BAND_TOP_FRACTION
+from brakedist.data.layout import BAND_TOP_FRACTION
 from brakedist.errors import InputError
 
 #: Octave bands start at 2.5 Hz x 2^k and stop at ``BAND_TOP_FRACTION`` x fs.

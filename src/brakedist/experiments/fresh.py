@@ -16,15 +16,15 @@ from typing import Any
 import numpy as np
 from rich.console import Console
 
-from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for, union_tables
 from brakedist.errors import InputError
 from brakedist.experiments.peer import peer_predict
 from brakedist.experiments.profiles import Profile
-from brakedist.experiments.results import FRESH_NOTE
 from brakedist.experiments.scoring import references_on
 from brakedist.experiments.speed import fusion_predict, speed_rmse_mph, speed_scale
+from brakedist.experiments.summary import FRESH_NOTE
 from brakedist.io import atomic_write
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check

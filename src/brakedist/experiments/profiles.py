@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.experiments.robust import ROBUSTNESS
 from brakedist.ranks import current_launch

@@ -28,18 +28,11 @@ import torch
 from rich.console import Console
 
 import brakedist
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.experiments.fresh import FoldModels, FreshRequest, fresh_evaluation, simulated_with
-from brakedist.experiments.intervals import interval_stage
+from brakedist.experiments.fresh_intervals import interval_stage
 from brakedist.experiments.profiles import ModelPlan, Profile, get_profile, training_scale
-from brakedist.experiments.results import (
-    LEAK_SENTENCE,
-    PAPER_FT,
-    PAPER_NOTE,
-    headline_of,
-    results_markdown,
-)
 from brakedist.experiments.robust import ROBUSTNESS, robustness
 from brakedist.experiments.rows import ensemble_rows, model_fold, model_rows, reference_rows
 from brakedist.experiments.stages import (
@@ -56,6 +49,13 @@ from brakedist.experiments.stages import (
     Stage,
     SweepResult,
     run_stages,
+)
+from brakedist.experiments.summary import (
+    LEAK_SENTENCE,
+    PAPER_FT,
+    PAPER_NOTE,
+    headline_of,
+    results_markdown,
 )
 from brakedist.experiments.sweep import run_sweep
 from brakedist.io import write_text_atomic

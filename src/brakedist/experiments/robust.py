@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.data.convert import import_dataset
 from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.layout import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError
 from brakedist.experiments.scoring import references_on

@@ -18,14 +18,14 @@ from brakedist.data.dataset import Dataset
 from brakedist.data.splits import Split
 from brakedist.data.windows import WindowTable, gather, union_tables
 from brakedist.experiments.fresh import LENGTH
-from brakedist.experiments.intervals import read_oof
+from brakedist.experiments.fresh_intervals import read_oof
 from brakedist.experiments.peer import fit_peer, peer_predict
 from brakedist.experiments.profiles import ModelPlan
-from brakedist.experiments.results import FUSION_NOTE, ORDERTRACK_NOTE, REFERENCE_NOTE, model_row
 from brakedist.experiments.runs import train_run
 from brakedist.experiments.scoring import reference_predictions, score
 from brakedist.experiments.speed import fusion_predict, speed_rmse_mph
 from brakedist.experiments.stages import Context, DataResult, FoldResult, Oof, RowsResult
+from brakedist.experiments.summary import FUSION_NOTE, ORDERTRACK_NOTE, REFERENCE_NOTE, model_row
 from brakedist.models.contract import fit_windows
 from brakedist.results import ModelRow, from_plain
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.contract import speed_class
 from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.layout import speed_class
 from brakedist.data.splits import Split
 from brakedist.data.windows import WindowTable, labels_for
 from brakedist.errors import InputError

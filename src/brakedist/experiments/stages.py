@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from rich.console import Console
 
-from brakedist.data.contract import PAPER_LENGTH
 from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.data.splits import Split
 from brakedist.errors import InputError
 from brakedist.experiments.fresh import FreshPredictions

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.contract import PAPER_LENGTH, sweep_lengths
 from brakedist.data.dataset import Dataset
+from brakedist.data.layout import PAPER_LENGTH, sweep_lengths
 from brakedist.errors import InputError
 from brakedist.experiments.runs import train_run
 from brakedist.io import atomic_write, write_json, write_text_atomic

@@ -5,7 +5,7 @@ Every path that fits or serves a model (``brakedist train``, ``evaluate``, ``pre
 registry (:mod:`brakedist.models.registry`) and this contract:
 
 - **input**: windows ``X`` of shape ``(n, 3, L)``, acceleration in g on the axes
-  :data:`~brakedist.data.contract.CHANNELS` (ax, ay, az), at the model's sample rate;
+  :data:`~brakedist.data.layout.CHANNELS` (ax, ay, az), at the model's sample rate;
 - **labels**: ``y`` of shape ``(n,)``, each window's session braking distance in ft;
 - **metadata** (:class:`WindowMeta`): per window, its session (``groups``), its surface, the
   session's nominal speed (data_entry.csv's ``speed_mph``) and, where the data set has a

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.models.registry import register
 
 

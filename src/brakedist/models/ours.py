@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
+from brakedist.data.layout import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.models.registry import register
 from brakedist.models.resnet import ResidualBlock
 from brakedist.units import FT, G

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from functools import cache
 from typing import TYPE_CHECKING, Any
 
-from brakedist.data.contract import PAPER_LENGTH_2D, PAPER_SAMPLE_RATE
+from brakedist.data.layout import PAPER_LENGTH_2D, PAPER_SAMPLE_RATE
 from brakedist.errors import InputError
 
 if TYPE_CHECKING:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from brakedist.data.contract import PAPER_LENGTH, PAPER_LENGTH_2D
+from brakedist.data.layout import PAPER_LENGTH, PAPER_LENGTH_2D
 from brakedist.models.registry import register
 
 _CONV = {1: nn.Conv1d, 2: nn.Conv2d}

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from brakedist.data.contract import PAPER_LENGTH, speed_class
 from brakedist.data.dataset import load_dataset
+from brakedist.data.layout import PAPER_LENGTH, speed_class
 from brakedist.errors import InputError
 from brakedist.results import Results
 from brakedist.runfolder import ReproductionFolder

@@ -21,7 +21,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from scipy.signal import welch
 
-from brakedist.data.contract import PAPER_LENGTH  # the paper's chosen window (Fig. 2a)
+from brakedist.data.layout import PAPER_LENGTH  # the paper's chosen window (Fig. 2a)
 
 # One colour per surface and per protocol, the same in every figure.
 SURFACE_COLORS = {"asphalt": "#4c72b0", "concrete": "#dd8452", "unknown": "#8c8c8c"}

@@ -16,7 +16,7 @@ import jinja2
 import numpy as np
 from markupsafe import Markup
 
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.io import write_text_atomic
 from brakedist.report import figures as F
 from brakedist.report.collect import RAW_WINDOW, RunData, collect, error_models, is_number

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict
 
-from brakedist.data.contract import SessionEntry, TruthRow
+from brakedist.data.layout import SessionEntry, TruthRow
 from brakedist.sim.params import SimParams
 from brakedist.sim.plan import ProtocolConfig, SessionPlan
 from brakedist.sim.protocol import SimSession, make_vehicle, simulate_session

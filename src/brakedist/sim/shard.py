@@ -27,8 +27,8 @@ from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
-from brakedist.data.contract import SESSIONS_DIR, SessionEntry, TruthRow
-from brakedist.data.rows import entry_csv_text, truth_csv_text
+from brakedist.data.index_files import entry_csv_text, truth_csv_text
+from brakedist.data.layout import SESSIONS_DIR, SessionEntry, TruthRow
 from brakedist.data.writer import write_session_csv
 from brakedist.errors import InputError
 from brakedist.io import write_text_atomic

@@ -12,7 +12,7 @@ once per car (the ECU is set for the tyre new), and ``e`` the session's change o
 dynamic rolling radius (pressure, temperature, load). Each frame carries the speed at its
 own time, rounded to the signal's resolution (SAE J1939 SPN 84: 1/256 km/h per bit), one
 every ``message_period_s`` from a phase drawn per session. As ``brakedist import`` does
-for a real recording (:mod:`brakedist.data.speed`), the frames are interpolated onto the
+for a real recording (:mod:`brakedist.data.speed_channel`), the frames are interpolated onto the
 accelerometer's sample times of the valid span and their median is the session's
 ``measured_speed_mph``.
 
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from brakedist.data.speed import speed_on_clock
+from brakedist.data.speed_channel import speed_on_clock
 from brakedist.errors import InputError
 from brakedist.sim.params import SpeedometerParams
 from brakedist.units import MPH
@@ -105,7 +105,7 @@ def measured_speed_mph(
     """The frames' median over the valid span, mph, as ``brakedist import`` takes it.
 
     The frames are put on the accelerometer's sample times ``k / fs`` of ``[start, stop)``
-    with :func:`brakedist.data.speed.speed_on_clock` (linear, NaN outside the frames' span).
+    with :func:`brakedist.data.speed_channel.speed_on_clock` (linear, NaN outside the frames' span).
 
     Args:
         t_can: frame times, s.

@@ -40,7 +40,7 @@ def metrics(
         label: labels per window, ft.
         session: session id per window.
         surface: surface per window.
-        speed_class: nominal speed class per window (``data.contract.speed_class``).
+        speed_class: nominal speed class per window (``data.layout.speed_class``).
 
     Returns:
         ``mae_ft``, ``rmse_ft``, ``p95_abs_err_ft``, ``by_surface``, ``by_speed_mph``,

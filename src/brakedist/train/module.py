@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torchmetrics import MeanAbsoluteError
 
-from brakedist.data.contract import CHANNELS
+from brakedist.data.layout import CHANNELS
 from brakedist.modelfile import META_KEY
 from brakedist.models.registry import _entry, create_model
 from brakedist.train.config import TrainConfig

@@ -13,7 +13,7 @@ a fitted tracker's file:
 - :mod:`.vehicle_check`: whether the model still fits the vehicle (another tyre).
 """
 
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.models.ordertrack.config import OrderTrackConfig
 from brakedist.models.ordertrack.tracker import MIN_LENGTH, OrderTracker
 from brakedist.models.registry import register_tracker

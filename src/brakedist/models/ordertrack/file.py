@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brakedist.data.contract import CHANNELS, PAPER_LENGTH
+from brakedist.data.layout import CHANNELS, PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.io import atomic_write
 from brakedist.models.ordertrack.config import OrderTrackConfig

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import trim_mean
 
-from brakedist.data.contract import BAND_TOP_FRACTION
+from brakedist.data.layout import BAND_TOP_FRACTION
 from brakedist.errors import InputError
 from brakedist.models.ordertrack.coarse import fit_coarse
 from brakedist.models.ordertrack.config import OrderTrackConfig

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.fft import irfft, next_fast_len, rfft
 from scipy.ndimage import uniform_filter1d
 
-from brakedist.data.contract import BAND_TOP_FRACTION
+from brakedist.data.layout import BAND_TOP_FRACTION
 
 N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
 

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from scipy.fft import next_fast_len
 
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.models.contract import WindowMeta
 from brakedist.models.ordertrack.coarse import coarse_log_speed

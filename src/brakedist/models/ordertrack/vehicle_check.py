@@ -46,7 +46,7 @@ from collections import deque
 
 import numpy as np
 
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.data.windows import build_windows, gather
 from brakedist.errors import InputError
 

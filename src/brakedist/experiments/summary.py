@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from brakedist.data.contract import PAPER_LENGTH
-from brakedist.experiments.intervals import intervals_markdown
+from brakedist.data.layout import PAPER_LENGTH
+from brakedist.experiments.fresh_intervals import intervals_markdown
 from brakedist.report.sentences import speed_sensor_sentence, vehicle_verdict
 from brakedist.stats.metrics import summarize_folds
 

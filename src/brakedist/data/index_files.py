@@ -1,6 +1,6 @@
 """The two tables of a data set: ``data_entry.csv`` and ``truth.csv``, parsed and written.
 
-Each parser reports every bad row (to a :data:`~brakedist.data.contract.Reporter`, which
+Each parser reports every bad row (to a :data:`~brakedist.data.layout.Reporter`, which
 may raise or collect), so ``brakedist validate`` lists all problems at once and a load
 stops at the first.
 """
@@ -14,7 +14,7 @@ from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
-from brakedist.data.contract import (
+from brakedist.data.layout import (
     ENTRY_COLUMNS,
     ENTRY_OPTIONAL,
     MAX_FIELD_CHARS,
