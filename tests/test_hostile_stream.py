@@ -35,7 +35,7 @@ from brakedist.deploy import guards
 from brakedist.deploy.runtime import SIDECAR_FORMAT, OnnxPredictor, load_predictor
 from brakedist.deploy.stream import RATE_ROWS, Streamer, estimate_rate, parse_rows, run_stream
 from brakedist.errors import BrakedistWarning, InputError, plain
-from brakedist.io import MAX_LINE_BYTES, OVERLONG, follow_lines, read_lines
+from brakedist.io import MAX_STREAM_LINE_BYTES, OVERLONG, follow_lines, read_lines
 from brakedist.stats.conformal import Calibration, fit_calibration
 from test_hostile import CLI, MAX_LINE, Outcome, assert_refused, snapshot
 
@@ -658,11 +658,11 @@ def test_a_stream_that_starts_with_garbage_reads_on_until_its_clock():
 
 
 def test_read_lines_caps_a_line_without_holding_it():
-    big = b"1" * (5 * MAX_LINE_BYTES)
-    fh = io.BytesIO(HEADER + big + b"\n" + b"0,0,0,0\n" + b"x" * (MAX_LINE_BYTES + 1))
+    big = b"1" * (5 * MAX_STREAM_LINE_BYTES)
+    fh = io.BytesIO(HEADER + big + b"\n" + b"0,0,0,0\n" + b"x" * (MAX_STREAM_LINE_BYTES + 1))
     got = list(read_lines(fh))
     assert got == [HEADER, OVERLONG, b"0,0,0,0\n", OVERLONG]
-    exact = b"2" * MAX_LINE_BYTES + b"\n"  # at the limit: kept
+    exact = b"2" * MAX_STREAM_LINE_BYTES + b"\n"  # at the limit: kept
     assert list(read_lines(io.BytesIO(exact))) == [exact]
 
 
@@ -689,7 +689,7 @@ def test_a_stream_of_dev_zero_is_refused_in_bounded_memory(models, env):
 
 def test_follow_caps_a_line_too(tmp_path):
     path = tmp_path / "live.csv"
-    path.write_bytes(HEADER + b"7" * (3 * MAX_LINE_BYTES) + b"\n0,0,0,0\n" + b"8" * 100)
+    path.write_bytes(HEADER + b"7" * (3 * MAX_STREAM_LINE_BYTES) + b"\n0,0,0,0\n" + b"8" * 100)
     got = list(follow_lines(path, poll_s=0.01, idle_timeout_s=0.1))
     assert got == [HEADER, OVERLONG, b"0,0,0,0\n", b"8" * 100]
 
@@ -987,7 +987,9 @@ _ROW = st.one_of(
     st.tuples(st.integers(1, 3200), st.just("token"), st.sampled_from(_TOKENS)),
     st.tuples(st.integers(1, 3200), st.just("fields"), st.sampled_from([1, 2, 3, 5, 9])),
     st.tuples(st.integers(1, 3200), st.just("nul"), st.integers(0, 3)),
-    st.tuples(st.integers(1, 3200), st.just("long"), st.sampled_from([MAX_LINE_BYTES, 3 << 16])),
+    st.tuples(
+        st.integers(1, 3200), st.just("long"), st.sampled_from([MAX_STREAM_LINE_BYTES, 3 << 16])
+    ),
     st.tuples(
         st.integers(1, 3200), st.just("time"), st.sampled_from([b"1e308", b"-1e309", b"nan"])
     ),

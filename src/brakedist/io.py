@@ -198,13 +198,13 @@ def check_writable(path: str | Path) -> None:
 
 #: The longest line a stream reads, bytes (a session row is under 100); the rest of a
 #: longer one is read and dropped a piece at a time, never held.
-MAX_LINE_BYTES = 64 << 10
+MAX_STREAM_LINE_BYTES = 64 << 10
 #: What :func:`read_lines` and :func:`follow_lines` give in place of an over-long line: no
 #: reader takes it for a row (the NUL byte), so it counts as one unreadable row.
 OVERLONG = b"\x00over-long line\n"
 
 
-def read_lines(fh: BinaryIO, limit: int = MAX_LINE_BYTES) -> Iterator[bytes]:
+def read_lines(fh: BinaryIO, limit: int = MAX_STREAM_LINE_BYTES) -> Iterator[bytes]:
     """The lines of a binary stream, each at most ``limit`` bytes (plus its newline).
 
     A longer line comes out as :data:`OVERLONG` at once (a reader may stop there: a header
@@ -262,7 +262,7 @@ def follow_lines(
     *,
     poll_s: float = 0.05,
     idle_timeout_s: float | None = None,
-    limit: int = MAX_LINE_BYTES,
+    limit: int = MAX_STREAM_LINE_BYTES,
 ) -> Iterator[bytes]:
     """Lines of a file that grows (``tail -F``), complete lines only.
 

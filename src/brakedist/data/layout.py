@@ -72,8 +72,10 @@ CLOCK_ATOL = 2e-9
 MAX_SESSION_BYTES = 256 << 20
 #: Largest data_entry.csv or truth.csv, in bytes (~1 M sessions).
 MAX_TABLE_BYTES = 64 << 20
-#: Longest line of a session CSV, in bytes (a row of four numbers is ~46).
-MAX_LINE_BYTES = 1024
+#: Longest line of a session CSV file, in bytes (a row of four numbers is ~46); a longer one
+#: is refused with its row. A stream's lines have their own cap,
+#: :data:`brakedist.io.MAX_STREAM_LINE_BYTES`, past which a line is one unreadable row.
+MAX_SESSION_LINE_BYTES = 1024
 #: Longest field of data_entry.csv or truth.csv (Python's csv module's own limit).
 MAX_FIELD_CHARS = 131072
 #: Largest label: no car needs 1,000 ft to stop from any road speed (a 1e30 ft label is a

@@ -23,7 +23,7 @@ import pyarrow.csv as pacsv
 from brakedist.data import cache, formats
 from brakedist.data.layout import (
     CHANNELS,
-    MAX_LINE_BYTES,
+    MAX_SESSION_LINE_BYTES,
     SESSION_HEADER,
     SessionEntry,
     check_member_name,
@@ -47,7 +47,7 @@ def _locate_bad_row(data: bytes | bytearray, display: str) -> InputError:
     """Find the first unparseable row the slow way (only on the error path).
 
     Lines are visited one at a time (never a list of millions of them), and a line longer
-    than ``MAX_LINE_BYTES`` is reported by its length rather than parsed or quoted.
+    than ``MAX_SESSION_LINE_BYTES`` is reported by its length rather than parsed or quoted.
     """
     ends_with_newline = data.endswith(b"\n")
     lines = iter(io.BytesIO(data))
@@ -70,9 +70,11 @@ def _locate_bad_row(data: bytes | bytearray, display: str) -> InputError:
 def _check_line(raw: bytes, i: int, truncated: bool, display: str) -> InputError | None:
     """The problem with one session row (``i`` 1-based, header not counted), if any."""
     line = raw.rstrip(b"\n").rstrip(b"\r")
-    if len(line) > MAX_LINE_BYTES:
+    if len(line) > MAX_SESSION_LINE_BYTES:
         return InputError(
-            f"line of {len(line):,} bytes is longer than the limit of {MAX_LINE_BYTES}", display, i
+            f"line of {len(line):,} bytes is longer than the limit of {MAX_SESSION_LINE_BYTES}",
+            display,
+            i,
         )
     fields = line.split(b",")
     if len(fields) != len(SESSION_HEADER):
@@ -116,7 +118,7 @@ def read_session_csv(source: str | Path | bytes, name: str) -> tuple[np.ndarray,
     Raises:
         InputError: bad header, text/NaN/inf in numbers, empty or truncated file,
             fewer than 2 rows, non-monotonic or non-uniform clock; naming the row. Also a
-            binary file, CR-only line endings, a line over ``MAX_LINE_BYTES`` and a file
+            binary file, CR-only line endings, a line over ``MAX_SESSION_LINE_BYTES`` and a file
             over :func:`max_session_bytes`.
     """
     data = _session_bytes(source, name)
@@ -151,18 +153,18 @@ def _check_text(data: bytes | bytearray, name: str) -> None:
 
 def _check_header(data: bytes | bytearray, name: str) -> None:
     """The first line is the contract's header; else why not (CR-only line ends, a first
-    line over ``MAX_LINE_BYTES``, other columns)."""
-    nl = data.find(b"\n", 0, MAX_LINE_BYTES + 2)
+    line over ``MAX_SESSION_LINE_BYTES``, other columns)."""
+    nl = data.find(b"\n", 0, MAX_SESSION_LINE_BYTES + 2)
     if nl < 0:
-        if len(data) > MAX_LINE_BYTES + 1:
-            if b"\r" in data[: MAX_LINE_BYTES + 2]:
+        if len(data) > MAX_SESSION_LINE_BYTES + 1:
+            if b"\r" in data[: MAX_SESSION_LINE_BYTES + 2]:
                 raise InputError(
                     "lines end in CR only (classic Mac OS): save the file with LF or CRLF "
                     "line endings",
                     name,
                 )
             raise InputError(
-                f"first line is longer than the limit of {MAX_LINE_BYTES} bytes "
+                f"first line is longer than the limit of {MAX_SESSION_LINE_BYTES} bytes "
                 f"(header must be {','.join(SESSION_HEADER)})",
                 name,
             )

@@ -13,8 +13,8 @@ What the stream may do, and what comes out:
   ``nonfinite``, with no estimate and no interval;
 - a row that cannot be read (a wrong field count, text, an empty field, a NUL byte, a time
   that is not finite or beyond :data:`MAX_TIME_S`, a line longer than
-  :data:`brakedist.io.MAX_LINE_BYTES`): it is counted and takes its expected time and the
-  previous row's samples; every window holding it is flagged ``malformed`` with its row
+  :data:`brakedist.io.MAX_STREAM_LINE_BYTES`): it is counted and takes its expected time and
+  the previous row's samples; every window holding it is flagged ``malformed`` with its row
   numbers and no interval, and with no estimate either once such rows are more than
   :data:`MAX_MALFORMED_SHARE` of the window;
 - a model output that is NaN or infinite: flagged ``nonfinite_prediction``, the estimate
@@ -54,7 +54,7 @@ from brakedist.deploy import guards
 from brakedist.deploy.intervals import interval
 from brakedist.deploy.runtime import predict_with_flags
 from brakedist.errors import BrakedistWarning, InputError, excerpt
-from brakedist.io import MAX_LINE_BYTES, OVERLONG, json_text
+from brakedist.io import MAX_STREAM_LINE_BYTES, OVERLONG, json_text
 from brakedist.stats.conformal import Calibration
 
 HEADER = ",".join(SESSION_HEADER).encode()
@@ -301,7 +301,9 @@ class Streamer:
                 was read (default: now).
 
         Returns:
-            The output records (``latency_ms`` filled by :meth:`emit`'s caller).
+            The output records, each with its rows' arrival time under ``_t_arrival``
+            (:func:`run_stream` turns it into ``latency_ms`` and ``cpu_ms`` as it writes
+            the line).
         """
         if t_arrival is None:
             t_arrival = (time.perf_counter(), time.thread_time())
@@ -477,7 +479,7 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
     Args:
         streamer: the stream's state.
         lines: raw lines, the header first (a line longer than
-            :data:`~brakedist.io.MAX_LINE_BYTES` is an unreadable row;
+            :data:`~brakedist.io.MAX_STREAM_LINE_BYTES` is an unreadable row;
             :func:`brakedist.io.read_lines` caps them as they are read).
         out: where the JSON lines go (flushed after each).
 
@@ -494,7 +496,7 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
         raise InputError(
             "empty stream: expected the header time_s,ax_g,ay_g,az_g", file=streamer.name
         )
-    if len(head) > MAX_LINE_BYTES + 2 or not _is_header(head):
+    if len(head) > MAX_STREAM_LINE_BYTES + 2 or not _is_header(head):
         what = "a line over the length limit" if head is OVERLONG else excerpt(head)
         raise InputError(
             f"first line must be the header {HEADER.decode()}, got {what}",
@@ -518,7 +520,7 @@ def run_stream(streamer: Streamer, lines: Iterable[bytes], out: IO[str]) -> dict
             n_flag += bool(rec["flags"])
 
     for ln in it:
-        if len(ln) > MAX_LINE_BYTES + 2:  # a caller's own over-long line (+ CR LF)
+        if len(ln) > MAX_STREAM_LINE_BYTES + 2:  # a caller's own over-long line (+ CR LF)
             ln = OVERLONG
         if not ln.strip():
             continue
