@@ -119,6 +119,9 @@ def test_save_load_predicts_identically(arrays, fitted, tmp_path: Path):
     # The slimmed file holds no optimiser or loop state.
     raw = torch.load(path, weights_only=True)
     assert "optimizer_states" not in raw and raw["brakedist"]["estimator"]["format"] == 1
+    # A file is told by its bytes, not its name: a checkpoint named .npz is still one.
+    misnamed = BrakeDistanceRegressor.load(fitted.save(tmp_path / "model.npz"))
+    assert np.array_equal(misnamed.predict(X), fitted.predict(X))
 
 
 def test_saved_model_serves_the_cli_predict(fitted, tiny_dataset: Path, tmp_path: Path):

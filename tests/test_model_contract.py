@@ -223,6 +223,9 @@ def test_the_estimator_fits_saves_and_loads_the_tracker(windows, tmp_path):
     again = BrakeDistanceRegressor.load(path)
     assert again.model == "ordertrack" and again.length_ == X.shape[2]
     np.testing.assert_array_equal(again.predict(X), pred)
+    # A file is told by its bytes, not its name: a tracker saved as .bin loads as one.
+    renamed = BrakeDistanceRegressor.load(est.save(tmp_path / "model.bin"))
+    np.testing.assert_array_equal(renamed.predict(X), pred)
     with pytest.raises(InputError, match="surface"):
         BrakeDistanceRegressor(model="ordertrack").fit(X, y, groups=g, speed_mph=v)
     with pytest.raises(InputError, match="network"):

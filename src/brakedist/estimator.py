@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -390,7 +391,7 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             InputError: not a brakedist model file, a damaged one, or one that holds code
                 (refused before anything in it runs).
         """
-        if _is_zip(path):  # a tracker's model.npz (a checkpoint is a torch zip too: named so)
+        if _is_npz(path):  # a tracker's model.npz; anything else is read as a checkpoint
             return cls._load_tracker(path)
         ckpt = read_model_file(path)
         meta = ckpt[META_KEY]
@@ -425,9 +426,25 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         return self
 
 
-def _is_zip(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is a tracker's ``.npz`` (by name: a torch checkpoint is a zip too)."""
-    return Path(path).suffix == ".npz"
+#: The first bytes of every zip (its first local file header): an .npz and a torch
+#: checkpoint alike.
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def _is_npz(path: str | os.PathLike) -> bool:
+    """Whether ``path`` holds a tracker's ``.npz``, by its bytes, whatever its name: a zip
+    whose members are all ``.npy`` arrays (a torch checkpoint is a zip of pickles and
+    storages). A file that cannot be read as one is left to the checkpoint reader, whose
+    error names it."""
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(len(_ZIP_MAGIC)) != _ZIP_MAGIC:
+                return False
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+    return bool(names) and all(n.endswith(".npy") for n in names)
 
 
 def _is_num(v: Any) -> bool:
