@@ -16,7 +16,7 @@ split into a common scale error and the rest (``speed_scale``), the tracker's ow
 standard error of the scale (``scale_se``), the training sessions' nominal column's
 mean log error against truth.csv (what a scale pinned by that column's mean would be off
 by), and the speed figures the tracker would give with its scale pinned as before 1e509fe
-(``trimmed_mean_pin``: the column's 20 %-trimmed mean instead of ``nominal_scale``'s
+(``trimmed_mean_pin``: the column's 20 %-trimmed mean instead of ``models.ordertrack.scale``'s
 fitted-shape location; the same fit, its fine speeds rescaled by the two pins' ratio).
 The summary says on how many cars each goal holds.
 

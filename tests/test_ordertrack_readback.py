@@ -1,5 +1,5 @@
 """The order tracker's distance fit is made on the speeds its prediction reads
-(``OrderTrackConfig.read_fit``, ``ordertrack_match.read_back``)."""
+(``OrderTrackConfig.read_fit``, ``models.ordertrack.match.read_back``)."""
 
 from __future__ import annotations
 

@@ -212,7 +212,7 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
                 f"{stated}; with that factor divided out, "
                 f"{r['speed_rmse_rescaled_mph']:.2f} mph. The scale is pinned by the training "
                 "sessions' nominal speeds (the location of their errors, whose shape is "
-                "fitted: `nominal_scale`), so it carries that location's error; "
+                "fitted: `models.ordertrack.scale`), so it carries that location's error; "
                 "the distance fit is made on the same scale and absorbs it"
             )
         if r.get("vehicle_ood_share") is not None:

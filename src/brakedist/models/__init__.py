@@ -4,8 +4,8 @@ Every model takes ``(B, 3, L)`` float32 normalised windows and returns ``(B,)`` 
 The registry knows no model: the model modules (``MODEL_MODULES``) register their factories
 when imported, and the registry has them imported (:func:`load_models`) the first time it is
 asked for a model. The package itself imports nothing heavy, so the order tracker's modules
-(``ordertrack``, ``coarse_speed``, ``vehicle_check``, ...: NumPy and SciPy only) load
-without torch: the torch-free runtime serves an ordertrack ``model.npz``. The registry's
+(``ordertrack`` and its ``coarse``, ``match``, ``vehicle_check``, ...: NumPy and SciPy only)
+load without torch: the torch-free runtime serves an ordertrack ``model.npz``. The registry's
 names (``create_model``, ``model_names``, ...) resolve here on first use.
 """
 

@@ -135,7 +135,7 @@ def register_tracker(
 ) -> Callable[[Factory], Factory]:
     """Register a tracker factory ``fn(sample_rate, **kw) -> model`` under ``name``.
 
-    The model it builds follows :class:`brakedist.models.contract.TrackerModel`: ``fit(X,
+    The model it builds follows the model contract (:mod:`brakedist.models.contract`): ``fit(X,
     y, meta)`` on raw windows in g with their metadata, ``predict``, ``predict_details``,
     ``save`` and ``load`` of one file that is never unpickled.
 

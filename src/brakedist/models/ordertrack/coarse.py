@@ -1,6 +1,6 @@
 """The order tracker's coarse speed: a window's log speed from its band levels, no search.
 
-The coarse speed centres the fine search (``ordertrack_match``), and it is what a window
+The coarse speed centres the fine search (``match``), and it is what a window
 falls back to where the template match is not trusted. Two estimators:
 
 - **nearest neighbours** (``OrderTrackConfig.coarse_k > 0``, the default): the

@@ -355,14 +355,14 @@ def fit_state(
     templates, fixed, own, v_sess = _templates(tr, cfg)
     offset, v_sess = _pool_surfaces(tr, cfg, templates, v_sess)
     inv, s_inv, kr, b = tr.inv, tr.s_inv, tr.kr, tr.b
-    if cfg.read_fit:  # fit on the speeds prediction reads (ordertrack_match.read_back)
+    if cfg.read_fit:  # fit on the speeds prediction reads (match.read_back)
         vr = read_back(tr.S, fixed, templates, offset, s_inv[inv], v_sess[inv], kr, b, cfg)
         v_sess = np.array([np.median(vr[inv == i]) for i in range(tr.n_sessions)])
     # The common scale, pinned on the speeds prediction reads by the nominal column's
-    # error location (nominal_scale), its standard error stated (``scale_se``). The
+    # error location (scale.pin_scale), its standard error stated (``scale_se``). The
     # distance fit below absorbs it; only the speed read-out carries it.
-    sf = pin_scale(tr.v_nominal, v_sess)
-    offset, v_sess = offset + sf["log_factor"], v_sess * np.exp(sf["log_factor"])
+    scale_fit = pin_scale(tr.v_nominal, v_sess)
+    offset, v_sess = offset + scale_fit["log_factor"], v_sess * np.exp(scale_fit["log_factor"])
 
     clf = _surface_classifier(tr.feats, surfaces, cfg)
     sc = clf[0]
@@ -391,11 +391,11 @@ def fit_state(
         "surface_offset": offset,
         "use_coarse": np.array(use_coarse, bool),
         "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
-        "scale_se": np.array([sf["se"]]),
+        "scale_se": np.array([scale_fit["se"]]),
         # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
         "rolling_floor_g": np.array([ROLLING_FRACTION * np.median(rolling_level(X))]),
         "score_floor": np.array(
             [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in names]
         ),
     }
-    return TrackerFit(names, state, sf, oos, oos_speed)
+    return TrackerFit(names, state, scale_fit, oos, oos_speed)

@@ -14,14 +14,14 @@ that do not move (body and glazing modes, the tyre-cavity line). The model:
    the mean of what is left in absolute frequency; each window's speed is the shift that
    best correlates it with the template (parabolic sub-bin peak); a session's speed is the
    median over its windows; the common scale (which the shifts cannot see) is pinned by
-   the nominal column (``nominal_scale``: its errors' location). truth.csv is never read.
+   the nominal column (``scale``: its errors' location). truth.csv is never read.
 3. **Surface** from a logistic regression on 48 log-spaced band levels per axis.
 4. **Coarse speed** from the same band levels: the nearest training windows' speeds
-   (``coarse_speed``); its out-of-session spread ``sigma`` (grouped 5-fold) bounds the
+   (``coarse``); its out-of-session spread ``sigma`` (grouped 5-fold) bounds the
    search of step 5, so the fine estimate cannot land on a far, wrong peak (engine orders
    and fixed modes make them).
 5. **Fine speed**: the best shift within +-``nsig`` sigma of the coarse speed; where that
-   match is weak, a second search within +-``research_nsig`` sigma (``ordertrack_match``).
+   match is weak, a second search within +-``research_nsig`` sigma (``match``).
 6. **Distance**: ``d = a v + b v^2`` fitted on the training sessions' estimated speeds,
    ``b = 1 / (2 mu g)`` per surface and ``a`` (the brake lag plus half the rise, which do
    not depend on the road) one for all (``shared_lag``); the speeds are the training
@@ -88,7 +88,7 @@ class OrderTracker:
         self.surfaces: list[str] = []
         self.speed_fusion: SpeedFusion | None = None  # ordertrack+speed, where fitted
         self.out_of_session_speed_mps: np.ndarray | None = None  # set by fit
-        self.scale_fit: dict | None = None  # nominal_scale.pin_scale's result, set by fit
+        self.scale_fit: dict | None = None  # scale.pin_scale's result, set by fit
 
     def fit(self, X: np.ndarray, y: np.ndarray, meta: WindowMeta) -> OrderTracker:
         """Learn templates, classifiers and the distance fit from training windows.
