@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 import brakedist
-from brakedist.cli import app, learn_cmds
+from brakedist.cli import app
 from brakedist.experiments.profiles import PROFILES
 from brakedist.models.registry import model_names
 from brakedist.train.config import presets
@@ -25,17 +25,22 @@ def test_version():
     assert r.exit_code == 0 and r.stdout.strip() == f"brakedist {brakedist.__version__}"
 
 
-def test_help_choices_match_their_owners():
-    assert list(learn_cmds.MODEL_CHOICES) == sorted(model_names())
-    assert set(learn_cmds.PRESET_CHOICES) == set(presets())
-    assert set(learn_cmds.PROFILE_CHOICES) == set(PROFILES)
+def test_help_names_the_choices_their_owners_list():
+    """The CLI keeps no list of its own: --help names what the registry, the presets, the
+    profiles, the splits and the loggers hold when it is drawn."""
+    from brakedist.data.splits import PROTOCOLS
+    from brakedist.train.loggers import LOGGERS
+
     helps = {c: runner.invoke(app, [c, "--help"]).stdout for c in ("train", "sweep", "reproduce")}
     flat = {c: " ".join(h.replace("│", " ").split()) for c, h in helps.items()}
-    for name in model_names():
-        assert name in flat["train"], name
-    assert "(paper | session)" in flat["train"]
-    assert "(default | paper | quick)" in flat["train"] and "(default | paper" in flat["sweep"]
-    assert "(quick | default | paper)" in flat["reproduce"]
+    assert "Model (" + " | ".join(model_names()) + ")" in flat["train"]
+    assert "(" + " | ".join(PROTOCOLS) + ")" in flat["train"]
+    assert "(" + " | ".join(LOGGERS) + ")" in flat["train"]
+    assert "(" + " | ".join(sorted(presets())) + ")" in flat["train"]
+    assert "(" + " | ".join(sorted(presets())) in flat["sweep"]
+    assert "(" + " | ".join(PROFILES) + ")" in flat["reproduce"]
+    for name in ("models", "protocols", "presets", "profiles", "loggers"):  # all filled
+        assert all("{" + name + "}" not in h for h in flat.values()), name
 
 
 def test_train_and_evaluate_json_keep_stdout_clean(
@@ -89,3 +94,26 @@ def test_train_and_evaluate_json_keep_stdout_clean(
     y_all = labels_for(ds, every).astype(float)
     assert ext["mean"]["mae_ft"] == pytest.approx(abs(y_all - y_tr.mean()).mean(), rel=1e-9)
     assert "nominal_speed" in ext
+
+
+def test_reproduce_changes_a_copy_of_the_profile_not_the_module(monkeypatch: pytest.MonkeyPatch):
+    """--fresh-sessions reaches reproduce() as a changed Profile; PROFILES stays as it was."""
+    from brakedist.experiments import reproduce as reproduce_mod
+
+    before = dict(PROFILES)
+    seen = {}
+    monkeypatch.setattr(reproduce_mod, "reproduce", lambda *a, **k: seen.update(args=a))
+    r = runner.invoke(app, ["reproduce", "--profile", "quick", "--fresh-sessions", "3"])
+    assert r.exit_code == 0, r.output
+    assert seen["args"][2].fresh_sessions_per_surface == 3
+    assert PROFILES == before
+
+
+def test_evaluate_writes_where_the_run_folder_says(tmp_path: Path):
+    from brakedist.runfolder import RunFolder
+
+    run = RunFolder(tmp_path / "run")
+    assert RunFolder.of(run.path) == run
+    assert run.scores_folder() == run.path
+    assert run.scores_folder(tmp_path / "other.zip") == run.path / "external" / "other"
+    assert run.scores_folder(tmp_path / "other", tmp_path / "out") == tmp_path / "out"

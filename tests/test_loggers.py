@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from brakedist.cli import app, learn_cmds
+from brakedist.cli import app
 from brakedist.errors import InputError
 from brakedist.train.loggers import LOGGERS, check_logger
 
@@ -23,7 +23,8 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_the_help_lists_the_loggers_there_are():
-    assert learn_cmds.LOGGER_CHOICES == LOGGERS
+    flat = " ".join(runner.invoke(app, ["train", "--help"]).stdout.replace("│", " ").split())
+    assert "(" + " | ".join(LOGGERS) + ") Lightning's logger" in flat
 
 
 def test_csv_logger_writes_each_epochs_losses(tiny_dataset: Path, tmp_path: Path):

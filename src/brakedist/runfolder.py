@@ -125,7 +125,7 @@ def load_run(run: str | Path) -> tuple[RunSpec, Path]:
         InputError: no run.json, an unreadable one, or no model file yet.
     """
     run = Path(run)
-    folder = run.parent if run.is_file() else run
+    folder = RunFolder.of(run).path
     meta = RunFolder(folder).run_json
     if not meta.is_file():
         raise InputError("not a run folder (no run.json)", file=folder)
@@ -178,6 +178,12 @@ class RunFolder:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "path", Path(self.path))
+
+    @classmethod
+    def of(cls, run: str | Path) -> RunFolder:
+        """The run folder of ``run``: the folder itself, or the one holding a model file."""
+        run = Path(run)
+        return cls(run.parent if run.is_file() else run)
 
     @property
     def run_json(self) -> Path:
@@ -238,6 +244,16 @@ class RunFolder:
     def external(self, name: str) -> RunFolder:
         """Where ``evaluate`` writes the scores on another data set."""
         return RunFolder(self.path / "external" / name)
+
+    def scores_folder(self, data: str | Path | None = None, out: str | Path | None = None) -> Path:
+        """Where ``evaluate`` writes metrics.json and predictions.csv: ``out`` where given;
+        else the run itself for its own test sessions, and :meth:`external` (named after the
+        data set) for another data set, never over the run's own results."""
+        if out:
+            return Path(out)
+        if data is None:
+            return self.path
+        return self.external(Path(data).name.removesuffix(".zip")).path
 
 
 @dataclass(frozen=True)

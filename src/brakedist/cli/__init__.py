@@ -19,11 +19,7 @@ _MODULES = (
     "diagnose_cmds",
 )
 for _name in _MODULES:
-    try:
-        importlib.import_module(f"brakedist.cli.{_name}")
-    except ModuleNotFoundError as _err:  # a group not written yet
-        if _err.name != f"brakedist.cli.{_name}":
-            raise
+    importlib.import_module(f"brakedist.cli.{_name}")
 
 
 def main() -> None:

@@ -20,11 +20,11 @@ import signal
 import sys
 import threading
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 try:  # Typer vendors its own Click from 0.2x: the exceptions its parser raises
     from typer._click import exceptions as click_errors
@@ -178,8 +178,52 @@ def _error_exit(err: Exception) -> typer.Exit | None:
     return typer.Exit(2)  # a MemoryError
 
 
+#: Choice lists an option's help names by a placeholder, ``{name}`` -> what lists them.
+_CHOICES: dict[str, Callable[[], Iterable[str]]] = {}
+
+
+def choices(name: str, owner: Callable[[], Iterable[str]]) -> str:
+    """A placeholder for a help text that becomes ``(a | b | ...)``, as ``owner()`` lists
+    them, when a help page is drawn: the owners (the model registry, the presets, the
+    profiles) load torch or Lightning, which `brakedist --help` and every command that does
+    not need them must not pay for.
+
+    Args:
+        name: the placeholder's name, unique.
+        owner: returns the choices, in the order the help shows them.
+
+    Returns:
+        ``{name}``, to put in a help text.
+    """
+    _CHOICES[name] = owner
+    return "{" + name + "}"
+
+
+def choices_text(values: Iterable[str]) -> str:
+    """``(a | b | ...)``: not "[a|b]", since the help is rendered as rich markup, which would
+    eat square brackets."""
+    return "(" + " | ".join(values) + ")"
+
+
+class _HelpFromOwners(TyperCommand):
+    """A command whose options' help names the choices their owners list (:func:`choices`),
+    filled in once, when its help is first drawn."""
+
+    def format_help(self, ctx, formatter) -> None:
+        """Fill every :func:`choices` placeholder, then draw the help as Typer does."""
+        for param in self.params:
+            text = getattr(param, "help", None) or ""
+            for name, owner in _CHOICES.items():
+                if "{" + name + "}" in text:
+                    text = text.replace("{" + name + "}", choices_text(owner()))
+                    param.help = text
+        return super().format_help(ctx, formatter)
+
+
 def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """Register a command whose :class:`InputError` becomes one stderr line and exit 2."""
+    """Register a command whose :class:`InputError` becomes one stderr line and exit 2, and
+    whose help names its choices as their owners list them (:func:`choices`)."""
+    kwargs.setdefault("cls", _HelpFromOwners)
 
     def decorate(fn: Callable[..., Any]) -> Callable[..., Any]:
         @functools.wraps(fn)

@@ -89,8 +89,9 @@ def check_vehicle_cmd(
     from brakedist.data.dataset import load_dataset
     from brakedist.models.ordertrack import OrderTracker
     from brakedist.models.ordertrack.vehicle_check import check_dataset
+    from brakedist.runfolder import RunFolder
 
-    path = model / "model.npz" if model.is_dir() else model
+    path = RunFolder(model).ordertrack_npz if model.is_dir() else model
     if path.suffix != ".npz":
         raise InputError("check-vehicle needs an ordertrack model.npz", file=model)
     verdict = check_dataset(OrderTracker.load(path), load_dataset(data))

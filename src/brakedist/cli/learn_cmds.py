@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from brakedist.cli.app import command
+from brakedist.cli.app import choices, command
 from brakedist.errors import InputError
 from brakedist.io import json_text, write_json
 from brakedist.ranks import is_main_process
@@ -19,30 +19,46 @@ from brakedist.ranks import is_main_process
 # Each command imports what it runs inside its body: the owners load torch, Lightning or
 # the data layer, which `brakedist --help` and the other commands must not pay for.
 
-# The choices, for --help. Listed here because the owners are costly to import for a help
-# page (the model registry imports torch, the presets' package Lightning);
-# tests/test_cli.py checks each against its owner.
-MODEL_CHOICES = (
-    "linear",
-    "ordertrack",
-    "ordertrack+speed",
-    "physnet",
-    "resnet1d",
-    "resnet1d_gap",
-    "resnet2d",
-    "specnet",
-)
 #: The best model (README "Results"): what `train` fits unless --model names another.
 DEFAULT_MODEL = "ordertrack"
-PROTOCOL_CHOICES = ("paper", "session")
-PRESET_CHOICES = ("default", "paper", "quick")
-PROFILE_CHOICES = ("quick", "default", "paper")
-LOGGER_CHOICES = ("csv", "tensorboard", "mlflow")
 
 
-def _choices(values: tuple[str, ...]) -> str:
-    # Not "[a|b]": the help is rendered as rich markup, which would eat square brackets.
-    return "(" + " | ".join(values) + ")"
+def _model_names() -> list[str]:
+    from brakedist.models.registry import model_names  # torch: only for a help page
+
+    return model_names()
+
+
+def _protocols() -> tuple[str, ...]:
+    from brakedist.data.splits import PROTOCOLS  # the data layer: likewise
+
+    return PROTOCOLS
+
+
+def _presets() -> list[str]:
+    from brakedist.train.config import presets
+
+    return sorted(presets())
+
+
+def _profiles() -> list[str]:
+    from brakedist.experiments.profiles import PROFILES  # the experiments: likewise
+
+    return list(PROFILES)
+
+
+def _loggers() -> tuple[str, ...]:
+    from brakedist.train.loggers import LOGGERS  # Lightning: likewise
+
+    return LOGGERS
+
+
+# Each owner's choices, named in --help when it is drawn (brakedist.cli.app.choices).
+_MODELS = choices("models", _model_names)
+_PROTOCOLS = choices("protocols", _protocols)
+_PRESETS = choices("presets", _presets)
+_PROFILES = choices("profiles", _profiles)
+_LOGGERS = choices("loggers", _loggers)
 
 
 @command("models")
@@ -116,19 +132,19 @@ def train(  # noqa: PLR0913 - Typer: one parameter per command-line option
     model: str = typer.Option(
         DEFAULT_MODEL,
         "--model",
-        help=f"Model {_choices(MODEL_CHOICES)}; default {DEFAULT_MODEL}, the best "
+        help=f"Model {_MODELS}; default {DEFAULT_MODEL}, the best "
         "(details: `brakedist models`). A tracker fits in seconds and takes no training "
         "options (--epochs, --preset, --precision, --devices, --logger).",
     ),
     protocol: str = typer.Option(
         "session",
-        help=f"{_choices(PROTOCOL_CHOICES)} session: grouped K-fold by session (honest); "
+        help=f"{_PROTOCOLS} session: grouped K-fold by session (honest); "
         "paper: windows shuffled, then split (the paper's; leaks).",
     ),
     fold: int = typer.Option(0, help="Fold, from 0 (session: 0..K-1; paper: shuffle index)."),
     folds: int = typer.Option(5, "--folds", help="K of the session protocol."),
     length: int | None = typer.Option(None, help="Window length in samples (default: model's)."),
-    preset: str = typer.Option("default", help=f"Training preset {_choices(PRESET_CHOICES)}."),
+    preset: str = typer.Option("default", help=f"Training preset {_PRESETS}."),
     epochs: int | None = typer.Option(None, help="Override the preset's epochs."),
     seed: int = typer.Option(0, help="Seed of the split and the training."),
     precision: str = typer.Option(
@@ -151,7 +167,7 @@ def train(  # noqa: PLR0913 - Typer: one parameter per command-line option
     logger: str | None = typer.Option(
         None,
         "--logger",
-        help=f"{_choices(LOGGER_CHOICES)} Lightning's logger, writing under the run folder: "
+        help=f"{_LOGGERS} Lightning's logger, writing under the run folder: "
         "RUN/logs (csv), RUN/tensorboard, or an MLflow file store RUN/mlruns "
         "(default: none, curves.csv only). tensorboard and mlflow are optional packages.",
     ),
@@ -162,12 +178,13 @@ def train(  # noqa: PLR0913 - Typer: one parameter per command-line option
     """Train one model on one fold; writes the model file (a network's best.ckpt, a tracker's
     model.npz), run.json, metrics.json (with the reference rows) and predictions.csv."""
     # The data layer, then torch and Lightning.
+    from brakedist.data.splits import PROTOCOLS
     from brakedist.experiments.runs import train_run
     from brakedist.runfolder import RunSpec
     from brakedist.train.loggers import check_logger
 
-    if protocol not in ("paper", "session"):
-        raise InputError(f"--protocol must be paper or session, got {protocol!r}")
+    if protocol not in PROTOCOLS:
+        raise InputError(f"--protocol must be {' or '.join(PROTOCOLS)}, got {protocol!r}")
     spec = RunSpec(
         dataset=str(dataset),
         model=model,
@@ -219,30 +236,24 @@ def evaluate(
     """Score a trained run: metrics.json and predictions.csv (with RUN/calibration.json:
     interval columns lo80_ft, hi80_ft, ... and their coverage per surface)."""
     from brakedist.experiments.runs import evaluate_run  # the data layer, then torch
+    from brakedist.runfolder import RunFolder
 
-    folder = run if run.is_dir() else run.parent
+    folder = RunFolder.of(run)
     cal = None
-    if (folder / "calibration.json").is_file():
+    if folder.calibration_json.is_file():
         # The intervals' owners load only for a run that has a calibration.
         from brakedist.deploy.runtime import read_calibration
         from brakedist.stats.conformal import Calibration
 
         # Read first: a damaged file is one line before anything is written.
-        cal = Calibration.from_dict(read_calibration(folder / "calibration.json"))
+        cal = Calibration.from_dict(read_calibration(folder.calibration_json))
     m = evaluate_run(run, data, out, progress=not quiet)
     if cal is not None:
         # Only with a calibration (the interval columns).
         from brakedist.deploy.conformal_run import add_intervals
         from brakedist.ownership import own_folder
 
-        # Where evaluate_run wrote (its rule, repeated: it does not return the folder).
-        dest = (
-            Path(out)
-            if out
-            else folder
-            if data is None
-            else (folder / "external" / Path(data).name.removesuffix(".zip"))
-        )
+        dest = folder.scores_folder(data, out)  # where evaluate_run wrote
         used = cal.meta.get("calibration_data")
         same = (data is None and cal.meta.get("calibration_sessions") != "every session") or (
             data is not None and used == str(Path(data).resolve())
@@ -257,9 +268,7 @@ def evaluate(
 def sweep(
     dataset: Path = typer.Argument(..., help="Data set folder or zip."),
     out: Path = typer.Option(..., "--out", help="Sweep folder to write."),
-    preset: str = typer.Option(
-        "default", help=f"Training preset of each linear run {_choices(PRESET_CHOICES)}."
-    ),
+    preset: str = typer.Option("default", help=f"Training preset of each linear run {_PRESETS}."),
     epochs: int = typer.Option(8, help="Epochs per length (0 is rejected)."),
     seed: int = typer.Option(0, help="Seed."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
@@ -277,7 +286,7 @@ def sweep(
         preset=preset,
         seed=seed,
         progress=not quiet,
-        overrides={} if epochs is None else {"epochs": epochs},
+        overrides={"epochs": epochs},
     )
     typer.echo(
         f"chosen length {res['chosen_length']} (paper protocol), "
@@ -345,7 +354,7 @@ def reproduce_cmd(  # noqa: PLR0913 - Typer: one parameter per command-line opti
     out: Path = typer.Option(Path("runs/reproduce"), "--out", help="Run folder."),
     profile: str = typer.Option(
         "default",
-        help=f"{_choices(PROFILE_CHOICES)} quick (tests, ~1 min), default (goal 25 min on "
+        help=f"{_PROFILES} quick (tests, ~1 min), default (goal 25 min on "
         "2 cores), paper (the paper's full settings: hours on a CPU, in resumable stages).",
     ),
     seed: int = typer.Option(0, help="Seed of simulation, splits and training."),
@@ -390,18 +399,18 @@ def reproduce_cmd(  # noqa: PLR0913 - Typer: one parameter per command-line opti
     fresh sessions of the same car (with intervals calibrated on the session folds'
     out-of-fold predictions and measured on them) and the robustness table."""
     # Everything the reproduction runs (data, torch, the peers).
-    from brakedist.experiments.profiles import PROFILES, get_profile
+    from brakedist.experiments.profiles import get_profile
     from brakedist.experiments.reproduce import reproduce
 
     prof = get_profile(profile)
     if fresh_sessions is not None:
         if fresh_sessions < 0:
             raise InputError("--fresh-sessions must not be negative")
-        PROFILES[profile] = replace(prof, fresh_sessions_per_surface=fresh_sessions)
+        prof = replace(prof, fresh_sessions_per_surface=fresh_sessions)
     res = reproduce(
         data,
         out,
-        profile,
+        prof,
         seed=seed,
         progress=not quiet,
         fresh_seed=fresh_seed,

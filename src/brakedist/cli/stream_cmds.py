@@ -33,12 +33,12 @@ def calibrate_cmd(
     from brakedist.deploy.conformal_run import calibrate_run
     from brakedist.io import json_text, write_json
     from brakedist.ownership import own_folder
+    from brakedist.runfolder import RunFolder
 
-    folder = run if run.is_dir() else run.parent
-    with own_folder(folder) as folder:
+    with own_folder(RunFolder.of(run).path) as folder:
         cal = calibrate_run(run, data, full_scale_g=full_scale_g, progress=not quiet)
         d = cal.to_dict()
-        write_json(folder / "calibration.json", d)
+        write_json(RunFolder(folder).calibration_json, d)
     if as_json:
         typer.echo(json_text(d))
         return

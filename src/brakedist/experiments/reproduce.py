@@ -326,7 +326,7 @@ def write_results(ctx: Context, done: dict[str, Any]) -> Results:
 def reproduce(  # noqa: PLR0913 - the Python API of `brakedist reproduce`: one per option
     data: str | Path | None = None,
     out: str | Path = "runs/reproduce",
-    profile: str = "default",
+    profile: str | Profile = "default",
     *,
     seed: int = 0,
     progress: bool = True,
@@ -343,7 +343,8 @@ def reproduce(  # noqa: PLR0913 - the Python API of `brakedist reproduce`: one p
     Args:
         data: a data set; None simulates the profile's default set into RUN/data.
         out: run folder.
-        profile: quick, default or paper.
+        profile: quick, default or paper, or a :class:`Profile` (one of them changed, say
+            with fewer fresh sessions: ``dataclasses.replace``).
         seed: seed of simulation, splits and training.
         fresh_seed: seed of the fresh sessions (default ``seed + 1000``); the car is the
             data set's.
@@ -379,7 +380,7 @@ def reproduce(  # noqa: PLR0913 - the Python API of `brakedist reproduce`: one p
         )
     ctx = Context(
         out=Path(out),
-        prof=get_profile(profile),
+        prof=profile if isinstance(profile, Profile) else get_profile(profile),
         seed=seed,
         fresh_seed=fresh_seed,
         data=None if data is None else Path(data),

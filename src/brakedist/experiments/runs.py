@@ -222,13 +222,8 @@ def evaluate_run(
             "which may mean another data set from here; pass --data",
             file=Path(run),
         )
-    folder = Path(run if Path(run).is_dir() else Path(run).parent)
-    if out:
-        dest = Path(out)
-    elif data is None:
-        dest = folder
-    else:  # never overwrite the run's own test results with another data set's
-        dest = RunFolder(folder).external(Path(data).name.removesuffix(".zip")).path
+    folder = RunFolder.of(run).path
+    dest = RunFolder(folder).scores_folder(data, out)
     # Written elsewhere, the run is read under its lock shared: never mid-training.
     reading = nullcontext() if dest.resolve() == folder.resolve() else reading_folder(folder)
     # The output folder first: a bad --out fails before the model and the data load.
