@@ -13,9 +13,8 @@ parity check, <= 1e-3 ft against the untouched torch module, is the proof):
 - **BatchNorm folded** into the convolution that feeds it (:func:`fold_batchnorm`): the
   runtime's own Conv+BN fusion does not see through a Squeeze.
 
-Measured by benchmarks/bench_inference.py (resnet1d, batch 256, one thread, fractions of a
-one-core sgemm beside it): 35 % as plain 1D, ~48 % with a Squeeze around each conv,
-~70 % with the stacks in 2D and BN folded (shared cores; benchmarks/results/inference.json).
+Both for speed in ONNX Runtime's CPU kernels (the measurements: docs/deployment.md,
+"Inference speed").
 """
 
 from __future__ import annotations

@@ -51,9 +51,8 @@ __all__ = [
 AXES = list(CHANNELS)
 #: Sidecar format tag (bumped when a reader could misread an older file).
 SIDECAR_FORMAT = "brakedist-onnx-1"
-#: Windows per ONNX Runtime call. Small calls keep a window's activations in cache: resnet1d
-#: (exported with its conv stacks in 2D, BN folded) ran at 74 % of a one-core sgemm in calls
-#: of 4 windows, 50 % as one call of 256 (benchmarks/bench_inference.py measures both).
+#: Windows per ONNX Runtime call: small calls keep a window's activations in cache (the
+#: measurement: docs/deployment.md, "Inference speed").
 ORT_CHUNK = 4
 
 

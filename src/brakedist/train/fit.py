@@ -146,8 +146,7 @@ def _build_module(
         fp32_head(module.model)
     if module.input_form == "2d":
         # Channels-last convolution weights (oneDNN's blocked kernels), values unchanged:
-        # faster in both precisions where measured (benchmarks/bench_train.py; on a Zen 5
-        # EPYC, train_avx512bf16.json: resnet2d 1.49x in bf16, 1.32x in fp32).
+        # faster in both precisions where measured (docs/training.md, "Precision").
         module = module.to(memory_format=torch.channels_last)
     return module, cfg
 

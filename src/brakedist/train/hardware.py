@@ -13,23 +13,9 @@ from brakedist.train.config import TrainConfig
 #: CPU kinds, by their fastest bf16 path: :func:`cpu_kind` names the one at hand.
 CPU_KINDS = ("amx", "avx512_bf16", "avx2", "other")
 
-# The networks that train clearly faster in bf16 autocast than in fp32 (>= 1.3x, training
-# step, batch 32, benchmarks/bench_train.py) on each CPU kind, with an accuracy cost that
-# was measured too (docs/training.md has the tables). Every other network trains in fp32.
-# - amx: 2-core Sapphire Rapids, quiet (train_amx.json): resnet2d 7.2x (9.9x channels-last),
-#   resnet1d 1.7x, resnet1d_gap 2.1x; the small nets 1.1x, linear 0.6x. bf16 test MAE of
-#   resnet2d 8.58 vs 8.81 ft fp32, resnet1d 3.53 vs 3.50 ft. resnet1d_gap's accuracy in
-#   bf16 was not measured, so it stays fp32.
-# - avx512_bf16: 2-core AMD EPYC, family 26 (Zen 5), AVX512-BF16 without AMX
-#   (train_avx512bf16.json, train_avx512bf16_repeat.json; beside other jobs, load 2.4-5.3,
-#   bf16 over fp32 per interleaved round in the layout fit() uses): resnet2d channels-last
-#   1.48x and 1.43x (1.41x in a third run at load 7); resnet1d 1.23x, 1.18x, 1.34x and
-#   resnet1d_gap 1.26x, 1.51x, 1.49x (not a clear 1.3x); specnet 1.42x, 1.50x, 1.30x,
-#   physnet 1.49x, 1.02x, 1.13x (steps of milliseconds: noisy; accuracy not measured);
-#   linear under 1.2x. Test MAE (paper fold 0, all windows, 8 epochs) resnet2d 2.29 ft
-#   bf16 vs 2.38 fp32.
-# - avx2 (and AVX-512 without bf16): bf16 is emulated, 5-37x slower (train_quick_avx2.json).
-# - other (no x86 flags seen: another architecture): not measured.
+# Per CPU kind, the networks whose training step is >= 1.3x faster in bf16 autocast than in
+# fp32 and whose bf16 accuracy was measured too; every other network trains in fp32. The
+# measurements behind each set are in docs/training.md ("Precision").
 BF16_NETS: dict[str, frozenset[str]] = {
     "amx": frozenset({"resnet2d", "resnet1d"}),
     "avx512_bf16": frozenset({"resnet2d"}),

@@ -6,10 +6,8 @@ falls back to where the template match is not trusted. Two estimators:
 - **nearest neighbours** (``OrderTrackConfig.coarse_k > 0``, the default): the
   distance-weighted mean log speed of the ``coarse_k`` training windows nearest in
   standardised band levels. It cannot leave the trained speeds, which is what a fallback
-  needs at their edges: below them the ridge below extrapolated the band levels of another
-  gear or a surface it did not recognise (car 37 of ``check_many_cars.py``, fresh sessions
-  at 13.0-13.4 mph against training from 14.0: +16 % median error on those windows;
-  neighbours: +8 %), and over all fresh windows it reads 25-35 % closer on three cars.
+  needs at their edges, where the ridge below extrapolates the band levels of another gear
+  or of a surface it did not recognise (docs/ordertrack.md has the measurements).
 - **ridge regression** of the log speed on the band levels (``coarse_k = 0``; what a
   version-2 model file that lacks the setting predicts with).
 

@@ -82,12 +82,10 @@ def _agree(S, st, cfg, pick, lc, k_pick, ratio_pick, edge_pick):
 
     The templates of the surfaces are built from different sessions, but the tyre that
     rolls on them is the same, so its tones sit at one speed in all of them; a chance peak
-    (an engine order, a fixed mode, noise) has no reason to. Below the trained speeds (car
-    37 of ``check_many_cars.py``: fresh sessions at 13.0-13.4 mph, trained from 14.0) the
-    match is weaker than the floor, the band-level coarse speed errs by up to +25 % and the
-    surface classifier on a fifth to a third of them, yet the templates agree on the right
-    speed (within 3 % on 94 % of the weak windows where they agree, fresh sets of 11 cars).
-    A tyre with another pitch count also matches both templates at one (wrong) speed, but
+    (an engine order, a fixed mode, noise) has no reason to. Below the trained speeds the
+    match is weaker than the floor and the coarse speed and the surface err most, yet the
+    templates still agree on the right speed (docs/ordertrack.md has the measurements). A
+    tyre with another pitch count also matches both templates at one (wrong) speed, but
     more weakly: the ``agree_min`` bar on the weaker of the matches keeps most of those out.
 
     Args:
@@ -126,12 +124,12 @@ def read_back(S, fixed, templates, offset, s_win, v_win, kr, band, cfg):
 
     The template/speed alternation pins each surface's speeds on the nominal column, then
     rebuilds the template at them; on some cars the rebuilt template reads its own windows
-    a few per cent off the speeds it was built at, and the alternation does not settle (car
-    22 of ``check_many_cars.py``, asphalt: its last three corrections +1.7, +4.4, +2.1 %).
-    The distance fit must be made on the speeds that prediction gives, or that gap becomes a
-    distance bias (``d`` grows as ``v^2``: 2 % of speed is 4 % of the braking part). So the
-    windows are read once more against the final templates, searched as the alternation
-    does (+- ``train_search_mph`` around the session's speed), each with its surface's offset.
+    a few per cent off the speeds it was built at, and the alternation does not settle
+    (docs/ordertrack.md, ``read_fit``). The distance fit must be made on the speeds that
+    prediction gives, or that gap becomes a distance bias (``d`` grows as ``v^2``: 2 % of
+    speed is 4 % of the braking part). So the windows are read once more against the final
+    templates, searched as the alternation does (+- ``train_search_mph`` around the
+    session's speed), each with its surface's offset.
 
     Args:
         S: (N, 3, U) whitened log-frequency spectra of the training windows.

@@ -20,8 +20,8 @@ profile likelihood. Its standard error comes from a parametric bootstrap of the 
 error (the shape chosen again in every draw, so the choice's own noise is in it). It takes
 the session speeds as exact up to the factor: the tracker's own session-speed noise blurs
 the band's edges, which 50 residuals cannot show (a band blurred by a normal, fitted to
-them, takes the blur to 0), so the stated error is low where that noise is large (0.38 %
-against 0.63 % at 1 % noise; 0.33 % against 0.37 % without: ``check_scale_pin.py``).
+them, takes the blur to 0), so the stated error is low where that noise is large
+(docs/ordertrack.md, ``pin_scale``).
 
 A session whose tracked speed is wrong (a wrong peak) would widen the fitted error and pull
 ``beta`` towards the median, which pins a flat band worse than the mean does; so sessions

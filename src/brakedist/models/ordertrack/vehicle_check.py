@@ -3,41 +3,30 @@
 A tracker reads the speed from where the rolling tones sit, so it is fitted to one tyre.
 Another tyre moves every tread tone by its pitch count's ratio (60 for 67 pitches: -11 %),
 and within one window on asphalt a new tyre and a new speed look alike: the windows the
-tracker does not flag read exactly that ratio off the true speed
-(``benchmarks/check_tyre_change.py``). On concrete, though, the road-fixed tining and joints
-disagree with the moved tyre tones and most windows are flagged ``ood``. So the share of
-``ood`` windows over many windows of a vehicle tells a changed tyre apart where a single
-window cannot:
-
-- tuning cars 0, 3, 8 (``benchmarks/results/tyre_change.json``, both surfaces pooled): 41-54 %
-  after a tyre change (60 or 75 pitches, radius 0.34 m), 4-5 % on the trained tyre;
-- fresh sets of clean cars (``check_many_cars.py``, cars 11-48): windows flagged or on a
-  fallback surface at most 15 % in every stored run (car 37, whose fresh sessions sit below
-  its trained speeds: 14 %).
+tracker does not flag read exactly that ratio off the true speed. On concrete, though, the
+road-fixed tining and joints disagree with the moved tyre tones and most windows are
+flagged ``ood``. So the share of ``ood`` windows over many windows of a vehicle tells a
+changed tyre apart where a single window cannot: it is several times higher after a tyre
+change than on the trained tyre or on fresh sessions of a clean car.
 
 Where the share over at least ``vehicle_min_windows`` windows reaches ``vehicle_ood_share``
 (0.25, between the two), the tracker is out of calibration for the vehicle: every window
 falls back to the coarse speed (48 band levels an axis, which see where the tones sit only
-coarsely; on the tuning cars below the nominal-speed table after every tyre change) and is flagged
-``vehicle``; the remedy is a refit on sessions of the vehicle as it now is.
-
-Checked on cars no choice was made on (49-51, ``tyre_change_new_cars.json``): all nine tyre
-changes caught (47-67 %), none of the trained tyres (3-11 %). It cannot see a change on a
-vehicle driven only on asphalt (5-42 % flagged there after a tyre change, up to 21 % on a
-trained tyre), nor judge fewer windows than ``vehicle_min_windows``.
+coarsely) and is flagged ``vehicle``; the remedy is a refit on sessions of the vehicle as
+it now is. It cannot see a change on a vehicle driven only on asphalt, nor judge fewer
+windows than ``vehicle_min_windows``.
 
 On a stream (:class:`VehicleMonitor`, which ``brakedist stream`` runs for a tracker) the
 windows are not the data set's constant-speed spans but every hop of a drive: braking,
-the stop, standing. Those are often ``ood`` on any tyre (28 % of a trained tyre's hops over
-whole simulated sessions, car 0), so only *steady* hops count: the window's mean
-longitudinal specific force (``ax``: deceleration and grade, seen through the sensor's AC
-coupling) within :data:`STEADY_AX_G`, and its lateral and vertical vibration (what the
-rolling road and tyre shake the body with) at least :data:`ROLLING_FRACTION` of the
-training windows' median (standing, only the engine's idle does). Set on whole-session
-streams of the tuning cars 0 and 3: steady hops 6 % ``ood`` on the trained tyre against
-43-54 % after each tyre change, near the constant-speed spans' own figures. Checked on cars
-49-51 (``benchmarks/check_stream_vehicle.py``): refit after all 9 tyre changes, never on the
-trained tyres.
+the stop, standing. Those are often ``ood`` on any tyre, so only *steady* hops count: the
+window's mean longitudinal specific force (``ax``: deceleration and grade, seen through
+the sensor's AC coupling) within :data:`STEADY_AX_G`, and its lateral and vertical
+vibration (what the rolling road and tyre shake the body with) at least
+:data:`ROLLING_FRACTION` of the training windows' median (standing, only the engine's idle
+does).
+
+docs/ordertrack.md ("Where it breaks") has the measurements these thresholds were set on
+and checked against, car by car.
 """
 
 from __future__ import annotations
