@@ -1,5 +1,5 @@
-"""The order tracker's coarse speed (``coarse_speed``) and the templates' agreement
-(``ordertrack_match._agree``), on the synthetic car of ``test_ordertrack``."""
+"""The order tracker's coarse speed (``models.ordertrack.coarse``) and the templates' agreement
+(``models.ordertrack.match._agree``), on the synthetic car of ``test_ordertrack``."""
 
 from __future__ import annotations
 

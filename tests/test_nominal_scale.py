@@ -1,4 +1,4 @@
-"""The common speed scale pinned by the nominal column (``nominal_scale.pin_scale``)."""
+"""The common speed scale pinned by the nominal column (``models.ordertrack.scale.pin_scale``)."""
 
 from __future__ import annotations
 
