@@ -36,7 +36,7 @@ def _protocols() -> tuple[str, ...]:
 
 
 def _presets() -> list[str]:
-    from brakedist.train.config import presets
+    from brakedist.train.config import presets  # the training package: likewise
 
     return sorted(presets())
 
@@ -236,7 +236,8 @@ def evaluate(
 ) -> None:
     """Score a trained run: metrics.json and predictions.csv (with RUN/calibration.json:
     interval columns lo80_ft, hi80_ft, ... and their coverage per surface)."""
-    from brakedist.experiments.runs import evaluate_run  # the data layer, then torch
+    # The data layer, then torch; the run folder's paths.
+    from brakedist.experiments.runs import evaluate_run
     from brakedist.runfolder import RunFolder
 
     folder = RunFolder.of(run)
