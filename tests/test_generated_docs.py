@@ -7,8 +7,8 @@ import importlib
 import sys
 from pathlib import Path
 
-from brakedist.experiments.intervals import intervals_markdown
-from brakedist.experiments.results import _in_sample_note
+from brakedist.experiments.fresh_intervals import intervals_markdown
+from brakedist.experiments.summary import _in_sample_note
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))  # the scripts import each other by name

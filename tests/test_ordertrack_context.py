@@ -128,13 +128,16 @@ def test_a_file_and_a_stream_read_the_context_a_data_set_gives(fitted, sim_set, 
     a, b, span = _session_span(sim_set, i)
     table = build_windows(sim_set, [i], LENGTH)
     want = tracker.predict_details(gather(sim_set, table, tracker.context_samples))
-    got = predict_file(pred, sim_set.root / "brake_data_csv" / sim_set.entries[i].file, start=a, stop=b)
+    got = predict_file(
+        pred, sim_set.root / "brake_data_csv" / sim_set.entries[i].file, start=a, stop=b
+    )
     np.testing.assert_allclose(
         [w["prediction_ft"] for w in got["windows"]], want["distance_ft"], rtol=1e-6
     )
     t = np.arange(len(span)) / RATE
     lines = [b"time_s,ax_g,ay_g,az_g\n"] + [
-        f"{ti:.9f},{x:.9g},{y:.9g},{z:.9g}\n".encode() for ti, (x, y, z) in zip(t, span, strict=True)
+        f"{ti:.9f},{x:.9g},{y:.9g},{z:.9g}\n".encode()
+        for ti, (x, y, z) in zip(t, span, strict=True)
     ]
     out = io.StringIO()
     run_stream(Streamer(pred, vehicle_check=False), lines, out)

@@ -28,19 +28,11 @@ import torch
 from rich.console import Console
 
 import brakedist
-from brakedist.data.contract import PAPER_LENGTH
+from brakedist.data.layout import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.experiments.fresh import FoldModels, FreshRequest, fresh_evaluation, simulated_with
-from brakedist.experiments.intervals import interval_stage
+from brakedist.experiments.fresh_intervals import interval_stage
 from brakedist.experiments.profiles import ModelPlan, Profile, get_profile, training_scale
-from brakedist.experiments.results import (
-    LEAK_SENTENCE,
-    PAPER_FT,
-    PAPER_NOTE,
-    TRACKERS,
-    headline_of,
-    results_markdown,
-)
 from brakedist.experiments.robust import ROBUSTNESS, robustness
 from brakedist.experiments.rows import (
     ensemble_rows,
@@ -62,6 +54,14 @@ from brakedist.experiments.stages import (
     Stage,
     SweepResult,
     run_stages,
+)
+from brakedist.experiments.summary import (
+    LEAK_SENTENCE,
+    PAPER_FT,
+    PAPER_NOTE,
+    TRACKERS,
+    headline_of,
+    results_markdown,
 )
 from brakedist.experiments.sweep import run_sweep
 from brakedist.io import write_text_atomic
@@ -332,7 +332,7 @@ def write_results(ctx: Context, done: dict[str, Any]) -> Results:
 def reproduce(  # noqa: PLR0913 - the Python API of `brakedist reproduce`: one per option
     data: str | Path | None = None,
     out: str | Path = "runs/reproduce",
-    profile: str = "default",
+    profile: str | Profile = "default",
     *,
     seed: int = 0,
     progress: bool = True,
@@ -349,7 +349,8 @@ def reproduce(  # noqa: PLR0913 - the Python API of `brakedist reproduce`: one p
     Args:
         data: a data set; None simulates the profile's default set into RUN/data.
         out: run folder.
-        profile: quick, default or paper.
+        profile: quick, default or paper, or a :class:`Profile` (one of them changed, say
+            with fewer fresh sessions: ``dataclasses.replace``).
         seed: seed of simulation, splits and training.
         fresh_seed: seed of the fresh sessions (default ``seed + 1000``); the car is the
             data set's.
@@ -385,7 +386,7 @@ def reproduce(  # noqa: PLR0913 - the Python API of `brakedist reproduce`: one p
         )
     ctx = Context(
         out=Path(out),
-        prof=get_profile(profile),
+        prof=profile if isinstance(profile, Profile) else get_profile(profile),
         seed=seed,
         fresh_seed=fresh_seed,
         data=None if data is None else Path(data),

@@ -11,14 +11,14 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-from brakedist.data.contract import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.data.convert import import_dataset
 from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.layout import PAPER_LENGTH, PAPER_SAMPLE_RATE
 from brakedist.data.windows import WindowTable, build_windows, gather, labels_for
 from brakedist.errors import InputError
-from brakedist.experiments.results import TRACKERS
 from brakedist.experiments.scoring import references_on
 from brakedist.experiments.speed import speed_rmse_mph
+from brakedist.experiments.summary import TRACKERS
 from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check

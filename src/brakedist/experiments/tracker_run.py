@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from brakedist.data.contract import PAPER_SAMPLE_RATE
 from brakedist.data.dataset import Dataset, load_dataset
+from brakedist.data.layout import PAPER_SAMPLE_RATE
 from brakedist.data.windows import WindowTable, gather, union_tables
 from brakedist.errors import InputError
 from brakedist.experiments.scoring import (

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from brakedist.data.contract import PAPER_LENGTH
-from brakedist.experiments.intervals import intervals_markdown
+from brakedist.data.layout import PAPER_LENGTH
+from brakedist.experiments.fresh_intervals import intervals_markdown
 from brakedist.report.sentences import speed_sensor_sentence, vehicle_verdict
 from brakedist.stats.metrics import summarize_folds
 
@@ -238,7 +238,7 @@ def _fresh_markdown(fresh: dict | None, rows: list[dict]) -> list[str]:
                 f"{stated}; with that factor divided out, "
                 f"{r['speed_rmse_rescaled_mph']:.2f} mph. The scale is pinned by the training "
                 "sessions' nominal speeds (the location of their errors, whose shape is "
-                "fitted: `nominal_scale`), so it carries that location's error; "
+                "fitted: `models.ordertrack.scale`), so it carries that location's error; "
                 "the distance fit is made on the same scale and absorbs it"
             )
         if r.get("vehicle_ood_share") is not None:
