@@ -111,7 +111,7 @@ def simulate(  # noqa: PLR0913 - Typer: one parameter per command-line option
     seed: int = typer.Option(0, help="Seed; the same seed writes the same bytes."),
     car_seed: int | None = typer.Option(
         None,
-        help="Seed of the car (its tyre's pitch sequence); default --seed. "
+        help="Seed of the car (its tyre, its cabin's draws from the family); default --seed. "
         "'--seed 7 --car-seed 0' gives fresh sessions of the default set's car.",
     ),
     sessions_per_surface: int = typer.Option(
@@ -131,17 +131,13 @@ def simulate(  # noqa: PLR0913 - Typer: one parameter per command-line option
     sample_rate: float = typer.Option(25_000.0, help="Sample rate, Hz."),
     params: Path | None = typer.Option(
         None,
-        "--params",
-        help="TOML file overriding physics parameters "
-        "(tables vehicle, tire, powertrain, brakes, sensor, speedometer, cabin, "
-        "road.<surface>; see docs/simulator.md).",
+        help="TOML file overriding physics parameters (tables vehicle, tire, powertrain, "
+        "brakes, sensor, speedometer, cabin, road.<surface>; see docs/simulator.md).",
     ),
     profile: str | None = typer.Option(
         None,
-        "--profile",
         help="A shipped parameter file instead of --params: 'bright' (the first default car, "
-        "before the cabin family: tyre tones brighter than real cabins carry) or "
-        "'real_cabin' (one car with a real cabin's band strengths).",
+        "tones brighter than real cabins carry) or 'real_cabin' (a real cabin's bands).",
     ),
     speed_channel: bool = typer.Option(
         False,
@@ -168,15 +164,11 @@ def simulate(  # noqa: PLR0913 - Typer: one parameter per command-line option
     """Simulate braking sessions from physics, in the paper's file layout."""
     # The simulator (SciPy) loads only when this command runs: --help stays fast.
     from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
-    from brakedist.sim.shard import merge_shards, parse_shard
+    from brakedist.sim.shard import parse_shard
 
     if merge:
-        merge_shards(out)
-        if not quiet:
-            _validated_summary(out)
-        return
+        return _merge_only(out, quiet)
     shard_ = None if shard is None else parse_shard(shard)
-
     cfg = ProtocolConfig(
         sessions_per_surface=sessions_per_surface,
         surfaces=tuple(s.strip() for s in surfaces.split(",") if s.strip()),
@@ -187,17 +179,20 @@ def simulate(  # noqa: PLR0913 - Typer: one parameter per command-line option
         car_seed=car_seed,
         speed_channel=speed_channel,
     )
-    path = simulate_dataset(
-        out,
-        cfg,
-        load_params(_params_file(params, profile)),
-        zip=zip_,
-        force=force,
-        progress=not quiet,
-        shard=shard_,
-    )
+    physics = load_params(_params_file(params, profile))
+    opts = {"zip": zip_, "force": force, "progress": not quiet, "shard": shard_}
+    path = simulate_dataset(out, cfg, physics, **opts)
     if not quiet:
         _report_written(path, shard)
+
+
+def _merge_only(out: Path, quiet: bool) -> None:
+    """``simulate --merge``: assemble the index from the shards, then the summary."""
+    from brakedist.sim.shard import merge_shards  # the simulator: only when it runs
+
+    merge_shards(out)
+    if not quiet:
+        _validated_summary(out)
 
 
 def _params_file(params: Path | None, profile: str | None) -> Path | None:
@@ -206,7 +201,7 @@ def _params_file(params: Path | None, profile: str | None) -> Path | None:
         return params
     if params is not None:
         raise InputError("--params and --profile: give one parameter file, not two")
-    from brakedist.sim.profiles import profile_path
+    from brakedist.sim.profiles import profile_path  # the simulator's files: only when named
 
     return profile_path(profile)
 
