@@ -102,7 +102,14 @@ def model_figures(tracker: OrderTracker, length: int) -> dict[str, Any]:
         length: the window length, samples.
     """
     return {
-        "n_fitted_values": int(sum(np.asarray(a).size for a in tracker.state.values())),
+        "n_fitted_values": int(
+            sum(
+                np.asarray(a).size
+                for t in (tracker, tracker.context)
+                if t is not None
+                for a in t.state.values()
+            )
+        ),
         "macs_per_window": tracker.macs_per_window(length),
         "torch_free": True,
     }

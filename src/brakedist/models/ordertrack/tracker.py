@@ -281,7 +281,8 @@ class OrderTracker:
             ``correlation`` (the template match over every shift, 3 axes, by FFT as
             ``shift_scores`` does it: 3 forward, 1 inverse, ``n log2 n`` each, and the complex
             products), ``regressions`` (surface and coarse speed), ``fft`` (``n log2 n`` per
-            axis for the spectrum, which the CNN counts leave out) and ``total``; not in the
+            axis for the spectrum, which the CNN counts leave out), ``context`` (with a context:
+            the context tracker's total on the longer input) and ``total``; not in the
             total: ``agree_extra``, what a window still weak after the second search (3-9 %
             of a fresh set's windows) costs on top, matched against every other surface's
             template, and ``shift_by_shift``, the correlation summed shift by shift.
@@ -301,6 +302,8 @@ class OrderTracker:
             "regressions": int(st["surf_coef"].size + coarse_size),
             "fft": int(3 * nfft * np.log2(nfft)),
         }
+        if self.context is not None:  # a window with context is read by the context's tracker
+            out["context"] = self.context.macs_per_window(self.context_samples + length)["total"]
         out["total"] = sum(out.values())
         out["agree_extra"] = out["correlation"] * (len(st["templates"]) - 1)
         out["shift_by_shift"] = 3 * n_shift * band
