@@ -11,9 +11,8 @@ there were none (the span began later).
 
 It is two trackers of one kind (:class:`~brakedist.models.ordertrack.tracker.OrderTracker`):
 
-- the **window tracker**, a quarter-second tracker on the last ``L`` samples (scored on
-  :data:`CONTEXT_WINDOW_BAND_HZ`), for a window with less than ``context_min_s`` of context
-  (at a span's start, a lone window);
+- the **window tracker**, the quarter-second tracker on the last ``L`` samples, for a window
+  with less than ``context_min_s`` of context (at a span's start, a lone window);
 - the **context tracker**, the same fit on the whole input, its match scored on
   ``context_band_hz`` (60-3000 Hz: the wheel orders from about 10 up, which the context
   resolves, and the tread comb where it is there): its templates learn whatever rolls with the
@@ -35,11 +34,6 @@ from brakedist.models.ordertrack.config import OrderTrackConfig
 #: The context ``ordertrack+context`` reads by default, s: the protocol's shortest valid span
 #: (1.5 s; the feasibility check of the low orders read 1.5 s).
 DEFAULT_CONTEXT_S = 1.5
-#: The band ``ordertrack+context``'s window tracker (its windows without context) is scored
-#: on, Hz: the context's, from about order 10 up. Chosen on car 0 (docs/ordertrack.md): on the
-#: family's faint cabins it reads those windows' speed to 0.34 mph RMS where 150-3000 Hz, the
-#: quarter-second ``ordertrack``'s band (kept as it is), reads 0.70.
-CONTEXT_WINDOW_BAND_HZ = (60.0, 3000.0)
 
 
 def context_config(cfg: OrderTrackConfig) -> OrderTrackConfig:
