@@ -30,7 +30,9 @@ END = "<!-- /results-table -->"
 #: What each row is, in a reader's words (the model names are what `--model` takes).
 WHAT = {
     "oracle": "the floor: expected distance at the exact speed and surface (truth.csv)",
-    "ordertrack": "**ours, the default**: the speed read off the tyre's tones, then physics",
+    "ordertrack+context": "**ours, the default**: the speed read off the tyre's tones over "
+    "the window and the 1.5 s before it, then physics",
+    "ordertrack": "ours: the same on the quarter-second window alone",
     "ours_ensemble": "ours: the mean of our networks",
     "physnet": "ours: a small spectral network with a physics head",
     "specnet": "ours: a small spectral network",

@@ -75,6 +75,9 @@ class OrderTrackConfig:
             few percent off; from 150 Hz the low orders are lost.
         context_min_s: a window with less context than this (at a span's start, a lone
             window) is read as the quarter-second tracker reads it, and says so.
+        precise_levels: spectra and band levels in float64, every window tapered over the
+            samples it holds (the context tracker's, whose windows differ in how much context
+            they hold); False: float32, as the quarter-second tracker has always read them.
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -102,3 +105,4 @@ class OrderTrackConfig:
     context_s: float = 0.0
     context_band_hz: tuple[float, float] = (60.0, 3000.0)
     context_min_s: float = 0.5
+    precise_levels: bool = False

@@ -39,7 +39,7 @@ DEFAULT_CONTEXT_S = 1.5
 def context_config(cfg: OrderTrackConfig) -> OrderTrackConfig:
     """The settings of the tracker that reads the context: the context band, no context of
     its own (it reads its whole input)."""
-    return replace(cfg, band_hz=tuple(cfg.context_band_hz), context_s=0.0)
+    return replace(cfg, band_hz=tuple(cfg.context_band_hz), context_s=0.0, precise_levels=True)
 
 
 def held_samples(X: np.ndarray) -> np.ndarray:

@@ -19,6 +19,11 @@ N_BANDS = 48  # band levels per axis for the surface and coarse-speed regression
 
 
 def spectra(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float):
+    """:func:`spectra_of` with the precision the settings ask for (``precise_levels``)."""
+    return spectra_of(x, fs, cfg, lo, hi, bool(getattr(cfg, "precise_levels", False)))
+
+
+def spectra_of(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float, precise: bool):
     """Whitened log spectra on the log grid and band levels of windows.
 
     Args:
@@ -27,6 +32,10 @@ def spectra(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float):
         cfg: the tracker's settings (an ``OrderTrackConfig``: ``du``, ``n_fft``, ``smooth``).
         lo: lowest grid frequency, Hz.
         hi: highest grid frequency, Hz.
+        precise: the power, and the band levels' running sums, in float64, each window
+            tapered over the samples it holds (a context tracker's windows, whose leading
+            samples may be NaN); False: float32 for windows without NaN, as the
+            quarter-second tracker has always read them (its files predict as before).
 
     Returns:
         ``(S, feats)``: (N, 3, U) float32 whitened log power, (N, 3 * N_BANDS) band levels.
@@ -47,8 +56,10 @@ def spectra(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float):
     feats = np.empty((n, 3, N_BANDS), np.float32)
     for s in range(0, n, 64):  # 64 windows at a time: ~25 MB of spectrum
         xx = np.asarray(x[s : s + 64], np.float32)
-        if np.isnan(xx).any():  # windows with a shorter context (leading NaN): their own taper
+        if precise or np.isnan(xx).any():  # a context's windows: each its own taper, float64
             p = _short_power(xx, nfft, hann)
+            if not precise:
+                p = p.astype(np.float32)
         else:
             xx = (xx - xx.mean(-1, keepdims=True)) * hann
             p = np.abs(np.fft.rfft(xx, n=nfft, axis=-1)) ** 2
@@ -83,13 +94,10 @@ def _short_power(xx: np.ndarray, nfft: int, hann: np.ndarray) -> np.ndarray:
     taper = np.where(have, 0.5 - 0.5 * np.cos(2 * np.pi * t), 0.0).astype(np.float32)
     z = np.where(have[:, None, :], xx, 0.0)
     mean = z.sum(-1, keepdims=True) / m[:, None]
-    z = (np.where(have[:, None, :], z - mean, 0.0) * taper[:, None, :]).astype(np.float32)
+    z = np.where(have[:, None, :], z - mean, 0.0) * taper[:, None, :]
     energy = (taper.astype(np.float64) ** 2).sum(-1)
     gain = (hann.astype(np.float64) ** 2).sum() / np.maximum(energy, 1e-12)
-    # float32 as a window without NaN gets it (the band levels' sums are taken in it): a
-    # window's features must not depend on the company it is computed in
-    p = np.abs(np.fft.rfft(z, n=nfft, axis=-1)) ** 2
-    return (p * gain[:, None, None].astype(np.float32)).astype(np.float32)
+    return np.abs(np.fft.rfft(z, n=nfft, axis=-1)) ** 2 * gain[:, None, None]
 
 
 def shift(S: np.ndarray, bins: np.ndarray) -> np.ndarray:
