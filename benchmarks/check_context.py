@@ -127,9 +127,8 @@ def rows() -> dict:
     sim = PROFILES["default"].sim
     out = {}
     for name in MODELS:
-        skipped: list = []
-        got = robustness(chosen, sim, 12, 12, seed=0, progress=True, skipped=skipped, model=name)
-        out[name] = {"rows": got, "not_fitted": skipped}
+        got = robustness(chosen, sim, 12, 12, seed=0, progress=True, models=(name,))
+        out[name] = {"rows": got}
     return out
 
 

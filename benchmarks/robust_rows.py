@@ -8,12 +8,18 @@ and one test. Each row's ``seconds`` holds the simulation and fit it is the firs
 (the baseline carries the shared training set, which the test-time-only and sample-rate rows
 reuse), so the rows' seconds add up to what they cost ``make demo``.
 
-Usage: python benchmarks/robust_rows.py [--rows NAME ...] [--out FILE]
+Each row holds both trackers: ``ordertrack`` at its top level and ``ordertrack+context``
+under ``context``; a tracker that cannot be fitted at a row's rate has ``not_fitted``.
+``--existing RUN`` takes the rows from a finished reproduction (``make demo``'s
+``runs/demo/results.json``: the same function, the same seeds) instead of running them again.
+
+Usage: python benchmarks/robust_rows.py [--rows NAME ...] [--existing RUN] [--out FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -27,6 +33,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rows", nargs="+", help="row names (default: every row)")
     ap.add_argument("--profile", default="default", help="whose sessions and settings")
+    ap.add_argument("--existing", type=Path, help="a finished reproduction folder to read")
     ap.add_argument("--out", type=Path, default=RESULTS / "robust_rows.json")
     args = ap.parse_args()
     prof = get_profile(args.profile)
@@ -36,16 +43,21 @@ def main() -> None:
         ap.error(f"unknown rows: {', '.join(sorted(unknown))}")
     rows = tuple(r for r in ROBUSTNESS if r.name in names)
     t0 = time.perf_counter()
-    skipped: list = []
-    out = robustness(rows, prof.sim, *prof.robust_sessions, seed=0, progress=True, skipped=skipped)
+    if args.existing is not None:
+        got = json.loads((args.existing / "results.json").read_text())["robustness"]
+        out = [r for r in got if r["name"] in names]
+        total = sum(float(r.get("seconds") or 0) for r in out)
+    else:
+        out = robustness(rows, prof.sim, *prof.robust_sessions, seed=0, progress=True)
+        total = round(time.perf_counter() - t0, 1)
     record = {
         "what": __doc__.split("\n\n")[0].replace("\n", " "),
         "profile": prof.name,
         "sessions_per_surface": {"train": prof.robust_sessions[0], "test": prof.robust_sessions[1]},
         "seed": 0,
-        "total_s": round(time.perf_counter() - t0, 1),
+        "total_s": total,
+        "from_run": None if args.existing is None else str(args.existing),
         "rows": out,
-        "not_fitted": skipped,
     }
     write_result(args.out, record)
     print(f"wrote {args.out}")
