@@ -339,31 +339,42 @@ def cabin_table() -> list[str]:
 
 # --------------------------------------------------------------------------- robustness
 ROBUST = "benchmarks/results/robust_rows.json"
-ROBUST_ROWS = ("baseline", "real-cabin profile", "sample rate 5 kHz", "sample rate 1 kHz")
+ROBUST_ROWS = (
+    "baseline", "real-cabin profile", "Volvo-like cabin", "bright profile", "sample rate 5 kHz",
+    "sample rate 1 kHz", "sample rate 500 Hz",
+)  # fmt: skip
+
+
+def _tracker_cells(fig: dict | None, mae: float | None = None) -> str:
+    """A tracker's MAE, x oracle, x table, speed RMSE and share fallen back (or not fitted)."""
+    if not fig or fig.get("not_fitted") or fig.get("ratio_to_oracle") is None:
+        return "not fitted | | | | "
+    m = fig["mae_ft"] if mae is None else mae
+    return (
+        f"{m:.2f} | {fig['ratio_to_oracle']:.2f} | {fig['ratio_to_nominal']:.2f} | "
+        f"{fig['speed_rmse_mph']:.2f} | {fig['fallback_fraction']:.0%}"
+    )
 
 
 def robust_table() -> list[str]:
-    """The rows built from the real recordings, beside the baseline, from robust_rows.json."""
+    """Both trackers on the rows built from the real recordings, the family's ends and the
+    rates, beside the baseline and the references, from robust_rows.json."""
     rec = load(ROBUST)
     rows = {r["name"]: r for r in rec["rows"]}
     lines = [
-        "| row | ordertrack (ft) | nominal table (ft) | oracle (ft) | x oracle | x table | "
+        "| row | nominal table (ft) | oracle (ft) | ordertrack (ft) | x oracle | x table | "
+        "speed RMSE (mph) | fell back | ordertrack+context (ft) | x oracle | x table | "
         "speed RMSE (mph) | fell back |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name in ROBUST_ROWS:
+        if name not in rows:
+            continue
         r = rows[name]
         m = r["mae_ft"]
         lines.append(
-            f"| {name} | {m['ordertrack']:.2f} | {m['nominal_speed']:.2f} | {m['oracle']:.2f} | "
-            f"{r['ratio_to_oracle']:.2f} | {r['ratio_to_nominal']:.2f} | "
-            f"{r['speed_rmse_mph']:.2f} | {r['fallback_fraction']:.0%} |"
-        )
-    base = rows["baseline"]["mae_ft"]
-    for nf in rec.get("not_fitted", []):
-        lines.append(
-            f"| {nf['name']} | not fitted | {base['nominal_speed']:.2f} | {base['oracle']:.2f} "
-            "| | | | |"
+            f"| {name} | {m['nominal_speed']:.2f} | {m['oracle']:.2f} | "
+            f"{_tracker_cells(r, m.get('ordertrack'))} | {_tracker_cells(r.get('context'))} |"
         )
     per = rec["sessions_per_surface"]
     return [
@@ -371,7 +382,45 @@ def robust_table() -> list[str]:
         "",
         f"Simulated sessions of one car (training set seed {rec['seed']}, test set seed 500, "
         f"{per['train']} and {per['test']} sessions a surface), made {_made(ROBUST)} "
-        f"(`{ROBUST}`; the table took {rec['total_s']:.0f} s, beside other jobs).",
+        f"(`{ROBUST}`).",
+    ]
+
+
+CONTEXT = "benchmarks/results/context_tracker.json"
+
+
+def context_cars_table() -> list[str]:
+    """Both trackers on each car of the family no setting was chosen on, beside the floor."""
+    rec = load(CONTEXT)
+    lines = [
+        "| car seed | tread factor | low orders | imbalance (kg m) | true-speed floor, x oracle "
+        "| ordertrack, x oracle | speed RMSE (mph) | ordertrack+context, x oracle | "
+        "speed RMSE (mph) | read with context |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in rec["cars"]:
+        cab, m = c["cabin"], c["models"]
+        p, x = m["ordertrack"], m["ordertrack+context"]
+        lines.append(
+            f"| {c['car_seed']} | {cab['tread_factor']:.3f} | x{cab['low_order_factor']:.2f} | "
+            f"{cab['imbalance_kg_m']:.4f} | {c['true_speed_fit_ratio']:.2f} | "
+            f"{p['ratio_to_oracle']:.2f} | {p['speed_rmse_mph']:.2f} | "
+            f"{x['ratio_to_oracle']:.2f} | {x['speed_rmse_mph']:.2f} | "
+            f"{x['context_fraction']:.0%} |"
+        )
+    sm = rec["summary"]
+    lines.append(
+        f"| **mean** | | | | | {sm['ordertrack']['mean_ratio_to_oracle']:.2f} | "
+        f"{sm['ordertrack']['mean_speed_rmse_mph']:.2f} | "
+        f"{sm['ordertrack+context']['mean_ratio_to_oracle']:.2f} | "
+        f"{sm['ordertrack+context']['mean_speed_rmse_mph']:.2f} | |"
+    )
+    n = rec["cars"][0]
+    return [
+        *lines,
+        "",
+        f"{n['n_train_sessions']} training and {n['n_fresh_sessions']} fresh simulated sessions "
+        f"a car, made {_made(CONTEXT)} (`{CONTEXT}`).",
     ]
 
 
@@ -424,6 +473,7 @@ BLOCKS: dict[str, Block] = {
     "evidence-40": Block("docs/evidence.md", EVIDENCE, lambda: evidence_table("iso532_40kmh")),
     "cabin-check": Block("docs/evidence.md", CABIN, cabin_table),
     "robust-evidence": Block("docs/evidence.md", ROBUST, robust_table),
+    "context-cars": Block("docs/ordertrack.md", CONTEXT, context_cars_table),
     "int8": Block("docs/deployment.md", INT8, int8_table),
 }
 MARK = re.compile(r"<!-- generated: ([\w-]+) [^>]*-->\n(.*?)<!-- /generated: \1 -->", re.S)

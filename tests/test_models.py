@@ -87,7 +87,7 @@ def test_list_models_fields():
     infos = {i.name: i for i in list_models()}
     assert set(NAMES) >= {"linear", "resnet1d", "resnet2d", "specnet", "physnet"}
     assert set(infos) == set(NAMES) | set(TRACKERS)
-    assert set(TRACKERS) == {"ordertrack", "ordertrack+speed"}
+    assert set(TRACKERS) == {"ordertrack", "ordertrack+context", "ordertrack+speed"}
     assert infos["resnet2d"].input_form == "2d" and infos["resnet2d"].default_length == 10_000
     for name in TRACKERS:  # served torch-free; their size depends on the fit
         i = infos[name]
