@@ -34,7 +34,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/: _provenance
 from _provenance import write_result  # noqa: E402
 
-from brakedist.diagnose import comb, diagnose, diagnose_source, from_array, parse_tyre
+from brakedist.diagnose import (
+    comb,
+    diagnose,
+    diagnose_source,
+    from_array,
+    open_source,
+    parse_tyre,
+    select_channels,
+)
 from brakedist.sim import ProtocolConfig, plan_sessions, simulate_session
 from brakedist.sim.params import params_from_tables
 from brakedist.sim.protocol import make_vehicle
@@ -116,6 +124,23 @@ def simulated(speed_mps: float, surface: str, tables: dict, seed: int) -> tuple[
     return _row(d, round(truth, 4)), time.perf_counter() - t0
 
 
+def _real(path: Path, fname: str, tyre: str | None) -> dict:
+    """A real recording's row: the wheel rate as ``brakedist diagnose`` finds it (its own
+    resolution, as a user runs it), then the bands read at that rate at the common 0.5 Hz
+    (where the search at 0.5 Hz alone finds no comb, its lines are read all the same)."""
+    t = parse_tyre(tyre) if tyre else None
+    found = diagnose(path, speed_mps=None, tyre=t)
+    rate = None if found.wheel is None else found.wheel.hz
+    src = open_source(path)
+    d = diagnose_source(
+        src, select_channels(src, None), tyre=t, df_floor_hz=DF_FLOOR_HZ, at_hz=rate
+    )
+    row = _row(d)
+    row["wheel_rate_hz"] = None if rate is None else round(rate, 4)
+    row["wheel_rate_se_hz"] = None if found.wheel is None else round(found.wheel.se_hz, 4)
+    return {"file": fname, "tyre": tyre, **row, "spectrum": spectrum(d)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--real", type=Path, default=REPO.parent / "shared" / "real")
@@ -145,13 +170,7 @@ def main() -> None:
         path = args.real / fname
         block: dict = {"speed_kmh": kmh}
         if path.is_file():
-            d = diagnose(
-                path,
-                speed_mps=None,
-                tyre=parse_tyre(tyre) if tyre else None,
-                df_floor_hz=DF_FLOOR_HZ,
-            )
-            block["real"] = {"file": fname, "tyre": tyre, **_row(d), "spectrum": spectrum(d)}
+            block["real"] = _real(path, fname, tyre)
         else:
             block["real"] = {"file": fname, "skipped": f"not found under {args.real}"}
         for name, (surface, tables) in variants.items():

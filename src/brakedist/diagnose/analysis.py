@@ -213,9 +213,10 @@ def diagnose_source(
     bands = comb.whiten(sp)
     lo, hi = _search_span(src, bands, plaus, allowed)
     s = comb.search(bands, lo, hi)
-    bands = s.bands
     pick = comb.pick_wheel(s.combs)
-    wheel = comb.refine(bands, s, pick.rate_hz) if pick else None
+    # The rate from the bands as searched (a ripple divided out); the tables below from
+    # the bands as measured, so that a band's excess means the same with or without one.
+    wheel = comb.refine(s.bands, s, pick.rate_hz) if pick else None
     # No finite score anywhere (one impulse dominating every band: no rate differs from
     # another): no comb, and the tables are read at the lowest rate.
     top = int(np.argmax(np.where(np.isfinite(s.score), s.score, -np.inf)))
