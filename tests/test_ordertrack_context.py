@@ -171,3 +171,37 @@ def test_the_estimator_takes_the_context_as_the_samples_before_each_window(sim_s
     bad[0, 1, -5] = np.nan  # inside the window itself: refused
     with pytest.raises(InputError, match="NaN"):
         est.predict(bad)
+
+
+def test_a_non_finite_sample_in_the_context_ends_what_is_held_there(fitted):
+    """A value past float32's range in the context (a stream row that overflowed) is a break:
+    the context held is what follows it, never a spectrum of inf."""
+    tracker, _ = fitted
+    n = tracker.context_samples + tracker.window_length
+    rng = np.random.default_rng(2)
+    x = rng.normal(0.0, 0.01, (3, 3, n)).astype(np.float32)
+    x[1, 2, 100] = np.inf  # one axis, early in the context
+    x[2, 0, tracker.context_samples - 5] = np.nan  # just before the window
+    assert list(held_samples(x)) == [n, n - 101, tracker.window_length + 4]
+    det = tracker.predict_details(x)
+    assert np.isfinite(det["distance_ft"]).all() and np.isfinite(det["score"]).all()
+    assert list(det["speed_source"]) == ["context", "context", "window"]
+
+
+def test_a_file_whose_context_does_not_fit_is_one_clear_error(fitted, tmp_path):
+    import json
+    import zipfile
+
+    tracker, _ = fitted
+    tracker.save(tmp_path / "m.npz")
+    with zipfile.ZipFile(tmp_path / "m.npz") as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    meta = json.loads(np.load(tmp_path / "m.npz")["meta"].tobytes().decode())
+    meta["context"]["window_length"] += 1000
+    blob = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    arrays = dict(np.load(tmp_path / "m.npz"))
+    arrays["meta"] = blob
+    np.savez(tmp_path / "bad.npz", **arrays)
+    assert members  # the original file was a zip of arrays
+    with pytest.raises(InputError, match="context"):
+        OrderTracker.load(tmp_path / "bad.npz")

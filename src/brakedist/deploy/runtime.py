@@ -80,7 +80,11 @@ def _check_windows(x: np.ndarray, length: int, allow_nan: int = 0) -> np.ndarray
     if x.ndim != 3 or x.shape[1] != 3:
         raise InputError(f"windows must have shape (n, 3, L), got {x.shape}")
     if x.shape[2] != length:
-        what = f"{allow_nan} context samples and {length - allow_nan}" if allow_nan else length
+        what = (
+            f"{allow_nan} context samples and {length - allow_nan} ({length})"
+            if allow_nan
+            else length
+        )
         raise InputError(f"this model reads windows of {what} samples, got {x.shape[2]}")
     x = np.ascontiguousarray(x, dtype=np.float32)
     if allow_nan and np.isnan(x[..., allow_nan:]).any():
@@ -248,7 +252,8 @@ class OnnxPredictor:
         """Distances (ft) of raw windows.
 
         Args:
-            x: ``(n, 3, L)`` windows in g.
+            x: ``(n, 3, L)`` windows in g; with a context (``contract["context_samples"]``
+                C > 0), ``(n, 3, C + L)``, the context first, NaN where there was none.
 
         Returns:
             ``(n,)`` float64.
@@ -386,7 +391,8 @@ class TorchPredictor:
         """Distances (ft) of raw windows.
 
         Args:
-            x: ``(n, 3, L)`` windows in g.
+            x: ``(n, 3, L)`` windows in g; with a context (``contract["context_samples"]``
+                C > 0), ``(n, 3, C + L)``, the context first, NaN where there was none.
 
         Returns:
             ``(n,)`` float64.
@@ -462,7 +468,8 @@ class OrderTrackPredictor:
         """Distances (ft) of raw windows.
 
         Args:
-            x: ``(n, 3, L)`` windows in g.
+            x: ``(n, 3, L)`` windows in g; with a context (``contract["context_samples"]``
+                C > 0), ``(n, 3, C + L)``, the context first, NaN where there was none.
 
         Returns:
             ``(n,)`` float64.

@@ -248,7 +248,7 @@ def checked(cls: type, name: str, value: Any, where: str, source: str) -> Any:
 
 def check_params(params: Any, source: str) -> None:
     """Checks across fields, once every table is read: a band's shortest wavelength below
-    its longest, upshift speeds in the order of the gears.
+    its longest, upshift speeds in the order of the gears, the cabin family's ranges.
 
     Args:
         params: the ``SimParams``.
@@ -262,6 +262,14 @@ def check_params(params: Any, source: str) -> None:
             raise InputError(
                 f"[road.{surf}] macro_min_m {p.macro_min_m:g} must be below macro_max_m "
                 f"{p.macro_max_m:g}",
+                file=source,
+            )
+    for name in ("tread_factor", "low_order_factor", "imbalance_kg_m"):
+        lo, hi = getattr(params.cabin, name)
+        if not (0 <= lo <= hi and (lo > 0 or hi == 0)):
+            raise InputError(
+                f"[cabin] {name} = [{lo:g}, {hi:g}] is not a log-uniform range: it needs "
+                "0 < low <= high (or both 0)",
                 file=source,
             )
     pt = params.powertrain

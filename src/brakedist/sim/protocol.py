@@ -353,8 +353,9 @@ def _corners(
     x_front0 = _front_axle_m(params)
     circ = tire.circumference(tp.rolling_radius_m)
     wheel_phase = rc.uniform(0.0, circ, size=4)
-    tread_force_n = tp.pitch_force_n * (v / 10.0) ** tp.pitch_force_speed_exp
-    tread_gain = car.tread_factor * surf.tread_gain * tread_force_n
+    # the car's factor last: at 1 the product is the one before the family, bit for bit
+    tread_force_n = surf.tread_gain * tp.pitch_force_n * (v / 10.0) ** tp.pitch_force_speed_exp
+    tread_gain = tread_force_n * car.tread_factor
     corners = {}
     for c, (name, offset) in enumerate(
         (("FL", x_front0), ("FR", x_front0), ("RL", 1.0), ("RR", 1.0))

@@ -42,12 +42,23 @@ def context_config(cfg: OrderTrackConfig) -> OrderTrackConfig:
     return replace(cfg, band_hz=tuple(cfg.context_band_hz), context_s=0.0, precise_levels=True)
 
 
-def held_samples(X: np.ndarray) -> np.ndarray:
-    """Samples each row holds: its length less the leading NaN (a context the span lacked).
+def held_mask(X: np.ndarray) -> np.ndarray:
+    """(N, M) True on the samples each row holds: the run that ends the row and is finite on
+    every axis. A context the span lacked is NaN; a non-finite sample anywhere in the context
+    (a value past float32's range, say) ends what is held there, as a break would.
 
     Args:
         X: (N, 3, M) windows with their context.
     """
-    have = ~np.isnan(X[:, 0, :])
-    first = np.where(have.any(-1), np.argmax(have, axis=-1), X.shape[-1])
-    return X.shape[-1] - first
+    ok = np.isfinite(X).all(axis=1)  # (N, M)
+    bad_after = np.flip(np.logical_or.accumulate(np.flip(~ok, -1), -1), -1)
+    return ~bad_after
+
+
+def held_samples(X: np.ndarray) -> np.ndarray:
+    """Samples each row holds (:func:`held_mask`): its finite run up to its end.
+
+    Args:
+        X: (N, 3, M) windows with their context.
+    """
+    return held_mask(X).sum(-1)

@@ -113,10 +113,19 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
     except _UNREADABLE as err:
         raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
     _check_all(meta, cfg, state, path)
+    if ("context" in meta) != (cfg.context_s > 0):
+        raise InputError(
+            "ordertrack model: context_s and its context's tracker do not go together", file=path
+        )
     if "context" in meta:
         _check_all(sub_meta, sub_cfg, sub_state, path)
-        if cfg.context_s <= 0 or sub_meta["window_length"] <= meta["window_length"]:
-            raise InputError("ordertrack model: its context's tracker reads no context", file=path)
+        want = int(round(cfg.context_s * meta["sample_rate"])) + meta["window_length"]
+        if sub_meta["window_length"] != want:
+            raise InputError(
+                f"ordertrack model: its context's tracker reads {sub_meta['window_length']} "
+                f"samples, not context and window's {want}",
+                file=path,
+            )
     return meta, cfg, state
 
 

@@ -322,6 +322,12 @@ def _choose_speeds(
     return coef, use_coarse, oos
 
 
+def _standing_samples(X: np.ndarray) -> int:
+    """The samples every window holds at its end (all of them where none begins with NaN)."""
+    held = np.isfinite(X[:, 0, :])[:, ::-1].cumprod(-1).sum(-1)
+    return max(1, int(held.min()))
+
+
 def fit_state(
     X: np.ndarray,
     y: np.ndarray,
@@ -393,8 +399,11 @@ def fit_state(
         "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
         "scale_se": np.array([scale_fit["se"]]),
         # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
-        # (nanmedian: a context tracker's windows begin with NaN where the span held none)
-        "rolling_floor_g": np.array([ROLLING_FRACTION * np.nanmedian(rolling_level(X))]),
+        # on each window's last samples: a context tracker's begin with NaN where the span
+        # held none (the standing test reads a window, not its context)
+        "rolling_floor_g": np.array(
+            [ROLLING_FRACTION * np.median(rolling_level(X[..., -_standing_samples(X) :]))]
+        ),
         "score_floor": np.array(
             [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in names]
         ),

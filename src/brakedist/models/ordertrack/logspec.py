@@ -14,6 +14,7 @@ from scipy.fft import irfft, next_fast_len, rfft
 from scipy.ndimage import uniform_filter1d
 
 from brakedist.data.layout import BAND_TOP_FRACTION
+from brakedist.models.ordertrack.context import held_mask
 
 N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
 
@@ -32,10 +33,11 @@ def spectra_of(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float, precise
         cfg: the tracker's settings (an ``OrderTrackConfig``: ``du``, ``n_fft``, ``smooth``).
         lo: lowest grid frequency, Hz.
         hi: highest grid frequency, Hz.
-        precise: the power, and the band levels' running sums, in float64, each window
-            tapered over the samples it holds (a context tracker's windows, whose leading
-            samples may be NaN); False: float32 for windows without NaN, as the
-            quarter-second tracker has always read them (its files predict as before).
+        precise: the power (scaled in float64) and the band levels' running sums in
+            float64, each window tapered over the samples it holds (a context tracker's
+            windows, whose leading samples may be NaN); False: float32 for windows without
+            NaN, as the quarter-second tracker has always read them (its files predict as
+            before).
 
     Returns:
         ``(S, feats)``: (N, 3, U) float32 whitened log power, (N, 3 * N_BANDS) band levels.
@@ -56,7 +58,7 @@ def spectra_of(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float, precise
     feats = np.empty((n, 3, N_BANDS), np.float32)
     for s in range(0, n, 64):  # 64 windows at a time: ~25 MB of spectrum
         xx = np.asarray(x[s : s + 64], np.float32)
-        if precise or np.isnan(xx).any():  # a context's windows: each its own taper, float64
+        if precise or not np.isfinite(xx).all():  # a context's: each its own taper
             p = _short_power(xx, nfft, hann)
             if not precise:
                 p = p.astype(np.float32)
@@ -79,7 +81,8 @@ def _short_power(xx: np.ndarray, nfft: int, hann: np.ndarray) -> np.ndarray:
     its own, so that a level (a band feature) does not depend on how much context there was.
 
     Args:
-        xx: (B, 3, L) windows, NaN only at the start (the same samples on every axis).
+        xx: (B, 3, L) windows; what each holds is its finite run up to its end
+            (:func:`~brakedist.models.ordertrack.context.held_mask`).
         nfft: FFT size.
         hann: the full window's taper, (L,).
 
@@ -87,7 +90,7 @@ def _short_power(xx: np.ndarray, nfft: int, hann: np.ndarray) -> np.ndarray:
         (B, 3, nfft // 2 + 1) power.
     """
     length = xx.shape[-1]
-    have = ~np.isnan(xx[:, 0, :])
+    have = held_mask(xx)
     first = np.argmax(have, axis=-1)  # index of the first sample held
     m = (length - first)[:, None]  # samples held
     t = (np.arange(length)[None, :] - first[:, None]) / np.maximum(m - 1, 1)

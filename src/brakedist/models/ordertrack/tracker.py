@@ -216,8 +216,8 @@ class OrderTracker:
             )
         det = self._details(X[..., c:])
         held = np.maximum(held_samples(X) - self.window_length, 0)
-        use = held >= self.config.context_min_s * self.sample_rate
-        if use.any() and self.context is not None:
+        use = (held >= self.config.context_min_s * self.sample_rate) & (self.context is not None)
+        if use.any():
             for k, v in self.context._details(X[use]).items():
                 det[k][use] = v
         det["context_s"] = held / self.sample_rate
