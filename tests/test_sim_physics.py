@@ -516,3 +516,15 @@ def test_an_imbalanced_wheel_adds_a_first_order_line_growing_as_v_squared():
         assert gain[-1] > 2  # a line where the wheel rate sits
     assert gain[1] > gain[0]  # and it grows with the speed
     assert a.label_ft == b.label_ft  # the braking is untouched
+
+
+@pytest.mark.parametrize(
+    "pair", ["[0.0, 1.0]", "[-1.0, 1.0]", "[2.0, 1.0]"], ids=["zero low", "negative", "reversed"]
+)
+def test_a_cabin_range_that_is_no_log_uniform_range_is_one_clear_error(tmp_path, pair):
+    from brakedist.errors import InputError
+
+    f = tmp_path / "p.toml"
+    f.write_text(f"[cabin]\ntread_factor = {pair}\n")
+    with pytest.raises(InputError, match="tread_factor"):
+        load_params(f)
