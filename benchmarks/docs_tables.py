@@ -267,7 +267,10 @@ def paper_settings_table() -> list[str]:
 # --------------------------------------------------------------------------- evidence
 EVIDENCE = "benchmarks/results/diagnose_evidence.json"
 CABIN = "benchmarks/results/diagnose_evidence_real_cabin_seed2.json"
-SIM_ROWS = ("sim asphalt", "sim concrete", "sim asphalt tread_gain 0.1", "sim asphalt tread_gain 0")
+SIM_ROWS = (
+    "sim asphalt", "sim concrete", "sim asphalt tread_gain 0.1", "sim asphalt tread_gain 0",
+    "sim bright",
+)  # fmt: skip
 
 
 def _cell(band: dict | None) -> str:
@@ -287,8 +290,9 @@ def evidence_table(speed: str) -> list[str]:
     per = {c: _bands(block[c]) for c in cols}
     edges = sorted(per["real"], key=lambda e: e[0])
     lines = [
-        "| band, Hz | real | sim asphalt | sim concrete | sim asph. tg 0.1 | sim asph. tg 0 |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| band, Hz | real | sim asphalt | sim concrete | sim asph. tg 0.1 | sim asph. tg 0 | "
+        "sim bright (asphalt) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for lo, hi in edges:
         cells = " | ".join(_cell(per[c].get((lo, hi))) for c in cols)
@@ -301,7 +305,10 @@ def evidence_table(speed: str) -> list[str]:
     read = [f"{block[c]['bands_read_at_hz']:.4f}" for c in cols]
     read = [f"{read[0]} (found)", *(f"{r} (true)" for r in read[1:])]
     lines.append(f"| wheel rate read at, Hz | {' | '.join(read)} |")
-    picked = " | ".join(f"{block[c]['wheel_rate_hz']:.4f}" for c in cols)
+    picked = " | ".join(
+        "none" if block[c]["wheel_rate_hz"] is None else f"{block[c]['wheel_rate_hz']:.4f}"
+        for c in cols
+    )
     lines.append(f"| rate the search picked, Hz | {picked} |")
     return [*lines, "", f"`{EVIDENCE}`, made {_made(EVIDENCE)}."]
 

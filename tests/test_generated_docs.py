@@ -47,13 +47,17 @@ def test_every_cited_figure_is_its_stored_value():
 
 def test_an_edited_figure_fails_the_check(tmp_path, monkeypatch):
     readme = (ROOT / "README.md").read_text()
-    cited = "1.47x<!-- src: benchmarks/results/robust_rows.json"
+    key = "rows[name=real-cabin profile].context.ratio_to_oracle"
+    stored = claims.value("benchmarks/results/robust_rows.json", key)
+    cited = f"{stored:.2f}<!-- src: benchmarks/results/robust_rows.json {key} -->"
     assert cited in readme
-    (tmp_path / "README.md").write_text(readme.replace(cited, "1.37x" + cited[5:], 1))
+    edited = f"{stored + 0.1:.2f}"
+    (tmp_path / "README.md").write_text(readme.replace(cited, edited + cited[4:], 1))
     monkeypatch.setattr(claims, "ROOT", tmp_path)
     (tmp_path / "benchmarks").symlink_to(ROOT / "benchmarks")
     n, bad = claims.check_page("README.md")
-    assert len(bad) == 1 and "1.37 is written" in bad[0] and "holds 1.47" in bad[0]
+    assert len(bad) == 1 and f"{edited} is written" in bad[0]
+    assert f"holds {stored:.2f}" in bad[0]
 
 
 def test_a_changed_stored_figure_makes_its_block_stale(monkeypatch):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -16,7 +17,11 @@ def test_the_results_table_is_the_stored_results():
     text = README.read_text()
     assert table.current(text) == table.render(), "run python benchmarks/readme_table.py"
     # every row's figures come from the stored file: the headline is there to the digit
-    assert "| `ordertrack` |" in table.current(text) and "1.15 [0.97, 1.33]" in text
+    rows = {r["model"]: r for r in json.loads(table.SOURCE.read_text())["fresh"]["rows"]}
+    best = rows["ordertrack+context"]
+    lo, hi = best["mae_ci"]
+    assert "| `ordertrack+context` |" in table.current(text)
+    assert f"{best['mae_ft']:.2f} [{lo:.2f}, {hi:.2f}]" in text
 
 
 def test_the_readme_reads_as_a_product_page():

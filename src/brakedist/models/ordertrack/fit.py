@@ -322,10 +322,12 @@ def _choose_speeds(
     return coef, use_coarse, oos
 
 
-def _standing_samples(X: np.ndarray) -> int:
-    """The samples every window holds at its end (all of them where none begins with NaN)."""
-    held = np.isfinite(X[:, 0, :])[:, ::-1].cumprod(-1).sum(-1)
-    return max(1, int(held.min()))
+def _rolling_floor(X: np.ndarray) -> np.ndarray:
+    """The vehicle check's standing test, ``(1,)`` g: a share of the windows' median rolling
+    level, on the samples every window holds at its end (a context tracker's windows begin
+    with NaN where the span held none; the test reads a window, not its context)."""
+    held = max(1, int(np.isfinite(X[:, 0, :])[:, ::-1].cumprod(-1).sum(-1).min()))
+    return np.array([ROLLING_FRACTION * np.median(rolling_level(X[..., -held:]))])
 
 
 def fit_state(
@@ -399,11 +401,7 @@ def fit_state(
         "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
         "scale_se": np.array([scale_fit["se"]]),
         # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
-        # on each window's last samples: a context tracker's begin with NaN where the span
-        # held none (the standing test reads a window, not its context)
-        "rolling_floor_g": np.array(
-            [ROLLING_FRACTION * np.median(rolling_level(X[..., -_standing_samples(X) :]))]
-        ),
+        "rolling_floor_g": _rolling_floor(X),
         "score_floor": np.array(
             [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in names]
         ),
