@@ -64,9 +64,9 @@ def test_models_lists_the_tracker_as_torch_free():
 def test_train_fits_the_tracker_by_default_into_a_run_folder(tracker_run):
     _, _, run, metrics = tracker_run
     spec = json.loads((run / "run.json").read_text())["spec"]
-    assert spec["model"] == "ordertrack" and spec["protocol"] == "session"
+    assert spec["model"] == "ordertrack+context" and spec["protocol"] == "session"
     assert (run / "model.npz").is_file() and not (run / "best.ckpt").exists()
-    assert metrics["model"] == "ordertrack" and metrics["n_windows"] > 0
+    assert metrics["model"] == "ordertrack+context" and metrics["n_windows"] > 0
     assert {"mean", "nominal_speed", "oracle"} <= set(metrics["references"])
     assert metrics["n_fitted_values"] > 0 and metrics["macs_per_window"]["total"] > 0
     assert metrics["speed_rmse_mph"] is not None  # tiny_dataset has truth.csv

@@ -22,6 +22,7 @@ class _Tracker:
     """A stand-in for the fitted order tracker (its fit is not this test's)."""
 
     speed_fusion = None  # fitted without a speed channel
+    context_samples = 0  # reads its window alone
 
     def predict_details(self, x):
         return {"distance_ft": np.zeros(len(x)), "speed_mps": np.zeros(len(x))}
@@ -98,7 +99,7 @@ def test_reproduce_cli_devices_reaches_reproduce(tmp_path, monkeypatch):
         ["reproduce", "--profile", "quick", "--devices", "2", "--quiet", "--out", str(tmp_path)],
     )
     assert res.exit_code == 0, res.output
-    assert got["devices"] == 2 and got["profile"] == "quick"
+    assert got["devices"] == 2 and getattr(got["profile"], "name", got["profile"]) == "quick"
     res = runner.invoke(app, ["reproduce", "--profile", "quick", "--quiet", "--out", str(tmp_path)])
     assert res.exit_code == 0 and got["devices"] == 1
 

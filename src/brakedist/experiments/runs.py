@@ -252,6 +252,11 @@ class _NetworkScorer:
 
 def _evaluate(spec: RunSpec, scorer, data, dest: Path, progress: bool) -> dict:
     """evaluate_run's body, inside the output folder's lock."""
+    # The registry (torch) as train_run loads it: a run.json naming an unknown model is one
+    # line even where its length is written out (a tracker's run records it).
+    from brakedist.models.registry import model_kind
+
+    model_kind(spec.model)
     length = spec.resolved_length()
     ds = load_dataset(data or spec.dataset, progress=progress, min_window=length)
     fs = float(scorer.sample_rate or ds.sample_rate)

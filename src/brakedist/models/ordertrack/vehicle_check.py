@@ -155,7 +155,7 @@ def check_dataset(tracker, ds) -> dict:
             file=ds.root,
         )
     table = build_windows(ds, range(ds.n_sessions), PAPER_LENGTH, hop=PAPER_LENGTH)
-    det = tracker.predict_details(gather(ds, table))
+    det = tracker.predict_details(gather(ds, table, tracker.context_samples))
     surf = ds.surfaces[table.session]
     verdict = vehicle_check(det["ood"], tracker.config)
     verdict["sessions"] = int(ds.n_sessions)
