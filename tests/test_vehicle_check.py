@@ -130,14 +130,17 @@ def test_check_vehicle_refuses_a_model_that_is_not_a_tracker(tmp_path, tiny_data
 @pytest.mark.slow
 def test_another_tyre_is_caught_on_simulated_sessions_and_the_same_one_is_not(tmp_path):
     """Trained on the default tyre (8 sessions a surface), tested on 6 a surface: the same
-    tyre fits, 75 pitches (tones +11 %) does not; concrete shows it most."""
+    tyre fits, 75 pitches (tones +11 %) does not; concrete shows it most. On the bright
+    profile: the check reads the tread comb, which the cabin family's faint default car
+    barely carries (there a pitch change is not caught: docs/ordertrack.md)."""
     from brakedist.data import build_windows, load_dataset
     from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.vehicle_check import check_dataset
     from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
+    from brakedist.sim.profiles import profile_text
 
     def sim(name, seed, n, toml=""):
-        (tmp_path / f"{name}.toml").write_text(toml)
+        (tmp_path / f"{name}.toml").write_text(profile_text("bright") + "\n" + toml)
         cfg = ProtocolConfig(seed=seed, car_seed=0, sessions_per_surface=n)
         params = load_params(tmp_path / f"{name}.toml")
         return load_dataset(simulate_dataset(tmp_path / name, cfg, params, progress=False))
