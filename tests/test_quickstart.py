@@ -50,7 +50,8 @@ def test_the_quick_start_runs_as_printed(tmp_path):
         assert res.returncode == 0, (cmd, res.stderr[-2000:])
         outputs.append(res.stdout)
     evaluate, predict, stream = outputs[-3:]
-    assert re.search(r"^ordertrack\+context \(external\): MAE \d+\.\d\d ft", evaluate, re.M), evaluate
+    line = r"^ordertrack\+context \(external\): MAE \d+\.\d\d ft"
+    assert re.search(line, evaluate, re.M), evaluate
     assert "oracle" in evaluate and "nominal_speed" in evaluate
     assert predict.splitlines()[0] == "window_start,prediction_ft"
     lines = [json.loads(x) for x in stream.splitlines()]
