@@ -131,8 +131,13 @@ class OrderTracker:
                 raise
             # At a rate whose Nyquist cuts the window tracker's band (500 Hz), the windows
             # without context are read on the context's band instead.
-            self.config = replace(self.config, band_hz=tuple(self.config.context_band_hz))
-            self._fit_tracker(X[..., c:], y, meta.groups, meta.surface, meta.speed_mph * MPH)
+            before = self.config
+            self.config = replace(before, band_hz=tuple(before.context_band_hz))
+            try:
+                self._fit_tracker(X[..., c:], y, meta.groups, meta.surface, meta.speed_mph * MPH)
+            except InputError:
+                self.config = before  # a failed fit leaves the settings as they were
+                raise
         self.window_length = int(np.shape(X)[-1]) - c
         self.context = self._fit_context(X, y, meta) if c else None
         self.speed_fusion = None
