@@ -106,10 +106,33 @@ def _short_power(xx: np.ndarray, nfft: int, hann: np.ndarray) -> np.ndarray:
 def shift(S: np.ndarray, bins: np.ndarray) -> np.ndarray:
     """``S(u + bins)`` per row, linearly interpolated; NaN where it leaves the grid.
 
+    Each row moves by one shift, so its read is a slice: the integer part of the shift picks
+    where it starts, the fraction weighs it with its neighbour (a row at a time, no
+    (N, C, U) index arrays).
+
     Args:
         S: (N, C, U).
         bins: (N,) fractional shifts.
     """
+    n, c, u = S.shape
+    bins = np.asarray(bins, float)
+    k0 = np.floor(bins).astype(int)
+    frac = (bins - k0).astype(np.float32)
+    dtype = np.result_type(S.dtype, np.float32)
+    out = np.full((n, c, u), np.nan, dtype)
+    for r in range(n):
+        k = int(k0[r])
+        lo, hi = max(0, -k), min(u, u - 1 - k)  # i0 = j + k and i0 + 1 on the grid
+        if hi > lo:
+            a = frac[r]
+            out[r, :, lo:hi] = (
+                S[r, :, lo + k : hi + k] * (1 - a) + S[r, :, lo + k + 1 : hi + k + 1] * a
+            )
+    return out
+
+
+def _shift_reference(S: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    """:func:`shift` by index arrays (the first implementation; the tests compare them)."""
     n, c, u = S.shape
     idx = np.arange(u)[None, :] + bins[:, None]
     i0 = np.floor(idx).astype(int)
