@@ -78,6 +78,11 @@ class OrderTrackConfig:
         precise_levels: spectra and band levels in float64, every window tapered over the
             samples it holds (the context tracker's, whose windows differ in how much context
             they hold); False: float32, as the quarter-second tracker has always read them.
+        oos_folds: the out-of-session fine speeds that judge the fallback and the floor come
+            from templates learned again without each of this many folds of sessions
+            (:func:`brakedist.models.ordertrack.fit._fold_fine`); 0: the session's own share
+            taken out of the template learned with it (leave one out: cheap, optimistic on
+            few sessions).
     """
 
     band_hz: tuple[float, float] = (150.0, 3000.0)
@@ -106,3 +111,4 @@ class OrderTrackConfig:
     context_band_hz: tuple[float, float] = (60.0, 3000.0)
     context_min_s: float = 0.5
     precise_levels: bool = False
+    oos_folds: int = 0

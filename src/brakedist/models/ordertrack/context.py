@@ -34,6 +34,10 @@ from brakedist.models.ordertrack.config import OrderTrackConfig
 #: The context ``ordertrack+context`` reads by default, s: the protocol's shortest valid span
 #: (1.5 s; the feasibility check of the low orders read 1.5 s).
 DEFAULT_CONTEXT_S = 1.5
+#: ``ordertrack+context`` judges its fallback on templates learned without each of this many
+#: folds of sessions (``OrderTrackConfig.oos_folds``): on few training sessions the
+#: leave-one-out judgement kept fine speeds that were worse than the coarse one.
+CONTEXT_OOS_FOLDS = 5
 
 
 def context_config(cfg: OrderTrackConfig) -> OrderTrackConfig:

@@ -351,6 +351,7 @@ _CONFIG_RANGES: dict[str, tuple[str, float, float]] = {
     "context_s": ("num", 0.0, 60.0),
     "context_band_hz": ("pair", 0.1, 1e6),
     "context_min_s": ("num", 0.0, 60.0),
+    "oos_folds": ("int", 0, 100),
 }
 #: Speeds a tracker may read, m/s: a file whose shifts or neighbours reach outside
 #: (a negative reference speed, a shift range of e**1000) is refused.

@@ -7,7 +7,7 @@ those of the tracker's module docstring (1-7). truth.csv is never read.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.stats import trim_mean
@@ -263,8 +263,14 @@ def _out_of_session_fine(
     """Step 7's fine speed of each window, from outside its session: ``(v_fine, score)``.
 
     From a template without the session, searched around the coarse speed that a coarse
-    model without the session gives (``cvp``, log m/s), as at prediction.
+    model without the session gives (``cvp``, log m/s), as at prediction. With
+    ``oos_folds``, the templates are learned again without each fold of sessions
+    (:func:`_fold_fine`); else the session's own contribution is taken out of the template
+    (leave one session out), which is cheap but optimistic: the other sessions were aligned
+    to a template that held it.
     """
+    if cfg.oos_folds > 1:
+        return _fold_fine(tr, cfg, cvp, sigma)
     S, inv, kr, b = tr.S, tr.inv, tr.kr, tr.b
     v_fine = np.empty(len(S))
     oos_score = np.empty(len(S))
@@ -283,6 +289,69 @@ def _out_of_session_fine(
             )
             v_fine[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
     return v_fine, oos_score
+
+
+def session_folds(tr: _Training, k: int) -> np.ndarray:
+    """(n_sessions,) fold of each training session, 0 .. k - 1, dealt per surface in a fixed
+    shuffled order (at most one fold per session of a surface with fewer than ``k``)."""
+    fold = np.empty(tr.n_sessions, int)
+    rng = np.random.default_rng(0)
+    for j in range(len(tr.names)):
+        members = rng.permutation(np.flatnonzero(tr.s_inv == j))
+        fold[members] = np.arange(members.size) % k
+    return fold
+
+
+def _fold_fine(tr: _Training, cfg: OrderTrackConfig, cvp: np.ndarray, sigma: float):
+    """Step 7's fine speed from templates that never saw the session: ``(v_fine, score)``.
+
+    The sessions are dealt into ``oos_folds`` folds (:func:`session_folds`); for each fold,
+    step 2 (templates, fixed parts, the surfaces' common scale, pinned on the other folds'
+    nominal speeds) is learned on the other folds alone (the fold's windows weigh 0), and the
+    fold's windows are searched against it around their out-of-session coarse speed.
+    Leaving one session's contribution out of a template learned with it (the cheap way)
+    misjudges a tracker learned on few sessions: on 12 sessions a surface at 1 kHz it gave
+    the fine speed an RMSE of 1.0 mph where these folds give 2.7 (docs/ordertrack.md).
+    """
+    fold = session_folds(tr, cfg.oos_folds)[tr.inv]
+    v_fine = np.empty(len(tr.S))
+    oos_score = np.empty(len(tr.S))
+    for f in np.unique(fold):
+        held = fold == f
+        sub = _subset(tr, ~held)
+        templates, fixed, _, v_sess = _templates(sub, cfg)
+        offset, v_sess = _pool_surfaces(sub, cfg, templates, v_sess)
+        offset = offset + pin_scale(sub.v_nominal, v_sess, n_boot=0)["log_factor"]
+        for j in range(len(tr.names)):
+            m = held & (tr.surfaces == tr.names[j])
+            if not m.any():
+                continue
+            k, oos_score[m] = best_shift(
+                tr.S[m] - fixed[j],
+                templates[j],
+                *tr.kr,
+                tr.b,
+                (cvp[m] - np.log(cfg.v_ref_mps) - offset[j]) / cfg.du,
+                cfg.nsig * sigma / cfg.du,
+            )
+            v_fine[m] = cfg.v_ref_mps * np.exp(k * cfg.du + offset[j])
+    return v_fine, oos_score
+
+
+def _subset(tr: _Training, rows: np.ndarray) -> _Training:
+    """The training windows ``rows`` (a mask) as a training set of their own: their
+    sessions renumbered, every surface kept (each fold leaves sessions of every surface)."""
+    ids, inv = np.unique(tr.inv[rows], return_inverse=True)
+    return replace(
+        tr,
+        S=tr.S[rows],
+        feats=tr.feats[rows],
+        surfaces=tr.surfaces[rows],
+        inv=inv,
+        s_inv=tr.s_inv[ids],
+        w=tr.w[rows],
+        v_nominal=tr.v_nominal[ids],
+    )
 
 
 def _choose_speeds(
