@@ -145,6 +145,11 @@ def test_a_file_and_a_stream_read_the_context_a_data_set_gives(fitted, sim_set, 
     est = [r["estimate_ft"] for r in recs if r.get("estimate_ft") is not None]
     np.testing.assert_allclose(est, want["distance_ft"][: len(est)], atol=2e-3)  # 3 decimals
     assert len(est) == len(want["distance_ft"])
+    # Both say which windows had too little context to read it (a span's first windows).
+    short = (want["speed_source"] == "window").tolist()
+    assert any(short) and not all(short)
+    assert [("short_context" in w["flags"]) for w in got["windows"]] == short
+    assert [("short_context" in r["flags"]) for r in recs] == short
 
 
 def test_the_estimator_takes_the_context_as_the_samples_before_each_window(sim_set, tmp_path):

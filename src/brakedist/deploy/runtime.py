@@ -484,10 +484,12 @@ class OrderTrackPredictor:
         speed is the coarse one and no interval is given; ``fallback``: the coarse speed is
         used (for an ``ood_tones`` window, or on a surface whose tones were too weak to
         track in training); ``vehicle`` (only under :meth:`watch_vehicle`): the vehicle
-        check says refit, so the coarse speed is used.
+        check says refit, so the coarse speed is used; ``short_context`` (``ordertrack+context``
+        only): the window had under ``context_min_s`` of signal before it (a span's or a
+        stream's first windows) and was read as the quarter-second tracker reads it.
 
         Args:
-            x: ``(n, 3, L)`` windows in g.
+            x: ``(n, 3, L)`` windows in g (with a context, ``(n, 3, C + L)``).
         """
         if self.measured_speed_mps is None and self.tracker.name == "ordertrack+speed":
             raise InputError(
@@ -504,11 +506,13 @@ class OrderTrackPredictor:
         )
         for k, c in (("distance_ft", "coarse_distance_ft"), ("speed_mps", "coarse_speed_mps")):
             det[k] = np.where(moved, det[c], det[k])
-        on = np.stack([det["fallback"] | moved, det["ood"], moved], 1).tolist()
-        flags = [
-            [f for f, o in zip(("fallback", "ood_tones", "vehicle"), r, strict=True) if o]
-            for r in on
-        ]
+        # ordertrack+context: a window with under context_min_s of context was read by the
+        # quarter-second tracker (speed_source "window"); a tracker without context says none.
+        src = det.get("speed_source")
+        short = np.zeros(len(x), bool) if src is None else np.asarray(src) == "window"
+        on = np.stack([det["fallback"] | moved, det["ood"], moved, short], 1).tolist()
+        names = ("fallback", "ood_tones", "vehicle", "short_context")
+        flags = [[f for f, o in zip(names, r, strict=True) if o] for r in on]
         if self.measured_speed_mps is None:
             return np.asarray(det["distance_ft"], dtype=np.float64), flags
         vm = np.full(len(x), self.measured_speed_mps)
