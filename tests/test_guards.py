@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from brakedist.deploy import guards
+from brakedist.deploy.runtime import WindowOnly
 from brakedist.errors import InputError
 from brakedist.sim.params import SensorParams
 
@@ -114,7 +115,7 @@ def test_fresh_sessions_of_the_car_pass_the_spectral_guard(tmp_path):
     assert sum("ood_spectrum" in f for f in flags) == 0, len(flags)
 
 
-class _StandIn:
+class _StandIn(WindowOnly):
     """A Predictor (brakedist.deploy.runtime's interface): 20 ft plus a window's az mean."""
 
     def __init__(self, calibration):

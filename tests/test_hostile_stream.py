@@ -32,7 +32,7 @@ from typer.testing import CliRunner
 
 from brakedist.cli import app
 from brakedist.deploy import guards
-from brakedist.deploy.runtime import SIDECAR_FORMAT, OnnxPredictor, load_predictor
+from brakedist.deploy.runtime import SIDECAR_FORMAT, OnnxPredictor, WindowOnly, load_predictor
 from brakedist.deploy.stream import RATE_ROWS, Streamer, estimate_rate, parse_rows, run_stream
 from brakedist.errors import BrakedistWarning, InputError, plain
 from brakedist.io import MAX_STREAM_LINE_BYTES, OVERLONG, follow_lines, read_lines
@@ -118,7 +118,7 @@ def csv_rows(n: int, fs: float = FS, t0: float = 0.0, seed: int = 0, decimals: i
 HEADER = b"time_s,ax_g,ay_g,az_g\n"
 
 
-class Mean:
+class Mean(WindowOnly):
     """A stand-in Predictor: 20 ft plus 100 x the window's mean (order matters little)."""
 
     def __init__(self, calibration=None, length=L):

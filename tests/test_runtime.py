@@ -56,6 +56,26 @@ def exported(tmp_path_factory) -> tuple[Path, Path, Path]:
     return run, model, ds / "brake_data_csv" / "session_00.csv"
 
 
+def test_every_kind_of_predictor_offers_the_one_protocol(exported, tmp_path):
+    """An ONNX file, a run and a tracker file answer the same calls (flags, the vehicle
+    check, a measured speed): the consumers never ask which kind they hold."""
+    run, model, _ = exported
+    _saved_tracker(tmp_path)
+    tracker = load_predictor(tmp_path / "model.npz")
+    for pred in (load_predictor(model), load_predictor(run)):
+        L = pred.contract["window_length"]
+        x = np.zeros((2, 3, L), np.float32)
+        d, flags = pred.predict_flagged(x)
+        np.testing.assert_array_equal(d, pred.predict(x))
+        assert flags == [[], []]
+        assert pred.watch_vehicle(L // 2) is None  # a network has no vehicle check
+        with pytest.raises(InputError, match="reads the window only"):
+            pred.use_measured_speed(9.0)
+    monitor = tracker.watch_vehicle(64)
+    assert monitor is not None and tracker.monitor is monitor
+    assert tracker.watch_vehicle(None) is None and tracker.monitor is None
+
+
 def _predict_json(*args) -> dict:
     res = runner.invoke(app, ["predict", *map(str, args), "--json"])
     assert res.exit_code == 0, res.output

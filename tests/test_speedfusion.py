@@ -116,13 +116,15 @@ def test_bad_inputs_are_one_clear_error():
 
 def test_predict_refuses_a_speed_for_a_model_that_reads_the_window_only(monkeypatch, tmp_path):
     import brakedist.predict as P
+    from brakedist.deploy.runtime import WindowOnly
 
-    class WindowOnly:  # what an ONNX or torch predictor looks like to predict_session
+    class Network(WindowOnly):  # what an ONNX or torch predictor is to predict_session
         contract = {"window_length": 8, "sample_rate": 25_000.0}
 
-    monkeypatch.setattr(P, "load_predictor", lambda run: WindowOnly())
-    with pytest.raises(InputError, match="--speed-mph needs an ordertrack"):
+    monkeypatch.setattr(P, "load_predictor", lambda run: Network())
+    with pytest.raises(InputError, match="--speed-mph needs an ordertrack") as err:
         P.predict_session(tmp_path / "model.onnx", tmp_path / "s.csv", speed_mph=30.0)
+    assert err.value.file is not None and err.value.file.endswith("model.onnx")
 
 
 def _fresh(models):

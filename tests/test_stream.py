@@ -11,6 +11,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from brakedist.deploy.runtime import WindowOnly
 from brakedist.deploy.stream import Streamer, parse_rows, run_stream
 from brakedist.errors import BrakedistWarning, InputError
 from brakedist.io import follow_lines
@@ -20,7 +21,7 @@ FS, L = 25_000.0, 6288
 RAMP = np.linspace(0.0, 1.0, L)
 
 
-class StandIn:
+class StandIn(WindowOnly):
     """A Predictor (brakedist.deploy.runtime's interface) whose output depends on sample
     order: a ramp-weighted sum of az, so a window cut or ordered wrongly shows."""
 

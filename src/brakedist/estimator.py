@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
-from sklearn.exceptions import NotFittedError
+from sklearn.utils.validation import check_is_fitted
 
 from brakedist.data.layout import MAX_LABEL_FT, PAPER_SAMPLE_RATE
 from brakedist.data.windows import Normalizer
@@ -165,6 +165,9 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             network's.
         tracker_: the fitted tracker (``OrderTracker``); a tracker's.
         surfaces_: the surfaces a tracker was fitted on.
+        fitted_: the fitted model behind one interface (a tracker's or a network's:
+            ``context_samples``, ``predict``, ``save``), which ``predict`` and ``save``
+            delegate to without asking which kind it is.
     """
 
     # Metadata routing: fit asks for the windows' metadata by name (a network uses only
@@ -309,6 +312,7 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
                 raise InputError(f"{self.model} is a tracker: {name} applies to networks only")
         tracker = create_model(self.model, length, fs, **dict(self.model_kwargs or {}))
         self.tracker_ = tracker.fit(x, t, meta)
+        self.fitted_ = _FittedTracker(self.tracker_)
         self.surfaces_ = list(tracker.surfaces)
         self.length_ = length
         for name in ("module_", "checkpoint_", "normalizer_"):  # a refit of another kind
@@ -322,6 +326,7 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         tracker = OrderTracker.load(path)
         self = cls(model=tracker.name, sample_rate=tracker.sample_rate)
         self.tracker_ = tracker
+        self.fitted_ = _FittedTracker(tracker)
         self.surfaces_ = list(tracker.surfaces)
         self.length_ = int(tracker.window_length)
         return self
@@ -332,7 +337,10 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         slim = {k: ckpt[k] for k in ("state_dict", "hyper_parameters", META_KEY) if k in ckpt}
         self.module_, meta = load_checkpoint(path, slim)
         self.checkpoint_ = slim
+        self.fitted_ = _FittedNetwork(self.module_, slim)
         self.length_ = int(meta["length"])
+        for name in ("tracker_", "surfaces_"):  # a refit of another kind
+            self.__dict__.pop(name, None)
         c = meta["contract"]
         self.normalizer_ = Normalizer.from_dict({"mean": c["norm_mean"], "std": c["norm_std"]})
 
@@ -355,21 +363,9 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             NotFittedError: before ``fit`` or ``load``.
             InputError: bad shape, values or window length.
         """
-        if not hasattr(self, "tracker_") and not hasattr(self, "module_"):
-            raise NotFittedError("this BrakeDistanceRegressor is not fitted: call fit or load")
-        x = _check_x(X, self.tracker_.context_samples if hasattr(self, "tracker_") else 0)
-        if hasattr(self, "tracker_"):
-            if x.shape[2] < self.tracker_.window_length // 2:
-                raise InputError(
-                    f"X holds windows of {x.shape[2]} samples; the tracker was fitted on "
-                    f"{self.tracker_.window_length}"
-                )
-            return np.asarray(self.tracker_.predict(x, measured_speed_mph), np.float64)
-        if measured_speed_mph is not None:
-            raise InputError(f"model {self.model!r} is a network: it takes no measured speed")
-        if x.shape[2] != self.length_:  # a model that takes any length, on windows of another
-            self._check_length(x.shape[2])
-        return predict(self.module_, x).astype(np.float64)
+        check_is_fitted(self, "fitted_", msg=NOT_FITTED)
+        x = _check_x(X, self.fitted_.context_samples)
+        return self.fitted_.predict(x, measured_speed_mph, self)
 
     def _check_length(self, length: int) -> None:
         """Refuse windows too short for the model to use (its output would be NaN)."""
@@ -397,18 +393,8 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         """
         if Path(path).is_dir():
             raise InputError("is a folder: save() writes one model file", path)
-        if hasattr(self, "tracker_"):  # a tracker's own file (numpy.savez and JSON)
-            path = Path(path)
-            self.tracker_.save(path)
-            return path
-        if not hasattr(self, "checkpoint_"):
-            raise NotFittedError("this BrakeDistanceRegressor is not fitted: nothing to save")
-        meta = dict(self.checkpoint_[META_KEY])
-        meta[ESTIMATOR_KEY] = {"format": FILE_FORMAT, "params": self.get_params(deep=False)}
-        payload = {**self.checkpoint_, META_KEY: meta}
-        path = Path(path)
-        AtomicCheckpointIO().save_checkpoint(payload, path)
-        return path
+        check_is_fitted(self, "fitted_", msg=NOT_FITTED)
+        return self.fitted_.save(Path(path), self)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> BrakeDistanceRegressor:
@@ -457,6 +443,54 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
             self.best_epoch_ = int(best["epoch"]) if _is_num(best.get("epoch")) else -1
         self.n_epochs_ = len(hist) if isinstance(hist, list) else 0
         return self
+
+
+#: What ``predict`` and ``save`` say before ``fit`` or ``load``.
+NOT_FITTED = "this BrakeDistanceRegressor is not fitted: call fit or load"
+
+
+class _FittedTracker:
+    """A fitted tracker as the estimator uses it (``fitted_``)."""
+
+    def __init__(self, tracker: Any):
+        self.tracker = tracker
+        self.context_samples = int(tracker.context_samples)
+
+    def predict(self, x: np.ndarray, measured_speed_mph: Any, est: Any) -> np.ndarray:
+        if x.shape[2] < self.tracker.window_length // 2:
+            raise InputError(
+                f"X holds windows of {x.shape[2]} samples; the tracker was fitted on "
+                f"{self.tracker.window_length}"
+            )
+        return np.asarray(self.tracker.predict(x, measured_speed_mph), np.float64)
+
+    def save(self, path: Path, est: Any) -> Path:
+        self.tracker.save(path)  # a tracker's own file (numpy.savez and JSON)
+        return path
+
+
+class _FittedNetwork:
+    """A trained network as the estimator uses it (``fitted_``): the module and the slim
+    checkpoint it was read from."""
+
+    context_samples = 0
+
+    def __init__(self, module: Any, checkpoint: dict[str, Any]):
+        self.module = module
+        self.checkpoint = checkpoint
+
+    def predict(self, x: np.ndarray, measured_speed_mph: Any, est: Any) -> np.ndarray:
+        if measured_speed_mph is not None:
+            raise InputError(f"model {est.model!r} is a network: it takes no measured speed")
+        if x.shape[2] != est.length_:  # a model that takes any length, on windows of another
+            est._check_length(x.shape[2])
+        return predict(self.module, x).astype(np.float64)
+
+    def save(self, path: Path, est: Any) -> Path:
+        meta = dict(self.checkpoint[META_KEY])
+        meta[ESTIMATOR_KEY] = {"format": FILE_FORMAT, "params": est.get_params(deep=False)}
+        AtomicCheckpointIO().save_checkpoint({**self.checkpoint, META_KEY: meta}, path)
+        return path
 
 
 #: The first bytes of every zip (its first local file header): an .npz and a torch

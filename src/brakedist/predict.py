@@ -63,11 +63,7 @@ def use_measured_speed(pred, speed_mph: float, model: str | Path) -> None:
         speed_mph: the measured speed, mph.
         model: the model file, for the message.
     """
-    use = getattr(pred, "use_measured_speed", None)
-    if use is None:
-        raise InputError(
-            "--speed-mph needs an ordertrack model fitted with a speed channel; "
-            "this model reads the window only",
-            file=model,
-        )
-    use(float(speed_mph) * MPH)
+    try:
+        pred.use_measured_speed(float(speed_mph) * MPH)
+    except InputError as err:
+        raise InputError(err.message, file=model) from None

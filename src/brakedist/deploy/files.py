@@ -23,16 +23,14 @@ BATCH = 256
 
 
 def predict_with_flags(pred: Any, x: np.ndarray) -> tuple[np.ndarray, list[list[str]]]:
-    """Predictions and the model's own flags per window (none for a network).
+    """Predictions and the model's own flags per window (none for a network): the
+    predictor's ``predict_flagged`` (:class:`~brakedist.deploy.runtime.Predictor`).
 
     Args:
         pred: a loaded model.
         x: ``(n, 3, L)`` windows in g.
     """
-    flagged = getattr(pred, "predict_flagged", None)
-    if flagged is not None:
-        return flagged(x)
-    return np.asarray(pred.predict(x), dtype=np.float64), [[] for _ in range(len(x))]
+    return pred.predict_flagged(x)
 
 
 def _span(sig: np.ndarray, start: int | None, stop: int | None, path) -> tuple:

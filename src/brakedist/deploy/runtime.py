@@ -41,6 +41,7 @@ __all__ = [
     "OrderTrackPredictor",
     "Predictor",
     "TorchPredictor",
+    "WindowOnly",
     "load_predictor",
     "ort_session",
     "predict_file",
@@ -57,11 +58,13 @@ ORT_CHUNK = 4
 
 
 class Predictor(Protocol):
-    """What every loaded model offers (see the module docstring).
+    """What every loaded model offers (see the module docstring): the consumers (``predict``,
+    ``stream``, the intervals) call these and never ask which kind of model they hold.
 
     Attributes:
         contract: the input contract: ``sample_rate``, ``window_length``, ``axes``, ``units``,
-            ``label_unit``, ``model``, ``data_sha256`` (None where unknown), ``version``.
+            ``label_unit``, ``model``, ``data_sha256`` (None where unknown), ``version``;
+            a tracker with context adds ``context_samples``.
         calibration: the conformal calibration, or None.
     """
 
@@ -71,6 +74,48 @@ class Predictor(Protocol):
     def predict(self, x: np.ndarray) -> np.ndarray:
         """``(n, 3, L)`` float32 windows in g -> ``(n,)`` float64 distances in ft."""
         ...
+
+    def predict_flagged(self, x: np.ndarray) -> tuple[np.ndarray, list[list[str]]]:
+        """Distances and the model's own flags per window (a network has none)."""
+        ...
+
+    def watch_vehicle(self, hop: int | None) -> Any:
+        """Start the vehicle check over the windows predicted from now on, ``hop`` samples
+        apart (None: stop it); returns its monitor, or None where the model has no check."""
+        ...
+
+    def use_measured_speed(self, speed_mps: float) -> None:
+        """Fuse a measured speed into every prediction (``ordertrack+speed``).
+
+        Raises:
+            InputError: a model that takes no measured speed.
+        """
+        ...
+
+
+class WindowOnly:
+    """The :class:`Predictor` parts a network has nothing for: no flags of its own, no
+    vehicle check, no measured speed (it reads the window only). A predictor of one's own
+    (a stand-in, another runtime) derives from it and writes ``predict``."""
+
+    contract: dict
+
+    def predict(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - each subclass's
+        raise NotImplementedError
+
+    def predict_flagged(self, x: np.ndarray) -> tuple[np.ndarray, list[list[str]]]:
+        """The distances, and no flag of the model's own per window."""
+        return np.asarray(self.predict(x), dtype=np.float64), [[] for _ in range(len(x))]
+
+    def watch_vehicle(self, hop: int | None) -> None:
+        """A network has no vehicle check: nothing to start."""
+        return None
+
+    def use_measured_speed(self, speed_mps: float) -> None:
+        raise InputError(
+            "--speed-mph needs an ordertrack model fitted with a speed channel; "
+            "this model reads the window only"
+        )
 
 
 def _check_windows(x: np.ndarray, length: int, allow_nan: int = 0) -> np.ndarray:
@@ -204,7 +249,7 @@ def ort_session(path: str | os.PathLike | bytes, threads: int | None = None):
     return ort.InferenceSession(src, so, providers=["CPUExecutionProvider"])
 
 
-class OnnxPredictor:
+class OnnxPredictor(WindowOnly):
     """An exported model under ONNX Runtime (no torch).
 
     Args:
@@ -337,7 +382,7 @@ def _check_graph(session, length: int, path: Path) -> str:
     return x.name
 
 
-class TorchPredictor:
+class TorchPredictor(WindowOnly):
     """A trained run (or checkpoint) under torch: the training path.
 
     The checkpoint is read (weights-only) and checked at once; the network is built on the
@@ -436,16 +481,21 @@ class OrderTrackPredictor:
         self.measured_speed_mps: float | None = None
         self.monitor = None  # the vehicle check over a stream (watch_vehicle)
 
-    def watch_vehicle(self, hop: int) -> None:
+    def watch_vehicle(self, hop: int | None):
         """Run the vehicle check (``VehicleMonitor``) over the windows predicted from now on,
-        taken as a stream with ``hop`` samples between windows: where it says refit, a window
-        gets the coarse distance and the flags ``vehicle`` and ``fallback``."""
+        taken as a stream with ``hop`` samples between windows (None: no check, and none a
+        caller started before): where it says refit, a window gets the coarse distance and
+        the flags ``vehicle`` and ``fallback``. Returns the monitor (None without one)."""
         from brakedist.models.ordertrack.vehicle_check import VehicleMonitor  # with the tracker
 
+        if hop is None:
+            self.monitor = None
+            return None
         floor = self.tracker.state.get("rolling_floor_g")  # None in an older file
         self.monitor = VehicleMonitor(
             self.tracker.config, floor, self.contract["window_length"], hop
         )
+        return self.monitor
 
     def use_measured_speed(self, speed_mps: float) -> None:
         """Predict as ``ordertrack+speed``: fuse each window's speed with this measured one.

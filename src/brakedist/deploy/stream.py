@@ -258,12 +258,8 @@ class Streamer:
         z = np.zeros((1, 3, self.C + self.L), dtype=np.float32)
         predictor.predict(z)
         guards.window_flags(z[..., self.C :], np.zeros(1), self.calibration, self.fs)
-        if hasattr(predictor, "watch_vehicle"):  # a tracker; after the warm-up window
-            if vehicle_check:
-                predictor.watch_vehicle(self.hop)  # a fresh count for this stream
-            else:
-                predictor.monitor = None  # not one a caller started before
-        self.monitor = getattr(predictor, "monitor", None)
+        # After the warm-up window: a fresh count for this stream (a network has no check).
+        self.monitor = predictor.watch_vehicle(self.hop if vehicle_check else None)
 
     def _setup(self, rate: float) -> None:
         """Size the ring for the input's rate (resampled when close, refused when far)."""
