@@ -310,8 +310,8 @@ def _fold_fine(tr: _Training, cfg: OrderTrackConfig, cvp: np.ndarray, sigma: flo
     nominal speeds) is learned on the other folds alone (the fold's windows weigh 0), and the
     fold's windows are searched against it around their out-of-session coarse speed.
     Leaving one session's contribution out of a template learned with it (the cheap way)
-    misjudges a tracker learned on few sessions: on 12 sessions a surface at 1 kHz it gave
-    the fine speed an RMSE of 1.0 mph where these folds give 2.7 (docs/ordertrack.md).
+    keeps what the other sessions learned while aligned to a template that held it; the
+    folds read each session as a fresh one is read (docs/ordertrack.md, what it changed).
     """
     fold = session_folds(tr, cfg.oos_folds)[tr.inv]
     v_fine = np.empty(len(tr.S))
