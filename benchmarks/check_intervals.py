@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 from _provenance import write_result
 
+from brakedist.data import guards
 from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
-from brakedist.deploy import guards
 from brakedist.deploy.runtime import load_predictor
 from brakedist.runfolder import load_run, split_for
 from brakedist.stats.conformal import LEVELS, coverage, fit_calibration, level_key

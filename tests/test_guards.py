@@ -1,11 +1,11 @@
-"""Input guards, each on a crafted window (brakedist.deploy.guards)."""
+"""Input guards, each on a crafted window (brakedist.data.guards)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from brakedist.deploy import guards
+from brakedist.data import guards
 from brakedist.deploy.runtime import WindowOnly
 from brakedist.errors import InputError
 from brakedist.sim.params import SensorParams

@@ -31,7 +31,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from brakedist.cli import app
-from brakedist.deploy import guards
+from brakedist.data import guards
 from brakedist.deploy.runtime import SIDECAR_FORMAT, OnnxPredictor, WindowOnly, load_predictor
 from brakedist.deploy.stream import RATE_ROWS, Streamer, estimate_rate, parse_rows, run_stream
 from brakedist.errors import BrakedistWarning, InputError, plain

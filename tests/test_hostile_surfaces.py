@@ -282,12 +282,9 @@ def test_no_comb_in_a_line_its_aliases_or_noise(case):
     assert d.wheel is None, (case, d.wheel, d.combs[:3])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a float32 1 kHz tone at 8 kHz: its rounding error repeats every 8 samples, and "
-    "the spiky floor that leaves gives chance lines (z >= 3) that pass the 3-line rule",
-)
 def test_no_comb_in_a_float32_tone_at_8_khz():
+    """Its rounding error repeats every 8 samples: lines at every 1 kHz harmonic, some 150 dB
+    under the tone, which no recording resolves (comb.DYNAMIC_RANGE_DB)."""
     d = diagnose_source(from_array(_sine(8000, 4).astype(np.float32), 8000.0), [0])
     assert d.wheel is None, (d.wheel, d.combs[:3])
 

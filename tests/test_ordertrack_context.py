@@ -176,6 +176,20 @@ def test_the_estimator_takes_the_context_as_the_samples_before_each_window(sim_s
     bad[0, 1, -5] = np.nan  # inside the window itself: refused
     with pytest.raises(InputError, match="NaN"):
         est.predict(bad)
+    # The flags brakedist predict gives, from the estimator: the signal's guards on the
+    # window (not its context) and the tracker's own.
+    det = est.predict_details(x[:6])
+    np.testing.assert_array_equal(det["distance_ft"], est.predict(x[:6]))
+    src = direct.predict_details(x[:6])["speed_source"]
+    assert [("short_context" in f) for f in det["flags"]] == (src == "window").tolist()
+    odd = x[:3].copy()
+    odd[0, :, -LENGTH:] = 0.0  # a dead sensor: every channel stuck
+    odd[1, 2, -10] = 1e30  # a sample far past the sensor's range
+    rng = np.random.default_rng(0)
+    odd[2] = rng.normal(0.0, 0.05, odd[2].shape)  # white noise: no tyre in it
+    flags = est.predict_details(odd)["flags"]
+    assert "flat" in flags[0] and "clipped" in flags[1]
+    assert "ood_tones" in flags[2] and "fallback" in flags[2]
 
 
 def test_a_non_finite_sample_in_the_context_ends_what_is_held_there(fitted):

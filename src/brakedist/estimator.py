@@ -43,11 +43,13 @@ import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted
 
+from brakedist.data import guards
 from brakedist.data.layout import MAX_LABEL_FT, PAPER_SAMPLE_RATE
 from brakedist.data.windows import Normalizer
 from brakedist.errors import InputError
 from brakedist.modelfile import META_KEY, read_model_file
 from brakedist.models.contract import WindowMeta
+from brakedist.models.ordertrack.tracker import model_flags
 from brakedist.models.registry import check_length, create_model, model_kind, model_needs
 from brakedist.train.checkpoint import AtomicCheckpointIO, load_checkpoint, predict
 from brakedist.train.config import TrainConfig
@@ -367,6 +369,38 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
         x = _check_x(X, self.fitted_.context_samples)
         return self.fitted_.predict(x, measured_speed_mph, self)
 
+    def predict_details(self, X: Any, measured_speed_mph: Any = None) -> dict[str, Any]:
+        """Distances with the flags ``brakedist predict`` gives each window.
+
+        The signal's guards (:func:`brakedist.data.guards.signal_flags`: ``clipped``,
+        ``flat``, on the window, not its context), the model's own flags (a tracker's
+        ``fallback``, ``ood_tones``, ``short_context``:
+        :func:`~brakedist.models.ordertrack.tracker.model_flags`; a network has none) and
+        ``nonfinite_prediction``. The spectral guard (``ood_spectrum``) needs a run's
+        calibration and is ``brakedist calibrate``'s, not the estimator's.
+
+        Args:
+            X: as :meth:`predict`.
+            measured_speed_mph: as :meth:`predict`.
+
+        Returns:
+            ``{"distance_ft": (n,) float64, "flags": [[str, ...], ...]}``, one list a case.
+
+        Raises:
+            NotFittedError: before ``fit`` or ``load``.
+            InputError: as :meth:`predict`.
+        """
+        check_is_fitted(self, "fitted_", msg=NOT_FITTED)
+        c = self.fitted_.context_samples
+        x = _check_x(X, c)
+        d, own = self.fitted_.predict_flagged(x, measured_speed_mph, self)
+        flags = guards.signal_flags(x[..., c:])
+        out = []
+        for f, o, v in zip(flags, own, d.tolist(), strict=True):
+            extra = [] if np.isfinite(v) else ["nonfinite_prediction"]
+            out.append(sorted(set(f) | set(o) | set(extra)))
+        return {"distance_ft": d, "flags": out}
+
     def _check_length(self, length: int) -> None:
         """Refuse windows too short for the model to use (its output would be NaN)."""
         kw = dict(self.model_kwargs or {})
@@ -464,6 +498,10 @@ class _FittedTracker:
             )
         return np.asarray(self.tracker.predict(x, measured_speed_mph), np.float64)
 
+    def predict_flagged(self, x: np.ndarray, measured_speed_mph: Any, est: Any):
+        d = self.predict(x, measured_speed_mph, est)
+        return d, model_flags(self.tracker.predict_details(x))
+
     def save(self, path: Path, est: Any) -> Path:
         self.tracker.save(path)  # a tracker's own file (numpy.savez and JSON)
         return path
@@ -485,6 +523,10 @@ class _FittedNetwork:
         if x.shape[2] != est.length_:  # a model that takes any length, on windows of another
             est._check_length(x.shape[2])
         return predict(self.module, x).astype(np.float64)
+
+    def predict_flagged(self, x: np.ndarray, measured_speed_mph: Any, est: Any):
+        d = self.predict(x, measured_speed_mph, est)
+        return d, [[] for _ in range(len(x))]  # a network has no flags of its own
 
     def save(self, path: Path, est: Any) -> Path:
         meta = dict(self.checkpoint[META_KEY])

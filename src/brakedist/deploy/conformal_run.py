@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from brakedist.data import guards
 from brakedist.data.dataset import load_dataset
 from brakedist.data.windows import build_windows, gather, labels_for
-from brakedist.deploy import guards
 from brakedist.deploy.intervals import WIDEN, WITHHOLD
 from brakedist.deploy.runtime import load_predictor
 from brakedist.errors import InputError

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from brakedist.data import guards
 from brakedist.data.layout import window_starts
-from brakedist.deploy import guards
 from brakedist.deploy.intervals import annotate
 from brakedist.errors import InputError
 

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from brakedist.deploy import guards
+from brakedist.data import guards
 from brakedist.stats.conformal import Calibration
 
 #: Flags under which no interval is given: the window is not like the calibration

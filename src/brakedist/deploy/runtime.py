@@ -25,11 +25,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from brakedist import __version__
+from brakedist.data import guards
 
 # predict_file and predict_with_flags live in deploy.files; this module is their documented
 # place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
 from brakedist.data.layout import CHANNELS
-from brakedist.deploy import guards
 from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
 from brakedist.errors import InputError, excerpt
 from brakedist.runfolder import RunFolder
@@ -163,11 +163,11 @@ def check_calibration(obj: Any, contract: dict, file: str | os.PathLike) -> dict
         file: where it came from, for the error line.
 
     Returns:
-        ``obj``, safe for :mod:`~brakedist.deploy.guards` and the intervals to read.
+        ``obj``, safe for :mod:`~brakedist.data.guards` and the intervals to read.
 
     Raises:
         InputError: see :meth:`~brakedist.stats.conformal.Calibration.from_dict` and
-            :func:`~brakedist.deploy.guards.check_reference`.
+            :func:`~brakedist.data.guards.check_reference`.
     """
     try:
         cal = Calibration.from_dict(obj)
@@ -556,13 +556,10 @@ class OrderTrackPredictor:
         )
         for k, c in (("distance_ft", "coarse_distance_ft"), ("speed_mps", "coarse_speed_mps")):
             det[k] = np.where(moved, det[c], det[k])
-        # ordertrack+context: a window with under context_min_s of context was read by the
-        # quarter-second tracker (speed_source "window"); a tracker without context says none.
-        src = det.get("speed_source")
-        short = np.zeros(len(x), bool) if src is None else np.asarray(src) == "window"
-        on = np.stack([det["fallback"] | moved, det["ood"], moved, short], 1).tolist()
-        names = ("fallback", "ood_tones", "vehicle", "short_context")
-        flags = [[f for f, o in zip(names, r, strict=True) if o] for r in on]
+        # The flags' names live with the tracker (loaded with it: SciPy only for a tracker).
+        from brakedist.models.ordertrack.tracker import model_flags
+
+        flags = model_flags(det, moved)
         if self.measured_speed_mps is None:
             return np.asarray(det["distance_ft"], dtype=np.float64), flags
         vm = np.full(len(x), self.measured_speed_mps)

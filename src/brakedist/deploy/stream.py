@@ -26,7 +26,7 @@ What the stream may do, and what comes out:
   starts filling again after it (no window spans the break);
 - another sample rate, read off the first rows (:func:`estimate_rate`: a line fitted to
   the clock's readable rows, robust to unreadable rows, a wrong time or a gap): resampled
-  (``resampled``) when close (:func:`brakedist.deploy.guards.rate_ratio`), refused
+  (``resampled``) when close (:func:`brakedist.data.guards.rate_ratio`), refused
   (InputError, exit 2) when far;
 - a header other than ``time_s,ax_g,ay_g,az_g``: refused (InputError).
 
@@ -49,8 +49,8 @@ from typing import IO
 
 import numpy as np
 
+from brakedist.data import guards
 from brakedist.data.layout import SESSION_HEADER
-from brakedist.deploy import guards
 from brakedist.deploy.intervals import interval
 from brakedist.deploy.runtime import predict_with_flags
 from brakedist.errors import BrakedistWarning, InputError, excerpt

@@ -111,6 +111,11 @@ TREAD_ORDERS = (30, 150)
 TREAD_SMOOTH = 5
 _DB = 10.0 / np.log(10.0)
 _CHUNK_PAIRS = 1 << 22
+#: A line this far under the spectrum's strongest bin is under what any recording resolves (a
+#: 24-bit converter's range is 146 dB at best, about 120 in practice; float32's rounding sits
+#: near -150 dB): rounding products of a tone, not lines of a comb (a float32 1 kHz tone at
+#: 8 kHz repeats its rounding every 8 samples, which makes lines at every 1 kHz harmonic).
+DYNAMIC_RANGE_DB = 120.0
 
 
 @dataclass
@@ -123,6 +128,7 @@ class _Band:
     r: np.ndarray  # whitened log power (natural-log units), band mean removed
     logp: np.ndarray  # log power (for the sub-bin peak)
     level_db: float  # mean PSD over the band, dB re 1 unit^2/Hz
+    floor_logp: float = -np.inf  # lines under this log power are not resolved (DYNAMIC_RANGE_DB)
 
 
 def whiten(sp: Spectra) -> list[_Band]:
@@ -149,6 +155,9 @@ def whiten(sp: Spectra) -> list[_Band]:
         z = (r - mu) / sd
         level = float(_DB * np.log(np.mean(np.exp(logp[i0 : i1 + 1]))))
         out.append(_Band(lo, hi, df, z, np.clip(z, -Z_CLIP, Z_CLIP), r - mu, logp, level))
+    top = max((float(logp.max()) for logp, _ in cache.values()), default=-np.inf)
+    for band in out:
+        band.floor_logp = top - DYNAMIC_RANGE_DB / _DB
     return out
 
 
@@ -329,7 +338,7 @@ def deflate(bands: list[_Band], rate_hz: float) -> list[_Band]:
         mu, sd = float(r[i0 : i1 + 1].mean()), float(r[i0 : i1 + 1].std()) or 1.0
         z = (r - mu) / sd
         out.append(_Band(band.lo, band.hi, band.df, z, np.clip(z, -Z_CLIP, Z_CLIP), r - mu,
-                         band.logp, band.level_db))  # fmt: skip
+                         band.logp, band.level_db, band.floor_logp))  # fmt: skip
     return out
 
 
@@ -390,6 +399,8 @@ def line_at(
     j = c - 1 + int(np.argmax(band.z[c - 1 : c + 2]))
     if not (band.z[j] >= Z_BAND or (by_excess and _DB * band.r[j] >= LINE_EXCESS_DB)):
         return None
+    if band.logp[j] < band.floor_logp:
+        return None  # under the recording's dynamic range: rounding, not a line
     if by_excess and not (band.logp[j] >= band.logp[j - 1] and band.logp[j] >= band.logp[j + 1]):
         return None  # a tone's skirt, not a line of its own: a line is a local maximum
     y0, y1, y2 = band.logp[j - 1 : j + 2]

@@ -255,7 +255,7 @@ def fit_calibration(
         session: (N,) session id per window.
         surface: (N,) surface per window.
         label_range_ft: training labels' (min, max).
-        ood: the spectral reference (``deploy.guards.fit_reference``).
+        ood: the spectral reference (``data.guards.fit_reference``).
         full_scale_g: the sensor's range.
         meta: provenance.
 

@@ -58,12 +58,34 @@ from brakedist.models.ordertrack.logspec import spectra
 from brakedist.models.ordertrack.match import match_speed
 from brakedist.units import MPH
 
-__all__ = ["MIN_LENGTH", "MPH", "OrderTrackConfig", "OrderTracker"]
+__all__ = ["MIN_LENGTH", "MPH", "OrderTrackConfig", "OrderTracker", "model_flags"]
 
 #: The shortest window the tracker reads, samples at 25 kHz: 512 samples hold three periods
 #: of the lowest frequency of the band the match is scored on (``band_hz``, 150 Hz). It is a
 #: duration (20 ms): at another rate the registry scales it (``registry.min_length_at``).
 MIN_LENGTH = 512
+
+
+def model_flags(det: dict, vehicle: np.ndarray | None = None) -> list[list[str]]:
+    """The tracker's own flags per window, from :meth:`OrderTracker.predict_details`.
+
+    ``fallback``: the coarse speed is used (an ``ood_tones`` window, a surface whose tones
+    were too weak to track in training, or ``vehicle``); ``ood_tones``: the rolling tones are
+    unlike the learned ones; ``vehicle``: the vehicle check says refit (a stream's, given
+    here); ``short_context`` (``ordertrack+context``): under ``context_min_s`` of signal
+    before the window, read as the quarter-second tracker reads it.
+
+    Args:
+        det: ``predict_details``' output.
+        vehicle: (N,) where the vehicle check says refit (None: no check).
+    """
+    n = len(det["fallback"])
+    moved = np.zeros(n, bool) if vehicle is None else np.asarray(vehicle, bool)
+    src = det.get("speed_source")
+    short = np.zeros(n, bool) if src is None else np.asarray(src) == "window"
+    on = np.stack([np.asarray(det["fallback"]) | moved, det["ood"], moved, short], 1).tolist()
+    names = ("fallback", "ood_tones", "vehicle", "short_context")
+    return [[f for f, o in zip(names, r, strict=True) if o] for r in on]
 
 
 class OrderTracker:
