@@ -346,3 +346,21 @@ def test_ordertrack_speed_runs_with_a_speed_channel(tracker_run, tmp_path):
     assert res.exit_code == 0, res.output
     res = _cli("stream", run, "--speed-mph", "20", input=session.read_text())
     assert res.exit_code == 0 and res.stdout.strip(), res.output
+
+
+@pytest.mark.parametrize(
+    ("surface", "match"),
+    [
+        (["asphalt", None, "concrete"], "missing"),
+        (np.array(["asphalt", float("nan"), "concrete"], dtype=object), "missing"),
+        (np.array([0.0, np.nan, 1.0]), "missing"),
+        (["asphalt", "", "concrete"], "empty name"),
+    ],
+)
+def test_a_surface_not_recorded_is_one_line_not_a_surface_named_nan(surface, match):
+    from brakedist.models.contract import WindowMeta
+
+    with pytest.raises(InputError, match=match):
+        WindowMeta.of(3, surface=surface)
+    # Integer codes are names like any other (the fit names them "0", "1").
+    assert WindowMeta.of(3, surface=[0, 1, 0]).surface.tolist() == ["0", "1", "0"]

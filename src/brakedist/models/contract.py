@@ -64,7 +64,7 @@ class WindowMeta:
 
         Raises:
             InputError: an unknown field, a length other than ``n``, a speed that is not
-                finite and positive, or an empty surface name.
+                finite and positive, or an empty or missing (None, NaN) surface name.
         """
         unknown = sorted(set(fields) - set(META_FIELDS))
         if unknown:
@@ -78,6 +78,10 @@ class WindowMeta:
             if a.shape != (n,):
                 raise InputError(f"{name} must have shape ({n},), one per window; got {a.shape}")
             if name == "surface":
+                if a.dtype.kind == "f" or a.dtype == object:
+                    missing = [i for i, v in enumerate(a.tolist()) if v is None or v != v]
+                    if missing:  # None or NaN: a session whose surface was not recorded
+                        raise InputError(f"surface is missing (None or NaN) at window {missing[0]}")
                 a = a.astype(str)
                 if (np.char.str_len(a) == 0).any():
                     raise InputError("surface holds an empty name")
