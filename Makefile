@@ -26,7 +26,7 @@ lint: $(STAMP)
 	$(BIN)/lint-imports
 
 test: $(STAMP) lint
-	MPLBACKEND=Agg $(BIN)/pytest -q
+	MPLBACKEND=Agg $(BIN)/pytest -q --durations=15  # the costliest cases, for a slower CPU kind
 
 # Slow end-to-end cases; CI runs them after the default suite.
 test-slow: $(STAMP)
