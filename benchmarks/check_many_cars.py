@@ -105,7 +105,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     det0 = before.predict_details(xf)
     mae0 = float(np.mean(np.abs(det0["distance_ft"] - y)))
     before_rec = {
-        "use_coarse": dict(zip(before.surfaces, before.state["use_coarse"].tolist(), strict=True)),
+        "use_coarse": dict(zip(before.surfaces, before.state.use_coarse.tolist(), strict=True)),
         "mae_ft": round(mae0, 3),
         "ratio_to_oracle": round(mae0 / mae["oracle"], 3),
         "speed_rmse_mph": round(speed_rmse_mph(fresh, tte, det0["speed_mps"]), 3),
@@ -123,7 +123,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
     se = tracker.scale_se
     # The same tracker's speeds with the scale pinned as before (the trimmed mean): the
     # fine speeds carry the pin's factor, the coarse ones were fitted on it (kept as is).
-    sf = tracker.scale_fit
+    sf = tracker.fit_report.scale_fit
     back = np.where(det["fallback"], 1.0, np.exp(sf["trimmed_log_factor"] - sf["log_factor"]))
     split0 = speed_scale(fresh, tte, det["speed_mps"] * back, ~det["fallback"]) or split
     return {
@@ -148,9 +148,7 @@ def one_car(car: int, tmp: Path, train_per_surface: int = 25) -> dict:
         },
         "fallback_share": round(float(np.mean(det["fallback"])), 3),
         "vehicle_check": verdict,
-        "use_coarse": dict(
-            zip(tracker.surfaces, tracker.state["use_coarse"].tolist(), strict=True)
-        ),
+        "use_coarse": dict(zip(tracker.surfaces, tracker.state.use_coarse.tolist(), strict=True)),
         "before": before_rec,
         "seconds": round(time.time() - t0, 1),
     }

@@ -128,11 +128,13 @@ def main() -> None:
             # The context tracker with its surfaces' fallback switched off (an ood window
             # keeps the coarse speed): the fine speed the judgement was about.
             fine_only = copy.deepcopy(model.context)
-            fine_only.state["use_coarse"] = np.zeros_like(fine_only.state["use_coarse"])
+            fine_only.state = replace(
+                fine_only.state, use_coarse=np.zeros_like(fine_only.state.use_coarse)
+            )
             read = fine_only.predict_details(X[ctx])
             result["fresh"][f"oos_folds={k}"] = {
                 "fine_rmse_mph": _rmse_mph(read["speed_mps"], vt[ctx]),
-                "use_coarse": model.context.state["use_coarse"].tolist(),
+                "use_coarse": model.context.state.use_coarse.tolist(),
                 "fit_s": fit_s,
                 "speed_rmse_mph": _rmse_mph(det["speed_mps"], vt),
                 "fallback_fraction": float(np.mean(det["fallback"])),

@@ -72,7 +72,7 @@ def one(name: str, file: Path, stated_kmh: float, tracker: OrderTracker) -> dict
     x = _windows(_recording(file, tracker.sample_rate), tracker)
     det = tracker.predict_details(x)
     v = det["speed_mps"]
-    lo, hi = (float(u) for u in tracker.state["train_speed_range"])
+    lo, hi = (float(u) for u in tracker.state.train_speed_range)
     out = {
         "file": file.name,
         "stated_kmh": stated_kmh,

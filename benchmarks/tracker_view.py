@@ -53,21 +53,21 @@ def view(work: Path, per_surface: int) -> dict:
     mf = brakedist.window_metadata(ds)
     i = int(np.argmin(tr.predict_details(xf)["fallback"]))  # the first window not fallen back
     x = xf[i : i + 1]
-    S, feats = spectra(x, tr.sample_rate, cfg, *st["grid"][:2])
-    pick = np.argmax(feats @ st["surf_coef"].T + st["surf_intercept"], 1)
+    S, feats = spectra(x, tr.sample_rate, cfg, st.grid.lo_hz, st.grid.hi_hz)
+    pick = np.argmax(feats @ st.surf_coef.T + st.surf_intercept, 1)
     det = tr.predict_details(x)
     scores = _scores(S, st, pick)[0]
     j = int(pick[0])
-    k0, k1 = (int(v) for v in st["shift_range"])
+    k0, k1 = (int(v) for v in st.shift_range)
     ks = np.arange(k0, k1 + 1)
-    v_mps = cfg.v_ref_mps * np.exp(ks * cfg.du + st["surface_offset"][j])
+    v_mps = cfg.v_ref_mps * np.exp(ks * cfg.du + st.surface_offset[j])
     k_read = int(
-        round((np.log(det["speed_mps"][0] / cfg.v_ref_mps) - st["surface_offset"][j]) / cfg.du)
+        round((np.log(det["speed_mps"][0] / cfg.v_ref_mps) - st.surface_offset[j]) / cfg.du)
     )
-    b0, b1 = (int(b) for b in st["band_bins"])
-    u = np.exp(np.arange(np.log(st["grid"][0]), np.log(st["grid"][1]), cfg.du))
-    window = (S[0] - st["fixed"][j]).sum(0)[b0:b1]
-    template = st["templates"][j].sum(0)[b0 - k_read : b1 - k_read]
+    b0, b1 = (int(b) for b in st.band_bins)
+    u = np.exp(st.grid.u)
+    window = (S[0] - st.fixed[j]).sum(0)[b0:b1]
+    template = st.templates[j].sum(0)[b0 - k_read : b1 - k_read]
     ok = scores > -1e5
     first = ds.entries[int(mf["groups"][i])].file
     return {

@@ -29,7 +29,7 @@ def test_the_coarse_speed_never_leaves_the_trained_speeds(fitted):  # noqa: F811
     """Windows far outside the training data (scaled 100x, so every band level moves):
     the ridge extrapolates, the neighbours stay within the trained speeds."""
     tracker, X = fitted.tracker, fitted.train.X
-    lv = tracker.state["coarse_logv"]
+    lv = tracker.state.coarse_logv
     det = tracker.predict_details(X[:20] * 100.0)
     lc = np.log(det["coarse_speed_mps"])
     assert (lc >= lv.min() - 1e-9).all() and (lc <= lv.max() + 1e-9).all()
@@ -46,7 +46,7 @@ def test_agreeing_templates_keep_a_weak_peak(fitted):  # noqa: F811
     tracker, X = fitted.tracker, fitted.test.X
     right = tracker.predict_details(X)["speed_mps"]
     off = copy.deepcopy(tracker)
-    _bias_coarse(off, 3.5 * off.state["speed_sigma"][0])
+    _bias_coarse(off, 3.5 * off.state.speed_sigma[0])
     off.config = dataclasses.replace(off.config, research_accept=1e6)
     det = off.predict_details(X)
     same = np.abs(np.log(det["speed_mps"] / right)) < 0.002

@@ -142,7 +142,7 @@ def test_scale_is_pinned_by_the_nominal_columns_flat_band(fitted):
     ids = np.unique(train.groups, return_index=True)[1]
     dev = np.log(train.nominal_mps[ids] / train.true_mps[ids])
     mean_se = np.std(dev, ddof=1) / np.sqrt(ids.size)
-    assert tracker.scale_fit["beta"] >= 8, tracker.scale_fit
+    assert tracker.fit_report.scale_fit["beta"] >= 8, tracker.fit_report.scale_fit
     assert tracker.scale_se < 0.7 * mean_se, (tracker.scale_se, mean_se)
     common = np.median(np.log(tracker.predict_details(test.X)["speed_mps"] / test.true_mps))
     assert abs(common) < 3 * tracker.scale_se, (common, tracker.scale_se)
@@ -205,7 +205,7 @@ def test_falls_back_to_the_coarse_speed_where_the_tones_are_gone():
     amps = _car(rng)
     train = _sessions(rng, amps, 12, windows=3, quiet_asphalt=True)
     tracker = OrderTracker(FS).fit(train.X, train.y, train.meta())
-    assert tracker.state["use_coarse"].tolist() == [True, False]  # asphalt, concrete
+    assert tracker.state.use_coarse.tolist() == [True, False]  # asphalt, concrete
     test = _sessions(rng, amps, 6, windows=2, quiet_asphalt=True)
     Xt, yt, st = test.X, test.y, test.surface
     det = tracker.predict_details(Xt)
@@ -260,8 +260,9 @@ def test_calibration_reads_data_entry_columns_only(tiny_dataset):
     assert ds.truth
     ds.truth = None
     without = fit_windows("ordertrack", ds, table)
-    for k, v in with_truth.state.items():
-        np.testing.assert_array_equal(v, without.state[k], err_msg=k)
+    same = without.state.to_arrays()
+    for k, v in with_truth.state.to_arrays().items():
+        np.testing.assert_array_equal(v, same[k], err_msg=k)
     # Settings reach the tracker (the many-cars check fits the plain fallback rule so).
     from brakedist.models.ordertrack.config import OrderTrackConfig
 
@@ -361,7 +362,7 @@ def test_out_of_session_speeds_are_honest_and_feed_the_speed_fusion(fitted):
     from brakedist.models.ordertrack.fusion import SpeedFusion
 
     tracker, train = fitted.tracker, fitted.train
-    oos = tracker.out_of_session_speed_mps
+    oos = tracker.fit_report.out_of_session_speed_mps
     assert oos.shape == (len(train.X),)
     err = np.abs(oos - train.true_mps) / MPH
     assert np.median(err) < 0.5, np.median(err)
@@ -387,7 +388,7 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
     with pytest.raises(InputError, match="without a speed channel"):
         load_predictor(plain).use_measured_speed(9.0)
     tracker.speed_fusion = SpeedFusion().fit(
-        tracker.out_of_session_speed_mps,
+        tracker.fit_report.out_of_session_speed_mps,
         train.true_mps * 1.01,
         train.y,
         train.groups,
@@ -415,9 +416,13 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
 
 def _bias_coarse(tracker, dlog):
     """Make every coarse log speed read ``dlog`` too high (either estimator)."""
-    tracker.state["speed_intercept"] = tracker.state["speed_intercept"] + dlog
-    if "coarse_logv" in tracker.state:
-        tracker.state["coarse_logv"] = tracker.state["coarse_logv"] + dlog
+    import dataclasses
+
+    st = tracker.state
+    lv = None if st.coarse_logv is None else st.coarse_logv + dlog
+    tracker.state = dataclasses.replace(
+        st, speed_intercept=st.speed_intercept + dlog, coarse_logv=lv
+    )
 
 
 def test_a_coarse_speed_far_off_is_overruled_by_a_wider_search(fitted):
@@ -433,7 +438,7 @@ def test_a_coarse_speed_far_off_is_overruled_by_a_wider_search(fitted):
     right = tracker.predict_details(X)["speed_mps"]  # with an unbiased coarse speed
     off = copy.deepcopy(tracker)
     # Every coarse speed read 3.5 sigma too fast: the true shift sits outside +-3 sigma.
-    _bias_coarse(off, 3.5 * off.state["speed_sigma"][0])
+    _bias_coarse(off, 3.5 * off.state.speed_sigma[0])
     det = off.predict_details(X)
     same = np.abs(np.log(det["speed_mps"] / right)) < 0.002
     assert det["ood"].mean() <= 0.15 and same.mean() >= 0.75, (det["ood"].mean(), same.mean())
@@ -475,7 +480,7 @@ def test_a_file_from_before_the_rolling_floor_streams_on_the_longitudinal_test(f
     from brakedist.deploy.runtime import OrderTrackPredictor
 
     tracker, X = fitted.tracker, fitted.test.X
-    assert tracker.state["rolling_floor_g"][0] > 0
+    assert tracker.state.rolling_floor_g[0] > 0
     path = _crafted(tracker, tmp_path / "old.npz")
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files if k != "rolling_floor_g"}

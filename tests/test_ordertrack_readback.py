@@ -71,11 +71,10 @@ def test_read_back_reads_the_spectra_not_the_search_centre(train):
     st, cfg = tracker.state, tracker.config
     from brakedist.models.ordertrack.logspec import spectra
 
-    lo, hi = st["grid"][:2]
-    S, _ = spectra(X, FS, cfg, lo, hi)
+    S, _ = spectra(X, FS, cfg, st.grid.lo_hz, st.grid.hi_hz)
     pick = np.array([tracker.surfaces.index(x) for x in s])
-    kw = dict(kr=tuple(st["shift_range"]), band=tuple(st["band_bins"]), cfg=cfg)
-    args = (S, st["fixed"], st["templates"], st["surface_offset"], pick)
+    kw = dict(kr=tuple(st.shift_range), band=tuple(st.band_bins), cfg=cfg)
+    args = (S, st.fixed, st.templates, st.surface_offset, pick)
     exact = ot.read_back(*args, v_true, **kw)
     for factor in (0.97, 1.03):  # the centre 3 % off either way, within the search
         off = ot.read_back(*args, v_true * factor, **kw)

@@ -237,7 +237,7 @@ def test_a_watched_tracker_falls_back_whole_flags_vehicle_and_streams_the_verdic
     ds = load_dataset(out / "fresh_data")
     X = gather(ds, build_windows(ds, range(ds.n_sessions), L))
     pred = load_predictor(model)
-    assert pred.tracker.state["rolling_floor_g"][0] > 0
+    assert pred.tracker.state.rolling_floor_g[0] > 0
     real = pred.tracker.predict_details
     monkeypatch.setattr(
         pred.tracker, "predict_details", lambda x: {**real(x), "ood": np.ones(len(x), bool)}
@@ -245,7 +245,7 @@ def test_a_watched_tracker_falls_back_whole_flags_vehicle_and_streams_the_verdic
     pred.watch_vehicle(L // 2)
     pred.monitor.hops = 8  # a short span, so that the test needs few windows
     est, flags = pred.predict_flagged(X[:12])
-    steady = steady_windows(X[:12], pred.tracker.state["rolling_floor_g"][0])
+    steady = steady_windows(X[:12], pred.tracker.state.rolling_floor_g[0])
     want = np.cumsum(steady) >= 8
     assert steady.sum() >= 8  # the same car's constant-speed spans are steady
     assert ["vehicle" in f for f in flags] == want.tolist()

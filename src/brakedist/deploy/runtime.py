@@ -491,7 +491,7 @@ class OrderTrackPredictor:
         if hop is None:
             self.monitor = None
             return None
-        floor = self.tracker.state.get("rolling_floor_g")  # None in an older file
+        floor = self.tracker.state.rolling_floor_g  # None in an older file
         self.monitor = VehicleMonitor(
             self.tracker.config, floor, self.contract["window_length"], hop
         )

@@ -107,7 +107,7 @@ def model_figures(tracker: OrderTracker, length: int) -> dict[str, Any]:
                 np.asarray(a).size
                 for t in (tracker, tracker.context)
                 if t is not None
-                for a in t.state.values()
+                for a in t.state.to_arrays().values()
             )
         ),
         "macs_per_window": tracker.macs_per_window(length),

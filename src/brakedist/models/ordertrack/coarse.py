@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from brakedist.models.ordertrack.state import TrackerState
+
 
 def knn_log_speed(Z: np.ndarray, lv: np.ndarray, Q: np.ndarray, k: int) -> np.ndarray:
     """Distance-weighted mean of ``lv`` over the ``k`` rows of ``Z`` nearest each query.
@@ -57,8 +59,9 @@ def fit_coarse(feats, lv, groups, cfg, mean, scale):
         scale: (F,) their standard deviations.
 
     Returns:
-        ``(cvp, sigma, state)``: out-of-session log speeds of the training windows, their
-        RMS error, and the arrays prediction needs (:func:`coarse_log_speed`).
+        ``(cvp, sigma, arrays)``: out-of-session log speeds of the training windows, their
+        RMS error, and the arrays prediction needs (:func:`coarse_log_speed`), by their
+        fields' names in the tracker's state.
     """
     # scikit-learn fits only: prediction (coarse_log_speed) needs NumPy alone, so the
     # torch-free runtime serves a tracker without it.
@@ -78,17 +81,17 @@ def fit_coarse(feats, lv, groups, cfg, mean, scale):
         cvp = cross_val_predict(ridge, feats, lv, groups=groups, cv=folds)
     ridge.fit(feats, lv)  # kept either way: the state's linear coarse speed
     rs, rr = ridge[0], ridge[1]
-    state = {
+    arrays = {
         "speed_coef": (rr.coef_ / rs.scale_).astype(float),
         "speed_intercept": np.array([rr.intercept_ - rr.coef_ @ (rs.mean_ / rs.scale_)]),
     }
     if cfg.coarse_k > 0:
-        state["coarse_feats"] = Z.astype(np.float32)
-        state["coarse_logv"] = np.asarray(lv, float)
-    return cvp, float(np.sqrt(np.mean((cvp - lv) ** 2))), state
+        arrays["coarse_feats"] = Z.astype(np.float32)
+        arrays["coarse_logv"] = np.asarray(lv, float)
+    return cvp, float(np.sqrt(np.mean((cvp - lv) ** 2))), arrays
 
 
-def coarse_log_speed(st: dict, feats: np.ndarray, cfg) -> np.ndarray:
+def coarse_log_speed(st: TrackerState, feats: np.ndarray, cfg) -> np.ndarray:
     """The coarse log speed (m/s) of windows from their band levels.
 
     Args:
@@ -97,6 +100,6 @@ def coarse_log_speed(st: dict, feats: np.ndarray, cfg) -> np.ndarray:
         cfg: its ``OrderTrackConfig``.
     """
     if cfg.coarse_k > 0:
-        Q = (feats - st["feat_mean"]) / st["feat_scale"]
-        return knn_log_speed(st["coarse_feats"], st["coarse_logv"], Q, cfg.coarse_k)
-    return feats @ st["speed_coef"] + st["speed_intercept"][0]
+        Q = (feats - st.feat_mean) / st.feat_scale
+        return knn_log_speed(st.coarse_feats, st.coarse_logv, Q, cfg.coarse_k)
+    return feats @ st.speed_coef + st.speed_intercept[0]

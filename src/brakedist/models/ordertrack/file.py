@@ -1,5 +1,9 @@
 """The order tracker's file: ``numpy.savez`` arrays and its settings as JSON, never a pickle.
 
+The arrays are the fitted state's (:class:`~brakedist.models.ordertrack.state.TrackerState`,
+which names, sizes and checks them), an ``ordertrack+context`` file's context tracker's beside
+them under ``CONTEXT_PREFIX``; this module reads and checks the JSON.
+
 The JSON (member ``meta``) names the file's format and its version (``FORMAT``,
 ``VERSION``). A file of an older version is migrated on load (:func:`migrate`): each step
 fills in what that version did not record, with the value that version's tracker
@@ -22,7 +26,7 @@ from brakedist.data.layout import CHANNELS, PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.io import atomic_write
 from brakedist.models.ordertrack.config import OrderTrackConfig
-from brakedist.models.ordertrack.logspec import N_BANDS
+from brakedist.models.ordertrack.state import TrackerState
 
 FORMAT = "brakedist-ordertrack"
 #: The version ``save_tracker`` writes; :func:`migrate` reads every one from 2 up.
@@ -62,7 +66,7 @@ def save_tracker(tracker, path: str | Path) -> None:
     fusion = getattr(tracker, "speed_fusion", None)
     if fusion is not None:  # ordertrack+speed: the blend with a measured speed, as JSON
         meta["speed_fusion"] = fusion.to_dict()
-    arrays = dict(tracker.state)
+    arrays = tracker.state.to_arrays()
     if tracker.context is not None:  # ordertrack+context: its context's tracker, beside it
         sub = tracker.context
         meta["context"] = {
@@ -70,18 +74,19 @@ def save_tracker(tracker, path: str | Path) -> None:
             "window_length": sub.window_length,
             "surfaces": sub.surfaces,
         }
-        arrays.update({CONTEXT_PREFIX + k: v for k, v in sub.state.items()})
+        arrays.update({CONTEXT_PREFIX + k: v for k, v in sub.state.to_arrays().items()})
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     atomic_write(path, lambda fh: np.savez(fh, meta=blob, **arrays))
 
 
-def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np.ndarray]]:
+def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, TrackerState]:
     """Read what :func:`save_tracker` wrote (never unpickles).
 
     Returns:
-        The metadata, the settings and the state arrays.
+        The metadata, the settings and the state (an ``ordertrack+context`` file's context
+        tracker's in ``meta["context"]``: ``settings`` and ``state``).
 
     Raises:
         InputError: not a readable ordertrack file.
@@ -109,16 +114,16 @@ def read_tracker(path: str | Path) -> tuple[dict, OrderTrackConfig, dict[str, np
             sub_state = {k[n:]: v for k, v in arrays.items() if k.startswith(CONTEXT_PREFIX)}
             sub_meta = {**meta, **sub, "config": sub["config"]}
             sub_cfg = _config(sub["config"])
-            meta["context"] = {**sub, "state": sub_state, "settings": sub_cfg}
     except _UNREADABLE as err:
         raise InputError(f"not an ordertrack model ({type(err).__name__})", file=path) from None
-    _check_all(meta, cfg, state, path)
+    state = _check_all(meta, cfg, state, path)
     if ("context" in meta) != (cfg.context_s > 0):
         raise InputError(
             "ordertrack model: context_s and its context's tracker do not go together", file=path
         )
     if "context" in meta:
-        _check_all(sub_meta, sub_cfg, sub_state, path)
+        sub_state = _check_all(sub_meta, sub_cfg, sub_state, path)
+        meta["context"] = {**sub, "state": sub_state, "settings": sub_cfg}
         want = int(round(cfg.context_s * meta["sample_rate"])) + meta["window_length"]
         if sub_meta["window_length"] != want:
             raise InputError(
@@ -138,12 +143,14 @@ def _config(table: dict) -> OrderTrackConfig:
     return OrderTrackConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in table.items()})
 
 
-def _check_all(meta: dict, cfg: OrderTrackConfig, state: dict, path) -> None:
-    """Every check of one tracker's settings and state."""
+def _check_all(meta: dict, cfg: OrderTrackConfig, arrays: dict, path) -> TrackerState:
+    """Every check of one tracker's settings, then its state from its arrays
+    (:meth:`TrackerState.from_arrays` checks those)."""
     _check_settings(meta, cfg, path)
-    _check_state(state, cfg, path)
-    _check_shapes(state, cfg, len(meta["surfaces"]), path)
-    _check_fields(meta, cfg, state, path)
+    _check_fields(meta, cfg, path)
+    return TrackerState.from_arrays(
+        arrays, cfg, path, n_surfaces=len(meta["surfaces"]), sample_rate=meta["sample_rate"]
+    )
 
 
 def migrate(meta: dict, path) -> dict:
@@ -242,91 +249,6 @@ def _num(x) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
 
-# What prediction reads from the state; the coarse speed's arrays depend on its estimator.
-_STATE_KEYS = (
-    "grid", "band_bins", "shift_range", "templates", "fixed", "feat_mean", "feat_scale",
-    "surf_coef", "surf_intercept", "speed_sigma", "dist_coef", "surface_offset",
-    "use_coarse", "score_floor",
-)  # fmt: skip
-
-
-def _check_state(state: dict, cfg: OrderTrackConfig, path) -> None:
-    """One line, not a KeyError at the first prediction, for a file missing what it needs."""
-    need = _STATE_KEYS + (
-        ("coarse_feats", "coarse_logv") if cfg.coarse_k > 0 else ("speed_coef", "speed_intercept")
-    )
-    missing = [k for k in need if k not in state]
-    if missing:
-        raise InputError(f"ordertrack model lacks {', '.join(missing)}", file=path)
-    if cfg.coarse_k > 0:
-        Z, lv, mean = state["coarse_feats"], state["coarse_logv"], state["feat_mean"]
-        if Z.ndim != 2 or Z.shape != (lv.size, mean.size) or lv.size == 0:
-            raise InputError(
-                f"ordertrack model: coarse_feats {Z.shape} does not match "
-                f"{lv.size} coarse_logv and {mean.size} features",
-                file=path,
-            )
-
-
-def _check_shapes(state: dict, cfg: OrderTrackConfig, n_surf: int, path) -> None:
-    """Shapes that fit one another and finite values: one line, not an IndexError (or a
-    giant allocation) at the first prediction."""
-
-    def bad(what: str):
-        return InputError(f"ordertrack model: {what}", file=path)
-
-    _check_numbers(state, bad)
-    n_u = _grid_bins(state["grid"], cfg, bad)
-    _check_array_shapes(state, n_surf, n_u, bad)
-    rf = state.get("rolling_floor_g")  # absent in a file from before the stream's check
-    if rf is not None and not (
-        rf.shape == (1,) and rf.dtype.kind == "f" and np.isfinite(rf).all() and rf[0] >= 0
-    ):
-        raise bad(f"rolling_floor_g (shape {rf.shape}) is not one finite level >= 0")
-
-
-def _check_numbers(state: dict, bad) -> None:
-    """Every array finite numbers; the shifts' indices and bounds whole numbers."""
-    coarse = ("coarse_feats", "coarse_logv", "speed_coef", "speed_intercept")
-    for k in _STATE_KEYS + tuple(c for c in coarse if c in state):
-        a = state[k]
-        if a.dtype.kind not in "biuf" or (a.dtype.kind == "f" and not np.isfinite(a).all()):
-            raise bad(f"{k} is not finite numbers")
-    for k in ("band_bins", "shift_range"):  # indices and bounds of shifts: whole numbers
-        if state[k].dtype.kind not in "iu":
-            raise bad(f"{k} holds {state[k].dtype} values, not whole numbers")
-
-
-def _grid_bins(grid: np.ndarray, cfg: OrderTrackConfig, bad) -> int:
-    """The log grid's number of bins, as spectra() makes it; refused before it is made
-    where the grid is no span or a giant one."""
-    if grid.shape != (4,) or not 0 < grid[0] < grid[1]:
-        raise bad(f"grid {grid.tolist()} is not 0 < lo < hi")
-    n_u = (np.log(grid[1]) - np.log(grid[0])) / cfg.du
-    if not n_u <= 200_000:
-        raise bad(f"a grid of {n_u:.3g} bins (lo {grid[0]:.3g}, hi {grid[1]:.3g} Hz)")
-    return np.arange(np.log(grid[0]), np.log(grid[1]), cfg.du).size
-
-
-def _check_array_shapes(state: dict, n_surf: int, n_u: int, bad) -> None:
-    """Each array's shape, from the surfaces, the features and the grid's bins."""
-    f = state["feat_mean"].size
-    want = {
-        "band_bins": (2,), "shift_range": (2,), "fixed": (n_surf, 3, n_u),
-        "feat_scale": (f,), "surf_coef": (n_surf, f), "surf_intercept": (n_surf,),
-        "dist_coef": (n_surf, 2), "surface_offset": (n_surf,), "use_coarse": (n_surf,),
-        "score_floor": (n_surf,), "speed_sigma": (1,),
-    }  # fmt: skip
-    for k, shape in want.items():
-        if state[k].shape != shape:
-            raise bad(f"{k} has shape {state[k].shape}, not {shape}")
-    tpl, (b0, b1), (k0, k1) = state["templates"], state["band_bins"], state["shift_range"]
-    if tpl.ndim != 3 or tpl.shape[:2] != (n_surf, 3) or not 0 <= b0 < b1 <= n_u:
-        raise bad(f"templates {tpl.shape} or band_bins {[int(b0), int(b1)]} do not fit the grid")
-    if not (k0 <= k1 and k1 - k0 <= 100_000):
-        raise bad(f"shift_range {[int(k0), int(k1)]}")
-
-
 #: The range of every setting, as ``(kind, lo, hi)``: ``"int"``, ``"num"`` (int or float,
 #: finite), ``"bool"``, or ``"pair"`` (two finite numbers lo <= a < b <= hi). Far wider than
 #: any fit chooses; a setting not listed must have its default's type.
@@ -353,26 +275,6 @@ _CONFIG_RANGES: dict[str, tuple[str, float, float]] = {
     "context_min_s": ("num", 0.0, 60.0),
     "oos_folds": ("int", 0, 100),
 }
-#: Speeds a tracker may read, m/s: a file whose shifts or neighbours reach outside
-#: (a negative reference speed, a shift range of e**1000) is refused.
-SPEED_BOUNDS_MPS = (0.05, 200.0)
-#: Magnitudes of the regressions' arrays (min, max of |x|): the features are log band
-#: levels (about -33 to 35), standardised to a few units; beyond these bounds a product
-#: overflows into inf - inf = NaN. ``feat_scale`` is bounded away from 0 as well.
-_MAGNITUDES = {
-    "feat_mean": (0.0, 1e3),
-    "feat_scale": (1e-3, 1e3),
-    "coarse_feats": (0.0, 1e6),
-    "surf_coef": (0.0, 1e6),
-    "surf_intercept": (0.0, 1e6),
-}
-#: The largest |band level| a window can have (log power of 500 g over a long window),
-#: and the largest |log speed| the ridge may read from it (beyond e**300 m/s a distance
-#: overflows to inf).
-MAX_BAND_LEVEL, MAX_COARSE_LOG_SPEED = 40.0, 300.0
-#: dist_coef's bounds: ``a`` (ft per m/s: the lag, 1 s is 3.3) and ``b`` (ft per (m/s)^2:
-#: 1 / (2 mu g) is 0.2 at mu 0.8), each far above any car's.
-MAX_LAG_S_FT, MAX_BRAKE_TERM = 1e3, 1e2
 
 
 def _setting_ok(value, kind: str, lo: float, hi: float) -> bool:
@@ -396,9 +298,8 @@ def _default_kind(default) -> str:
     return "int" if isinstance(default, int) else "pair" if isinstance(default, tuple) else "num"
 
 
-def _check_fields(meta: dict, cfg: OrderTrackConfig, state: dict, path) -> None:
-    """Every setting's type and range, and the state's values where prediction would turn
-    them into NaN, negative or infinite distances, or a crash (one line, at load)."""
+def _check_fields(meta: dict, cfg: OrderTrackConfig, path) -> None:
+    """Every setting's type and range, and the surfaces' names (one line, at load)."""
 
     def bad(what: str):
         return InputError(f"ordertrack model: {what}", file=path)
@@ -411,77 +312,3 @@ def _check_fields(meta: dict, cfg: OrderTrackConfig, state: dict, path) -> None:
     names = meta["surfaces"]
     if len(set(names)) != len(names) or not all(0 < len(n) <= 64 for n in names):
         raise bad("surfaces are not distinct names of 1-64 characters")
-    _check_state_values(meta, cfg, state, bad)
-
-
-def _check_state_values(meta: dict, cfg: OrderTrackConfig, st: dict, bad) -> None:
-    """The state's values, one kind of check at a time (in the order of their errors)."""
-    _check_layout(meta, st, bad)
-    _check_regressions(cfg, st, bad)
-    _check_speeds(cfg, st, bad)
-    _check_distances(st, bad)
-
-
-def _check_layout(meta: dict, st: dict, bad) -> None:
-    """The grid below Nyquist, and the arrays the shape check cannot size by themselves."""
-    n_feat, n_surf = 3 * N_BANDS, len(meta["surfaces"])
-    grid = st["grid"]
-    n_u = st["fixed"].shape[-1]
-    if not grid[1] <= 0.5 * meta["sample_rate"]:
-        raise bad(f"grid top {grid[1]:.6g} Hz is above the Nyquist frequency")
-    if st["use_coarse"].dtype.kind != "b":
-        raise bad(f"use_coarse holds {st['use_coarse'].dtype} values, not booleans")
-    if st["feat_mean"].shape != (n_feat,):
-        raise bad(f"feat_mean has shape {st['feat_mean'].shape}, not ({n_feat},)")
-    if st["templates"].shape != (n_surf, 3, n_u):
-        raise bad(f"templates have shape {st['templates'].shape}, not {(n_surf, 3, n_u)}")
-
-
-def _check_regressions(cfg: OrderTrackConfig, st: dict, bad) -> None:
-    """The regressions' magnitudes, where a product would overflow into NaN."""
-    for k, (lo, hi) in _MAGNITUDES.items():
-        a = st.get(k)
-        if a is not None and a.size and not (lo <= np.abs(a).min() and np.abs(a).max() <= hi):
-            raise bad(f"{k} holds values outside {lo:g}-{hi:g} in magnitude")
-    if not (st["feat_scale"] > 0).all():
-        raise bad("feat_scale is not positive")
-    if cfg.coarse_k == 0:  # the ridge's coarse log speed, over any band level a window has
-        worst = MAX_BAND_LEVEL * np.abs(st["speed_coef"]).sum() + abs(st["speed_intercept"][0])
-        if not worst <= MAX_COARSE_LOG_SPEED:
-            raise bad(
-                f"speed_coef can read a log speed of {worst:.3g} (at most {MAX_COARSE_LOG_SPEED:g})"
-            )
-
-
-def _check_speeds(cfg: OrderTrackConfig, st: dict, bad) -> None:
-    """The shifts, the coarse spread and the surfaces' offsets: speeds within bounds."""
-    k0, k1 = int(st["shift_range"][0]), int(st["shift_range"][1])
-    if k1 - k0 < 2:
-        raise bad(f"shift_range {[k0, k1]} spans fewer than 3 shifts")
-    sigma = float(st["speed_sigma"][0])
-    if not 0 < sigma <= 1:
-        raise bad(f"speed_sigma {sigma:.6g} is not in (0, 1] (log units)")
-    off = st["surface_offset"]
-    if not (np.abs(off) <= 1).all():
-        raise bad("surface_offset is not within +-1 (log units)")
-    lo, hi = (math.log(v) for v in SPEED_BOUNDS_MPS)
-    u_lo = math.log(cfg.v_ref_mps) + k0 * cfg.du + float(off.min())
-    u_hi = math.log(cfg.v_ref_mps) + k1 * cfg.du + float(off.max())
-    lv = st.get("coarse_logv") if cfg.coarse_k > 0 else None
-    if not lo <= u_lo <= u_hi <= hi or (lv is not None and not ((lv >= lo) & (lv <= hi)).all()):
-        raise bad(f"its speeds leave {SPEED_BOUNDS_MPS[0]}-{SPEED_BOUNDS_MPS[1]} m/s")
-
-
-def _check_distances(st: dict, bad) -> None:
-    """The distance fit's coefficients, and the read-out's ranges of newer files."""
-    a, b = st["dist_coef"].T
-    if not ((a >= 0) & (b > 0)).all():
-        raise bad("dist_coef is not a lag >= 0 and a braking term > 0 (distances would be <= 0)")
-    if not ((a <= MAX_LAG_S_FT) & (b <= MAX_BRAKE_TERM)).all():
-        raise bad(f"dist_coef is above {MAX_LAG_S_FT:g} (lag) or {MAX_BRAKE_TERM:g} (braking)")
-    for k, shape in (("train_speed_range", (2,)), ("scale_se", (1,))):  # not in older files
-        x = st.get(k)
-        if x is not None and not (
-            x.shape == shape and x.dtype.kind == "f" and np.isfinite(x).all() and (x >= 0).all()
-        ):
-            raise bad(f"{k} (shape {x.shape}) is not {shape[0]} finite value(s) >= 0")

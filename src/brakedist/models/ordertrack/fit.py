@@ -20,26 +20,34 @@ from brakedist.models.ordertrack.logspec import best_shift, shift, spectra, temp
 from brakedist.models.ordertrack.match import read_back
 from brakedist.models.ordertrack.scale import pin_scale
 from brakedist.models.ordertrack.speedsource import choose_speed, distance_fit_shared
+from brakedist.models.ordertrack.state import LogGrid, TrackerState
 from brakedist.models.ordertrack.vehicle_check import ROLLING_FRACTION, rolling_level
 from brakedist.units import MPH
 
 
 @dataclass(frozen=True)
 class TrackerFit:
-    """What :func:`fit_state` learns.
+    """What :func:`fit_state` learns: the state, and what the fit found on the way.
+
+    Only ``surfaces`` and ``state`` are the tracker's (a model file holds them, so a loaded
+    tracker has them as a fitted one does); the other three are the fit's own outputs, about
+    its training windows, which a file does not hold: the tracker keeps this whole result as
+    ``OrderTracker.fit_report`` until it is saved and loaded (None after a load).
 
     Attributes:
         surfaces: the training surfaces, sorted (the state's surface axis).
-        state: the arrays prediction reads (saved in model.npz).
-        scale_fit: :func:`~brakedist.models.ordertrack.scale.pin_scale`'s result.
+        state: what prediction reads (saved in model.npz).
+        scale_fit: :func:`~brakedist.models.ordertrack.scale.pin_scale`'s result (its
+            standard error is in the state, ``scale_se``).
         out_of_session_mae_ft: per surface, the fine and coarse speeds' distance errors out
             of session (what chose between them).
         out_of_session_speed_mps: (N,) the speed read off each training window from outside
-            its session (an honest input for the fusion with a measured speed).
+            its session (an honest input for the fusion with a measured speed, fitted with
+            the tracker).
     """
 
     surfaces: list[str]
-    state: dict[str, np.ndarray]
+    state: TrackerState
     scale_fit: dict
     out_of_session_mae_ft: dict
     out_of_session_speed_mps: np.ndarray
@@ -122,7 +130,7 @@ class _Training:
     s_inv: np.ndarray  # (n_sessions,) surface of each session, an index into names
     w: np.ndarray  # (N,) float32 window weights: every session weighs the same
     v_nominal: np.ndarray  # (n_sessions,) nominal speeds, m/s
-    grid: tuple[float, float, float, float]  # lo, hi (Hz), v_lo, v_hi (m/s)
+    grid: LogGrid  # the spectra's log grid
     kr: tuple[int, int]  # lowest, highest searched shift, bins
     b: tuple[int, int]  # the band the match is scored on, grid bins
 
@@ -135,18 +143,15 @@ def _training(X, groups, surfaces, names, vnom, sample_rate: float, cfg: OrderTr
     """The spectra on a grid spanning every trained speed, and the sessions' bookkeeping."""
     v_lo = cfg.speed_range[0] * vnom.min()
     v_hi = cfg.speed_range[1] * vnom.max()
-    lo, hi = _grid(cfg, sample_rate, v_lo, v_hi)
-    S, feats = spectra(X, sample_rate, cfg, lo, hi)
-    u = np.arange(np.log(lo), np.log(hi), cfg.du)
+    grid = LogGrid(*_grid(cfg, sample_rate, v_lo, v_hi), v_lo, v_hi, cfg.du)
+    S, feats = spectra(X, sample_rate, cfg, grid.lo_hz, grid.hi_hz)
     kr = (int(np.floor(_bins(cfg, v_lo))), int(np.ceil(_bins(cfg, v_hi))))
-    b = band_bins(u, cfg, kr, sample_rate)
+    b = band_bins(grid.u, cfg, kr, sample_rate)
     ids, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
     w = (1.0 / counts[inv]).astype(np.float32)  # every session weighs the same
     v_nominal = np.array([vnom[inv == i][0] for i in range(ids.size)])
     s_inv = np.array([names.index(surfaces[inv == i][0]) for i in range(ids.size)])
-    return _Training(
-        S, feats, surfaces, names, inv, s_inv, w, v_nominal, (lo, hi, v_lo, v_hi), kr, b
-    )
+    return _Training(S, feats, surfaces, names, inv, s_inv, w, v_nominal, grid, kr, b)
 
 
 def _surface_template(tr: _Training, cfg: OrderTrackConfig, surface: str, v_sess: np.ndarray):
@@ -455,24 +460,24 @@ def fit_state(
     # it would give there): an honest input for a fusion with a measured speed.
     oos_speed = np.where(np.array(use_coarse)[s_inv[inv]], v_coarse, v_fine)
 
-    state = {
-        "grid": np.array(tr.grid, float),
-        "band_bins": np.array(b, np.int64),
-        "shift_range": np.array(kr, np.int64),
-        "templates": np.stack(templates),
-        "fixed": np.stack(fixed),
+    state = TrackerState(
+        grid=tr.grid,
+        band_bins=np.array(b, np.int64),
+        shift_range=np.array(kr, np.int64),
+        templates=np.stack(templates),
+        fixed=np.stack(fixed),
         **_classifier_state(clf, names),
         **coarse,
-        "speed_sigma": np.array([sigma]),
-        "dist_coef": np.stack(coef),
-        "surface_offset": offset,
-        "use_coarse": np.array(use_coarse, bool),
-        "train_speed_range": np.array([v_sess.min(), v_sess.max()]),
-        "scale_se": np.array([scale_fit["se"]]),
+        speed_sigma=np.array([sigma]),
+        dist_coef=np.stack(coef),
+        surface_offset=offset,
+        use_coarse=np.array(use_coarse, bool),
+        train_speed_range=np.array([v_sess.min(), v_sess.max()]),
+        scale_se=np.array([scale_fit["se"]]),
         # the vehicle check's standing test on a stream (vehicle_check.steady_windows)
-        "rolling_floor_g": _rolling_floor(X),
-        "score_floor": np.array(
+        rolling_floor_g=_rolling_floor(X),
+        score_floor=np.array(
             [np.quantile(oos_score[surfaces == sf], cfg.ood_quantile) for sf in names]
         ),
-    }
+    )
     return TrackerFit(names, state, scale_fit, oos, oos_speed)

@@ -14,7 +14,7 @@ second input. This one does, on top of :class:`~brakedist.models.ordertrack.Orde
 3. **The weight** ``w`` of each surface is picked on a grid (0, 0.1, ..., 1) by the window
    MAE on the training sessions, using the tracker's *out-of-session* speeds there (what it
    reads on a session it did not learn from,
-   ``OrderTracker.out_of_session_speed_mps``), never the in-sample ones, which would
+   ``TrackerFit.out_of_session_speed_mps``), never the in-sample ones, which would
    favour the tracker. ``w = 0`` is the measured speed alone (the ``measured_speed``
    reference row, with the surface read off the window instead of given).
 4. **Flags**: a window the tracker marks ``ood`` (tones unlike the training ones) uses the

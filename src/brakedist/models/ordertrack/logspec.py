@@ -19,6 +19,13 @@ from brakedist.models.ordertrack.context import held_mask
 N_BANDS = 48  # band levels per axis for the surface and coarse-speed regressions
 
 
+def log_axis(lo: float, hi: float, du: float) -> np.ndarray:
+    """The log grid's bins: natural-log frequencies from ``lo`` (Hz) up to ``hi``, ``du``
+    apart, ``hi`` itself left out. The one place the grid's bins are made, so every reader
+    of a grid counts them alike."""
+    return np.arange(np.log(lo), np.log(hi), du)
+
+
 def spectra(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float):
     """:func:`spectra_of` with the precision the settings ask for (``precise_levels``)."""
     return spectra_of(x, fs, cfg, lo, hi, bool(getattr(cfg, "precise_levels", False)))
@@ -44,7 +51,7 @@ def spectra_of(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float, precise
     """
     n = x.shape[0]
     nfft = max(cfg.n_fft, 1 << int(np.ceil(np.log2(x.shape[-1]))))
-    u = np.arange(np.log(lo), np.log(hi), cfg.du)
+    u = log_axis(lo, hi, cfg.du)
     f = np.arange(nfft // 2 + 1) * fs / nfft
     pos = np.interp(np.exp(u), f, np.arange(f.size))
     i0 = np.minimum(np.floor(pos).astype(int), f.size - 2)

@@ -6,29 +6,30 @@ from __future__ import annotations
 import numpy as np
 
 from brakedist.models.ordertrack.logspec import best_shift, peak_of, shift_scores
+from brakedist.models.ordertrack.state import TrackerState
 from brakedist.units import MPH
 
 
 def _scores(S, st, pick):
     """Every shift's score of each window against its surface's template (computed once:
     both searches below take their peaks from it)."""
-    n_k = int(st["shift_range"][1] - st["shift_range"][0] + 1)
+    n_k = int(st.shift_range[1] - st.shift_range[0] + 1)
     scores = np.empty((len(S), n_k), np.float32)
     for j in np.unique(pick):
         m = pick == j
         scores[m] = shift_scores(
-            S[m] - st["fixed"][j], st["templates"][j], *st["shift_range"], tuple(st["band_bins"])
+            S[m] - st.fixed[j], st.templates[j], *st.shift_range, tuple(st.band_bins)
         )
     return scores
 
 
 def _search(scores, st, center, half):
     """Best shift (bins) and its score within ``half`` bins of ``center``, and the edge flag."""
-    k, score = peak_of(scores, int(st["shift_range"][0]), center, half)
+    k, score = peak_of(scores, int(st.shift_range[0]), center, half)
     return k, score, np.abs(k - center) > 0.98 * half
 
 
-def match_speed(S, st: dict, cfg, pick: np.ndarray, lc: np.ndarray):
+def match_speed(S, st: TrackerState, cfg, pick: np.ndarray, lc: np.ndarray):
     """The fine speed of each window and whether it is trusted.
 
     1. The best shift within ``+- nsig`` coarse-speed sigmas of the coarse speed ``lc``.
@@ -58,21 +59,21 @@ def match_speed(S, st: dict, cfg, pick: np.ndarray, lc: np.ndarray):
     """
     # The coarse speed is on the common scale; the template of surface j sits
     # ``surface_offset[j]`` from it.
-    center = (lc - np.log(cfg.v_ref_mps) - st["surface_offset"][pick]) / cfg.du
-    sigma_bins = st["speed_sigma"][0] / cfg.du
+    center = (lc - np.log(cfg.v_ref_mps) - st.surface_offset[pick]) / cfg.du
+    sigma_bins = st.speed_sigma[0] / cfg.du
     scores = _scores(S, st, pick)
     k, score, edge = _search(scores, st, center, cfg.nsig * sigma_bins)
-    floor = st["score_floor"][pick]
+    floor = st.score_floor[pick]
     weak = (score < floor) | edge
     if cfg.research_nsig > cfg.nsig and weak.any():
         w = np.flatnonzero(weak)
         k2, s2, edge2 = _search(scores[w], st, center[w], cfg.research_nsig * sigma_bins)
         take = (s2 >= cfg.research_accept * floor[w]) & ~edge2
-        if cfg.agree_tol > 0 and len(st["templates"]) > 1:
+        if cfg.agree_tol > 0 and len(st.templates) > 1:
             take |= _agree(S[w], st, cfg, pick[w], lc[w], k2, s2 / floor[w], edge2)
         k[w[take]], score[w[take]] = k2[take], s2[take]
         weak[w[take]] = False
-    v = cfg.v_ref_mps * np.exp(k * cfg.du + st["surface_offset"][pick])
+    v = cfg.v_ref_mps * np.exp(k * cfg.du + st.surface_offset[pick])
     return v, score, weak
 
 
@@ -101,20 +102,20 @@ def _agree(S, st, cfg, pick, lc, k_pick, ratio_pick, edge_pick):
     Returns:
         (M,) True where the peak is taken.
     """
-    du, half = cfg.du, cfg.research_nsig * st["speed_sigma"][0] / cfg.du
-    u = k_pick * du + st["surface_offset"][pick]  # log speed / v_ref on the common scale
+    du, half = cfg.du, cfg.research_nsig * st.speed_sigma[0] / cfg.du
+    u = k_pick * du + st.surface_offset[pick]  # log speed / v_ref on the common scale
     lo, hi, ok = u.copy(), u.copy(), ~edge_pick & (ratio_pick >= cfg.agree_min)
-    for j in range(len(st["templates"])):
+    for j in range(len(st.templates)):
         other = pick != j
         if not (other & ok).any():
             continue
         sj = np.full(len(S), -np.inf)
         kj, edge = np.zeros(len(S)), np.ones(len(S), bool)
         m = np.flatnonzero(other & ok)
-        center = (lc[m] - np.log(cfg.v_ref_mps) - st["surface_offset"][j]) / du
+        center = (lc[m] - np.log(cfg.v_ref_mps) - st.surface_offset[j]) / du
         kj[m], sj[m], edge[m] = _search(_scores(S[m], st, np.full(m.size, j)), st, center, half)
-        uj = kj * du + st["surface_offset"][j]
-        ok &= ~other | (~edge & (sj >= cfg.agree_min * st["score_floor"][j]))
+        uj = kj * du + st.surface_offset[j]
+        ok &= ~other | (~edge & (sj >= cfg.agree_min * st.score_floor[j]))
         lo, hi = np.where(other, np.minimum(lo, uj), lo), np.where(other, np.maximum(hi, uj), hi)
     return ok & (hi - lo < cfg.agree_tol)
 

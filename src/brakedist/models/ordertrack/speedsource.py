@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from brakedist.models.ordertrack.file import MAX_BRAKE_TERM, MAX_LAG_S_FT
+from brakedist.models.ordertrack.state import MAX_BRAKE_TERM, MAX_LAG_S_FT
 
 #: The smallest braking term a fit may give, ft per (m/s)^2: ``1 / (2 mu g)`` in ft at a
 #: friction of 100 g, far beyond any tyre's (0.2 at mu 0.8), so it binds only where the

@@ -52,10 +52,11 @@ from brakedist.models.ordertrack.coarse import coarse_log_speed
 from brakedist.models.ordertrack.config import OrderTrackConfig
 from brakedist.models.ordertrack.context import context_config, held_samples
 from brakedist.models.ordertrack.file import read_tracker, save_tracker
-from brakedist.models.ordertrack.fit import fit_state
+from brakedist.models.ordertrack.fit import TrackerFit, fit_state
 from brakedist.models.ordertrack.fusion import SpeedFusion
 from brakedist.models.ordertrack.logspec import spectra
 from brakedist.models.ordertrack.match import match_speed
+from brakedist.models.ordertrack.state import TrackerState
 from brakedist.units import MPH
 
 __all__ = ["MIN_LENGTH", "MPH", "OrderTrackConfig", "OrderTracker", "model_flags"]
@@ -98,6 +99,13 @@ class OrderTracker:
             speed (its distances are the blend's), or ``ordertrack+context``, which reads each
             window with ``config.context_s`` of context before it
             (:mod:`brakedist.models.ordertrack.context`).
+
+    What it predicts with is ``state`` (:class:`~.state.TrackerState`), ``surfaces``,
+    ``config``, ``window_length``, ``speed_fusion`` and ``context``: all of it in the model
+    file, so a loaded tracker predicts as the fitted one did. ``fit_report``
+    (:class:`~.fit.TrackerFit`) is what the last fit found about its training windows besides
+    (the scale pin's details, the out-of-session speeds and errors): a fit's output, never
+    saved, None on a loaded tracker.
     """
 
     def __init__(
@@ -110,11 +118,10 @@ class OrderTracker:
         self.config = config or OrderTrackConfig()
         self.name = name
         self.window_length: int | None = None  # samples; set by fit, saved in the file
-        self.state: dict[str, np.ndarray] | None = None
+        self.state: TrackerState | None = None
         self.surfaces: list[str] = []
         self.speed_fusion: SpeedFusion | None = None  # ordertrack+speed, where fitted
-        self.out_of_session_speed_mps: np.ndarray | None = None  # set by fit
-        self.scale_fit: dict | None = None  # scale.pin_scale's result, set by fit
+        self.fit_report: TrackerFit | None = None  # set by fit, not saved
         self.context: OrderTracker | None = None  # the context's tracker, where context_s > 0
 
     @property
@@ -167,7 +174,7 @@ class OrderTracker:
             # ordertrack+speed on what the tracker reads off each training window from
             # outside its session (``out_of_session_speed_mps``): an honest input.
             self.speed_fusion = SpeedFusion().fit(
-                self.out_of_session_speed_mps,
+                self.fit_report.out_of_session_speed_mps,
                 meta.measured_speed_mph * MPH,
                 y,
                 meta.groups,
@@ -185,9 +192,7 @@ class OrderTracker:
     ) -> None:
         """fit's tracker: ``nominal_speed_mps`` in m/s (:func:`.fit.fit_state`)."""
         res = fit_state(X, y, groups, surfaces, nominal_speed_mps, self.sample_rate, self.config)
-        self.surfaces, self.state, self.scale_fit = res.surfaces, res.state, res.scale_fit
-        self.out_of_session_mae_ft = res.out_of_session_mae_ft
-        self.out_of_session_speed_mps = res.out_of_session_speed_mps
+        self.surfaces, self.state, self.fit_report = res.surfaces, res.state, res
 
     def _fit_context(self, X: np.ndarray, y: np.ndarray, meta: WindowMeta) -> OrderTracker:
         """The context's tracker, on the training windows that hold ``context_min_s`` of it.
@@ -254,7 +259,7 @@ class OrderTracker:
     def _details(self, X: np.ndarray) -> dict[str, np.ndarray]:
         """:meth:`predict_details` of windows without context."""
         st, cfg = self.state, self.config
-        lo, hi = st["grid"][:2]
+        lo, hi = st.grid.lo_hz, st.grid.hi_hz
         keys = (
             "distance_ft",
             "speed_mps",
@@ -268,12 +273,12 @@ class OrderTracker:
         out = {k: [] for k in keys}
         for s in range(0, len(X), 512):  # bounded memory for any number of windows
             S, feats = spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
-            pick = np.argmax(feats @ st["surf_coef"].T + st["surf_intercept"], 1)
+            pick = np.argmax(feats @ st.surf_coef.T + st.surf_intercept, 1)
             lc = coarse_log_speed(st, feats, cfg)
             v, score, ood = match_speed(S, st, cfg, pick, lc)
-            fallback = st["use_coarse"][pick] | ood
+            fallback = st.use_coarse[pick] | ood
             v = np.where(fallback, np.exp(lc), v)
-            a, b = st["dist_coef"][pick].T
+            a, b = st.dist_coef[pick].T
             out["distance_ft"].append(a * v + b * v * v)
             out["coarse_distance_ft"].append(a * np.exp(lc) + b * np.exp(2 * lc))
             out["speed_mps"].append(v)
@@ -294,9 +299,9 @@ class OrderTracker:
         location. Every speed this tracker reads carries it; the distances do not (their fit
         was made on the same scale). None for an unfitted tracker or an older file.
         """
-        if self.state is None or "scale_se" not in self.state:
+        if self.state is None or self.state.scale_se is None:
             return None
-        return float(self.state["scale_se"][0])
+        return float(self.state.scale_se[0])
 
     def macs_per_window(self, length: int = PAPER_LENGTH) -> dict[str, int]:
         """Multiply-adds for one window, counted as the registry counts the CNNs' (products).
@@ -317,22 +322,21 @@ class OrderTracker:
         if self.state is None:
             raise InputError("ordertrack: not fitted")
         st = self.state
-        n_shift = int(st["shift_range"][1] - st["shift_range"][0] + 1)
+        n_shift = int(st.shift_range[1] - st.shift_range[0] + 1)
         # nearest neighbours: a distance to every training window; ridge: one product each
-        coarse_size = st["coarse_feats"].size if self.config.coarse_k > 0 else st["speed_coef"].size
-        band = int(st["band_bins"][1] - st["band_bins"][0])
+        coarse_size = st.coarse_feats.size if self.config.coarse_k > 0 else st.speed_coef.size
+        band = int(st.band_bins[1] - st.band_bins[0])
         nfft = max(self.config.n_fft, 1 << int(np.ceil(np.log2(length))))
-        n_u = np.arange(np.log(st["grid"][0]), np.log(st["grid"][1]), self.config.du).size
-        nc = next_fast_len(n_u, real=True)
+        nc = next_fast_len(st.grid.n_bins, real=True)
         out = {
             "correlation": int(4 * nc * np.log2(nc) + 3 * 4 * (nc // 2 + 1)),
-            "regressions": int(st["surf_coef"].size + coarse_size),
+            "regressions": int(st.surf_coef.size + coarse_size),
             "fft": int(3 * nfft * np.log2(nfft)),
         }
         if self.context is not None:  # a window with context is read by the context's tracker
             out["context"] = self.context.macs_per_window(self.context_samples + length)["total"]
         out["total"] = sum(out.values())
-        out["agree_extra"] = out["correlation"] * (len(st["templates"]) - 1)
+        out["agree_extra"] = out["correlation"] * (len(st.templates) - 1)
         out["shift_by_shift"] = 3 * n_shift * band
         return out
 

@@ -173,7 +173,7 @@ class VehicleMonitor:
 
     Args:
         cfg: the tracker's ``OrderTrackConfig``.
-        rolling_floor_g: the tracker's ``state.get("rolling_floor_g")`` (a level or its
+        rolling_floor_g: the tracker's ``state.rolling_floor_g`` (a level or its
             one-element array; None, in a file from before it: the longitudinal test only).
         window_length: ``L``, samples.
         hop: samples between the stream's predictions.
