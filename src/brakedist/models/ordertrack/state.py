@@ -193,7 +193,7 @@ class TrackerState:
         table=False, what="1 finite value(s) >= 0",
     )  # fmt: skip
     rolling_floor_g: np.ndarray | None = _optional(
-        (1,), "float64", "the vehicle check's standing test (g; float32 in some older files)",
+        (1,), "float32", "the vehicle check's standing test (g; the windows' float type)",
         need="newer", table=False, what="one finite level >= 0",
     )  # fmt: skip
     score_floor: np.ndarray = _array(
