@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from typing import NamedTuple
 
@@ -416,8 +417,6 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
 
 def _bias_coarse(tracker, dlog):
     """Make every coarse log speed read ``dlog`` too high (either estimator)."""
-    import dataclasses
-
     st = tracker.state
     lv = None if st.coarse_logv is None else st.coarse_logv + dlog
     tracker.state = dataclasses.replace(

@@ -19,7 +19,7 @@ FS = 25_000.0
 @pytest.fixture(scope="module")
 def tracker() -> OrderTracker:
     """A tiny fitted tracker (the synthetic car of test_ordertrack)."""
-    from test_ordertrack import _car, _sessions
+    from test_ordertrack import _car, _sessions  # a test module: imported when it runs
 
     rng = np.random.default_rng(0)
     train = _sessions(rng, _car(rng), 6, windows=2)
