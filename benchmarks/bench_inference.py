@@ -222,7 +222,7 @@ FIRST = (
     "import numpy as np\n"
     "from brakedist.deploy.runtime import load_predictor\n"
     "p = load_predictor(sys.argv[1])\n"
-    "p.predict(np.zeros((1, 3, p.contract['window_length']), np.float32))\n"
+    "p.predict(np.zeros((1, 3, p.contract.window_length), np.float32))\n"
     "heavy = 'torch' in sys.modules\n"
     "print(time.perf_counter() - t, heavy)\n"
 )
@@ -270,7 +270,7 @@ def bench_ordertrack(path: Path, quick: bool) -> dict:
     from brakedist.deploy.runtime import OrderTrackPredictor
 
     p = OrderTrackPredictor(path)
-    L = p.contract["window_length"]
+    L = p.contract.window_length
     x = np.random.default_rng(0).normal(0, 0.1, (256, 3, L)).astype(np.float32)
     macs = p.tracker.macs_per_window(L)
     return {

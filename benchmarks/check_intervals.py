@@ -88,8 +88,8 @@ def main() -> None:
     a = ap.parse_args()
     t0 = time.perf_counter()
     pred = load_predictor(a.run)
-    L = int(pred.contract["window_length"])
-    fs = float(pred.contract["sample_rate"])
+    L = pred.contract.window_length
+    fs = pred.contract.sample_rate
     spec_run, _ = load_run(a.run)
     ds_tr = load_dataset(spec_run.dataset, progress=False, min_window=L)
     tr_ids = split_for(ds_tr, spec_run).sessions("train")
@@ -176,7 +176,7 @@ def main() -> None:
     }
     res = {
         "run": str(Path(a.run).resolve()),
-        "model": pred.contract.get("model"),
+        "model": pred.contract.model,
         "sets": {
             k: {
                 "sessions": int(np.unique(v["session"]).size),

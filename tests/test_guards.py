@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from brakedist.data import guards
-from brakedist.deploy.runtime import WindowOnly
+from brakedist.deploy.runtime import InputContract, WindowOnly
 from brakedist.errors import InputError
 from brakedist.sim.params import SensorParams
 
@@ -119,7 +119,7 @@ class _StandIn(WindowOnly):
     """A Predictor (brakedist.deploy.runtime's interface): 20 ft plus a window's az mean."""
 
     def __init__(self, calibration):
-        self.contract = {"sample_rate": FS, "window_length": L}
+        self.contract = InputContract(FS, L, "stand-in")
         self.calibration = calibration
 
     def predict(self, x):

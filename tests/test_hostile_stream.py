@@ -32,7 +32,13 @@ from typer.testing import CliRunner
 
 from brakedist.cli import app
 from brakedist.data import guards
-from brakedist.deploy.runtime import SIDECAR_FORMAT, OnnxPredictor, WindowOnly, load_predictor
+from brakedist.deploy.runtime import (
+    SIDECAR_FORMAT,
+    InputContract,
+    OnnxPredictor,
+    WindowOnly,
+    load_predictor,
+)
 from brakedist.deploy.stream import RATE_ROWS, Streamer, estimate_rate, parse_rows, run_stream
 from brakedist.errors import BrakedistWarning, InputError, plain
 from brakedist.io import MAX_STREAM_LINE_BYTES, OVERLONG, follow_lines, read_lines
@@ -122,7 +128,7 @@ class Mean(WindowOnly):
     """A stand-in Predictor: 20 ft plus 100 x the window's mean (order matters little)."""
 
     def __init__(self, calibration=None, length=L):
-        self.contract = {"sample_rate": FS, "window_length": length}
+        self.contract = InputContract(FS, length, "stand-in")
         self.calibration = calibration
 
     def predict(self, x):

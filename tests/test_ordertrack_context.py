@@ -123,7 +123,8 @@ def test_a_file_and_a_stream_read_the_context_a_data_set_gives(fitted, sim_set, 
     tracker, _ = fitted
     tracker.save(tmp_path / "m.npz")
     pred = load_predictor(tmp_path / "m.npz")
-    assert pred.contract["context_samples"] == tracker.context_samples
+    assert pred.contract.context_samples == tracker.context_samples
+    assert pred.contract.input_samples == tracker.context_samples + pred.contract.window_length
     i = 0
     a, b, span = _session_span(sim_set, i)
     table = build_windows(sim_set, [i], LENGTH)

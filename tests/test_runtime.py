@@ -63,7 +63,7 @@ def test_every_kind_of_predictor_offers_the_one_protocol(exported, tmp_path):
     _saved_tracker(tmp_path)
     tracker = load_predictor(tmp_path / "model.npz")
     for pred in (load_predictor(model), load_predictor(run)):
-        L = pred.contract["window_length"]
+        L = pred.contract.window_length
         x = np.zeros((2, 3, L), np.float32)
         d, flags = pred.predict_flagged(x)
         np.testing.assert_array_equal(d, pred.predict(x))
@@ -174,11 +174,11 @@ def _saved_tracker(folder: Path):
 def test_ordertrack_npz_loads_as_a_predictor(tmp_path):
     tracker, X, _ = _saved_tracker(tmp_path)
     pred = load_predictor(tmp_path / "model.npz")
-    assert pred.contract["model"] == "ordertrack"
-    L = pred.contract["window_length"]
+    assert pred.contract.model == "ordertrack"
+    L = pred.contract.window_length
     np.testing.assert_array_equal(pred.predict(X[:4, :, :L]), tracker.predict(X[:4, :, :L]))
     # A folder holding only model.npz (as reproduce writes it) is the same model.
-    assert load_predictor(tmp_path).contract["model"] == "ordertrack"
+    assert load_predictor(tmp_path).contract.model == "ordertrack"
 
 
 def _tracker_csv(tmp_path: Path) -> Path:
@@ -239,7 +239,7 @@ def test_ordertrack_says_when_its_tones_are_not_the_learned_ones(tmp_path):
 
     tracker, X, rng = _saved_tracker(tmp_path)
     pred = load_predictor(tmp_path / "model.npz")
-    L = pred.contract["window_length"]
+    L = pred.contract.window_length
     # The car's own windows, then windows of sensor noise alone (no tones).
     x = np.concatenate([X[:4, :, :L], rng.normal(0, 5e-4, (4, 3, L)).astype(np.float32)])
     det = tracker.predict_details(x)

@@ -116,10 +116,10 @@ def test_bad_inputs_are_one_clear_error():
 
 def test_predict_refuses_a_speed_for_a_model_that_reads_the_window_only(monkeypatch, tmp_path):
     import brakedist.predict as P
-    from brakedist.deploy.runtime import WindowOnly
+    from brakedist.deploy.runtime import InputContract, WindowOnly
 
     class Network(WindowOnly):  # what an ONNX or torch predictor is to predict_session
-        contract = {"window_length": 8, "sample_rate": 25_000.0}
+        contract = InputContract(sample_rate=25_000.0, window_length=8, model="stand-in")
 
     monkeypatch.setattr(P, "load_predictor", lambda run: Network())
     with pytest.raises(InputError, match="--speed-mph needs an ordertrack") as err:

@@ -11,7 +11,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from brakedist.deploy.runtime import WindowOnly
+from brakedist.deploy.runtime import InputContract, WindowOnly
 from brakedist.deploy.stream import Streamer, parse_rows, run_stream
 from brakedist.errors import BrakedistWarning, InputError
 from brakedist.io import follow_lines
@@ -26,7 +26,7 @@ class StandIn(WindowOnly):
     order: a ramp-weighted sum of az, so a window cut or ordered wrongly shows."""
 
     def __init__(self, calibration=None):
-        self.contract = {"sample_rate": FS, "window_length": L}
+        self.contract = InputContract(FS, L, "stand-in")
         self.calibration = calibration
 
     def predict(self, x):

@@ -48,7 +48,7 @@ def _windows(spec, length: int, n_cal: int) -> dict:
 
 def check_run(run: Path, variants: list[str]) -> dict:
     tp = TorchPredictor(run)
-    L = int(tp.contract["window_length"])
+    L = tp.contract.window_length
     spec, _ = load_run(tp.ckpt_path.parent)
     base = _windows(spec, L, export.N_CALIBRATION)
     every = _windows(spec, L, 1 << 30) if any("all" in v for v in variants) else None
@@ -85,7 +85,7 @@ def check_run(run: Path, variants: list[str]) -> dict:
         print(f"{run}  {v:22s} {mae8 - mae32:+.4f} ft", flush=True)
     return {
         "run": str(run),
-        "model": tp.contract["model"],
+        "model": tp.contract.model,
         "seed": spec.seed,
         "preset": spec.preset,
         "test_windows": len(xt),

@@ -71,8 +71,8 @@ def calibrate_run(
     _check_full_scale(full_scale_g)
     spec, _ = load_run(run)
     pred = load_predictor(run)
-    L = int(pred.contract["window_length"])
-    fs = float(pred.contract["sample_rate"])
+    L = pred.contract.window_length
+    fs = pred.contract.sample_rate
     ds_tr = load_dataset(spec.dataset, progress=progress, min_window=L)
     split = split_for(ds_tr, spec)
     train_ids = split.sessions("train")
@@ -87,7 +87,7 @@ def calibrate_run(
     ood = _ood_reference(ds_tr, train_ids, cal_spec, L, fs) if spectral else {}
     labels = ds_tr.labels[train_ids]
     meta = {
-        "model": pred.contract.get("model"),
+        "model": pred.contract.model,
         "run": str(Path(run).resolve()),
         "train_data": spec.dataset,
         "calibration_data": str(Path(data).resolve()),
@@ -152,7 +152,7 @@ def _scores(pred, ds_cal, cal_ids: np.ndarray, L: int, fs: float, spectral: bool
         t = build_windows(ds_cal, [s], L)
         if len(t) == 0:
             continue
-        c = int(pred.contract.get("context_samples", 0))  # a tracker with context reads more
+        c = pred.contract.context_samples  # a tracker with context reads more
         x = gather(ds_cal, t)
         y = pred.predict(gather(ds_cal, t, c) if c else x)
         errs.append(np.abs(y - labels_for(ds_cal, t)))

@@ -12,6 +12,7 @@ it writes is read by :mod:`brakedist.deploy.runtime` with onnxruntime alone.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import time
@@ -160,7 +161,7 @@ def _export(run: Path, out: Path, int8: bool, progress: bool) -> dict:
     """export_run's body, under the run folder's lock."""
     tp = TorchPredictor(run)
     module = tp.module
-    length = int(tp.contract["window_length"])
+    length = tp.contract.window_length
     spec = None
     if (tp.ckpt_path.parent / "run.json").is_file():
         spec, _ = load_run(tp.ckpt_path.parent)
@@ -176,16 +177,14 @@ def _export(run: Path, out: Path, int8: bool, progress: bool) -> dict:
 
     side: dict[str, Any] = {
         "format": SIDECAR_FORMAT,
-        "contract": {
-            "sample_rate": float(tp.contract["sample_rate"]),
-            "window_length": length,
-            "axes": list(AXES),
-            "units": "g",
-            "label_unit": "ft",
-            "model": tp.contract["model"],
-            "data_sha256": None if data is None else data["sha256"],
-            "version": __version__,
-        },
+        # The run's contract with the data's hash; the graph reads the contract's axes in g.
+        "contract": dataclasses.replace(
+            tp.contract,
+            axes=tuple(AXES),
+            units="g",
+            data_sha256=None if data is None else data["sha256"],
+            version=__version__,
+        ).to_dict(),
         "input": {"name": INPUT_NAME, "shape": ["batch", 3, length], "dtype": "float32"},
         "output": {"name": OUTPUT_NAME, "shape": ["batch"], "dtype": "float32"},
         "normalisation": {

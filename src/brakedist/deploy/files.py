@@ -52,9 +52,9 @@ def _predict_windows(
 ) -> tuple[np.ndarray, list[dict]]:
     """The prediction and the notes (flags, intervals) of the windows starting at ``rel``;
     a batch at a time: never all windows copied at once (a long file has thousands)."""
-    L = int(pred.contract["window_length"])
-    fs = float(pred.contract["sample_rate"])
-    c = int(pred.contract.get("context_samples", 0))  # a tracker with context: the span before
+    L = pred.contract.window_length
+    fs = pred.contract.sample_rate
+    c = pred.contract.context_samples  # a tracker with context: the span before
     padded = np.concatenate([np.full((c, 3), np.nan, span.dtype), span]) if c else span
     view = np.lib.stride_tricks.sliding_window_view(padded, c + L, axis=0)  # (n-L+1, 3, c+L)
     out = np.empty(len(rel), dtype=np.float64)
@@ -110,8 +110,8 @@ def predict_file(
     # The session reader (pyarrow) loads only when a file is predicted.
     from brakedist.data.session import read_session
 
-    L = int(pred.contract["window_length"])
-    fs = float(pred.contract["sample_rate"])
+    L = pred.contract.window_length
+    fs = pred.contract.sample_rate
     sig, rate = read_session(Path(path), str(path))
     a, b, span = _span(sig, start, stop, path)
     try:  # a close rate (25.6 kS/s) is resampled and flagged; a far one refused

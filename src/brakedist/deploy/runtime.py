@@ -15,8 +15,8 @@ the sidecar's ``"calibration"`` key), or None.
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import math
 import os
 import re
 from pathlib import Path
@@ -24,19 +24,20 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from brakedist import __version__
 from brakedist.data import guards
+from brakedist.deploy.contract import AXES, InputContract
 
 # predict_file and predict_with_flags live in deploy.files; this module is their documented
 # place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
-from brakedist.data.layout import CHANNELS
 from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
 from brakedist.errors import InputError, excerpt
 from brakedist.runfolder import RunFolder
 from brakedist.stats.conformal import Calibration
 
 __all__ = [
+    "AXES",
     "BATCH",
+    "InputContract",
     "OnnxPredictor",
     "OrderTrackPredictor",
     "Predictor",
@@ -48,8 +49,6 @@ __all__ = [
     "predict_with_flags",
 ]
 
-#: Axes of a window, in the order the models read them (the data contract's, as a JSON list).
-AXES = list(CHANNELS)
 #: Sidecar format tag (bumped when a reader could misread an older file).
 SIDECAR_FORMAT = "brakedist-onnx-1"
 #: Windows per ONNX Runtime call: small calls keep a window's activations in cache (the
@@ -62,13 +61,15 @@ class Predictor(Protocol):
     ``stream``, the intervals) call these and never ask which kind of model they hold.
 
     Attributes:
-        contract: the input contract: ``sample_rate``, ``window_length``, ``axes``, ``units``,
-            ``label_unit``, ``model``, ``data_sha256`` (None where unknown), ``version``;
-            a tracker with context adds ``context_samples``.
+        contract: the input contract (:class:`~brakedist.deploy.contract.InputContract`,
+            frozen): ``sample_rate``, ``window_length``, ``axes``, ``units``, ``label_unit``,
+            ``model``, ``data_sha256`` (None where unknown), ``version``, and
+            ``context_samples`` (a tracker with context; 0 for every other model). Built at
+            load; a change (a measured speed) replaces it, never edits it.
         calibration: the conformal calibration, or None.
     """
 
-    contract: dict
+    contract: InputContract
     calibration: dict | None
 
     def predict(self, x: np.ndarray) -> np.ndarray:
@@ -98,7 +99,7 @@ class WindowOnly:
     vehicle check, no measured speed (it reads the window only). A predictor of one's own
     (a stand-in, another runtime) derives from it and writes ``predict``."""
 
-    contract: dict
+    contract: InputContract
 
     def predict(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - each subclass's
         raise NotImplementedError
@@ -153,7 +154,7 @@ def _read_json(path: Path, what: str) -> dict:
     return obj
 
 
-def check_calibration(obj: Any, contract: dict, file: str | os.PathLike) -> dict:
+def check_calibration(obj: Any, contract: InputContract, file: str | os.PathLike) -> dict:
     """A calibration (``RUN/calibration.json``'s object) checked field by field at load.
 
     Args:
@@ -172,13 +173,13 @@ def check_calibration(obj: Any, contract: dict, file: str | os.PathLike) -> dict
     try:
         cal = Calibration.from_dict(obj)
         guards.check_reference(cal.ood)
-        cal.check_model(float(contract["sample_rate"]), int(contract["window_length"]))
+        cal.check_model(contract.sample_rate, contract.window_length)
     except InputError as err:
         raise InputError(err.message, file=file) from None
     return obj
 
 
-def read_calibration(path: str | os.PathLike, contract: dict | None = None) -> dict:
+def read_calibration(path: str | os.PathLike, contract: InputContract | None = None) -> dict:
     """Read and check a ``calibration.json`` (one line, exit 2, where it is damaged).
 
     Args:
@@ -196,29 +197,9 @@ def read_calibration(path: str | os.PathLike, contract: dict | None = None) -> d
     return check_calibration(obj, contract, path)
 
 
-def _calibration_of(folder: Path, contract: dict) -> dict | None:
+def _calibration_of(folder: Path, contract: InputContract) -> dict | None:
     path = folder / "calibration.json"
     return read_calibration(path, contract) if path.is_file() else None
-
-
-def _check_contract(c: Any, path: Path) -> dict:
-    """The sidecar's contract with the types the readers assume, else one line."""
-    ok = (
-        isinstance(c, dict)
-        and isinstance(c.get("sample_rate"), int | float)
-        and math.isfinite(c["sample_rate"])
-        and c["sample_rate"] > 0
-        and isinstance(c.get("window_length"), int)
-        and c["window_length"] > 0
-        and c.get("axes") == AXES
-        and c.get("units") == "g"
-        and c.get("label_unit") == "ft"
-    )
-    if not ok:
-        raise InputError(
-            "sidecar's input contract is missing or not one brakedist reads", file=path
-        )
-    return c
 
 
 def ort_session(path: str | os.PathLike | bytes, threads: int | None = None):
@@ -274,7 +255,7 @@ class OnnxPredictor(WindowOnly):
         self.sidecar = _read_json(side, "sidecar")
         if self.sidecar.get("format") != SIDECAR_FORMAT:
             raise InputError(f"sidecar is not a {SIDECAR_FORMAT} file", file=side)
-        self.contract = _check_contract(self.sidecar.get("contract"), side)
+        self.contract = InputContract.from_sidecar(self.sidecar.get("contract"), side)
         cal = self.sidecar.get("calibration")
         self.calibration = None if cal is None else check_calibration(cal, self.contract, side)
         self.path = path
@@ -286,24 +267,24 @@ class OnnxPredictor(WindowOnly):
             raise InputError(
                 f"not a model ONNX Runtime reads ({excerpt(str(err), 80)})", file=path
             ) from None
-        self._input = _check_graph(self.session, self.contract["window_length"], path)
+        self._input = _check_graph(self.session, self.contract.window_length, path)
         self.chunk = max(1, int(chunk))
         # One run on zero windows, in a chunk and alone: a graph that loads but cannot run
         # on the contract's windows (a reshape of its own, a wrong output) fails here.
         for n in sorted({1, self.chunk}):
-            self.predict(np.zeros((n, 3, self.contract["window_length"]), np.float32))
+            self.predict(np.zeros((n, 3, self.contract.window_length), np.float32))
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Distances (ft) of raw windows.
 
         Args:
-            x: ``(n, 3, L)`` windows in g; with a context (``contract["context_samples"]``
+            x: ``(n, 3, L)`` windows in g; with a context (``contract.context_samples``
                 C > 0), ``(n, 3, C + L)``, the context first, NaN where there was none.
 
         Returns:
             ``(n,)`` float64.
         """
-        x = _check_windows(x, self.contract["window_length"])
+        x = _check_windows(x, self.contract.window_length)
         out = np.empty(len(x), dtype=np.float64)
         for i in range(0, len(x), self.chunk):
             out[i : i + self.chunk] = self._run(x[i : i + self.chunk])
@@ -408,16 +389,14 @@ class TorchPredictor(WindowOnly):
         self._ckpt = read_model_file(ckpt_path)
         meta = self._ckpt[META_KEY]
         c = meta["contract"]
-        self.contract = {
-            "sample_rate": float(c["sample_rate"]),
-            "window_length": int(c["window_length"]),
-            "axes": list(c.get("channels", AXES)),
-            "units": c.get("units", "g"),
-            "label_unit": "ft",
-            "model": meta["model"],
-            "data_sha256": None,  # known once exported (the export reads the data set)
-            "version": __version__,
-        }
+        self.contract = InputContract(
+            sample_rate=float(c["sample_rate"]),
+            window_length=int(c["window_length"]),
+            model=meta["model"],
+            axes=tuple(c.get("channels", AXES)),
+            units=c.get("units", "g"),
+            data_sha256=None,  # known once exported (the export reads the data set)
+        )
         self.calibration = _calibration_of(ckpt_path.parent, self.contract)
         self._module = None
 
@@ -436,7 +415,7 @@ class TorchPredictor(WindowOnly):
         """Distances (ft) of raw windows.
 
         Args:
-            x: ``(n, 3, L)`` windows in g; with a context (``contract["context_samples"]``
+            x: ``(n, 3, L)`` windows in g; with a context (``contract.context_samples``
                 C > 0), ``(n, 3, C + L)``, the context first, NaN where there was none.
 
         Returns:
@@ -445,7 +424,7 @@ class TorchPredictor(WindowOnly):
         # torch loads only when a torch model is served.
         from brakedist.train.checkpoint import predict
 
-        x = _check_windows(x, self.contract["window_length"])
+        x = _check_windows(x, self.contract.window_length)
         return predict(self.module, x, batch_size=BATCH).astype(np.float64)
 
 
@@ -464,19 +443,14 @@ class OrderTrackPredictor:
 
         path = Path(path)
         self.tracker = OrderTracker.load(path)
-        self.contract = {
-            "sample_rate": float(self.tracker.sample_rate),
-            "window_length": int(window_length or self.tracker.window_length),
+        self.contract = InputContract(
+            sample_rate=float(self.tracker.sample_rate),
+            window_length=int(window_length or self.tracker.window_length),
+            model=self.tracker.name,
             # ordertrack+context: each input holds this many samples before its window
             # (NaN where the signal began later), context_samples + window_length in all
-            "context_samples": int(self.tracker.context_samples),
-            "axes": list(AXES),
-            "units": "g",
-            "label_unit": "ft",
-            "model": self.tracker.name,
-            "data_sha256": None,
-            "version": __version__,
-        }
+            context_samples=int(self.tracker.context_samples),
+        )
         self.calibration = _calibration_of(path.parent, self.contract)
         self.measured_speed_mps: float | None = None
         self.monitor = None  # the vehicle check over a stream (watch_vehicle)
@@ -492,9 +466,7 @@ class OrderTrackPredictor:
             self.monitor = None
             return None
         floor = self.tracker.state.rolling_floor_g  # None in an older file
-        self.monitor = VehicleMonitor(
-            self.tracker.config, floor, self.contract["window_length"], hop
-        )
+        self.monitor = VehicleMonitor(self.tracker.config, floor, self.contract.window_length, hop)
         return self.monitor
 
     def use_measured_speed(self, speed_mps: float) -> None:
@@ -512,13 +484,14 @@ class OrderTrackPredictor:
         if not (np.isfinite(speed_mps) and speed_mps > 0):
             raise InputError(f"measured speed {float(speed_mps):g} m/s is not finite and positive")
         self.measured_speed_mps = float(speed_mps)
-        self.contract["model"] = "ordertrack+speed"
+        # A new contract, not an edit: one read before (a caller's) stays as it was.
+        self.contract = dataclasses.replace(self.contract, model="ordertrack+speed")
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Distances (ft) of raw windows.
 
         Args:
-            x: ``(n, 3, L)`` windows in g; with a context (``contract["context_samples"]``
+            x: ``(n, 3, L)`` windows in g; with a context (``contract.context_samples``
                 C > 0), ``(n, 3, C + L)``, the context first, NaN where there was none.
 
         Returns:
@@ -546,8 +519,8 @@ class OrderTrackPredictor:
                 "an ordertrack+speed model predicts with the session's measured speed: "
                 "pass --speed-mph (or use an ordertrack run)"
             )
-        c = self.contract["context_samples"]
-        x = _check_windows(x, c + self.contract["window_length"], allow_nan=c)
+        c = self.contract.context_samples
+        x = _check_windows(x, self.contract.input_samples, allow_nan=c)
         det = self.tracker.predict_details(x)
         moved = (
             np.zeros(len(x), bool)

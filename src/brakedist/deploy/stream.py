@@ -231,11 +231,11 @@ class Streamer:
         vehicle_check: bool = True,
     ):
         self.pred = predictor
-        self.L = int(predictor.contract["window_length"])
+        self.L = predictor.contract.window_length
         # A tracker with context reads its own past: the ring holds C more samples, NaN
         # until the stream has them (the first output comes after L rows all the same).
-        self.C = int(predictor.contract.get("context_samples", 0))
-        self.fs = float(predictor.contract["sample_rate"])
+        self.C = predictor.contract.context_samples
+        self.fs = predictor.contract.sample_rate
         self.hop = self.L // 2 if hop is None else int(hop)
         if self.hop < 1:
             raise InputError(f"hop must be >= 1, got {self.hop}")
