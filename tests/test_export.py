@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -15,7 +16,7 @@ torch = pytest.importorskip("torch")
 
 from brakedist.cli import app  # noqa: E402
 from brakedist.deploy.export import PARITY_FT, onnx_bytes, parity_excess  # noqa: E402
-from brakedist.deploy.runtime import ort_session  # noqa: E402
+from brakedist.deploy.runtime import load_predictor, ort_session  # noqa: E402
 from brakedist.models.registry import model_info, model_kind, model_names  # noqa: E402
 from brakedist.train.module import BrakeRegressor  # noqa: E402
 
@@ -188,6 +189,19 @@ def test_export_writes_model_and_sidecar(run, tmp_path):
     assert res.exit_code == 0, res.output
     again = json.loads((run / "model.json").read_text())
     assert again["contract"]["data_sha256"] == c["data_sha256"]
+
+
+def test_an_exported_models_contract_is_the_sidecars_and_frozen(run, tmp_path):
+    """The loaded contract writes back as the sidecar's JSON, key for key and type for type;
+    no consumer can change it in place."""
+    out = tmp_path / "m.onnx"
+    res = runner.invoke(app, ["export", str(run), "--out", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    side = json.loads(out.with_suffix(".json").read_text())
+    pred = load_predictor(out, threads=1)
+    assert json.dumps(pred.contract.to_dict()) == json.dumps(side["contract"])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        pred.contract.window_length = 1  # type: ignore[misc]
 
 
 def test_data_hash_changes_with_the_training_data(tmp_path):

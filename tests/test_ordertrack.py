@@ -403,8 +403,11 @@ def test_fused_tracker_saves_and_serves_a_measured_speed(fitted, tmp_path):
     assert pred.tracker.speed_fusion.weight == pytest.approx(
         SpeedFusion.from_dict(pred.tracker.speed_fusion.to_dict()).weight
     )
-    before = pred.predict(Xt[:4])
+    before, earlier = pred.predict(Xt[:4]), pred.contract
     pred.use_measured_speed(9.0)
+    # A new contract, not an edit of the one a caller read before.
+    assert earlier.model == tracker.name and pred.contract.model == "ordertrack+speed"
+    assert pred.contract == dataclasses.replace(earlier, model="ordertrack+speed")
     det = pred.tracker.predict_details(Xt[:4])
     want = pred.tracker.speed_fusion.predict(
         det["speed_mps"], np.full(4, 9.0), det["surface"], det["ood"]
