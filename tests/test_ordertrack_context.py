@@ -70,6 +70,37 @@ def test_says_which_windows_read_context_and_falls_back_to_the_window_at_a_span_
         tracker.predict_details(x[..., 10:])  # not the contract's length
 
 
+def test_a_window_with_its_own_length_of_context_reads_the_context(fitted):
+    """The context tracker is fitted on windows with context_min_s (0.5 s) of context and
+    reads every window with context_read_s (0.25 s) of it; under that, the window's."""
+    tracker, _ = fitted
+    cfg, c, L = tracker.config, tracker.context_samples, tracker.window_length
+    assert cfg.context_read_s == 0.25 < cfg.context_min_s == 0.5
+    x = np.random.default_rng(2).normal(0.0, 0.01, (3, 3, c + L)).astype(np.float32)
+    read = int(round(cfg.context_read_s * RATE))
+    for i, held in enumerate((read - 1, read, int(round(cfg.context_min_s * RATE)))):
+        x[i, :, : c - held] = np.nan
+    det = tracker.predict_details(x)
+    assert list(det["speed_source"]) == ["window", "context", "context"]
+
+
+def test_a_file_from_before_context_read_s_reads_as_it_was_written(fitted, tmp_path):
+    """A context tracker saved before the setting existed reads with context_min_s, as it
+    did then (its settings lack context_read_s)."""
+    import json
+
+    tracker, _ = fitted
+    tracker.save(tmp_path / "m.npz")
+    with np.load(tmp_path / "m.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(bytes(arrays["meta"]).decode())
+    del meta["config"]["context_read_s"]
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(tmp_path / "old.npz", **arrays)
+    back = OrderTracker.load(tmp_path / "old.npz")
+    assert back.config.context_read_s == back.config.context_min_s == 0.5
+
+
 def test_saved_and_loaded_it_predicts_the_same(fitted, sim_set, tmp_path):
     tracker, table = fitted
     x = gather(sim_set, table, tracker.context_samples)

@@ -508,7 +508,7 @@ class OrderTrackPredictor:
         used (for an ``ood_tones`` window, or on a surface whose tones were too weak to
         track in training); ``vehicle`` (only under :meth:`watch_vehicle`): the vehicle
         check says refit, so the coarse speed is used; ``short_context`` (``ordertrack+context``
-        only): the window had under ``context_min_s`` of signal before it (a span's or a
+        only): the window had under ``context_read_s`` of signal before it (a span's or a
         stream's first windows) and was read as the quarter-second tracker reads it.
 
         Args:

@@ -16,7 +16,11 @@ a fitted tracker's file:
 from brakedist.data.layout import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.models.ordertrack.config import OrderTrackConfig
-from brakedist.models.ordertrack.context import CONTEXT_OOS_FOLDS, DEFAULT_CONTEXT_S
+from brakedist.models.ordertrack.context import (
+    CONTEXT_OOS_FOLDS,
+    CONTEXT_READ_S,
+    DEFAULT_CONTEXT_S,
+)
 from brakedist.models.ordertrack.tracker import MIN_LENGTH, OrderTracker
 from brakedist.models.registry import register_tracker
 from brakedist.units import MPH
@@ -59,7 +63,9 @@ def _ordertrack_speed(sample_rate: float, config: OrderTrackConfig | None = None
     min_length=MIN_LENGTH,
 )
 def _ordertrack_context(sample_rate: float, config: OrderTrackConfig | None = None) -> OrderTracker:
-    cfg = config or OrderTrackConfig(context_s=DEFAULT_CONTEXT_S, oos_folds=CONTEXT_OOS_FOLDS)
+    cfg = config or OrderTrackConfig(
+        context_s=DEFAULT_CONTEXT_S, oos_folds=CONTEXT_OOS_FOLDS, context_read_s=CONTEXT_READ_S
+    )
     if cfg.context_s <= 0:
         raise InputError("ordertrack+context: its settings need context_s > 0 (seconds)")
     return OrderTracker(sample_rate, cfg, name="ordertrack+context")

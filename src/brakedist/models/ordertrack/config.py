@@ -73,8 +73,12 @@ class OrderTrackConfig:
             from 8 Hz the templates learn the engine's orders too, which move with the speed
             only within a gear and with the converter's slip, and pull asphalt sessions a
             few percent off; from 150 Hz the low orders are lost.
-        context_min_s: a window with less context than this (at a span's start, a lone
-            window) is read as the quarter-second tracker reads it, and says so.
+        context_min_s: the context tracker is fitted on the training windows that hold at
+            least this much context (shorter ones mixed too coarse spectra into its templates).
+        context_read_s: a window with at least this much context is read by the context
+            tracker; one with less (at a span's start, a lone window) is read as the
+            quarter-second tracker reads it, and says so (``short_context``). A file written
+            before this setting reads with ``context_min_s`` (its behaviour then).
         precise_levels: spectra and band levels in float64, every window tapered over the
             samples it holds (the context tracker's, whose windows differ in how much context
             they hold); False: float32, as the quarter-second tracker has always read them.
@@ -110,5 +114,6 @@ class OrderTrackConfig:
     context_s: float = 0.0
     context_band_hz: tuple[float, float] = (60.0, 3000.0)
     context_min_s: float = 0.5
+    context_read_s: float = 0.5
     precise_levels: bool = False
     oos_folds: int = 0

@@ -12,8 +12,9 @@ there were none (the span began later).
 It is two trackers of one kind (:class:`~brakedist.models.ordertrack.tracker.OrderTracker`):
 
 - the **window tracker**, the quarter-second tracker on the last ``L`` samples, for a window
-  with less than ``context_min_s`` of context (at a span's start, a lone window);
-- the **context tracker**, the same fit on the whole input, its match scored on
+  with less than ``context_read_s`` of context (at a span's start, a lone window);
+- the **context tracker**, the same fit on the whole input (on the training windows with at
+  least ``context_min_s`` of context), its match scored on
   ``context_band_hz`` (60-3000 Hz: the wheel orders from about 10 up, which the context
   resolves, and the tread comb where it is there): its templates learn whatever rolls with the
   wheel in that band, its fallback to the coarse speed is judged out of session as the window
@@ -34,6 +35,11 @@ from brakedist.models.ordertrack.config import OrderTrackConfig
 #: The context ``ordertrack+context`` reads by default, s: the protocol's shortest valid span
 #: (1.5 s; the feasibility check of the low orders read 1.5 s).
 DEFAULT_CONTEXT_S = 1.5
+#: The least context ``ordertrack+context`` reads a window with, s: a window's own length (the
+#: signal read spans twice the window). Chosen on car 0 and checked on car 1 at 25 kHz and 1 kHz
+#: (docs/ordertrack.md): the context tracker, fitted on 0.5 s of context or more, read the
+#: windows with a quarter second of it better than the quarter-second tracker did.
+CONTEXT_READ_S = 0.25
 #: ``ordertrack+context`` judges its fallback on templates learned without each of this many
 #: folds of sessions (``OrderTrackConfig.oos_folds``): on few training sessions the
 #: leave-one-out judgement kept fine speeds that were worse than the coarse one.

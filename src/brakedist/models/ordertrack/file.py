@@ -193,6 +193,10 @@ def migrate(meta: dict, path) -> dict:
         }
     if meta.get("model") not in ("ordertrack", "ordertrack+speed", "ordertrack+context"):
         raise InputError(f"ordertrack model: model {meta.get('model')!r} is unknown", file=path)
+    cfg = meta["config"]
+    if "context_read_s" not in cfg:  # written before it: read with the context it was fitted on
+        read = cfg.get("context_min_s", OrderTrackConfig.context_min_s)
+        meta = {**meta, "config": {**cfg, "context_read_s": read}}
     wl = meta.get("window_length")
     if not (isinstance(wl, int) and not isinstance(wl, bool) and 2**3 <= wl <= 2**22):
         raise InputError(f"ordertrack model: window_length {wl!r} is out of range", file=path)
@@ -273,6 +277,7 @@ _CONFIG_RANGES: dict[str, tuple[str, float, float]] = {
     "context_s": ("num", 0.0, 60.0),
     "context_band_hz": ("pair", 0.1, 1e6),
     "context_min_s": ("num", 0.0, 60.0),
+    "context_read_s": ("num", 0.0, 60.0),
     "oos_folds": ("int", 0, 100),
 }
 

@@ -73,7 +73,7 @@ def model_flags(det: dict, vehicle: np.ndarray | None = None) -> list[list[str]]
     ``fallback``: the coarse speed is used (an ``ood_tones`` window, a surface whose tones
     were too weak to track in training, or ``vehicle``); ``ood_tones``: the rolling tones are
     unlike the learned ones; ``vehicle``: the vehicle check says refit (a stream's, given
-    here); ``short_context`` (``ordertrack+context``): under ``context_min_s`` of signal
+    here); ``short_context`` (``ordertrack+context``): under ``context_read_s`` of signal
     before the window, read as the quarter-second tracker reads it.
 
     Args:
@@ -219,8 +219,8 @@ class OrderTracker:
     def predict_details(self, X: np.ndarray) -> dict[str, np.ndarray]:
         """Distance, speed, surface and the coarse speed of each window.
 
-        With a context (``context_s`` > 0), each window with at least ``context_min_s`` of it
-        is read by the context's tracker, the others by the window's; ``speed_source`` says
+        With a context (``context_s`` > 0), each window with at least ``context_read_s`` of
+        it is read by the context's tracker, the others by the window's; ``speed_source`` says
         which (``context`` or ``window``) and ``context_s`` how much context the window had.
 
         Args:
@@ -248,7 +248,7 @@ class OrderTracker:
             )
         det = self._details(X[..., c:])
         held = np.maximum(held_samples(X) - self.window_length, 0)
-        use = (held >= self.config.context_min_s * self.sample_rate) & (self.context is not None)
+        use = (held >= self.config.context_read_s * self.sample_rate) & (self.context is not None)
         if use.any():
             for k, v in self.context._details(X[use]).items():
                 det[k][use] = v
