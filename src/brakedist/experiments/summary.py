@@ -25,7 +25,7 @@ ORDERTRACK_NOTE = (
 TRACKERS = ("ordertrack", "ordertrack+context")
 CONTEXT_NOTE = (
     "ordertrack reading 1.5 s of the valid span before each window (never after its end): "
-    "the wheel orders a quarter second cannot resolve; windows with under 0.5 s of it read "
+    "the wheel orders a quarter second cannot resolve; windows with under 0.25 s of it read "
     "as ordertrack does"
 )
 FUSION_NOTE = (
@@ -319,7 +319,7 @@ def _robust_markdown(robust: list[dict]) -> list[str]:
         "'ordertrack' is with it, 'per window' without it.",
         "",
         "'with context': `ordertrack+context`, reading 1.5 s before each window (the "
-        "quarter-second tracker where a window has under 0.5 s). A tracker that cannot be "
+        "quarter-second tracker where a window has under 0.25 s). A tracker that cannot be "
         "fitted at a row's rate says so in its cells.",
         "",
         "| perturbation | test only | ordertrack (ft) | per window (ft) | coarse only (ft) | "
