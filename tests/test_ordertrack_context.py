@@ -256,3 +256,20 @@ def test_a_file_whose_context_does_not_fit_is_one_clear_error(fitted, tmp_path):
     assert members  # the original file was a zip of arrays
     with pytest.raises(InputError, match="context"):
         OrderTracker.load(tmp_path / "bad.npz")
+
+
+def test_a_stored_context_file_predicts_as_written():
+    """tests/data/ordertrack_v3_context.npz was written by brakedist at 4349dbe (before the
+    typed state and context_read_s): a 1 kHz ordertrack+context, with 24 windows, their
+    context and what it predicted then; windows with 0.38 s of context were read by the
+    window tracker then and still are (it reads with the context it was fitted on)."""
+    from pathlib import Path
+
+    data = Path(__file__).parent / "data"
+    old = OrderTracker.load(data / "ordertrack_v3_context.npz")
+    check = np.load(data / "ordertrack_v3_context_check.npz")
+    det = old.predict_details(check["X"])
+    np.testing.assert_allclose(det["distance_ft"], check["distance_ft"], rtol=1e-9)
+    np.testing.assert_allclose(det["speed_mps"], check["speed_mps"], rtol=1e-9)
+    assert (det["speed_source"] == check["speed_source"]).all()
+    assert old.config.context_read_s == old.config.context_min_s
