@@ -36,11 +36,13 @@ import math
 import os
 import tempfile
 import zipfile
+from numbers import Integral, Real
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import check_is_fitted
 
 from brakedist.data import guards
@@ -182,6 +184,21 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
     }
     __metadata_request__predict = {"measured_speed_mph": True}
 
+    # scikit-learn's contract: each parameter's type and range, checked at the start of fit
+    # (``_validate_params``); which model and preset exist, the registry's and the presets'.
+    _parameter_constraints: dict = {
+        "model": [str],
+        "preset": [str],
+        "sample_rate": [Interval(Real, 0, None, closed="neither")],
+        "length": [Interval(Integral, 1, None, closed="left"), None],
+        "seed": [Interval(Integral, 0, None, closed="left")],
+        "max_epochs": [Interval(Integral, 1, None, closed="left"), None],
+        "val_fraction": [Interval(Real, 0, 1, closed="neither")],
+        "batch_size": [Interval(Integral, 1, None, closed="left"), None],
+        "model_kwargs": [dict, None],
+        "progress": ["boolean"],
+    }
+
     def __init__(
         self,
         model: str = "specnet",
@@ -254,9 +271,11 @@ class BrakeDistanceRegressor(RegressorMixin, BaseEstimator):
                 cannot take, a sample rate that is not positive, or metadata a tracker
                 needs and did not get.
         """
-        fs = float(self.sample_rate)
-        if not (math.isfinite(fs) and fs > 0):
-            raise InputError(f"sample_rate must be positive, got {self.sample_rate!r}")
+        try:
+            self._validate_params()
+        except (TypeError, ValueError) as err:  # sklearn's InvalidParameterError: one line
+            raise InputError(str(err)) from None
+        fs = float(self.sample_rate)  # positive and finite: _validate_params
         context = self._context_samples(fs)
         x = _check_x(X, context)
         t = _check_y(y, x.shape[0])
