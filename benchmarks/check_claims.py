@@ -5,7 +5,8 @@ A cited figure is followed by an HTML comment that names the stored file and the
     1.03x<!-- src: benchmarks/results/X.json fresh.rows[model=M].ratio_to_oracle -->
 
 The key is a dotted path; ``[name=value]`` picks the list item whose ``name`` is ``value``
-(``[a=x,b=y]``: both), ``[3]`` an index; ``a.b~c.d`` subtracts another key's value, and a
+(``[a=x,b=y]``: both), ``[3]`` an index, ``['radius 0.34 m']`` a key that holds dots or spaces;
+``a.b~c.d`` subtracts another key's value, and a
 trailing ``*100`` or ``/60`` scales it. The figure is the last number written before the
 comment (``1,500``, ``+8.8``, ``-0.4``); the stored value must equal it to as many decimals
 as it shows (within half a unit of its last digit). ``python benchmarks/check_claims.py``
@@ -45,15 +46,15 @@ PAGES = (
 )
 CITE = re.compile(r"<!-- src: (\S+) (.+?) -->")
 NUMBER = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?")
-STEP = re.compile(r"([^.\[\]]+)|\[(\d+)\]|\[([^\]]+=[^\]]+)\]")
+STEP = re.compile(r"\['([^']+)'\]|([^.\[\]]+)|\[(\d+)\]|\[([^\]]+=[^\]]+)\]")
 SCALE = re.compile(r"^(.*?)(?:([*/])([\d.]+))?$")
 
 
 def lookup(rec: Any, path: str) -> Any:
     """The value at ``path`` (dots, ``[i]``, ``[key=value]``) in ``rec``."""
-    for name, index, where in STEP.findall(path):
-        if name:
-            rec = rec[name]
+    for quoted, name, index, where in STEP.findall(path):
+        if quoted or name:
+            rec = rec[quoted or name]
         elif index:
             rec = rec[int(index)]
         else:

@@ -7,6 +7,8 @@ import importlib
 import sys
 from pathlib import Path
 
+import pytest
+
 from brakedist.experiments.fresh_intervals import intervals_markdown
 from brakedist.experiments.summary import _in_sample_note
 
@@ -98,3 +100,10 @@ def test_coverage_far_outside_sampling_is_said():
     assert any("Outside what sampling explains" in ln and "62.0" in ln for ln in lines)
     near = intervals_markdown({"note": "x", "rows": [{**row, "coverage": 0.78}]})
     assert not any("Outside" in ln for ln in near)
+
+
+def test_a_key_with_dots_or_spaces_is_cited_in_quotes():
+    rec = {"rows": [{"name": "tyre radius 0.34 m", "by": {"radius 0.34 m": {"x": 1.5}}}]}
+    assert claims.lookup(rec, "rows[name=tyre radius 0.34 m].by['radius 0.34 m'].x") == 1.5
+    with pytest.raises(KeyError):
+        claims.lookup(rec, "rows[0].by.radius 0.34 m.x")  # split at the dots: no such key
