@@ -148,6 +148,25 @@ def test_vertical_axis_alone_finds_the_wheel(sessions):
     assert abs(d.wheel.hz / truth - 1) < 0.005, (d.wheel.hz, truth, 2.85 / 2.03 * d.wheel.hz)
 
 
+def test_on_a_short_span_the_slower_comb_at_a_wheelbase_ratio_is_the_ripple():
+    """A protocol span of 2.6 s on the faint default car: the search finds the front/rear
+    ripple (v / 2.85 m) and the wheel (v / 2.03 m); the span's 0.8 Hz bins are too coarse for
+    the ripple test, so the rule by rate (step 4c) marks the slower one and picks the wheel."""
+    from brakedist.diagnose import comb
+
+    cfg = ProtocolConfig(seed=0, speed_channel=True)
+    params = load_params()
+    s = simulate_session(plan_sessions(cfg)[0], cfg, params, make_vehicle(cfg, params))
+    x = s.signal_g[s.valid_start : s.valid_stop]
+    v = s.extras["valid_speed_mps"]
+    wheel = v / (2 * np.pi * params.tire.rolling_radius_m)
+    ripple = v / params.vehicle.wheelbase_m
+    d = diagnose_source(from_array(x, cfg.sample_rate), [0, 1, 2])
+    assert abs(d.wheel.hz / wheel - 1) < 0.005, (d.wheel.hz, wheel)
+    marked = [c for c in d.combs if c.of and c.of.startswith(comb.WHEELBASE)]
+    assert marked and abs(marked[0].rate_hz / ripple - 1) < 0.005, d.combs[:4]
+
+
 def _wav(path: Path, x: np.ndarray, fs: int, subtype: str = "PCM_16") -> Path:
     sf.write(path, x, fs, subtype=subtype)
     return path

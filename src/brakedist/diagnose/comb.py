@@ -41,6 +41,11 @@ question asked at every other (wrong) rate:
    comb of lines either: where the linear whitened power over the harmonic phase (k f0 to
    (k+1) f0, pooled over the bands that resolve it) dips as far under its mean as it peaks
    over it (a cosine: the front and rear axles' sum, v / wheelbase), the peak is a ripple.
+4c. **A ripple by its rate.** On a short span (the protocol's 1.5-5 s) the Welch bins are too
+   coarse for step 4b's test at a 2-4 Hz ripple. There the slowest independent comb is taken
+   for the wheelbase ripple where a faster independent comb lies 1 / ``RIPPLE_RATIO`` above
+   it: a tyre's circumference is shorter than a passenger car's wheelbase, so its ripple is
+   always the slower (``benchmarks/diagnose_sessions.py``; a long recording is judged by 4b).
 5. **Rate and uncertainty.** The harmonics detected at the picked rate (z >= 3 in a band
    whose comb shows) are located to a fraction of a bin (a parabola through the log power);
    the rate is their least-squares slope ``f_k = k f_w`` (weights 1/df^2) and its standard
@@ -102,6 +107,14 @@ RIPPLE_PHASES = 12
 RIPPLE_BINS = 6
 RIPPLE_BALANCE = 0.5
 RIPPLE = "a ripple, not lines"
+#: A wheelbase ripple's rate over the wheel's is the tyre's rolling circumference over the
+#: wheelbase, C / L. Passenger cars (an assumption, from 13-20 inch wheels and 2.3-3.5 m
+#: wheelbases): C 1.7-2.5 m, L 2.3-3.5 m, so 0.5-0.98 (the Volvo 340: 1.81 / 2.40 = 0.75; the
+#: simulated car: 2.03 / 2.85 = 0.71). Where a span is too short for the ripple test (no band
+#: holds ``RIPPLE_BINS`` bins in its period), a comb at this ratio under a faster independent
+#: one is taken for the ripple (step 4c).
+RIPPLE_RATIO = (0.5, 0.98)
+WHEELBASE = "the wheelbase ripple by its rate"
 #: Order bands of the wheel: the first order (non-uniformity, imbalance), the next low ones,
 #: the mid orders, the tread-pitch region (60-75 pitches spread by 0.8-1.2 sequencing, with
 #: margin), and above.
@@ -307,11 +320,30 @@ def search(bands: list[_Band], f_lo: float, f_hi: float) -> Search:
     first = _search(bands, f_lo, f_hi)
     ripples = [c for c in first.combs if c.of is not None and c.of.startswith(RIPPLE)]
     if not ripples:
-        return first
+        return _by_rate(first)
     again = _search(deflate(bands, ripples[0].rate_hz), f_lo, f_hi)
     keep = [c for c in again.combs if abs(c.rate_hz / ripples[0].rate_hz - 1) >= SAME_TOL]
     again.combs = sorted([ripples[0], *keep], key=lambda c: -c.score)
-    return again
+    return _by_rate(again)
+
+
+def _by_rate(s: Search) -> Search:
+    """Step 4c: on a span too short for the ripple test, the slowest independent comb is the
+    wheelbase ripple where a faster independent comb lies at ``RIPPLE_RATIO`` above it (then
+    that one, or a faster one still, is the wheel); marked so, until none is left."""
+    lo, hi = RIPPLE_RATIO
+    while True:
+        ind = sorted((c for c in s.combs if c.of is None), key=lambda c: c.rate_hz)
+        if len(ind) < 2 or any(_resolves(b, ind[0].rate_hz, RIPPLE_BINS) for b in s.bands):
+            return s
+        faster = [c for c in ind[1:] if lo <= ind[0].rate_hz / c.rate_hz < hi]
+        if not faster:
+            return s
+        ind[
+            0
+        ].of = (
+            f"{WHEELBASE} ({ind[0].rate_hz / faster[0].rate_hz:.2f} x {faster[0].rate_hz:.4g} Hz)"
+        )
 
 
 def deflate(bands: list[_Band], rate_hz: float) -> list[_Band]:
