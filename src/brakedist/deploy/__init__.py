@@ -5,7 +5,7 @@
   BatchNorm folded) and quantised by :mod:`~brakedist.deploy.quantize`.
 - :mod:`~brakedist.deploy.runtime`: :func:`load_predictor` and :func:`predict_file`; an
   exported model needs only numpy and onnxruntime (the ``runtime`` extra).
-- :mod:`~brakedist.deploy.contract`: :class:`InputContract`, the frozen input contract every
+- :mod:`~brakedist.deploy.input_contract`: :class:`InputContract`, the frozen input contract every
   loaded model holds (and an exported model's sidecar writes).
 
 Nothing is imported here, so that ``import brakedist.deploy.runtime`` pulls no torch.

@@ -25,11 +25,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from brakedist.data import guards
-from brakedist.deploy.contract import AXES, InputContract
 
 # predict_file and predict_with_flags live in deploy.files; this module is their documented
 # place (``from brakedist.deploy.runtime import load_predictor, predict_file``).
 from brakedist.deploy.files import BATCH, predict_file, predict_with_flags
+from brakedist.deploy.input_contract import AXES, InputContract
 from brakedist.errors import InputError, excerpt
 from brakedist.runfolder import RunFolder
 from brakedist.stats.conformal import Calibration
@@ -61,7 +61,7 @@ class Predictor(Protocol):
     ``stream``, the intervals) call these and never ask which kind of model they hold.
 
     Attributes:
-        contract: the input contract (:class:`~brakedist.deploy.contract.InputContract`,
+        contract: the input contract (:class:`~brakedist.deploy.input_contract.InputContract`,
             frozen): ``sample_rate``, ``window_length``, ``axes``, ``units``, ``label_unit``,
             ``model``, ``data_sha256`` (None where unknown), ``version``, and
             ``context_samples`` (a tracker with context; 0 for every other model). Built at
