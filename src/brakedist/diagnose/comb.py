@@ -336,13 +336,12 @@ def _by_rate(s: Search) -> Search:
         ind = sorted((c for c in s.combs if c.of is None), key=lambda c: c.rate_hz)
         if len(ind) < 2 or any(_resolves(b, ind[0].rate_hz, RIPPLE_BINS) for b in s.bands):
             return s
-        faster = [c for c in ind[1:] if lo <= ind[0].rate_hz / c.rate_hz < hi]
+        slow = ind[0]
+        faster = [c for c in ind[1:] if lo <= slow.rate_hz / c.rate_hz < hi]
         if not faster:
             return s
-        ind[
-            0
-        ].of = (
-            f"{WHEELBASE} ({ind[0].rate_hz / faster[0].rate_hz:.2f} x {faster[0].rate_hz:.4g} Hz)"
+        slow.of = (
+            f"{WHEELBASE} ({slow.rate_hz / faster[0].rate_hz:.2f} x {faster[0].rate_hz:.4g} Hz)"
         )
 
 
