@@ -70,6 +70,27 @@ def test_says_which_windows_read_context_and_falls_back_to_the_window_at_a_span_
         tracker.predict_details(x[..., 10:])  # not the contract's length
 
 
+def test_each_window_is_read_by_one_tracker_and_reads_as_that_tracker_alone(fitted):
+    """predict_details reads each window with only the tracker that answers for it (the other's
+    work would be thrown away); the rows come back in order, each as its tracker reads it."""
+    tracker, _ = fitted
+    c = tracker.context_samples
+    x = np.random.default_rng(4).normal(0.0, 0.01, (6, 3, c + tracker.window_length))
+    x = x.astype(np.float32)
+    x[[0, 3, 4], :, :c] = np.nan  # rows 0, 3, 4 without context
+    det = tracker.predict_details(x)
+    win = tracker._details(x[[0, 3, 4]][..., c:])
+    ctx = tracker.context._details(x[[1, 2, 5]])
+    for k in win:
+        np.testing.assert_array_equal(det[k][[0, 3, 4]], win[k])
+        np.testing.assert_array_equal(det[k][[1, 2, 5]], ctx[k])
+    for rows in ([0, 3], [1, 2]):  # every window one tracker's, either way
+        one = tracker.predict_details(x[rows])
+        np.testing.assert_array_equal(one["distance_ft"], det["distance_ft"][rows])
+    empty = tracker.predict_details(x[:0])
+    assert empty["distance_ft"].shape == (0,) and empty["speed_source"].shape == (0,)
+
+
 def test_a_window_with_its_own_length_of_context_reads_the_context(fitted):
     """The context tracker is fitted on windows with context_min_s (0.5 s) of context and
     reads every window with context_read_s (0.25 s) of it; under that, the window's."""

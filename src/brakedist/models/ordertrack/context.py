@@ -72,3 +72,26 @@ def held_samples(X: np.ndarray) -> np.ndarray:
         X: (N, 3, M) windows with their context.
     """
     return held_mask(X).sum(-1)
+
+
+def interleave(
+    use: np.ndarray, on: dict[str, np.ndarray] | None, off: dict[str, np.ndarray] | None
+) -> dict[str, np.ndarray]:
+    """One table of per-window reads from two trackers' reads of complementary rows.
+
+    Args:
+        use: (N,) True on the rows ``on`` read (the context tracker's), False on ``off``'s.
+        on: the reads of ``X[use]`` (None where no row is True).
+        off: the reads of ``X[~use]`` (None where every row is True).
+
+    Returns:
+        Each key's (N,) array, rows in the order of ``use``.
+    """
+    parts = [(m, d) for m, d in ((use, on), (~use, off)) if d is not None]
+    out = {}
+    for k in parts[0][1]:
+        col = np.empty(use.shape, dtype=np.result_type(*(d[k].dtype for _, d in parts)))
+        for m, d in parts:
+            col[m] = d[k]
+        out[k] = col
+    return out

@@ -50,7 +50,7 @@ from brakedist.errors import InputError
 from brakedist.models.contract import WindowMeta
 from brakedist.models.ordertrack.coarse import coarse_log_speed
 from brakedist.models.ordertrack.config import OrderTrackConfig
-from brakedist.models.ordertrack.context import context_config, held_samples
+from brakedist.models.ordertrack.context import context_config, held_samples, interleave
 from brakedist.models.ordertrack.file import read_tracker, save_tracker
 from brakedist.models.ordertrack.fit import TrackerFit, fit_state
 from brakedist.models.ordertrack.fusion import SpeedFusion
@@ -246,12 +246,15 @@ class OrderTracker:
                 f"{self.name}: windows of {c} context samples and {self.window_length} samples "
                 f"({c + self.window_length}), got shape {X.shape}"
             )
-        det = self._details(X[..., c:])
         held = np.maximum(held_samples(X) - self.window_length, 0)
         use = (held >= self.config.context_read_s * self.sample_rate) & (self.context is not None)
-        if use.any():
-            for k, v in self.context._details(X[use]).items():
-                det[k][use] = v
+        # Each window is read by one tracker only: the other's work on it would be discarded
+        # (the context tracker reads about 92 % of a span's windows).
+        det = interleave(
+            use,
+            self.context._details(X[use]) if use.any() else None,
+            self._details(X[~use][..., c:]) if not use.all() or not use.size else None,
+        )
         det["context_s"] = held / self.sample_rate
         det["speed_source"] = np.where(use, "context", "window")
         return det
