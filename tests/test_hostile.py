@@ -548,6 +548,25 @@ def test_bad_out_is_one_line(trained, tmp_path, env, verb, where):
     assert snapshot(tmp_path, _skips(tmp_path)) == before
 
 
+@pytest.mark.parametrize("where", ["file", "under-a-file", "unwritable"])
+def test_a_wrong_train_out_is_refused_before_torch_loads(trained, tmp_path, where):
+    """train checks --out before its seconds of imports (torch, Lightning), creating nothing."""
+    (tmp_path / "afile").write_text("mine")
+    out = {"file": tmp_path / "afile", "under-a-file": tmp_path / "afile" / "run",
+           "unwritable": Path("/proc/brakedist-run")}[where]  # fmt: skip
+    code = (
+        "import sys\nfrom brakedist.cli import main\nsys.argv = sys.argv[:1] + sys.argv[1:]\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    print(e.code, 'torch' in sys.modules, "
+        "'lightning' in sys.modules)\n"
+    )
+    args = [*_train_args(trained[0], out)]
+    p = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True,
+                       text=True, timeout=120)  # fmt: skip
+    assert p.stdout.split() == ["2", "False", "False"], (p.stdout, p.stderr[-800:])
+    assert p.stderr.startswith("error: ") and len(p.stderr.strip().splitlines()) == 1
+    assert (tmp_path / "afile").read_text() == "mine" and not Path("/proc/brakedist-run").exists()
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
 def test_read_only_out_folder_is_one_line(trained, tmp_path, env):
     ro = tmp_path / "ro"

@@ -176,6 +176,40 @@ def ensure_dir(path: str | Path) -> Path:
     return path
 
 
+def check_out_path(path: str | Path) -> None:
+    """Say in one line, before any work, why :func:`ensure_dir` would fail; create nothing.
+
+    A command that loads a heavy stack (torch, Lightning: seconds) before it makes its
+    output folder calls this first, so that a wrong ``--out`` is refused at once and
+    nothing is left behind (the folder itself is made later, by the code that undoes it
+    on a failure).
+
+    Args:
+        path: the output folder to be.
+
+    Raises:
+        InputError: it exists as a file, a parent is a file, or the folder (or the nearest
+            existing parent, where it is yet to be made) cannot be written.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError("exists and is not a folder", path)
+    near = path
+    while not near.exists() and near != near.parent:
+        near = near.parent
+    if not near.is_dir():
+        raise InputError("a parent of this path is a file, not a folder", path)
+    if near == path:
+        check_writable(path)
+        return
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=near)
+    except OSError as err:
+        raise InputError(f"cannot create the folder ({err.strerror})", path) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
 def check_writable(path: str | Path) -> None:
     """Prove a folder is writable by creating and removing a file in it.
 

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from brakedist.cli.app import choices, command
 from brakedist.errors import InputError
-from brakedist.io import json_text, write_json
+from brakedist.io import check_out_path, json_text, write_json
 from brakedist.ranks import current_launch, is_main_process
 
 # Each command imports what it runs inside its body: the owners load torch, Lightning or
@@ -179,11 +179,11 @@ def train(  # noqa: PLR0913 - Typer: one parameter per command-line option
     """Train one model on one fold; writes the model file (a network's best.ckpt, a tracker's
     model.npz), run.json, metrics.json (with the reference rows) and predictions.csv."""
     current_launch()  # a rank variable outside its launcher: one line before any import
-    # The data layer, then torch and Lightning.
+    check_out_path(out)  # a wrong --out: one line before seconds of imports
+    # The data layer and the runs (torch and Lightning load there, for a network only).
     from brakedist.data.splits import PROTOCOLS
     from brakedist.experiments.runs import train_run
     from brakedist.runfolder import RunSpec
-    from brakedist.train.loggers import check_logger
 
     if protocol not in PROTOCOLS:
         raise InputError(f"--protocol must be {' or '.join(PROTOCOLS)}, got {protocol!r}")
@@ -199,7 +199,6 @@ def train(  # noqa: PLR0913 - Typer: one parameter per command-line option
         overrides=_overrides(epochs, precision, devices, nodes, strategy),
     )
     spec.resolved_length()  # unknown model -> exit 2 before any loading
-    check_logger(logger)  # an unknown or missing logger too
     metrics = train_run(spec, out, resume=resume, progress=not quiet, logger=logger)
     # Under a distributed launch (ddp, torchrun, SLURM) every rank gets here: rank 0 prints.
     if is_main_process():

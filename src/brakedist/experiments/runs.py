@@ -78,9 +78,8 @@ def train_run(
             failure the folder is left as it was found (created folders removed); with
             ``resume`` it is kept, checkpoints and all.
     """
-    # torch and Lightning load after the spec checks.
+    # The registry is light; Lightning loads below, for a network only.
     from brakedist.models.registry import check_length, model_kind
-    from brakedist.train.loggers import check_logger
 
     length = spec.resolved_length()
     tracker = model_kind(spec.model) == "tracker"
@@ -92,6 +91,8 @@ def train_run(
             )
     else:
         check_length(spec.model, length, **spec.model_kwargs)  # exit 2 before any loading
+        from brakedist.train.loggers import check_logger  # Lightning: a network's only
+
         check_logger(logger)  # a missing package too: exit 2 before the folder is made
     # The data set as an absolute, resolved path: run.json must mean the same from any
     # working directory (a relative "./d" would name another data set elsewhere).
