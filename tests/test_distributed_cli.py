@@ -171,6 +171,7 @@ def test_settings_that_disagree_with_torchrun_are_bad_input(monkeypatch):
 # -- launches of the real command ------------------------------------------------------
 
 
+@pytest.mark.slow  # 15 s of two processes training; make test-slow (and CI) runs it
 def test_devices_2_trains_with_one_owner_of_the_folder(tiny_dataset, tmp_path):
     """The default strategy (Lightning's ddp launcher re-runs this command as rank 1):
     exit 0, one JSON document on stdout (rank 0's), the run files written once."""

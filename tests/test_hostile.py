@@ -499,8 +499,8 @@ def _repeat_predict(trained, tmp_path, env, n: int) -> None:
 
 
 def test_predict_on_a_too_short_file_exits_2_every_time(trained, tmp_path, env):
-    # 6 here keeps the default run under its time goal; the slow pass repeats it 100 times
-    _repeat_predict(trained, tmp_path, env, 6)
+    # 3 here keeps the default run under its time goal; the slow pass repeats it 100 times
+    _repeat_predict(trained, tmp_path, env, 3)
 
 
 @pytest.mark.slow

@@ -205,7 +205,9 @@ def test_a_file_and_a_stream_read_the_context_a_data_set_gives(fitted, sim_set, 
     assert [("short_context" in r["flags"]) for r in recs] == short
 
 
-def test_the_estimator_takes_the_context_as_the_samples_before_each_window(sim_set, tmp_path):
+def test_the_estimator_takes_the_context_as_the_samples_before_each_window(
+    sim_set, fitted, tmp_path
+):
     from brakedist.estimator import BrakeDistanceRegressor
 
     table = build_windows(sim_set, range(sim_set.n_sessions), LENGTH)
@@ -220,7 +222,7 @@ def test_the_estimator_takes_the_context_as_the_samples_before_each_window(sim_s
     est = BrakeDistanceRegressor(model="ordertrack+context", sample_rate=RATE)
     est.fit(x, sim_set.labels[s], **meta)
     assert est.length_ == LENGTH
-    direct = fit_windows("ordertrack+context", sim_set, table)
+    direct, _ = fitted  # fit_windows on the same windows (the module's fit)
     np.testing.assert_allclose(est.predict(x), direct.predict(x), rtol=1e-9)
     est.save(tmp_path / "e.npz")
     back = BrakeDistanceRegressor.load(tmp_path / "e.npz")
