@@ -221,6 +221,30 @@ def test_the_contract_loads_no_pyarrow_and_the_models_package_fills_the_registry
     assert {"linear", "resnet1d", "resnet2d", "specnet", "physnet", "resnet1d_gap"} <= set(out)
 
 
+def test_a_trackers_name_and_its_training_load_no_torch(tmp_path):
+    """The order tracker is NumPy and SciPy: looking it up, building it and `train` on a
+    data set with it must not import torch (seconds; the torch-free runtime serves it)."""
+    from conftest import write_tiny_dataset
+
+    ds = write_tiny_dataset(tmp_path / "tiny")
+    code = (
+        "import sys\n"
+        "from brakedist.models.registry import create_model, model_kind\n"
+        "assert model_kind('ordertrack+context') == 'tracker'\n"
+        "create_model('ordertrack', 6288, 25000.0)\n"
+        "assert 'torch' not in sys.modules, 'the registry loaded torch'\n"
+        "from brakedist.cli import main\n"
+        f"sys.argv = ['brakedist', 'train', {str(ds)!r}, '--out', {str(tmp_path / 'run')!r},"
+        " '--quiet']\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+        "print('torch' in sys.modules, 'lightning' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-2:] == ["False", "False"], out.stdout
+    assert (tmp_path / "run" / "model.npz").is_file()
+
+
 #: The longest a function under src/ may be, in lines (signature and docstring included).
 MAX_FUNCTION_LINES = 80
 

@@ -16,6 +16,9 @@ import importlib
 #: The modules whose ``@register`` decorators fill the registry: the networks (torch) and
 #: the order tracker (NumPy/SciPy).
 MODEL_MODULES = ("linear", "ours", "resnet", "ordertrack")
+#: Of those, the ones that import no torch: a lookup of one of their names loads only them,
+#: so a tracker's train, evaluate and predict do not pay torch's import (seconds).
+LIGHT_MODULES = ("ordertrack",)
 
 _REGISTRY_API = (
     "ModelInfo",
@@ -32,18 +35,20 @@ _REGISTRY_API = (
 )
 
 
-def load_models() -> None:
-    """Import every model module (once; Python caches them), filling the registry."""
-    for name in MODEL_MODULES:
+def load_models(light_only: bool = False) -> None:
+    """Import the model modules (once; Python caches them), filling the registry.
+
+    Args:
+        light_only: only the modules that import no torch (``LIGHT_MODULES``).
+    """
+    for name in LIGHT_MODULES if light_only else MODEL_MODULES:
         importlib.import_module(f"{__name__}.{name}")
 
 
 def __getattr__(name: str):
-    if name in _REGISTRY_API:
-        registry = importlib.import_module(f"{__name__}.registry")
-        load_models()
-        return getattr(registry, name)
+    if name in _REGISTRY_API:  # the registry fills itself on its first lookup
+        return getattr(importlib.import_module(f"{__name__}.registry"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["MODEL_MODULES", "load_models", *_REGISTRY_API]
+__all__ = ["LIGHT_MODULES", "MODEL_MODULES", "load_models", *_REGISTRY_API]

@@ -14,8 +14,10 @@ Two kinds of model share it (:mod:`brakedist.models.contract`):
 
 The registry knows no model: each model module registers its factories when imported, and
 the registry has the package import them (``brakedist.models.load_models``) the first time
-a model is looked up, so it is full whenever it is used. This module itself imports no
-torch: what measures a network (its parameters and multiply-adds) loads torch when asked.
+a model is looked up, so it is full whenever it is used: a tracker's name loads only the
+modules that import no torch (``LIGHT_MODULES``), any other name or a listing loads them
+all. This module itself imports no torch: what measures a network (its parameters and
+multiply-adds) loads torch when asked.
 """
 
 from __future__ import annotations
@@ -170,16 +172,18 @@ def register_tracker(
     return deco
 
 
-def _fill() -> None:
+def _fill(light_only: bool = False) -> None:
     # The package knows its model modules, the registry none: imported at first use, as a
     # static import here would be circular (each model module imports ``register``).
     from brakedist.models import load_models
 
-    load_models()
+    load_models(light_only)
 
 
 def _entry(name: str) -> _Entry:
-    _fill()
+    _fill(light_only=True)  # a tracker's name needs no torch
+    if name not in _REGISTRY:
+        _fill()
     if name not in _REGISTRY:
         known = ", ".join(sorted(_REGISTRY))
         raise InputError(f"unknown model {name!r}; known models: {known}")
