@@ -7,6 +7,7 @@ find the shift that best matches a template, with a parabolic sub-bin peak.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -60,7 +61,7 @@ def spectra_of(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float, precise
         f, np.geomspace(10.0, min(10_000.0, BAND_TOP_FRACTION * fs), N_BANDS + 1)
     )
     width = np.maximum(edges[1:] - edges[:-1], 1)
-    hann = np.hanning(x.shape[-1]).astype(np.float32)
+    hann = _hann(x.shape[-1])
     S = np.empty((n, 3, u.size), np.float32)
     feats = np.empty((n, 3, N_BANDS), np.float32)
     for s in range(0, n, 64):  # 64 windows at a time: ~25 MB of spectrum
@@ -80,6 +81,15 @@ def spectra_of(x: np.ndarray, fs: float, cfg: Any, lo: float, hi: float, precise
     S -= uniform_filter1d(S, 2 * k + 1, axis=-1, mode="nearest")
     S /= S.std(-1, keepdims=True) + 1e-9
     return S, feats.reshape(n, -1)
+
+
+@lru_cache(maxsize=8)
+def _hann(length: int) -> np.ndarray:
+    """The Hann taper of ``length`` samples, float32, made once per length (a stream reads
+    every hop at the same length; read-only, as it is shared between calls)."""
+    h = np.hanning(length).astype(np.float32)
+    h.flags.writeable = False
+    return h
 
 
 def _short_power(xx: np.ndarray, nfft: int, hann: np.ndarray) -> np.ndarray:
