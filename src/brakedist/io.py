@@ -199,15 +199,10 @@ def check_out_path(path: str | Path) -> None:
         near = near.parent
     if not near.is_dir():
         raise InputError("a parent of this path is a file, not a folder", path)
-    if near == path:
-        check_writable(path)
-        return
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=near)
-    except OSError as err:
-        raise InputError(f"cannot create the folder ({err.strerror})", path) from None
-    os.close(fd)
-    os.unlink(probe)
+    why = _write_probe(near)
+    if why is not None:
+        what = "write into this folder" if near == path else "create the folder"
+        raise InputError(f"cannot {what} ({why})", path)
 
 
 def check_writable(path: str | Path) -> None:
@@ -222,12 +217,20 @@ def check_writable(path: str | Path) -> None:
     Raises:
         InputError: the folder is not writable.
     """
+    why = _write_probe(Path(path))
+    if why is not None:
+        raise InputError(f"cannot write into this folder ({why})", path)
+
+
+def _write_probe(folder: Path) -> str | None:
+    """Create and remove a file in ``folder``; None where that worked, else why not."""
     try:
-        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=path)
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=folder)
     except OSError as err:
-        raise InputError(f"cannot write into this folder ({err.strerror})", path) from None
+        return err.strerror or type(err).__name__
     os.close(fd)
     os.unlink(probe)
+    return None
 
 
 #: The longest line a stream reads, bytes (a session row is under 100); the rest of a
