@@ -11,6 +11,9 @@ span is known: its ``valid_speed_mps``), runs the comb search on each span's thr
   (docs/evidence.md, known limits);
 - ``other``: any other comb; ``none``: no comb found.
 
+and counts, by kind, the picks ``diagnose`` flags "may be the wheelbase ripple" (neither the
+ripple test nor the rule by rate could judge them: ``comb.ripple_test_runs``).
+
 Beside each pick: the span, the finest Welch bin the span affords
 (:func:`brakedist.diagnose.spectrum.resolution_floor_hz`) and how many of those bins one
 period of the ripple spans; the ripple test (``comb.ripple_balance``) needs
@@ -77,6 +80,7 @@ def profile_rows(profile: str, seed: int, per_surface: int) -> list[dict]:
                 "ripple_hz": round(ripple, 4),
                 "picked_hz": None if picked is None else round(picked, 4),
                 "pick": kind(picked, wheel, ripple),
+                "may_be_ripple_flag": bool(d.ripple["may_be_wheelbase_ripple"]),
                 "bin_hz": round(floor, 4),
                 "ripple_period_bins": round(ripple / floor, 2),
             }
@@ -91,6 +95,11 @@ def summary(rows: list[dict]) -> dict:
         "sessions": len(rows),
         **{k: counts.get(k, 0) for k in ("wheel", "wheelbase ripple", "other", "none")},
         "ripple_test_runs": sum(r["ripple_period_bins"] >= comb.RIPPLE_BINS for r in rows),
+        # diagnose's caution ("may be the wheelbase ripple") by what the pick is.
+        "flagged_may_be_ripple": {
+            k: sum(r["may_be_ripple_flag"] for r in rows if r["pick"] == k)
+            for k in ("wheel", "wheelbase ripple", "other")
+        },
     }
 
 

@@ -53,8 +53,8 @@ def sessions():
     A 4-5 s valid span (the protocol's own choice of what to record), and the speed channel
     on, whose ``valid_speed_mps`` is the true speed's median over exactly that span (the
     driver's wander included). On the bright profile (the tyre's own tones, the cabin family
-    off): the search's mechanism, not one cabin's draw (on the family's faint default car
-    the search picks the wheelbase ripple: not yet solved, docs/evidence.md).
+    off): the search's mechanism, not one cabin's draw (on the family's faint default car's
+    short spans the search can pick the wheelbase ripple, flagged as such: docs/evidence.md).
     """
     cfg = ProtocolConfig(
         sessions_per_surface=3,
@@ -165,6 +165,51 @@ def test_on_a_short_span_the_slower_comb_at_a_wheelbase_ratio_is_the_ripple():
     assert abs(d.wheel.hz / wheel - 1) < 0.005, (d.wheel.hz, wheel)
     marked = [c for c in d.combs if c.of and c.of.startswith(comb.WHEELBASE)]
     assert marked and abs(marked[0].rate_hz / ripple - 1) < 0.005, d.combs[:4]
+
+
+def test_a_short_span_that_may_be_the_ripple_is_flagged_and_not_called_ready():
+    """A 3.5 s span of the faint default car (seed 0, 12 a surface, the third session)
+    where the search finds only the ripple (v / 2.85 m): too short for the ripple test (it
+    needs 12 / rate seconds) and no faster comb to judge it by rate, so the report cautions,
+    and the
+    tracker is not called ready on it with a tyre alone; a true speed refutes it and says
+    that its rate sits at a wheelbase ripple's ratio."""
+    from brakedist.diagnose import comb
+    from brakedist.diagnose.render import text_report
+
+    cfg = ProtocolConfig(seed=0, speed_channel=True, sessions_per_surface=12)
+    params = load_params()
+    s = simulate_session(plan_sessions(cfg)[2], cfg, params, make_vehicle(cfg, params))
+    x = s.signal_g[s.valid_start : s.valid_stop]
+    v = s.extras["valid_speed_mps"]
+    ripple = v / params.vehicle.wheelbase_m
+    tyre = parse_tyre("225/45R17")  # about the simulated tyre's 0.323 m rolling radius
+    d = diagnose_source(from_array(x, cfg.sample_rate), [0, 1, 2], tyre=tyre)
+    assert abs(d.wheel.hz / ripple - 1) < 0.005, (d.wheel.hz, ripple)
+    rp = d.ripple
+    assert rp["may_be_wheelbase_ripple"] and rp["test_runs"] is False
+    assert rp["span_needed_s"] == pytest.approx(12 / d.wheel.hz, abs=0.006)
+    assert rp["span_needed_s"] > d.duration_s
+    assert d.tracker["ready"] is False and d.tracker["comb_score"] >= comb.Z_BAND
+    assert any(ln.startswith("caution:") for ln in text_report(d))
+    g = diagnose_source(
+        from_array(x, cfg.sample_rate), [0, 1, 2], tyre=tyre, speed_mps=v, speed_is_true=True
+    )
+    assert g.speed["consistent"] is False
+    lo, hi = g.speed["rate_over_stated_wheel_rate"]
+    assert comb.RIPPLE_RATIO[0] < lo < hi < comb.RIPPLE_RATIO[1]
+    assert any("where a wheelbase ripple's would be" in ln for ln in text_report(g))
+
+
+def test_a_span_long_enough_for_the_ripple_test_carries_no_caution(sessions):
+    """The bright car's 4-5 s spans at 20 and 26 mph resolve the ripple test at their wheel
+    rate: no caution, and the tracker is ready with the tyre."""
+
+    for _, x, fs, truth in sessions[1:]:
+        d = diagnose_source(from_array(x, fs), [0, 1, 2], tyre=parse_tyre("225/45R17"))
+        assert abs(d.wheel.hz / truth - 1) < 0.005
+        assert d.ripple["test_runs"] and not d.ripple["may_be_wheelbase_ripple"], d.ripple
+        assert d.tracker["ready"], d.tracker
 
 
 def _wav(path: Path, x: np.ndarray, fs: int, subtype: str = "PCM_16") -> Path:

@@ -60,6 +60,7 @@ class Diagnosis:
     speed: dict
     tracker: dict
     level: dict
+    ripple: dict  # whether the pick could be judged against the wheelbase ripple
     # For the figures.
     spectrum_hz: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     spectrum_db: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
@@ -115,6 +116,7 @@ class Diagnosis:
             "speed": self.speed,
             "tracker": self.tracker,
             "level": self.level,
+            "wheelbase_ripple": self.ripple,
         }
 
 
@@ -228,10 +230,17 @@ def diagnose_source(
     order_rows = _order_rows(Zo[:, 0], k)
     tread = _tread(order_rows, k, zk, best, wheel is not None)
     tyre_d, speed_d = _speeds(tyre, (speed_mps, speed_is_true), wheel)
+    ripple = _ripple(bands, s.combs, pick, src.n_frames / src.fs)
     tracker = _tracker(src.fs, wheel, tyre, speed_mps, band_rows)
     level = _level(lev, names, src.full_scale)
     tracker["clipped"] = any(c["clipped"] for c in level["channels"])
-    tracker["ready"] = _ready(tracker, wheel) and speed_d.get("consistent") is not False
+    agrees = speed_d.get("consistent")
+    # A pick that may be the wheelbase ripple is the wheel only where a stated speed agrees.
+    tracker["ready"] = (
+        _ready(tracker, wheel)
+        and agrees is not False
+        and (agrees is True or not ripple["may_be_wheelbase_ripple"])
+    )
     fz, fdb = _composite(sp, bands)
     return Diagnosis(
         src.name,
@@ -251,6 +260,7 @@ def diagnose_source(
         speed_d,
         tracker,
         level,
+        ripple,
         fz,
         fdb,
         s.f0,
@@ -298,6 +308,27 @@ def _ready(tracker: dict, wheel) -> bool:
         and tracker["comb_score"] is not None
         and tracker["comb_score"] >= comb.Z_BAND
     )
+
+
+def _ripple(bands, combs: list[comb.Comb], pick: comb.Comb | None, seconds: float) -> dict:
+    """Whether the pick could be told from the wheelbase ripple: by the ripple test (step
+    4b, where the span resolves it) or by a slower comb at the ripple's ratio under it (step
+    4c); where neither, the pick may be the ripple, and how long a span the test needs."""
+    if pick is None:
+        return {"test_runs": None, "span_needed_s": None, "may_be_wheelbase_ripple": False}
+    runs = comb.ripple_test_runs(bands, pick.rate_hz)
+    below = any(
+        c.of is not None and c.of.startswith(comb.WHEELBASE) and c.rate_hz < pick.rate_hz
+        for c in combs
+    )
+    need = comb.ripple_test_span_s(pick.rate_hz)
+    return {
+        "test_runs": runs,
+        "span_needed_s": round(need, 2) if np.isfinite(need) else None,
+        "span_s": round(seconds, 3),
+        "ripple_ratio": list(comb.RIPPLE_RATIO),
+        "may_be_wheelbase_ripple": bool(not runs and not below),
+    }
 
 
 def _finite(x: float, nd: int = 2) -> float | None:
@@ -386,6 +417,13 @@ def _speeds(tyre, stated: tuple[float | None, bool], wheel) -> tuple[dict | None
         if wheel is not None:
             v = speed_range_mps(wheel.hz, circ)
             speed["consistent"] = bool(v[0] <= t[1] and v[1] >= t[0])
+        if wheel is not None and tyre is not None:
+            # The rate found over the wheel rate the stated speed implies on this tyre (a
+            # wheelbase ripple's lies at comb.RIPPLE_RATIO).
+            speed["rate_over_stated_wheel_rate"] = [
+                round(wheel.hz * circ[0] / t[1], 3),
+                round(wheel.hz * circ[1] / max(t[0], 0.5), 3),
+            ]
     return (None if tyre is None else _tyre_dict(tyre)), speed
 
 

@@ -46,6 +46,9 @@ question asked at every other (wrong) rate:
    for the wheelbase ripple where a faster independent comb lies 1 / ``RIPPLE_RATIO`` above
    it: a tyre's circumference is shorter than a passenger car's wheelbase, so its ripple is
    always the slower (``benchmarks/diagnose_sessions.py``; a long recording is judged by 4b).
+   Where neither can judge the pick (too short a span for 4b, no faster comb at the ratio),
+   the pick may be the ripple: ``diagnose`` says so and does not call the tracker ready on
+   it unless a stated speed agrees (:func:`ripple_test_span_s`: the span 4b would need).
 5. **Rate and uncertainty.** The harmonics detected at the picked rate (z >= 3 in a band
    whose comb shows) are located to a fraction of a bin (a parabola through the log power);
    the rate is their least-squares slope ``f_k = k f_w`` (weights 1/df^2) and its standard
@@ -61,7 +64,7 @@ from math import gcd
 import numpy as np
 from scipy.ndimage import maximum_filter1d, median_filter
 
-from brakedist.diagnose.spectrum import Spectra
+from brakedist.diagnose.spectrum import DF_MIN_HZ, MIN_SEGMENTS, Spectra
 
 #: Per-bin whitened values are clipped to +- this (step 1).
 Z_CLIP = 3.0
@@ -334,7 +337,7 @@ def _by_rate(s: Search) -> Search:
     lo, hi = RIPPLE_RATIO
     while True:
         ind = sorted((c for c in s.combs if c.of is None), key=lambda c: c.rate_hz)
-        if len(ind) < 2 or any(_resolves(b, ind[0].rate_hz, RIPPLE_BINS) for b in s.bands):
+        if len(ind) < 2 or ripple_test_runs(s.bands, ind[0].rate_hz):
             return s
         slow = ind[0]
         faster = [c for c in ind[1:] if lo <= slow.rate_hz / c.rate_hz < hi]
@@ -343,6 +346,30 @@ def _by_rate(s: Search) -> Search:
         slow.of = (
             f"{WHEELBASE} ({slow.rate_hz / faster[0].rate_hz:.2f} x {faster[0].rate_hz:.4g} Hz)"
         )
+
+
+def ripple_test_runs(bands: list[_Band], rate_hz: float) -> bool:
+    """Whether step 4b's ripple test can judge a comb at ``rate_hz``: some band holds
+    ``RIPPLE_BINS`` bins in one period of it.
+
+    Args:
+        bands: the whitened bands.
+        rate_hz: the comb's rate, Hz.
+    """
+    return any(_resolves(b, rate_hz, RIPPLE_BINS) for b in bands)
+
+
+def ripple_test_span_s(rate_hz: float) -> float:
+    """The shortest recording on which step 4b's ripple test can judge a comb at
+    ``rate_hz``, s: its finest bins (``spectrum.resolution_floor_hz``) ``RIPPLE_BINS`` to
+    a period; inf where even the finest resolution (``spectrum.DF_MIN_HZ``) is too coarse.
+
+    Args:
+        rate_hz: the comb's rate, Hz.
+    """
+    if rate_hz < RIPPLE_BINS * DF_MIN_HZ:
+        return float("inf")
+    return (MIN_SEGMENTS + 1) / 2 * RIPPLE_BINS / rate_hz
 
 
 def deflate(bands: list[_Band], rate_hz: float) -> list[_Band]:

@@ -60,6 +60,7 @@ def text_report(d: Diagnosis) -> list[str]:
         lines.append(
             f"{what}: {w.hz:.4f} +- {w.se_hz:.4f} Hz (score {d.wheel_score:.1f}; {w.method})"
         )
+        lines += _ripple_lines(d)
     shows = [
         f"{b['lo_hz']:g}-{b['hi_hz']:g} Hz ({b['score']:.1f})"
         for b in d.bands
@@ -98,6 +99,11 @@ def text_report(d: Diagnosis) -> list[str]:
             f"({100 * tr['covered']:.0f} %), "
             f"comb score there {tr['comb_score']}, clipped {'yes' if tr['clipped'] else 'no'}: "
             + ("ready" if tr["ready"] else "NOT ready")
+            + (
+                " (the comb may be the wheelbase ripple: state a speed, or record longer)"
+                if not tr["ready"] and d.ripple.get("may_be_wheelbase_ripple")
+                else ""
+            )
         )
     elif d.wheel is not None:
         lines.append(
@@ -105,6 +111,28 @@ def text_report(d: Diagnosis) -> list[str]:
             "or a speed to place the tracker's band)"
         )
     return lines
+
+
+def _ripple_lines(d: Diagnosis) -> list[str]:
+    """The caution where the pick may be the wheelbase ripple (see ``comb`` step 4c)."""
+    rp = d.ripple
+    if not rp.get("may_be_wheelbase_ripple"):
+        return []
+    need = rp["span_needed_s"]
+    out = [
+        f"caution: {d.duration_s:.1f} s is too short to tell this comb's lines from the "
+        "wheelbase ripple (the front and rear axles on the same road, "
+        f"{rp['ripple_ratio'][0]:g}-{rp['ripple_ratio'][1]:g} x the wheel's rate); "
+        + (f"that test needs {need:.1f} s here" if need else "no span is long enough here")
+    ]
+    ratio = d.speed.get("rate_over_stated_wheel_rate")
+    lo, hi = rp["ripple_ratio"]
+    if ratio and d.speed.get("consistent") is False and ratio[0] < hi and ratio[1] > lo:
+        out.append(
+            f"  its rate is {ratio[0]:.2f}-{ratio[1]:.2f} x the wheel rate the stated speed "
+            "implies on this tyre, where a wheelbase ripple's would be"
+        )
+    return out
 
 
 def write_figures(d: Diagnosis, out: str | Path) -> list[Path]:
