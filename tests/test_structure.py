@@ -245,6 +245,28 @@ def test_a_trackers_name_and_its_training_load_no_torch(tmp_path):
     assert (tmp_path / "run" / "model.npz").is_file()
 
 
+def test_help_pages_name_what_their_owners_list_and_load_no_torch():
+    """`train --help` names the models, presets, profiles and loggers from a written-out
+    list (asking their owners loads torch and Lightning: seconds for a help page); each list
+    must be what its owner lists, in its order, and drawing the help must load neither."""
+    from brakedist.cli import learn_cmds
+
+    assert set(learn_cmds.HELP_CHOICES) == set(learn_cmds.HELP_OWNERS)
+    for name, owner in learn_cmds.HELP_OWNERS.items():
+        assert tuple(owner()) == learn_cmds.HELP_CHOICES[name], name
+    code = (
+        "import sys\n"
+        "from brakedist.cli import main\n"
+        "sys.argv = ['brakedist', 'train', '--help']\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+        "print('torch' in sys.modules, 'lightning' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-2:] == ["False", "False"], out.stdout[-500:]
+    assert "ordertrack+context" in out.stdout and "tensorboard" in out.stdout
+
+
 #: The longest a function under src/ may be, in lines (signature and docstring included).
 MAX_FUNCTION_LINES = 80
 

@@ -54,12 +54,32 @@ def _loggers() -> tuple[str, ...]:
     return LOGGERS
 
 
-# Each owner's choices, named in --help when it is drawn (brakedist.cli.app.choices).
-_MODELS = choices("models", _model_names)
+#: The choices a help page names, written out: asking their owners (the registry, the
+#: training package, the experiments) loads torch and Lightning, 4-8 s for `train --help` on
+#: 2 cores. tests/test_structure.py holds each equal to what its owner above lists.
+HELP_CHOICES = {
+    "models": (
+        "linear", "ordertrack", "ordertrack+context", "ordertrack+speed", "physnet",
+        "resnet1d", "resnet1d_gap", "resnet2d", "specnet",
+    ),
+    "presets": ("default", "paper", "quick"),
+    "profiles": ("quick", "default", "paper"),
+    "loggers": ("csv", "tensorboard", "mlflow"),
+}  # fmt: skip
+#: Each list's owner (what the test compares with).
+HELP_OWNERS = {
+    "models": _model_names,
+    "presets": _presets,
+    "profiles": _profiles,
+    "loggers": _loggers,
+}
+
+# Named in --help when it is drawn (brakedist.cli.app.choices).
+_MODELS = choices("models", lambda: HELP_CHOICES["models"])
 _PROTOCOLS = choices("protocols", _protocols)
-_PRESETS = choices("presets", _presets)
-_PROFILES = choices("profiles", _profiles)
-_LOGGERS = choices("loggers", _loggers)
+_PRESETS = choices("presets", lambda: HELP_CHOICES["presets"])
+_PROFILES = choices("profiles", lambda: HELP_CHOICES["profiles"])
+_LOGGERS = choices("loggers", lambda: HELP_CHOICES["loggers"])
 
 
 @command("models")
