@@ -79,6 +79,13 @@ class OrderTrackConfig:
             tracker; one with less (at a span's start, a lone window) is read as the
             quarter-second tracker reads it, and says so (``short_context``). A file written
             before this setting reads with ``context_min_s`` (its behaviour then).
+        band_span_min: where 0.45 fs cuts ``band_hz``'s top so low that the band spans less
+            than this ratio of its edges (under 2.5 kHz for 150-3000 Hz), its bottom comes
+            down to keep the ratio, but not under ``context_band_hz``'s bottom (the engine's
+            orders lie below it): at 1 kHz the band is 60-450 Hz (orders 13-100 of the wheel
+            at 20 mph) instead of 150-450 Hz (33-100), at 500 Hz 60-225 Hz instead of no fit.
+            At 5 kHz and above nothing changes. A fitted tracker records the band it used
+            in ``band_hz``. 0: off. Chosen on cars 0 and 1 at 1 kHz (docs/ordertrack.md).
         precise_levels: spectra and band levels in float64, every window tapered over the
             samples it holds (the context tracker's, whose windows differ in how much context
             they hold); False: float32, as the quarter-second tracker has always read them.
@@ -115,5 +122,6 @@ class OrderTrackConfig:
     context_band_hz: tuple[float, float] = (60.0, 3000.0)
     context_min_s: float = 0.5
     context_read_s: float = 0.5
+    band_span_min: float = 7.5
     precise_levels: bool = False
     oos_folds: int = 0

@@ -278,6 +278,7 @@ _CONFIG_RANGES: dict[str, tuple[str, float, float]] = {
     "context_band_hz": ("pair", 0.1, 1e6),
     "context_min_s": ("num", 0.0, 60.0),
     "context_read_s": ("num", 0.0, 60.0),
+    "band_span_min": ("num", 0.0, 1e3),
     "oos_folds": ("int", 0, 100),
 }
 

@@ -60,6 +60,22 @@ def _grid(cfg: OrderTrackConfig, sample_rate: float, v_lo: float, v_hi: float):
     return cfg.band_hz[0] / r * 0.97, hi
 
 
+def window_band(cfg: OrderTrackConfig, sample_rate: float) -> tuple[float, float]:
+    """``band_hz`` as a tracker fitted at ``sample_rate`` scores it (``band_span_min``):
+    where 0.45 fs leaves the band narrower than that ratio, its bottom comes down to keep
+    it, no lower than ``context_band_hz``'s bottom; elsewhere ``band_hz`` as it is.
+
+    Args:
+        cfg: the tracker's settings.
+        sample_rate: Hz of the windows.
+    """
+    lo, hi = (float(f) for f in cfg.band_hz)
+    top = min(hi, BAND_TOP_FRACTION * sample_rate)
+    if cfg.band_span_min > 0 and top < cfg.band_span_min * lo:
+        lo = max(top / cfg.band_span_min, min(lo, float(cfg.context_band_hz[0])))
+    return lo, hi
+
+
 def _bins(cfg: OrderTrackConfig, v: np.ndarray) -> np.ndarray:
     """Shift, in grid bins, of speed ``v`` from the reference speed."""
     return np.log(np.asarray(v) / cfg.v_ref_mps) / cfg.du

@@ -52,7 +52,7 @@ from brakedist.models.ordertrack.coarse import coarse_log_speed
 from brakedist.models.ordertrack.config import OrderTrackConfig
 from brakedist.models.ordertrack.context import context_config, held_samples, interleave
 from brakedist.models.ordertrack.file import read_tracker, save_tracker
-from brakedist.models.ordertrack.fit import TrackerFit, fit_state
+from brakedist.models.ordertrack.fit import TrackerFit, fit_state, window_band
 from brakedist.models.ordertrack.fusion import SpeedFusion
 from brakedist.models.ordertrack.logspec import spectra
 from brakedist.models.ordertrack.match import match_speed
@@ -153,6 +153,8 @@ class OrderTracker:
         meta.require(("groups", "surface", "speed_mph"), "ordertrack")
         X = np.asarray(X)
         c = self.context_samples
+        # The band this rate allows (``band_span_min``), recorded as the one fitted on.
+        self.config = replace(self.config, band_hz=window_band(self.config, self.sample_rate))
         try:
             self._fit_tracker(X[..., c:], y, meta.groups, meta.surface, meta.speed_mph * MPH)
         except InputError as err:
