@@ -501,6 +501,8 @@ def _mutation(draw, meta: dict, arrays: dict[str, np.ndarray]):
         else:
             key = draw(st.sampled_from(sorted(arrays)))
             a = arrays[key]
+            if a.dtype.kind not in "fiub" and where != "array-shape":
+                continue  # an earlier draw made it text ("U3"): no numbers to scale or cast
             if where == "array":
                 b = np.array(a, dtype=np.float64 if a.dtype.kind == "f" else a.dtype)
                 if b.size:
