@@ -25,8 +25,13 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/lint-imports
 
+# The default suite on TEST_WORKERS processes (pytest-xdist; TEST_WORKERS=0 runs it in one).
+# --dist loadfile keeps each test file on one worker, so a module-scoped fixture (a fitted
+# tracker, a simulated data set) is built once, not once per worker as plain -n 2 would.
+TEST_WORKERS ?= 2
+
 test: $(STAMP) lint
-	MPLBACKEND=Agg $(BIN)/pytest -q --durations=15  # the costliest cases, for a slower CPU kind
+	MPLBACKEND=Agg $(BIN)/pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15  # the costliest cases, for a slower CPU kind
 
 # Slow end-to-end cases; CI runs them after the default suite.
 test-slow: $(STAMP)
