@@ -4,8 +4,10 @@ At 1 kHz 0.45 fs cuts ``band_hz`` (150-3000 Hz) to 150-450 Hz, orders 33-100 of 
 20 mph, and the quarter-second tracker fell back to its coarse speed on every window; at 500
 Hz nothing was left and it could not be fitted. ``band_span_min`` (7.5) brings the band's
 bottom down to keep that ratio, not under the context band's 60 Hz. This script fits each
-tracker with it (the default) and without it (``band_span_min`` 0) on cars no setting was
-chosen on (the family's report cars, 101-105) and scores both on the same fresh windows.
+tracker with it and without it (``band_span_min`` 0) on cars no setting was chosen on (the
+family's report cars, 101-105) and scores both on the same fresh windows. ``ordertrack+context``
+sets it (``context.CONTEXT_BAND_SPAN_MIN``); ``ordertrack`` does not (docs/ordertrack.md: on
+the robustness table's 12 sessions a surface it read worse with it).
 
 The 60 Hz floor is the context band's bottom, chosen on car 0 (docs/ordertrack.md); the
 lead (the quarter-second tracker's band from 60 Hz at 1 kHz) was seen on cars 0 and 1.
@@ -60,6 +62,7 @@ def one(car: int, rate: float, root: Path) -> dict:
     from brakedist.experiments.scoring import references_on
     from brakedist.experiments.speed import true_speeds
     from brakedist.models.contract import fit_windows
+    from brakedist.models.ordertrack.context import CONTEXT_BAND_SPAN_MIN
     from brakedist.models.registry import create_model
 
     train, fresh = data_sets(car, rate, root)
@@ -71,7 +74,8 @@ def one(car: int, rate: float, root: Path) -> dict:
     out: dict = {"car_seed": car, "rate_hz": rate}
     for name in MODELS:
         base = create_model(name, length, rate).config  # the registered model's settings
-        for key, cfg in (("band_span_min", base), ("off", replace(base, band_span_min=0.0))):
+        on = replace(base, band_span_min=CONTEXT_BAND_SPAN_MIN)
+        for key, cfg in (("band_span_min", on), ("off", replace(base, band_span_min=0.0))):
             try:
                 model = fit_windows(name, train, ttr, config=cfg)
             except InputError as err:

@@ -671,7 +671,7 @@ def test_band_keeps_every_searched_shift_on_the_grid():
 
 
 def test_at_a_low_rate_the_band_comes_down_to_keep_its_span():
-    """``band_span_min``: where 0.45 fs cuts 150-3000 Hz to under 7.5x, the band's bottom
+    """``band_span_min`` 7.5: where 0.45 fs cuts 150-3000 Hz to under 7.5x, the band's bottom
     comes down to 0.45 fs / 7.5, not under the context band's 60 Hz; from 2.5 kHz up it is
     ``band_hz`` as set; 0 turns it off; a bottom already under 60 Hz is kept."""
     from dataclasses import replace
@@ -679,7 +679,9 @@ def test_at_a_low_rate_the_band_comes_down_to_keep_its_span():
     from brakedist.models.ordertrack.config import OrderTrackConfig
     from brakedist.models.ordertrack.fit import window_band
 
-    cfg = OrderTrackConfig()
+    assert OrderTrackConfig().band_span_min == 0.0  # ordertrack's own: off
+    assert window_band(OrderTrackConfig(), 1_000.0) == (150.0, 3000.0)
+    cfg = replace(OrderTrackConfig(), band_span_min=7.5)
     for fs, lo in ((25_000.0, 150.0), (5_000.0, 150.0), (2_500.0, 150.0), (2_000.0, 120.0),
                    (1_000.0, 60.0), (500.0, 60.0)):  # fmt: skip
         assert window_band(cfg, fs) == pytest.approx((lo, 3000.0)), fs
@@ -688,15 +690,26 @@ def test_at_a_low_rate_the_band_comes_down_to_keep_its_span():
 
 
 def test_a_tracker_fits_at_500_hz_on_the_band_it_records(tmp_path):
-    """At 500 Hz the default band left nothing (150 Hz over 0.45 fs's 225 and the grid's
-    cut): the fit was refused. Now it fits on 60-225 Hz, its file records that band, and the
+    """At 500 Hz 150-3000 Hz leaves nothing (150 Hz over 0.45 fs's 225 and the grid's cut):
+    ``ordertrack`` refuses the fit, as before. With ``band_span_min`` 7.5 (what
+    ``ordertrack+context`` sets) it fits on 60-225 Hz, its file records that band, and the
     loaded tracker predicts as the fitted one does."""
+    from dataclasses import replace
+
     from scipy.signal import resample_poly
 
+    from brakedist.models.ordertrack.config import OrderTrackConfig
+    from brakedist.models.registry import create_model
+
+    assert create_model("ordertrack+context", 126, 500.0).config.band_span_min == 7.5
+    assert create_model("ordertrack", 126, 500.0).config.band_span_min == 0.0
     rng = np.random.default_rng(0)
     train = _sessions(rng, _car(rng), 18)
     X = resample_poly(train.X, 1, 50, axis=-1).astype(np.float32)
-    tracker = OrderTracker(500.0).fit(X, train.y, train.meta())
+    with pytest.raises(InputError, match="500 Hz"):
+        OrderTracker(500.0).fit(X, train.y, train.meta())
+    cfg = replace(OrderTrackConfig(), band_span_min=7.5)
+    tracker = OrderTracker(500.0, cfg).fit(X, train.y, train.meta())
     assert tracker.config.band_hz == (60.0, 3000.0)
     tracker.save(tmp_path / "m.npz")
     back = OrderTracker.load(tmp_path / "m.npz")

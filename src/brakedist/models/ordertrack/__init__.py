@@ -17,6 +17,7 @@ from brakedist.data.layout import PAPER_LENGTH
 from brakedist.errors import InputError
 from brakedist.models.ordertrack.config import OrderTrackConfig
 from brakedist.models.ordertrack.context import (
+    CONTEXT_BAND_SPAN_MIN,
     CONTEXT_OOS_FOLDS,
     CONTEXT_READ_S,
     DEFAULT_CONTEXT_S,
@@ -64,7 +65,10 @@ def _ordertrack_speed(sample_rate: float, config: OrderTrackConfig | None = None
 )
 def _ordertrack_context(sample_rate: float, config: OrderTrackConfig | None = None) -> OrderTracker:
     cfg = config or OrderTrackConfig(
-        context_s=DEFAULT_CONTEXT_S, oos_folds=CONTEXT_OOS_FOLDS, context_read_s=CONTEXT_READ_S
+        context_s=DEFAULT_CONTEXT_S,
+        oos_folds=CONTEXT_OOS_FOLDS,
+        context_read_s=CONTEXT_READ_S,
+        band_span_min=CONTEXT_BAND_SPAN_MIN,
     )
     if cfg.context_s <= 0:
         raise InputError("ordertrack+context: its settings need context_s > 0 (seconds)")

@@ -83,9 +83,11 @@ class OrderTrackConfig:
             than this ratio of its edges (under 2.5 kHz for 150-3000 Hz), its bottom comes
             down to keep the ratio, but not under ``context_band_hz``'s bottom (the engine's
             orders lie below it): at 1 kHz the band is 60-450 Hz (orders 13-100 of the wheel
-            at 20 mph) instead of 150-450 Hz (33-100), at 500 Hz 60-225 Hz instead of no fit.
+            at 20 mph) instead of 150-450 Hz (33-100), at 500 Hz 60-225 Hz (where 150 Hz
+            leaves nothing to fit on).
             At 5 kHz and above nothing changes. A fitted tracker records the band it used
-            in ``band_hz``. 0: off. Chosen on cars 0 and 1 at 1 kHz (docs/ordertrack.md).
+            in ``band_hz``. 0 (the default, ``ordertrack``'s): off; ``ordertrack+context``
+            sets 7.5 (``context.CONTEXT_BAND_SPAN_MIN``; docs/ordertrack.md).
         precise_levels: spectra and band levels in float64, every window tapered over the
             samples it holds (the context tracker's, whose windows differ in how much context
             they hold); False: float32, as the quarter-second tracker has always read them.
@@ -122,6 +124,6 @@ class OrderTrackConfig:
     context_band_hz: tuple[float, float] = (60.0, 3000.0)
     context_min_s: float = 0.5
     context_read_s: float = 0.5
-    band_span_min: float = 7.5
+    band_span_min: float = 0.0
     precise_levels: bool = False
     oos_folds: int = 0

@@ -44,6 +44,11 @@ CONTEXT_READ_S = 0.25
 #: folds of sessions (``OrderTrackConfig.oos_folds``): on few training sessions the
 #: leave-one-out judgement kept fine speeds that were worse than the coarse one.
 CONTEXT_OOS_FOLDS = 5
+#: ``ordertrack+context``'s window tracker keeps its band's span under 2.5 kHz
+#: (``OrderTrackConfig.band_span_min``): at 1 kHz its windows without context are read on
+#: 60-450 Hz. ``ordertrack`` itself keeps 150 Hz: on the robustness table's 12 sessions a
+#: surface its leave-one-out fallback kept the noisier fine speeds (docs/ordertrack.md).
+CONTEXT_BAND_SPAN_MIN = 7.5
 
 
 def context_config(cfg: OrderTrackConfig) -> OrderTrackConfig:
