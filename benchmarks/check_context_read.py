@@ -54,23 +54,35 @@ def data_sets(car: int, rate: float, root: Path):
     return out
 
 
-def one(car: int, rate: float, root: Path) -> dict:
-    """Both trackers of a fitted ``ordertrack+context`` on a car's fresh windows, by context."""
-    from brakedist.data import build_windows, gather
+def scoring_set(car: int, rate: float, root: Path) -> dict:
+    """A car's sets at ``rate``, their windows (the paper's length at that rate; fresh ones
+    that do not overlap), the fresh labels, the references and the true speeds."""
+    from brakedist.data import build_windows
     from brakedist.experiments.scoring import references_on
     from brakedist.experiments.speed import true_speeds
-    from brakedist.models.contract import fit_windows
-    from brakedist.models.ordertrack.context import held_samples
 
     train, fresh = data_sets(car, rate, root)
     length = int(round(6288 * rate / 25000))
     ttr = build_windows(train, range(train.n_sessions), length)
     tte = build_windows(fresh, range(fresh.n_sessions), length, hop=length)
-    model = fit_windows("ordertrack+context", train, ttr)
+    return {
+        "train": train, "fresh": fresh, "length": length, "ttr": ttr, "tte": tte,
+        "y": fresh.labels[tte.session].astype(float),
+        "refs": references_on(train, ttr, fresh, tte), "vt": true_speeds(fresh, tte),
+    }  # fmt: skip
+
+
+def one(car: int, rate: float, root: Path) -> dict:
+    """Both trackers of a fitted ``ordertrack+context`` on a car's fresh windows, by context."""
+    from brakedist.data import gather
+    from brakedist.models.contract import fit_windows
+    from brakedist.models.ordertrack.context import held_samples
+
+    c = scoring_set(car, rate, root)
+    fresh, tte, y, vt = c["fresh"], c["tte"], c["y"], c["vt"]
+    model = fit_windows("ordertrack+context", c["train"], c["ttr"])
     x = gather(fresh, tte, model.context_samples)
-    y = fresh.labels[tte.session].astype(float)
-    oracle = np.abs(references_on(train, ttr, fresh, tte)["oracle"] - y)
-    vt = true_speeds(fresh, tte)
+    oracle = np.abs(c["refs"]["oracle"] - y)
     held = np.maximum(held_samples(x) - model.window_length, 0) / model.sample_rate
     whole = model.predict_details(x)
     rows = []

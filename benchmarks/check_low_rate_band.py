@@ -14,7 +14,7 @@ lead (the quarter-second tracker's band from 60 Hz at 1 kHz) was seen on cars 0 
 
 Per car: the default protocol's 50 sessions (seed N, car N) to fit on, 100 fresh sessions
 (seed N + 1000) to score on, windows that do not overlap, resampled with ``brakedist
-import`` (``check_context_read.data_sets``). Scores: MAE over the oracle's (truth.csv's
+import`` (``check_context_read.scoring_set``). Scores: MAE over the oracle's (truth.csv's
 expected distance), the speed RMSE against truth.csv, the share of windows on the coarse
 speed, and for ``ordertrack+context`` the windows read without context alone.
 
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 from _provenance import RESULTS, write_result
-from check_context_read import MPH, data_sets
+from check_context_read import MPH, scoring_set
 
 MODELS = ("ordertrack", "ordertrack+context")
 
@@ -57,23 +57,17 @@ def _score(model, fresh, tte, y, refs, vt) -> dict:
 
 def one(car: int, rate: float, root: Path) -> dict:
     """Both trackers with and without ``band_span_min`` on one car at one rate."""
-    from brakedist.data import build_windows
     from brakedist.errors import InputError
-    from brakedist.experiments.scoring import references_on
-    from brakedist.experiments.speed import true_speeds
     from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.context import CONTEXT_BAND_SPAN_MIN
     from brakedist.models.registry import create_model
 
-    train, fresh = data_sets(car, rate, root)
-    length = int(round(6288 * rate / 25000))
-    ttr = build_windows(train, range(train.n_sessions), length)
-    tte = build_windows(fresh, range(fresh.n_sessions), length, hop=length)
-    y = fresh.labels[tte.session].astype(float)
-    refs, vt = references_on(train, ttr, fresh, tte), true_speeds(fresh, tte)
+    c = scoring_set(car, rate, root)
+    train, fresh, ttr, tte = c["train"], c["fresh"], c["ttr"], c["tte"]
+    y, refs, vt = c["y"], c["refs"], c["vt"]
     out: dict = {"car_seed": car, "rate_hz": rate}
     for name in MODELS:
-        base = create_model(name, length, rate).config  # the registered model's settings
+        base = create_model(name, c["length"], rate).config  # the registered model's settings
         on = replace(base, band_span_min=CONTEXT_BAND_SPAN_MIN)
         for key, cfg in (("band_span_min", on), ("off", replace(base, band_span_min=0.0))):
             try:
