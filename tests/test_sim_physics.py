@@ -13,7 +13,16 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from brakedist.sim import ProtocolConfig, SimParams, brakes, road, sensor, tire, vehicle
+from brakedist.sim import (
+    ProtocolConfig,
+    SimParams,
+    brakes,
+    powertrain,
+    road,
+    sensor,
+    tire,
+    vehicle,
+)
 from brakedist.sim.params import REAL_LOW_ORDERS_N, load_params
 from brakedist.sim.plan import SessionPlan
 from brakedist.sim.profiles import profile_path
@@ -528,3 +537,13 @@ def test_a_cabin_range_that_is_no_log_uniform_range_is_one_clear_error(tmp_path,
     f.write_text(f"[cabin]\ntread_factor = {pair}\n")
     with pytest.raises(InputError, match="tread_factor"):
         load_params(f)
+
+
+def test_gears_for_speeds_follow_the_shift_schedule_at_each_speed():
+    """The vectorised schedule is the scalar one at every speed, shift points included
+    (a speed exactly on a shift point is in the higher gear)."""
+    shifts = np.array([9.0, 16.0, 24.0, 33.0, 43.0])
+    mph = np.array([0.0, 5.0, 8.999, 9.0, 15.0, 16.0, 23.5, 24.0, 30.0, 33.0, 42.9, 43.0, 70.0])
+    got = powertrain.gears_for_speeds(mph * MPH, shifts)
+    assert got.tolist() == [powertrain.gear_for_speed(v, shifts) for v in mph * MPH]
+    assert got.tolist() == [1, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6]

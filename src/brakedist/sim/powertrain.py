@@ -18,6 +18,12 @@ def gear_for_speed(speed_mps: float, shift_points_mph: np.ndarray) -> int:
     return 1 + int(np.sum(speed_mps / MPH >= np.asarray(shift_points_mph)))
 
 
+def gears_for_speeds(speeds_mps: np.ndarray, shift_points_mph: np.ndarray) -> np.ndarray:
+    """:func:`gear_for_speed` at each of ``speeds_mps`` (shape (n,)), as integers, shape (n,)."""
+    over = np.asarray(speeds_mps)[:, None] / MPH >= np.asarray(shift_points_mph)[None, :]
+    return 1 + np.sum(over, axis=1)
+
+
 def engine_rpm(
     speed_mps: np.ndarray,
     gear: np.ndarray,

@@ -420,9 +420,10 @@ def _engine(
     shifts = np.array([rc.uniform(*r) for r in pt.upshift_mph])
     gear_pre = powertrain.gear_for_speed(timing.v_set, shifts)
     gear = np.full(n, gear_pre)
-    gear[k_brake:] = [
-        powertrain.gear_for_speed(s, shifts - 3.0) for s in v[k_brake::250] for _ in range(250)
-    ][: n - k_brake]
+    # The gear is re-chosen every 250 samples (10 ms at 25 kHz) and held between: one
+    # schedule lookup a step, not one a sample (half the time of a session went there).
+    held = powertrain.gears_for_speeds(v[k_brake::250], shifts - 3.0)
+    gear[k_brake:] = np.repeat(held, 250)[: n - k_brake]
     gear[k_brake:] = np.minimum(gear[k_brake:], gear_pre)
     rpm = powertrain.engine_rpm(
         v,
