@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import time
@@ -22,6 +23,7 @@ from brakedist.experiments.summary import TRACKERS
 from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
+from brakedist.pool import imap_ordered
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 from brakedist.sim.params import SimParams
 from brakedist.sim.profiles import profile_text
@@ -260,8 +262,9 @@ class _Sets:
         rows: tuple[RobustRow, ...],
         cfgs: dict[str, ProtocolConfig],
         models: tuple[str, ...] = TRACKERS,
+        sim_workers: int | None = None,
     ):
-        self.tmp, self.cfgs, self.models = tmp, cfgs, models
+        self.tmp, self.cfgs, self.models, self.sim_workers = tmp, cfgs, models, sim_workers
         self.last_use = {key: i for i, row in enumerate(rows) for key in _keys(row)}
         self.simulated: dict[tuple, Path] = {}
         self.fitted: dict[tuple, _Trained] = {}
@@ -275,7 +278,7 @@ class _Sets:
             folder = self.tmp / f"{key[0]}{self.made}"
             params = load_params(toml)
             self.simulated[key] = simulate_dataset(
-                folder, self.cfgs[key[0]], params, progress=False
+                folder, self.cfgs[key[0]], params, progress=False, workers=self.sim_workers
             )
         return self.simulated[key]
 
@@ -335,6 +338,7 @@ def robustness(
     seed: int,
     progress: bool = False,
     models: tuple[str, ...] = TRACKERS,
+    workers: int | None = None,
 ) -> list[dict]:
     """Train and test the order tracker under each perturbation, beside its references.
 
@@ -348,10 +352,12 @@ def robustness(
         n_train_per_surface: training sessions per surface.
         n_test_per_surface: test sessions per surface.
         seed: seed of the training set and the car.
-        progress: a log line per row.
+        progress: a log line per row (as its group of rows ends).
         models: the trackers fitted on each row (``ordertrack``, the quarter-second tracker,
             whose figures stand at the row's top level; ``ordertrack+context``, which reads
             the seconds before each window, under ``context``).
+        workers: processes the rows run in, grouped by training set (default: the CPU
+            count, at most 4); the figures do not depend on it.
 
     Returns:
         One dict per row, fitted or not (a rate too low for a tracker's band: ``not_fitted``
@@ -364,7 +370,6 @@ def robustness(
     """
 
     console = Console(stderr=True, quiet=not progress)
-    out = []
     base = {**sim, "sessions_per_surface": n_train_per_surface}
     cfgs = {
         "tr": ProtocolConfig(seed=seed, car_seed=seed, **base),
@@ -372,13 +377,39 @@ def robustness(
             **{**base, "sessions_per_surface": n_test_per_surface}, seed=seed + 500, car_seed=seed
         ),
     }
+    groups = _groups(rows)
+    workers = min(workers or min(4, os.cpu_count() or 1), len(groups))
+    # Side by side, each group simulates its sessions in its own process (a pool's
+    # workers cannot hold pools); alone, the simulator's pool has the cores.
+    sim_workers = 1 if workers > 1 else None
+    jobs = [(tuple(rows[i] for i in g), cfgs, models, sim_workers) for g in groups]
+    out: list[dict | None] = [None] * len(rows)
+    for g, recs in zip(groups, imap_ordered(_run_group, jobs, workers), strict=True):
+        for i, rec in zip(g, recs, strict=True):
+            out[i] = rec
+            console.log(_row_line(rec))
+    return [rec for rec in out if rec is not None]
+
+
+def _groups(rows: tuple[RobustRow, ...]) -> list[list[int]]:
+    """The rows' indices by training set, the largest group first: a group shares its
+    simulations and fitted trackers, and groups share nothing, so each is one job."""
+    by_train: dict[tuple, list[int]] = {}
+    for i, row in enumerate(rows):
+        by_train.setdefault(_keys(row)[0], []).append(i)
+    return sorted(by_train.values(), key=len, reverse=True)
+
+
+def _run_group(job: tuple) -> list[dict]:
+    """One group's rows (:func:`_groups`), in order, each with its wall time."""
+    rows, cfgs, models, sim_workers = job
+    out = []
     with tempfile.TemporaryDirectory(prefix="brakedist-robust-") as tmp:
-        sets = _Sets(Path(tmp), rows, cfgs, models)
+        sets = _Sets(Path(tmp), rows, cfgs, models, sim_workers)
         for i, row in enumerate(rows):
             t0 = time.perf_counter()
             rec = _score_row(row, sets.trained(row), sets.test_set(row))
             rec["seconds"] = round(time.perf_counter() - t0, 1)
             out.append(rec)
-            console.log(_row_line(rec))
             sets.done(i, row)
     return out

@@ -4,17 +4,12 @@ two import no loop)."""
 
 from __future__ import annotations
 
-import ctypes
 import json
-import multiprocessing
-import signal
-import sys
-import threading
 from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import asdict
 
 from brakedist.data.layout import SessionEntry, TruthRow
+from brakedist.pool import imap_ordered
 from brakedist.sim.params import SimParams
 from brakedist.sim.plan import ProtocolConfig, SessionPlan
 from brakedist.sim.protocol import SimSession, make_vehicle, simulate_session
@@ -27,53 +22,13 @@ def simulate_one(args: tuple[SessionPlan, ProtocolConfig, SimParams]) -> SimSess
 
 def simulate_many(jobs: list, workers: int) -> Iterator[SimSession]:
     """Each job's session, in order: in a pool of ``workers`` processes where there are more
-    than one, whose workers never outlive the run.
-
-    The pool is terminated when the run ends early: on an error, on Ctrl-C (the workers
-    ignore SIGINT, so only this process reports it), and on SIGTERM, which raises here for
-    the duration; a worker whose parent is killed outright (SIGKILL) is sent SIGTERM by
-    the kernel (Linux's parent-death signal).
+    than one (:func:`brakedist.pool.imap_ordered`).
 
     Args:
         jobs: ``(plan, cfg, params)`` tuples.
         workers: processes; 1 runs the jobs here.
     """
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            yield simulate_one(job)
-        return
-    with _sigterm_raises(), multiprocessing.Pool(workers, initializer=_worker_init) as pool:
-        # Pool.__exit__ terminates the workers, however the block is left.
-        yield from pool.imap(simulate_one, jobs)
-
-
-def _worker_init() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent reports Ctrl-C and ends us
-    # A forked worker inherits the parent's SIGTERM handler, which Python runs only once
-    # the current NumPy call returns: the default action ends the worker at once.
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    if sys.platform.startswith("linux"):
-        try:  # prctl(PR_SET_PDEATHSIG, SIGTERM): a parent killed outright takes us along
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
-        except (OSError, AttributeError):
-            pass
-
-
-@contextmanager
-def _sigterm_raises() -> Iterator[None]:
-    """SIGTERM ends this process by an exception (exit 143), so that cleanup runs."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise SystemExit(128 + signum)
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    return imap_ordered(simulate_one, jobs, workers)
 
 
 def recipe_text(cfg: ProtocolConfig, params: SimParams) -> str:

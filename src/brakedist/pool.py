@@ -1,0 +1,71 @@
+"""A pool of worker processes whose workers never outlive the run: the simulator's sessions
+and the robustness table's rows are independent jobs, run side by side where there are cores.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import multiprocessing
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from typing import TypeVar
+
+J = TypeVar("J")
+R = TypeVar("R")
+
+
+def imap_ordered(fn: Callable[[J], R], jobs: Iterable[J], workers: int) -> Iterator[R]:
+    """``fn(job)`` for each job, in the jobs' order: in a pool of ``workers`` processes
+    where there are more than one job and worker, here otherwise. A free worker takes the
+    next job, so put the longest first.
+
+    The pool is terminated when the run ends early: on an error, on Ctrl-C (the workers
+    ignore SIGINT, so only this process reports it), and on SIGTERM, which raises here for
+    the duration; a worker whose parent is killed outright (SIGKILL) is sent SIGTERM by
+    the kernel (Linux's parent-death signal).
+
+    Args:
+        fn: a module-level function (it is pickled by name).
+        jobs: its arguments, one a job (picklable).
+        workers: processes; 1 runs the jobs here.
+    """
+    jobs = list(jobs)
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield fn(job)
+        return
+    with _sigterm_raises(), multiprocessing.Pool(workers, initializer=_worker_init) as pool:
+        # Pool.__exit__ terminates the workers, however the block is left.
+        yield from pool.imap(fn, jobs)
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent reports Ctrl-C and ends us
+    # A forked worker inherits the parent's SIGTERM handler, which Python runs only once
+    # the current NumPy call returns: the default action ends the worker at once.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        try:  # prctl(PR_SET_PDEATHSIG, SIGTERM): a parent killed outright takes us along
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
+        except (OSError, AttributeError):
+            pass
+
+
+@contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM ends this process by an exception (exit 143), so that cleanup runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
