@@ -105,3 +105,25 @@ def test_a_sample_rate_row_trains_and_tests_at_its_rate(tmp_path):
     # session's window count can differ by one where its span is cut at another rate).
     assert low["mae_ft"]["oracle"] == pytest.approx(base["mae_ft"]["oracle"], rel=0.05)
     assert low["n_test_sessions"] == base["n_test_sessions"] == 6
+
+
+def test_rows_are_grouped_by_training_set_largest_group_first():
+    from brakedist.experiments.robust import _groups
+
+    names = ("noise x3", "baseline", "tyre 60 pitches", "sample rate 1 kHz", "noise x10")
+    rows = tuple(ROWS[n] for n in names)
+    # The baseline, a test-time-only row and a rate row share the default training set.
+    assert _groups(rows) == [[1, 2, 3], [0], [4]]
+
+
+@pytest.mark.slow
+def test_rows_run_side_by_side_give_the_figures_they_give_one_after_another():
+    from brakedist.experiments.robust import robustness
+
+    rows = (ROWS["asphalt tread absent"], ROWS["baseline"], ROWS["tyre 60 pitches"])
+    alone = robustness(rows, {}, 3, 2, seed=0, models=("ordertrack",), workers=1)
+    side = robustness(rows, {}, 3, 2, seed=0, models=("ordertrack",), workers=2)
+    assert [r["name"] for r in side] == [r.name for r in rows]
+    for a, b in zip(alone, side, strict=True):
+        a.pop("seconds"), b.pop("seconds")
+        assert a == b
