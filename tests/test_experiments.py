@@ -314,3 +314,19 @@ def test_models_json_lists_every_registered_model():
     assert [r["name"] for r in rows] == model_names()
     r1 = next(r for r in rows if r["name"] == "resnet1d")
     assert r1["n_params"] == 67041 and abs(r1["macs"] / 69.6e6 - 1) < 0.01
+
+
+def test_the_peer_predicts_bit_for_bit_alike_on_one_thread_and_on_two(monkeypatch):
+    pytest.importorskip("aeon")
+    from brakedist.experiments import peer
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(24, 3, 400))
+    y = x[:, 0, :50].sum(1)
+    preds = []
+    for n in (1, 2):
+        monkeypatch.setattr(peer.os, "cpu_count", lambda n=n: n)
+        model = peer.fit_peer_on(x, y, seed=0)
+        assert model.n_jobs == n
+        preds.append(peer.peer_predict(model, x[:6]))
+    assert np.array_equal(preds[0], preds[1])
