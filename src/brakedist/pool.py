@@ -17,7 +17,13 @@ J = TypeVar("J")
 R = TypeVar("R")
 
 
-def imap_ordered(fn: Callable[[J], R], jobs: Iterable[J], workers: int) -> Iterator[R]:
+def imap_ordered(
+    fn: Callable[[J], R],
+    jobs: Iterable[J],
+    workers: int,
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple = (),
+) -> Iterator[R]:
     """``fn(job)`` for each job, in the jobs' order: in a pool of ``workers`` processes
     where there are more than one job and worker, here otherwise. A free worker takes the
     next job, so put the longest first.
@@ -31,18 +37,28 @@ def imap_ordered(fn: Callable[[J], R], jobs: Iterable[J], workers: int) -> Itera
         fn: a module-level function (it is pickled by name).
         jobs: its arguments, one a job (picklable).
         workers: processes; 1 runs the jobs here.
+        initializer: called with ``initargs`` once in each worker (here too, when the jobs
+            run here) before its first job: what every job reads, handed over once (a
+            forked worker inherits it without a copy), not with each job.
+        initargs: its arguments.
     """
     jobs = list(jobs)
     if workers <= 1 or len(jobs) <= 1:
+        if initializer is not None:
+            initializer(*initargs)
         for job in jobs:
             yield fn(job)
         return
-    with _sigterm_raises(), multiprocessing.Pool(workers, initializer=_worker_init) as pool:
+    init = (initializer, initargs)
+    with (
+        _sigterm_raises(),
+        multiprocessing.Pool(workers, initializer=_worker_init, initargs=init) as pool,
+    ):
         # Pool.__exit__ terminates the workers, however the block is left.
         yield from pool.imap(fn, jobs)
 
 
-def _worker_init() -> None:
+def _worker_init(initializer: Callable[..., None] | None, initargs: tuple) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent reports Ctrl-C and ends us
     # A forked worker inherits the parent's SIGTERM handler, which Python runs only once
     # the current NumPy call returns: the default action ends the worker at once.
@@ -52,6 +68,8 @@ def _worker_init() -> None:
             ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
         except (OSError, AttributeError):
             pass
+    if initializer is not None:
+        initializer(*initargs)
 
 
 @contextmanager

@@ -9,8 +9,10 @@ mean of our models' predictions.
 from __future__ import annotations
 
 import csv
+import os
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -34,6 +36,8 @@ from brakedist.experiments.summary import (
     model_row,
 )
 from brakedist.models.contract import fit_windows
+from brakedist.models.ordertrack import OrderTracker
+from brakedist.pool import imap_ordered
 from brakedist.results import ModelRow, from_plain
 
 
@@ -60,25 +64,49 @@ class _Folds:
 TRACKER_NOTES = {"ordertrack": ORDERTRACK_NOTE, "ordertrack+context": CONTEXT_NOTE}
 
 
-def _tracker_fold(ctx: Context, ds: Dataset, acc: _Folds, fold: int, split: Split):
-    """Each tracker of one fold (and ordertrack's fusion with a speed channel); saved."""
-    # No hyperparameter is chosen on validation windows, so the tracker learns from the
-    # training and validation sessions (never the test sessions).
+#: What every tracker job of a protocol reads (set once in each worker by ``_share``).
+_SHARED: dict[str, Dataset] = {}
+
+
+def _share(ds: Dataset) -> None:
+    _SHARED["ds"] = ds
+
+
+def _fit_tracker(job: tuple[str, Split, Path]) -> tuple[OrderTracker, dict, float]:
+    """One tracker of one fold: fitted on the fold's training and validation sessions (no
+    hyperparameter is chosen on validation windows, so the tracker learns from both, never
+    the test sessions), its test windows read, saved; with its wall time."""
+    name, split, path = job
+    ds, t = _SHARED["ds"], time.time()
+    tracker = fit_windows(name, ds, union_tables(split.train, split.val))
+    det = tracker.predict_details(gather(ds, split.test, tracker.context_samples))
+    tracker.save(path)
+    return tracker, det, time.time() - t
+
+
+def _tracker_folds(ctx: Context, ds: Dataset, acc: _Folds, splits: dict[int, Split]) -> dict:
+    """Each tracker of each fold (and ordertrack's fusion with a speed channel), the fits
+    side by side in a pool (each is one process's NumPy work; the figures do not depend on
+    it), the costliest tracker's first; the last fold's trackers."""
+    keys = [(name, fold) for name in reversed(TRACKERS) for fold in splits]
+    jobs = [(n, splits[f], ctx.folder.run(n, acc.protocol, f).ordertrack_npz) for n, f in keys]
+    workers = min(4, os.cpu_count() or 1)
+    fits = imap_ordered(_fit_tracker, jobs, workers, initializer=_share, initargs=(ds,))
+    got = dict(zip(keys, fits, strict=True))
     trackers = {}
-    for name in TRACKERS:
-        t = time.time()
-        tracker = fit_windows(name, ds, union_tables(split.train, split.val))
-        det = tracker.predict_details(gather(ds, split.test, tracker.context_samples))
-        tracker.save(ctx.folder.run(name, acc.protocol, fold).ordertrack_npz)
-        acc.add(name, fold, split, ds, det["distance_ft"])
-        fp = fusion_predict(tracker, ds, split.test, det) if name == "ordertrack" else None
-        if fp is not None:
-            acc.add("ordertrack+speed", fold, split, ds, fp)
-        rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
-        if rm is not None:
-            acc.speed_rmse.setdefault(name, []).append(rm)
-        acc.track_s[name] = acc.track_s.get(name, 0.0) + time.time() - t
-        trackers[name] = tracker
+    for fold, split in splits.items():
+        for name in TRACKERS:
+            tracker, det, seconds = got[name, fold]
+            acc.add(name, fold, split, ds, det["distance_ft"])
+            fp = fusion_predict(tracker, ds, split.test, det) if name == "ordertrack" else None
+            if fp is not None:
+                acc.add("ordertrack+speed", fold, split, ds, fp)
+            rm = speed_rmse_mph(ds, split.test, det["speed_mps"])
+            if rm is not None:
+                acc.speed_rmse.setdefault(name, []).append(rm)
+            acc.track_s[name] = acc.track_s.get(name, 0.0) + seconds
+            trackers[name] = tracker
+    _SHARED.clear()
     return trackers
 
 
@@ -119,10 +147,9 @@ def reference_rows(ctx: Context, data: DataResult, protocol: str) -> RowsResult:
     t = time.time()
     ds = ctx.dataset(data)
     acc = _Folds(protocol)
-    tracker = None
     folds = ctx.folds(protocol)
-    for fold in folds:
-        split = ctx.split(data, protocol, fold)
+    splits = {fold: ctx.split(data, protocol, fold) for fold in folds}
+    for fold, split in splits.items():
         for name, pred in reference_predictions(ds, split).items():
             acc.add(name, fold, split, ds, pred)
         model = fit_peer(ds, split, ctx.seed)
@@ -130,7 +157,7 @@ def reference_rows(ctx: Context, data: DataResult, protocol: str) -> RowsResult:
             acc.add("minirocket", fold, split, ds, peer_predict(model, gather(ds, split.test)))
             if protocol == "session":
                 ctx.peers[fold] = model
-        tracker = _tracker_fold(ctx, ds, acc, fold, split)
+    tracker = _tracker_folds(ctx, ds, acc, splits)
     rows = _reference_table(ctx, acc, len(folds), tracker)
     return RowsResult(_typed(rows), time.time() - t, oof=acc.oof)
 
