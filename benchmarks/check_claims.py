@@ -5,7 +5,9 @@ A cited figure is followed by an HTML comment that names the stored file and the
     1.03x<!-- src: benchmarks/results/X.json fresh.rows[model=M].ratio_to_oracle -->
 
 The key is a dotted path; ``[name=value]`` picks the list item whose ``name`` is ``value``
-(``[a=x,b=y]``: both), ``[3]`` an index, ``['radius 0.34 m']`` a key that holds dots or spaces;
+(``[a=x,b=y]``: both), ``[3]`` an index, ``['radius 0.34 m']`` a key that holds dots or
+spaces (never a slash: mkdocs-autorefs would read ``['a/b']`` as a cross-reference, so such a
+key is written dotted);
 ``a.b~c.d`` subtracts another key's value, and a
 trailing ``*100`` or ``/60`` scales it. The figure is the last number written before the
 comment (``1,500``, ``+8.8``, ``-0.4``); the stored value must equal it to as many decimals
@@ -48,6 +50,9 @@ CITE = re.compile(r"<!-- src: (\S+) (.+?) -->")
 NUMBER = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?")
 STEP = re.compile(r"\['([^']+)'\]|([^.\[\]]+)|\[(\d+)\]|\[([^\]]+=[^\]]+)\]")
 SCALE = re.compile(r"^(.*?)(?:([*/])([\d.]+))?$")
+# mkdocs-autorefs reads ``['a/b']`` as a cross-reference, even in a comment, and the strict
+# build fails: a key with a slash is written dotted (``by.a/b``), which the steps read too.
+SLASHED = re.compile(r"\['[^']*/[^']*'\]")
 
 
 def lookup(rec: Any, path: str) -> Any:
@@ -96,6 +101,12 @@ def check_page(page: str) -> tuple[int, list[str]]:
         line = text.count("\n", 0, m.start()) + 1
         written = figure_before(text, m.start())
         where = f"{page}:{line}"
+        if SLASHED.search(m.group(2)):
+            bad.append(
+                f"{where}: write the key {m.group(2)} dotted: mkdocs-autorefs takes a quoted "
+                "key with a slash for a cross-reference and the strict docs build fails"
+            )
+            continue
         if written is None:
             bad.append(f"{where}: no figure before the citation of {m.group(1)}")
             continue

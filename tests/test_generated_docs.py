@@ -62,6 +62,19 @@ def test_an_edited_figure_fails_the_check(tmp_path, monkeypatch):
     assert f"holds {stored:.2f}" in bad[0]
 
 
+def test_a_quoted_key_with_a_slash_is_refused_and_its_dotted_form_read(tmp_path, monkeypatch):
+    """mkdocs-autorefs took ``['ordertrack/off']`` in a comment for a cross-reference and the
+    strict docs build failed in a CI dry run: the check refuses the form, reads the other."""
+    (tmp_path / "r.json").write_text('{"by": {"ordertrack/off": 1.25}}')
+    monkeypatch.setattr(claims, "ROOT", tmp_path)
+    (tmp_path / "page.md").write_text(
+        "a 1.25<!-- src: r.json by['ordertrack/off'] -->"
+        " and 1.25<!-- src: r.json by.ordertrack/off -->"
+    )
+    n, bad = claims.check_page("page.md")
+    assert n == 1 and len(bad) == 1 and "write the key by['ordertrack/off'] dotted" in bad[0]
+
+
 def test_a_changed_stored_figure_makes_its_block_stale(monkeypatch):
     real = tables.load
 
