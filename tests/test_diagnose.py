@@ -192,6 +192,10 @@ def test_a_short_span_that_may_be_the_ripple_is_flagged_and_not_called_ready():
     assert rp["span_needed_s"] > d.duration_s
     assert d.tracker["ready"] is False and d.tracker["comb_score"] >= comb.Z_BAND
     assert any(ln.startswith("caution:") for ln in text_report(d))
+    # The tread line's orders are the picked rate's, and it says so.
+    assert d.tread["read_at_a_rate_that_may_be_the_ripple"] is True
+    (tread,) = [ln for ln in text_report(d) if ln.startswith("tread-pitch comb")]
+    assert tread.endswith("(orders of the picked rate, which may be the wheelbase ripple's)")
     g = diagnose_source(
         from_array(x, cfg.sample_rate), [0, 1, 2], tyre=tyre, speed_mps=v, speed_is_true=True
     )
@@ -208,6 +212,7 @@ def test_a_span_long_enough_for_the_ripple_test_carries_no_caution(sessions):
     for _, x, fs, truth in sessions[1:]:
         d = diagnose_source(from_array(x, fs), [0, 1, 2], tyre=parse_tyre("225/45R17"))
         assert abs(d.wheel.hz / truth - 1) < 0.005
+        assert d.tread["read_at_a_rate_that_may_be_the_ripple"] is False
         assert d.ripple["test_runs"] and not d.ripple["may_be_wheelbase_ripple"], d.ripple
         assert d.tracker["ready"], d.tracker
 

@@ -228,9 +228,11 @@ def diagnose_source(
     k, zk, rk = comb.profile(bands, best)
     band_rows = _band_rows(bands, Zb[:, 0], best, k, rk)
     order_rows = _order_rows(Zo[:, 0], k)
-    tread = _tread(order_rows, k, zk, best, wheel is not None)
-    tyre_d, speed_d = _speeds(tyre, (speed_mps, speed_is_true), wheel)
     ripple = _ripple(bands, s.combs, pick, src.n_frames / src.fs)
+    tread = _tread(order_rows, k, zk, best, wheel is not None)
+    # Its orders are the picked rate's: where that may be the ripple, so may they be.
+    tread["read_at_a_rate_that_may_be_the_ripple"] = ripple["may_be_wheelbase_ripple"]
+    tyre_d, speed_d = _speeds(tyre, (speed_mps, speed_is_true), wheel)
     tracker = _tracker(src.fs, wheel, tyre, speed_mps, band_rows)
     level = _level(lev, names, src.full_scale)
     tracker["clipped"] = any(c["clipped"] for c in level["channels"])

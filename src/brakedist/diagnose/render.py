@@ -76,6 +76,11 @@ def text_report(d: Diagnosis) -> list[str]:
             if t["shows"]
             else f"not shown (score {t['score']})"
         )
+        + (
+            " (orders of the picked rate, which may be the wheelbase ripple's)"
+            if t.get("read_at_a_rate_that_may_be_the_ripple")
+            else ""
+        )
     )
     sp = d.speed
     if "implied_kmh" in sp:
