@@ -9,7 +9,8 @@ no stage records (the references, MiniRocket and the trackers' rows, the report)
 by the median ratio. The two older runs are 116 commits and two days apart, on machines
 that vary by ~1.4x from day to day: a reader should take the result to within that.
 
-Run: ``.venv/bin/python benchmarks/estimate_avx2.py`` -> results/reproduce_default_avx2_estimate.json
+Run: ``.venv/bin/python benchmarks/estimate_avx2.py``; writes
+results/reproduce_default_avx2_estimate.json.
 """
 
 from __future__ import annotations
@@ -28,9 +29,7 @@ NOT_STAGES = ("train_s", "reused_runs", "total_s")
 def estimate(now: dict, avx2: dict, ref: dict) -> dict:
     """Per-stage ratios and the scaled total (seconds) from three runs' ``timings_s``."""
     ratios = {
-        k: avx2[k] / ref[k]
-        for k in now
-        if k not in NOT_STAGES and ref.get(k, 0) > 0 and k in avx2
+        k: avx2[k] / ref[k] for k in now if k not in NOT_STAGES and ref.get(k, 0) > 0 and k in avx2
     }
     median = statistics.median(ratios.values())
     stages = {k: v * ratios.get(k, median) for k, v in now.items() if k not in NOT_STAGES}
