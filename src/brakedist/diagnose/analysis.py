@@ -229,9 +229,7 @@ def diagnose_source(
     band_rows = _band_rows(bands, Zb[:, 0], best, k, rk)
     order_rows = _order_rows(Zo[:, 0], k)
     ripple = _ripple(bands, s.combs, pick, src.n_frames / src.fs)
-    tread = _tread(order_rows, k, zk, best, wheel is not None)
-    # Its orders are the picked rate's: where that may be the ripple, so may they be.
-    tread["read_at_a_rate_that_may_be_the_ripple"] = ripple["may_be_wheelbase_ripple"]
+    tread = _tread(order_rows, k, zk, best, wheel is not None, ripple["may_be_wheelbase_ripple"])
     tyre_d, speed_d = _speeds(tyre, (speed_mps, speed_is_true), wheel)
     tracker = _tracker(src.fs, wheel, tyre, speed_mps, band_rows)
     level = _level(lev, names, src.full_scale)
@@ -371,7 +369,9 @@ def _order_rows(zo, k) -> list[dict]:
     return rows
 
 
-def _tread(order_rows, k, zk, rate, present) -> dict:
+def _tread(order_rows, k, zk, rate, present, may_be_ripple: bool) -> dict:
+    """The tread-pitch comb at ``rate``'s orders: where that rate may be the wheelbase
+    ripple, so may they be, and the result says so."""
     a, b = comb.TREAD_ORDERS
     row = next(r for r in order_rows if r["first_order"] == a)
     shows = bool(present and row["score"] is not None and row["score"] >= comb.Z_BAND)
@@ -382,6 +382,7 @@ def _tread(order_rows, k, zk, rate, present) -> dict:
         "shows": shows,
         "envelope_peak_order": peak,
         "envelope_peak_hz": None if peak is None else round(peak * rate, 1),
+        "read_at_a_rate_that_may_be_the_ripple": bool(may_be_ripple),
     }
 
 
