@@ -5,9 +5,9 @@ A cited figure is followed by an HTML comment that names the stored file and the
     1.03x<!-- src: benchmarks/results/X.json fresh.rows[model=M].ratio_to_oracle -->
 
 The key is a dotted path; ``[name=value]`` picks the list item whose ``name`` is ``value``
-(``[a=x,b=y]``: both), ``[3]`` an index, ``['radius 0.34 m']`` a key that holds dots or
-spaces (never a slash: mkdocs-autorefs would read ``['a/b']`` as a cross-reference, so such a
-key is written dotted);
+(``[a=x,b=y]``: both), ``[3]`` an index, ``['radius 0.34 m']`` a key that holds dots or spaces
+(never right after another bracket: Markdown reads ``[1]['k']`` as a reference link, so a
+step there is written dotted, ``[1].k``);
 ``a.b~c.d`` subtracts another key's value, and a
 trailing ``*100`` or ``/60`` scales it. The figure is the last number written before the
 comment (``1,500``, ``+8.8``, ``-0.4``); the stored value must equal it to as many decimals
@@ -50,9 +50,10 @@ CITE = re.compile(r"<!-- src: (\S+) (.+?) -->")
 NUMBER = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?")
 STEP = re.compile(r"\['([^']+)'\]|([^.\[\]]+)|\[(\d+)\]|\[([^\]]+=[^\]]+)\]")
 SCALE = re.compile(r"^(.*?)(?:([*/])([\d.]+))?$")
-# mkdocs-autorefs reads ``['a/b']`` as a cross-reference, even in a comment, and the strict
-# build fails: a key with a slash is written dotted (``by.a/b``), which the steps read too.
-SLASHED = re.compile(r"\['[^']*/[^']*'\]")
+# Markdown reads ``x[1]['k']`` as a reference link ``[1]['k']``, even in a comment, and
+# mkdocs-autorefs fails the strict build on its missing target: a step right after a bracket
+# is written dotted (``x[1].k``, which the steps read too).
+ADJACENT = re.compile(r"\]\[")
 
 
 def lookup(rec: Any, path: str) -> Any:
@@ -101,10 +102,10 @@ def check_page(page: str) -> tuple[int, list[str]]:
         line = text.count("\n", 0, m.start()) + 1
         written = figure_before(text, m.start())
         where = f"{page}:{line}"
-        if SLASHED.search(m.group(2)):
+        if ADJACENT.search(m.group(2)):
             bad.append(
-                f"{where}: write the key {m.group(2)} dotted: mkdocs-autorefs takes a quoted "
-                "key with a slash for a cross-reference and the strict docs build fails"
+                f"{where}: write the key {m.group(2)} with a dot after each ']': Markdown "
+                "takes '][' for a reference link and the strict docs build fails"
             )
             continue
         if written is None:

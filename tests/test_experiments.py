@@ -316,6 +316,7 @@ def test_models_json_lists_every_registered_model():
     assert r1["n_params"] == 67041 and abs(r1["macs"] / 69.6e6 - 1) < 0.01
 
 
+@pytest.mark.slow  # numba compiles MiniRocket's kernels first: 31 s in a fresh CI run
 def test_the_peer_predicts_bit_for_bit_alike_on_one_thread_and_on_two(monkeypatch):
     pytest.importorskip("aeon")
     from brakedist.experiments import peer

@@ -62,17 +62,19 @@ def test_an_edited_figure_fails_the_check(tmp_path, monkeypatch):
     assert f"holds {stored:.2f}" in bad[0]
 
 
-def test_a_quoted_key_with_a_slash_is_refused_and_its_dotted_form_read(tmp_path, monkeypatch):
-    """mkdocs-autorefs took ``['ordertrack/off']`` in a comment for a cross-reference and the
-    strict docs build failed in a CI dry run: the check refuses the form, reads the other."""
-    (tmp_path / "r.json").write_text('{"by": {"ordertrack/off": 1.25}}')
+def test_a_bracket_after_a_bracket_is_refused_and_its_dotted_form_read(tmp_path, monkeypatch):
+    """Markdown took ``runs[car_seed=102]['ordertrack/off']`` in a comment for a reference
+    link and the strict docs build failed in a CI dry run: the check refuses ``][`` and reads
+    the dotted form; a quoted key after a name (``by['a/b']``) stays allowed."""
+    (tmp_path / "r.json").write_text('{"runs": [{"by": {"a/b": 1.25}}]}')
     monkeypatch.setattr(claims, "ROOT", tmp_path)
     (tmp_path / "page.md").write_text(
-        "a 1.25<!-- src: r.json by['ordertrack/off'] -->"
-        " and 1.25<!-- src: r.json by.ordertrack/off -->"
+        "a 1.25<!-- src: r.json runs[0]['by'].a/b -->"
+        " and 1.25<!-- src: r.json runs[0].by.a/b -->"
+        " and 1.25<!-- src: r.json runs[0].by['a/b'] -->"
     )
     n, bad = claims.check_page("page.md")
-    assert n == 1 and len(bad) == 1 and "write the key by['ordertrack/off'] dotted" in bad[0]
+    assert n == 2 and len(bad) == 1 and "runs[0]['by'].a/b with a dot after each ']'" in bad[0]
 
 
 def test_a_changed_stored_figure_makes_its_block_stale(monkeypatch):
