@@ -72,19 +72,26 @@ def scoring_set(car: int, rate: float, root: Path) -> dict:
     }  # fmt: skip
 
 
-def one(car: int, rate: float, root: Path) -> dict:
-    """Both trackers of a fitted ``ordertrack+context`` on a car's fresh windows, by context."""
+def fitted_reads(car: int, rate: float, root: Path):
+    """A car's scoring set (:func:`scoring_set`, with each fresh window's oracle error as
+    ``oracle``), ``ordertrack+context`` fitted on its training windows, the fresh windows
+    with their context, the context each holds (s) and the model's reads of them."""
     from brakedist.data import gather
     from brakedist.models.contract import fit_windows
     from brakedist.models.ordertrack.context import held_samples
 
     c = scoring_set(car, rate, root)
-    fresh, tte, y, vt = c["fresh"], c["tte"], c["y"], c["vt"]
     model = fit_windows("ordertrack+context", c["train"], c["ttr"])
-    x = gather(fresh, tte, model.context_samples)
-    oracle = np.abs(c["refs"]["oracle"] - y)
+    x = gather(c["fresh"], c["tte"], model.context_samples)
+    c["oracle"] = np.abs(c["refs"]["oracle"] - c["y"])
     held = np.maximum(held_samples(x) - model.window_length, 0) / model.sample_rate
-    whole = model.predict_details(x)
+    return c, model, x, held, model.predict_details(x)
+
+
+def one(car: int, rate: float, root: Path) -> dict:
+    """Both trackers of a fitted ``ordertrack+context`` on a car's fresh windows, by context."""
+    c, model, x, held, whole = fitted_reads(car, rate, root)
+    y, vt, oracle = c["y"], c["vt"], c["oracle"]
     rows = []
     for lo, hi in BUCKETS:
         m = (held >= lo) & (held < hi)

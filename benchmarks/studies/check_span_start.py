@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
 from _provenance import write_result  # noqa: E402
-from check_context_read import scoring_set  # noqa: E402
+from check_context_read import fitted_reads  # noqa: E402
 
 BUCKETS = ((0.0, 0.01), (0.2, 0.5), (0.5, 0.8))
 BLENDS = {
@@ -42,17 +42,8 @@ BLENDS = {
 
 
 def one(car: int, root: Path) -> dict:
-    from brakedist.data import gather
-    from brakedist.models.contract import fit_windows
-    from brakedist.models.ordertrack.context import held_samples
-
-    c = scoring_set(car, 25000.0, root)
-    fresh, tte, y = c["fresh"], c["tte"], c["y"]
-    model = fit_windows("ordertrack+context", c["train"], c["ttr"])
-    x = gather(fresh, tte, model.context_samples)
-    oracle = np.abs(c["refs"]["oracle"] - y)
-    held = np.maximum(held_samples(x) - model.window_length, 0) / model.sample_rate
-    whole = model.predict_details(x)
+    c, model, x, held, whole = fitted_reads(car, 25000.0, root)
+    y, oracle = c["y"], c["oracle"]
     rows = []
     for lo, hi in BUCKETS:
         m = (held >= lo) & (held < hi)

@@ -54,8 +54,11 @@ def imap_ordered(
         _sigterm_raises(),
         multiprocessing.Pool(workers, initializer=_worker_init, initargs=init) as pool,
     ):
-        # Pool.__exit__ terminates the workers, however the block is left.
+        # Pool.__exit__ terminates the workers, however the block is left; once every result
+        # is in, they are told to finish and waited for instead (no signal needed).
         yield from pool.imap(fn, jobs)
+        pool.close()
+        pool.join()
 
 
 def _worker_init(initializer: Callable[..., None] | None, initargs: tuple) -> None:
@@ -63,6 +66,8 @@ def _worker_init(initializer: Callable[..., None] | None, initargs: tuple) -> No
     # A forked worker inherits the parent's SIGTERM handler, which Python runs only once
     # the current NumPy call returns: the default action ends the worker at once.
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # and a mask inherited from the forking thread must not hold it back (terminate() sends it)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGINT})
     if sys.platform.startswith("linux"):
         try:  # prctl(PR_SET_PDEATHSIG, SIGTERM): a parent killed outright takes us along
             ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
