@@ -13,8 +13,9 @@
 2. **Rows** (``--rows``): the reproduction's robustness function (12 + 12 sessions a surface,
    car 0) for the family's extremes and the rates, with each tracker.
 
-Run: ``.venv/bin/python benchmarks/check_context.py [--cars 101 102 103] [--out JSON]``
-(about 4 min a car and 10 min for the rows on 2 quiet cores). Writes
+Run: ``.venv/bin/python benchmarks/check_context.py [--cars 101 102 103] [--data DIR] [--out JSON]``
+(about 4 min a car and 10 min for the rows on 2 quiet cores; with ``--data`` the simulated
+sets are kept there and reused). Writes
 ``benchmarks/results/context_tracker.json`` after every car and row set.
 """
 
@@ -78,8 +79,10 @@ def _true_speed_fit(train, fresh, tte) -> float:
     return float(np.mean(np.abs(pred - y)) / np.mean(np.abs(exp[tte.session] - y)))
 
 
-def one_car(car: int, tmp: Path, fresh_per_surface: int) -> dict:
-    """Fit both trackers on car ``car``'s default set, score its fresh sessions."""
+def one_car(car: int, tmp: Path, fresh_per_surface: int, cached: bool = False) -> dict:
+    """Fit both trackers on car ``car``'s default set, score its fresh sessions (``cached``:
+    the sets under ``tmp`` as ``check_context_read.py --data`` keeps them, simulated there
+    where missing; 50 fresh sessions a surface, as that script makes them)."""
     from brakedist.data import build_windows, load_dataset
     from brakedist.models.contract import fit_windows
     from brakedist.sim import ProtocolConfig, SimParams, simulate_dataset
@@ -87,9 +90,15 @@ def one_car(car: int, tmp: Path, fresh_per_surface: int) -> dict:
 
     t0 = time.time()
     cfg = ProtocolConfig(seed=car, car_seed=car)
-    train = load_dataset(simulate_dataset(tmp / f"train{car}", cfg, SimParams(), progress=False))
-    fcfg = ProtocolConfig(sessions_per_surface=fresh_per_surface, seed=car + 1000, car_seed=car)
-    fresh = load_dataset(simulate_dataset(tmp / f"fresh{car}", fcfg, SimParams(), progress=False))
+    if cached:
+        from check_context_read import data_sets
+
+        train, fresh = data_sets(car, cfg.sample_rate, tmp)
+    else:
+        sim = SimParams()
+        train = load_dataset(simulate_dataset(tmp / f"train{car}", cfg, sim, progress=False))
+        fcfg = ProtocolConfig(sessions_per_surface=fresh_per_surface, seed=car + 1000, car_seed=car)
+        fresh = load_dataset(simulate_dataset(tmp / f"fresh{car}", fcfg, sim, progress=False))
     length = 6288
     ttr = build_windows(train, range(train.n_sessions), length)
     tte = build_windows(fresh, range(fresh.n_sessions), length, hop=length)
@@ -151,7 +160,13 @@ def main() -> None:
     ap.add_argument("--fresh-per-surface", type=int, default=50)
     ap.add_argument("--no-rows", action="store_true", help="the cars only")
     ap.add_argument("--out", type=Path, default=RESULTS / "context_tracker.json")
+    ap.add_argument(
+        "--data", type=Path, default=None,
+        help="simulated sets cached here (check_context_read.py's; 50 fresh sessions a surface)",
+    )  # fmt: skip
     args = ap.parse_args()
+    if args.data is not None and args.fresh_per_surface != 50:
+        ap.error("--data holds 50 fresh sessions a surface; leave --fresh-per-surface out")
     result = {
         "what": "ordertrack with and without context on cars of the cabin family no setting "
         "was chosen on (settings chosen on car 0: seeds 0 and 1000), and the robustness rows",
@@ -159,8 +174,11 @@ def main() -> None:
         "cars": [],
     }
     with tempfile.TemporaryDirectory(prefix="brakedist-context-") as tmp:
+        root = args.data or Path(tmp)
         for car in args.cars:
-            result["cars"].append(one_car(car, Path(tmp), args.fresh_per_surface))
+            result["cars"].append(
+                one_car(car, root, args.fresh_per_surface, cached=args.data is not None)
+            )
             result["summary"] = _summary(result["cars"])
             write_result(args.out, result)
     if not args.no_rows:

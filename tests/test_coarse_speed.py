@@ -8,7 +8,8 @@ import dataclasses
 
 import numpy as np
 
-from brakedist.models.ordertrack.coarse import knn_log_speed
+from brakedist.models.ordertrack.coarse import fit_coarse, knn_log_speed
+from brakedist.models.ordertrack.config import OrderTrackConfig
 from test_ordertrack import _bias_coarse, fitted  # noqa: F401  (the module's fixture)
 
 
@@ -23,6 +24,29 @@ def test_knn_is_the_weighted_mean_of_the_nearest_rows():
     # a training row reads its own value; k above N uses every row
     assert np.isclose(knn_log_speed(Z, lv, Z[:1], 7)[0], lv[0], atol=1e-6)
     assert np.isfinite(knn_log_speed(Z[:3], lv[:3], Q, 10)).all()
+
+
+def test_the_neighbours_read_each_session_from_every_other_session():
+    """Twelve sessions at six speeds, two a speed, each speed's band levels its own: read
+    from every other session, each window finds its twin session at distance 0 and reads
+    its speed exactly, so the out-of-session spread is 0. Two of the pairs (sessions 0 and
+    5, 1 and 6) are where scikit-learn's five group folds deal 12 equal sessions into one
+    fold, which no neighbour then reaches (the spread that widened the fine search on few
+    sessions; the five folds fail this test)."""
+    rng = np.random.default_rng(3)
+    speed = np.array([0, 1, 2, 3, 4, 0, 1, 5, 2, 3, 4, 5])  # session -> speed level
+    groups = np.repeat(np.arange(12), 5)  # 5 windows a session
+    lv = np.log(8.0 + speed[groups])
+    feats = np.eye(6)[speed[groups]] * 10.0 + 1e-3 * rng.normal(size=(60, 6))
+    cfg = OrderTrackConfig()
+    cvp, sigma, arrays = fit_coarse(feats, lv, groups, cfg, feats.mean(0), feats.std(0))
+    assert np.allclose(cvp, lv, atol=1e-3) and sigma < 1e-3, sigma
+    assert np.array_equal(arrays["coarse_logv"], lv)  # prediction reads every window
+    # the check can fail: with a session's twin gone too, its speed is out of reach
+    Z = (feats - feats.mean(0)) / feats.std(0)
+    pair = np.isin(groups, (0, 5))
+    far = knn_log_speed(Z[~pair], lv[~pair], Z[pair], cfg.coarse_k)
+    assert np.abs(far - lv[pair]).min() > 0.05
 
 
 def test_the_coarse_speed_never_leaves_the_trained_speeds(fitted):  # noqa: F811

@@ -11,8 +11,16 @@ falls back to where the template match is not trusted. Two estimators:
 - **ridge regression** of the log speed on the band levels (``coarse_k = 0``; what a
   version-2 model file that lacks the setting predicts with).
 
-Either way its out-of-session spread ``sigma`` (grouped 5-fold: each session predicted
-from models without it) sets the width of the fine search.
+Either way its out-of-session spread ``sigma`` sets the width of the fine search, and its
+out-of-session speeds are what the fallback to it is judged on (``speedsource``). The
+neighbours read each session from all the others (leave one session out: a fresh session
+meets every training session, and a lookup needs no refit, so it costs what folds would);
+the ridge from models fitted without each of 5 groups of sessions. Five folds cost the
+neighbours what a fresh session never loses: on few sessions a fold can hold every session
+of a speed (the robustness table's car 0, 12 sessions a surface: both concrete sessions at
+25 mph in one fold), which no neighbour then reaches, so the spread came out at about twice
+the fresh sessions' (0.099 against 0.057 log at 500 Hz, where fresh windows erred by about
+0.05) and the fine speed was kept over a coarse speed that was better.
 """
 
 from __future__ import annotations
@@ -75,8 +83,9 @@ def fit_coarse(feats, lv, groups, cfg, mean, scale):
     if cfg.coarse_k > 0:
         Z = (feats - mean) / scale
         cvp = np.empty(len(lv))
-        for tr, te in folds.split(Z, lv, groups):
-            cvp[te] = knn_log_speed(Z[tr], lv[tr], Z[te], cfg.coarse_k)
+        for g in np.unique(groups):  # each session from all the others (module docstring)
+            te = groups == g
+            cvp[te] = knn_log_speed(Z[~te], lv[~te], Z[te], cfg.coarse_k)
     else:
         cvp = cross_val_predict(ridge, feats, lv, groups=groups, cv=folds)
     ridge.fit(feats, lv)  # kept either way: the state's linear coarse speed
