@@ -29,10 +29,10 @@ def test_knn_is_the_weighted_mean_of_the_nearest_rows():
 def test_the_neighbours_read_each_session_from_every_other_session():
     """Twelve sessions at six speeds, two a speed, each speed's band levels its own: read
     from every other session, each window finds its twin session at distance 0 and reads
-    its speed exactly, so the out-of-session spread is 0. Two of the pairs (sessions 0 and
-    5, 1 and 6) are where scikit-learn's five group folds deal 12 equal sessions into one
-    fold, which no neighbour then reaches (the spread that widened the fine search on few
-    sessions; the five folds fail this test)."""
+    its speed exactly. Two of the pairs (sessions 0 and 5, 1 and 6) are where
+    scikit-learn's five group folds deal 12 equal sessions into one fold, which no
+    neighbour then reaches: the folds' read (the one the fallback was judged on before)
+    fails this test; their spread still sets the fine search's width."""
     rng = np.random.default_rng(3)
     speed = np.array([0, 1, 2, 3, 4, 0, 1, 5, 2, 3, 4, 5])  # session -> speed level
     groups = np.repeat(np.arange(12), 5)  # 5 windows a session
@@ -40,13 +40,15 @@ def test_the_neighbours_read_each_session_from_every_other_session():
     feats = np.eye(6)[speed[groups]] * 10.0 + 1e-3 * rng.normal(size=(60, 6))
     cfg = OrderTrackConfig()
     cvp, sigma, arrays = fit_coarse(feats, lv, groups, cfg, feats.mean(0), feats.std(0))
-    assert np.allclose(cvp, lv, atol=1e-3) and sigma < 1e-3, sigma
+    assert np.allclose(cvp, lv, atol=1e-3)
     assert np.array_equal(arrays["coarse_logv"], lv)  # prediction reads every window
-    # the check can fail: with a session's twin gone too, its speed is out of reach
+    # the folds' read: with a session's twin in its fold, its speed is out of reach
     Z = (feats - feats.mean(0)) / feats.std(0)
     pair = np.isin(groups, (0, 5))
     far = knn_log_speed(Z[~pair], lv[~pair], Z[pair], cfg.coarse_k)
     assert np.abs(far - lv[pair]).min() > 0.05
+    # ... and the width: the RMS of the folds' reads, those pairs' errors in it
+    assert sigma > np.sqrt(np.sum((far - lv[pair]) ** 2) / lv.size) - 1e-9
 
 
 def test_the_coarse_speed_never_leaves_the_trained_speeds(fitted):  # noqa: F811

@@ -11,16 +11,18 @@ falls back to where the template match is not trusted. Two estimators:
 - **ridge regression** of the log speed on the band levels (``coarse_k = 0``; what a
   version-2 model file that lacks the setting predicts with).
 
-Either way its out-of-session spread ``sigma`` sets the width of the fine search, and its
-out-of-session speeds are what the fallback to it is judged on (``speedsource``). The
-neighbours read each session from all the others (leave one session out: a fresh session
-meets every training session, and a lookup needs no refit, so it costs what folds would);
-the ridge from models fitted without each of 5 groups of sessions. Five folds cost the
-neighbours what a fresh session never loses: on few sessions a fold can hold every session
-of a speed (the robustness table's car 0, 12 sessions a surface: both concrete sessions at
-25 mph in one fold), which no neighbour then reaches, so the spread came out at about twice
-the fresh sessions' (0.099 against 0.057 log at 500 Hz, where fresh windows erred by about
-0.05) and the fine speed was kept over a coarse speed that was better.
+Both are judged out of session. The spread ``sigma`` of reads from models fitted without
+each of 5 groups of sessions sets the width of the fine search (``nsig`` and the second
+search's settings were chosen with it). What the fallback to the coarse speed is judged on
+(``speedsource``), and what centres the folds' own fine search, is each training window's
+coarse speed as a fresh session meets it: for the neighbours, read from every other session
+(a lookup needs no refit, so this costs what the folds do); for the ridge, the folds' read.
+The folds cost the neighbours what a fresh session never loses: on few sessions a fold can
+hold every session of a speed (the robustness table's car 0, 12 sessions a surface: both
+concrete sessions at 25 mph in one fold), which no neighbour then reaches, so the folds'
+read erred about twice as much as a fresh session's (the context tracker at 500 Hz: 0.099
+log RMS against 0.057 from every other session), and the fine speed was kept on surfaces
+where the coarse speed prediction uses was the better one.
 """
 
 from __future__ import annotations
@@ -67,9 +69,10 @@ def fit_coarse(feats, lv, groups, cfg, mean, scale):
         scale: (F,) their standard deviations.
 
     Returns:
-        ``(cvp, sigma, arrays)``: out-of-session log speeds of the training windows, their
-        RMS error, and the arrays prediction needs (:func:`coarse_log_speed`), by their
-        fields' names in the tracker's state.
+        ``(cvp, sigma, arrays)``: out-of-session log speeds of the training windows (the
+        neighbours': from every other session), the folds' RMS error (the fine search's
+        width), and the arrays prediction needs (:func:`coarse_log_speed`), by their fields'
+        names in the tracker's state.
     """
     # scikit-learn fits only: prediction (coarse_log_speed) needs NumPy alone, so the
     # torch-free runtime serves a tracker without it.
@@ -82,12 +85,15 @@ def fit_coarse(feats, lv, groups, cfg, mean, scale):
     ridge = make_pipeline(StandardScaler(), RidgeCV(alphas=np.logspace(-2, 4, 13)))
     if cfg.coarse_k > 0:
         Z = (feats - mean) / scale
+        folded = np.empty(len(lv))
+        for tr, te in folds.split(Z, lv, groups):
+            folded[te] = knn_log_speed(Z[tr], lv[tr], Z[te], cfg.coarse_k)
         cvp = np.empty(len(lv))
         for g in np.unique(groups):  # each session from all the others (module docstring)
             te = groups == g
             cvp[te] = knn_log_speed(Z[~te], lv[~te], Z[te], cfg.coarse_k)
     else:
-        cvp = cross_val_predict(ridge, feats, lv, groups=groups, cv=folds)
+        folded = cvp = cross_val_predict(ridge, feats, lv, groups=groups, cv=folds)
     ridge.fit(feats, lv)  # kept either way: the state's linear coarse speed
     rs, rr = ridge[0], ridge[1]
     arrays = {
@@ -97,7 +103,7 @@ def fit_coarse(feats, lv, groups, cfg, mean, scale):
     if cfg.coarse_k > 0:
         arrays["coarse_feats"] = Z.astype(np.float32)
         arrays["coarse_logv"] = np.asarray(lv, float)
-    return cvp, float(np.sqrt(np.mean((cvp - lv) ** 2))), arrays
+    return cvp, float(np.sqrt(np.mean((folded - lv) ** 2))), arrays
 
 
 def coarse_log_speed(st: TrackerState, feats: np.ndarray, cfg) -> np.ndarray:

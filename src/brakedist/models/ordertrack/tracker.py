@@ -17,7 +17,7 @@ that do not move (body and glazing modes, the tyre-cavity line). The model:
    the nominal column (``scale``: its errors' location). truth.csv is never read.
 3. **Surface** from a logistic regression on 48 log-spaced band levels per axis.
 4. **Coarse speed** from the same band levels: the nearest training windows' speeds
-   (``coarse``); its out-of-session spread ``sigma`` (each session read from the others) bounds the
+   (``coarse``); its out-of-session spread ``sigma`` (grouped 5-fold) bounds the
    search of step 5, so the fine estimate cannot land on a far, wrong peak (engine orders
    and fixed modes make them).
 5. **Fine speed**: the best shift within +-``nsig`` sigma of the coarse speed; where that
