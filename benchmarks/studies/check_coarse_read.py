@@ -38,9 +38,10 @@ READS = ("every other session", "folds")
 def folds_read():
     """``fit_coarse`` with the neighbours' out-of-session read from its 5 group folds (the
     rule before), the search width unchanged. A study's patch of the fit, undone on exit."""
+    from sklearn.model_selection import GroupKFold
+
     import brakedist.models.ordertrack.fit as fit_mod
     from brakedist.models.ordertrack import coarse
-    from sklearn.model_selection import GroupKFold
 
     real = fit_mod.fit_coarse
 
