@@ -6,7 +6,8 @@ read from outside its session (``models.ordertrack.coarse.fit_coarse``). It was 
 neighbours in 5 group folds; it is now read from every other session, as a fresh session
 meets the fitted tracker (the folds' spread still sets the fine search's width). This
 study refits the tracker with the folds' read put back, beside the tracker as it is, on the
-tuning cars (0 and 1 by default, never a report car), at each rate asked for, on the sets
+tuning cars (0 and 1 by default; report cars 101-105 when asked, to score the choice on cars
+it was not made on), at each rate asked for, on the sets
 ``check_context_read.py --data`` caches (50 training sessions a car, 50 fresh a surface;
 windows that do not overlap). The robustness table's 12-session rows under both reads are
 its stored runs before and after the change (``results/robust_rows.json`` at each commit).
@@ -81,6 +82,18 @@ def one(car: int, rate: float, root: Path) -> dict:
     return out
 
 
+def summary(runs: list[dict]) -> dict:
+    """Per rate and read, the mean over cars of the ratio to the oracle."""
+    out: dict = {}
+    for rate in sorted({r["rate_hz"] for r in runs}):
+        at = [r for r in runs if r["rate_hz"] == rate]
+        out[f"{rate:g}"] = {
+            read: float(np.mean([r["reads"][read]["ratio_to_oracle"] for r in at]))
+            for read in READS
+        }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cars", type=int, nargs="+", default=[0, 1])
@@ -93,7 +106,7 @@ def main() -> None:
     result = {
         "what": "ordertrack+context with the coarse speed's out-of-session read from every "
         "other session (as it is) and from 5 group folds (before), on tuning cars' fresh sets",
-        "tuned_on": "these cars are the tuning cars; no report car (101-105) is read here",
+        "tuned_on": "car seeds 0 and 1 (the choice was made on them); 101-105 are report cars",
         "runs": [],
     }
     with tempfile.TemporaryDirectory(prefix="brakedist-coarse-read-") as tmp:
@@ -101,6 +114,7 @@ def main() -> None:
         for car in a.cars:
             for rate in a.rates:
                 result["runs"].append(one(car, rate, root))
+                result["mean_ratio_to_oracle"] = summary(result["runs"])
                 write_result(out, result)
 
 
