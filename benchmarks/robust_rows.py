@@ -29,6 +29,16 @@ from brakedist.experiments.profiles import get_profile
 from brakedist.experiments.robust import ROBUSTNESS, robustness
 
 
+def _existing_total(rows: list[dict], results: dict, every: bool) -> float | None:
+    """Seconds the rows cost in a finished run: the sum of their own ``seconds`` where each
+    has one; else the run's robustness stage (rows run side by side in a pool carry none),
+    which is theirs only when every row is taken; else None (unknown, not 0)."""
+    if rows and all(r.get("seconds") is not None for r in rows):
+        return round(sum(float(r["seconds"]) for r in rows), 1)
+    stage = results.get("timings", {}).get("robustness_s")
+    return round(float(stage), 1) if every and stage is not None else None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rows", nargs="+", help="row names (default: every row)")
@@ -44,9 +54,9 @@ def main() -> None:
     rows = tuple(r for r in ROBUSTNESS if r.name in names)
     t0 = time.perf_counter()
     if args.existing is not None:
-        got = json.loads((args.existing / "results.json").read_text())["robustness"]
-        out = [r for r in got if r["name"] in names]
-        total = sum(float(r.get("seconds") or 0) for r in out)
+        results = json.loads((args.existing / "results.json").read_text())
+        out = [r for r in results["robustness"] if r["name"] in names]
+        total = _existing_total(out, results, every=len(out) == len(results["robustness"]))
     else:
         out = robustness(rows, prof.sim, *prof.robust_sessions, seed=0, progress=True)
         total = round(time.perf_counter() - t0, 1)

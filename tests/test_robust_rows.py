@@ -127,3 +127,18 @@ def test_rows_run_side_by_side_give_the_figures_they_give_one_after_another():
     for a, b in zip(alone, side, strict=True):
         a.pop("seconds"), b.pop("seconds")
         assert a == b
+
+
+def test_rows_read_from_a_finished_run_carry_its_stage_time_not_zero(monkeypatch):
+    """``robust_rows.py --existing``: rows run side by side in a pool carry no ``seconds``;
+    their total is then the run's robustness stage (every row taken) or unknown (some)."""
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))
+    from conftest import load_module
+
+    mod = load_module(root / "benchmarks" / "robust_rows.py")
+    results = {"timings": {"robustness_s": 320.44}, "robustness": [{"name": "a"}, {"name": "b"}]}
+    assert mod._existing_total(results["robustness"], results, every=True) == 320.4
+    assert mod._existing_total(results["robustness"][:1], results, every=False) is None
+    timed = [{"name": "a", "seconds": 10.0}, {"name": "b", "seconds": 2.5}]
+    assert mod._existing_total(timed, results, every=True) == 12.5
