@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
 from _provenance import write_result  # noqa: E402
 from check_context import _score  # noqa: E402
-from check_context_read import data_sets  # noqa: E402
+from check_context_read import scoring_set  # noqa: E402
 
 READS = ("every other session", "folds")
 
@@ -63,19 +63,13 @@ def folds_read():
 
 def one(car: int, rate: float, root: Path) -> dict:
     """Both reads on one car at one rate."""
-    from brakedist.data import build_windows
     from brakedist.models.contract import fit_windows
 
-    train, fresh = data_sets(car, rate, root)
-    length = int(round(6288 * rate / 25000))
-    ttr = build_windows(train, range(train.n_sessions), length)
-    tte = build_windows(fresh, range(fresh.n_sessions), length, hop=length)
+    c = scoring_set(car, rate, root)
+    train, ttr, fresh, tte = c["train"], c["ttr"], c["fresh"], c["tte"]
     out = {"car_seed": car, "rate_hz": rate, "n_fresh_windows": len(tte), "reads": {}}
     for read in READS:
-        if read == "folds":
-            with folds_read():
-                model = fit_windows("ordertrack+context", train, ttr)
-        else:
+        with folds_read() if read == "folds" else nullcontext():
             model = fit_windows("ordertrack+context", train, ttr)
         out["reads"][read] = _score(model, train, ttr, fresh, tte)
         print(car, rate, read, out["reads"][read], flush=True)
