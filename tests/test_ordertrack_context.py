@@ -296,3 +296,74 @@ def test_a_stored_context_file_predicts_as_written():
     np.testing.assert_allclose(det["speed_mps"], check["speed_mps"], rtol=1e-9)
     assert (det["speed_source"] == check["speed_source"]).all()
     assert old.config.context_read_s == old.config.context_min_s
+
+
+def test_the_floor_follows_the_signal_held_in_steps_of_a_window_and_is_never_raised():
+    """context_floor against its closed form: each group's median ratio over the median of
+    the windows the floor was learned on, capped at 1, 1 where a group is too thin."""
+    from brakedist.models.ordertrack.context import FLOOR_MIN_WINDOWS, context_floor
+
+    w = 0.25
+    held = np.r_[np.full(20, 0.5), np.full(30, 0.75), np.full(30, 1.0), np.full(3, 1.25)]
+    held = np.r_[held, np.full(40, 2.0)]
+    ratio = np.r_[np.full(20, 0.7), np.full(30, 1.4), np.full(30, 2.0), np.full(3, 0.1)]
+    ratio = np.r_[ratio, np.full(40, 1.4)]
+    got = context_floor(ratio, held, w, min_held_s=0.75)
+    np.testing.assert_allclose(got[0], [0.5, 0.75, 1.0, 1.25, 1.5])
+    # reference: the median over held >= 0.75 s (30 x 1.4, 30 x 2.0, 3 x 0.1, 40 x 1.4) = 1.4
+    np.testing.assert_allclose(got[1], [0.5, 1.0, 1.0, 1.0, 1.0])
+    assert 3 < FLOOR_MIN_WINDOWS  # the 1.25 s group (median 0.1) is too thin to lower its floor
+
+
+def test_a_window_holding_exactly_a_groups_signal_reads_that_group():
+    from brakedist.models.ordertrack.context import floor_scale
+
+    L, fs = 6288, 25_000.0
+    table = np.stack([L / fs * np.arange(2, 7), [0.5, 0.6, 0.7, 0.8, 0.9]])
+    held = np.array([L, 2 * L, 3 * L, 4 * L, 6 * L, 9 * L]) / fs  # counts of samples / rate
+    np.testing.assert_allclose(floor_scale(table, held), [0.5, 0.5, 0.6, 0.7, 0.9, 0.9])
+    assert floor_scale(None, held) is None
+
+
+def test_the_fit_records_the_floor_by_context_and_a_lower_floor_flags_fewer(fitted, sim_set):
+    """The context tracker records its floor by the signal held; the window tracker has none.
+    Read with every factor 1, it reads as with none (bit for bit); with a lower floor its ood
+    windows are a subset of those under the full one."""
+    from dataclasses import replace
+
+    tracker, table = fitted
+    sub = tracker.context
+    fc = sub.state.floor_context
+    assert tracker.state.floor_context is None and fc.shape == (2, 5)
+    np.testing.assert_allclose(fc[0], tracker.window_length / RATE * np.arange(2, 7))
+    assert ((fc[1] > 0) & (fc[1] <= 1)).all()
+    x = gather(sim_set, table, tracker.context_samples)
+    kept = sub.state
+    try:
+        sub.state = replace(kept, floor_context=None)
+        none = tracker.predict_details(x)
+        sub.state = replace(kept, floor_context=np.stack([fc[0], np.ones(5)]))
+        ones = tracker.predict_details(x)
+        sub.state = replace(kept, floor_context=np.stack([fc[0], np.full(5, 0.5)]))
+        low = tracker.predict_details(x)
+    finally:
+        sub.state = kept
+    for k in ("distance_ft", "speed_mps", "ood", "score"):
+        np.testing.assert_array_equal(ones[k], none[k])
+    assert not (low["ood"] & ~none["ood"]).any()
+    assert low["ood"].sum() < none["ood"].sum()  # the half floor lets some windows through
+
+
+def test_a_file_whose_floor_by_context_is_not_finite_is_one_clear_error(fitted, tmp_path):
+    tracker, _ = fitted
+    tracker.save(tmp_path / "m.npz")
+    with np.load(tmp_path / "m.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    back = OrderTracker.load(tmp_path / "m.npz")
+    np.testing.assert_array_equal(
+        back.context.state.floor_context, tracker.context.state.floor_context
+    )
+    arrays["context__floor_context"] = np.full((2, 5), np.nan)
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(InputError, match="floor_context"):
+        OrderTracker.load(tmp_path / "bad.npz")

@@ -29,7 +29,9 @@ class OrderTrackConfig:
         ood_quantile: a window whose template match is weaker than this quantile of the
             training windows' out-of-session matches, or whose fine speed sits at the edge
             of its search, is flagged ``ood`` and takes the coarse speed: the rolling tones
-            are not the ones learned (another tyre), so the fine speed is not trusted.
+            are not the ones learned (another tyre), so the fine speed is not trusted. The
+            context tracker lowers that floor for a window that holds less signal than the
+            windows it was learned on (``floor_context``, :func:`.context.context_floor`).
         fallback_z: a surface falls back to the coarse speed only where the coarse speed's
             out-of-session distance error beats the fine one's by more than this many
             standard errors of their paired per-session difference

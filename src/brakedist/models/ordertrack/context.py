@@ -22,6 +22,20 @@ It is two trackers of one kind (:class:`~brakedist.models.ordertrack.tracker.Ord
 
 ``predict_details`` says which read each window (``speed_source``) and how much context it had
 (``context_s``).
+
+**The ood floor by the context a window holds.** A window's match score grows with the signal
+it holds (finer bins resolve more of what rolls with the wheel), and the floor under which a
+window is ``ood`` is the ``ood_quantile`` of out-of-session scores of training windows with at
+least ``context_min_s`` of context. So a window at a span's start, with a quarter second of
+context, fell under it far more often than one with a second: on tuning car 0 at 25 kHz 45 %
+of the fresh windows with 0.25-0.5 s of context were ``ood`` against none with 1.2 s, though
+their fine speeds read 0.18 mph RMS and the coarse speed they fell back to 0.58 (one-off
+diagnostics; docs/ordertrack.md has the stored comparison). At fit, the training windows are
+read by the finished templates and each window's score over its surface's floor is grouped by
+the signal it holds, in steps of one window length (:func:`context_floor`); a group whose
+median lies under that of the windows the floor was learned on lowers the floor of windows that
+hold as little by that ratio (:func:`floor_scale`), never raises it. The floor of a window with
+a full context is as it was.
 """
 
 from __future__ import annotations
@@ -49,12 +63,64 @@ CONTEXT_OOS_FOLDS = 5
 #: 60-450 Hz. ``ordertrack`` itself keeps 150 Hz: on the robustness table's 12 sessions a
 #: surface its leave-one-out fallback kept the noisier fine speeds (docs/ordertrack.md).
 CONTEXT_BAND_SPAN_MIN = 7.5
+#: Groups of :func:`context_floor`: a window and 1, 2, ... of these many window lengths of
+#: context (the last holds every longer one).
+FLOOR_CONTEXT_BINS = 5
+#: The fewest training windows a group's median is taken over (fewer: its floor is kept).
+FLOOR_MIN_WINDOWS = 10
 
 
 def context_config(cfg: OrderTrackConfig) -> OrderTrackConfig:
     """The settings of the tracker that reads the context: the context band, no context of
     its own (it reads its whole input)."""
     return replace(cfg, band_hz=tuple(cfg.context_band_hz), context_s=0.0, precise_levels=True)
+
+
+def context_floor(
+    ratio: np.ndarray, held_s: np.ndarray, window_s: float, min_held_s: float
+) -> np.ndarray:
+    """The context tracker's floor by the signal a window holds (module docstring).
+
+    Args:
+        ratio: (N,) each training window's match score over its surface's floor, as the
+            finished templates read it.
+        held_s: (N,) the signal it holds, s (its window and its context).
+        window_s: the window's length, s (the groups' step).
+        min_held_s: the least signal the windows the floor was learned on hold, s.
+
+    Returns:
+        (2, ``FLOOR_CONTEXT_BINS``): row 0 each group's least signal held (s: a window and
+        1, 2, ... window lengths of context), row 1 the factor on the floor there (<= 1; 1
+        where the group has under ``FLOOR_MIN_WINDOWS`` windows).
+    """
+    ratio, held_s = np.asarray(ratio, float), np.asarray(held_s, float)
+    edges = window_s * np.arange(2, FLOOR_CONTEXT_BINS + 2)
+    ref = np.median(ratio[held_s >= min_held_s]) if (held_s >= min_held_s).any() else np.nan
+    factor = np.ones(FLOOR_CONTEXT_BINS)
+    group = _group(edges, held_s)
+    for k in range(FLOOR_CONTEXT_BINS):
+        m = group == k
+        if m.sum() >= FLOOR_MIN_WINDOWS and np.isfinite(ref) and ref > 0:
+            factor[k] = min(1.0, max(float(np.median(ratio[m])) / ref, 0.0))
+    return np.stack([edges, factor])
+
+
+def floor_scale(floor_context: np.ndarray | None, held_s: np.ndarray) -> np.ndarray | None:
+    """(N,) the factor on each window's floor from the signal it holds (s), by the groups of
+    :func:`context_floor` (under the first group's least: the first group's); None where the
+    tracker has none (the quarter-second tracker, a file from before it)."""
+    if floor_context is None:
+        return None
+    edges, factor = np.asarray(floor_context, float)
+    group = np.clip(_group(edges, np.asarray(held_s, float)), 0, None)
+    return factor[np.minimum(group, factor.size - 1)]
+
+
+def _group(edges: np.ndarray, held_s: np.ndarray) -> np.ndarray:
+    """Each window's group: the last edge it reaches, -1 under the first. A window that
+    holds exactly an edge's signal (a count of samples over the rate, as the edge is one
+    window's count times a whole number) reaches it, whatever the rounding of either."""
+    return np.searchsorted(edges, held_s * (1 + 1e-9), side="right") - 1
 
 
 def held_mask(X: np.ndarray) -> np.ndarray:

@@ -29,7 +29,7 @@ def _search(scores, st, center, half):
     return k, score, np.abs(k - center) > 0.98 * half
 
 
-def match_speed(S, st: TrackerState, cfg, pick: np.ndarray, lc: np.ndarray):
+def match_speed(S, st: TrackerState, cfg, pick: np.ndarray, lc: np.ndarray, floor_scale=None):
     """The fine speed of each window and whether it is trusted.
 
     1. The best shift within ``+- nsig`` coarse-speed sigmas of the coarse speed ``lc``.
@@ -53,6 +53,8 @@ def match_speed(S, st: TrackerState, cfg, pick: np.ndarray, lc: np.ndarray):
         cfg: its :class:`OrderTrackConfig`.
         pick: (N,) surface index of each window.
         lc: (N,) coarse log speed, m/s.
+        floor_scale: (N,) a factor on each window's floors (every surface's), from the
+            signal it holds (:func:`.context.floor_scale`); None: 1.
 
     Returns:
         ``(v, score, ood)``: the fine speed (m/s), the match score, the ``ood`` flag.
@@ -63,21 +65,22 @@ def match_speed(S, st: TrackerState, cfg, pick: np.ndarray, lc: np.ndarray):
     sigma_bins = st.speed_sigma[0] / cfg.du
     scores = _scores(S, st, pick)
     k, score, edge = _search(scores, st, center, cfg.nsig * sigma_bins)
-    floor = st.score_floor[pick]
+    scale = np.ones(len(S)) if floor_scale is None else np.asarray(floor_scale, float)
+    floor = st.score_floor[pick] * scale
     weak = (score < floor) | edge
     if cfg.research_nsig > cfg.nsig and weak.any():
         w = np.flatnonzero(weak)
         k2, s2, edge2 = _search(scores[w], st, center[w], cfg.research_nsig * sigma_bins)
         take = (s2 >= cfg.research_accept * floor[w]) & ~edge2
         if cfg.agree_tol > 0 and len(st.templates) > 1:
-            take |= _agree(S[w], st, cfg, pick[w], lc[w], k2, s2 / floor[w], edge2)
+            take |= _agree(S[w], st, cfg, pick[w], lc[w], k2, s2 / floor[w], edge2, scale[w])
         k[w[take]], score[w[take]] = k2[take], s2[take]
         weak[w[take]] = False
     v = cfg.v_ref_mps * np.exp(k * cfg.du + st.surface_offset[pick])
     return v, score, weak
 
 
-def _agree(S, st, cfg, pick, lc, k_pick, ratio_pick, edge_pick):
+def _agree(S, st, cfg, pick, lc, k_pick, ratio_pick, edge_pick, scale):
     """Where the surfaces' templates agree on a weak window's speed (step 3 of
     :func:`match_speed`).
 
@@ -98,6 +101,7 @@ def _agree(S, st, cfg, pick, lc, k_pick, ratio_pick, edge_pick):
         k_pick: (M,) the picked surface's peak (the second search's), bins.
         ratio_pick: (M,) that peak's score over the picked surface's floor.
         edge_pick: (M,) that peak sits at the search's edge.
+        scale: (M,) the factor on each window's floors (:func:`match_speed`'s).
 
     Returns:
         (M,) True where the peak is taken.
@@ -115,7 +119,7 @@ def _agree(S, st, cfg, pick, lc, k_pick, ratio_pick, edge_pick):
         center = (lc[m] - np.log(cfg.v_ref_mps) - st.surface_offset[j]) / du
         kj[m], sj[m], edge[m] = _search(_scores(S[m], st, np.full(m.size, j)), st, center, half)
         uj = kj * du + st.surface_offset[j]
-        ok &= ~other | (~edge & (sj >= cfg.agree_min * st.score_floor[j]))
+        ok &= ~other | (~edge & (sj >= cfg.agree_min * st.score_floor[j] * scale))
         lo, hi = np.where(other, np.minimum(lo, uj), lo), np.where(other, np.maximum(hi, uj), hi)
     return ok & (hi - lo < cfg.agree_tol)
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from brakedist.errors import InputError
 from brakedist.models.ordertrack.config import OrderTrackConfig
+from brakedist.models.ordertrack.context import FLOOR_CONTEXT_BINS
 from brakedist.models.ordertrack.logspec import N_BANDS, log_axis
 
 
@@ -199,6 +200,11 @@ class TrackerState:
     score_floor: np.ndarray = _array(
         ("S",), "float64", "per surface, the match score under which a window is ood"
     )
+    floor_context: np.ndarray | None = _optional(
+        (2, FLOOR_CONTEXT_BINS), "float64", "a context tracker's floor by the signal a window "
+        "holds: each group's least (s), the factor on score_floor there (context.context_floor)",
+        need="newer", table=False, what=f"2 x {FLOOR_CONTEXT_BINS} finite values >= 0",
+    )  # fmt: skip
 
     # -- the file's arrays ----------------------------------------------------------------
 

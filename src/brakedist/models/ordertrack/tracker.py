@@ -50,7 +50,13 @@ from brakedist.errors import InputError
 from brakedist.models.contract import WindowMeta
 from brakedist.models.ordertrack.coarse import coarse_log_speed
 from brakedist.models.ordertrack.config import OrderTrackConfig
-from brakedist.models.ordertrack.context import context_config, held_samples, interleave
+from brakedist.models.ordertrack.context import (
+    context_config,
+    context_floor,
+    floor_scale,
+    held_samples,
+    interleave,
+)
 from brakedist.models.ordertrack.file import read_tracker, save_tracker
 from brakedist.models.ordertrack.fit import TrackerFit, fit_state, window_band
 from brakedist.models.ordertrack.fusion import SpeedFusion
@@ -216,6 +222,15 @@ class OrderTracker:
                 f"context: {err.message}"
             ) from None
         sub.window_length = int(X.shape[-1])
+        # The floor by the signal a window holds (context.context_floor), from the training
+        # windows the context tracker reads, its own and those with less context.
+        fs = self.sample_rate
+        read = held_samples(X) >= self.window_length + self.config.context_read_s * fs
+        ratio = np.concatenate(
+            [r[1] / sub.state.score_floor[r[0]] for r in sub._reads(X[read])]
+        )  # fmt: skip
+        floor = context_floor(ratio, held_samples(X[read]) / fs, self.window_length / fs, need / fs)
+        sub.state = replace(sub.state, floor_context=floor)
         return sub
 
     def predict_details(self, X: np.ndarray) -> dict[str, np.ndarray]:
@@ -262,9 +277,9 @@ class OrderTracker:
         return det
 
     def _details(self, X: np.ndarray) -> dict[str, np.ndarray]:
-        """:meth:`predict_details` of windows without context."""
-        st, cfg = self.state, self.config
-        lo, hi = st.grid.lo_hz, st.grid.hi_hz
+        """:meth:`predict_details` of windows without context (or a context tracker's of
+        windows with theirs)."""
+        st = self.state
         keys = (
             "distance_ft",
             "speed_mps",
@@ -276,11 +291,7 @@ class OrderTracker:
             "coarse_distance_ft",
         )
         out = {k: [] for k in keys}
-        for s in range(0, len(X), 512):  # bounded memory for any number of windows
-            S, feats = spectra(np.asarray(X[s : s + 512]), self.sample_rate, cfg, lo, hi)
-            pick = np.argmax(feats @ st.surf_coef.T + st.surf_intercept, 1)
-            lc = coarse_log_speed(st, feats, cfg)
-            v, score, ood = match_speed(S, st, cfg, pick, lc)
+        for pick, score, lc, v, ood in self._reads(X):
             fallback = st.use_coarse[pick] | ood
             v = np.where(fallback, np.exp(lc), v)
             a, b = st.dist_coef[pick].T
@@ -293,6 +304,22 @@ class OrderTracker:
             out["ood"].append(ood)
             out["score"].append(score)
         return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+
+    def _reads(self, X: np.ndarray):
+        """Each 512 windows' ``(pick, score, coarse log speed, fine speed, ood)``: bounded
+        memory for any number of windows (windows without context, or a context tracker's
+        with theirs: its floor then follows the signal each holds, ``floor_context``)."""
+        st, cfg = self.state, self.config
+        for s in range(0, len(X), 512):
+            x = np.asarray(X[s : s + 512])
+            S, feats = spectra(x, self.sample_rate, cfg, st.grid.lo_hz, st.grid.hi_hz)
+            pick = np.argmax(feats @ st.surf_coef.T + st.surf_intercept, 1)
+            lc = coarse_log_speed(st, feats, cfg)
+            scale = None
+            if st.floor_context is not None:
+                scale = floor_scale(st.floor_context, held_samples(x) / self.sample_rate)
+            v, score, ood = match_speed(S, st, cfg, pick, lc, scale)
+            yield pick, score, lc, v, ood
 
     @property
     def scale_se(self) -> float | None:
