@@ -61,7 +61,9 @@ def _scores(model, c: dict, floor: str) -> dict:
     start = (det["context_s"] >= START_S[0]) & (det["context_s"] < START_S[1])
 
     def ratio(d, m):
-        return float(np.mean(np.abs(d["distance_ft"][m] - y[m])) / np.mean(np.abs(oracle[m] - y[m])))
+        return float(
+            np.mean(np.abs(d["distance_ft"][m] - y[m])) / np.mean(np.abs(oracle[m] - y[m]))
+        )
 
     every = np.ones(len(y), bool)
     return {
@@ -137,7 +139,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="brakedist-context-floor-") as tmp:
         root = a.data or Path(tmp)
         jobs = [({"set": "robust", "car_seed": 0, "rate_hz": r}, None) for r in a.robust]
-        jobs += [({"set": "family", "car_seed": c, "rate_hz": r}, c) for c in a.cars for r in a.rates]
+        jobs += [
+            ({"set": "family", "car_seed": c, "rate_hz": r}, c) for c in a.cars for r in a.rates
+        ]
         for label, car in jobs:
             rate = label["rate_hz"]
             c = _robust_set(rate, root) if car is None else scoring_set(car, rate, root)
