@@ -248,7 +248,8 @@ class OrderTracker:
             ``distance_ft``, ``speed_mps``, ``surface``, ``coarse_speed_mps``, ``score``,
             ``ood`` (True where the template match is weaker than the training windows'
             ``ood_quantile`` or the fine speed sits at its search's edge: tones unlike the
-            learned ones) and ``fallback`` (True where the coarse speed is used: the
+            learned ones; the context tracker's floor follows the signal a window holds,
+            ``floor_context``) and ``fallback`` (True where the coarse speed is used: the
             surface's fine speed lost to it at fit time, or the window is ``ood``);
             ``coarse_distance_ft``: the distance at the coarse speed (what falling back gives).
         """
