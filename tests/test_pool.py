@@ -33,3 +33,11 @@ def test_an_error_in_a_worker_reaches_the_caller():
     _SEEN.clear()  # no initializer: the job's lookup fails in the worker
     with pytest.raises(KeyError):
         list(pool.imap_ordered(_job, range(3), 2))
+
+
+def test_the_default_worker_count_is_the_cpus_at_most_four_and_one_where_unknown(monkeypatch):
+    from brakedist import pool
+
+    for cpus, want in ((None, 1), (1, 1), (2, 2), (16, pool.MAX_DEFAULT_WORKERS)):
+        monkeypatch.setattr(pool.os, "cpu_count", lambda c=cpus: c)
+        assert pool.default_workers() == want

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ctypes
 import multiprocessing
+import os
 import signal
 import sys
 import threading
@@ -15,6 +16,18 @@ from typing import TypeVar
 
 J = TypeVar("J")
 R = TypeVar("R")
+
+#: The most processes (or threads) a side-by-side stage starts by default (the simulator's
+#: sessions, the table's rows, the trackers' folds, the peer's transform, loading sessions):
+#: a cap each of them had written out alike; memory grows with each worker, and these
+#: machines have 2 cores, so no larger count was ever measured.
+MAX_DEFAULT_WORKERS = 4
+
+
+def default_workers() -> int:
+    """Workers a stage starts unless told: the CPU count, at most
+    :data:`MAX_DEFAULT_WORKERS` (1 where the count is unknown)."""
+    return min(MAX_DEFAULT_WORKERS, os.cpu_count() or 1)
 
 
 def imap_ordered(

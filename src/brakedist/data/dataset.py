@@ -6,7 +6,6 @@ either returns a whole, consistent data set or raises (or reports) every problem
 
 from __future__ import annotations
 
-import os
 import zipfile
 from collections import Counter
 from collections.abc import Sequence
@@ -40,9 +39,10 @@ from brakedist.data.session import (
     open_zip,
 )
 from brakedist.errors import InputError, excerpt
+from brakedist.pool import default_workers
 
 #: Sessions loaded at once (see load_checked).
-_LOAD_WORKERS = max(1, min(4, os.cpu_count() or 1))
+_LOAD_WORKERS = default_workers()
 
 
 class Dataset:

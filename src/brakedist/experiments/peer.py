@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from brakedist.data.dataset import Dataset
 from brakedist.data.windows import gather, labels_for
+from brakedist.pool import default_workers
 
 
 def fit_peer(ds: Dataset, split, seed: int):
@@ -25,7 +24,7 @@ def fit_peer_on(x: np.ndarray, y: np.ndarray, seed: int):
         return None
     # Its transform runs each kernel's features on its own thread (numba): the predictions
     # are bit for bit those of one thread, in about half the time on 2 cores.
-    model = MiniRocketRegressor(random_state=seed, n_jobs=min(4, os.cpu_count() or 1))
+    model = MiniRocketRegressor(random_state=seed, n_jobs=default_workers())
     model.fit(np.asarray(x, np.float64), y)
     return model
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import time
@@ -23,7 +22,7 @@ from brakedist.experiments.summary import TRACKERS
 from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
-from brakedist.pool import imap_ordered
+from brakedist.pool import default_workers, imap_ordered
 from brakedist.sim import ProtocolConfig, load_params, simulate_dataset
 from brakedist.sim.params import SimParams
 from brakedist.sim.profiles import profile_text
@@ -378,7 +377,7 @@ def robustness(
         ),
     }
     groups = _groups(rows)
-    workers = min(workers or min(4, os.cpu_count() or 1), len(groups))
+    workers = min(workers or default_workers(), len(groups))
     # Side by side, each group simulates its sessions in its own process (a pool's
     # workers cannot hold pools); alone, the simulator's pool has the cores.
     sim_workers = 1 if workers > 1 else None

@@ -9,7 +9,6 @@ mean of our models' predictions.
 from __future__ import annotations
 
 import csv
-import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -37,7 +36,7 @@ from brakedist.experiments.summary import (
 )
 from brakedist.models.contract import fit_windows
 from brakedist.models.ordertrack import OrderTracker
-from brakedist.pool import imap_ordered
+from brakedist.pool import default_workers, imap_ordered
 from brakedist.results import ModelRow, from_plain
 
 
@@ -90,7 +89,7 @@ def _tracker_folds(ctx: Context, ds: Dataset, acc: _Folds, splits: dict[int, Spl
     it), the costliest tracker's first; the last fold's trackers."""
     keys = [(name, fold) for name in reversed(TRACKERS) for fold in splits]
     jobs = [(n, splits[f], ctx.folder.run(n, acc.protocol, f).ordertrack_npz) for n, f in keys]
-    workers = min(4, os.cpu_count() or 1)
+    workers = default_workers()
     fits = imap_ordered(_fit_tracker, jobs, workers, initializer=_share, initargs=(ds,))
     got = dict(zip(keys, fits, strict=True))
     trackers = {}

@@ -7,11 +7,11 @@ truth.csv); see :mod:`brakedist.sim.protocol` for how one session is built and
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from brakedist.data.writer import claim_output, write_dataset
 from brakedist.errors import InputError
+from brakedist.pool import default_workers
 from brakedist.sim.batch import index_rows, recipe_text, simulate_many
 from brakedist.sim.params import SimParams, load_params
 from brakedist.sim.plan import ProtocolConfig, SessionPlan, plan_sessions, session_counts
@@ -88,7 +88,7 @@ def simulate_dataset(
 def _simulate_into(out: Path, cfg, params, *, zip: bool, force: bool, progress: bool, workers):
     """simulate_dataset's body, once ``out`` is claimed: simulate, then write it all."""
     plans = plan_sessions(cfg)
-    workers = workers or min(4, os.cpu_count() or 1)
+    workers = workers or default_workers()
     sessions: list[SimSession] = []
 
     from rich.progress import Progress  # rich loads only when simulating, not on import

@@ -32,6 +32,7 @@ from brakedist.data.layout import SESSIONS_DIR, SessionEntry, TruthRow
 from brakedist.data.writer import write_session_csv
 from brakedist.errors import InputError
 from brakedist.io import write_text_atomic
+from brakedist.pool import default_workers
 from brakedist.sim.batch import index_rows, recipe_text, simulate_many
 from brakedist.sim.params import SimParams
 from brakedist.sim.plan import ProtocolConfig, plan_sessions
@@ -154,7 +155,7 @@ def simulate_shard(
     mine = plans[i::n]
     sessions_dir = out / SESSIONS_DIR
     sessions_dir.mkdir(exist_ok=True)
-    workers = workers or min(4, os.cpu_count() or 1)
+    workers = workers or default_workers()
     entries: list[SessionEntry] = []
     truth: list[TruthRow] = []
     jobs = [(p, cfg, params) for p in mine]
