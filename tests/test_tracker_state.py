@@ -40,7 +40,8 @@ def test_the_state_round_trips_through_its_arrays(tracker):
     assert list(back) == list(arrays)  # the file's keys, in the fit's order
     for k, v in arrays.items():
         assert back[k].dtype == v.dtype and np.array_equal(back[k], v), k
-    assert set(arrays) == {f.name for f in dataclasses.fields(TrackerState)}  # a fit has all
+    # a fit has every field but the context tracker's own floor by the signal held
+    assert set(arrays) == {f.name for f in dataclasses.fields(TrackerState)} - {"floor_context"}
 
 
 def test_the_fit_writes_the_dtypes_and_shapes_the_specs_name(tracker):
