@@ -19,7 +19,6 @@ cores). Writes benchmarks/studies/results/coarse_read_cars_0_1.json.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 from contextlib import contextmanager, nullcontext
@@ -28,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
+from _cars import cars_parser, result_path  # noqa: E402
 from _provenance import write_result  # noqa: E402
 from check_context import _score  # noqa: E402
 from check_context_read import scoring_set  # noqa: E402
@@ -89,14 +89,9 @@ def summary(runs: list[dict]) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cars", type=int, nargs="+", default=[0, 1])
-    ap.add_argument("--rates", type=float, nargs="+", default=[25000.0, 1000.0])
-    ap.add_argument("--data", type=Path, default=None, help="cache the simulated sets here")
-    ap.add_argument("--out", type=Path, default=None)
+    ap = cars_parser(__doc__)
     a = ap.parse_args()
-    name = "coarse_read_cars_" + "_".join(str(c) for c in a.cars) + ".json"
-    out = a.out or Path(__file__).resolve().parent / "results" / name
+    out = result_path(a, "coarse_read")
     result = {
         "what": "ordertrack+context with the coarse speed's out-of-session read from every "
         "other session (as it is) and from 5 group folds (before), on tuning cars' fresh sets",

@@ -24,7 +24,6 @@ benchmarks/studies/results/context_floor_cars_0_1.json.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 from dataclasses import replace
@@ -34,6 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _provenance
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _cars import cars_parser, result_path  # noqa: E402
 from _provenance import write_result  # noqa: E402
 from check_context_read import scoring_set  # noqa: E402
 from check_low_rate_surfaces import sets as robust_sets  # noqa: E402
@@ -120,15 +120,10 @@ def summary(runs: list[dict]) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cars", type=int, nargs="*", default=[0, 1])
-    ap.add_argument("--rates", type=float, nargs="*", default=[25000.0, 1000.0])
+    ap = cars_parser(__doc__, cars="*")
     ap.add_argument("--robust", type=float, nargs="*", default=[], help="car 0's 12-session sets")
-    ap.add_argument("--data", type=Path, default=None, help="cache the simulated sets here")
-    ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
-    name = "context_floor_cars_" + "_".join(str(c) for c in a.cars) + ".json"
-    out = a.out or Path(__file__).resolve().parent / "results" / name
+    out = result_path(a, "context_floor")
     result = {
         "what": "ordertrack+context's fresh windows read with its ood floor by the signal "
         "each holds (as it is) and with one floor for all (before), one fit each",
