@@ -367,3 +367,16 @@ def test_a_file_whose_floor_by_context_is_not_finite_is_one_clear_error(fitted, 
     np.savez(tmp_path / "bad.npz", **arrays)
     with pytest.raises(InputError, match="floor_context"):
         OrderTracker.load(tmp_path / "bad.npz")
+
+
+def test_a_read_threshold_above_any_context_fits_without_a_floor_table(sim_set):
+    """context_read_s past the context itself: no window is read with its context, so the
+    fit has no windows to group and records no floor by the signal held (it refused once)."""
+    from brakedist.models.ordertrack import OrderTrackConfig
+
+    table = build_windows(sim_set, range(sim_set.n_sessions), LENGTH)
+    cfg = OrderTrackConfig(context_s=1.0, oos_folds=0, context_read_s=2.0, band_span_min=7.5)
+    model = fit_windows("ordertrack+context", sim_set, table, config=cfg)
+    assert model.context is not None and model.context.state.floor_context is None
+    x = gather(sim_set, table, model.context_samples)
+    assert (model.predict_details(x)["speed_source"] == "window").all()

@@ -226,6 +226,8 @@ class OrderTracker:
         # windows the context tracker reads, its own and those with less context.
         fs = self.sample_rate
         read = held_samples(X) >= self.window_length + self.config.context_read_s * fs
+        if not read.any():  # no window holds enough to be read with its context
+            return sub
         ratio = np.concatenate(
             [r[1] / sub.state.score_floor[r[0]] for r in sub._reads(X[read])]
         )  # fmt: skip
