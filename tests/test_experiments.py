@@ -319,6 +319,7 @@ def test_models_json_lists_every_registered_model():
 @pytest.mark.slow  # numba compiles MiniRocket's kernels first: 31 s in a fresh CI run
 def test_the_peer_predicts_bit_for_bit_alike_on_one_thread_and_on_two(monkeypatch):
     pytest.importorskip("aeon")
+    from brakedist import pool
     from brakedist.experiments import peer
 
     rng = np.random.default_rng(0)
@@ -326,7 +327,7 @@ def test_the_peer_predicts_bit_for_bit_alike_on_one_thread_and_on_two(monkeypatc
     y = x[:, 0, :50].sum(1)
     preds = []
     for n in (1, 2):
-        monkeypatch.setattr(peer.os, "cpu_count", lambda n=n: n)
+        monkeypatch.setattr(pool.os, "cpu_count", lambda n=n: n)  # pool.default_workers
         model = peer.fit_peer_on(x, y, seed=0)
         assert model.n_jobs == n
         preds.append(peer.peer_predict(model, x[:6]))
