@@ -41,3 +41,43 @@ def test_the_default_worker_count_is_the_cpus_at_most_four_and_one_where_unknown
     for cpus, want in ((None, 1), (1, 1), (2, 2), (16, pool.MAX_DEFAULT_WORKERS)):
         monkeypatch.setattr(pool.os, "cpu_count", lambda c=cpus: c)
         assert pool.default_workers() == want
+
+
+def test_the_workers_are_forked_with_sigterm_held_and_this_thread_gets_it_back(monkeypatch):
+    """A SIGTERM that terminate() sends a worker before its set-up must wait for it: so the
+    pool is made (its workers forked) with SIGTERM blocked, and the mask is as it was after."""
+    import multiprocessing
+    import signal
+
+    seen = []
+    real = multiprocessing.Pool
+
+    def recording_pool(*a, **kw):
+        seen.append(signal.SIGTERM in signal.pthread_sigmask(signal.SIG_BLOCK, set()))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(pool.multiprocessing, "Pool", recording_pool)
+    _SEEN.clear()
+    with pytest.raises(KeyError):
+        list(pool.imap_ordered(_job, range(3), 2))
+    assert seen == [True]
+    assert signal.SIGTERM not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+
+
+def test_a_sigterm_that_came_before_a_workers_set_up_ends_it_there():
+    """What a forked worker meets: the parent's raising handler, SIGTERM held and already
+    sent. Its set-up resets the handler and lets the signal through: the worker dies of it
+    (with the handler reset while the signal was not held, Python dropped it: the hang)."""
+    import signal
+
+    pid = os.fork()
+    if pid == 0:  # the worker
+        try:
+            signal.signal(signal.SIGTERM, lambda s, f: os._exit(3))  # the parent's, inherited
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+            os.kill(os.getpid(), signal.SIGTERM)  # terminate() came early
+            pool._worker_init(None, ())
+        finally:
+            os._exit(0)  # lived on: what the hang was
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGTERM

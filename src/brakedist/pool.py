@@ -63,15 +63,15 @@ def imap_ordered(
             yield fn(job)
         return
     init = (initializer, initargs)
-    with (
-        _sigterm_raises(),
-        multiprocessing.Pool(workers, initializer=_worker_init, initargs=init) as pool,
-    ):
-        # Pool.__exit__ terminates the workers, however the block is left; once every result
-        # is in, they are told to finish and waited for instead (no signal needed).
-        yield from pool.imap(fn, jobs)
-        pool.close()
-        pool.join()
+    with _sigterm_raises():
+        with _held(signal.SIGTERM):  # the workers are forked with it held (_worker_init)
+            pool = multiprocessing.Pool(workers, initializer=_worker_init, initargs=init)
+        with pool:
+            # Pool.__exit__ terminates the workers, however the block is left; once every
+            # result is in, they are told to finish and waited for instead (no signal needed).
+            yield from pool.imap(fn, jobs)
+            pool.close()
+            pool.join()
 
 
 def _worker_init(initializer: Callable[..., None] | None, initargs: tuple) -> None:
@@ -79,7 +79,12 @@ def _worker_init(initializer: Callable[..., None] | None, initargs: tuple) -> No
     # A forked worker inherits the parent's SIGTERM handler, which Python runs only once
     # the current NumPy call returns: the default action ends the worker at once.
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    # and a mask inherited from the forking thread must not hold it back (terminate() sends it)
+    # It is forked with SIGTERM held (imap_ordered), so one that terminate() sent before
+    # this point waits in the kernel and ends the worker here. Were it not held, the
+    # inherited handler would take it, and Python drops a signal whose handler was reset
+    # before it ran: the worker lived on and terminate()'s join waited for ever (a test of
+    # the pool hung so, one run in many). Nor may a mask inherited from the forking thread
+    # hold it back now.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGINT})
     if sys.platform.startswith("linux"):
         try:  # prctl(PR_SET_PDEATHSIG, SIGTERM): a parent killed outright takes us along
@@ -88,6 +93,17 @@ def _worker_init(initializer: Callable[..., None] | None, initargs: tuple) -> No
             pass
     if initializer is not None:
         initializer(*initargs)
+
+
+@contextmanager
+def _held(signum: int) -> Iterator[None]:
+    """``signum`` blocked in this thread for the block (its mask as it was after): one that
+    arrives meanwhile waits, and processes forked meanwhile start with it blocked."""
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signum})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 @contextmanager
