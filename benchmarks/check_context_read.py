@@ -57,11 +57,15 @@ def data_sets(car: int, rate: float, root: Path):
 def scoring_set(car: int, rate: float, root: Path) -> dict:
     """A car's sets at ``rate``, their windows (the paper's length at that rate; fresh ones
     that do not overlap), the fresh labels, the references and the true speeds."""
+    return scoring_set_of(*data_sets(car, rate, root), rate)
+
+
+def scoring_set_of(train, fresh, rate: float) -> dict:
+    """:func:`scoring_set` of two loaded sets at ``rate``."""
     from brakedist.data import build_windows
     from brakedist.experiments.scoring import references_on
     from brakedist.experiments.speed import true_speeds
 
-    train, fresh = data_sets(car, rate, root)
     length = int(round(6288 * rate / 25000))
     ttr = build_windows(train, range(train.n_sessions), length)
     tte = build_windows(fresh, range(fresh.n_sessions), length, hop=length)

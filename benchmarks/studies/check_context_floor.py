@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _pr
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _cars import cars_parser, result_path  # noqa: E402
 from _provenance import write_result  # noqa: E402
-from check_context_read import scoring_set  # noqa: E402
+from check_context_read import scoring_set, scoring_set_of  # noqa: E402
 from check_low_rate_surfaces import sets as robust_sets  # noqa: E402
 
 FLOORS = ("by context held", "one floor")
@@ -79,20 +79,8 @@ def _scores(model, c: dict, floor: str) -> dict:
 
 
 def _robust_set(rate: float, root: Path) -> dict:
-    """Car 0's robustness sets at ``rate`` as a :func:`scoring_set`-like dict."""
-    from brakedist.data import build_windows
-    from brakedist.experiments.scoring import references_on
-    from brakedist.experiments.speed import true_speeds
-
-    train, fresh = robust_sets(rate, root)
-    length = int(round(6288 * rate / 25000))
-    ttr = build_windows(train, range(train.n_sessions), length)
-    tte = build_windows(fresh, range(fresh.n_sessions), length, hop=length)
-    return {
-        "train": train, "fresh": fresh, "ttr": ttr, "tte": tte,
-        "y": fresh.labels[tte.session].astype(float),
-        "refs": references_on(train, ttr, fresh, tte), "vt": true_speeds(fresh, tte),
-    }  # fmt: skip
+    """Car 0's robustness sets at ``rate`` as a :func:`scoring_set`."""
+    return scoring_set_of(*robust_sets(rate, root), rate)
 
 
 def one(c: dict, label: dict) -> dict:

@@ -209,7 +209,8 @@ class OrderTracker:
             InputError: a surface with fewer than two sessions that hold that much context.
         """
         need = self.window_length + self.config.context_min_s * self.sample_rate
-        rows = held_samples(X) >= need
+        held = held_samples(X)
+        rows = held >= need
         sub = OrderTracker(self.sample_rate, context_config(self.config))
         try:
             sub._fit_tracker(
@@ -225,13 +226,13 @@ class OrderTracker:
         # The floor by the signal a window holds (context.context_floor), from the training
         # windows the context tracker reads, its own and those with less context.
         fs = self.sample_rate
-        read = held_samples(X) >= self.window_length + self.config.context_read_s * fs
-        if not read.any():  # no window holds enough to be read with its context
+        read = np.flatnonzero(held >= self.window_length + self.config.context_read_s * fs)
+        if not read.size:  # no window holds enough to be read with its context
             return sub
         ratio = np.concatenate(
-            [r[1] / sub.state.score_floor[r[0]] for r in sub._reads(X[read])]
+            [r[1] / sub.state.score_floor[r[0]] for r in sub._reads(X, read)]
         )  # fmt: skip
-        floor = context_floor(ratio, held_samples(X[read]) / fs, self.window_length / fs, need / fs)
+        floor = context_floor(ratio, held[read] / fs, self.window_length / fs, need / fs)
         sub.state = replace(sub.state, floor_context=floor)
         return sub
 
@@ -308,13 +309,20 @@ class OrderTracker:
             out["score"].append(score)
         return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
 
-    def _reads(self, X: np.ndarray):
+    def _reads(self, X: np.ndarray, rows: np.ndarray | None = None):
         """Each 512 windows' ``(pick, score, coarse log speed, fine speed, ood)``: bounded
         memory for any number of windows (windows without context, or a context tracker's
-        with theirs: its floor then follows the signal each holds, ``floor_context``)."""
+        with theirs: its floor then follows the signal each holds, ``floor_context``).
+
+        Args:
+            X: the windows.
+            rows: read only these rows of ``X``, in this order (None: every row), 512 at a
+                time, so that no copy of the rows is made.
+        """
         st, cfg = self.state, self.config
-        for s in range(0, len(X), 512):
-            x = np.asarray(X[s : s + 512])
+        n = len(X) if rows is None else len(rows)
+        for s in range(0, n, 512):
+            x = np.asarray(X[s : s + 512] if rows is None else X[rows[s : s + 512]])
             S, feats = spectra(x, self.sample_rate, cfg, st.grid.lo_hz, st.grid.hi_hz)
             pick = np.argmax(feats @ st.surf_coef.T + st.surf_intercept, 1)
             lc = coarse_log_speed(st, feats, cfg)
