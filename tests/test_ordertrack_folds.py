@@ -32,6 +32,17 @@ def test_shift_by_slices_is_the_index_array_shift_bit_for_bit(scale):
     np.testing.assert_array_equal(shift(S, bins), _shift_reference(S, bins))
 
 
+@pytest.mark.parametrize("scale", [0.4, 3.0, 899.5])
+def test_one_row_shifted_by_many_is_the_shift_of_its_copies_bit_for_bit(scale):
+    # A template moved to each window's speed (fit's fixed part) is read without N copies.
+    rng = np.random.default_rng(int(scale * 10))
+    T = rng.standard_normal((3, 900)).astype(np.float32)
+    bins = rng.uniform(-scale, scale, 30)
+    bins[:3] = [0.0, -899.0, 899.5]
+    copies = np.broadcast_to(T, (30, 3, 900)).copy()
+    np.testing.assert_array_equal(shift(T, bins), _shift_reference(copies, bins))
+
+
 def test_session_folds_deal_every_surfaces_sessions_evenly():
     tr = SimpleNamespace(n_sessions=11, names=["a", "b"], s_inv=np.array([0] * 7 + [1] * 4))
     fold = session_folds(tr, 3)

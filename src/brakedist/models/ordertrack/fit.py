@@ -170,13 +170,16 @@ def _training(X, groups, surfaces, names, vnom, sample_rate: float, cfg: OrderTr
     return _Training(S, feats, surfaces, names, inv, s_inv, w, v_nominal, grid, kr, b)
 
 
-def _surface_template(tr: _Training, cfg: OrderTrackConfig, surface: str, v_sess: np.ndarray):
+def _surface_template(
+    tr: _Training, cfg: OrderTrackConfig, surface: str, v_sess: np.ndarray, own: bool
+):
     """Step 2 on one surface: alternate its template and its sessions' speeds.
 
     Returns:
         ``(T, F, own, members, v)``: the template, the fixed (speed-independent) part, each
-        session's own contribution to the template (to judge it out of session), the
-        surface's sessions and their speeds, m/s (``v_sess`` itself is not changed).
+        session's own contribution to the template (to judge it out of session; only where
+        ``own``, else an empty dict: the fold refits judge it otherwise), the surface's
+        sessions and their speeds, m/s (``v_sess`` itself is not changed).
     """
     v_sess = v_sess.copy()
     m = tr.surfaces == surface
@@ -189,8 +192,9 @@ def _surface_template(tr: _Training, cfg: OrderTrackConfig, surface: str, v_sess
     for _ in range(cfg.n_iter):
         bins = _bins(cfg, v_sess[im])
         T = template(sm - F, bins, wm)
-        back = shift(np.broadcast_to(T, sm.shape).copy(), -bins)
-        F = ((sm - np.nan_to_num(back)) * wm[:, None, None]).sum(0) / wm.sum()
+        back = shift(T, -bins)
+        np.copyto(back, 0.0, where=np.isnan(back))  # T is finite: NaN is off the grid
+        F = ((sm - back) * wm[:, None, None]).sum(0) / wm.sum()
         half = np.log1p(cfg.train_search_mph * MPH / v_sess[im]) / cfg.du
         k, _ = best_shift(sm - F, T, *tr.kr, tr.b, nom_bins + gauge, half)
         vk = cfg.v_ref_mps * np.exp(k * cfg.du)
@@ -203,23 +207,26 @@ def _surface_template(tr: _Training, cfg: OrderTrackConfig, surface: str, v_sess
         gauge = -g / cfg.du
     # Each session's own contribution to the template, kept to judge the tracker
     # out of session below (a template without the session it is tested on).
-    z = np.nan_to_num(shift(sm - F, _bins(cfg, v_sess[im])))
-    own = {i: z[im == i].mean(0) for i in members}
-    return T, F, own, members, v_sess[members]
+    contrib = {}
+    if own:
+        z = np.nan_to_num(shift(sm - F, _bins(cfg, v_sess[im])))
+        contrib = {i: z[im == i].mean(0) for i in members}
+    return T, F, contrib, members, v_sess[members]
 
 
-def _templates(tr: _Training, cfg: OrderTrackConfig):
+def _templates(tr: _Training, cfg: OrderTrackConfig, own: bool = True):
     """Step 2 on every surface, in ``names``' order: ``(templates, fixed, own, v_sess)``,
-    the last the sessions' speeds, m/s, each on its surface's own scale."""
+    the last the sessions' speeds, m/s, each on its surface's own scale (``own``: each
+    session's contribution, which only the leave-one-out judgement reads)."""
     v_sess = tr.v_nominal.copy()
-    templates, fixed, own = [], [], []
+    templates, fixed, own_all = [], [], []
     for surface in tr.names:
-        T, F, own_s, members, v_members = _surface_template(tr, cfg, surface, v_sess)
+        T, F, own_s, members, v_members = _surface_template(tr, cfg, surface, v_sess, own)
         v_sess[members] = v_members
         templates.append(T)
         fixed.append(F)
-        own.append(own_s)
-    return templates, fixed, own, v_sess
+        own_all.append(own_s)
+    return templates, fixed, own_all, v_sess
 
 
 def _pool_surfaces(tr: _Training, cfg: OrderTrackConfig, templates: list, v_sess: np.ndarray):
@@ -340,7 +347,7 @@ def _fold_fine(tr: _Training, cfg: OrderTrackConfig, cvp: np.ndarray, sigma: flo
     for f in np.unique(fold):
         held = fold == f
         sub = _subset(tr, ~held)
-        templates, fixed, _, v_sess = _templates(sub, cfg)
+        templates, fixed, _, v_sess = _templates(sub, cfg, own=False)
         offset, v_sess = _pool_surfaces(sub, cfg, templates, v_sess)
         offset = offset + pin_scale(sub.v_nominal, v_sess, n_boot=0)["log_factor"]
         for j in range(len(tr.names)):
@@ -450,7 +457,7 @@ def fit_state(
     X = np.asarray(X)
     names = _check_training(X, y, groups, surfaces)
     tr = _training(X, groups, surfaces, names, vnom, sample_rate, cfg)
-    templates, fixed, own, v_sess = _templates(tr, cfg)
+    templates, fixed, own, v_sess = _templates(tr, cfg, own=cfg.oos_folds <= 1)
     offset, v_sess = _pool_surfaces(tr, cfg, templates, v_sess)
     inv, s_inv, kr, b = tr.inv, tr.s_inv, tr.kr, tr.b
     if cfg.read_fit:  # fit on the speeds prediction reads (match.read_back)

@@ -128,23 +128,30 @@ def shift(S: np.ndarray, bins: np.ndarray) -> np.ndarray:
     (N, C, U) index arrays).
 
     Args:
-        S: (N, C, U).
+        S: (N, C, U), or (C, U): one row moved by each of the N shifts (a template moved
+            to each window's speed, without N copies of it).
         bins: (N,) fractional shifts.
     """
-    n, c, u = S.shape
     bins = np.asarray(bins, float)
+    n = len(bins)
+    c, u = S.shape[-2:]
     k0 = np.floor(bins).astype(int)
     frac = (bins - k0).astype(np.float32)
     dtype = np.result_type(S.dtype, np.float32)
-    out = np.full((n, c, u), np.nan, dtype)
+    out = np.empty((n, c, u), dtype)  # each row's NaN is written below, once
     for r in range(n):
         k = int(k0[r])
         lo, hi = max(0, -k), min(u, u - 1 - k)  # i0 = j + k and i0 + 1 on the grid
+        row = S if S.ndim == 2 else S[r]
         if hi > lo:
             a = frac[r]
             out[r, :, lo:hi] = (
-                S[r, :, lo + k : hi + k] * (1 - a) + S[r, :, lo + k + 1 : hi + k + 1] * a
+                row[:, lo + k : hi + k] * (1 - a) + row[:, lo + k + 1 : hi + k + 1] * a
             )
+        else:
+            lo = hi = 0
+        out[r, :, :lo] = np.nan
+        out[r, :, hi:] = np.nan
     return out
 
 
