@@ -29,6 +29,7 @@ from brakedist.io import atomic_write
 from brakedist.models.ordertrack import OrderTracker
 from brakedist.models.ordertrack.vehicle_check import apply_vehicle_check
 from brakedist.models.registry import model_info
+from brakedist.pool import default_workers, imap_ordered
 from brakedist.runfolder import ReproductionFolder, RunSpec, split_for
 from brakedist.sim import ProtocolConfig, simulate_dataset
 from brakedist.sim.params import SimParams, params_from_tables
@@ -191,13 +192,54 @@ class _FreshSet:
         return self._with_context[samples]
 
 
-def _tracker_rows(
-    scores: _Scores, fold: int, name: str, tracker: OrderTracker, fresh: _FreshSet
-) -> None:
-    """A tracker (and ordertrack's fusion with a speed channel) of one fold."""
+#: What every fresh read of a tracker reads (set once in each worker by ``_share``).
+_SHARED: dict[str, Any] = {}
+
+
+def _share(trackers: dict[str, dict[int, OrderTracker]], fresh: _FreshSet) -> None:
+    _SHARED.update(trackers=trackers, fresh=fresh)
+
+
+def _read(key: tuple[str, int]) -> tuple[dict, dict]:
+    """One fold's tracker on the fresh windows: its details after the vehicle check (the
+    fresh set is one vehicle's windows, so the check judges them all) and the verdict."""
+    name, fold = key
+    tracker, fresh = _SHARED["trackers"][name][fold], _SHARED["fresh"]
     x = fresh.x if not tracker.context_samples else fresh.context(tracker.context_samples)
-    # The fresh set is one vehicle's windows: the vehicle check judges them all.
-    det, verdict = apply_vehicle_check(tracker.predict_details(x), tracker.config)
+    return apply_vehicle_check(tracker.predict_details(x), tracker.config)
+
+
+def tracker_reads(
+    trackers: dict[str, dict[int, OrderTracker]], fresh: _FreshSet
+) -> dict[tuple[str, int], tuple[dict, dict]]:
+    """Every fold's trackers on the fresh windows, side by side in a pool (each read is one
+    process's NumPy work; the figures do not depend on it), the costliest tracker's first.
+    The windows with each context are cut here, before the workers fork, so that they
+    share them instead of each cutting its own."""
+    for by_fold in trackers.values():
+        for tracker in by_fold.values():
+            if tracker.context_samples:
+                fresh.context(tracker.context_samples)
+    keys = [(name, fold) for name in reversed(list(trackers)) for fold in trackers[name]]
+    try:
+        got = imap_ordered(_read, keys, default_workers(), initializer=_share,
+                           initargs=(trackers, fresh))  # fmt: skip
+        return dict(zip(keys, got, strict=True))
+    finally:
+        _SHARED.clear()
+
+
+def _tracker_rows(
+    scores: _Scores,
+    fold: int,
+    name: str,
+    tracker: OrderTracker,
+    fresh: _FreshSet,
+    read: tuple[dict, dict],
+) -> None:
+    """A tracker (and ordertrack's fusion with a speed channel) of one fold, from its read
+    (:func:`tracker_reads`)."""
+    det, verdict = read
     scores.vehicle.setdefault(name, []).append(verdict)
     scores.add(name, "ours", fold, det["distance_ft"])
     fused = fusion_predict(tracker, fresh.fds, fresh.table, det) if name == "ordertrack" else None
@@ -235,8 +277,11 @@ def _network_rows(scores: _Scores, fold: int, req: FreshRequest, fresh: _FreshSe
         scores.add("ours_ensemble", "ours", fold, np.mean(members, axis=0))
 
 
-def _score_fold(scores: _Scores, fold: int, req: FreshRequest, folds, fresh: _FreshSet) -> None:
-    """Every model of one session fold on the fresh windows, in the table's row order."""
+def _score_fold(
+    scores: _Scores, fold: int, req: FreshRequest, folds, fresh: _FreshSet, reads: dict
+) -> None:
+    """Every model of one session fold on the fresh windows, in the table's row order (the
+    trackers' from ``reads``, :func:`tracker_reads`)."""
     spec = RunSpec(
         dataset=req.data,
         model="linear",
@@ -251,7 +296,7 @@ def _score_fold(scores: _Scores, fold: int, req: FreshRequest, folds, fresh: _Fr
     for name, pred in references_on(req.ds, train, fresh.fds, fresh.table).items():
         scores.add(name, "reference", fold, pred)
     for name, by_fold in folds.trackers.items():
-        _tracker_rows(scores, fold, name, by_fold[fold], fresh)
+        _tracker_rows(scores, fold, name, by_fold[fold], fresh, reads[name, fold])
     cap = req.prof.fresh_peer_folds
     if fold in folds.peers and (cap is None or len(scores.errs.get("minirocket", ())) < cap):
         scores.add("minirocket", "peer", fold, peer_predict(folds.peers[fold], fresh.x))
@@ -317,8 +362,12 @@ def fresh_evaluation(
     ft = build_windows(fds, range(fds.n_sessions), LENGTH, hop=LENGTH)
     fresh = _FreshSet(fds, ft, gather(fds, ft))
     scores = _Scores(labels_for(fds, ft).astype(float))
+    reads = tracker_reads(
+        {name: {f: by_fold[f] for f in req.prof.session_folds} for name, by_fold in
+         folds.trackers.items()}, fresh,
+    )  # fmt: skip
     for fold in req.prof.session_folds:
-        _score_fold(scores, fold, req, folds, fresh)
+        _score_fold(scores, fold, req, folds, fresh, reads)
     rows = _fresh_rows(scores, ft.session, req.seed)
     for row in rows:
         console.log(
