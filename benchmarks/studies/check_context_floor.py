@@ -120,17 +120,20 @@ def main() -> None:
         "runs": [],
     }
     with tempfile.TemporaryDirectory(prefix="brakedist-context-floor-") as tmp:
-        root = a.data or Path(tmp)
-        jobs = [({"set": "robust", "car_seed": 0, "rate_hz": r}, None) for r in a.robust]
-        jobs += [
-            ({"set": "family", "car_seed": c, "rate_hz": r}, c) for c in a.cars for r in a.rates
-        ]
-        for label, car in jobs:
-            rate = label["rate_hz"]
-            c = _robust_set(rate, root) if car is None else scoring_set(car, rate, root)
+        for label, c in labelled_sets(a, a.data or Path(tmp)):
             result["runs"].append(one(c, label))
             result["mean_ratio_to_oracle"] = summary(result["runs"])
             write_result(out, result)
+
+
+def labelled_sets(a, root: Path):
+    """``(label, scoring set)`` of each set the options ask for: car 0's robustness sets at
+    ``a.robust``'s rates first, then each of ``a.cars`` at each of ``a.rates``."""
+    for rate in a.robust:
+        yield {"set": "robust", "car_seed": 0, "rate_hz": rate}, _robust_set(rate, root)
+    for car in a.cars:
+        for rate in a.rates:
+            yield {"set": "family", "car_seed": car, "rate_hz": rate}, scoring_set(car, rate, root)
 
 
 if __name__ == "__main__":

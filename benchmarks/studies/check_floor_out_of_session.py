@@ -41,8 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _pr
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _cars import cars_parser  # noqa: E402
 from _provenance import write_result  # noqa: E402
-from check_context_floor import _robust_set, _scores  # noqa: E402
-from check_context_read import scoring_set  # noqa: E402
+from check_context_floor import _scores, labelled_sets  # noqa: E402
 
 #: The factors ``by error`` chooses among (1: the floor as learned on 0.5 s or more).
 GRID = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.35, 1.5, 1.75, 2.0)
@@ -167,14 +166,7 @@ def main() -> None:
         "runs": [],
     }
     with tempfile.TemporaryDirectory(prefix="brakedist-floor-oos-") as tmp:
-        root = a.data or Path(tmp)
-        jobs = [({"set": "robust", "car_seed": 0, "rate_hz": r}, None) for r in a.robust]
-        jobs += [
-            ({"set": "family", "car_seed": c, "rate_hz": r}, c) for c in a.cars for r in a.rates
-        ]
-        for label, car in jobs:
-            rate = label["rate_hz"]
-            c = _robust_set(rate, root) if car is None else scoring_set(car, rate, root)
+        for label, c in labelled_sets(a, a.data or Path(tmp)):
             result["runs"].append(one(c, label))
             write_result(out, result)
 
