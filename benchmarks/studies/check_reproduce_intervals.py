@@ -132,7 +132,7 @@ def main() -> None:
     t = time.time()
     console = Console(stderr=True)
     req = FreshRequest(ds, str(data), Path(out), prof, seed, cfg.seed)
-    _, preds = fresh_evaluation(req, FoldModels(trackers, {}), console)
+    _, preds = fresh_evaluation(req, FoldModels({"ordertrack": trackers}, {}), console)
     keep = preds.as_dict() if preds is not None else {}
     t_fresh = time.time() - t
     rows = res["rows"]

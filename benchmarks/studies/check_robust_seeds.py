@@ -15,6 +15,7 @@ benchmarks/studies/results/robust_seeds.json.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -65,8 +66,6 @@ def main() -> None:
 
 
 def _stored_table() -> list[dict]:
-    import json
-
     return json.loads((RESULTS / "robust_rows.json").read_text())["rows"]
 
 

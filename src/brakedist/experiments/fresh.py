@@ -362,10 +362,7 @@ def fresh_evaluation(
     ft = build_windows(fds, range(fds.n_sessions), LENGTH, hop=LENGTH)
     fresh = _FreshSet(fds, ft, gather(fds, ft))
     scores = _Scores(labels_for(fds, ft).astype(float))
-    reads = tracker_reads(
-        {name: {f: by_fold[f] for f in req.prof.session_folds} for name, by_fold in
-         folds.trackers.items()}, fresh,
-    )  # fmt: skip
+    reads = tracker_reads(folds.trackers, fresh)  # the session folds' trackers, each fold
     for fold in req.prof.session_folds:
         _score_fold(scores, fold, req, folds, fresh, reads)
     rows = _fresh_rows(scores, ft.session, req.seed)
